@@ -1,0 +1,102 @@
+"""What every off-policy algorithm shares: a gradient step split into *compute* and *apply*.
+
+`local_update(data, iteration)` = `compute_gradients` then `apply_gradients`. The distributed trainers call the two
+halves in different processes: `get_remote_update_info` returns the gradients (plain tensors, picklable) and any
+statistics the step updates; `remote_update` applies them. Both paths run the same code, so a gradient computed in one
+process and applied in another yields the same parameters as a local update.
+
+A subclass defines, in its own file, only its math:
+- `__init__(**kwargs)`: builds `self.networks` (an ApproxContainer holding networks, targets and `optimizers`);
+- `compute_gradients(data, iteration) -> (info, stats)`: zero grads, backward the losses so that `.grad` is set on
+  the parameters of every optimizer that steps at this iteration; `info` is a dict of floats for logging, `stats` a
+  dict of tensors (running statistics) to store on apply;
+- `optimizers_to_step(iteration) -> list[str]`: names in `self.networks.optimizers` to step;
+- `after_step(iteration)`: Polyak targets etc.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import torch
+from torch import nn
+
+Batch = dict[str, torch.Tensor]
+
+
+class ApproxContainerBase(nn.Module):
+    """Networks, target networks, entropy coefficient and running statistics (as buffers) of one algorithm.
+
+    `optimizers` is a plain dict (not part of `state_dict`); the algorithm's `checkpoint_state` saves them.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.optimizers: dict[str, torch.optim.Optimizer] = {}
+
+    @abstractmethod
+    def act(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        """Actions in [-1, 1] for a batch of observations: exploration when not deterministic."""
+
+    def optimized_parameters(self, name: str) -> list[nn.Parameter]:
+        return [p for group in self.optimizers[name].param_groups for p in group["params"]]
+
+
+class AlgorithmBase(ABC):
+    networks: ApproxContainerBase
+
+    @abstractmethod
+    def compute_gradients(self, data: Batch, iteration: int) -> tuple[dict[str, float], dict[str, torch.Tensor]]:
+        ...
+
+    @abstractmethod
+    def optimizers_to_step(self, iteration: int) -> list[str]:
+        ...
+
+    def after_step(self, iteration: int) -> None:
+        """Hook after the optimizer steps (target networks); default: nothing."""
+
+    # ---- the shared compute / apply machinery ----
+    def zero_grad(self) -> None:
+        for opt in self.networks.optimizers.values():
+            opt.zero_grad(set_to_none=True)
+
+    def apply_gradients(self, iteration: int, stats: dict[str, torch.Tensor]) -> None:
+        with torch.no_grad():
+            for name, value in stats.items():
+                getattr(self.networks, name).copy_(value)
+        for name in self.optimizers_to_step(iteration):
+            self.networks.optimizers[name].step()
+        self.after_step(iteration)
+
+    def local_update(self, data: Batch, iteration: int) -> dict[str, float]:
+        info, stats = self.compute_gradients(data, iteration)
+        self.apply_gradients(iteration, stats)
+        return info
+
+    def get_remote_update_info(self, data: Batch, iteration: int) -> tuple[dict[str, float], dict[str, Any]]:
+        info, stats = self.compute_gradients(data, iteration)
+        grads = {
+            name: [None if p.grad is None else p.grad.detach().clone() for p in self.networks.optimized_parameters(name)]
+            for name in self.optimizers_to_step(iteration)
+        }
+        update_info = {"iteration": iteration, "grads": grads,
+                       "stats": {k: v.detach().clone() for k, v in stats.items()}}
+        return info, update_info
+
+    def remote_update(self, update_info: dict[str, Any]) -> None:
+        self.zero_grad()
+        for name, grads in update_info["grads"].items():
+            for p, g in zip(self.networks.optimized_parameters(name), grads):
+                p.grad = None if g is None else g.to(p.device).clone()
+        self.apply_gradients(update_info["iteration"], update_info["stats"])
+
+    # ---- checkpointing: everything needed to resume exactly ----
+    def checkpoint_state(self) -> dict[str, Any]:
+        return {"networks": self.networks.state_dict(),
+                "optimizers": {k: opt.state_dict() for k, opt in self.networks.optimizers.items()}}
+
+    def load_checkpoint_state(self, state: dict[str, Any]) -> None:
+        self.networks.load_state_dict(state["networks"])
+        for k, opt in self.networks.optimizers.items():
+            opt.load_state_dict(state["optimizers"][k])

@@ -1,0 +1,18 @@
+"""Algorithms by name ("SAC", "TD3", "DSACT", ...)."""
+from __future__ import annotations
+
+from typing import Any
+
+from gops_dsacd.create_pkg.registry import Registry
+
+ALG_REGISTRY = Registry("alg", "algorithm")
+register = ALG_REGISTRY.register
+
+register("SAC", "gops_dsacd.algorithm.sac:SAC")
+register("TD3", "gops_dsacd.algorithm.td3:TD3")
+register("DSACT", "gops_dsacd.algorithm.dsact:DSACT")
+
+
+def create_alg(**kwargs: Any):
+    """The algorithm object (with its `networks`) for `kwargs["algorithm"]`; kwargs must have passed init_args."""
+    return ALG_REGISTRY.create(kwargs["algorithm"], **kwargs)

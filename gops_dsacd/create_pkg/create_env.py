@@ -1,0 +1,53 @@
+"""Environments by `env_id`: one env (create_env) or a vector of them (create_vector_env), always wrapped alike."""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+from gops_dsacd.create_pkg.registry import Registry
+from gops_dsacd.env.env_gym.gym_mujoco import GYM_TASKS
+from gops_dsacd.env.wrappers import ActionScaleWrapper, Float32ObservationWrapper, RewardScaleWrapper
+
+ENV_REGISTRY = Registry("env", "env_id")
+
+
+def register(env_id: str, entry: Any, overwrite: bool = False, **default_kwargs: Any) -> None:
+    """Add an env: `entry(max_episode_steps=..., render_mode=..., **env_kwargs)` returns a gymnasium.Env with a
+    bounded Box action space (or a 'module:function' string naming such a factory)."""
+    ENV_REGISTRY.register(env_id, entry, overwrite=overwrite, **default_kwargs)
+
+
+for _env_id, _gym_id in GYM_TASKS.items():
+    register(_env_id, "gops_dsacd.env.env_gym.gym_mujoco:make_gym_env", gym_id=_gym_id)
+
+
+def create_env(env_id: str, reward_scale: float = 1.0, max_episode_steps: int | None = None,
+               env_kwargs: dict[str, Any] | None = None, render_mode: str | None = None,
+               **_other_keys: Any) -> gym.Env:
+    """One wrapped env. Takes the whole flat kwargs dict (keys it does not use are ignored)."""
+    factory, defaults = ENV_REGISTRY.get(env_id)
+    env = factory(**{**defaults, **(env_kwargs or {})}, max_episode_steps=max_episode_steps, render_mode=render_mode)
+    env = Float32ObservationWrapper(ActionScaleWrapper(env))
+    return RewardScaleWrapper(env, reward_scale)
+
+
+class _EnvMaker:
+    """A picklable env constructor (AsyncVectorEnv sends it to worker processes)."""
+
+    def __init__(self, kwargs: dict[str, Any]):
+        self.kwargs = kwargs
+
+    def __call__(self) -> gym.Env:
+        return create_env(**self.kwargs)
+
+
+def create_vector_env(vector_env_num: int = 1, vector_env_type: str = "sync", **kwargs: Any) -> gym.vector.VectorEnv:
+    """`vector_env_num` envs stepped together; finished envs reset in the same step (the final observation is in
+    info["final_obs"]), so every transition the sampler stores is complete."""
+    ENV_REGISTRY.check(kwargs["env_id"])
+    makers = [_EnvMaker(kwargs) for _ in range(vector_env_num)]
+    mode = gym.vector.AutoresetMode.SAME_STEP
+    if vector_env_type == "async":
+        return gym.vector.AsyncVectorEnv(makers, autoreset_mode=mode, context="spawn")
+    return gym.vector.SyncVectorEnv(makers, autoreset_mode=mode)

@@ -1,0 +1,73 @@
+"""Explicit name registries behind the create_* factories.
+
+An entry is either a callable or a lazy "package.module:attribute" string, imported on first use so that
+registering costs nothing and an import error inside the registered module surfaces unchanged (nothing is
+scanned, nothing is swallowed). Entries may carry default keyword arguments, so one factory function can serve
+several names (every gym_* task uses one MuJoCo factory).
+"""
+from __future__ import annotations
+
+import difflib
+import importlib
+from typing import Any, Callable
+
+
+class UnknownNameError(ValueError):
+    """A name that is not in a registry; the message lists the known names."""
+
+
+class Registry:
+    def __init__(self, kind: str, key_name: str):
+        self.kind = kind  # "algorithm", "env", ... used in messages
+        self.key_name = key_name  # the kwargs key that selects an entry, for messages
+        self._entries: dict[str, tuple[Callable | str, dict[str, Any]]] = {}
+
+    def register(self, name: str, entry: Callable | str, overwrite: bool = False, **default_kwargs: Any) -> None:
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"{self.kind} name must be a non-empty string, got {name!r}")
+        if isinstance(entry, str) and ":" not in entry:
+            raise ValueError(f"lazy {self.kind} entry must read 'package.module:attribute', got {entry!r}")
+        if not (isinstance(entry, str) or callable(entry)):
+            raise TypeError(f"{self.kind} entry for {name!r} must be callable or 'module:attribute', got {entry!r}")
+        if name in self._entries and not overwrite:
+            raise ValueError(f"{self.kind} {name!r} is already registered; pass overwrite=True to replace it")
+        self._entries[name] = (entry, dict(default_kwargs))
+
+    def names(self) -> list[str]:
+        return sorted(self._entries)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._entries
+
+    def check(self, name: Any) -> None:
+        """Raise UnknownNameError naming the key, the value and the known names."""
+        if name not in self._entries:
+            close = difflib.get_close_matches(str(name), self.names(), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise UnknownNameError(
+                f"unknown {self.kind} {self.key_name}={name!r}{hint}; known: {', '.join(self.names())}. "
+                f"Other packages add entries with {self.kind_module()}.register(...)"
+            )
+
+    def kind_module(self) -> str:
+        return f"gops_dsacd.create_pkg.create_{self.kind}"
+
+    def get(self, name: str) -> tuple[Callable, dict[str, Any]]:
+        """The callable (imported if lazy) and its registered default kwargs."""
+        self.check(name)
+        entry, defaults = self._entries[name]
+        if isinstance(entry, str):
+            module_name, attr = entry.split(":", 1)
+            module = importlib.import_module(module_name)  # import errors surface as they are
+            try:
+                entry = getattr(module, attr)
+            except AttributeError as exc:
+                raise AttributeError(f"{self.kind} {name!r} is registered as {module_name}:{attr}, "
+                                     f"but {module_name} has no attribute {attr!r}") from exc
+            self._entries[name] = (entry, defaults)
+        return entry, dict(defaults)
+
+    def create(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        """Call the entry for `name` with its registered defaults overridden by kwargs."""
+        factory, defaults = self.get(name)
+        return factory(*args, **{**defaults, **kwargs})

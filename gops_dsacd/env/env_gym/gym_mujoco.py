@@ -1,0 +1,30 @@
+"""The paper's nine MuJoCo tasks on Gymnasium's v5 versions, plus Pendulum-v1 for fast tests.
+
+The paper used gym's -v3 (Humanoid, Ant, HalfCheetah, Walker2d, Hopper, Swimmer) and -v2 (InvertedDoublePendulum,
+Pusher, Reacher) tasks on mujoco-py. v5 runs on the maintained `mujoco` bindings; its differences (Humanoid 348-d and
+Ant 105-d observations with contact forces, healthy reward only while healthy, ...) are listed in docs/environments.md.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+GYM_TASKS: dict[str, str] = {
+    "gym_humanoid": "Humanoid-v5",
+    "gym_ant": "Ant-v5",
+    "gym_halfcheetah": "HalfCheetah-v5",
+    "gym_walker2d": "Walker2d-v5",
+    "gym_inverteddoublependulum": "InvertedDoublePendulum-v5",
+    "gym_hopper": "Hopper-v5",
+    "gym_pusher": "Pusher-v5",
+    "gym_reacher": "Reacher-v5",
+    "gym_swimmer": "Swimmer-v5",
+    "gym_pendulum": "Pendulum-v1",
+}
+
+
+def make_gym_env(gym_id: str, max_episode_steps: int | None = None, render_mode: str | None = None,
+                 **env_kwargs: Any) -> gym.Env:
+    """gym.make with the task's own TimeLimit (or max_episode_steps); env_kwargs go to the task constructor."""
+    return gym.make(gym_id, max_episode_steps=max_episode_steps, render_mode=render_mode, **env_kwargs)

@@ -1,0 +1,84 @@
+"""Save and restore the exact state of a (wrapped) env: for exact resume and for rollouts from a chosen state.
+
+Pickling a MuJoCo env does not keep its physics state, so the state is read explicitly: the whole MjData
+for MujocoEnv, the time-limit counter, the env's random generator, and for any other env the picklable
+attributes of the unwrapped env (classic control keeps all of its state there). An env of ours may define
+`get_state()` / `set_state(state)` on its unwrapped class to take over.
+"""
+from __future__ import annotations
+
+import copy
+import pickle
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+_SKIP = {"action_space", "observation_space", "spec", "metadata", "render_mode", "screen", "clock",
+         "mujoco_renderer", "model", "data", "_np_random"}
+
+
+def _wrapper_chain(env: gym.Env) -> list[gym.Env]:
+    chain = [env]
+    while hasattr(chain[-1], "env"):
+        chain.append(chain[-1].env)
+    return chain
+
+
+def _picklable(value: Any) -> bool:
+    try:
+        pickle.dumps(value)
+        return True
+    except Exception:  # noqa: BLE001 - anything that cannot be pickled is simply not state we can keep
+        return False
+
+
+def get_env_state(env: gym.Env) -> dict[str, Any]:
+    chain = _wrapper_chain(env)
+    base = env.unwrapped
+    state: dict[str, Any] = {"elapsed_steps": [getattr(w, "_elapsed_steps", None) for w in chain]}
+    rng = getattr(base, "_np_random", None)
+    state["np_random"] = None if rng is None else copy.deepcopy(rng.bit_generator.state)
+    if hasattr(base, "get_state") and callable(base.get_state):
+        state["custom"] = base.get_state()
+    elif hasattr(base, "model") and hasattr(base, "data"):  # gymnasium MujocoEnv
+        # the whole MjData, derived quantities included: the v5 rewards read positions computed in the last step
+        state["mujoco_data"] = pickle.dumps(base.data)
+    state["attrs"] = {k: copy.deepcopy(v) for k, v in vars(base).items() if k not in _SKIP and _picklable(v)}
+    return state
+
+
+def set_env_state(env: gym.Env, state: dict[str, Any]) -> None:
+    chain = _wrapper_chain(env)
+    base = env.unwrapped
+    for wrapper, steps in zip(chain, state["elapsed_steps"]):
+        if steps is not None:
+            wrapper._elapsed_steps = steps
+    for k, v in state["attrs"].items():
+        setattr(base, k, copy.deepcopy(v))
+    if state["np_random"] is not None:
+        rng = np.random.Generator(np.random.PCG64())
+        rng.bit_generator.state = copy.deepcopy(state["np_random"])
+        base._np_random = rng
+    if "custom" in state:
+        base.set_state(state["custom"])
+    elif "mujoco_data" in state:
+        base.data = pickle.loads(state["mujoco_data"])
+        renderer = getattr(base, "mujoco_renderer", None)
+        if renderer is not None:
+            renderer.data = base.data
+    # OrderEnforcing refuses step() before reset(); a restored env has been reset in its previous life
+    for wrapper in chain:
+        if hasattr(wrapper, "_has_reset"):
+            wrapper._has_reset = True
+
+
+def get_vector_env_state(venv: gym.vector.VectorEnv) -> list[dict[str, Any]] | None:
+    """States of a SyncVectorEnv's envs; None for AsyncVectorEnv (its envs live in other processes)."""
+    envs = getattr(venv, "envs", None)
+    return None if envs is None else [get_env_state(e) for e in envs]
+
+
+def set_vector_env_state(venv: gym.vector.VectorEnv, states: list[dict[str, Any]]) -> None:
+    for e, s in zip(venv.envs, states):
+        set_env_state(e, s)

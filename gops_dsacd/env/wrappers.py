@@ -1,0 +1,59 @@
+"""The wrappers every env gets from create_env: actions in [-1, 1], float32 observations, reward scale.
+
+The time limit is the task's own gymnasium TimeLimit (or `max_episode_steps`); `terminated` and `truncated` pass
+through untouched, so a time-limit cut never reaches the TD target as an end of the return.
+"""
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+from gops_dsacd.utils.common import scale_action
+
+
+class ActionScaleWrapper(gym.ActionWrapper):
+    """The agent acts in [-1, 1]^d; the env receives [low, high]. NaN or inf actions raise, others are clipped."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space = env.action_space
+        if not isinstance(space, gym.spaces.Box):
+            raise TypeError(f"ActionScaleWrapper needs a Box action space, got {space}")
+        if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+            raise ValueError(f"action space must be bounded to be scaled to [-1, 1], got {space}")
+        self._low, self._high = space.low.astype(np.float64), space.high.astype(np.float64)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, space.shape, np.float32)
+
+    def action(self, action: np.ndarray) -> np.ndarray:
+        action = np.asarray(action, dtype=np.float64)
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"non-finite action {action.tolist()} given to {self.env.spec.id if self.env.spec else self.env}")
+        unit = np.clip(action, -1.0, 1.0)
+        return scale_action(unit, self._low, self._high).astype(self.env.action_space.dtype)
+
+
+class Float32ObservationWrapper(gym.ObservationWrapper):
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space = env.observation_space
+        self.observation_space = gym.spaces.Box(space.low.astype(np.float32), space.high.astype(np.float32),
+                                                space.shape, np.float32)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        return np.asarray(observation, dtype=np.float32)
+
+
+class RewardScaleWrapper(gym.Wrapper):
+    """reward * scale; the unscaled reward stays in info["raw_reward"] for evaluation and value-bias checks."""
+
+    def __init__(self, env: gym.Env, reward_scale: float):
+        super().__init__(env)
+        self.reward_scale = float(reward_scale)
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info = dict(info)
+        info["raw_reward"] = float(reward)
+        return obs, float(reward) * self.reward_scale, terminated, truncated, info

@@ -1,0 +1,57 @@
+"""The calling sequence of every off-policy example_train script, in one place."""
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+from gops_dsacd.create_pkg.create_alg import ALG_REGISTRY, create_alg
+from gops_dsacd.create_pkg.create_apprfunc import APPRFUNC_REGISTRY
+from gops_dsacd.create_pkg.create_buffer import BUFFER_REGISTRY, create_buffer
+from gops_dsacd.create_pkg.create_env import ENV_REGISTRY, create_env
+from gops_dsacd.create_pkg.create_evaluator import EVALUATOR_REGISTRY, create_evaluator
+from gops_dsacd.create_pkg.create_sampler import SAMPLER_REGISTRY, create_sampler
+from gops_dsacd.create_pkg.create_trainer import TRAINER_REGISTRY, create_trainer
+from gops_dsacd.create_pkg.registry import UnknownNameError
+from gops_dsacd.utils.cli import parse_args
+from gops_dsacd.utils.config import ConfigError, validate_config
+from gops_dsacd.utils.init_args import TRAINING_DEFAULTS, init_args
+
+
+def check_names(args: dict[str, Any]) -> None:
+    """Every registry name in the kwargs exists: unknown names stop the run before anything is built."""
+    for key in ("algorithm", "env_id"):
+        if key not in args:
+            raise ConfigError(f"config key {key!r} is required")
+    ALG_REGISTRY.check(args["algorithm"])
+    ENV_REGISTRY.check(args["env_id"])
+    for registry, key in ((TRAINER_REGISTRY, "trainer"), (BUFFER_REGISTRY, "buffer_name"),
+                          (SAMPLER_REGISTRY, "sampler_name"), (EVALUATOR_REGISTRY, "evaluator_name")):
+        registry.check(args.get(key, TRAINING_DEFAULTS[key]))
+    for net in ("value", "policy"):
+        if f"{net}_func_type" in args or f"{net}_func_name" in args:
+            APPRFUNC_REGISTRY.check(f"{args.get(net + '_func_type')}/{args.get(net + '_func_name')}")
+
+
+def train(args: dict[str, Any]) -> dict[str, Any]:
+    args = validate_config(args, allow_derived="resume_from" in args)
+    check_names(args)
+    env = create_env(**args)
+    args = init_args(env, **args)
+    env.close()
+    alg = create_alg(**args)
+    sampler = create_sampler(**args)
+    buffer = create_buffer(**args)
+    evaluator = create_evaluator(**args)
+    trainer = create_trainer(alg, sampler, buffer, evaluator, **args)
+    return trainer.train()
+
+
+def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
+    """Entry point of an example_train script: command-line overrides of `defaults`, then train. A bad key or value
+    exits with one line naming it (no traceback)."""
+    try:
+        args = parse_args(defaults, argv)
+        validate_config(args, allow_derived="resume_from" in args)
+        check_names(args)
+    except (ConfigError, UnknownNameError) as exc:
+        raise SystemExit(f"config error: {exc}") from None
+    return train(args)

@@ -1,0 +1,75 @@
+"""Uniform replay buffer over preallocated arrays (a ring: the oldest transitions are overwritten)."""
+from __future__ import annotations
+
+import os
+import warnings
+from typing import Any
+
+import numpy as np
+import torch
+
+FIELDS = ("obs", "act", "rew", "obs2", "done", "trunc")
+
+
+def available_memory_bytes() -> int | None:
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+class ReplayBuffer:
+    """Transitions (obs, act, rew, obs2, done=terminated, trunc=truncated) in float32 arrays.
+
+    `done` is the only flag the TD target uses; `trunc` is kept so that tools can tell a time-limit cut apart.
+    """
+
+    def __init__(self, obsv_dim: int, action_dim: int, buffer_max_size: int = 1_000_000, seed: int = 0,
+                 **_other_keys: Any):
+        self.max_size = int(buffer_max_size)
+        shapes = {"obs": (obsv_dim,), "act": (action_dim,), "rew": (), "obs2": (obsv_dim,), "done": (), "trunc": ()}
+        need = sum(4 * self.max_size * int(np.prod(s)) for s in shapes.values())
+        free = available_memory_bytes()
+        if free is not None and need > free:
+            warnings.warn(f"replay buffer of buffer_max_size={self.max_size} needs {need / 2**30:.1f} GiB but only "
+                          f"{free / 2**30:.1f} GiB of memory is free; lower buffer_max_size", ResourceWarning)
+        self.nbytes = need
+        # np.empty commits memory only as it is written, so a large unused buffer costs nothing yet
+        self.data = {k: np.empty((self.max_size,) + s, dtype=np.float32) for k, s in shapes.items()}
+        self.ptr = 0
+        self.size = 0
+        self.rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add_batch(self, batch: dict[str, np.ndarray]) -> None:
+        n = len(batch["obs"])
+        if n > self.max_size:  # keep only the newest ones
+            batch = {k: v[-self.max_size:] for k, v in batch.items()}
+            n = self.max_size
+        idx = (self.ptr + np.arange(n)) % self.max_size
+        for k in FIELDS:
+            self.data[k][idx] = batch[k]
+        self.ptr = int((self.ptr + n) % self.max_size)
+        self.size = min(self.size + n, self.max_size)
+
+    def sample_batch(self, batch_size: int, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+        if self.size == 0:
+            raise RuntimeError("sample_batch on an empty replay buffer")
+        idx = self.rng.integers(0, self.size, size=batch_size)
+        return {k: torch.from_numpy(self.data[k][idx]).to(device) for k in ("obs", "act", "rew", "obs2", "done")}
+
+    # ---- checkpointing: only the filled part is written ----
+    def state_dict(self) -> dict[str, Any]:
+        return {"ptr": self.ptr, "size": self.size, "rng": self.rng.bit_generator.state,
+                "data": {k: v[: self.size].copy() for k, v in self.data.items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        size = state["size"]
+        if size > self.max_size:
+            raise ValueError(f"checkpointed buffer holds {size} transitions, more than buffer_max_size={self.max_size}")
+        for k in FIELDS:
+            self.data[k][:size] = state["data"][k]
+        self.ptr, self.size = state["ptr"] % self.max_size, size
+        self.rng.bit_generator.state = state["rng"]

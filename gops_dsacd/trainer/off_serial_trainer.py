@@ -1,0 +1,209 @@
+"""Off-policy serial trainer: random warm-up, then per iteration sample (every `sample_interval`), store, one update.
+
+Every `eval_interval` a deterministic evaluation on its own env, every `log_save_interval` TensorBoard and CSV logs,
+every `apprfunc_save_interval` the networks, every `checkpoint_interval` a complete checkpoint (networks, targets,
+optimizers, running statistics, replay buffer, env states, RNG states, counters) from which `--resume` continues
+exactly. Ctrl-C saves a checkpoint; a non-finite loss or parameter stops with an error after saving the last good
+state. Nothing is written outside `save_folder`.
+"""
+from __future__ import annotations
+
+import copy
+import glob
+import math
+import os
+import time
+from collections import defaultdict
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from gops_dsacd.trainer.checkpoint import (checkpoint_path, load_checkpoint, rng_states, save_checkpoint,
+                                           set_rng_states)
+from gops_dsacd.trainer.run_log import RunLog
+from gops_dsacd.utils.common import get_device
+from gops_dsacd.utils.plot import plot_learning_curve
+
+
+class NonFiniteError(FloatingPointError):
+    """A loss or a parameter became NaN or infinite."""
+
+
+class OffSerialTrainer:
+    def __init__(self, alg: Any, sampler: Any, buffer: Any, evaluator: Any, **kwargs: Any):
+        self.alg, self.sampler, self.buffer, self.evaluator = alg, sampler, buffer, evaluator
+        self.networks = alg.networks
+        self.max_iteration = kwargs["max_iteration"]
+        self.warm_size = kwargs["buffer_warm_size"]
+        self.batch_size = kwargs["replay_batch_size"]
+        self.sample_interval = kwargs["sample_interval"]
+        self.log_interval = kwargs["log_save_interval"]
+        self.eval_interval = kwargs["eval_interval"]
+        self.save_interval = kwargs["apprfunc_save_interval"]
+        self.checkpoint_interval = kwargs["checkpoint_interval"] or self.save_interval
+        self.save_buffer = kwargs.get("save_buffer_in_checkpoint", True)
+        self.save_folder = kwargs["save_folder"]
+        self.show_progress = kwargs.get("progress_bar", True)
+        self.title = f"{kwargs['algorithm']} on {kwargs['env_id']}"
+        self.device = get_device(kwargs.get("enable_cuda", False))
+        self.iteration = 0
+        self.best_tar = -math.inf
+        self.last_tar: float | None = None
+        self.elapsed_before = 0.0  # training seconds of earlier sessions of a resumed run
+        self.history: list[dict[str, float]] = []  # per-iteration info, for tests and callers
+        self._window: dict[str, list[float]] = defaultdict(list)
+        self._good_state: dict[str, Any] | None = None
+        self._checkpoint_iteration = -1  # iteration of the checkpoint on disk
+        if kwargs.get("ini_network_dir"):
+            self.networks.load_state_dict(torch.load(kwargs["ini_network_dir"], map_location=self.device))
+        if kwargs.get("resume_from"):
+            self.load_state(load_checkpoint(kwargs["resume_from"]))
+            self._checkpoint_iteration = self.iteration
+        self.log = RunLog(self.save_folder, self.iteration)
+
+    # ---------------------------------------------------------------- main loop
+    def train(self) -> dict[str, Any]:
+        start = time.perf_counter()
+        bar = tqdm(total=self.max_iteration, initial=self.iteration, disable=not self.show_progress,
+                   desc=self.title, dynamic_ncols=True, smoothing=0.05)
+        try:
+            self._warm_up()
+            if self.iteration == 0:
+                self._evaluate(start)
+            self._remember_good_state()
+            while self.iteration < self.max_iteration:
+                self._step(start)
+                bar.update(1)
+                if self.last_tar is not None and self.iteration % self.log_interval == 0:
+                    bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}")
+            if self.iteration % self.eval_interval:
+                self._evaluate(start)
+            self._save_apprfunc()
+            self._save_checkpoint(start)
+        except KeyboardInterrupt:
+            path = self._save_checkpoint(start)
+            bar.write(f"interrupted at iteration {self.iteration}; checkpoint saved to {path}")
+            raise
+        finally:
+            bar.close()
+            self.log.close()
+            plot_learning_curve(self.log.evaluation.path, os.path.join(self.save_folder, "learning_curve.png"),
+                                self.title)
+            self.sampler.close()
+        return {"iteration": self.iteration, "best_TAR": self.best_tar, "last_TAR": self.last_tar,
+                "save_folder": self.save_folder}
+
+    def _warm_up(self) -> None:
+        while len(self.buffer) < self.warm_size:
+            batch, _ = self.sampler.sample(random_action=True)
+            self.buffer.add_batch(batch)
+
+    def _step(self, start: float) -> None:
+        it = self.iteration
+        if it % self.sample_interval == 0:
+            batch, sample_info = self.sampler.sample(self.networks, device=self.device)
+            self.buffer.add_batch(batch)
+            self._window["sampler_time_ms"].append(sample_info["sampler_time_ms"])
+        data = self.buffer.sample_batch(self.batch_size, self.device)
+        t0 = time.perf_counter()
+        info = self.alg.local_update(data, it)
+        self._window["alg_time_ms"].append(1000 * (time.perf_counter() - t0))
+        self._check_finite(info, it)
+        self.history.append(info)
+        for k, v in info.items():
+            self._window[k].append(v)
+        self.iteration = it + 1
+        n = self.iteration
+        if n % self.log_interval == 0:
+            self._log(start)
+            self._remember_good_state()
+        if n % self.eval_interval == 0:
+            self._evaluate(start)
+        if n % self.save_interval == 0:
+            self._save_apprfunc()
+        if n % self.checkpoint_interval == 0:
+            self._save_checkpoint(start)
+
+    # ---------------------------------------------------------------- logs, evaluation, saving
+    def _log(self, start: float) -> None:
+        values = {k: sum(v) / len(v) for k, v in self._window.items() if v}
+        returns = self.sampler.pop_finished_returns()
+        if returns:
+            values["train_return"] = sum(returns) / len(returns)
+        values["buffer_size"] = len(self.buffer)
+        if values.get("alg_time_ms"):
+            values["iterations_per_s"] = 1000.0 / (values["alg_time_ms"] + values.get("sampler_time_ms", 0.0)
+                                                   / self.sample_interval)
+        self.log.log_train(self.iteration, values)
+        self._window.clear()
+
+    def _evaluate(self, start: float) -> None:
+        result = self.evaluator.run_evaluation(self.networks, self.iteration, self.device)
+        self.last_tar = result["TAR"]
+        self.log.log_evaluation(self.iteration, result, self._elapsed(start), self.sampler.total_steps)
+        if result["TAR"] > self.best_tar:
+            self.best_tar = result["TAR"]
+            for old in glob.glob(os.path.join(self.save_folder, "apprfunc", "*_opt.pkl")):
+                os.remove(old)
+            torch.save(self.networks.state_dict(),
+                       os.path.join(self.save_folder, "apprfunc", f"apprfunc_{self.iteration}_opt.pkl"))
+
+    def _save_apprfunc(self) -> None:
+        torch.save(self.networks.state_dict(),
+                   os.path.join(self.save_folder, "apprfunc", f"apprfunc_{self.iteration}.pkl"))
+
+    def _elapsed(self, start: float) -> float:
+        return self.elapsed_before + time.perf_counter() - start
+
+    def state(self, start: float) -> dict[str, Any]:
+        return {"iteration": self.iteration, "best_tar": self.best_tar, "last_tar": self.last_tar,
+                "elapsed_s": self._elapsed(start), "alg": self.alg.checkpoint_state(),
+                "buffer": self.buffer.state_dict() if self.save_buffer else None,
+                "sampler": self.sampler.state_dict(), "rng": rng_states()}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.iteration, self.best_tar, self.last_tar = state["iteration"], state["best_tar"], state["last_tar"]
+        self.elapsed_before = state["elapsed_s"]
+        self.alg.load_checkpoint_state(state["alg"])
+        if state["buffer"] is not None:
+            self.buffer.load_state_dict(state["buffer"])
+        self.sampler.load_state_dict(state["sampler"])
+        set_rng_states(state["rng"])
+
+    def _save_checkpoint(self, start: float) -> str:
+        self._checkpoint_iteration = self.iteration
+        return save_checkpoint(self.save_folder, self.state(start))
+
+    # ---------------------------------------------------------------- NaN guard
+    def _remember_good_state(self) -> None:
+        """A copy of the algorithm state from a finite point, to save if training later diverges."""
+        self._good_state = {"iteration": self.iteration, "alg": copy.deepcopy(self.alg.checkpoint_state())}
+
+    def _check_finite(self, info: dict[str, float], iteration: int) -> None:
+        bad = [k for k, v in info.items() if not math.isfinite(v)]
+        if not bad:
+            params = [p.detach() for p in self.networks.parameters()]
+            norms = torch.stack(torch._foreach_norm(params)) if params else torch.zeros(1)
+            if not bool(torch.isfinite(norms).all()):
+                names = [n for n, p in self.networks.named_parameters() if not torch.isfinite(p).all()]
+                bad = [f"parameter {names[0]}" if names else "parameter"]
+        if not bad:
+            return
+        where = self._save_last_good_state()
+        raise NonFiniteError(f"non-finite {', '.join(bad)} at iteration {iteration} "
+                             f"(value {info.get(bad[0], 'nan')}); {where}")
+
+    def _save_last_good_state(self) -> str:
+        path = checkpoint_path(self.save_folder)
+        good = self._good_state
+        if good is None:
+            return f"no finite state was recorded; {path} left as it was"
+        if self._checkpoint_iteration >= good["iteration"]:
+            return f"last good checkpoint kept at {path} (iteration {self._checkpoint_iteration})"
+        # the networks of the last finite point with the current buffer and env states: resumable
+        state = self.state(time.perf_counter())
+        state["alg"], state["iteration"] = good["alg"], good["iteration"]
+        save_checkpoint(self.save_folder, state)
+        self._checkpoint_iteration = good["iteration"]
+        return f"last good state (iteration {good['iteration']}) saved to {path}"

@@ -1,0 +1,69 @@
+"""Logs of a run: TensorBoard scalars with GOPS's tags and CSV tables (one row per log or evaluation)."""
+from __future__ import annotations
+
+import csv
+import os
+from typing import Any
+
+from gops_dsacd.utils.tensorboard_tags import tb_tag
+
+
+class CsvTable:
+    """Rows kept in memory and the file rewritten on every append: columns may grow, files stay small."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self.rows: list[dict[str, Any]] = []
+        if os.path.isfile(path):
+            with open(path) as f:
+                self.rows = [{k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
+
+    def truncate_after(self, iteration: int) -> None:
+        """Drop rows written after a checkpoint (a resumed run writes them again)."""
+        self.rows = [r for r in self.rows if r["iteration"] <= iteration]
+        self._write()
+
+    def append(self, row: dict[str, Any]) -> None:
+        self.rows.append(row)
+        self._write()
+
+    def _write(self) -> None:
+        columns: list[str] = []
+        for r in self.rows:
+            columns += [k for k in r if k not in columns]
+        tmp = self.path + ".tmp"
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=columns)
+            writer.writeheader()
+            writer.writerows(self.rows)
+        os.replace(tmp, self.path)
+
+
+class RunLog:
+    def __init__(self, save_folder: str, start_iteration: int = 0):
+        from torch.utils.tensorboard import SummaryWriter
+
+        # purge_step drops events a crashed run wrote after its last checkpoint
+        self.writer = SummaryWriter(save_folder, purge_step=start_iteration if start_iteration > 0 else None)
+        self.train = CsvTable(os.path.join(save_folder, "train_log.csv"))
+        self.evaluation = CsvTable(os.path.join(save_folder, "evaluation.csv"))
+        if start_iteration > 0:
+            self.train.truncate_after(start_iteration)
+            self.evaluation.truncate_after(start_iteration)
+
+    def log_train(self, iteration: int, values: dict[str, float]) -> None:
+        for k, v in values.items():
+            self.writer.add_scalar(tb_tag(k), v, iteration)
+        self.train.append({"iteration": iteration, **values})
+
+    def log_evaluation(self, iteration: int, result: dict[str, float], total_time_s: float, samples: int) -> None:
+        self.writer.add_scalar(tb_tag("TAR"), result["TAR"], iteration)
+        self.writer.add_scalar(tb_tag("TAR_std"), result["TAR_std"], iteration)
+        self.writer.add_scalar(tb_tag("TAR_time"), result["TAR"], int(total_time_s))
+        self.writer.add_scalar(tb_tag("TAR_samples"), result["TAR"], samples)
+        self.evaluation.append({**result, "iteration": iteration, "total_time_s": total_time_s,
+                                "collected_samples": samples})
+
+    def close(self) -> None:
+        self.writer.flush()
+        self.writer.close()

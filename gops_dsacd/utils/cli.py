@@ -1,0 +1,90 @@
+"""Command-line overrides for example scripts: `--key value` for any known key, `--config file.yaml`, `--resume`.
+
+Precedence: the script's kwargs dict < the YAML file < the command line. On `--resume FOLDER` the base is the
+folder's config.json instead of the script's dict (command-line keys, e.g. a larger max_iteration, still apply).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+from typing import Any, Sequence
+
+import yaml
+
+from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message, validate_config
+from gops_dsacd.utils.init_args import DERIVED_KEYS, load_config
+
+TRUE_WORDS, FALSE_WORDS = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
+NONE_WORDS = {"none", "null"}
+
+
+def parse_value(key: str, text: str) -> Any:
+    """Turn a command-line string into the key's type ("false" is False, "256,256" is [256, 256])."""
+    spec = KEYS[key]
+    low = text.strip().lower()
+    if low in NONE_WORDS and (spec.optional or spec.type == "any"):
+        return None
+    try:
+        if spec.type == "bool":
+            if low in TRUE_WORDS:
+                return True
+            if low in FALSE_WORDS:
+                return False
+            raise ValueError
+        if spec.type == "int":
+            return int(text)
+        if spec.type == "float":
+            return float(text)
+        if spec.type == "int_list":
+            parsed = yaml.safe_load(text if text.strip().startswith("[") else f"[{text}]")
+            if not isinstance(parsed, list) or not all(isinstance(v, int) for v in parsed):
+                raise ValueError
+            return parsed
+        if spec.type in ("dict", "any"):
+            return yaml.safe_load(text)
+        return text
+    except (ValueError, yaml.YAMLError):
+        raise ConfigError(f"--{key} {text!r} is not {_words(spec.type)}") from None
+
+
+def _words(t: str) -> str:
+    return {"bool": "true or false", "int": "an integer", "float": "a number",
+            "int_list": "a list of integers like 256,256", "dict": "a YAML mapping"}.get(t, t)
+
+
+def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description="Train with the kwargs of this script; any key can be overridden.",
+                                     epilog="Example: --max_iteration 2000 --seed 3 --policy_hidden_sizes 64,64")
+    parser.add_argument("--config", help="YAML file of key: value overrides")
+    parser.add_argument("--resume", help="results folder of an earlier run to continue from its checkpoint")
+    parser.add_argument("--list_keys", action="store_true", help="print every known key with its type and exit")
+    user_keys = sorted(k for k, s in KEYS.items() if not s.derived)
+    for key in user_keys:
+        parser.add_argument(f"--{key}", dest=key, default=None, metavar=KEYS[key].type.upper())
+    ns, unknown = parser.parse_known_args(argv)
+    if unknown:
+        flag = next((u for u in unknown if u.startswith("--")), unknown[0])
+        raise ConfigError(unknown_key_message(flag.lstrip("-").split("=")[0]) if flag.startswith("--")
+                          else f"unexpected command-line argument {flag!r}")
+    if ns.list_keys:
+        for key in user_keys:
+            s = KEYS[key]
+            print(f"{key:28s} {s.type:9s} {s.allowed or ''} {s.doc}")
+        raise SystemExit(0)
+    if ns.resume:
+        args = {k: v for k, v in load_config(ns.resume).items() if k not in DERIVED_KEYS}
+        args["resume_from"] = os.path.abspath(ns.resume)
+        args["save_folder"] = os.path.abspath(ns.resume)
+    else:
+        args = dict(defaults)
+    if ns.config:
+        with open(ns.config) as f:
+            from_file = yaml.safe_load(f) or {}
+        if not isinstance(from_file, dict):
+            raise ConfigError(f"--config {ns.config!r} must hold a mapping of key: value, got {type(from_file).__name__}")
+        args.update(from_file)
+    for key in user_keys:
+        text = getattr(ns, key)
+        if text is not None:
+            args[key] = parse_value(key, text)
+    return validate_config(args, allow_derived="resume_from" in args)

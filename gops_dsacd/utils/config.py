@@ -1,0 +1,200 @@
+"""The flat kwargs dict: every known key with its type and allowed values, validated before anything is built.
+
+Other packages (and later parts of this one) add keys with `register_keys`. A key that is not known, a value of the
+wrong type or out of range stops the run with a `ConfigError` naming the key, the value and what is allowed.
+"""
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+
+class ConfigError(ValueError):
+    """A bad key or value in the kwargs dict."""
+
+
+ACTIVATIONS = ("relu", "gelu", "mish", "tanh", "elu", "linear", "sigmoid", "softplus")
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    type: str  # "int", "float", "bool", "str", "int_list", "dict", "any"
+    allowed: str = ""  # human text for the error message; empty means any value of the type
+    check: Callable[[Any], bool] | None = None
+    optional: bool = False  # None is allowed
+    derived: bool = False  # set by init_args, never by the user
+    doc: str = ""
+
+
+KEYS: dict[str, KeySpec] = {}
+
+
+def register_keys(specs: dict[str, KeySpec], overwrite: bool = False) -> None:
+    for name, spec in specs.items():
+        if name in KEYS and not overwrite and KEYS[name] != spec:
+            raise ValueError(f"config key {name!r} is already registered with a different spec")
+        KEYS[name] = spec
+
+
+def _positive(x: float) -> bool:
+    return x > 0
+
+
+def _nonneg(x: float) -> bool:
+    return x >= 0
+
+
+def _choice(*options: str) -> tuple[str, Callable[[Any], bool]]:
+    return "one of " + ", ".join(map(repr, options)), lambda v: v in options
+
+
+def _spec(type_: str, allowed: str = "", check: Callable | None = None, **kw: Any) -> KeySpec:
+    return KeySpec(type_, allowed, check, **kw)
+
+
+POS_INT = dict(allowed="an integer >= 1", check=lambda v: v >= 1)
+NONNEG_INT = dict(allowed="an integer >= 0", check=_nonneg)
+POS_FLOAT = dict(allowed="a number > 0", check=_positive)
+UNIT = dict(allowed="a number in (0, 1]", check=lambda v: 0 < v <= 1)
+ACT = dict(zip(("allowed", "check"), _choice(*ACTIVATIONS)))
+HIDDEN = dict(allowed="a non-empty list of integers >= 1", check=lambda v: len(v) > 0 and all(h >= 1 for h in v))
+
+register_keys({
+    # run
+    "env_id": _spec("str", doc="registered env id, e.g. gym_hopper"),
+    "algorithm": _spec("str", doc="registered algorithm name, e.g. DSACT"),
+    "enable_cuda": _spec("bool"),
+    "seed": _spec("int", **NONNEG_INT),
+    "reward_scale": _spec("float", **POS_FLOAT),
+    "max_episode_steps": _spec("int", optional=True, **POS_INT, doc="time limit; None keeps the task's own"),
+    "env_kwargs": _spec("dict", doc="extra keyword arguments for the env factory"),
+    "vector_env_num": _spec("int", **POS_INT),
+    "vector_env_type": _spec("str", *_choice("sync", "async")),
+    # networks
+    "value_func_name": _spec("str"), "value_func_type": _spec("str"),
+    "value_hidden_sizes": _spec("int_list", **HIDDEN),
+    "value_hidden_activation": _spec("str", **ACT), "value_output_activation": _spec("str", **ACT),
+    "value_min_log_std": _spec("float"), "value_max_log_std": _spec("float"),
+    "policy_func_name": _spec("str"), "policy_func_type": _spec("str"),
+    "policy_act_distribution": _spec("str", *_choice("default", "TanhGaussDistribution", "GaussDistribution",
+                                                      "DiracDistribution")),
+    "policy_hidden_sizes": _spec("int_list", **HIDDEN),
+    "policy_hidden_activation": _spec("str", **ACT), "policy_output_activation": _spec("str", **ACT),
+    "policy_min_log_std": _spec("float"), "policy_max_log_std": _spec("float"),
+    "policy_std_type": _spec("str", *_choice("mlp_shared", "mlp_separated", "parameter")),
+    # optimisation
+    "value_learning_rate": _spec("float", **POS_FLOAT),
+    "policy_learning_rate": _spec("float", **POS_FLOAT),
+    "alpha_learning_rate": _spec("float", **POS_FLOAT),
+    "gamma": _spec("float", **UNIT),
+    "tau": _spec("float", **UNIT),
+    "tau_b": _spec("float", optional=True, **UNIT, doc="EMA rate of DSAC-T's std bound b; None means tau"),
+    "auto_alpha": _spec("bool"),
+    "alpha": _spec("float", **POS_FLOAT, doc="entropy coefficient (initial value when auto_alpha)"),
+    "target_entropy": _spec("float", optional=True, doc="None means -dim(A)"),
+    "delay_update": _spec("int", **POS_INT, doc="policy, alpha and target updates every this many updates"),
+    "next_action_policy": _spec("str", *_choice("target", "online"), doc="which policy draws a' in the TD target"),
+    "explore_noise_std": _spec("float", allowed="a number >= 0", check=_nonneg),
+    "target_noise_std": _spec("float", allowed="a number >= 0", check=_nonneg),
+    "target_noise_clip": _spec("float", allowed="a number >= 0", check=_nonneg),
+    # training loop
+    "trainer": _spec("str"),
+    "max_iteration": _spec("int", **POS_INT),
+    "ini_network_dir": _spec("str", optional=True, doc="apprfunc .pkl to warm-start the networks from"),
+    "buffer_name": _spec("str"),
+    "buffer_warm_size": _spec("int", **NONNEG_INT),
+    "buffer_max_size": _spec("int", **POS_INT),
+    "replay_batch_size": _spec("int", **POS_INT),
+    "sample_interval": _spec("int", **POS_INT),
+    "sampler_name": _spec("str"),
+    "sample_batch_size": _spec("int", **POS_INT, doc="env steps per sampling, spread over vector_env_num envs"),
+    "evaluator_name": _spec("str"),
+    "num_eval_episode": _spec("int", **POS_INT),
+    "eval_interval": _spec("int", **POS_INT),
+    "eval_deterministic": _spec("bool"),
+    "save_folder": _spec("str", optional=True, doc="None means results/<env_id>/<ALG>_<time>"),
+    "apprfunc_save_interval": _spec("int", **POS_INT),
+    "log_save_interval": _spec("int", **POS_INT),
+    "checkpoint_interval": _spec("int", optional=True, **POS_INT, doc="None means apprfunc_save_interval"),
+    "save_buffer_in_checkpoint": _spec("bool"),
+    "progress_bar": _spec("bool"),
+    # derived by init_args
+    "obsv_dim": _spec("int", derived=True), "action_dim": _spec("int", derived=True),
+    "action_high_limit": _spec("any", derived=True), "action_low_limit": _spec("any", derived=True),
+    "action_type": _spec("str", derived=True), "resume_from": _spec("str", optional=True, derived=True),
+})
+
+
+def _type_ok(spec: KeySpec, value: Any) -> bool:
+    t = spec.type
+    if t == "any":
+        return True
+    if t == "bool":
+        return isinstance(value, bool)
+    if t == "int":
+        return isinstance(value, int) and not isinstance(value, bool)
+    if t == "float":
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if t == "str":
+        return isinstance(value, str)
+    if t == "int_list":
+        return isinstance(value, (list, tuple)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    if t == "dict":
+        return isinstance(value, dict)
+    raise AssertionError(f"unknown spec type {t}")
+
+
+TYPE_WORDS = {"int": "an integer", "float": "a finite number", "bool": "true or false", "str": "a string",
+              "int_list": "a list of integers", "dict": "a mapping"}
+
+
+def unknown_key_message(key: str) -> str:
+    close = difflib.get_close_matches(key, list(KEYS), n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return f"unknown config key {key!r}{hint}; see gops_dsacd.utils.config.KEYS for the known keys"
+
+
+def validate_config(kwargs: dict[str, Any], allow_derived: bool = False) -> dict[str, Any]:
+    """Check every key and value; return the dict with floats given as ints turned into floats."""
+    out = dict(kwargs)
+    for key, value in kwargs.items():
+        spec = KEYS.get(key)
+        if spec is None:
+            raise ConfigError(unknown_key_message(key))
+        if spec.derived and not allow_derived:
+            raise ConfigError(f"config key {key!r} is derived by init_args from the env; do not set it")
+        if value is None:
+            if spec.optional or spec.type == "any":
+                continue
+            raise ConfigError(f"config key {key!r} is None; allowed: {TYPE_WORDS.get(spec.type, spec.type)}")
+        if not _type_ok(spec, value):
+            raise ConfigError(f"config key {key!r} has value {value!r} of type {type(value).__name__}; "
+                              f"allowed: {TYPE_WORDS.get(spec.type, spec.type)}")
+        if spec.check is not None and not spec.check(value):
+            raise ConfigError(f"config key {key!r} has value {value!r}; allowed: {spec.allowed}")
+        if spec.type == "float":
+            out[key] = float(value)
+        if spec.type == "int_list":
+            out[key] = list(value)
+    _check_relations(out)
+    return out
+
+
+def _check_relations(kw: dict[str, Any]) -> None:
+    def both(a: str, b: str) -> bool:
+        return kw.get(a) is not None and kw.get(b) is not None
+
+    if both("replay_batch_size", "buffer_warm_size") and kw["replay_batch_size"] > kw["buffer_warm_size"]:
+        raise ConfigError(f"replay_batch_size={kw['replay_batch_size']} is larger than "
+                          f"buffer_warm_size={kw['buffer_warm_size']}; allowed: replay_batch_size <= buffer_warm_size")
+    if both("buffer_warm_size", "buffer_max_size") and kw["buffer_warm_size"] > kw["buffer_max_size"]:
+        raise ConfigError(f"buffer_warm_size={kw['buffer_warm_size']} is larger than "
+                          f"buffer_max_size={kw['buffer_max_size']}; allowed: buffer_warm_size <= buffer_max_size")
+    if both("sample_batch_size", "vector_env_num") and kw["sample_batch_size"] % kw["vector_env_num"]:
+        raise ConfigError(f"sample_batch_size={kw['sample_batch_size']} is not a multiple of "
+                          f"vector_env_num={kw['vector_env_num']}; allowed: a multiple, each env steps equally")
+    if both("policy_min_log_std", "policy_max_log_std") and kw["policy_min_log_std"] >= kw["policy_max_log_std"]:
+        raise ConfigError(f"policy_min_log_std={kw['policy_min_log_std']} must be below "
+                          f"policy_max_log_std={kw['policy_max_log_std']}")

@@ -1,0 +1,80 @@
+"""init_args: fill defaults, derive what the env dictates, make the results folder, seed, write config.json."""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from gops_dsacd.env.wrappers import ActionScaleWrapper
+from gops_dsacd.utils.common import set_seed
+from gops_dsacd.utils.config import validate_config
+
+# Keys every run has; an example script overrides them. Algorithm-specific keys default inside each algorithm.
+TRAINING_DEFAULTS: dict[str, Any] = {
+    "enable_cuda": False, "seed": 0, "reward_scale": 1.0, "max_episode_steps": None, "env_kwargs": {},
+    "vector_env_num": 1, "vector_env_type": "sync",
+    "trainer": "off_serial_trainer", "max_iteration": 10_000, "ini_network_dir": None,
+    "buffer_name": "replay_buffer", "buffer_warm_size": 10_000, "buffer_max_size": 1_000_000,
+    "replay_batch_size": 256, "sample_interval": 1,
+    "sampler_name": "off_sampler", "sample_batch_size": 20,
+    "evaluator_name": "evaluator", "num_eval_episode": 10, "eval_interval": 5_000, "eval_deterministic": True,
+    "save_folder": None, "apprfunc_save_interval": 10_000, "log_save_interval": 1_000,
+    "checkpoint_interval": None, "save_buffer_in_checkpoint": True, "progress_bar": True,
+}
+DERIVED_KEYS = ("obsv_dim", "action_dim", "action_high_limit", "action_low_limit", "action_type")
+
+
+def _find_wrapper(env: gym.Env, cls: type) -> gym.Env | None:
+    while True:
+        if isinstance(env, cls):
+            return env
+        if not hasattr(env, "env"):
+            return None
+        env = env.env
+
+
+def init_args(env: gym.Env, **kwargs: Any) -> dict[str, Any]:
+    args = {**TRAINING_DEFAULTS, **{k: v for k, v in kwargs.items() if k not in DERIVED_KEYS}}
+    args = validate_config(args, allow_derived=True)
+    if args["enable_cuda"] and not torch.cuda.is_available():
+        raise RuntimeError("enable_cuda=True but no CUDA device is available (torch.cuda.is_available() is False)")
+    obs_space, act_space = env.observation_space, env.action_space
+    if len(obs_space.shape) != 1:
+        raise ValueError(f"env {args['env_id']} has observation shape {obs_space.shape}; the MLP networks need 1-D")
+    args["obsv_dim"] = int(obs_space.shape[0])
+    args["action_dim"] = int(np.prod(act_space.shape))
+    args["action_type"] = "continu"
+    scaler = _find_wrapper(env, ActionScaleWrapper)
+    low, high = (scaler._low, scaler._high) if scaler is not None else (act_space.low, act_space.high)
+    args["action_high_limit"] = [float(x) for x in high]
+    args["action_low_limit"] = [float(x) for x in low]
+    if args["checkpoint_interval"] is None:
+        args["checkpoint_interval"] = args["apprfunc_save_interval"]
+    if args["save_folder"] is None:
+        stamp = datetime.datetime.now().strftime("%y%m%d-%H%M%S")
+        args["save_folder"] = os.path.join("results", args["env_id"], f"{args['algorithm']}_{stamp}")
+    args["save_folder"] = os.path.abspath(args["save_folder"])
+    os.makedirs(os.path.join(args["save_folder"], "apprfunc"), exist_ok=True)
+    set_seed(args["seed"])
+    save_config(args)
+    return args
+
+
+def save_config(args: dict[str, Any]) -> str:
+    path = os.path.join(args["save_folder"], "config.json")
+    with open(path, "w") as f:
+        json.dump({k: v for k, v in args.items() if k != "resume_from"}, f, indent=2, sort_keys=True)
+    return path
+
+
+def load_config(folder: str) -> dict[str, Any]:
+    path = os.path.join(folder, "config.json")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"no config.json in {folder!r}: not a results folder")
+    with open(path) as f:
+        return json.load(f)

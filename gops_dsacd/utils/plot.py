@@ -1,0 +1,57 @@
+"""Figures written into a results folder (matplotlib's Agg backend: no window ever opens)."""
+from __future__ import annotations
+
+import csv
+import os
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def read_csv(path: str) -> list[dict[str, float]]:
+    with open(path) as f:
+        return [{k: float(v) for k, v in row.items() if v not in ("", None)} for row in csv.DictReader(f)]
+
+
+def plot_learning_curve(eval_csv: str, png: str, title: str = "") -> str | None:
+    """Evaluation return (mean with min-max band) against iteration."""
+    if not os.path.isfile(eval_csv):
+        return None
+    rows = read_csv(eval_csv)
+    if not rows:
+        return None
+    it = [r["iteration"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(it, [r["TAR"] for r in rows], marker="o", ms=3, label="mean evaluation return")
+    if "TAR_min" in rows[0]:
+        ax.fill_between(it, [r["TAR_min"] for r in rows], [r["TAR_max"] for r in rows], alpha=0.25, label="min-max")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("total average return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    return png
+
+
+def plot_series(series: Sequence[Sequence[float]], labels: Sequence[str], png: str, xlabel: str, ylabel: str,
+                title: str = "") -> str:
+    """One line per series (e.g. each state or action dimension over an episode)."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for ys, label in zip(series, labels):
+        ax.plot(ys, label=label, lw=1)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    if len(labels) <= 12:
+        ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png
