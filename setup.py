@@ -20,6 +20,6 @@ setup(
     extras_require={
         "test": ["pytest>=7"],
         "ray": ["ray[default]>=2.9"],
-        "render": ["pillow>=9"],
+        "render": ["pillow>=9", "pygame>=2.1"],
     },
 )

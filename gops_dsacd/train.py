@@ -28,7 +28,8 @@ def check_names(args: dict[str, Any]) -> None:
         registry.check(args.get(key, TRAINING_DEFAULTS[key]))
     for net in ("value", "policy"):
         if f"{net}_func_type" in args or f"{net}_func_name" in args:
-            APPRFUNC_REGISTRY.check(f"{args.get(net + '_func_type')}/{args.get(net + '_func_name')}")
+            APPRFUNC_REGISTRY.check(f"{args.get(net + '_func_type')}/{args.get(net + '_func_name')}",
+                                    key_name=f"{net}_func_type/{net}_func_name")
 
 
 def train(args: dict[str, Any]) -> dict[str, Any]:

@@ -39,13 +39,13 @@ class Registry:
     def __contains__(self, name: object) -> bool:
         return name in self._entries
 
-    def check(self, name: Any) -> None:
+    def check(self, name: Any, key_name: str | None = None) -> None:
         """Raise UnknownNameError naming the key, the value and the known names."""
         if name not in self._entries:
             close = difflib.get_close_matches(str(name), self.names(), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise UnknownNameError(
-                f"unknown {self.kind} {self.key_name}={name!r}{hint}; known: {', '.join(self.names())}. "
+                f"unknown {self.kind} {key_name or self.key_name}={name!r}{hint}; known: {', '.join(self.names())}. "
                 f"Other packages add entries with {self.kind_module()}.register(...)"
             )
 

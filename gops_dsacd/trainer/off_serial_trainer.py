@@ -51,7 +51,6 @@ class OffSerialTrainer:
         self.best_tar = -math.inf
         self.last_tar: float | None = None
         self.elapsed_before = 0.0  # training seconds of earlier sessions of a resumed run
-        self.history: list[dict[str, float]] = []  # per-iteration info, for tests and callers
         self._window: dict[str, list[float]] = defaultdict(list)
         self._good_state: dict[str, Any] | None = None
         self._checkpoint_iteration = -1  # iteration of the checkpoint on disk
@@ -110,7 +109,6 @@ class OffSerialTrainer:
         info = self.alg.local_update(data, it)
         self._window["alg_time_ms"].append(1000 * (time.perf_counter() - t0))
         self._check_finite(info, it)
-        self.history.append(info)
         for k, v in info.items():
             self._window[k].append(v)
         self.iteration = it + 1

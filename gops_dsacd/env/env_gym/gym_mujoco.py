@@ -6,6 +6,7 @@ Ant 105-d observations with contact forces, healthy reward only while healthy, .
 """
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -24,7 +25,19 @@ GYM_TASKS: dict[str, str] = {
 }
 
 
+def _route_mujoco_warnings() -> None:
+    """MuJoCo's default warning handler appends to MUJOCO_LOG.TXT in the working directory; send its warnings to
+    Python's warnings instead, so that training writes nothing outside the results folder."""
+    try:
+        import mujoco
+    except ImportError:  # Pendulum needs no MuJoCo
+        return
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(lambda message: warnings.warn(f"MuJoCo: {message}", RuntimeWarning))
+
+
 def make_gym_env(gym_id: str, max_episode_steps: int | None = None, render_mode: str | None = None,
                  **env_kwargs: Any) -> gym.Env:
     """gym.make with the task's own TimeLimit (or max_episode_steps); env_kwargs go to the task constructor."""
+    _route_mujoco_warnings()
     return gym.make(gym_id, max_episode_steps=max_episode_steps, render_mode=render_mode, **env_kwargs)

@@ -1,0 +1,37 @@
+"""Run a trained policy from a results folder and save return, state and action plots (PNG and CSV).
+
+    python example_run/run_policy.py results/gym_pendulum/DSACT_<time>            # best evaluated networks
+    python example_run/run_policy.py <folder> --iteration 4000 --episodes 10 --stochastic --video
+
+Writes into <folder>/run_apprfunc_<iteration>/ (or --out): returns.csv/png, episode_<k>_states.csv,
+episode_<k>_actions.csv, states.png, actions.png and, with --video where the env can render, episode_0.gif.
+"""
+from __future__ import annotations
+
+import argparse
+
+from gops_dsacd.utils.policy_runner import run_policy
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("folder", help="results folder with config.json and apprfunc/")
+    p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic mode")
+    p.add_argument("--video", action="store_true", help="render episode 0 to a GIF (needs a renderer)")
+    p.add_argument("--seed", type=int, default=None, help="episode seeds start here (default: the run's seed)")
+    p.add_argument("--out", default=None, help="output folder")
+    a = p.parse_args(argv)
+    if a.episodes < 1:
+        p.error(f"--episodes {a.episodes}: allowed: an integer >= 1")
+    result = run_policy(a.folder, a.iteration, a.episodes, not a.stochastic, a.out, a.video, a.seed)
+    print(f"{len(result['returns'])} episodes of {result['apprfunc']}: mean return {result['mean_return']:.2f}")
+    for note in result["notes"]:
+        print(note)
+    print(f"plots and CSV in {result['out_dir']}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

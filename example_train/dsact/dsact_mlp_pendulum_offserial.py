@@ -1,0 +1,58 @@
+"""DSAC-T with MLP networks on Pendulum-v1 (env_id gym_pendulum): a fast check that learns in minutes on a CPU.
+
+One env step and one update per iteration; 4 000 iterations reach a return near -200 (random: about -1 200).
+Copy this file and edit KWARGS, or override any key on the command line, e.g.
+    python example_train/dsact/dsact_mlp_pendulum_offserial.py --max_iteration 20000 --seed 1
+Results go to results/gym_pendulum/DSACT_<time>/; continue a run with --resume <that folder>.
+"""
+from gops_dsacd.train import main
+
+KWARGS = {
+    "env_id": "gym_pendulum",
+    "algorithm": "DSACT",
+    "enable_cuda": False,
+    "seed": 12345,
+    "reward_scale": 0.1,
+    "vector_env_num": 1,
+    "value_func_type": "MLP",
+    "value_func_name": "ActionValueDistri",
+    "value_hidden_sizes": [64, 64],
+    "value_hidden_activation": "gelu",
+    "value_output_activation": "linear",
+    "policy_func_type": "MLP",
+    "policy_func_name": "StochaPolicy",
+    "policy_hidden_sizes": [64, 64],
+    "policy_hidden_activation": "gelu",
+    "policy_output_activation": "linear",
+    "policy_act_distribution": "TanhGaussDistribution",
+    "policy_min_log_std": -20.0,
+    "policy_max_log_std": 0.5,
+    "value_learning_rate": 0.001,
+    "policy_learning_rate": 0.001,
+    "alpha_learning_rate": 0.001,
+    "auto_alpha": True,
+    "alpha": 0.2,
+    "gamma": 0.99,
+    "tau": 0.005,
+    "delay_update": 2,
+    "next_action_policy": "target",
+    "trainer": "off_serial_trainer",
+    "max_iteration": 4000,
+    "ini_network_dir": None,
+    "buffer_name": "replay_buffer",
+    "buffer_warm_size": 1000,
+    "buffer_max_size": 100_000,
+    "replay_batch_size": 256,
+    "sample_interval": 1,
+    "sampler_name": "off_sampler",
+    "sample_batch_size": 1,
+    "evaluator_name": "evaluator",
+    "num_eval_episode": 5,
+    "eval_interval": 500,
+    "save_folder": None,
+    "apprfunc_save_interval": 1000,
+    "log_save_interval": 250,
+}
+
+if __name__ == "__main__":
+    main(KWARGS)

@@ -1,0 +1,100 @@
+"""Run a trained policy from a results folder: config.json rebuilds the networks, an apprfunc .pkl fills them."""
+from __future__ import annotations
+
+import csv
+import glob
+import os
+import re
+from typing import Any
+
+import numpy as np
+import torch
+
+from gops_dsacd.create_pkg.create_alg import create_alg
+from gops_dsacd.create_pkg.create_env import create_env
+from gops_dsacd.trainer.evaluator.evaluator import EVAL_SEED_OFFSET, run_episode
+from gops_dsacd.utils.init_args import load_config
+from gops_dsacd.utils.plot import plot_series
+
+
+def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
+    """The .pkl of `iteration`: a number, "best" (the *_opt.pkl) or "last"."""
+    files = glob.glob(os.path.join(folder, "apprfunc", "apprfunc_*.pkl"))
+    if not files:
+        raise FileNotFoundError(f"no apprfunc/apprfunc_*.pkl in {folder!r}")
+    if iteration == "best":
+        best = [f for f in files if f.endswith("_opt.pkl")]
+        if best:
+            return best[0]
+        iteration = "last"
+    numbered = {int(m.group(1)): f for f in files if (m := re.search(r"apprfunc_(\d+)\.pkl$", f))}
+    if iteration == "last":
+        return numbered[max(numbered)]
+    if int(iteration) not in numbered:
+        raise FileNotFoundError(f"no apprfunc_{iteration}.pkl in {folder!r}; saved iterations: {sorted(numbered)}")
+    return numbered[int(iteration)]
+
+
+def load_policy(folder: str, iteration: str | int = "best") -> tuple[dict[str, Any], Any, str]:
+    """(config, algorithm with loaded networks in eval mode, path of the .pkl)."""
+    args = load_config(folder)
+    args["enable_cuda"] = False
+    alg = create_alg(**args)
+    path = find_apprfunc(folder, iteration)
+    alg.networks.load_state_dict(torch.load(path, map_location="cpu"))
+    alg.networks.eval()
+    return args, alg, path
+
+
+def _write_csv(path: str, header: list[str], rows: np.ndarray) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(np.atleast_2d(rows).tolist())
+
+
+def save_gif(frames: list[np.ndarray], path: str, fps: int = 30) -> str:
+    from PIL import Image
+
+    images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    return path
+
+
+def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, deterministic: bool = True,
+               out_dir: str | None = None, video: bool = False, seed: int | None = None) -> dict[str, Any]:
+    """Run `episodes` episodes and write returns, per-episode state and action CSVs and plots (and a GIF)."""
+    args, alg, path = load_policy(folder, iteration)
+    out_dir = out_dir or os.path.join(folder, "run_" + os.path.splitext(os.path.basename(path))[0])
+    os.makedirs(out_dir, exist_ok=True)
+    env = create_env(**{**args, "reward_scale": 1.0, "render_mode": "rgb_array" if video else None})
+    base_seed = (args.get("seed", 0) if seed is None else seed) + EVAL_SEED_OFFSET
+    returns, notes = [], []
+    for k in range(episodes):
+        try:
+            ep = run_episode(env, alg.networks, deterministic, base_seed + k, record_frames=video and k == 0)
+        except Exception as exc:  # noqa: BLE001 - a missing OpenGL renderer must not lose the run
+            if not video:
+                raise
+            notes.append(f"no video: rendering failed ({type(exc).__name__}: {exc})")
+            video = False
+            ep = run_episode(env, alg.networks, deterministic, base_seed + k)
+        returns.append(float(ep["rew"].sum()))
+        obs_cols = [f"obs_{i}" for i in range(ep["obs"].shape[1])]
+        act_cols = [f"act_{i}" for i in range(ep["act"].shape[1])]
+        _write_csv(os.path.join(out_dir, f"episode_{k}_states.csv"), obs_cols, ep["obs"])
+        _write_csv(os.path.join(out_dir, f"episode_{k}_actions.csv"), act_cols + ["reward"],
+                   np.column_stack([ep["act"], ep["rew"]]))
+        if k == 0:
+            plot_series(ep["obs"].T, obs_cols, os.path.join(out_dir, "states.png"), "step", "observation",
+                        f"{args['algorithm']} on {args['env_id']}: states of episode 0")
+            plot_series(ep["act"].T, act_cols, os.path.join(out_dir, "actions.png"), "step", "action in [-1, 1]",
+                        f"{args['algorithm']} on {args['env_id']}: actions of episode 0")
+            if ep["frames"]:
+                save_gif(ep["frames"], os.path.join(out_dir, "episode_0.gif"))
+    env.close()
+    _write_csv(os.path.join(out_dir, "returns.csv"), ["episode", "return"], np.column_stack([np.arange(episodes), returns]))
+    plot_series([returns], ["return"], os.path.join(out_dir, "returns.png"), "episode", "return",
+                f"{args['algorithm']} on {args['env_id']} ({'deterministic' if deterministic else 'stochastic'})")
+    return {"returns": returns, "mean_return": float(np.mean(returns)), "apprfunc": path, "out_dir": out_dir,
+            "notes": notes}

@@ -1,0 +1,113 @@
+import warnings
+
+import numpy as np
+import pytest
+
+from gops_dsacd.create_pkg.create_env import create_env
+from gops_dsacd.env.env_state import get_env_state, set_env_state
+from gops_dsacd.trainer.buffer.replay_buffer import ReplayBuffer
+from gops_dsacd.trainer.sampler.off_sampler import OffSampler
+
+
+def _batch(start, n, obs_dim=3):
+    i = np.arange(start, start + n, dtype=np.float32)
+    return {"obs": np.repeat(i[:, None], obs_dim, 1), "act": i[:, None], "rew": i, "obs2": np.repeat(i[:, None], obs_dim, 1) + 1,
+            "done": (i % 2 == 0).astype(np.float32), "trunc": (i % 3 == 0).astype(np.float32)}
+
+
+def test_buffer_wraps_around_and_keeps_newest():
+    buf = ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=10)
+    buf.add_batch(_batch(0, 7))
+    buf.add_batch(_batch(7, 6))  # 13 written into 10 slots
+    assert len(buf) == 10 and buf.ptr == 3
+    assert sorted(buf.data["rew"].tolist()) == list(range(3, 13))
+    sample = buf.sample_batch(500)
+    assert set(sample["rew"].numpy().astype(int).tolist()) <= set(range(3, 13))
+    assert np.allclose(sample["obs2"][:, 0].numpy(), sample["rew"].numpy() + 1)  # rows stay aligned
+    buf.add_batch(_batch(100, 25))  # larger than the buffer: newest 10 kept
+    assert sorted(buf.data["rew"].tolist()) == list(range(115, 125))
+
+
+def test_buffer_state_roundtrip():
+    a = ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=8, seed=1)
+    a.add_batch(_batch(0, 11))
+    b = ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=8, seed=2)
+    b.load_state_dict(a.state_dict())
+    assert np.array_equal(a.sample_batch(16)["rew"].numpy(), b.sample_batch(16)["rew"].numpy())
+
+
+def test_buffer_warns_when_too_large(monkeypatch):
+    import gops_dsacd.trainer.buffer.replay_buffer as rb
+
+    monkeypatch.setattr(rb, "available_memory_bytes", lambda: 1024)
+    with pytest.warns(ResourceWarning, match="buffer_max_size"):
+        rb.ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=1000)
+
+
+def test_humanoid_million_fits_memory():
+    buf = ReplayBuffer(obsv_dim=348, action_dim=17, buffer_max_size=1_000_000)
+    assert buf.nbytes < 3.2 * 2**30  # about 2.9 GiB; np.empty commits pages only when written
+
+
+def test_truncation_is_not_done_and_final_obs_is_stored():
+    sampler = OffSampler(env_id="gym_pendulum", sample_batch_size=2, vector_env_num=2, max_episode_steps=5, seed=0)
+    batches = [sampler.sample(random_action=True)[0] for _ in range(5)]
+    b = {k: np.concatenate([x[k] for x in batches]) for k in batches[0]}
+    assert b["trunc"].sum() == 2 and b["done"].sum() == 0  # both envs cut by the time limit at step 5
+    cut = np.flatnonzero(b["trunc"])
+    # the stored next observation is the last one of the old episode, not the reset one
+    nxt_first = sampler.obs
+    for i in cut:
+        assert not np.allclose(b["obs2"][i], nxt_first[i % 2])
+        theta_dot = b["obs2"][i][2]
+        assert abs(theta_dot) <= 8.0
+
+
+def test_action_scaling_and_bad_actions():
+    env = create_env(env_id="gym_pusher")  # action box [-2, 2]
+    assert np.allclose(env.action_space.low, -1) and np.allclose(env.action_space.high, 1)
+    env.reset(seed=0)
+    assert np.allclose(env.env.env.action(np.ones(7)), 2.0)
+    assert np.allclose(env.env.env.action(np.full(7, 5.0)), 2.0)  # clipped
+    with pytest.raises(ValueError, match="non-finite action"):
+        env.step(np.full(7, np.nan))
+
+
+def test_reward_scale_keeps_raw_reward():
+    env = create_env(env_id="gym_pendulum", reward_scale=0.1)
+    env.reset(seed=0)
+    _, r, _, _, info = env.step(np.zeros(1))
+    assert np.isclose(r, 0.1 * info["raw_reward"])
+
+
+@pytest.mark.parametrize("env_id", ["gym_pendulum", "gym_hopper", "gym_ant"])
+def test_env_state_restore_is_exact(env_id):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = create_env(env_id=env_id)
+        env.reset(seed=3)
+        rng = np.random.default_rng(0)
+        for _ in range(20):
+            env.step(rng.uniform(-1, 1, env.action_space.shape))
+        state = get_env_state(env)
+        acts = rng.uniform(-1, 1, (30,) + env.action_space.shape)
+        first = [env.step(a)[:2] for a in acts]
+        other = create_env(env_id=env_id)
+        other.reset(seed=99)
+        set_env_state(other, state)
+        second = [other.step(a)[:2] for a in acts]
+    for (o1, r1), (o2, r2) in zip(first, second):
+        assert np.array_equal(o1, o2) and r1 == r2
+
+
+def test_all_paper_tasks_build():
+    from gops_dsacd.env.env_gym.gym_mujoco import GYM_TASKS
+
+    dims = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for env_id in GYM_TASKS:
+            env = create_env(env_id=env_id)
+            dims[env_id] = env.observation_space.shape[0]
+            env.close()
+    assert dims["gym_humanoid"] == 348 and dims["gym_ant"] == 105 and len(dims) == 10

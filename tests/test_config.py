@@ -1,0 +1,115 @@
+import pytest
+
+from gops_dsacd.create_pkg import create_alg, create_env
+from gops_dsacd.create_pkg.registry import Registry, UnknownNameError
+from gops_dsacd.train import check_names, train
+from gops_dsacd.utils.cli import parse_args
+from gops_dsacd.utils.config import ConfigError, KeySpec, register_keys, validate_config
+
+
+def test_unknown_algorithm_lists_known_names():
+    with pytest.raises(UnknownNameError) as e:
+        create_alg.create_alg(algorithm="SACC")
+    msg = str(e.value)
+    assert "SACC" in msg and "SAC" in msg and "TD3" in msg and "DSACT" in msg and "did you mean 'SAC'" in msg
+
+
+def test_unknown_env_and_register_from_outside():
+    with pytest.raises(UnknownNameError, match="gym_hoper"):
+        create_env.create_env(env_id="gym_hoper")
+    import gymnasium as gym
+
+    create_env.register("test_pendulum_short", lambda max_episode_steps=None, render_mode=None, **kw:
+                        gym.make("Pendulum-v1", max_episode_steps=7), overwrite=True)
+    env = create_env.create_env(env_id="test_pendulum_short", reward_scale=2.0)
+    env.reset(seed=0)
+    steps = 0
+    while True:
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        steps += 1
+        if term or trunc:
+            break
+    assert steps == 7 and trunc and not term
+
+
+def test_import_error_of_registered_module_surfaces():
+    reg = Registry("alg", "algorithm")
+    reg.register("Broken", "gops_dsacd.no_such_module:Thing")
+    with pytest.raises(ModuleNotFoundError, match="no_such_module"):
+        reg.get("Broken")
+    reg.register("Missing", "gops_dsacd.utils.common:no_such_attr")
+    with pytest.raises(AttributeError, match="no_such_attr"):
+        reg.get("Missing")
+
+
+def test_duplicate_registration_refused():
+    reg = Registry("env", "env_id")
+    reg.register("a", print)
+    with pytest.raises(ValueError, match="already registered"):
+        reg.register("a", print)
+
+
+@pytest.mark.parametrize("key,value,needle", [
+    ("value_learning_rate", -1e-3, "a number > 0"),
+    ("gamma", 1.5, "(0, 1]"),
+    ("gamma", 0.0, "(0, 1]"),
+    ("max_iteration", "ten", "an integer"),
+    ("value_hidden_activation", "swish", "one of"),
+    ("value_hidden_sizes", [], "non-empty"),
+    ("auto_alpha", "false", "true or false"),
+])
+def test_bad_values_name_key_and_allowed(key, value, needle):
+    with pytest.raises(ConfigError) as e:
+        validate_config({key: value})
+    assert key in str(e.value) and repr(value) in str(e.value) and needle in str(e.value)
+
+
+def test_unknown_key_suggests():
+    with pytest.raises(ConfigError, match="did you mean 'replay_batch_size'"):
+        validate_config({"replay_batch_sise": 3})
+
+
+def test_relations():
+    with pytest.raises(ConfigError, match="replay_batch_size=512 is larger than buffer_warm_size=100"):
+        validate_config({"replay_batch_size": 512, "buffer_warm_size": 100})
+    with pytest.raises(ConfigError, match="multiple"):
+        validate_config({"sample_batch_size": 5, "vector_env_num": 2})
+
+
+def test_cli_types_and_yaml(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("seed: 7\ngamma: 0.9\n")
+    base = {"env_id": "gym_pendulum", "algorithm": "SAC", "auto_alpha": True, "seed": 1}
+    args = parse_args(base, ["--config", str(cfg), "--auto_alpha", "false", "--seed", "9",
+                             "--policy_hidden_sizes", "64,64", "--max_episode_steps", "none", "--tau", "1"])
+    assert args["auto_alpha"] is False and args["seed"] == 9 and args["gamma"] == 0.9
+    assert args["policy_hidden_sizes"] == [64, 64] and args["max_episode_steps"] is None
+    assert isinstance(args["tau"], float) and args["tau"] == 1.0
+    with pytest.raises(ConfigError, match="--auto_alpha 'maybe'"):
+        parse_args(base, ["--auto_alpha", "maybe"])
+    with pytest.raises(ConfigError, match="unknown config key 'sed'"):
+        parse_args(base, ["--sed", "3"])
+
+
+def test_validation_before_anything_is_built(tmp_path, small_kwargs):
+    kw = small_kwargs("SAC", gamma=2.0)
+    with pytest.raises(ConfigError, match="gamma"):
+        train(kw)
+    assert not (tmp_path / "SAC").exists()
+    with pytest.raises(UnknownNameError, match="value_func_type/value_func_name='MLP/NoSuchNet'"):
+        check_names({**small_kwargs("SAC"), "value_func_name": "NoSuchNet"})
+
+
+def test_example_main_exits_with_one_line(capsys):
+    from gops_dsacd.train import main
+
+    with pytest.raises(SystemExit) as e:
+        main({"env_id": "gym_pendulum", "algorithm": "SAC"}, ["--gamma", "-1"])
+    assert "config error" in str(e.value) and "gamma" in str(e.value)
+
+
+def test_register_keys_for_plugins():
+    register_keys({"my_plugin_rate": KeySpec("float", "a number > 0", lambda v: v > 0)})
+    assert validate_config({"my_plugin_rate": 2})["my_plugin_rate"] == 2.0
+    with pytest.raises(ConfigError, match="my_plugin_rate"):
+        validate_config({"my_plugin_rate": -2})
