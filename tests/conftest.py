@@ -9,9 +9,6 @@ sys.path.insert(0, ROOT)
 torch.set_num_threads(1)  # 2-core machine: one thread is faster for these small networks and keeps runs repeatable
 
 
-def pytest_configure(config):
-    config.addinivalue_line("markers", "slow: long statistical or learning checks (run with -m slow)")
-
 
 def pendulum_kwargs(algorithm: str = "SAC", folder: str | None = None, **over) -> dict:
     """A small, fast configuration on Pendulum-v1."""

@@ -1,6 +1,6 @@
 """DSAC-T with MLP networks on Pendulum-v1 (env_id gym_pendulum): a fast check that learns in minutes on a CPU.
 
-One env step and one update per iteration; 4 000 iterations reach a return near -200 (random: about -1 200).
+One env step and one update per iteration; 6 000 iterations reach a return above -300 (random: about -1 200).
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsact/dsact_mlp_pendulum_offserial.py --max_iteration 20000 --seed 1
 Results go to results/gym_pendulum/DSACT_<time>/; continue a run with --resume <that folder>.
@@ -37,7 +37,7 @@ KWARGS = {
     "delay_update": 2,
     "next_action_policy": "target",
     "trainer": "off_serial_trainer",
-    "max_iteration": 4000,
+    "max_iteration": 6000,
     "ini_network_dir": None,
     "buffer_name": "replay_buffer",
     "buffer_warm_size": 1000,

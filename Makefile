@@ -1,0 +1,33 @@
+# Every target sets up .venv first. On a CPU machine torch==2.13.0 (the CPU build) is installed before the package,
+# so no CUDA build is ever pulled; on a GPU machine install your CUDA torch into .venv first and it is kept.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+DEMO := results/demo/dsact_pendulum
+
+.PHONY: setup demo test test-slow bench clean
+
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: setup.py
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -c "import torch" 2>/dev/null || $(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e ".[test]"
+	touch $@
+
+# The headline run on a short budget (a few minutes on a CPU): train, then run the policy and plot it.
+demo: setup
+	$(PY) example_train/dsact/dsact_mlp_pendulum_offserial.py --save_folder $(DEMO)
+	$(PY) example_run/run_policy.py $(DEMO) --episodes 3
+
+test: setup
+	$(PY) -m pytest -q -m "not slow" tests
+
+test-slow: setup
+	$(PY) -m pytest -q -m slow tests
+
+bench: setup
+	$(PY) benchmarks/bench_update.py
+
+clean:
+	rm -rf results/demo .pytest_cache

@@ -1,0 +1,132 @@
+"""Pieces that SAC, TD3 and DSAC-T build the same way: twin critics with targets, a policy, the entropy coefficient,
+and the delayed schedule (critics every update; policy, alpha and Polyak targets every `delay_update` updates).
+"""
+from __future__ import annotations
+
+import copy
+import math
+from contextlib import contextmanager
+from typing import Any, Iterator
+
+import torch
+from torch import nn
+
+from gops_dsacd.algorithm.base import AlgorithmBase, ApproxContainerBase
+from gops_dsacd.create_pkg.create_apprfunc import create_apprfunc, get_apprfunc_dict
+from gops_dsacd.utils.act_distribution import get_distribution_cls
+from gops_dsacd.utils.common import get_device, polyak_update, set_requires_grad
+
+BATCH_KEYS = ("obs", "act", "rew", "obs2", "done")
+
+
+def target_copy(net: nn.Module) -> nn.Module:
+    """A deep copy that only Polyak averaging changes (no gradients)."""
+    target = copy.deepcopy(net)
+    set_requires_grad(target.parameters(), False)
+    return target
+
+
+class ActorTwinCritic(ApproxContainerBase):
+    """q1, q2 (value network), q1_target, q2_target, policy and optionally policy_target; Adam "q1", "q2", "policy".
+
+    Networks come from the `value_*` and `policy_*` keys; `default_lr` is used where the learning rates are not given.
+    """
+
+    def __init__(self, kwargs: dict[str, Any], *, policy_target: bool, default_lr: float,
+                 default_distribution: str) -> None:
+        super().__init__()
+        self.q1 = create_apprfunc(**get_apprfunc_dict("value", **kwargs))
+        self.q2 = create_apprfunc(**get_apprfunc_dict("value", **kwargs))
+        self.q1_target, self.q2_target = target_copy(self.q1), target_copy(self.q2)
+        self.policy = create_apprfunc(**get_apprfunc_dict("policy", **kwargs))
+        self.policy_target = target_copy(self.policy) if policy_target else None
+        self.action_distribution_cls = get_distribution_cls(kwargs.get("policy_act_distribution", "default"),
+                                                            default_distribution)
+        value_lr = kwargs.get("value_learning_rate", default_lr)
+        self.optimizers = {"q1": torch.optim.Adam(self.q1.parameters(), lr=value_lr),
+                           "q2": torch.optim.Adam(self.q2.parameters(), lr=value_lr),
+                           "policy": torch.optim.Adam(self.policy.parameters(),
+                                                      lr=kwargs.get("policy_learning_rate", default_lr))}
+
+    def create_action_distributions(self, logits: torch.Tensor) -> Any:
+        return self.action_distribution_cls(logits)
+
+    def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
+        pairs = [(self.q1_target, self.q1), (self.q2_target, self.q2)]
+        return pairs + ([(self.policy_target, self.policy)] if self.policy_target is not None else [])
+
+    @contextmanager
+    def critics_frozen(self) -> Iterator[None]:
+        """Inside: the critics' parameters take no gradient, so the actor loss leaves their .grad untouched."""
+        params = [*self.q1.parameters(), *self.q2.parameters()]
+        set_requires_grad(params, False)
+        try:
+            yield
+        finally:
+            set_requires_grad(params, True)
+
+
+class StochasticActorTwinCritic(ActorTwinCritic):
+    """ActorTwinCritic with a sampling policy and an entropy coefficient log_alpha (optimizer "alpha" if auto)."""
+
+    def __init__(self, kwargs: dict[str, Any], *, policy_target: bool, default_lr: float) -> None:
+        super().__init__(kwargs, policy_target=policy_target, default_lr=default_lr,
+                         default_distribution="TanhGaussDistribution")
+        auto_alpha = kwargs.get("auto_alpha", True)
+        # A parameter even when fixed, so that state_dict has the same keys either way.
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(kwargs.get("alpha", 0.2))), requires_grad=auto_alpha)
+        if auto_alpha:
+            self.optimizers["alpha"] = torch.optim.Adam([self.log_alpha], lr=kwargs.get("alpha_learning_rate", 3e-4))
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        dist = self.create_action_distributions(self.policy(obs))
+        action = dist.mode() if deterministic else dist.sample()[0]
+        return action.clamp(-1.0, 1.0)  # a no-op for tanh-Gauss; bounds a plain Gaussian
+
+
+class DelayedActorCriticAlgorithm(AlgorithmBase):
+    """Construction, schedule and batch handling of the three algorithms; the subclass calls `setup` first."""
+
+    networks: ActorTwinCritic
+
+    def setup(self, container_cls: type[ActorTwinCritic], kwargs: dict[str, Any], *, delay_update: int) -> None:
+        """The keys every one of them reads (gamma, tau, delay_update, enable_cuda), then the networks."""
+        self.gamma = kwargs.get("gamma", 0.99)
+        self.tau = kwargs.get("tau", 0.005)
+        self.delay_update = kwargs.get("delay_update", delay_update)
+        self.device = get_device(kwargs.get("enable_cuda", False))
+        self.networks = container_cls(**kwargs).to(self.device)
+
+    def is_policy_step(self, iteration: int) -> bool:
+        return iteration % self.delay_update == 0
+
+    def batch(self, data: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        """obs, act, rew, obs2, done on the algorithm's device."""
+        return tuple(data[k].to(self.device) for k in BATCH_KEYS)
+
+    def optimizers_to_step(self, iteration: int) -> list[str]:
+        delayed = [name for name in self.networks.optimizers if name not in ("q1", "q2")]  # policy, alpha
+        return ["q1", "q2"] + (delayed if self.is_policy_step(iteration) else [])
+
+    def after_step(self, iteration: int) -> None:
+        if self.is_policy_step(iteration):
+            for target, source in self.networks.target_pairs():
+                polyak_update(target, source, self.tau)
+
+
+def target_entropy(kwargs: dict[str, Any]) -> float:
+    """H_target of the alpha loss: the `target_entropy` key, or -dim(A) when it is None or absent."""
+    value = kwargs.get("target_entropy")
+    return -float(kwargs["action_dim"]) if value is None else float(value)
+
+
+def entropy_alpha_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
+    """-log_alpha * E[log pi + H_target]: alpha grows when the entropy -log pi falls below H_target."""
+    return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
+
+
+def to_floats(logs: dict[str, torch.Tensor]) -> dict[str, float]:
+    """Logged scalars as floats with one device synchronisation (one .tolist()) instead of one .item() each."""
+    values = torch.stack([torch.as_tensor(v, dtype=torch.float32).detach().reshape(()) for v in logs.values()])
+    return dict(zip(logs, values.tolist()))

@@ -1,0 +1,88 @@
+"""DSAC-T: distributional soft actor-critic with three refinements (Duan et al. 2023), spec section 3.
+
+Each critic k gives a Gaussian return (mu_k, sigma_k). With a' ~ pi'(s') (the target policy by default):
+  y   = r + gamma (1 - d) (min(mu'_1, mu'_2) - alpha log pi'(a'|s'))
+  y_s = r + gamma (1 - d) (z' - alpha log pi'(a'|s')),  z' = mu'_j + sigma'_j clip(N(0,1), -3, 3), j = argmin_k mu'_k
+  y_b = mu_k + clip(y_s - mu_k, -3 b_k, 3 b_k),  b_k = EMA (rate tau_b) of the batch mean of sigma_k
+  L_k = utils.distributional.dsact_critic_loss(mu_k, sigma_k, y, y_b, b_k)   (the original, non-Huber revision)
+Actor:  L_pi = mean(alpha log pi(a|s) - min(mu_1, mu_2)(s, a)), critics frozen;  alpha as in SAC.
+Critics step every update; policy, alpha and the Polyak targets (q1, q2, policy) every `delay_update` updates (2).
+b_1, b_2 are buffers `mean_std1`, `mean_std2` (-1 = not set yet); they are returned as stats, so that an update
+computed in another process stores exactly the value its loss used.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
+                                               entropy_alpha_loss, target_entropy, to_floats)
+from gops_dsacd.utils.distributional import bounded_target, dsact_critic_loss, ema_of_mean, sample_clipped_normal
+
+
+class ApproxContainer(StochasticActorTwinCritic):
+    """policy, policy_target, q1, q2 (ActionValueDistri), their targets, log_alpha, buffers mean_std1/mean_std2;
+    optimizers "q1", "q2", "policy", "alpha" (auto_alpha)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(kwargs, policy_target=True, default_lr=1e-4)
+        self.register_buffer("mean_std1", torch.tensor(-1.0))
+        self.register_buffer("mean_std2", torch.tensor(-1.0))
+
+
+class DSACT(DelayedActorCriticAlgorithm):
+    def __init__(self, **kwargs: Any) -> None:
+        kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValueDistri",
+                  "policy_func_type": "MLP", "policy_func_name": "StochaPolicy", **kwargs}
+        self.setup(ApproxContainer, kwargs, delay_update=2)
+        tau_b = kwargs.get("tau_b")
+        self.tau_b = self.tau if tau_b is None else tau_b
+        self.auto_alpha = kwargs.get("auto_alpha", True)
+        self.target_entropy = target_entropy(kwargs)
+        self.next_action_policy = kwargs.get("next_action_policy", "target")
+        if self.next_action_policy not in ("target", "online"):
+            raise ValueError(f"next_action_policy must be 'target' or 'online', got {self.next_action_policy!r}")
+
+    def compute_gradients(self, data: dict[str, torch.Tensor],
+                          iteration: int) -> tuple[dict[str, float], dict[str, torch.Tensor]]:
+        obs, act, rew, obs2, done = self.batch(data)
+        n = self.networks
+        self.zero_grad()
+        alpha = n.log_alpha.detach().exp()
+        mu1, sigma1 = n.q1(obs, act).unbind(-1)
+        mu2, sigma2 = n.q2(obs, act).unbind(-1)
+        b1 = ema_of_mean(n.mean_std1, sigma1.mean(), self.tau_b)
+        b2 = ema_of_mean(n.mean_std2, sigma2.mean(), self.tau_b)
+        y, y_s = self.compute_targets(rew, done, obs2, alpha)
+        loss_q = (dsact_critic_loss(mu1, sigma1, y, bounded_target(mu1, y_s, b1), b1)
+                  + dsact_critic_loss(mu2, sigma2, y, bounded_target(mu2, y_s, b2), b2))
+        loss_q.backward()
+        logs = {"loss_critic": loss_q, "alpha": alpha, "q_mean": 0.5 * (mu1 + mu2).mean(),
+                "q_std": 0.5 * (sigma1 + sigma2).mean(), "target_q_mean": y.mean()}
+        if self.is_policy_step(iteration):  # policy and alpha step only now: skip their gradients otherwise
+            with n.critics_frozen():
+                new_act, log_prob = n.create_action_distributions(n.policy(obs)).rsample()
+                q = torch.min(n.q1(obs, new_act)[..., 0], n.q2(obs, new_act)[..., 0])
+                loss_pi = (alpha * log_prob - q).mean()
+                loss_pi.backward()
+            if self.auto_alpha:
+                entropy_alpha_loss(n.log_alpha, log_prob, self.target_entropy).backward()
+            logs.update(loss_actor=loss_pi, policy_entropy=-log_prob.detach().mean())
+        return to_floats(logs), {"mean_std1": b1, "mean_std2": b2}
+
+    @torch.no_grad()
+    def compute_targets(self, rew: torch.Tensor, done: torch.Tensor, obs2: torch.Tensor,
+                        alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(y, y_s): the TD target of the mean and the sampled TD target, both shape [B]."""
+        n = self.networks
+        policy = n.policy_target if self.next_action_policy == "target" else n.policy
+        act2, log_prob2 = n.create_action_distributions(policy(obs2)).sample()
+        mu1, sigma1 = n.q1_target(obs2, act2).unbind(-1)
+        mu2, sigma2 = n.q2_target(obs2, act2).unbind(-1)
+        lower1 = mu1 < mu2  # sample the return of the pessimistic target critic
+        z = sample_clipped_normal(torch.where(lower1, mu1, mu2), torch.where(lower1, sigma1, sigma2))
+        discount = self.gamma * (1.0 - done)
+        y = rew + discount * (torch.min(mu1, mu2) - alpha * log_prob2)
+        y_s = rew + discount * (z - alpha * log_prob2)
+        return y, y_s

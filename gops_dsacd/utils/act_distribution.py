@@ -1,0 +1,91 @@
+"""Action distributions built from a policy's logits (GOPS `utils/act_distribution.py` names).
+
+Every `sample` / `rsample` returns `(action, log_prob)` with log_prob summed over the action dims (shape [B]).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch.distributions import Normal
+from torch.nn import functional as F
+
+
+def _tanh_log_det(u: torch.Tensor) -> torch.Tensor:
+    """log |d tanh(u) / du| = log(1 - tanh(u)^2), written stably: 2 (log 2 - u - softplus(-2u))."""
+    return 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+
+
+class GaussDistribution:
+    """Diagonal Gaussian; logits = cat(mean, std). Actions are not squashed (the caller clips to [-1, 1])."""
+
+    def __init__(self, logits: torch.Tensor) -> None:
+        self.mean, self.std = torch.chunk(logits, 2, dim=-1)
+        self.gauss = Normal(self.mean, self.std)
+
+    def sample(self) -> tuple[torch.Tensor, torch.Tensor]:
+        action = self.gauss.sample()
+        return action, self.log_prob(action)
+
+    def rsample(self) -> tuple[torch.Tensor, torch.Tensor]:
+        action = self.gauss.rsample()
+        return action, self.log_prob(action)
+
+    def log_prob(self, action: torch.Tensor) -> torch.Tensor:
+        return self.gauss.log_prob(action).sum(-1)
+
+    def mode(self) -> torch.Tensor:
+        return self.mean
+
+
+class TanhGaussDistribution:
+    """a = tanh(u), u ~ N(mean, std); logits = cat(mean, std). Actions in (-1, 1)."""
+
+    def __init__(self, logits: torch.Tensor) -> None:
+        self.mean, self.std = torch.chunk(logits, 2, dim=-1)
+        self.gauss = Normal(self.mean, self.std)
+
+    def _squash(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        # Change of variables from u: log pi(a) = log N(u) - log |da/du|, computed from u (no atanh needed).
+        return torch.tanh(u), (self.gauss.log_prob(u) - _tanh_log_det(u)).sum(-1)
+
+    def sample(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._squash(self.gauss.sample())
+
+    def rsample(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._squash(self.gauss.rsample())
+
+    def log_prob(self, action: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+        """log pi(a) of given actions; a is clamped just inside (-1, 1) so that atanh stays finite."""
+        u = torch.atanh(action.clamp(-1.0 + eps, 1.0 - eps))
+        return (self.gauss.log_prob(u) - _tanh_log_det(u)).sum(-1)
+
+    def mode(self) -> torch.Tensor:
+        return torch.tanh(self.mean)
+
+
+class DiracDistribution:
+    """A deterministic policy seen as a distribution: the logits are the action."""
+
+    def __init__(self, logits: torch.Tensor) -> None:
+        self.logits = logits
+
+    def sample(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.logits, torch.zeros(self.logits.shape[:-1], device=self.logits.device)
+
+    rsample = sample
+
+    def mode(self) -> torch.Tensor:
+        return self.logits
+
+
+DISTRIBUTIONS = {"TanhGaussDistribution": TanhGaussDistribution, "GaussDistribution": GaussDistribution,
+                 "DiracDistribution": DiracDistribution}
+
+
+def get_distribution_cls(name: str, default: str) -> type:
+    """The class for the `policy_act_distribution` key; "default" means the algorithm's own choice."""
+    name = default if name == "default" else name
+    if name not in DISTRIBUTIONS:
+        raise ValueError(f"unknown policy_act_distribution {name!r}; allowed: default, {', '.join(DISTRIBUTIONS)}")
+    return DISTRIBUTIONS[name]
