@@ -12,7 +12,9 @@ import torch
 from torch import nn
 
 from gops_dsacd.algorithm.base import AlgorithmBase, ApproxContainerBase
-from gops_dsacd.create_pkg.create_apprfunc import create_apprfunc, get_apprfunc_dict
+from gops_dsacd.algorithm.entropy_regulator import EntropyRegulator
+from gops_dsacd.create_pkg.create_apprfunc import (APPRFUNC_REGISTRY, create_apprfunc,
+                                                  get_apprfunc_dict)
 from gops_dsacd.utils.act_distribution import get_distribution_cls
 from gops_dsacd.utils.common import get_device, polyak_update, set_requires_grad
 
@@ -67,22 +69,49 @@ class ActorTwinCritic(ApproxContainerBase):
 
 
 class StochasticActorTwinCritic(ActorTwinCritic):
-    """ActorTwinCritic with a sampling policy and an entropy coefficient log_alpha (optimizer "alpha" if auto)."""
+    """ActorTwinCritic with a sampling policy and an entropy coefficient log_alpha (optimizer "alpha" if auto).
+
+    A Gaussian policy gives log pi; a policy without a log-density (DiffusionNet, `has_log_prob = False`) gets
+    DACER's entropy regulator instead: exploration noise lambda * alpha and alpha driven by the mixture entropy.
+    """
 
     def __init__(self, kwargs: dict[str, Any], *, policy_target: bool, default_lr: float) -> None:
         super().__init__(kwargs, policy_target=policy_target, default_lr=default_lr,
                          default_distribution="TanhGaussDistribution")
+        self.policy_has_log_prob = getattr(self.policy, "has_log_prob", True)
+        self.regulator = None if self.policy_has_log_prob else EntropyRegulator(kwargs)
         auto_alpha = kwargs.get("auto_alpha", True)
+        # the regulator's alpha scales exploration noise: DACER starts it at 3 and moves it with a larger step
+        alpha0, alpha_lr = (0.2, 3e-4) if self.policy_has_log_prob else (3.0, 3e-2)
         # A parameter even when fixed, so that state_dict has the same keys either way.
-        self.log_alpha = nn.Parameter(torch.tensor(math.log(kwargs.get("alpha", 0.2))), requires_grad=auto_alpha)
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(kwargs.get("alpha", alpha0))), requires_grad=auto_alpha)
         if auto_alpha:
-            self.optimizers["alpha"] = torch.optim.Adam([self.log_alpha], lr=kwargs.get("alpha_learning_rate", 3e-4))
+            self.optimizers["alpha"] = torch.optim.Adam([self.log_alpha], lr=kwargs.get("alpha_learning_rate", alpha_lr))
+
+    def sample_action(self, obs: torch.Tensor, policy: nn.Module | None = None,
+                      noisy: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """A reparameterised action and its log pi (None for a policy without a log-density; `noisy` then adds
+        the regulator's exploration noise)."""
+        policy = self.policy if policy is None else policy
+        if self.policy_has_log_prob:
+            return self.create_action_distributions(policy(obs)).rsample()
+        action = policy(obs)
+        return (self.regulator.add_noise(action, self.log_alpha.detach().exp()) if noisy else action), None
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        if not self.policy_has_log_prob:  # evaluation drops only the added noise; the chain samples as usual
+            action = self.policy.act(obs)
+            return action if deterministic else self.regulator.add_noise(action, self.log_alpha.exp())
         dist = self.create_action_distributions(self.policy(obs))
         action = dist.mode() if deterministic else dist.sample()[0]
         return action.clamp(-1.0, 1.0)  # a no-op for tanh-Gauss; bounds a plain Gaussian
+
+
+def policy_has_log_prob(kwargs: dict[str, Any]) -> bool:
+    """Whether the configured policy class has a log-density, read off the registry without building it."""
+    cls, _ = APPRFUNC_REGISTRY.get(f"{kwargs['policy_func_type']}/{kwargs['policy_func_name']}")
+    return getattr(cls, "has_log_prob", True)
 
 
 class DelayedActorCriticAlgorithm(AlgorithmBase):
@@ -105,9 +134,18 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         """obs, act, rew, obs2, done on the algorithm's device."""
         return tuple(data[k].to(self.device) for k in BATCH_KEYS)
 
+    def is_alpha_step(self, iteration: int) -> bool:
+        """alpha follows the policy, or the entropy regulator's own schedule for a diffusion policy."""
+        regulator = getattr(self.networks, "regulator", None)
+        return regulator.is_alpha_step(iteration) if regulator is not None else self.is_policy_step(iteration)
+
     def optimizers_to_step(self, iteration: int) -> list[str]:
-        delayed = [name for name in self.networks.optimizers if name not in ("q1", "q2")]  # policy, alpha
-        return ["q1", "q2"] + (delayed if self.is_policy_step(iteration) else [])
+        names = ["q1", "q2"]
+        if self.is_policy_step(iteration):
+            names += [name for name in self.networks.optimizers if name not in ("q1", "q2", "alpha")]
+        if "alpha" in self.networks.optimizers and self.is_alpha_step(iteration):
+            names.append("alpha")
+        return names
 
     def after_step(self, iteration: int) -> None:
         if self.is_policy_step(iteration):

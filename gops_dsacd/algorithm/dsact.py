@@ -6,6 +6,8 @@ Each critic k gives a Gaussian return (mu_k, sigma_k). With a' ~ pi'(s') (the ta
   y_b = mu_k + clip(y_s - mu_k, -3 b_k, 3 b_k),  b_k = EMA (rate tau_b) of the batch mean of sigma_k
   L_k = utils.distributional.dsact_critic_loss(mu_k, sigma_k, y, y_b, b_k)   (the original, non-Huber revision)
 Actor:  L_pi = mean(alpha log pi(a|s) - min(mu_1, mu_2)(s, a)), critics frozen;  alpha as in SAC.
+A policy without a log-density (DiffusionNet, by kwargs) drops every log pi term and takes DACER's entropy regulator
+(algorithm/entropy_regulator.py): that combination is DACER (algorithm/dacer.py).
 Critics step every update; policy, alpha and the Polyak targets (q1, q2, policy) every `delay_update` updates (2).
 b_1, b_2 are buffers `mean_std1`, `mean_std2` (-1 = not set yet); they are returned as stats, so that an update
 computed in another process stores exactly the value its loss used.
@@ -62,13 +64,19 @@ class DSACT(DelayedActorCriticAlgorithm):
                 "q_std": 0.5 * (sigma1 + sigma2).mean(), "target_q_mean": y.mean()}
         if self.is_policy_step(iteration):  # policy and alpha step only now: skip their gradients otherwise
             with n.critics_frozen():
-                new_act, log_prob = n.create_action_distributions(n.policy(obs)).rsample()
+                new_act, log_prob = n.sample_action(obs)
                 q = torch.min(n.q1(obs, new_act)[..., 0], n.q2(obs, new_act)[..., 0])
-                loss_pi = (alpha * log_prob - q).mean()
+                loss_pi = -q.mean() if log_prob is None else (alpha * log_prob - q).mean()
                 loss_pi.backward()
-            if self.auto_alpha:
-                entropy_alpha_loss(n.log_alpha, log_prob, self.target_entropy).backward()
-            logs.update(loss_actor=loss_pi, policy_entropy=-log_prob.detach().mean())
+            logs["loss_actor"] = loss_pi
+            if log_prob is not None:
+                if self.auto_alpha:
+                    entropy_alpha_loss(n.log_alpha, log_prob, self.target_entropy).backward()
+                logs["policy_entropy"] = -log_prob.detach().mean()
+        if n.regulator is not None and self.auto_alpha and self.is_alpha_step(iteration):
+            entropy = n.regulator.estimate_entropy(n.policy, obs, alpha)
+            n.regulator.alpha_loss(n.log_alpha, entropy).backward()
+            logs["policy_entropy"] = entropy
         return to_floats(logs), {"mean_std1": b1, "mean_std2": b2}
 
     @torch.no_grad()
@@ -76,13 +84,14 @@ class DSACT(DelayedActorCriticAlgorithm):
                         alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(y, y_s): the TD target of the mean and the sampled TD target, both shape [B]."""
         n = self.networks
-        policy = n.policy_target if self.next_action_policy == "target" else n.policy
-        act2, log_prob2 = n.create_action_distributions(policy(obs2)).sample()
+        online = self.next_action_policy == "online"
+        act2, log_prob2 = n.sample_action(obs2, n.policy if online else n.policy_target, noisy=online)
         mu1, sigma1 = n.q1_target(obs2, act2).unbind(-1)
         mu2, sigma2 = n.q2_target(obs2, act2).unbind(-1)
         lower1 = mu1 < mu2  # sample the return of the pessimistic target critic
         z = sample_clipped_normal(torch.where(lower1, mu1, mu2), torch.where(lower1, sigma1, sigma2))
         discount = self.gamma * (1.0 - done)
-        y = rew + discount * (torch.min(mu1, mu2) - alpha * log_prob2)
-        y_s = rew + discount * (z - alpha * log_prob2)
+        entropy_term = 0.0 if log_prob2 is None else alpha * log_prob2  # a diffusion policy has no log pi
+        y = rew + discount * (torch.min(mu1, mu2) - entropy_term)
+        y_s = rew + discount * (z - entropy_term)
         return y, y_s

@@ -11,6 +11,7 @@ register = ALG_REGISTRY.register
 register("SAC", "gops_dsacd.algorithm.sac:SAC")
 register("TD3", "gops_dsacd.algorithm.td3:TD3")
 register("DSACT", "gops_dsacd.algorithm.dsact:DSACT")
+register("DACER", "gops_dsacd.algorithm.dacer:DACER")
 
 
 def create_alg(**kwargs: Any):

@@ -99,6 +99,25 @@ register_keys({
     "explore_noise_std": _spec("float", allowed="a number >= 0", check=_nonneg),
     "target_noise_std": _spec("float", allowed="a number >= 0", check=_nonneg),
     "target_noise_clip": _spec("float", allowed="a number >= 0", check=_nonneg),
+    # diffusion networks (DiffusionNet policy; the diffusion value network takes the same keys with value_)
+    **{f"{net}_{k}": spec for net in ("policy", "value") for k, spec in {
+        "num_steps": _spec("int", **POS_INT, doc="denoising steps T"),
+        "schedule": _spec("str", *_choice("vp", "linear", "cosine")),
+        "beta_min": _spec("float", allowed="a number >= 0", check=_nonneg, doc="VP schedule"),
+        "beta_max": _spec("float", **POS_FLOAT, doc="VP schedule"),
+        "beta_start": _spec("float", **POS_FLOAT, doc="linear schedule"),
+        "beta_end": _spec("float", **POS_FLOAT, doc="linear schedule"),
+        "cosine_s": _spec("float", **POS_FLOAT, doc="cosine schedule offset"),
+        "time_dim": _spec("int", **POS_INT, doc="sinusoidal time-embedding size"),
+        "time_hidden": _spec("int", **POS_INT, doc="hidden size of the time-embedding MLP"),
+    }.items()},
+    # entropy regulator of diffusion policies (DACER, DSAC-D)
+    "delay_alpha_update": _spec("int", **POS_INT, doc="alpha and the mixture entropy every this many updates"),
+    "entropy_num_samples": _spec("int", **POS_INT, doc="actions per state for the mixture fit"),
+    "entropy_num_components": _spec("int", **POS_INT, doc="mixture components K"),
+    "target_entropy_scale": _spec("float", **POS_FLOAT, doc="H_target = -scale * dim(A) when target_entropy is None"),
+    "explore_noise_scale": _spec("float", allowed="a number >= 0", check=_nonneg,
+                                 doc="lambda: exploration noise std = lambda * alpha"),
     # training loop
     "trainer": _spec("str"),
     "max_iteration": _spec("int", **POS_INT),
