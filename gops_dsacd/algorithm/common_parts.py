@@ -104,7 +104,7 @@ class StochasticActorTwinCritic(ActorTwinCritic):
             action = self.policy.act(obs)
             return action if deterministic else self.regulator.add_noise(action, self.log_alpha.exp())
         dist = self.create_action_distributions(self.policy(obs))
-        action = dist.mode() if deterministic else dist.sample()[0]
+        action = dist.mode() if deterministic else dist.sample_action()
         return action.clamp(-1.0, 1.0)  # a no-op for tanh-Gauss; bounds a plain Gaussian
 
 

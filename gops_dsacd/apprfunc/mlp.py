@@ -36,7 +36,8 @@ def mlp(sizes: Sequence[int], hidden_activation: str, output_activation: str = "
 class DetermPolicy(nn.Module):
     """obs -> action in [-1, 1] (tanh on the output)."""
 
-    def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], hidden_activation: str,
+    def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
+                 hidden_activation: str = "gelu",
                  output_activation: str = "linear") -> None:
         super().__init__()
         self.pi = mlp([obs_dim, *hidden_sizes, act_dim], hidden_activation, output_activation)
@@ -54,7 +55,8 @@ class StochaPolicy(nn.Module):
 
     STD_TYPES = ("mlp_shared", "mlp_separated", "parameter")
 
-    def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], hidden_activation: str,
+    def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
+                 hidden_activation: str = "gelu",
                  output_activation: str = "linear", std_type: str = "mlp_shared",
                  min_log_std: float = -20.0, max_log_std: float = 0.5) -> None:
         super().__init__()
@@ -85,7 +87,8 @@ class StochaPolicy(nn.Module):
 class ActionValue(nn.Module):
     """(obs, act) -> Q, shape [B]."""
 
-    def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], hidden_activation: str,
+    def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
+                 hidden_activation: str = "gelu",
                  output_activation: str = "linear") -> None:
         super().__init__()
         self.q = mlp([obs_dim + act_dim, *hidden_sizes, 1], hidden_activation, output_activation)
@@ -97,7 +100,8 @@ class ActionValue(nn.Module):
 class ActionValueDistri(nn.Module):
     """(obs, act) -> [B, 2] = (mean, std) of the return, std = softplus(raw) (DSAC-T)."""
 
-    def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], hidden_activation: str,
+    def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
+                 hidden_activation: str = "gelu",
                  output_activation: str = "linear") -> None:
         super().__init__()
         self.q = mlp([obs_dim + act_dim, *hidden_sizes, 2], hidden_activation, output_activation)
@@ -110,7 +114,8 @@ class ActionValueDistri(nn.Module):
 class StateValue(nn.Module):
     """obs -> V, shape [B]."""
 
-    def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], hidden_activation: str,
+    def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
+                 hidden_activation: str = "gelu",
                  output_activation: str = "linear") -> None:
         super().__init__()
         self.v = mlp([obs_dim, *hidden_sizes, 1], hidden_activation, output_activation)

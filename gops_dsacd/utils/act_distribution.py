@@ -21,7 +21,7 @@ class GaussDistribution:
 
     def __init__(self, logits: torch.Tensor) -> None:
         self.mean, self.std = torch.chunk(logits, 2, dim=-1)
-        self.gauss = Normal(self.mean, self.std)
+        self.gauss = Normal(self.mean, self.std, validate_args=False)  # argument checks cost more than sampling
 
     def sample(self) -> tuple[torch.Tensor, torch.Tensor]:
         action = self.gauss.sample()
@@ -37,13 +37,16 @@ class GaussDistribution:
     def mode(self) -> torch.Tensor:
         return self.mean
 
+    def sample_action(self) -> torch.Tensor:
+        return self.mean + self.std * torch.randn_like(self.mean)
+
 
 class TanhGaussDistribution:
     """a = tanh(u), u ~ N(mean, std); logits = cat(mean, std). Actions in (-1, 1)."""
 
     def __init__(self, logits: torch.Tensor) -> None:
         self.mean, self.std = torch.chunk(logits, 2, dim=-1)
-        self.gauss = Normal(self.mean, self.std)
+        self.gauss = Normal(self.mean, self.std, validate_args=False)  # argument checks cost more than sampling
 
     def _squash(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         # Change of variables from u: log pi(a) = log N(u) - log |da/du|, computed from u (no atanh needed).
@@ -63,6 +66,10 @@ class TanhGaussDistribution:
     def mode(self) -> torch.Tensor:
         return torch.tanh(self.mean)
 
+    def sample_action(self) -> torch.Tensor:
+        """An action without its log-probability: the acting path needs no more."""
+        return torch.tanh(self.mean + self.std * torch.randn_like(self.mean))
+
 
 class DiracDistribution:
     """A deterministic policy seen as a distribution: the logits are the action."""
@@ -74,6 +81,9 @@ class DiracDistribution:
         return self.logits, torch.zeros(self.logits.shape[:-1], device=self.logits.device)
 
     rsample = sample
+
+    def sample_action(self) -> torch.Tensor:
+        return self.logits
 
     def mode(self) -> torch.Tensor:
         return self.logits
