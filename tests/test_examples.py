@@ -14,10 +14,10 @@ SCRIPTS = sorted(glob.glob(os.path.join(ROOT, "example_train", "*", "*.py")))
 
 def test_there_is_a_script_per_algorithm_and_task():
     names = {os.path.basename(p) for p in SCRIPTS}
-    for alg in ("sac", "td3", "dsact"):
+    for alg, net in (("sac", "mlp"), ("td3", "mlp"), ("dsact", "mlp"), ("dacer", "diffusion")):
         for task in ("humanoid", "ant", "halfcheetah", "walker2d", "inverteddoublependulum", "hopper", "pusher",
                      "reacher", "swimmer", "pendulum"):
-            assert f"{alg}_mlp_{task}_offserial.py" in names
+            assert f"{alg}_{net}_{task}_offserial.py" in names
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: os.path.relpath(p, ROOT))

@@ -1,0 +1,121 @@
+"""DiffusionNet inside algorithms: DACER (and DSAC-T taking a diffusion policy by kwargs), TD3 with DiffusionNet,
+SAC refusing it, the entropy regulator moving alpha, and short learning runs."""
+from __future__ import annotations
+
+import copy
+import csv
+import os
+import pickle
+
+import pytest
+import torch
+
+from gops_dsacd.create_pkg.create_alg import create_alg
+from tests.test_algorithms import assert_same_state, make_batch, make_kwargs, same, snapshot
+
+DIFFUSION = dict(policy_func_type="DIFFUSION", policy_func_name="DiffusionNet", policy_num_steps=5,
+                 policy_hidden_activation="mish", entropy_num_samples=40, delay_alpha_update=3)
+
+
+def make_dacer(algorithm: str = "DACER", seed: int = 0, **over):
+    torch.manual_seed(seed)
+    return create_alg(**make_kwargs(algorithm, **{**DIFFUSION, **over}))
+
+
+def test_sac_refuses_a_policy_without_log_density():
+    with pytest.raises(ValueError, match="SAC needs log pi.*DIFFUSION/DiffusionNet has no log-density"):
+        create_alg(**make_kwargs("SAC", **DIFFUSION))
+
+
+def test_dacer_refuses_a_gaussian_policy():
+    with pytest.raises(ValueError, match="DACER needs a policy without a log-density"):
+        create_alg(**make_kwargs("DACER", policy_func_type="MLP", policy_func_name="StochaPolicy"))
+
+
+@pytest.mark.parametrize("algorithm", ["DACER", "DSACT"])
+def test_diffusion_policy_schedule(algorithm):
+    """Critics every update, policy every 2nd, alpha only on the regulator's iterations (0, 3, 6, ...)."""
+    alg = make_dacer(algorithm, delay_update=2)
+    assert alg.networks.regulator is not None and not alg.networks.policy_has_log_prob
+    steps = {}
+    for it in range(4):
+        before = snapshot(alg)
+        info = alg.local_update(make_batch(it), it)
+        after = snapshot(alg)
+        steps[it] = (not same(before["policy"], after["policy"]), not same(before["log_alpha"], after["log_alpha"]))
+        assert not same(before["critics"], after["critics"])
+        assert ("policy_entropy" in info) == (it % 3 == 0)
+    assert steps == {0: (True, True), 1: (False, False), 2: (True, False), 3: (False, True)}
+
+
+def test_dacer_remote_update_equals_local_update():
+    a = make_dacer(delay_update=2)
+    b = copy.deepcopy(a)
+    for it in range(4):
+        batch = make_batch(it)
+        torch.manual_seed(7 + it)
+        info_a = a.local_update(batch, it)
+        c = copy.deepcopy(b)
+        torch.manual_seed(7 + it)
+        info_c, upd = c.get_remote_update_info(batch, it)
+        b.remote_update(pickle.loads(pickle.dumps(upd)))
+        assert info_a == info_c
+        assert_same_state(a, b)
+
+
+@pytest.mark.parametrize("target,direction", [(-5.0, -1), (5.0, +1)])
+def test_alpha_moves_toward_the_target_entropy(target, direction):
+    """Entropy above the target lowers alpha (less exploration noise); below the target raises it."""
+    alg = make_dacer(delay_alpha_update=1, target_entropy=target, alpha_learning_rate=3e-2)
+    alpha0 = alg.networks.log_alpha.exp().item()
+    for it in range(10):
+        info = alg.local_update(make_batch(it), it)
+    alpha = alg.networks.log_alpha.exp().item()
+    assert (alpha - alpha0) * direction > 0.1 * alpha0
+    assert -5.0 < info["policy_entropy"] < 5.0  # d = 2 noisy actions in [-1, 1]: a moderate entropy
+
+
+def test_exploration_noise_scales_with_alpha():
+    alg = make_dacer(explore_noise_scale=0.5)
+    obs = torch.zeros(1, 3).repeat(2000, 1)
+    torch.manual_seed(0)
+    clean = alg.networks.act(obs, deterministic=True)
+    torch.manual_seed(0)
+    noisy = alg.networks.act(obs, deterministic=False)
+    assert noisy.abs().max() <= 1.0
+    with torch.no_grad():
+        alg.networks.log_alpha.fill_(-10.0)  # alpha ~ 0: no noise left
+    torch.manual_seed(0)
+    assert torch.allclose(alg.networks.act(obs, deterministic=False), clean, atol=1e-3)
+    assert (noisy - clean).std() > 0.3
+
+
+def _evals(folder):
+    with open(os.path.join(folder, "evaluation.csv")) as f:
+        return [float(r["TAR"]) for r in csv.DictReader(f)]
+
+
+PENDULUM = dict(value_hidden_sizes=[64, 64], policy_hidden_sizes=[64, 64], max_iteration=4000, buffer_warm_size=500,
+                replay_batch_size=128, sample_batch_size=1, vector_env_num=1, eval_interval=500, num_eval_episode=5,
+                log_save_interval=500, apprfunc_save_interval=4000, reward_scale=0.1)
+
+
+def test_dacer_learns_pendulum(tmp_path):
+    from gops_dsacd.train import train
+    from tests.conftest import pendulum_kwargs
+
+    kw = pendulum_kwargs("DACER", str(tmp_path / "dacer"), **PENDULUM, policy_num_steps=10,
+                         policy_hidden_activation="mish", delay_alpha_update=500)
+    kw.pop("value_func_name"), kw.pop("policy_func_name"), kw.pop("policy_func_type")
+    evals = _evals(train(kw)["save_folder"])
+    assert evals[0] < -900 and max(evals[-3:]) > -450, evals
+
+
+def test_td3_takes_diffusionnet_by_kwargs_and_learns(tmp_path):
+    from gops_dsacd.train import train
+    from tests.conftest import pendulum_kwargs
+
+    kw = pendulum_kwargs("TD3", str(tmp_path / "td3"), **PENDULUM, policy_func_type="DIFFUSION",
+                         policy_func_name="DiffusionNet", policy_num_steps=10, policy_hidden_activation="mish")
+    evals = _evals(train(kw)["save_folder"])
+    assert evals[0] < -900 and max(evals[-3:]) > -450, evals
