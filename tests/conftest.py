@@ -12,11 +12,11 @@ torch.set_num_threads(1)  # 2-core machine: one thread is faster for these small
 
 def pendulum_kwargs(algorithm: str = "SAC", folder: str | None = None, **over) -> dict:
     """A small, fast configuration on Pendulum-v1."""
-    value = {"SAC": "ActionValue", "TD3": "ActionValue", "DSACT": "ActionValueDistri"}[algorithm]
-    policy = "DetermPolicy" if algorithm == "TD3" else "StochaPolicy"
+    value = {"SAC": "ActionValue", "TD3": "ActionValue"}.get(algorithm, "ActionValueDistri")
+    policy = {"TD3": "DetermPolicy", "DACER": "DiffusionNet"}.get(algorithm, "StochaPolicy")
     kw = dict(env_id="gym_pendulum", algorithm=algorithm, seed=0, reward_scale=1.0,
               value_func_type="MLP", value_func_name=value, value_hidden_sizes=[32, 32],
-              value_hidden_activation="relu", policy_func_type="MLP", policy_func_name=policy,
+              value_hidden_activation="relu", policy_func_type="DIFFUSION" if policy == "DiffusionNet" else "MLP", policy_func_name=policy,
               policy_hidden_sizes=[32, 32], policy_hidden_activation="relu",
               value_learning_rate=1e-3, policy_learning_rate=1e-3, alpha_learning_rate=1e-3,
               max_iteration=40, buffer_warm_size=200, buffer_max_size=10_000, replay_batch_size=32,

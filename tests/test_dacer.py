@@ -106,7 +106,6 @@ def test_dacer_learns_pendulum(tmp_path):
 
     kw = pendulum_kwargs("DACER", str(tmp_path / "dacer"), **PENDULUM, policy_num_steps=10,
                          policy_hidden_activation="mish", delay_alpha_update=500)
-    kw.pop("value_func_name"), kw.pop("policy_func_name"), kw.pop("policy_func_type")
     evals = _evals(train(kw)["save_folder"])
     assert evals[0] < -900 and max(evals[-3:]) > -450, evals
 
@@ -115,7 +114,8 @@ def test_td3_takes_diffusionnet_by_kwargs_and_learns(tmp_path):
     from gops_dsacd.train import train
     from tests.conftest import pendulum_kwargs
 
-    kw = pendulum_kwargs("TD3", str(tmp_path / "td3"), **PENDULUM, policy_func_type="DIFFUSION",
+    # TD3 updates its policy every second update and explores with a fixed noise: it needs more iterations
+    kw = pendulum_kwargs("TD3", str(tmp_path / "td3"), **{**PENDULUM, "max_iteration": 6500}, policy_func_type="DIFFUSION",
                          policy_func_name="DiffusionNet", policy_num_steps=10, policy_hidden_activation="mish")
     evals = _evals(train(kw)["save_folder"])
     assert evals[0] < -900 and max(evals[-3:]) > -450, evals

@@ -1,0 +1,67 @@
+"""Histogram of a trained policy's stochastic actions at the env's start state, for one or more results folders.
+
+    python example_run/plot_action_samples.py results/toy_bimodal_bandit/DACER_<t> results/toy_bimodal_bandit/DSACT_<t>
+        --samples 200 --out docs/figures/bimodal_actions.png
+
+Prints, per folder, the share of samples near each mode given with --modes (default -0.6,0.6 on action 0).
+"""
+from __future__ import annotations
+
+import argparse
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from gops_dsacd.create_pkg.create_env import create_env  # noqa: E402
+from gops_dsacd.utils.policy_runner import load_policy  # noqa: E402
+
+
+def action_samples(folder: str, n: int, seed: int = 0, iteration: str = "last") -> tuple[str, np.ndarray]:
+    """n exploration-free samples (deterministic=True drops only the added noise; a diffusion chain still samples)
+    and n samples as the sampler draws them, at the start state of the run's env."""
+    args, alg, _ = load_policy(folder, iteration)
+    env = create_env(**{**args, "reward_scale": 1.0})
+    obs, _ = env.reset(seed=seed)
+    torch.manual_seed(seed)
+    obs_t = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0).repeat(n, 1)
+    acts = alg.networks.act(obs_t, deterministic=False).numpy()
+    return f"{args['algorithm']} ({args['policy_func_name']})", acts
+
+
+def mode_shares(actions: np.ndarray, modes: list[float], radius: float) -> list[float]:
+    return [float(np.mean(np.abs(actions[:, 0] - m) < radius)) for m in modes]
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("folders", nargs="+")
+    p.add_argument("--samples", type=int, default=200)
+    p.add_argument("--modes", default="-0.6,0.6")
+    p.add_argument("--radius", type=float, default=0.3)
+    p.add_argument("--out", default="action_samples.png")
+    a = p.parse_args(argv)
+    modes = [float(m) for m in a.modes.split(",")]
+    fig, axes = plt.subplots(len(a.folders), 1, figsize=(6, 2.2 * len(a.folders)), sharex=True, squeeze=False)
+    results = []
+    for ax, folder in zip(axes[:, 0], a.folders):
+        name, acts = action_samples(folder, a.samples)
+        shares = mode_shares(acts, modes, a.radius)
+        results.append({"folder": folder, "name": name, "shares": shares})
+        ax.hist(acts[:, 0], bins=40, range=(-1, 1), color="tab:blue", alpha=0.8)
+        for m in modes:
+            ax.axvline(m, color="k", ls=":", lw=1)
+        ax.set_title(f"{name}: " + ", ".join(f"{s:.0%} near {m:+.1f}" for m, s in zip(modes, shares)), fontsize=9)
+        print(f"{name} {folder}: " + ", ".join(f"{s:.3f} within {a.radius} of {m}" for m, s in zip(modes, shares)))
+    axes[-1, 0].set_xlabel("action (dimension 0) at the start state")
+    fig.tight_layout()
+    fig.savefig(a.out, dpi=120)
+    plt.close(fig)
+    return results
+
+
+if __name__ == "__main__":
+    main()

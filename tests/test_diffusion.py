@@ -1,0 +1,230 @@
+"""Diffusion math (utils/diffusion.py) and the diffusion policy (apprfunc/diffusion_net.py)."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torch.nn import functional as F
+
+from gops_dsacd.apprfunc.diffusion_net import ConditionalEpsMLP, DiffusionNet, fast_mish
+from gops_dsacd.create_pkg.create_apprfunc import create_apprfunc, get_apprfunc_dict, register
+from gops_dsacd.utils.diffusion import (SCHEDULES, DiffusionSchedule, SinusoidalTimeEmbedding, TimeEmbedding,
+                                        make_betas)
+
+SMALL = dict(obs_dim=3, act_dim=2, hidden_sizes=(32, 32))
+
+
+@pytest.mark.parametrize("T", [5, 20, 100])
+def test_vp_schedule_matches_the_spec(T: int) -> None:
+    s = DiffusionSchedule(T, "vp")
+    assert s.alpha_bars[-1].item() == pytest.approx(math.exp(-0.1 - 0.5 * 9.9), rel=1e-4)
+    assert s.alpha_bars[-1].item() == pytest.approx(0.0064, abs=1e-4)
+    t = 3  # alpha_t of the spec for the paper's t = 3, our index 2
+    assert s.alphas[t - 1].item() == pytest.approx(math.exp(-0.1 / T - 0.5 * 9.9 * (2 * t - 1) / T ** 2), rel=1e-6)
+
+
+@pytest.mark.parametrize("schedule", SCHEDULES)
+@pytest.mark.parametrize("T", [5, 20, 100])
+def test_every_schedule_is_monotone_and_has_positive_posterior_variance(schedule: str, T: int) -> None:
+    s = DiffusionSchedule(T, schedule)
+    assert ((s.betas > 0) & (s.betas < 1)).all()
+    assert (s.alpha_bars[1:] < s.alpha_bars[:-1]).all() and s.alpha_bars[-1] < 0.01
+    assert s.posterior_variance[0] == 0 and (s.posterior_variance[1:] > 0).all()
+    assert torch.isfinite(s.posterior_log_variance).all()
+    assert torch.allclose(s.posterior_log_variance[1:].exp(), s.posterior_variance[1:], rtol=1e-5)
+    assert not s.state_dict()  # derived buffers stay out of checkpoints
+
+
+def test_unknown_schedule_names_the_allowed_ones() -> None:
+    with pytest.raises(ValueError, match="cosine"):
+        make_betas(10, "sigmoid")
+    with pytest.raises(ValueError, match="outside"):
+        make_betas(10, "vp", beta_min=0.0, beta_max=0.0)
+
+
+def test_q_sample_and_predict_x0_are_inverse() -> None:
+    g = torch.Generator().manual_seed(0)
+    s = DiffusionSchedule(20)
+    x0, noise = torch.rand(64, 3, generator=g) * 2 - 1, torch.randn(64, 3, generator=g)
+    t = torch.randint(0, 20, (64,), generator=g)
+    assert torch.allclose(s.predict_x0(s.q_sample(x0, t, noise), t, noise), x0, atol=1e-4)
+    assert torch.allclose(s.q_sample(x0, 0, noise), s.sqrt_alpha_bars[0] * x0 + s.sqrt_one_minus_alpha_bars[0] * noise)
+
+
+def test_posterior_is_the_gaussian_conditional() -> None:
+    s, t = DiffusionSchedule(20), 7
+    x0, x_t = torch.tensor([[0.3]]), torch.tensor([[-0.5]])
+    ab_prev, a, b = s.alpha_bars[t - 1].double(), s.alphas[t].double(), s.betas[t].double()
+    var = 1.0 / (1.0 / (1 - ab_prev) + a / b)  # prior N(sqrt(ab_prev) x0, 1 - ab_prev), x_t | x ~ N(sqrt(a) x, b)
+    mean = var * (ab_prev.sqrt() * 0.3 / (1 - ab_prev) + a.sqrt() * -0.5 / b)
+    m, v, log_v = s.posterior(x0, x_t, torch.tensor([t]))
+    assert m.item() == pytest.approx(mean.item(), rel=1e-4) and v.item() == pytest.approx(var.item(), rel=1e-4)
+    assert log_v.exp().item() == pytest.approx(var.item(), rel=1e-4)
+
+
+def test_time_embedding_table_matches_per_step_calls() -> None:
+    emb = TimeEmbedding(20, 16)
+    t = torch.tensor([0, 5, 19])
+    assert emb(t).shape == (3, 16) and torch.allclose(emb.table()[t], emb(t))
+    assert torch.allclose(SinusoidalTimeEmbedding(16)(t), emb.sinusoid[t])
+
+
+def test_fast_mish_matches_pytorch_values_and_gradients() -> None:
+    x = torch.randn(64, 256) * 5
+    x[0, :7] = torch.tensor([-100.0, -30.0, -10.0, 0.0, 30.0, 60.0, 100.0])  # 60, 100: (1 + e^x)^2 overflows
+    xa, xb = x.clone().requires_grad_(), x.clone().requires_grad_()
+    ya, yb = F.mish(xa), fast_mish(xb)
+    (ya * x).sum().backward()
+    (yb * x).sum().backward()
+    assert torch.allclose(ya, yb, atol=1e-5) and torch.allclose(xa.grad, xb.grad, atol=1e-4)
+    with torch.no_grad():  # the path without autograd
+        assert torch.allclose(fast_mish(x), F.mish(x), atol=1e-5)
+
+
+def test_shapes_bounds_and_acting_path() -> None:
+    torch.manual_seed(0)
+    net = DiffusionNet(**SMALL, num_steps=5)
+    obs = torch.randn(4, 3) * 10
+    a = net(obs)
+    assert a.shape == (4, 2) and a.abs().max() <= 1.0 and a.requires_grad
+    many = net.sample(obs, n=7)
+    assert many.shape == (4, 7, 2) and many.abs().max() <= 1.0 and not torch.equal(many[:, 0], many[:, 1])
+    with pytest.raises(ValueError, match="expected"):
+        net.sample(obs, noise=torch.zeros(5, 3, 2))
+    one = net.act(obs[0])
+    assert one.shape == (2,) and not one.requires_grad and one.abs().max() <= 1.0
+    assert net.act(obs).shape == (4, 2) and DiffusionNet.has_log_prob is False
+
+
+def test_factory_passes_the_policy_keys_and_drops_the_others() -> None:
+    """What create_apprfunc does with a config: policy_num_steps etc. arrive, policy_learning_rate does not."""
+    register("TEST_DIFFUSION", "DiffusionNet", "gops_dsacd.apprfunc.diffusion_net:DiffusionNet", overwrite=True)
+    kw = dict(policy_func_type="TEST_DIFFUSION", policy_func_name="DiffusionNet", policy_hidden_sizes=[16, 16],
+              policy_hidden_activation="mish", policy_num_steps=5, policy_schedule="cosine", policy_time_dim=8,
+              policy_learning_rate=1e-4, policy_act_distribution="default", policy_output_activation="linear",
+              obsv_dim=3, action_dim=2)
+    net = create_apprfunc(**get_apprfunc_dict("policy", **kw))
+    assert isinstance(net, DiffusionNet) and net.num_steps == 5 and net.schedule.schedule == "cosine"
+    assert net.eps_net.time_dim == 8 and net(torch.zeros(2, 3)).shape == (2, 2)
+
+
+@pytest.mark.parametrize("n", [1, 8])
+def test_chain_form_equals_per_sample_form(n: int) -> None:
+    torch.manual_seed(0)
+    net = DiffusionNet(**SMALL, num_steps=5)
+    obs, a_t = torch.randn(3, 3), torch.randn(3 * n, 2)
+    eps_fn = net.eps_net.chain_eps_fn(obs, n=n)
+    for t in range(5):
+        ref = net.eps(obs.repeat_interleave(n, 0), a_t, torch.full((3 * n,), t))
+        assert torch.allclose(eps_fn(a_t, torch.tensor(t)), ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("batch", [8, 64])
+def test_gradients_reach_every_parameter_through_all_steps(batch: int) -> None:
+    torch.manual_seed(0)
+    net = DiffusionNet(**SMALL, num_steps=20)
+    net.act(torch.randn(2, 3))  # acting first: the step tensors it caches must serve autograd as well
+    noise = torch.randn(20, batch, 2, requires_grad=True)
+    net.sample(torch.randn(batch, 3), noise=noise).sum().backward()
+    for name, p in net.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+    assert noise.grad[0].abs().sum() > 0  # x_T reaches the action through all 20 steps
+
+
+def test_deterministic_mode_and_generator_are_repeatable() -> None:
+    torch.manual_seed(0)
+    net = DiffusionNet(**SMALL, num_steps=10)
+    obs = torch.randn(5, 3)
+    assert torch.equal(net.sample(obs, deterministic=True), net.sample(obs, deterministic=True))
+    assert torch.equal(net.act(obs, deterministic=True), net.act(obs, deterministic=True))
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    assert torch.equal(net.act(obs, generator=g1), net.act(obs, generator=g2))
+    assert not torch.equal(net.act(obs), net.act(obs))
+
+
+def _mixture_eps_fn(s: DiffusionSchedule, mus: torch.Tensor, sd: float):
+    """The exact noise prediction for x0 ~ mixture of N(mu_k, sd^2) (equal weights): -sqrt(1 - ab) * score."""
+    def eps_fn(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        ab = s.alpha_bars[t]
+        m, v = ab.sqrt() * mus, ab * sd ** 2 + 1 - ab
+        w = torch.softmax(-(x - m) ** 2 / (2 * v), dim=-1)
+        return -(1 - ab).sqrt() * (w * (m - x) / v).sum(-1, keepdim=True)
+    return eps_fn
+
+
+@pytest.mark.parametrize("schedule", SCHEDULES)
+def test_samplers_with_the_exact_noise_prediction_recover_both_modes(schedule: str) -> None:
+    """The chains themselves, without learning: 20 steps of either sampler reproduce the two modes."""
+    s, g = DiffusionSchedule(20, schedule), torch.Generator().manual_seed(0)
+    eps_fn = _mixture_eps_fn(s, torch.tensor([-0.6, 0.6]), 0.05)
+    _assert_two_modes(s.p_sample_loop(eps_fn, (2000, 1), generator=g).squeeze(1), 0.0, -0.6, 0.6, 0.03)
+    _assert_two_modes(s.ddim_sample_loop(eps_fn, (2000, 1), generator=g).squeeze(1), 0.0, -0.6, 0.6, 0.03)
+
+
+def _train(loss_fn, params, steps: int = 700, lr: float = 2e-2, drop_at: int = 500) -> list[float]:
+    """Adam, lr / 10 after `drop_at` steps. A small net at a high rate leaves the early plateau (the Gaussian fit of
+    the two modes, loss about 0.25) within about 350 steps for seeds 0-7; the drop then sharpens the modes."""
+    opt = torch.optim.Adam(params, lr=lr)
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, [drop_at], 0.1)
+    losses = []
+    for _ in range(steps):
+        loss = loss_fn()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        losses.append(loss.item())
+    return losses
+
+
+def _assert_two_modes(x: torch.Tensor, split: float, lo: float, hi: float, tol: float) -> None:
+    left = x < split
+    assert 0.25 <= left.float().mean().item() <= 0.75
+    assert abs(x[left].median().item() - lo) < tol and abs(x[~left].median().item() - hi) < tol
+
+
+def _bimodal(n: int, g: torch.Generator) -> torch.Tensor:
+    """n draws of 0.5 N(-1, 0.05^2 / 0.6^2) + 0.5 N(1, .): the unit-scale two-mode law both tests rescale."""
+    return torch.where(torch.rand(n, generator=g) < 0.5, -1.0, 1.0) + torch.randn(n, generator=g) * 0.05 / 0.6
+
+
+def test_policy_learns_a_bimodal_action_law() -> None:
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    net = DiffusionNet(obs_dim=1, act_dim=1, hidden_sizes=(32, 32, 32), num_steps=20)
+    obs = torch.zeros(256, 1)  # a constant dummy state: the law of a is unconditional
+    losses = _train(lambda: net.loss(obs, (0.6 * _bimodal(256, g)).unsqueeze(1), g), net.parameters())
+    assert sum(losses[-50:]) / 50 < 0.6 * sum(losses[:10]) / 10
+    a = net.act(torch.zeros(500, 1), generator=g).squeeze(1)
+    assert a.abs().max() <= 1.0
+    _assert_two_modes(a, 0.0, -0.6, 0.6, 0.1)
+
+
+def test_value_stand_in_scalar_return_given_a_2d_condition() -> None:
+    """z | c = 500 + 200 c_0 +- 80 (two modes), in return-like units: standardise, fit, sample with clip=None."""
+    torch.manual_seed(1)
+    g = torch.Generator().manual_seed(1)
+    sched, net = DiffusionSchedule(20), ConditionalEpsMLP(cond_dim=2, x_dim=1, hidden_sizes=(32, 32, 32))
+
+    def draw(n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        c = torch.rand(n, 2, generator=g) * 2 - 1
+        return c, 500 + 200 * c[:, :1] + 80 * _bimodal(n, g).unsqueeze(1)
+
+    c, z = draw(4096)
+    mu, sd = z.mean(), z.std()  # the fixed standardisation a DVN would keep as running statistics
+
+    def loss() -> torch.Tensor:
+        cb, zb = draw(256)
+        return sched.diffusion_loss(lambda x, t: net(x, cb, t), (zb - mu) / sd, g)
+
+    losses = _train(loss, net.parameters())
+    assert sum(losses[-50:]) / 50 < 0.6 * sum(losses[:10]) / 10
+    with torch.no_grad():
+        for c0 in (-0.5, 0.5):
+            cond = torch.tensor([[c0, 0.0]]).expand(500, 2)
+            x = sched.p_sample_loop(net.chain_eps_fn(cond), (500, 1), clip=None, generator=g)
+            centre = 500 + 200 * c0
+            _assert_two_modes(x.squeeze(1) * sd + mu, centre, centre - 80, centre + 80, 0.1 * sd.item())
+            x = sched.ddim_sample_loop(net.chain_eps_fn(cond), (500, 1), generator=g)
+            _assert_two_modes(x.squeeze(1) * sd + mu, centre, centre - 80, centre + 80, 0.1 * sd.item())

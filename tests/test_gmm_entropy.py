@@ -1,0 +1,199 @@
+"""Batched GMM entropy against scikit-learn (per-state fits on the same data) and against known mixtures.
+
+Tolerance rule: 3 % relative, with the scale floored at 0.5 * d nats, i.e. |H - H_ref| <= 0.03 * max(|H_ref|, 0.5 d).
+The floor matters only where the entropy is near 0 (a d-dim Gaussian of per-dim std 0.242 has entropy 0), where a
+relative check would demand an absolute precision that no estimate from a few hundred samples has.
+"""
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from gops_dsacd.utils.gmm_entropy import fit_gmm, gmm_entropy, mixture_entropy_formula
+
+LOG_2PIE = math.log(2 * math.pi * math.e)
+
+
+def close(h: float, ref: float, d: int, rel: float = 0.03) -> bool:
+    return abs(h - ref) <= rel * max(abs(ref), 0.5 * d)
+
+
+def make_mixture(states: int, n: int, d: int, k: int, sep: float, seed: int):
+    """Per state: K components, random SPD covariances (per-dim std about 0.1-0.3), means on a random direction set
+    `sep` component-stds apart (sep >= 6: separated; sep <= 2: overlapping). Returns float32 samples and the truth."""
+    rng = np.random.default_rng(seed)
+    x = np.empty((states, n, d))
+    w_all, mu_all, cov_all = np.empty((states, k)), np.empty((states, k, d)), np.empty((states, k, d, d))
+    for s in range(states):
+        w = rng.dirichlet(np.full(k, 4.0))
+        a = rng.normal(size=(k, d, d)) / math.sqrt(d)
+        cov = 0.2 ** 2 * (0.5 * a @ a.transpose(0, 2, 1) + 0.5 * np.eye(d)) * rng.uniform(0.5, 2, (k, 1, 1))
+        mu = np.zeros((k, d))
+        for j in range(1, k):  # each new mean `sep` stds away from all previous ones along a random direction
+            for _ in range(100):
+                step = rng.normal(size=d)
+                cand = mu[rng.integers(j)] + sep * 0.2 * step / np.linalg.norm(step)
+                if np.all(np.linalg.norm(mu[:j] - cand, axis=1) >= 0.9 * sep * 0.2):
+                    break
+            mu[j] = cand
+        comp = rng.choice(k, n, p=w)
+        z = rng.standard_normal((n, d))
+        x[s] = mu[comp] + np.einsum("nij,nj->ni", np.linalg.cholesky(cov)[comp], z)
+        w_all[s], mu_all[s], cov_all[s] = w, mu, cov
+    return torch.tensor(x, dtype=torch.float32), (w_all, mu_all, cov_all)
+
+
+def sklearn_entropy(x: torch.Tensor, k: int) -> np.ndarray:
+    from sklearn.mixture import GaussianMixture
+    out = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for s, xs in enumerate(x.double().numpy()):
+            g = GaussianMixture(k, covariance_type="full", reg_covar=1e-6, random_state=s).fit(xs)
+            out.append(mixture_entropy_formula(torch.tensor(g.weights_[None]), torch.tensor(g.covariances_[None])))
+    return torch.cat(out).numpy()
+
+
+def gaussian_entropy(cov: np.ndarray) -> np.ndarray:
+    return 0.5 * (cov.shape[-1] * LOG_2PIE + np.linalg.slogdet(cov)[1])
+
+
+@pytest.mark.parametrize("d,k,sep,n,states", [
+    (1, 1, 0, 200, 8), (1, 2, 8, 200, 8), (1, 3, 1.5, 300, 16),
+    (2, 2, 1.5, 200, 16), (2, 3, 8, 300, 8),
+    (6, 3, 8, 200, 8), (6, 2, 2, 200, 16),
+    (17, 1, 0, 300, 8), (17, 3, 14, 600, 8), (17, 2, 2, 600, 8),
+])
+def test_matches_sklearn(d, k, sep, n, states):
+    x, _ = make_mixture(states, n, d, k, sep, seed=100 * d + 10 * k + int(sep))
+    h = gmm_entropy(x, n_components=k, generator=torch.Generator().manual_seed(1))
+    ref = sklearn_entropy(x, k)
+    assert close(h.double().mean().item(), float(ref.mean()), d), (h.mean().item(), ref.mean())
+
+
+@pytest.mark.parametrize("d,k,n", [(1, 2, 8000), (2, 3, 8000), (6, 1, 4000), (6, 2, 8000)])
+def test_matches_true_parameters_when_well_sampled(d, k, n):
+    x, (w, _, cov) = make_mixture(8, n, d, k, sep=10, seed=7 + d + k)
+    h = gmm_entropy(x, n_components=k).double().mean().item()
+    truth = float(mixture_entropy_formula(torch.tensor(w), torch.tensor(cov)).mean())
+    assert close(h, truth, d), (h, truth)
+
+
+def true_mixture_entropy(w, mu, cov, m=200_000, seed=0) -> float:
+    """-E[log f] of the TRUE mixture by plain Monte Carlo with scipy's densities (independent of the module)."""
+    from scipy.stats import multivariate_normal
+    rng = np.random.default_rng(seed)
+    comp = rng.choice(len(w), m, p=w)
+    a = np.concatenate([rng.multivariate_normal(mu[j], cov[j], int((comp == j).sum())) for j in range(len(w))])
+    dens = sum(w[j] * multivariate_normal(mu[j], cov[j]).pdf(a) for j in range(len(w)))
+    return float(-np.log(dens).mean())
+
+
+def test_monte_carlo_below_formula_and_near_truth():
+    # separated: the formula is nearly tight, MC must not exceed it (beyond its sampling error)
+    x, (w, mu, cov) = make_mixture(4, 1500, 2, 3, sep=8, seed=3)
+    g = torch.Generator().manual_seed(0)
+    h_f, p = gmm_entropy(x, 3, generator=g, return_params=True)
+    h_mc = gmm_entropy(x, 3, method="monte_carlo", mc_samples=20_000, generator=torch.Generator().manual_seed(0))
+    assert torch.all(h_mc <= h_f + 0.02)
+    truth = np.mean([true_mixture_entropy(w[s], mu[s], cov[s], 50_000, s) for s in range(4)])
+    assert close(h_mc.double().mean().item(), truth, 2), (h_mc.mean().item(), truth)
+    # overlapping: the gap is real, so the bound is strict for every state
+    x, _ = make_mixture(4, 1500, 1, 2, sep=1.0, seed=4)
+    h_f = gmm_entropy(x, 2)
+    h_mc = gmm_entropy(x, 2, method="monte_carlo", mc_samples=20_000)
+    assert torch.all(h_mc < h_f), (h_mc, h_f)
+
+
+def test_formula_against_numpy():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(3, 4, 4))
+    cov, w = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(4), np.array([0.2, 0.3, 0.5])
+    ref = -(w * np.log(w)).sum() + (w * gaussian_entropy(cov)).sum()
+    assert mixture_entropy_formula(torch.tensor(w[None]), torch.tensor(cov[None])).item() == pytest.approx(ref)
+
+
+@pytest.mark.parametrize("d", [1, 6, 17])
+def test_identical_samples_give_reg_covar_floor(d):
+    x = torch.full((3, 50, d), 0.3)
+    x[1] = -0.7
+    h, p = gmm_entropy(x, 3, return_params=True)
+    floor = 0.5 * d * math.log(2 * math.pi * math.e * 1e-6)
+    assert torch.isfinite(h).all() and torch.allclose(h.double(), torch.full((3,), floor, dtype=torch.float64),
+                                                      atol=1e-3)
+    assert torch.allclose(p.weights.sum(-1), torch.ones(3, dtype=torch.float64))
+
+
+def test_empty_components_and_constant_dimension_stay_finite():
+    # two distinct points for three components: one component has no data at all
+    x = torch.zeros(4, 60, 3)
+    x[:, 30:] = 1.0
+    h, p = gmm_entropy(x, 3, return_params=True)
+    assert torch.isfinite(h).all() and all(torch.isfinite(t).all() for t in p[:3])
+    assert (p.weights > 0).all() and torch.allclose(p.weights.sum(-1), torch.ones(4, dtype=torch.float64))
+    # a clipped action dimension (constant in every sample) hits the reg_covar floor in that dimension only
+    y, _ = make_mixture(8, 300, 4, 2, sep=8, seed=11)
+    y[..., 0] = 1.0
+    h = gmm_entropy(y, 2).double().mean().item()
+    assert math.isfinite(h) and close(h, float(sklearn_entropy(y, 2).mean()), 4)
+
+
+def test_clipped_policy_actions_match_sklearn():
+    # the realistic case: modes near the action bound, a quarter of all coordinates clipped exactly to +-1. EM then
+    # has many local optima and a state's estimate moves by up to ~1.5 nats between initialisations (sklearn's own
+    # too), so compare the fit quality (mean log-likelihood) and the batch entropy over many states, at 5 %.
+    from sklearn.mixture import GaussianMixture
+    rng = np.random.default_rng(0)
+    x = np.empty((64, 200, 6))
+    for s in range(len(x)):
+        m = rng.integers(1, 4)
+        mu, sd, c = rng.uniform(-1.3, 1.3, (m, 6)), rng.uniform(0.05, 0.3, (m, 6)), rng.choice(m, 200)
+        x[s] = np.clip(mu[c] + sd[c] * rng.standard_normal((200, 6)), -1, 1)
+    h, p = gmm_entropy(torch.tensor(x, dtype=torch.float32), 3, return_params=True)
+    assert torch.isfinite(h).all() and p.converged.all()
+    lb, hs = [], []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for s, xs in enumerate(x.astype(np.float32).astype(np.float64)):
+            g = GaussianMixture(3, covariance_type="full", reg_covar=1e-6, random_state=s).fit(xs)
+            lb.append(g.lower_bound_)
+            hs.append(float(mixture_entropy_formula(torch.tensor(g.weights_[None]), torch.tensor(g.covariances_[None]))))
+    assert p.lower_bound.mean().item() >= np.mean(lb) - 0.05
+    assert close(h.double().mean().item(), float(np.mean(hs)), 6, rel=0.05)
+
+
+def test_invalid_inputs_raise():
+    x = torch.randn(4, 20, 2)
+    x[1, 3, 0], x[2, 0, 1] = float("nan"), float("inf")
+    with pytest.raises(ValueError, match=r"NaN or inf.*2 of 4 states"):
+        gmm_entropy(x)
+    with pytest.raises(ValueError, match="n_samples=2 < n_components=3"):
+        gmm_entropy(torch.randn(4, 2, 2))
+    with pytest.raises(ValueError, match="batch, n_samples, dim"):
+        gmm_entropy(torch.randn(20, 2))
+    with pytest.raises(ValueError, match="method"):
+        gmm_entropy(torch.randn(2, 20, 2), method="exact")
+
+
+def test_shapes_dtype_params_and_determinism():
+    x, _ = make_mixture(5, 120, 3, 2, sep=8, seed=5)
+    h, p = gmm_entropy(x, 2, return_params=True)
+    assert h.shape == (5,) and h.dtype == torch.float32 and h.device == x.device
+    assert p.weights.shape == (5, 2) and p.means.shape == (5, 2, 3) and p.covariances.shape == (5, 2, 3, 3)
+    assert p.lower_bound.shape == (5,) and p.converged.all()
+    assert gmm_entropy(x.double(), 2).dtype == torch.float32
+    assert torch.equal(gmm_entropy(x, 2, generator=torch.Generator().manual_seed(3)),
+                       gmm_entropy(x, 2, generator=torch.Generator().manual_seed(3)))
+    for kw in (dict(n_init=3), dict(init="random"), dict(kmeans_iter=0)):
+        assert close(gmm_entropy(x, 2, **kw).mean().item(), h.mean().item(), 3), kw
+
+
+def test_converged_states_are_frozen():
+    x, _ = make_mixture(6, 200, 2, 3, sep=1.5, seed=8)
+    full = fit_gmm(x, 3, generator=torch.Generator().manual_seed(0))
+    assert full.n_iter.min() < full.n_iter.max()
+    first = int(full.n_iter.argmin())
+    short = fit_gmm(x, 3, max_iter=int(full.n_iter[first]), generator=torch.Generator().manual_seed(0))
+    assert torch.equal(short.covariances[first], full.covariances[first]) and short.converged[first]
