@@ -1,0 +1,239 @@
+"""Diffusion math shared by the diffusion policy (apprfunc/diffusion_net.py) and the diffusion value network.
+
+Conventions (generic over the sample shape and the conditioning):
+- A step index `t` is 0-based: t = 0..T-1 stands for the paper's t = 1..T. It is either a LongTensor of shape [B]
+  (one step per sample, as in training) or a 0-d LongTensor (one step for the whole batch, as in sampling).
+- `eps_fn(x_t, t) -> eps` predicts the noise of x_t; it closes over whatever it is conditioned on (s, or (s, a)).
+- Every buffer is derived from the constructor arguments and is non-persistent: it stays out of state_dict, so a
+  checkpoint can never silently replace the schedule that the Python-float copies below were built from.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+SCHEDULES = ("vp", "linear", "cosine")
+
+
+def make_betas(num_steps: int, schedule: str = "vp", beta_min: float = 0.1, beta_max: float = 10.0,
+               beta_start: float = 1e-4, beta_end: float = 2e-2, cosine_s: float = 0.008) -> torch.Tensor:
+    """betas [T] in float64 for "vp" (DACER), "linear" (DDPM) or "cosine" (Nichol & Dhariwal)."""
+    T = num_steps
+    if T < 1:
+        raise ValueError(f"num_steps={T}; allowed: an integer >= 1")
+    if schedule == "vp":
+        # alpha_t = exp(-b_min/T - 0.5 (b_max - b_min)(2t - 1)/T^2): alpha_bar_T = exp(-b_min - (b_max - b_min)/2)
+        t = torch.arange(1, T + 1, dtype=torch.float64)
+        betas = 1.0 - torch.exp(-beta_min / T - 0.5 * (beta_max - beta_min) * (2 * t - 1) / T ** 2)
+    elif schedule == "linear":
+        # DDPM's 1e-4..2e-2 are for T = 1000; scale by 1000/T (improved DDPM) so that a short chain still ends near
+        # N(0, I), and cap at 0.999 as the cosine schedule does.
+        scale = 1000.0 / T
+        betas = torch.linspace(beta_start * scale, beta_end * scale, T, dtype=torch.float64).clamp(max=0.999)
+    elif schedule == "cosine":
+        steps = torch.arange(T + 1, dtype=torch.float64) / T
+        f = torch.cos((steps + cosine_s) / (1 + cosine_s) * math.pi / 2) ** 2
+        betas = (1.0 - f[1:] / f[:-1]).clamp(max=0.999)
+    else:
+        raise ValueError(f"unknown schedule {schedule!r}; allowed: {', '.join(SCHEDULES)}")
+    if not bool(((betas > 0) & (betas < 1)).all()):  # a zero beta divides by zero in the posterior
+        raise ValueError(f"schedule {schedule!r} with these parameters gives betas outside (0, 1): "
+                         f"{betas.min().item():.3g}..{betas.max().item():.3g}; check beta_min < beta_max etc.")
+    return betas
+
+
+class DiffusionSchedule(nn.Module):
+    """Precomputed DDPM quantities for a T-step chain, plus forward noising, the loss and ancestral sampling."""
+
+    def __init__(self, num_steps: int = 20, schedule: str = "vp", beta_min: float = 0.1, beta_max: float = 10.0,
+                 beta_start: float = 1e-4, beta_end: float = 2e-2, cosine_s: float = 0.008) -> None:
+        super().__init__()
+        self.num_steps, self.schedule = num_steps, schedule
+        b = make_betas(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
+        a = 1.0 - b
+        ab = torch.cumprod(a, 0)
+        ab_prev = torch.cat((torch.ones(1, dtype=b.dtype), ab[:-1]))
+        post_var = b * (1.0 - ab_prev) / (1.0 - ab)
+        # DDPM: the variance at t = 0 is 0; its log is clipped to the value at t = 1 (never used for noise anyway).
+        post_log_var = torch.log(torch.cat((post_var[1:2], post_var[1:]))) if num_steps > 1 else torch.zeros(1)
+        table = dict(
+            betas=b, alphas=a, alpha_bars=ab, alpha_bars_prev=ab_prev,
+            sqrt_alpha_bars=ab.sqrt(), sqrt_one_minus_alpha_bars=(1.0 - ab).sqrt(),
+            sqrt_recip_alpha_bars=ab.rsqrt(), sqrt_recipm1_alpha_bars=(1.0 / ab - 1.0).sqrt(),
+            posterior_variance=post_var, posterior_log_variance=post_log_var,
+            posterior_mean_coef1=b * ab_prev.sqrt() / (1.0 - ab),
+            posterior_mean_coef2=(1.0 - ab_prev) * a.sqrt() / (1.0 - ab),
+        )
+        for name, value in table.items():
+            self.register_buffer(name, value.float(), persistent=False)
+        # The sampling loop runs t = T-1 .. 0. Its per-step scalars: Python floats where an op takes a Scalar argument
+        # (alpha=), 0-d tensors where a tensor is scaled (tensor * Python float costs a wrapped-number copy, ~2x).
+        def rev(v: torch.Tensor) -> list[float]:
+            return [float(u) for u in v.flip(0)]
+        self._loop = list(zip(rev(table["sqrt_recipm1_alpha_bars"]), rev(table["posterior_mean_coef1"]),
+                              rev(table["posterior_mean_coef2"]), rev((1.0 - ab_prev).sqrt())))
+        self._loop_std = torch.exp(0.5 * post_log_var).flip(0).float()  # per-step noise scale, loop order
+        self._cache: dict[tuple[torch.device, torch.dtype], tuple] = {}
+
+    def extra_repr(self) -> str:
+        return f"num_steps={self.num_steps}, schedule={self.schedule!r}"
+
+    @staticmethod
+    def _at(buf: torch.Tensor, t: torch.Tensor | int, x: torch.Tensor) -> torch.Tensor:
+        """buf[t] shaped to broadcast against x ([B] -> [B, 1, ...]; a scalar step stays a scalar)."""
+        v = buf[t]
+        return v.reshape(v.shape + (1,) * (x.dim() - v.dim())) if v.dim() else v
+
+    def q_sample(self, x0: torch.Tensor, t: torch.Tensor | int, noise: torch.Tensor) -> torch.Tensor:
+        """x_t = sqrt(alpha_bar_t) x0 + sqrt(1 - alpha_bar_t) noise."""
+        return self._at(self.sqrt_alpha_bars, t, x0) * x0 + self._at(self.sqrt_one_minus_alpha_bars, t, x0) * noise
+
+    def predict_x0(self, x_t: torch.Tensor, t: torch.Tensor | int, eps: torch.Tensor) -> torch.Tensor:
+        """The inverse of q_sample given the noise: x0 = x_t / sqrt(alpha_bar_t) - sqrt(1/alpha_bar_t - 1) eps."""
+        return self._at(self.sqrt_recip_alpha_bars, t, x_t) * x_t - self._at(self.sqrt_recipm1_alpha_bars, t, x_t) * eps
+
+    def posterior(self, x0: torch.Tensor, x_t: torch.Tensor, t: torch.Tensor | int
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Mean, variance and clipped log-variance of q(x_{t-1} | x_t, x0)."""
+        mean = self._at(self.posterior_mean_coef1, t, x0) * x0 + self._at(self.posterior_mean_coef2, t, x_t) * x_t
+        var = self._at(self.posterior_variance, t, x_t).expand_as(x_t)
+        return mean, var, self._at(self.posterior_log_variance, t, x_t).expand_as(x_t)
+
+    def _loop_tensors(self, device: torch.device, dtype: torch.dtype) -> tuple:
+        """(step indices, sqrt(1/ab), posterior coef2, sqrt(ab_prev), std) in loop order, made once per device and
+        dtype. Built outside inference mode so that a chain with autograd can use what an acting call cached."""
+        key = (device, dtype)
+        if key not in self._cache:
+            with torch.inference_mode(False), torch.no_grad():
+                def rev(v: torch.Tensor) -> tuple[torch.Tensor, ...]:
+                    return v.flip(0).to(device, dtype).unbind(0)
+                self._cache[key] = (torch.arange(self.num_steps - 1, -1, -1, device=device).unbind(0),
+                                    rev(self.sqrt_recip_alpha_bars), rev(self.posterior_mean_coef2),
+                                    rev(self.alpha_bars_prev.sqrt()), self._loop_std.to(device, dtype))
+        return self._cache[key]
+
+    def draw_noise(self, shape: tuple[int, ...], generator: torch.Generator | None = None,
+                   device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> torch.Tensor:
+        """All the noise of one chain in one call: [T, *shape]; [0] is x_T, [k] the noise added by the k-th step."""
+        dev = device if device is not None else self.betas.device
+        return torch.randn((self.num_steps, *shape), generator=generator, device=dev,
+                           dtype=dtype or self.betas.dtype)
+
+    def p_sample_loop(self, eps_fn: EpsFn, shape: tuple[int, ...], clip: tuple[float, float] | None = (-1.0, 1.0),
+                      deterministic: bool = False, generator: torch.Generator | None = None,
+                      noise: torch.Tensor | None = None) -> torch.Tensor:
+        """DDPM ancestral sampling from x_T ~ N(0, I), differentiable through every step (reparameterised).
+
+        clip: box for the x0 prediction (the action box for a policy; None for an unbounded target such as a
+        normalised return). The last step returns the (clipped) x0 prediction itself: its posterior mean is exactly
+        x0 and no noise is added, so a clipped chain never leaves the box.
+        deterministic: no random draw at all. The chain starts at x_T = noise[0] if `noise` is given, else at the
+        prior mean 0, and follows the posterior means without per-step noise. This is a deterministic map of the
+        conditioning (an evaluation mode), NOT the mode of the model's distribution: for a multimodal model started
+        at 0 it can land between modes. Use ddim_sample_loop for a deterministic map that keeps the marginal.
+        noise: optional pre-drawn [T, *shape] noise (see draw_noise), e.g. shared between twin networks.
+        """
+        device, dtype, T = self.betas.device, self.betas.dtype, self.num_steps
+        idx, ra, c2_t, _, std = self._loop_tensors(device, dtype)
+        if noise is not None and tuple(noise.shape) != (T, *shape):
+            raise ValueError(f"noise has shape {tuple(noise.shape)}; expected (num_steps, *shape) = {(T, *shape)}")
+        if deterministic:
+            x = noise[0] if noise is not None else torch.zeros(shape, device=device, dtype=dtype)
+        else:
+            noise = self.draw_noise(shape, generator) if noise is None else noise
+            x = noise[0]
+            # std_k * noise_k for every step in one op; the last step adds none.
+            scaled = (noise[1:] * std[:T - 1].view(T - 1, *(1,) * len(shape))).unbind(0)
+        for k, (rm1, c1, c2, _) in enumerate(self._loop):
+            x0 = torch.add(x * ra[k], eps_fn(x, idx[k]), alpha=-rm1)  # predict_x0
+            if clip is not None:
+                x0 = x0.clamp(*clip)
+            if k == T - 1:
+                return x0
+            # posterior mean c1 x0 + c2 x_t (+ std noise)
+            x = torch.add(x * c2_t[k] if deterministic else torch.add(scaled[k], x, alpha=c2), x0, alpha=c1)
+        raise AssertionError("unreachable")
+
+    def ddim_sample_loop(self, eps_fn: EpsFn, shape: tuple[int, ...], clip: tuple[float, float] | None = None,
+                         generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """DDIM (eta = 0) over all T steps: x_{t-1} = sqrt(ab_{t-1}) x0 + sqrt(1 - ab_{t-1}) eps.
+
+        Deterministic given x_T (noise[0], or a fresh N(0, I) draw) and, unlike the noiseless DDPM path, it maps
+        x_T ~ N(0, I) to (approximately) the model's distribution: the "shared initial noise, deterministic chain"
+        option for twin value networks. Differentiable like p_sample_loop.
+        """
+        device, dtype = self.betas.device, self.betas.dtype
+        idx, ra, _, sab_prev, _ = self._loop_tensors(device, dtype)
+        x = noise[0] if noise is not None else torch.randn(shape, generator=generator, device=device, dtype=dtype)
+        for k, (rm1, _, _, s1ab_prev) in enumerate(self._loop):
+            eps = eps_fn(x, idx[k])
+            x0 = torch.add(x * ra[k], eps, alpha=-rm1)
+            if clip is not None:
+                x0 = x0.clamp(*clip)
+                eps = (x * ra[k] - x0) / rm1  # the noise consistent with the clipped x0
+            x = x0 if k == self.num_steps - 1 else torch.add(x0 * sab_prev[k], eps, alpha=s1ab_prev)
+        return x
+
+    def diffusion_loss(self, eps_fn: EpsFn, x0: torch.Tensor, generator: torch.Generator | None = None,
+                       reduction: str = "mean") -> torch.Tensor:
+        """L_simple = || eps - eps_fn(q_sample(x0, t, eps), t) ||^2, one t ~ U{0..T-1} per sample (row of x0).
+
+        reduction "none" gives the per-sample loss [B] (mean over the sample's other dimensions).
+        """
+        B = x0.shape[0]
+        t = torch.randint(0, self.num_steps, (B,), generator=generator, device=x0.device)
+        eps = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
+        err = F.mse_loss(eps_fn(self.q_sample(x0, t, eps), t), eps, reduction="none")
+        per_sample = err.reshape(B, -1).mean(1)
+        return per_sample.mean() if reduction == "mean" else per_sample
+
+
+class TimeEmbedding(nn.Module):
+    """Sinusoidal embedding (dim 16) of the integer step index, then Linear(32) - mish - Linear(dim) (DACER).
+
+    The sinusoidal part takes only T values: it is a [T, dim] buffer. `table()` runs the MLP on all T rows in one
+    call, which a sampling chain does once instead of once per step.
+    """
+
+    def __init__(self, num_steps: int, dim: int = 16, hidden: int = 32, activation: str = "mish") -> None:
+        super().__init__()
+        from gops_dsacd.apprfunc.mlp import mlp  # lazy: apprfunc imports this module
+
+        self.dim = dim
+        self.register_buffer("sinusoid", sinusoidal_embedding(torch.arange(num_steps), dim), persistent=False)
+        self.mlp = mlp([dim, hidden, dim], activation)
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        """[B] or 0-d step indices -> [B, dim] or [dim]."""
+        return self.mlp(self.sinusoid[t])
+
+    def table(self) -> torch.Tensor:
+        """[T, dim]: the embedding of every step."""
+        return self.mlp(self.sinusoid)
+
+
+def sinusoidal_embedding(t: torch.Tensor, dim: int, max_period: float = 10_000.0) -> torch.Tensor:
+    """[N] positions -> [N, dim] = (sin(t f_j), cos(t f_j)), f_j geometric from 1 to 1/max_period."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float64) / max(half - 1, 1))
+    args = t.double()[:, None] * freqs[None]
+    emb = torch.cat((torch.sin(args), torch.cos(args)), dim=-1)
+    if dim % 2:
+        emb = F.pad(emb, (0, 1))
+    return emb.float()
+
+
+class SinusoidalTimeEmbedding(nn.Module):
+    """The sinusoidal part alone (no parameters): [B] step indices -> [B, dim]."""
+
+    def __init__(self, dim: int = 16, max_period: float = 10_000.0) -> None:
+        super().__init__()
+        self.dim, self.max_period = dim, max_period
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return sinusoidal_embedding(t.reshape(-1), self.dim, self.max_period).to(t.device)
