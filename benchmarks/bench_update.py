@@ -30,7 +30,8 @@ from gops_dsacd.trainer.sampler.off_sampler import OffSampler  # noqa: E402
 
 BATCH = 256
 HIDDEN = [256, 256, 256]
-NETWORKS = {"Hopper": (11, 3), "Humanoid": (348, 17)}  # name -> (obs_dim, action_dim)
+NETWORKS = {"Hopper": (11, 3), "HalfCheetah": (17, 6), "Humanoid": (348, 17)}  # name -> (obs_dim, action_dim)
+DIFFUSION_POLICY_ALGS = ("DACER", "DSACD")
 SAMPLER_K = 10  # env steps per env per sample() call
 SAMPLER_VECTOR_NUMS = (1, 20)
 
@@ -39,6 +40,9 @@ def alg_kwargs(name: str, obs_dim: int, act_dim: int, device: str) -> dict[str, 
     """Generic kwargs: env sizes, networks and learning rates; func names and the rest default in each algorithm."""
     net = {f"{k}_{key}": v for k in ("value", "policy")
            for key, v in (("hidden_sizes", HIDDEN), ("hidden_activation", "gelu"), ("output_activation", "linear"))}
+    if name in DIFFUSION_POLICY_ALGS:  # their policy is a DiffusionNet: the spec's mish body, T = 20
+        net["policy_hidden_activation"] = "mish"
+        del net["policy_output_activation"]
     return dict(algorithm=name, obsv_dim=obs_dim, action_dim=act_dim, action_type="continu",
                 action_high_limit=[1.0] * act_dim, action_low_limit=[-1.0] * act_dim, enable_cuda=device == "cuda",
                 value_learning_rate=1e-4, policy_learning_rate=1e-4, alpha_learning_rate=3e-4, **net)

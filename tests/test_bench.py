@@ -30,7 +30,7 @@ def test_quick_run_writes_expected_rows(tmp_path):
     assert "CPU:" in text and "torch " in text and "date:" in text
     got = rows(text)
     update_rows = [r[:2] for r in got if r[0] == "SAC"]
-    assert update_rows == [["SAC", "Hopper (11/3)"], ["SAC", "Humanoid (348/17)"]]
+    assert update_rows == [["SAC", "Hopper (11/3)"], ["SAC", "HalfCheetah (17/6)"], ["SAC", "Humanoid (348/17)"]]
     sampler_rows = [r[:3] for r in got if r[0] != "SAC"]
     assert sampler_rows == [["1", "10", "random"], ["1", "10", "DSAC-T policy"],
                             ["20", "200", "random"], ["20", "200", "DSAC-T policy"]]
