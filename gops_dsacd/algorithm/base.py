@@ -38,6 +38,15 @@ class ApproxContainerBase(nn.Module):
     def act(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
         """Actions in [-1, 1] for a batch of observations: exploration when not deterministic."""
 
+    def estimate_q(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """The critic's estimate of E[return] at (obs, act), shape [B], in SCALED reward units (the units of the
+        rewards the critic was trained on: raw reward * reward_scale). The evaluator's value-bias check divides it
+        by reward_scale and compares it with the Monte-Carlo return of the unscaled rewards."""
+        raise NotImplementedError(
+            f"{type(self).__name__} does not implement estimate_q(obs, act) (the critic's estimate of E[return] "
+            f"in scaled reward units, shape [B]) that the evaluator's value-bias check needs; implement it in the "
+            f"container or set record_value_bias=False")
+
     def optimized_parameters(self, name: str) -> list[nn.Parameter]:
         return [p for group in self.optimizers[name].param_groups for p in group["params"]]
 

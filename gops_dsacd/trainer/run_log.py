@@ -61,6 +61,9 @@ class RunLog:
         self.writer.add_scalar(tb_tag("TAR_std"), result["TAR_std"], iteration)
         self.writer.add_scalar(tb_tag("TAR_time"), result["TAR"], int(total_time_s))
         self.writer.add_scalar(tb_tag("TAR_samples"), result["TAR"], samples)
+        for key in ("value_bias", "value_relative_bias"):  # absent when not recorded or no step was kept
+            if key in result:
+                self.writer.add_scalar(tb_tag(key), result[key], iteration)
         self.evaluation.append({**result, "iteration": iteration, "total_time_s": total_time_s,
                                 "collected_samples": samples})
 

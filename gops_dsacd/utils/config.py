@@ -133,6 +133,10 @@ register_keys({
     "num_eval_episode": _spec("int", **POS_INT),
     "eval_interval": _spec("int", **POS_INT),
     "eval_deterministic": _spec("bool"),
+    "record_value_bias": _spec("bool", doc="evaluation records the critic's value-estimation bias"),
+    "bias_exclude_steps": _spec("int", optional=True, **NONNEG_INT,
+                                doc="steps before a time-limit cut left out of the value bias; "
+                                    "None means ceil(log 0.01 / log gamma)"),
     "save_folder": _spec("str", optional=True, doc="None means results/<env_id>/<ALG>_<time>"),
     "apprfunc_save_interval": _spec("int", **POS_INT),
     "log_save_interval": _spec("int", **POS_INT),

@@ -6,6 +6,8 @@ TB_TAGS: dict[str, str] = {
     "TAR_time": "Evaluation/2. TAR-Total time [s]",
     "TAR_samples": "Evaluation/3. TAR-Collected samples",
     "TAR_std": "Evaluation/4. TAR std-RL iter",
+    "value_bias": "Evaluation/5. Value bias-RL iter",
+    "value_relative_bias": "Evaluation/6. Relative value bias-RL iter",
     "loss_actor": "Loss/Actor loss-RL iter",
     "loss_critic": "Loss/Critic loss-RL iter",
     "loss_alpha": "Loss/Alpha loss-RL iter",

@@ -1,7 +1,27 @@
 """Evaluation on a separate env without reward scaling: `num_eval_episode` episodes from fixed seeds, so every
-evaluation of a run (and of a resumed run) starts from the same states."""
+evaluation of a run (and of a resumed run) starts from the same states.
+
+Value-estimation bias (the paper's Table II), recorded when `record_value_bias` (default True):
+  at every step t of an evaluation episode with unscaled rewards r_0 .. r_{T-1},
+    G_t   = sum_{k=0}^{T-1-t} gamma^k r_{t+k}                the discounted Monte-Carlo return (no bootstrap)
+    Q_t   = networks.estimate_q(s_t, a_t) / reward_scale      the critic's estimate, back in unscaled units
+  (the critic learned from rewards * reward_scale; the evaluation env has reward_scale 1), and over the kept steps
+  of all episodes of one evaluation, pooled (each step weighs the same):
+    value_bias          = mean(Q_t - G_t)
+    value_relative_bias = mean((Q_t - G_t) / max(|G_t|, RELATIVE_BIAS_EPS))
+    value_bias_steps    = the number of kept steps.
+  Kept steps: a terminated episode keeps all its steps (its return is complete). A truncated episode (time limit)
+  misses the rewards after the cut, so its last n steps are left out, n = `bias_exclude_steps`, or when that is
+  None the effective horizon ceil(log(0.01) / log(gamma)) (gamma^n < 1 %: 459 for gamma = 0.99; all steps of a
+  truncated episode when gamma = 1). With no kept step (short truncated episodes) the three keys are omitted, never
+  NaN. Cost: one batched `estimate_q` call per episode on its kept steps.
+  The episodes are those of the evaluation policy (deterministic by default) and the estimate is what the critic
+  holds for its own training policy: for SAC / DSAC-T a soft value of the stochastic policy, which also counts the
+  discounted entropy bonuses that G_t does not.
+"""
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -33,21 +53,89 @@ def run_episode(env: Any, networks: Any, deterministic: bool, seed: int | None =
             "frames": frames}
 
 
+RELATIVE_BIAS_EPS = 1e-6  # floor of |G_t| in the relative bias
+
+
+def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """G_t = sum_k gamma^k r_{t+k} to the end of the given rewards (float64, same length)."""
+    rewards = np.asarray(rewards, dtype=np.float64)
+    returns = np.empty_like(rewards)
+    acc = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        acc = rewards[t] + gamma * acc
+        returns[t] = acc
+    return returns
+
+
+def effective_horizon(gamma: float, tolerance: float = 0.01) -> float:
+    """The smallest n with gamma^n < tolerance, ceil(log(tolerance) / log(gamma)); inf for gamma = 1."""
+    if gamma >= 1.0:
+        return math.inf
+    n = math.ceil(math.log(tolerance) / math.log(gamma))
+    while gamma ** n >= tolerance:  # settle a rounding of the logarithms either way (gamma = 0.1: n = 3, not 2)
+        n += 1
+    while n > 0 and gamma ** (n - 1) < tolerance:
+        n -= 1
+    return float(n)
+
+
+def kept_steps(length: int, truncated: bool, exclude_steps: float) -> int:
+    """How many leading steps of an episode enter the value bias: all of an episode that was not truncated (its
+    return is complete), all but the last `exclude_steps` of a truncated one (none when that is inf)."""
+    if not truncated:
+        return length
+    return 0 if math.isinf(exclude_steps) else max(length - int(exclude_steps), 0)
+
+
+def value_bias(episodes: list[dict[str, Any]], networks: Any, gamma: float, reward_scale: float,
+               exclude_steps: float, device: torch.device | str = "cpu") -> dict[str, float]:
+    """value_bias, value_relative_bias and value_bias_steps of the episodes (see the module docstring); {} when no
+    step is kept. An episode with `terminated` keeps all its steps, one with only `truncated` drops its last
+    `exclude_steps`."""
+    errors, returns = [], []
+    for ep in episodes:
+        n = kept_steps(len(ep["rew"]), ep["truncated"] and not ep["terminated"], exclude_steps)
+        if n == 0:
+            continue
+        g = discounted_returns(ep["rew"], gamma)[:n]
+        obs = torch.as_tensor(np.asarray(ep["obs"][:n]), dtype=torch.float32, device=device)
+        act = torch.as_tensor(np.asarray(ep["act"][:n]), dtype=torch.float32, device=device)
+        with torch.no_grad():
+            q = networks.estimate_q(obs, act).reshape(-1).double().cpu().numpy() / reward_scale
+        errors.append(q - g)
+        returns.append(g)
+    if not errors:
+        return {}
+    err, g = np.concatenate(errors), np.concatenate(returns)
+    return {"value_bias": float(err.mean()),
+            "value_relative_bias": float((err / np.maximum(np.abs(g), RELATIVE_BIAS_EPS)).mean()),
+            "value_bias_steps": int(err.size)}
+
+
 class Evaluator:
     def __init__(self, num_eval_episode: int = 10, eval_deterministic: bool = True, seed: int = 0, **kwargs: Any):
         self.env = create_env(**{**kwargs, "reward_scale": 1.0})
         self.num_eval_episode = num_eval_episode
         self.deterministic = eval_deterministic
         self.seed = seed
+        self.record_value_bias = kwargs.get("record_value_bias", True)
+        self.gamma = kwargs.get("gamma", 0.99)  # the algorithms' default discount
+        self.reward_scale = kwargs.get("reward_scale", 1.0)  # that of the training envs, which the critic learned
+        exclude = kwargs.get("bias_exclude_steps")
+        self.bias_exclude_steps = effective_horizon(self.gamma) if exclude is None else float(exclude)
 
     def run_evaluation(self, networks: Any, iteration: int, device: torch.device | str = "cpu") -> dict[str, float]:
         was_training = networks.training
         networks.eval()
-        episodes = [run_episode(self.env, networks, self.deterministic, self.seed + EVAL_SEED_OFFSET + k, device)
-                    for k in range(self.num_eval_episode)]
-        networks.train(was_training)
+        try:
+            episodes = [run_episode(self.env, networks, self.deterministic, self.seed + EVAL_SEED_OFFSET + k,
+                                    device) for k in range(self.num_eval_episode)]
+            bias = (value_bias(episodes, networks, self.gamma, self.reward_scale, self.bias_exclude_steps, device)
+                    if self.record_value_bias else {})
+        finally:
+            networks.train(was_training)
         returns = np.array([ep["rew"].sum() for ep in episodes])
         lengths = np.array([len(ep["rew"]) for ep in episodes])
         return {"iteration": iteration, "TAR": float(returns.mean()), "TAR_std": float(returns.std()),
                 "TAR_min": float(returns.min()), "TAR_max": float(returns.max()),
-                "episode_length": float(lengths.mean())}
+                "episode_length": float(lengths.mean()), **bias}

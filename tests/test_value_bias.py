@@ -1,0 +1,226 @@
+"""Value-estimation bias recorded by the evaluator: Monte-Carlo returns, the bias arithmetic (reward_scale undone,
+truncation exclusion, terminated episodes kept whole), estimate_q of the twin critics, and the columns a run writes."""
+from __future__ import annotations
+
+import csv
+import math
+import os
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from gops_dsacd.algorithm.base import ApproxContainerBase
+from gops_dsacd.create_pkg.create_env import register
+from gops_dsacd.train import train
+from gops_dsacd.trainer.evaluator.evaluator import (RELATIVE_BIAS_EPS, Evaluator, discounted_returns,
+                                                   effective_horizon, kept_steps)
+from gops_dsacd.utils.config import ConfigError, validate_config
+from tests.test_algorithms import make_alg
+
+TOY_ID = "test_constant_reward"
+
+
+class ConstantRewardEnv(gym.Env):
+    """obs = (t, 1); reward `reward` every step; terminated after `terminate_at` steps if given (else only the
+    TimeLimit around it ends the episode)."""
+
+    def __init__(self, reward: float = -2.0, terminate_at: int | None = None, render_mode: str | None = None):
+        self.reward, self.terminate_at = float(reward), terminate_at
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+        self.t = 0
+
+    def _obs(self) -> np.ndarray:
+        return np.array([self.t, 1.0], dtype=np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        terminated = self.terminate_at is not None and self.t >= self.terminate_at
+        return self._obs(), self.reward, terminated, False, {}
+
+
+def make_constant_env(max_episode_steps: int | None = None, render_mode: str | None = None, **kw: Any) -> gym.Env:
+    return gym.wrappers.TimeLimit(ConstantRewardEnv(render_mode=render_mode, **kw), max_episode_steps or 10)
+
+
+register(TOY_ID, make_constant_env, overwrite=True)
+
+
+class KnownCritic(ApproxContainerBase):
+    """act = 0; estimate_q(s, a) = scale * (3 t + 1) (scaled units), so that /reward_scale gives 3 t + 1 when
+    scale == reward_scale. Counts its calls and the batch sizes."""
+
+    def __init__(self, scale: float):
+        super().__init__()
+        self.scale = scale
+        self.calls: list[int] = []
+
+    def act(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        return torch.zeros(obs.shape[0], 1)
+
+    def estimate_q(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        self.calls.append(obs.shape[0])
+        return self.scale * (3.0 * obs[:, 0] + 1.0)
+
+
+def closed_form_returns(c: float, gamma: float, length: int) -> np.ndarray:
+    """G_t of a constant reward c over `length` steps: c (1 - gamma^(T - t)) / (1 - gamma)."""
+    t = np.arange(length)
+    return c * (1.0 - gamma ** (length - t)) / (1.0 - gamma)
+
+
+def toy_evaluator(num_eval_episode: int = 2, **kw: Any) -> Evaluator:
+    return Evaluator(num_eval_episode=num_eval_episode, eval_deterministic=True, seed=0,
+                     **{"env_id": TOY_ID, "max_episode_steps": 10, "gamma": 0.5, "reward_scale": 0.25, **kw})
+
+
+def expected(c: float, gamma: float, length: int, kept: int) -> dict[str, float]:
+    g = closed_form_returns(c, gamma, length)[:kept]
+    q = 3.0 * np.arange(kept) + 1.0  # obs t of the step's state is t (the state before step t+1)
+    err = q - g
+    return {"value_bias": err.mean(), "value_relative_bias": (err / np.maximum(np.abs(g), RELATIVE_BIAS_EPS)).mean()}
+
+
+# ---------------------------------------------------------------- the pieces
+def test_discounted_returns_match_the_closed_form():
+    np.testing.assert_allclose(discounted_returns(np.full(10, -2.0), 0.5), closed_form_returns(-2.0, 0.5, 10),
+                               rtol=1e-13)
+    assert discounted_returns(np.array([1.0, 2.0, 3.0]), 0.9).tolist() == pytest.approx([1 + 0.9 * 2 + 0.81 * 3,
+                                                                                          2 + 0.9 * 3, 3])
+    assert discounted_returns(np.array([]), 0.9).size == 0
+
+
+def test_effective_horizon_and_kept_steps():
+    assert effective_horizon(0.99) == 459 and 0.99 ** 459 < 0.01 <= 0.99 ** 458
+    assert effective_horizon(0.5) == 7 and math.isinf(effective_horizon(1.0))
+    assert effective_horizon(0.1) == 3  # 0.1^2 = 0.01 is not below 1 %
+    assert kept_steps(200, truncated=True, exclude_steps=459) == 0
+    assert kept_steps(1000, truncated=True, exclude_steps=459) == 541
+    assert kept_steps(200, truncated=False, exclude_steps=459) == 200
+    assert kept_steps(200, truncated=True, exclude_steps=math.inf) == 0
+
+
+# ---------------------------------------------------------------- the evaluator on the toy task
+@pytest.mark.parametrize("exclude, kept", [(None, 3), (4, 6), (0, 10)])
+def test_bias_arithmetic_with_truncation(exclude, kept):
+    """10-step truncated episodes, gamma 0.5 (automatic exclusion: 7 steps), reward_scale 0.25 undone."""
+    ev = toy_evaluator(bias_exclude_steps=exclude)
+    net = KnownCritic(scale=0.25)
+    out = ev.run_evaluation(net, iteration=3)
+    want = expected(-2.0, 0.5, 10, kept)
+    assert out["value_bias_steps"] == 2 * kept
+    assert out["value_bias"] == pytest.approx(want["value_bias"], rel=1e-12)
+    assert out["value_relative_bias"] == pytest.approx(want["value_relative_bias"], rel=1e-12)
+    assert net.calls == [kept, kept]  # one batched call per episode, on its kept steps
+    assert out["TAR"] == -20.0 and out["episode_length"] == 10
+
+
+def test_reward_scale_is_undone():
+    """The same critic in other scaled units: the bias in unscaled units shifts exactly as predicted."""
+    out = toy_evaluator(bias_exclude_steps=0, reward_scale=0.5).run_evaluation(KnownCritic(scale=0.25), 0)
+    g = closed_form_returns(-2.0, 0.5, 10)
+    assert out["value_bias"] == pytest.approx((0.5 * (3.0 * np.arange(10) + 1.0) - g).mean(), rel=1e-12)
+
+
+def test_terminated_episode_keeps_all_its_steps():
+    ev = toy_evaluator(env_kwargs={"terminate_at": 6})  # ends at 6 < the time limit 10; exclusion 7 ignored
+    out = ev.run_evaluation(KnownCritic(scale=0.25), 0)
+    want = expected(-2.0, 0.5, 6, 6)
+    assert out["value_bias_steps"] == 2 * 6
+    assert out["value_bias"] == pytest.approx(want["value_bias"], rel=1e-12)
+    assert out["value_relative_bias"] == pytest.approx(want["value_relative_bias"], rel=1e-12)
+
+
+def test_no_kept_step_omits_the_keys_and_record_false_skips_the_critic():
+    net = KnownCritic(scale=0.25)
+    out = toy_evaluator(bias_exclude_steps=10).run_evaluation(net, 0)
+    assert not any(k.startswith("value_") for k in out) and net.calls == []
+    assert all(np.isfinite(v) for v in out.values())
+    out = toy_evaluator(bias_exclude_steps=0, record_value_bias=False).run_evaluation(net, 0)
+    assert not any(k.startswith("value_") for k in out) and net.calls == []
+
+
+def test_container_without_estimate_q_says_what_to_do():
+    class NoCritic(ApproxContainerBase):
+        def act(self, obs, deterministic):
+            return torch.zeros(obs.shape[0], 1)
+
+    with pytest.raises(NotImplementedError, match="NoCritic does not implement estimate_q.*record_value_bias=False"):
+        toy_evaluator(bias_exclude_steps=0).run_evaluation(NoCritic(), 0)
+    assert "value_bias" not in toy_evaluator(bias_exclude_steps=0, record_value_bias=False).run_evaluation(NoCritic(), 0)
+
+
+def test_config_keys():
+    assert validate_config({"bias_exclude_steps": None, "record_value_bias": False})["record_value_bias"] is False
+    assert validate_config({"bias_exclude_steps": 0})["bias_exclude_steps"] == 0
+    with pytest.raises(ConfigError, match="bias_exclude_steps"):
+        validate_config({"bias_exclude_steps": -1})
+    with pytest.raises(ConfigError, match="record_value_bias"):
+        validate_config({"record_value_bias": 1})
+
+
+# ---------------------------------------------------------------- estimate_q of the twin critics
+@pytest.mark.parametrize("algorithm", ["SAC", "TD3", "DSACT"])
+def test_estimate_q_is_the_min_of_the_twin_means(algorithm):
+    n = make_alg(algorithm).networks
+    obs, act = torch.randn(7, 3), torch.rand(7, 2) * 2 - 1
+    q1, q2 = n.q1(obs, act), n.q2(obs, act)
+    if algorithm == "DSACT":
+        q1, q2 = q1[:, 0], q2[:, 0]
+    q = n.estimate_q(obs, act)
+    assert q.shape == (7,) and not q.requires_grad
+    assert torch.equal(q, torch.min(q1, q2).detach())
+
+
+# ---------------------------------------------------------------- every algorithm in a run
+def _eval_rows(folder: str) -> list[dict[str, str]]:
+    with open(os.path.join(folder, "evaluation.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+TINY_DACER = dict(policy_num_steps=3, policy_hidden_sizes=[16, 16], value_hidden_sizes=[16, 16],
+                  policy_hidden_activation="mish", entropy_num_samples=20)
+
+
+@pytest.mark.parametrize("algorithm", ["SAC", "TD3", "DSACT", "DACER"])
+def test_every_algorithm_records_value_bias(small_kwargs, algorithm):
+    """Pendulum's 200-step episodes are all truncated; with gamma 0.99 the automatic exclusion (459) would keep
+    nothing, so the run leaves out the last 150 steps and keeps 50 per episode."""
+    extra = TINY_DACER if algorithm == "DACER" else {}
+    out = train(small_kwargs(algorithm, max_iteration=20, bias_exclude_steps=150, reward_scale=0.5, **extra))
+    rows = _eval_rows(out["save_folder"])
+    assert [int(float(r["iteration"])) for r in rows] == [0, 20]
+    for r in rows:
+        assert int(float(r["value_bias_steps"])) == 50
+        assert math.isfinite(float(r["value_bias"])) and math.isfinite(float(r["value_relative_bias"]))
+    if algorithm == "SAC":  # the TensorBoard tags
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+        acc = EventAccumulator(out["save_folder"])
+        acc.Reload()
+        tags = set(acc.Tags()["scalars"])
+        assert {"Evaluation/5. Value bias-RL iter", "Evaluation/6. Relative value bias-RL iter"} <= tags
+        values = [e.value for e in acc.Scalars("Evaluation/5. Value bias-RL iter")]
+        assert values == pytest.approx([float(r["value_bias"]) for r in rows], rel=1e-6)
+
+
+def test_record_value_bias_false_removes_the_columns(small_kwargs):
+    out = train(small_kwargs("TD3", max_iteration=20, bias_exclude_steps=150, record_value_bias=False))
+    rows = _eval_rows(out["save_folder"])
+    assert len(rows) == 2 and not any(k.startswith("value_") for k in rows[0])
+
+
+def test_default_exclusion_on_pendulum_leaves_no_data(small_kwargs):
+    """gamma 0.99 and 200-step truncated episodes: no step has 459 steps left, so no value_* columns (not NaN)."""
+    out = train(small_kwargs("TD3", max_iteration=20))
+    rows = _eval_rows(out["save_folder"])
+    assert len(rows) == 2 and not any(k.startswith("value_") for k in rows[0])
