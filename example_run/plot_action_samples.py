@@ -21,14 +21,16 @@ from gops_dsacd.utils.policy_runner import load_policy  # noqa: E402
 
 
 def action_samples(folder: str, n: int, seed: int = 0, iteration: str = "last") -> tuple[str, np.ndarray]:
-    """n exploration-free samples (deterministic=True drops only the added noise; a diffusion chain still samples)
-    and n samples as the sampler draws them, at the start state of the run's env."""
+    """n samples of the policy's own action distribution at the start state of the run's env: a Gaussian policy
+    samples (act(deterministic=False)); a diffusion policy runs its chain without the added exploration noise
+    (act(deterministic=True))."""
     args, alg, _ = load_policy(folder, iteration)
     env = create_env(**{**args, "reward_scale": 1.0})
     obs, _ = env.reset(seed=seed)
     torch.manual_seed(seed)
     obs_t = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0).repeat(n, 1)
-    acts = alg.networks.act(obs_t, deterministic=False).numpy()
+    own_noise_only = not getattr(alg.networks, "policy_has_log_prob", True)
+    acts = alg.networks.act(obs_t, deterministic=own_noise_only).numpy()
     return f"{args['algorithm']} ({args['policy_func_name']})", acts
 
 
