@@ -72,8 +72,8 @@ class AlgorithmBase(ABC):
 
     def apply_gradients(self, iteration: int, stats: dict[str, torch.Tensor]) -> None:
         with torch.no_grad():
-            for name, value in stats.items():
-                getattr(self.networks, name).copy_(value)
+            for name, value in stats.items():  # buffer names, dotted for nested ones ("q1.z_mean")
+                self.networks.get_buffer(name).copy_(value)
         for name in self.optimizers_to_step(iteration):
             self.networks.optimizers[name].step()
         self.after_step(iteration)

@@ -190,3 +190,273 @@ class DiffusionNet(nn.Module):
         single = obs.dim() == 1
         a = self.sample(obs.unsqueeze(0) if single else obs, deterministic=deterministic, generator=generator)
         return a.squeeze(0) if single else a
+
+
+class DiffusionValueNet(nn.Module):
+    """The diffusion value network (DVN) of DSAC-D: a conditional diffusion model of the return Z(s, a)
+    (algorithm_spec.md section 4; registry: DIFFUSION/DiffusionValueNet).
+
+    eps(z_t, (s, a), t) is the ConditionalEpsMLP body with cond = concat(obs, act) and x = z (size 1); the chain has
+    x0 predictions clipped to +/- sample_clip (5) in the normalised space only, the schedule is the policy's (DiffusionSchedule, VP by default).
+
+    Normalised return space. The model lives in x = (z - z_mean) / z_std, z in reward units. The statistics are
+    buffers (in state_dict, copied to a target net by polyak_update):
+    - norm_mode "running": z_mean, z_var (z_std = sqrt(z_var) floored at norm_min_std) track the training targets by
+      an EMA of rate norm_rate, the first batch initialising them (z_count = number of target batches seen). One
+      update treats the old statistics and the batch as a mixture of weights 1 - r and r:
+      mean' = mean + r d, var' = (1 - r) var + r var_b + r (1 - r) d^2, d = mean_b - mean (no E[z^2] - mean^2
+      cancellation at returns in the thousands). For stationary targets this converges to their mean and variance.
+    - norm_mode "fixed": z_mean = norm_shift, z_std = norm_scale for good (e.g. from reward bounds); never updated.
+    Raw returns are never clipped. Consequence of moving statistics: the model is trained on
+    (z0 - z_mean) / z_std with the statistics of the moment and every sample / mean estimate is mapped back with the
+    CURRENT statistics, so when they move, outputs in reward units move with them (by about the change of z_mean
+    plus x times the change of z_std) until the network has followed; with a slow rate (0.005 = a time constant of
+    200 updates) this lag is small compared to the TD targets' own drift. There is no Pop-Art-style output
+    correction: a diffusion model's output law does not transform with an affine change of its data space.
+
+    API: loss(obs, act, z_target) (noise-prediction loss on normalised targets; updates the statistics first);
+    sample(obs, act, n) (reward units, [B] or [B, n]); mean_q(obs, act, estimator) ([B], differentiable w.r.t. act
+    and the parameters); forward(obs, act) = mean_q with the default estimator; statistics() for logging.
+
+    Mean-Q estimators (mean_estimator is the default of mean_q; "mean_head" by default, chosen by measurement:
+    benchmarks/bench_dvn_mean_estimators.py, where it had the smallest error in Q and in dQ/da at ~1 % of the cost
+    of sample_mean with M = 8):
+    - "sample_mean": the average of n (default mean_samples) full reverse-chain samples, folded into the batch.
+      Unbiased for the model's mean; Monte-Carlo noise ~ std(Z | s, a) / sqrt(n); cost n chains of T steps.
+    - "x0_one_step": the x0 prediction of one eps call at t = T from z_T. For eps-prediction it is E[z0 | z_T, s, a],
+      and z_T carries almost no information at t = T (alpha_bar_T = 0.0064 for the default VP schedule), so it is
+      ~ E[z0 | s, a]: from z_T = 0 the bias is about -alpha_bar_T Cov(z0, z0^2) / 2 (normalised units), negligible.
+      Cost: one body call. Its weakness: the eps error at t = T, a step with 1/T of the training signal, is
+      amplified by sqrt(1 / alpha_bar_T - 1) (12.4 for the default schedule); trained nets give poor means.
+    - "ddim_few_step": a deterministic DDIM chain (eta = 0) on ddim_steps steps evenly spaced from T to 1.
+      CAUTION: DDIM follows the probability-flow ODE, which for a scalar z maps prior quantiles to data quantiles, so
+      from z_T = 0 alone many steps tend to the conditional MEDIAN, not the mean (one step is x0_one_step): by
+      default it averages mean_samples starts (below).
+    - "mean_head": only when mean_estimator="mean_head" (the head then exists): a linear head on the body's last
+      hidden layer at the query input (z_t = 0, t = T), trained inside loss() by MSE on the same normalised targets
+      (added to the diffusion loss with weight 1; one more body forward and backward per loss). Cost: one body call.
+      Not a sample of the diffusion model: a regression of E[z0 | s, a] that shares the body.
+    For the deterministic estimators (x0_one_step, ddim_few_step) n > 1 averages n starts at the prior's quantile
+    midpoints z_T = Phi^-1((i + 1/2) / n), i < n (n = 1: z_T = 0): deterministic quadrature over z_T ~ N(0, 1),
+    folded into the batch.
+    """
+
+    NORM_MODES = ("running", "fixed")
+    MEAN_ESTIMATORS = ("sample_mean", "x0_one_step", "ddim_few_step", "mean_head")
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
+                 hidden_activation: str = "mish", num_steps: int = 20, schedule: str = "vp", beta_min: float = 0.1,
+                 beta_max: float = 10.0, time_dim: int = 16, time_hidden: int = 32, beta_start: float = 1e-4,
+                 beta_end: float = 2e-2, cosine_s: float = 0.008, norm_mode: str = "running",
+                 norm_rate: float = 0.005, norm_scale: float = 1.0, norm_shift: float = 0.0,
+                 norm_min_std: float = 1e-2, mean_estimator: str = "mean_head", mean_samples: int = 8,
+                 ddim_steps: int = 4, sample_clip: float | None = 5.0) -> None:
+        super().__init__()
+        if norm_mode not in self.NORM_MODES:
+            raise ValueError(f"norm_mode={norm_mode!r}; allowed: {', '.join(map(repr, self.NORM_MODES))}")
+        if not 0.0 < norm_rate <= 1.0:
+            raise ValueError(f"norm_rate={norm_rate}; allowed: a number in (0, 1]")
+        if not norm_scale > 0.0 or not norm_min_std > 0.0:
+            raise ValueError(f"norm_scale={norm_scale}, norm_min_std={norm_min_std}; allowed: numbers > 0")
+        if mean_estimator not in self.MEAN_ESTIMATORS:
+            raise ValueError(f"mean_estimator={mean_estimator!r}; allowed: "
+                             f"{', '.join(map(repr, self.MEAN_ESTIMATORS))}")
+        if mean_samples < 1:
+            raise ValueError(f"mean_samples={mean_samples}; allowed: an integer >= 1")
+        self._check_ddim_steps(ddim_steps, num_steps)
+        if sample_clip is not None and not sample_clip > 0:
+            raise ValueError(f"sample_clip={sample_clip}; allowed: a number > 0 or None")
+        # x0 predictions clipped to +/- sample_clip standard deviations of the NORMALISED return: an untrained chain
+        # amplifies its noise prediction by sqrt(1 / alpha_bar_T - 1) (12 for VP), and bootstrapped targets fed back
+        # into the running statistics would otherwise blow the scale up before the network has learned anything
+        self._clip = None if sample_clip is None else (-float(sample_clip), float(sample_clip))
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.norm_mode, self.norm_rate, self.norm_min_std = norm_mode, norm_rate, norm_min_std
+        self.mean_estimator, self.mean_samples, self.ddim_steps = mean_estimator, mean_samples, ddim_steps
+        self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
+        self.eps_net = ConditionalEpsMLP(obs_dim + act_dim, 1, hidden_sizes, hidden_activation, num_steps, time_dim,
+                                         time_hidden)
+        self.mean_head = nn.Linear(hidden_sizes[-1], 1) if mean_estimator == "mean_head" else None
+        fixed = norm_mode == "fixed"
+        self.register_buffer("z_mean", torch.tensor(float(norm_shift) if fixed else 0.0))
+        self.register_buffer("z_var", torch.tensor(float(norm_scale) ** 2 if fixed else 1.0))
+        self.register_buffer("z_std", torch.tensor(float(norm_scale) if fixed else 1.0))
+        self.register_buffer("z_count", torch.tensor(0, dtype=torch.long))
+        self._last_samples: tuple[torch.Tensor, int] | None = None  # (detached [B*n] reward-unit samples, n)
+        self._ddim_plans: dict[int, list[tuple[int, float, float, float, float]]] = {}
+        self._starts: dict[tuple[int, torch.device, torch.dtype], torch.Tensor] = {}
+
+    @property
+    def num_steps(self) -> int:
+        return self.schedule.num_steps
+
+    @staticmethod
+    def _check_ddim_steps(k: int, num_steps: int) -> None:
+        if not 1 <= k <= num_steps:
+            raise ValueError(f"ddim_steps={k}; allowed: an integer in 1..num_steps={num_steps}")
+
+    # ---------------------------------------------------------------- normalisation
+    def normalise(self, z: torch.Tensor) -> torch.Tensor:
+        """Reward units -> model space, with the current statistics."""
+        return (z - self.z_mean) / self.z_std
+
+    def denormalise(self, x: torch.Tensor) -> torch.Tensor:
+        """Model space -> reward units, with the current statistics."""
+        return x * self.z_std + self.z_mean
+
+    @torch.no_grad()
+    def update_statistics(self, z_target: torch.Tensor) -> None:
+        """One EMA step of the running statistics from a batch of targets (any shape, reward units); the first batch
+        initialises them. A no-op for norm_mode "fixed". No host sync (safe inside a CUDA update)."""
+        if self.norm_mode == "fixed":
+            return
+        z = z_target.detach().reshape(-1).to(torch.float64)
+        if z.numel() == 0:
+            return
+        m_b, v_b = z.mean(), z.var(unbiased=False)
+        mean, var, r = self.z_mean.to(torch.float64), self.z_var.to(torch.float64), self.norm_rate
+        d = m_b - mean
+        first = self.z_count == 0
+        new_mean = torch.where(first, m_b, mean + r * d)
+        new_var = torch.where(first, v_b, (1.0 - r) * var + r * v_b + r * (1.0 - r) * d * d)
+        self.z_mean.copy_(new_mean)
+        self.z_var.copy_(new_var)
+        self.z_std.copy_(new_var.sqrt().clamp(min=self.norm_min_std))
+        self.z_count.add_(1)
+
+    # ---------------------------------------------------------------- training
+    def loss(self, obs: torch.Tensor, act: torch.Tensor, z_target: torch.Tensor, update_stats: bool = True,
+             generator: torch.Generator | None = None) -> torch.Tensor:
+        """L_simple of the targets z_target ([B] or [B, 1], reward units, treated as constants) given (s, a): one
+        t ~ U{1..T} per sample, on normalised targets (the statistics are updated from this batch first when
+        update_stats). With the mean head, + MSE(head, normalised target)."""
+        B = obs.shape[0]
+        if z_target.numel() != B:
+            raise ValueError(f"z_target has {z_target.numel()} elements for a batch of {B}; expected [B] or [B, 1]")
+        z = z_target.detach().reshape(B)
+        if update_stats:
+            self.update_statistics(z)
+        x0 = self.normalise(z).unsqueeze(1)
+        cond = torch.cat((obs, act), dim=-1)
+        loss = self.schedule.diffusion_loss(lambda x_t, t: self.eps_net(x_t, cond, t), x0, generator)
+        if self.mean_head is not None:
+            loss = loss + F.mse_loss(self._head(cond), x0.squeeze(1))
+        return loss
+
+    # ---------------------------------------------------------------- sampling
+    def sample(self, obs: torch.Tensor, act: torch.Tensor, n: int = 1, deterministic: bool = False,
+               generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Returns in reward units (current statistics): [B] for n = 1, [B, n] for n > 1, from ONE reverse chain
+        at batch B*n (row b*n + j is sample j of pair b). Reparameterised: differentiable w.r.t. act and the
+        parameters. deterministic / noise ([T, B*n, 1]) as in DiffusionSchedule.p_sample_loop."""
+        B = obs.shape[0]
+        x = self.schedule.p_sample_loop(self.eps_net.chain_eps_fn(torch.cat((obs, act), dim=-1), n), (B * n, 1),
+                                        clip=self._clip, deterministic=deterministic, generator=generator,
+                                        noise=noise)
+        z = self.denormalise(x.squeeze(1))
+        self._last_samples = (z.detach(), n)
+        return z.view(B, n) if n > 1 else z
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Mean Q [B] with the default estimator (mean_estimator)."""
+        return self.mean_q(obs, act)
+
+    # ---------------------------------------------------------------- mean Q
+    def mean_q(self, obs: torch.Tensor, act: torch.Tensor, estimator: str | None = None, n: int | None = None,
+               ddim_steps: int | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
+        """An estimate of E[Z | s, a] in reward units, [B], differentiable w.r.t. act and the parameters.
+
+        estimator: None = mean_estimator; see the class docstring. n: samples for "sample_mean" and quantile starts
+        for "ddim_few_step" (None = mean_samples for both), quantile starts for "x0_one_step" (None = 1: z_T = 0);
+        must be None or 1 for "mean_head". ddim_steps: None = the constructor's. generator: only "sample_mean"
+        draws.
+        """
+        est = self.mean_estimator if estimator is None else estimator
+        if est == "sample_mean":
+            m = self.mean_samples if n is None else n
+            z = self.sample(obs, act, n=m, generator=generator)
+            return z.mean(1) if m > 1 else z
+        cond = torch.cat((obs, act), dim=-1)
+        if est == "mean_head":
+            if self.mean_head is None:
+                raise ValueError("estimator 'mean_head' needs a net built with mean_estimator='mean_head'")
+            if n not in (None, 1):
+                raise ValueError(f"n={n}; the mean head takes no samples (None or 1)")
+            return self.denormalise(self._head(cond))
+        if est not in ("x0_one_step", "ddim_few_step"):
+            raise ValueError(f"estimator={est!r}; allowed: {', '.join(map(repr, self.MEAN_ESTIMATORS))}")
+        m = (1 if est == "x0_one_step" else self.mean_samples) if n is None else n
+        if m < 1:
+            raise ValueError(f"n={n}; allowed: None or an integer >= 1")
+        x_T = self._prior_quantiles(m, cond.shape[0], cond.device, cond.dtype)
+        k = 1 if est == "x0_one_step" else (self.ddim_steps if ddim_steps is None else ddim_steps)
+        x0 = self._ddim(cond, x_T, k, m).view(cond.shape[0], m).mean(1)
+        return self.denormalise(x0)
+
+    def _prior_quantiles(self, m: int, B: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+        """[B*m, 1] starts, row b*m + i = Phi^-1((i + 1/2) / m) (0 for m = 1)."""
+        key = (m, device, dtype)
+        if key not in self._starts:
+            with torch.inference_mode(False), torch.no_grad():
+                u = (torch.arange(m, dtype=torch.float64) + 0.5) / m
+                self._starts[key] = torch.special.ndtri(u).to(device, dtype)
+        return self._starts[key].repeat(B).unsqueeze(1)
+
+    def _ddim_plan(self, k: int) -> list[tuple[int, float, float, float, float]]:
+        """Per step of a k-step DDIM chain: (t, sqrt(1/ab_t), sqrt(1/ab_t - 1), sqrt(ab_next), sqrt(1 - ab_next)),
+        t on round(linspace(T - 1, 0, k)) (0-based); the last step returns its x0 prediction."""
+        if k not in self._ddim_plans:
+            self._check_ddim_steps(k, self.num_steps)
+            T = self.num_steps
+            ts = [T - 1] if k == 1 else sorted({round(T - 1 - i * (T - 1) / (k - 1)) for i in range(k)}, reverse=True)
+            betas = self.schedule.betas.detach().cpu().double()
+            ab = torch.cumprod(1.0 - betas, 0)
+            plan = []
+            for j, t in enumerate(ts):
+                nxt = ab[ts[j + 1]] if j + 1 < len(ts) else torch.tensor(1.0, dtype=torch.float64)
+                plan.append((t, float(ab[t].rsqrt()), float((1.0 / ab[t] - 1.0).sqrt()), float(nxt.sqrt()),
+                             float((1.0 - nxt).sqrt())))
+            self._ddim_plans[k] = plan
+        return self._ddim_plans[k]
+
+    def _ddim(self, cond: torch.Tensor, x_T: torch.Tensor, k: int, n: int = 1) -> torch.Tensor:
+        """The x0 of a k-step DDIM chain (eta = 0) from x_T [B*n, 1] (n starts per row of cond), model space."""
+        plan = self._ddim_plan(k)
+        if k == 1:  # one body call, no T-row time table
+            t, ra, rm1, _, _ = plan[0]
+            c = cond.repeat_interleave(n, dim=0) if n > 1 else cond
+            eps = self.eps_net(x_T, c, torch.tensor(t, device=cond.device))
+            return torch.add(x_T * ra, eps, alpha=-rm1).squeeze(1)
+        eps_fn = self.eps_net.chain_eps_fn(cond, n)
+        x = x_T
+        for j, (t, ra, rm1, s_next, s1_next) in enumerate(plan):
+            eps = eps_fn(x, torch.tensor(t))
+            x0 = torch.add(x * ra, eps, alpha=-rm1)
+            if j == len(plan) - 1:
+                return x0.squeeze(1)
+            x = torch.add(x0 * s_next, eps, alpha=s1_next)
+        raise AssertionError("unreachable")
+
+    def _head(self, cond: torch.Tensor) -> torch.Tensor:
+        """The mean head [B] (model space) on the body's last hidden layer at the query input z_t = 0, t = T."""
+        e = self.eps_net
+        B = cond.shape[0]
+        emb = e.time_emb(torch.tensor(self.num_steps - 1, device=cond.device)).expand(B, -1)
+        h = e.first_act(e.first(torch.cat((cond, cond.new_zeros(B, 1), emb), dim=-1)))
+        for m in list(e.rest)[:-2]:  # rest = [Linear, act] * layers; drop the output Linear and its activation
+            h = m(h)
+        return self.mean_head(h).squeeze(1)
+
+    # ---------------------------------------------------------------- logging
+    def statistics(self) -> dict[str, float]:
+        """For logging: the normalisation statistics and, once sample() (or mean_q "sample_mean") has run, the mean
+        and std of the last samples drawn (all of them) and, for n > 1, the mean over pairs of the within-pair std
+        (the model's aleatoric spread). One host sync per value; call at logging intervals."""
+        out = {"z_mean": float(self.z_mean), "z_std": float(self.z_std), "z_count": float(self.z_count)}
+        if self._last_samples is not None:
+            z, n = self._last_samples
+            out["sample_mean"] = float(z.mean())
+            out["sample_std"] = float(z.std(correction=0))
+            if n > 1:
+                out["sample_std_within"] = float(z.view(-1, n).std(dim=1, correction=0).mean())
+        return out

@@ -12,6 +12,7 @@ register("SAC", "gops_dsacd.algorithm.sac:SAC")
 register("TD3", "gops_dsacd.algorithm.td3:TD3")
 register("DSACT", "gops_dsacd.algorithm.dsact:DSACT")
 register("DACER", "gops_dsacd.algorithm.dacer:DACER")
+register("DSACD", "gops_dsacd.algorithm.dsac_d:DSACD")
 
 
 def create_alg(**kwargs: Any):

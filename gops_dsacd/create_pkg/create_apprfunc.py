@@ -19,6 +19,7 @@ def register(func_type: str, func_name: str, entry: Any, overwrite: bool = False
 for _name in ("DetermPolicy", "StochaPolicy", "ActionValue", "ActionValueDistri", "StateValue"):
     register("MLP", _name, f"gops_dsacd.apprfunc.mlp:{_name}")
 register("DIFFUSION", "DiffusionNet", "gops_dsacd.apprfunc.diffusion_net:DiffusionNet")
+register("DIFFUSION", "DiffusionValueNet", "gops_dsacd.apprfunc.diffusion_net:DiffusionValueNet")
 
 
 def get_apprfunc_dict(key: str, **kwargs: Any) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""Fast toy tasks whose best policy is multimodal, to see what a diffusion policy can represent.
+"""Fast toy tasks with a multimodal best policy or a multimodal return, to see what diffusion networks represent.
 
 `BimodalBanditEnv` (env_id toy_bimodal_bandit): one step per episode from a constant observation; the reward is a
 sum of two equal Gaussian bumps over the first action coordinate, centred at -mode_distance and +mode_distance.
@@ -46,4 +46,40 @@ class BimodalBanditEnv(gym.Env):
 def make_bimodal_bandit(max_episode_steps: int | None = None, render_mode: str | None = None,
                         **env_kwargs: Any) -> gym.Env:
     env = BimodalBanditEnv(render_mode=render_mode, **env_kwargs)
-    return gym.wrappers.TimeLimit(env, max_episode_steps or 1)
+    return gym.wrappers.TimeLimit(env, max_episode_steps or 10)  # terminates after one step; never cut
+
+
+class MixtureReturnEnv(gym.Env):
+    """env_id toy_mixture_return: one step; whatever the action, the reward is drawn from a two-component mixture
+    (weights `weights`, means `means`, std `std`), so the return distribution at the start state is known exactly:
+    a test target for distributional critics. The observation is constant."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, weights: tuple[float, float] = (0.7, 0.3), means: tuple[float, float] = (-1.0, 2.0),
+                 std: float = 0.1, action_dim: int = 1, render_mode: str | None = None):
+        if abs(sum(weights) - 1.0) > 1e-9 or min(weights) < 0:
+            raise ValueError(f"weights={weights}: allowed: non-negative numbers summing to 1")
+        self.weights, self.means, self.std = np.asarray(weights, float), np.asarray(means, float), float(std)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (action_dim,), np.float32)
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.render_mode = render_mode
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        return np.array([1.0, 0.0], dtype=np.float32), {}
+
+    def sample_returns(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n draws of the true return law (for comparisons)."""
+        k = rng.choice(len(self.weights), size=n, p=self.weights)
+        return self.means[k] + self.std * rng.standard_normal(n)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        k = int(self.np_random.choice(len(self.weights), p=self.weights))
+        r = float(self.means[k] + self.std * self.np_random.standard_normal())
+        return np.array([1.0, 0.0], dtype=np.float32), r, True, False, {"component": k}
+
+
+def make_mixture_return(max_episode_steps: int | None = None, render_mode: str | None = None,
+                        **env_kwargs: Any) -> gym.Env:
+    return gym.wrappers.TimeLimit(MixtureReturnEnv(render_mode=render_mode, **env_kwargs), max_episode_steps or 10)  # terminates after one step; never cut

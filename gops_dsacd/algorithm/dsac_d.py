@@ -1,0 +1,146 @@
+"""DSAC-D: distributional soft actor-critic with diffusion policy (the paper; spec section 4).
+
+Critic: twin diffusion value networks (DVN, apprfunc DIFFUSION/DiffusionValueNet), conditional diffusion models of
+the return Z(s, a), with targets. With a' from the target policy (`next_action_policy="target"`; "online" adds the
+exploration noise, as DACER does):
+  z'  = ONE sample of the full reverse chain of a target DVN at (s', a'), taken from the net whose mean is lower
+        (`target_selection="lower_mean"`, the DSAC-T rule; "min_shared_noise": both chains from the same noise,
+        element-wise min)
+  z0  = r + gamma (1 - d) z'      (+ gamma (1 - d) alpha H_hat with `target_entropy_term="constant"`; dropped by
+        default: a diffusion policy has no log pi)
+  optional bounded target (`bounded_target=True`): z0 = mu(s, a) + clip(z0 - mu(s, a), -3 b, 3 b), mu the lower online
+        mean, b an EMA (rate tau_b) of the target DVNs' sample spread |z' - mean'|, sqrt(pi / 2)-scaled
+  L_k = the DVN's simplified noise-prediction loss on z0 (in its normalised return space)
+Actor: L_pi = -mean min_k Q_k(s, a_theta(s)), Q_k = the DVN mean estimate (`value_mean_estimator`), back-propagated
+through the DVN (parameters frozen) and the policy's chain. Policy and Polyak targets every `delay_update` (2);
+alpha and exploration noise from DACER's entropy regulator (algorithm/entropy_regulator.py). The paper's Algorithm 1
+schedule (policy, entropy, alpha and targets every 10 000 updates) is delay_update = delay_alpha_update = 10000.
+The DVNs' running return statistics (their normalised return space) are buffers fed from the rewards of each batch
+scaled by the effective horizon (`value_norm_source="reward"`; "target" feeds them z0, which we measured to diverge
+on Pendulum) and returned as stats, so a remote update stores exactly what its loss used.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+
+from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
+                                               policy_has_log_prob, to_floats)
+from gops_dsacd.utils.distributional import ema_of_mean
+
+DSACD_DEFAULTS: dict[str, Any] = {
+    "value_func_type": "DIFFUSION", "value_func_name": "DiffusionValueNet", "value_hidden_activation": "mish",
+    "policy_func_type": "DIFFUSION", "policy_func_name": "DiffusionNet", "policy_hidden_activation": "mish",
+}
+NORM_BUFFERS = ("z_mean", "z_var", "z_std", "z_count")
+
+
+class ApproxContainer(StochasticActorTwinCritic):
+    """policy (DiffusionNet), policy_target, q1, q2 (DiffusionValueNet), their targets, log_alpha, buffer spread_ema;
+    optimizers "q1", "q2", "policy", "alpha"."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(kwargs, policy_target=True, default_lr=1e-4)
+        self.register_buffer("spread_ema", torch.tensor(-1.0))
+        self.register_buffer("last_entropy", torch.tensor(0.0))
+
+
+class DSACD(DelayedActorCriticAlgorithm):
+    def __init__(self, **kwargs: Any) -> None:
+        kwargs = {**DSACD_DEFAULTS, **kwargs}
+        if policy_has_log_prob(kwargs):
+            raise ValueError(f"DSACD needs a diffusion policy (policy_func_type='DIFFUSION', policy_func_name="
+                             f"'DiffusionNet'), got {kwargs['policy_func_type']}/{kwargs['policy_func_name']}")
+        if kwargs["value_func_name"] != "DiffusionValueNet":
+            raise ValueError(f"DSACD's critic is the diffusion value network (value_func_type='DIFFUSION', "
+                             f"value_func_name='DiffusionValueNet'), got {kwargs['value_func_type']}/"
+                             f"{kwargs['value_func_name']}; for a Gaussian critic use DACER")
+        self.setup(ApproxContainer, kwargs, delay_update=2)
+        tau_b = kwargs.get("tau_b")
+        self.tau_b = self.tau if tau_b is None else tau_b
+        self.auto_alpha = kwargs.get("auto_alpha", True)
+        self.next_action_policy = kwargs.get("next_action_policy", "target")
+        self.target_selection = kwargs.get("target_selection", "lower_mean")
+        self.bounded_target = kwargs.get("bounded_target", False)
+        self.target_entropy_term = kwargs.get("target_entropy_term", "none")
+        self.norm_source = kwargs.get("value_norm_source", "reward")
+        for key, value, allowed in (("next_action_policy", self.next_action_policy, ("target", "online")),
+                                    ("target_selection", self.target_selection, ("lower_mean", "min_shared_noise")),
+                                    ("target_entropy_term", self.target_entropy_term, ("none", "constant")),
+                                    ("value_norm_source", self.norm_source, ("reward", "target"))):
+            if value not in allowed:
+                raise ValueError(f"{key}={value!r}; allowed: {', '.join(map(repr, allowed))}")
+
+    def compute_gradients(self, data: dict[str, torch.Tensor],
+                          iteration: int) -> tuple[dict[str, float], dict[str, torch.Tensor]]:
+        obs, act, rew, obs2, done = self.batch(data)
+        n = self.networks
+        self.zero_grad()
+        alpha = n.log_alpha.detach().exp()
+        z0, spread = self.compute_target(obs, act, rew, obs2, done, alpha)
+        if self.norm_source == "reward":  # statistics from rewards only: no feedback through bootstrapped samples
+            pseudo = self.reward_scale_targets(rew, done)
+            n.q1.update_statistics(pseudo)
+            n.q2.update_statistics(pseudo)
+        update_from_targets = self.norm_source == "target"
+        loss_q = n.q1.loss(obs, act, z0, update_stats=update_from_targets) + \
+            n.q2.loss(obs, act, z0, update_stats=update_from_targets)
+        loss_q.backward()
+        stats = {f"{q}.{b}": n.get_buffer(f"{q}.{b}") for q in ("q1", "q2") for b in NORM_BUFFERS}
+        stats["spread_ema"] = spread
+        logs = {"loss_critic": loss_q, "alpha": alpha, "target_q_mean": z0.mean(), "target_q_std": z0.std(),
+                "z_mean": n.q1.z_mean, "z_std": n.q1.z_std}
+        if self.is_policy_step(iteration):
+            with n.critics_frozen():
+                new_act, _ = n.sample_action(obs)
+                q = torch.min(n.q1.mean_q(obs, new_act), n.q2.mean_q(obs, new_act))
+                loss_pi = -q.mean()
+                loss_pi.backward()
+            logs.update(loss_actor=loss_pi, q_mean=q.detach().mean())
+        if self.auto_alpha and self.is_alpha_step(iteration):
+            entropy = n.regulator.estimate_entropy(n.policy, obs, alpha)
+            n.regulator.alpha_loss(n.log_alpha, entropy).backward()
+            logs["policy_entropy"] = entropy
+            stats["last_entropy"] = entropy
+        return to_floats(logs), stats
+
+    @torch.no_grad()
+    def reward_scale_targets(self, rew: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
+        """Pseudo-returns whose mean and spread set the DVN's running statistics: rewards scaled by the effective
+        horizon H = 1 / (1 - gamma (1 - P(done))) of the batch, H E[r] + H (r - E[r]) with a floor of 10 % of |H E[r]|
+        on the spread. Measured on Pendulum: statistics fed from the bootstrapped targets themselves blew up (an
+        untrained chain's wide samples widen the targets, which widen the statistics, ...); rewards cannot."""
+        horizon = 1.0 / (1.0 - self.gamma * (1.0 - done.mean()))
+        mean = rew.mean()
+        spread = torch.sqrt(rew.var(unbiased=False) + (0.1 * mean) ** 2)
+        centred = rew - mean
+        unit = centred / centred.pow(2).mean().sqrt().clamp(min=1e-8)  # zero mean, unit spread
+        return horizon * (mean + spread * unit)
+
+    @torch.no_grad()
+    def compute_target(self, obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor, obs2: torch.Tensor,
+                       done: torch.Tensor, alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(z0 [B], the new EMA of the target sample spread)."""
+        n = self.networks
+        online = self.next_action_policy == "online"
+        act2, _ = n.sample_action(obs2, n.policy if online else n.policy_target, noisy=online)
+        if self.target_selection == "lower_mean":
+            z1, z2 = n.q1_target.sample(obs2, act2), n.q2_target.sample(obs2, act2)
+            m1, m2 = n.q1_target.mean_q(obs2, act2), n.q2_target.mean_q(obs2, act2)  # default: the mean head
+            lower = m1 < m2
+            z_next, m_next = torch.where(lower, z1, z2), torch.where(lower, m1, m2)
+        else:  # same chain noise for both nets, element-wise min
+            noise = n.q1_target.schedule.draw_noise((obs2.shape[0], 1), device=obs2.device)
+            z_next = torch.min(n.q1_target.sample(obs2, act2, noise=noise), n.q2_target.sample(obs2, act2, noise=noise))
+            m_next = z_next
+        discount = self.gamma * (1.0 - done)
+        entropy_bonus = alpha * n.last_entropy if self.target_entropy_term == "constant" else 0.0
+        z0 = rew + discount * (z_next + entropy_bonus)
+        spread = ema_of_mean(n.spread_ema, (z_next - m_next).abs().mean() * math.sqrt(math.pi / 2), self.tau_b)
+        if self.bounded_target:
+            mu = torch.min(n.q1.mean_q(obs, act), n.q2.mean_q(obs, act))
+            bound = 3.0 * spread.clamp(min=1e-6)
+            z0 = mu + torch.clamp(z0 - mu, -bound, bound)
+        return z0, spread
