@@ -82,4 +82,5 @@ class MixtureReturnEnv(gym.Env):
 
 def make_mixture_return(max_episode_steps: int | None = None, render_mode: str | None = None,
                         **env_kwargs: Any) -> gym.Env:
-    return gym.wrappers.TimeLimit(MixtureReturnEnv(render_mode=render_mode, **env_kwargs), max_episode_steps or 10)  # terminates after one step; never cut
+    env = MixtureReturnEnv(render_mode=render_mode, **env_kwargs)
+    return gym.wrappers.TimeLimit(env, max_episode_steps or 10)  # terminates after one step; never cut
