@@ -10,7 +10,9 @@ exploration noise, as DACER does):
         default: a diffusion policy has no log pi)
   optional bounded target (`bounded_target=True`): z0 = mu(s, a) + clip(z0 - mu(s, a), -3 b, 3 b), mu the lower online
         mean, b an EMA (rate tau_b) of the target DVNs' sample spread |z' - mean'|, sqrt(pi / 2)-scaled
-  L_k = the DVN's simplified noise-prediction loss on z0 (in its normalised return space)
+  L_k = the DVN's simplified noise-prediction loss on z0 (in its normalised return space), plus, for the mean head
+        (the default mean estimator), MSE toward y = r + gamma (1 - d) mean'(s', a') of the selected target net
+        (`value_mean_head_target="mean"`, a low-variance TD target as DSAC-T uses for its mean; "sample" uses z0)
 Actor: L_pi = -mean min_k Q_k(s, a_theta(s)), Q_k = the DVN mean estimate (`value_mean_estimator`), back-propagated
 through the DVN (parameters frozen) and the policy's chain. Policy and Polyak targets every `delay_update` (2);
 alpha and exploration noise from DACER's entropy regulator (algorithm/entropy_regulator.py). The paper's Algorithm 1
@@ -66,10 +68,12 @@ class DSACD(DelayedActorCriticAlgorithm):
         self.bounded_target = kwargs.get("bounded_target", False)
         self.target_entropy_term = kwargs.get("target_entropy_term", "none")
         self.norm_source = kwargs.get("value_norm_source", "reward")
+        self.mean_head_target = kwargs.get("value_mean_head_target", "mean")
         for key, value, allowed in (("next_action_policy", self.next_action_policy, ("target", "online")),
                                     ("target_selection", self.target_selection, ("lower_mean", "min_shared_noise")),
                                     ("target_entropy_term", self.target_entropy_term, ("none", "constant")),
-                                    ("value_norm_source", self.norm_source, ("reward", "target"))):
+                                    ("value_norm_source", self.norm_source, ("reward", "target")),
+                                    ("value_mean_head_target", self.mean_head_target, ("mean", "sample"))):
             if value not in allowed:
                 raise ValueError(f"{key}={value!r}; allowed: {', '.join(map(repr, allowed))}")
 
@@ -79,14 +83,15 @@ class DSACD(DelayedActorCriticAlgorithm):
         n = self.networks
         self.zero_grad()
         alpha = n.log_alpha.detach().exp()
-        z0, spread = self.compute_target(obs, act, rew, obs2, done, alpha)
+        z0, y_mean, spread = self.compute_target(obs, act, rew, obs2, done, alpha)
         if self.norm_source == "reward":  # statistics from rewards only: no feedback through bootstrapped samples
             pseudo = self.reward_scale_targets(rew, done)
             n.q1.update_statistics(pseudo)
             n.q2.update_statistics(pseudo)
         update_from_targets = self.norm_source == "target"
-        loss_q = n.q1.loss(obs, act, z0, update_stats=update_from_targets) + \
-            n.q2.loss(obs, act, z0, update_stats=update_from_targets)
+        mean_target = y_mean if self.mean_head_target == "mean" else None
+        loss_q = n.q1.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target) + \
+            n.q2.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target)
         loss_q.backward()
         stats = {f"{q}.{b}": n.get_buffer(f"{q}.{b}") for q in ("q1", "q2") for b in NORM_BUFFERS}
         stats["spread_ema"] = spread
@@ -122,7 +127,7 @@ class DSACD(DelayedActorCriticAlgorithm):
     @torch.no_grad()
     def compute_target(self, obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor, obs2: torch.Tensor,
                        done: torch.Tensor, alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(z0 [B], the new EMA of the target sample spread)."""
+        """(z0 [B], y_mean = r + gamma (1 - d) mean'(s', a') [B] for the mean head, the new EMA of the sample spread)."""
         n = self.networks
         online = self.next_action_policy == "online"
         act2, _ = n.sample_action(obs2, n.policy if online else n.policy_target, noisy=online)
@@ -134,13 +139,14 @@ class DSACD(DelayedActorCriticAlgorithm):
         else:  # same chain noise for both nets, element-wise min
             noise = n.q1_target.schedule.draw_noise((obs2.shape[0], 1), device=obs2.device)
             z_next = torch.min(n.q1_target.sample(obs2, act2, noise=noise), n.q2_target.sample(obs2, act2, noise=noise))
-            m_next = z_next
+            m_next = torch.min(n.q1_target.mean_q(obs2, act2), n.q2_target.mean_q(obs2, act2))
         discount = self.gamma * (1.0 - done)
         entropy_bonus = alpha * n.last_entropy if self.target_entropy_term == "constant" else 0.0
         z0 = rew + discount * (z_next + entropy_bonus)
+        y_mean = rew + discount * (m_next + entropy_bonus)
         spread = ema_of_mean(n.spread_ema, (z_next - m_next).abs().mean() * math.sqrt(math.pi / 2), self.tau_b)
         if self.bounded_target:
             mu = torch.min(n.q1.mean_q(obs, act), n.q2.mean_q(obs, act))
             bound = 3.0 * spread.clamp(min=1e-6)
             z0 = mu + torch.clamp(z0 - mu, -bound, bound)
-        return z0, spread
+        return z0, y_mean, spread

@@ -326,7 +326,7 @@ class DiffusionValueNet(nn.Module):
 
     # ---------------------------------------------------------------- training
     def loss(self, obs: torch.Tensor, act: torch.Tensor, z_target: torch.Tensor, update_stats: bool = True,
-             generator: torch.Generator | None = None) -> torch.Tensor:
+             generator: torch.Generator | None = None, mean_target: torch.Tensor | None = None) -> torch.Tensor:
         """L_simple of the targets z_target ([B] or [B, 1], reward units, treated as constants) given (s, a): one
         t ~ U{1..T} per sample, on normalised targets (the statistics are updated from this batch first when
         update_stats). With the mean head, + MSE(head, normalised target)."""
@@ -339,8 +339,9 @@ class DiffusionValueNet(nn.Module):
         x0 = self.normalise(z).unsqueeze(1)
         cond = torch.cat((obs, act), dim=-1)
         loss = self.schedule.diffusion_loss(lambda x_t, t: self.eps_net(x_t, cond, t), x0, generator)
-        if self.mean_head is not None:
-            loss = loss + F.mse_loss(self._head(cond), x0.squeeze(1))
+        if self.mean_head is not None:  # mean_target: a lower-variance target for the head (e.g. a TD target of means)
+            head_target = x0.squeeze(1) if mean_target is None else self.normalise(mean_target.detach().reshape(B))
+            loss = loss + F.mse_loss(self._head(cond), head_target)
         return loss
 
     # ---------------------------------------------------------------- sampling

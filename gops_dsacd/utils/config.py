@@ -132,6 +132,8 @@ register_keys({
                                doc="x0 clip of the DVN chain in normalised return units; None = no clip"),
     "value_norm_source": _spec("str", *_choice("reward", "target"),
                                doc="DSAC-D: what feeds the DVN's running return statistics"),
+    "value_mean_head_target": _spec("str", *_choice("mean", "sample"),
+                                    doc="DSAC-D: the mean head's target, the TD target of means or the sampled z0"),
     "target_selection": _spec("str", *_choice("lower_mean", "min_shared_noise"),
                               doc="which target DVN sample enters z0"),
     "bounded_target": _spec("bool", doc="clip z0 to the online mean +/- 3 b (DSAC-T's bound, for the DVN)"),
