@@ -23,26 +23,11 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from gops_dsacd.apprfunc.diffusion_net import DiffusionNet  # noqa: E402
+from gops_dsacd.utils.machine import cpu_name, wait_for_quiet  # noqa: E402
 
 OBS, ACT, HIDDEN, T = 17, 6, (256, 256, 256), 20
 
 
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or "unknown"
-
-
-def wait_for_quiet(limit: float, max_wait_min: int) -> None:
-    """Others share the cores: wait (up to max_wait_min minutes) until the 1-minute load is below `limit`."""
-    for _ in range(max_wait_min):
-        if os.getloadavg()[0] <= limit:
-            return
-        print(f"# load {os.getloadavg()[0]:.2f} > {limit}: waiting 60 s", flush=True)
-        time.sleep(60)
-    print(f"# WARNING: load still {os.getloadavg()[0]:.2f}; timings below are pessimistic", flush=True)
 
 
 def timeit(fn: Callable[[], object], repeats: int, warmup: int = 10) -> tuple[float, float, float, float]:

@@ -29,25 +29,11 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet  # noqa: E402
+from gops_dsacd.utils.machine import cpu_name, wait_for_quiet  # noqa: E402
 
 OBS, ACT, BATCH = 17, 6, 256
 
 
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or "unknown"
-
-
-def wait_for_quiet(limit: float, max_wait_min: int) -> None:
-    for _ in range(max_wait_min):
-        if os.getloadavg()[0] <= limit:
-            return
-        print(f"# load {os.getloadavg()[0]:.2f} > {limit}: waiting 60 s", flush=True)
-        time.sleep(60)
-    print(f"# WARNING: load still {os.getloadavg()[0]:.2f}; timings below are pessimistic", flush=True)
 
 
 def p_low(a0: torch.Tensor) -> torch.Tensor:

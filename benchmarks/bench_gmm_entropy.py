@@ -22,6 +22,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from gops_dsacd.utils.gmm_entropy import gmm_entropy, mixture_entropy_formula  # noqa: E402
+from gops_dsacd.utils.machine import cpu_name as cpu_model  # noqa: E402
 
 
 def policy_actions(states: int, n: int, d: int, seed: int) -> np.ndarray:
@@ -49,13 +50,6 @@ def sklearn_loop(x: np.ndarray, k: int) -> tuple[np.ndarray, float]:
                                            torch.from_numpy(g.covariances_[None])).item()
     return h, time.perf_counter() - t0
 
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or "unknown"
 
 
 def main(argv: list[str] | None = None) -> str:
