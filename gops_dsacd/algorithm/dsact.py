@@ -21,6 +21,7 @@ import torch
 from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
                                                entropy_alpha_loss, target_entropy, to_floats)
 from gops_dsacd.utils.distributional import bounded_target, dsact_critic_loss, ema_of_mean, sample_clipped_normal
+from gops_dsacd.utils.kde_entropy import kde_entropy
 
 
 class ApproxContainer(StochasticActorTwinCritic):
@@ -43,6 +44,12 @@ class DSACT(DelayedActorCriticAlgorithm):
         self.auto_alpha = kwargs.get("auto_alpha", True)
         self.target_entropy = target_entropy(kwargs)
         self.next_action_policy = kwargs.get("next_action_policy", "target")
+        self.actor_entropy_weight = kwargs.get("actor_entropy_weight", 0.0)
+        self.actor_entropy_samples = kwargs.get("actor_entropy_samples", 16)
+        self.actor_entropy_bandwidth = kwargs.get("actor_entropy_bandwidth", 0.1)
+        if self.actor_entropy_weight > 0 and self.networks.policy_has_log_prob:
+            raise ValueError("actor_entropy_weight is for policies without log pi (DiffusionNet); a Gaussian "
+                             "policy has its own entropy term")
         if self.next_action_policy not in ("target", "online"):
             raise ValueError(f"next_action_policy must be 'target' or 'online', got {self.next_action_policy!r}")
 
@@ -64,9 +71,14 @@ class DSACT(DelayedActorCriticAlgorithm):
                 "q_std": 0.5 * (sigma1 + sigma2).mean(), "target_q_mean": y.mean()}
         if self.is_policy_step(iteration):  # policy and alpha step only now: skip their gradients otherwise
             with n.critics_frozen():
-                new_act, log_prob = n.sample_action(obs)
-                q = torch.min(n.q1(obs, new_act)[..., 0], n.q2(obs, new_act)[..., 0])
-                loss_pi = -q.mean() if log_prob is None else (alpha * log_prob - q).mean()
+                if self.actor_entropy_weight > 0:  # diffusion policy with a kernel entropy bonus (not DACER's)
+                    loss_pi, spread = self.actor_loss_with_kde_entropy(obs)
+                    logs["actor_kde_entropy"] = spread
+                    log_prob = None
+                else:
+                    new_act, log_prob = n.sample_action(obs)
+                    q = torch.min(n.q1(obs, new_act)[..., 0], n.q2(obs, new_act)[..., 0])
+                    loss_pi = -q.mean() if log_prob is None else (alpha * log_prob - q).mean()
                 loss_pi.backward()
             logs["loss_actor"] = loss_pi
             if log_prob is not None:
@@ -78,6 +90,17 @@ class DSACT(DelayedActorCriticAlgorithm):
             n.regulator.alpha_loss(n.log_alpha, entropy).backward()
             logs["policy_entropy"] = entropy
         return to_floats(logs), {"mean_std1": b1, "mean_std2": b2}
+
+    def actor_loss_with_kde_entropy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """-mean Q - w H_kde: `actor_entropy_samples` chains per state (folded into the batch), a leave-one-out
+        kernel entropy of each state's samples (utils/kde_entropy.py) weighted by `actor_entropy_weight`."""
+        n, m = self.networks, self.actor_entropy_samples
+        acts = n.policy.sample(obs, n=m)  # [B, M, d]
+        flat_obs = obs.repeat_interleave(m, dim=0)
+        flat_act = acts.reshape(-1, acts.shape[-1])
+        q = torch.min(n.q1(flat_obs, flat_act)[..., 0], n.q2(flat_obs, flat_act)[..., 0])
+        entropy = kde_entropy(acts, self.actor_entropy_bandwidth)
+        return -q.mean() - self.actor_entropy_weight * entropy.mean(), entropy.detach().mean()
 
     @torch.no_grad()
     def compute_targets(self, rew: torch.Tensor, done: torch.Tensor, obs2: torch.Tensor,

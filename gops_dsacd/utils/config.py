@@ -138,6 +138,11 @@ register_keys({
                               doc="which target DVN sample enters z0"),
     "bounded_target": _spec("bool", doc="clip z0 to the online mean +/- 3 b (DSAC-T's bound, for the DVN)"),
     "target_entropy_term": _spec("str", *_choice("none", "constant"), doc="entropy in the DVN target"),
+    "actor_entropy_weight": _spec("float", allowed="a number >= 0", check=_nonneg,
+                                  doc="diffusion actor: weight of a kernel entropy bonus (0 = DACER's loss)"),
+    "actor_entropy_samples": _spec("int", allowed="an integer >= 2", check=lambda v: v >= 2,
+                                   doc="chains per state for the kernel entropy"),
+    "actor_entropy_bandwidth": _spec("float", **POS_FLOAT, doc="kernel bandwidth in action units"),
     # training loop
     "trainer": _spec("str"),
     "max_iteration": _spec("int", **POS_INT),

@@ -1,0 +1,26 @@
+"""A differentiable entropy estimate from samples: leave-one-out Gaussian kernel density, per state.
+
+H_s ~ -1/M sum_i log( 1/(M-1) sum_{j != i} N(a_i; a_j, h^2 I) ). Its gradient pushes samples of the same state
+apart; added to a diffusion actor's loss it gives the policy a reason to keep several modes (the paper's
+-alpha log pi term, which a diffusion policy cannot evaluate). Cost: O(M^2 d) per state.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+
+def kde_entropy(samples: torch.Tensor, bandwidth: float = 0.1) -> torch.Tensor:
+    """samples [B, M, d] (M >= 2) -> entropy estimate [B], differentiable in the samples."""
+    B, M, d = samples.shape
+    if M < 2:
+        raise ValueError(f"kde_entropy needs at least 2 samples per state, got {M}")
+    if not bandwidth > 0:
+        raise ValueError(f"bandwidth={bandwidth}; allowed: a number > 0")
+    d2 = torch.cdist(samples, samples).pow(2)  # [B, M, M]
+    log_kernel = -0.5 * d2 / bandwidth**2 - d * math.log(bandwidth * math.sqrt(2.0 * math.pi))
+    eye = torch.eye(M, dtype=torch.bool, device=samples.device)
+    log_kernel = log_kernel.masked_fill(eye, float("-inf"))  # leave one out
+    log_density = torch.logsumexp(log_kernel, dim=-1) - math.log(M - 1)
+    return -log_density.mean(dim=-1)

@@ -1,0 +1,41 @@
+import math
+
+import pytest
+import torch
+
+from gops_dsacd.create_pkg.create_alg import create_alg
+from gops_dsacd.utils.kde_entropy import kde_entropy
+from tests.test_algorithms import make_batch, make_kwargs
+
+
+def test_kde_entropy_of_gaussians_is_close_and_orders_spreads():
+    g = torch.Generator().manual_seed(0)
+    narrow = 0.1 * torch.randn(4, 400, 1, generator=g)
+    wide = 0.5 * torch.randn(4, 400, 1, generator=g)
+    h_narrow, h_wide = kde_entropy(narrow, 0.02), kde_entropy(wide, 0.1)
+    true = lambda s: 0.5 * math.log(2 * math.pi * math.e * s**2)  # noqa: E731
+    assert torch.allclose(h_narrow, torch.full((4,), true(0.1)), atol=0.15)
+    assert torch.allclose(h_wide, torch.full((4,), true(0.5)), atol=0.15)
+
+
+def test_kde_entropy_gradient_pushes_samples_apart():
+    a = torch.tensor([[[-0.05], [0.0], [0.05]]], requires_grad=True)
+    kde_entropy(a, 0.1).sum().backward()
+    assert a.grad[0, 0, 0] < 0 < a.grad[0, 2, 0]  # ascent on entropy moves the outer samples outward
+
+
+def test_kde_entropy_errors():
+    with pytest.raises(ValueError, match="at least 2 samples"):
+        kde_entropy(torch.zeros(3, 1, 2))
+    with pytest.raises(ValueError, match="bandwidth"):
+        kde_entropy(torch.zeros(3, 4, 2), 0.0)
+
+
+def test_dacer_actor_entropy_option_runs_and_refuses_gaussian_policies():
+    torch.manual_seed(0)
+    alg = create_alg(**make_kwargs("DACER", policy_num_steps=3, policy_hidden_activation="mish",
+                                   actor_entropy_weight=0.3, actor_entropy_samples=4, entropy_num_samples=20))
+    info = alg.local_update(make_batch(0), 0)
+    assert "actor_kde_entropy" in info and math.isfinite(info["loss_actor"])
+    with pytest.raises(ValueError, match="actor_entropy_weight is for policies without log pi"):
+        create_alg(**make_kwargs("DSACT", actor_entropy_weight=0.3))
