@@ -27,6 +27,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from gops_dsacd.create_pkg.create_alg import ALG_REGISTRY, create_alg  # noqa: E402
 from gops_dsacd.create_pkg.registry import UnknownNameError  # noqa: E402
 from gops_dsacd.trainer.sampler.off_sampler import OffSampler  # noqa: E402
+from gops_dsacd.utils.machine import cpu_name  # noqa: E402
 
 BATCH = 256
 HIDDEN = [256, 256, 256]
@@ -99,12 +100,7 @@ def bench_sampler(vector_env_num: int, policy: Any, device: str, steps: int, rep
 
 
 def machine_info(device: str, argv: Sequence[str]) -> list[str]:
-    cpu = platform.processor() or "unknown"
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = cpu_name()
     gpu = torch.cuda.get_device_name() if device == "cuda" else "none used"
     return [f"- command: `python {' '.join(['benchmarks/bench_update.py', *argv])}`",
             f"- date: {datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M:%S %Z')}",
