@@ -22,6 +22,9 @@ for _env_id, _gym_id in GYM_TASKS.items():
     register(_env_id, "gops_dsacd.env.env_gym.gym_mujoco:make_gym_env", gym_id=_gym_id)
 register("toy_bimodal_bandit", "gops_dsacd.env.env_toy.toy_bimodal:make_bimodal_bandit")
 register("toy_mixture_return", "gops_dsacd.env.env_toy.toy_bimodal:make_mixture_return")
+register("veh_meeting_static_obstacle",
+         "gops_dsacd.env.env_vehicle.veh_meeting_static_obstacle:make_veh_meeting_static_obstacle")
+register("veh_meeting_crossroad", "gops_dsacd.env.env_vehicle.veh_meeting_crossroad:make_veh_meeting_crossroad")
 
 
 def create_env(env_id: str, reward_scale: float = 1.0, max_episode_steps: int | None = None,

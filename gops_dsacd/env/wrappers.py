@@ -14,7 +14,8 @@ from gops_dsacd.utils.common import scale_action
 
 
 class ActionScaleWrapper(gym.ActionWrapper):
-    """The agent acts in [-1, 1]^d; the env receives [low, high]. NaN or inf actions raise, others are clipped."""
+    """The agent acts in [-1, 1]^d; the env receives [low, high]. NaN or inf actions raise, others are clipped (and
+    counted in info["action_clipped"])."""
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
@@ -25,6 +26,16 @@ class ActionScaleWrapper(gym.ActionWrapper):
             raise ValueError(f"action space must be bounded to be scaled to [-1, 1], got {space}")
         self._low, self._high = space.low.astype(np.float64), space.high.astype(np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, space.shape, np.float32)
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict]:
+        """As ActionWrapper.step; info["action_clipped"] counts the entries outside [-1, 1] (plus any the env itself
+        reports under that key), so clipped actions stay visible in logs."""
+        unit = np.asarray(action, dtype=np.float64)
+        outside = int(np.sum(np.abs(unit[np.isfinite(unit)]) > 1.0))
+        obs, reward, terminated, truncated, info = super().step(action)
+        info = dict(info)
+        info["action_clipped"] = outside + int(info.get("action_clipped", 0))
+        return obs, reward, terminated, truncated, info
 
     def action(self, action: np.ndarray) -> np.ndarray:
         action = np.asarray(action, dtype=np.float64)

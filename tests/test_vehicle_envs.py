@@ -1,0 +1,280 @@
+"""The vehicle-meeting envs: gymnasium's checker, seeds, the documented observation, action checks, scripted
+behaviour (a swerve passes the obstacle, driving straight hits it; each style reaches the conflict point when it
+should), exact state restore, rendering, both registries, and the analysis tools on scripted policies."""
+from __future__ import annotations
+
+import os
+import re
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import gops_dsacd.env.env_vehicle  # noqa: F401 - registers the gymnasium ids
+from gops_dsacd.create_pkg.create_env import create_env
+from gops_dsacd.env.env_state import get_env_state, set_env_state
+from gops_dsacd.env.env_vehicle import analysis
+from gops_dsacd.env.env_vehicle.meeting_common import OBS_NAMES, REWARD_TERMS
+from gops_dsacd.env.env_vehicle.veh_meeting_crossroad import STYLES, VehMeetingCrossroadEnv
+from gops_dsacd.env.env_vehicle.veh_meeting_static_obstacle import VehMeetingStaticObstacleEnv
+from tests.conftest import ROOT
+
+IDS = {"veh_meeting_static_obstacle": "gops_dsacd/VehMeetingStaticObstacle-v0",
+       "veh_meeting_crossroad": "gops_dsacd/VehMeetingCrossroad-v0"}
+CLASSES = {"veh_meeting_static_obstacle": VehMeetingStaticObstacleEnv, "veh_meeting_crossroad": VehMeetingCrossroadEnv}
+
+
+def rollout_raw(env, actions, seed=0, options=None):
+    obs, _ = env.reset(seed=seed, options=options)
+    out = [obs]
+    for a in actions:
+        obs, r, te, tr, info = env.step(a)
+        out += [obs, r, te, info["lateral_offset"]]
+        if te or tr:
+            break
+    return out
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_check_env_and_render_modes(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the physical action box is not [-1, 1]: create_env scales it
+        check_env(gym.make(IDS[env_id]).unwrapped, skip_render_check=True)
+        check_env(gym.make(IDS[env_id]))  # with a spec: also builds one with render_mode="rgb_array" and renders
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_same_seed_same_episode_and_different_seeds_differ(env_id):
+    actions = np.random.default_rng(0).uniform(-1, 1, (40, 2))
+    runs = [rollout_raw(create_env(env_id=env_id), actions, seed) for seed in (3, 3, 4)]
+    for x, y in zip(runs[0], runs[1]):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(runs[0][0], runs[2][0])
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_observation_matches_the_documented_table(env_id):
+    env = create_env(env_id=env_id)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (len(OBS_NAMES),) == env.observation_space.shape and obs.dtype == np.float32
+    assert CLASSES[env_id].OBS_SCALES.shape == (len(OBS_NAMES),)
+    # docs/environments.md has one table row "| i | name | ..." per entry under each env's heading
+    with open(os.path.join(ROOT, "docs", "environments.md")) as f:
+        section = f.read().split(f"### {env_id}")[1].split("\n### ")[0].split("\n## ")[0]
+    rows = re.findall(r"^\| (\d+) \| `(\w+)` \|", section, flags=re.M)
+    assert [int(i) for i, _ in rows] == list(range(len(OBS_NAMES)))
+    assert tuple(name for _, name in rows) == OBS_NAMES
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_bad_actions_raise_and_out_of_range_actions_are_clipped_and_counted(env_id):
+    raw = gym.make(IDS[env_id]).unwrapped
+    raw.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action \[nan, 0.0\].*NaN or infinite"):
+        raw.step(np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match="action .*shape"):
+        raw.step(np.zeros(3))
+    high = raw.action_space.high.astype(np.float64)
+    twin = gym.make(IDS[env_id]).unwrapped
+    twin.reset(seed=0)
+    *_, info = raw.step(np.array([10.0, -10.0]))
+    *_, info_twin = twin.step(np.array([high[0], -high[1]]))
+    assert info["action_clipped"] == 2 and info_twin["action_clipped"] == 0
+    np.testing.assert_array_equal(raw.ego, twin.ego)  # clipped to the bound
+    wrapped = create_env(env_id=env_id)
+    wrapped.reset(seed=0)
+    with pytest.raises(ValueError, match="non-finite action"):
+        wrapped.step(np.array([np.inf, 0.0]))
+    assert wrapped.step(np.array([1.5, 0.0]))[-1]["action_clipped"] == 1
+    assert wrapped.step(np.array([1.0, 0.0]))[-1]["action_clipped"] == 0
+
+
+def test_reward_is_minus_the_info_terms_and_collision_is_penalised():
+    env = create_env(env_id="veh_meeting_static_obstacle")
+    env.reset(seed=1, options={"symmetric": True})
+    total_terms = []
+    while True:
+        _, r, te, tr, info = env.step(np.array([0.0, 0.0]))
+        terms = sum(info[f"cost_{k}"] for k in REWARD_TERMS)
+        assert r == pytest.approx(-terms - info["penalty"], abs=1e-12) and 0 <= terms < 2.3
+        total_terms.append(terms)
+        if te or tr:
+            break
+    assert te and info["collision"] and not info["off_road"] and info["penalty"] == 100.0
+
+
+def test_unknown_keys_and_bad_values_are_named():
+    with pytest.raises(ValueError, match="unknown reward_weights key 'lat'"):
+        VehMeetingStaticObstacleEnv(reward_weights={"lat": 1.0})
+    with pytest.raises(ValueError, match="obstacle_distance_range"):
+        VehMeetingStaticObstacleEnv(obstacle_distance_range=(2.0, 3.0))
+    with pytest.raises(ValueError, match="unknown style_probs key 'calm'"):
+        VehMeetingCrossroadEnv(style_probs={"calm": 1.0})
+    with pytest.raises(ValueError, match="style_probs"):
+        VehMeetingCrossroadEnv(style_probs={"aggressive": 0.5, "normal": 0.2})
+    env = VehMeetingCrossroadEnv()
+    with pytest.raises(ValueError, match="unknown reset option key 'speed'"):
+        env.reset(seed=0, options={"speed": 3.0})
+    with pytest.raises(ValueError, match="style='wild'"):
+        env.reset(seed=0, options={"style": "wild"})
+
+
+@pytest.mark.parametrize("side", [1, -1])
+def test_scripted_swerve_passes_and_driving_straight_collides(side):
+    env = create_env(env_id="veh_meeting_static_obstacle")
+    for seed in range(4):
+        run = analysis.rollout(env, analysis.scripted_swerve(env, side), seed)
+        assert not run["collision"] and not run["off_road"] and run["info"]["obstacle_passed"]
+        assert run["rew"].size == 100 and analysis.classify_pass(run, env.unwrapped.obstacle) == \
+            ("left" if side > 0 else "right")
+        assert run["return"] > -40.0
+        straight = analysis.rollout(env, analysis.scripted_swerve(env, 0), seed)
+        assert straight["collision"] and straight["return"] < -100.0
+        assert analysis.classify_pass(straight, env.unwrapped.obstacle) == "failure"
+
+
+def test_symmetric_start_is_symmetric():
+    env = VehMeetingStaticObstacleEnv()
+    obs, info = env.reset(seed=5, options={"symmetric": True})
+    c = info["conditions"]
+    assert c["obstacle_offset"] == c["ego_lateral"] == c["ego_heading"] == c["ego_speed"] == 0.0
+    assert c["obstacle_distance"] == 30.0 and obs[1] == obs[7] == 0.0
+    # mirrored steering gives mirrored trajectories
+    left = rollout_raw(VehMeetingStaticObstacleEnv(), [np.array([0.05, 0.0])] * 20, 0, {"symmetric": True})
+    right = rollout_raw(VehMeetingStaticObstacleEnv(), [np.array([-0.05, 0.0])] * 20, 0, {"symmetric": True})
+    assert left[-1] == pytest.approx(-right[-1], abs=1e-12) and left[-1] > 1.0
+
+
+def test_styles_reach_the_conflict_point_in_order():
+    arrival = {}
+    for style in STYLES:
+        env = VehMeetingCrossroadEnv()
+        env.reset(seed=2, options={"style": style, "arrival_offset": 0.0})
+        for _ in range(300):  # the ego brakes to a stop far before the crossing: no collision, no clearing
+            *_, info = env.step(np.array([0.0, -3.0]))
+            if info["sur_arrival_time"] > 0:
+                break
+        assert not info["collision"]
+        arrival[style] = info["sur_arrival_time"]
+    nominal = env.conditions["ego_distance"] / env.v_ref  # normal keeps its speed: it arrives when the ego would have
+    assert arrival["normal"] == pytest.approx(nominal, abs=0.3)
+    assert arrival["aggressive"] < arrival["normal"] - 0.8
+    assert arrival["conservative"] > arrival["normal"] + 3.0
+
+
+def test_crossroad_keeping_speed_meets_normal_and_yielding_avoids_it():
+    env = create_env(env_id="veh_meeting_crossroad")
+    keep = lambda obs: analysis._lane_keep(analysis._unscale(obs, env), env)  # noqa: E731
+    for seed in range(3):
+        for style in STYLES:
+            run = analysis.rollout(env, keep, seed, {"style": style})
+            assert run["collision"] == (style == "normal"), (seed, style)
+            assert not analysis.rollout(env, analysis.scripted_yield(env), seed, {"style": style})["collision"]
+
+
+def test_style_draws_follow_the_probabilities_and_fixing_one_keeps_the_other_draws():
+    env = VehMeetingCrossroadEnv(style_probs={"aggressive": 0.0, "normal": 0.25, "conservative": 0.75})
+    styles = [env.reset(seed=s)[1]["style"] for s in range(400)]
+    assert "aggressive" not in styles and 0.65 < styles.count("conservative") / 400 < 0.85
+    free = env.reset(seed=7)[1]["conditions"]
+    fixed = env.reset(seed=7, options={"style": "aggressive", "sur_speed": 6.5})[1]["conditions"]
+    assert fixed["style"] == "aggressive" and fixed["sur_speed"] == 6.5
+    assert {k: v for k, v in fixed.items() if k not in ("style", "sur_speed")} == \
+        {k: v for k, v in free.items() if k not in ("style", "sur_speed")}
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_env_state_restore_continues_identically(env_id):
+    rng = np.random.default_rng(1)
+    env = create_env(env_id=env_id, render_mode="rgb_array")
+    env.reset(seed=3)
+    for _ in range(15):
+        env.step(rng.uniform(-0.3, 0.3, 2))
+    env.render()  # a figure exists now; the snapshot must not carry it
+    state = get_env_state(env)
+    acts = rng.uniform(-0.3, 0.3, (40, 2))
+    first = [env.step(a)[:3] for a in acts]
+    other = create_env(env_id=env_id, render_mode="rgb_array")
+    other.reset(seed=99)
+    set_env_state(other, state)
+    second = [other.step(a)[:3] for a in acts]
+    for (o1, r1, t1), (o2, r2, t2) in zip(first, second):
+        assert np.array_equal(o1, o2) and r1 == r2 and t1 == t2
+    assert other.render().shape == env.render().shape
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_rgb_array_render_and_both_registries(env_id):
+    env = create_env(env_id=env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8 and frame.std() > 0
+    assert create_env(env_id=env_id).render() is None
+    made = gym.make(IDS[env_id])
+    assert isinstance(made.unwrapped, CLASSES[env_id]) and made.spec.max_episode_steps == 100
+    short = create_env(env_id=env_id, max_episode_steps=7)
+    short.reset(seed=0)
+    steps = [short.step(np.zeros(2))[3] for _ in range(7)]
+    assert steps == [False] * 6 + [True]
+    gops_dsacd.env.env_vehicle.register_gymnasium_envs()  # idempotent
+
+
+def test_static_obstacle_analysis_classifies_and_plots(tmp_path):
+    env = create_env(env_id="veh_meeting_static_obstacle")
+    sides = iter([1, -1, 0])
+    policies = {1: analysis.scripted_swerve(env, 1), -1: analysis.scripted_swerve(env, -1),
+                0: analysis.scripted_swerve(env, 0)}
+    current = {"side": 1}
+
+    def policy(obs):  # a new side at every episode start (rel_x at its start value)
+        if env.unwrapped.steps == 0:
+            current["side"] = next(sides)
+        return policies[current["side"]](obs)
+
+    result = analysis.static_obstacle_runs(env, policy, 3)
+    assert result["counts"] == {"left": 1, "right": 1, "failure": 1}
+    analysis.write_static_obstacle_csv(result, str(tmp_path / "runs.csv"))
+    analysis.plot_static_obstacle(result, str(tmp_path / "trajectories.png"))
+    assert (tmp_path / "trajectories.png").stat().st_size > 0
+    assert len((tmp_path / "runs.csv").read_text().splitlines()) == 4
+
+
+def test_crossroad_analysis_per_style_and_critic_plots(tmp_path):
+    import torch
+
+    env = create_env(env_id="veh_meeting_crossroad")
+    result = analysis.crossroad_runs(env, analysis.scripted_yield(env), 2, seed=0, gamma=0.99)
+    for style in STYLES:
+        v = result["styles"][style]
+        assert v["collision_rate"] == 0.0 and 0.0 <= v["steady_lateral_error_cm"] < 10.0
+        assert v["discounted_returns"].shape == (2,) and v["mean_return"] < 0
+    assert {r["info"]["style"] for r in result["styles"]["normal"]["runs"]} == {"normal"}
+    starts = [r["x"][0] for v in result["styles"].values() for r in v["runs"]]
+    assert len(set(starts)) == 1  # one start state for every run
+
+    class Gaussian(torch.nn.Module):
+        def forward(self, obs, act):
+            return torch.tensor([[-20.0, 5.0]])
+
+    class Networks:
+        q1 = Gaussian()
+
+    critic = analysis.critic_return_distribution(Networks(), "ActionValueDistri", result["start_obs"],
+                                                 result["start_act"], reward_scale=0.5)
+    assert critic == {"kind": "gaussian", "mean": -40.0, "std": 10.0}
+    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+
+    Networks.q1 = DiffusionValueNet(len(OBS_NAMES), 2, hidden_sizes=(8,), num_steps=3, ddim_steps=2)
+    dvn = analysis.critic_return_distribution(Networks(), "DiffusionValueNet", result["start_obs"],
+                                              result["start_act"], reward_scale=1.0, n=50)
+    assert dvn["kind"] == "samples" and dvn["samples"].shape == (50,) and np.all(np.isfinite(dvn["samples"]))
+    analysis.write_crossroad_csv(result, str(tmp_path / "styles.csv"))
+    analysis.plot_crossroad(result, str(tmp_path / "t.png"), str(tmp_path / "s.png"))
+    analysis.plot_return_distribution(critic, result, str(tmp_path / "r.png"))
+    analysis.plot_return_distribution({"kind": "samples", "samples": np.linspace(-60, -10, 50), "mean": -35.0},
+                                      result, str(tmp_path / "r2.png"))
+    for name in ("styles.csv", "t.png", "s.png", "r.png", "r2.png"):
+        assert (tmp_path / name).stat().st_size > 0
