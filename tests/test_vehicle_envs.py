@@ -278,3 +278,37 @@ def test_crossroad_analysis_per_style_and_critic_plots(tmp_path):
                                       result, str(tmp_path / "r2.png"))
     for name in ("styles.csv", "t.png", "s.png", "r.png", "r2.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+@pytest.mark.parametrize("algorithm,env_id,script", [
+    ("DSACT", "veh_meeting_static_obstacle", "analyze_static_obstacle.py"),
+    ("DSACD", "veh_meeting_crossroad", "analyze_crossroad.py")])
+def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id, script):
+    import runpy
+
+    from gops_dsacd.train import train
+    from tests.conftest import pendulum_kwargs
+
+    over = dict(policy_func_type="DIFFUSION", policy_func_name="DiffusionNet", value_func_type="DIFFUSION",
+                value_func_name="DiffusionValueNet", policy_num_steps=3, value_num_steps=3, value_ddim_steps=2,
+                policy_hidden_activation="mish", value_hidden_activation="mish", entropy_num_samples=20) \
+        if algorithm == "DSACD" else {}
+    kw = pendulum_kwargs(algorithm, str(tmp_path / "run"), env_id=env_id, max_iteration=4, buffer_warm_size=40,
+                         replay_batch_size=16, eval_interval=4, apprfunc_save_interval=4, max_episode_steps=40,
+                         **over)
+    folder = train(kw)["save_folder"]
+    run = runpy.run_path(os.path.join(ROOT, "example_run", script))
+    out = str(tmp_path / "out")
+    if script == "analyze_static_obstacle.py":
+        result = run["main"]([folder, "--runs", "3", "--out", out])
+        assert sum(result["counts"].values()) == 3
+        names = ("runs.csv", "summary.csv", "trajectories.png")
+    else:
+        result = run["main"]([folder, "--runs", "1", "--critic_samples", "30", "--out", out])
+        assert result["critic"]["kind"] == "samples" and set(result["styles"]) == set(STYLES)
+        names = ("styles.csv", "trajectories.png", "speeds.png", "return_distribution.png", "start_returns.csv")
+    for name in names:
+        assert os.path.getsize(os.path.join(out, name)) > 0, name
+    with pytest.raises(SystemExit, match="this analysis needs"):
+        other = "analyze_crossroad.py" if script == "analyze_static_obstacle.py" else "analyze_static_obstacle.py"
+        runpy.run_path(os.path.join(ROOT, "example_run", other))["main"]([folder, "--runs", "1"])

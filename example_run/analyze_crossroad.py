@@ -1,0 +1,71 @@
+"""Scenario 2 analysis: per style of the surrounding vehicle (aggressive, normal, conservative), rollouts of a
+trained policy from one start state: steady-state tracking error (mean |lateral offset| after the transient, cm),
+collision rate and return; trajectory and speed plots per style; the critic's return distribution at the start
+(samples of a DSAC-D diffusion value network, or a DSAC-T Gaussian) beside the Monte-Carlo returns per style.
+
+    python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time> --runs 20
+    python example_run/analyze_crossroad.py <folder> --stochastic --transient 3.0 --seed 4
+
+Writes into <folder>/crossroad_<iteration>/ (or --out): styles.csv, trajectories.png, speeds.png,
+return_distribution.png and start_returns.csv (every Monte-Carlo discounted start return, and the critic's samples
+or Gaussian).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+
+from gops_dsacd.create_pkg.create_env import create_env
+from gops_dsacd.env.env_vehicle import analysis
+from gops_dsacd.utils.policy_runner import load_policy
+
+ENV_ID = "veh_meeting_crossroad"
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("folder", help="results folder with config.json and apprfunc/")
+    p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
+    p.add_argument("--runs", type=int, default=20, help="rollouts per style")
+    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the policy's mode")
+    p.add_argument("--transient", type=float, default=3.0, help="seconds left out of the steady-state error")
+    p.add_argument("--seed", type=int, default=0, help="draws the start state; run k uses seed + 1 + k")
+    p.add_argument("--critic_samples", type=int, default=2000, help="samples of a diffusion critic")
+    p.add_argument("--out", default=None, help="output folder")
+    a = p.parse_args(argv)
+    if a.runs < 1:
+        p.error(f"--runs {a.runs}: allowed: an integer >= 1")
+    args, alg, path = load_policy(a.folder, a.iteration)
+    if args["env_id"] != ENV_ID:
+        raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; this analysis needs {ENV_ID!r}")
+    out = a.out or os.path.join(a.folder, "crossroad_" + os.path.splitext(os.path.basename(path))[0])
+    os.makedirs(out, exist_ok=True)
+    env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
+    policy = analysis.network_policy(alg.networks, not a.stochastic)
+    result = analysis.crossroad_runs(env, policy, a.runs, a.seed, a.transient, float(args.get("gamma", 0.99)))
+    style_probs = env.unwrapped.style_probs
+    env.close()
+    analysis.write_crossroad_csv(result, os.path.join(out, "styles.csv"))
+    analysis.plot_crossroad(result, os.path.join(out, "trajectories.png"), os.path.join(out, "speeds.png"),
+                            f"{args['algorithm']}: ego (blue) and the surrounding vehicle, {a.runs} runs per style")
+    critic = analysis.critic_return_distribution(alg.networks, args["value_func_name"], result["start_obs"],
+                                                 result["start_act"], float(args.get("reward_scale", 1.0)),
+                                                 a.critic_samples)
+    analysis.plot_return_distribution(critic, result, os.path.join(out, "return_distribution.png"), style_probs,
+                                      f"{args['algorithm']} ({args['value_func_name']}): return at the start")
+    rows = [(s, "monte_carlo", float(g)) for s, v in result["styles"].items() for g in v["discounted_returns"]]
+    if critic["kind"] == "samples":
+        rows += [("all", "critic_sample", float(z)) for z in critic["samples"]]
+    else:
+        rows += [("all", "critic_mean", critic["mean"])] + (
+            [("all", "critic_std", critic["std"])] if critic["kind"] == "gaussian" else [])
+    analysis.write_csv(os.path.join(out, "start_returns.csv"), ["style", "kind", "value"], rows)
+    for style, v in result["styles"].items():
+        print(f"{style:>12}: steady-state lateral error {v['steady_lateral_error_cm']:.2f} cm, collisions "
+              f"{100 * v['collision_rate']:.0f} %, mean return {v['mean_return']:.2f}")
+    print(f"critic at the start ({critic['kind']}): mean {critic['mean']:.2f}; plots and CSV in {out}")
+    return {**result, "critic": critic, "out_dir": out}
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,64 @@
+"""DACER (DSAC-T critic, diffusion policy, entropy regulator) with a DiffusionNet policy on the crossroads scenario
+(env_id veh_meeting_crossroad): drive through an intersection while a vehicle of a hidden style crosses.
+
+A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps. Then
+    python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DACER_<time>
+Copy this file and edit KWARGS, or override any key on the command line, e.g.
+    python example_train/dacer/dacer_diffusion_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1
+"""
+from gops_dsacd.train import main
+
+KWARGS = {
+    "env_id": "veh_meeting_crossroad",
+    "algorithm": "DACER",
+    "enable_cuda": False,
+    "seed": 0,
+    "reward_scale": 1.0,
+    "vector_env_num": 1,
+    "value_func_type": "MLP",
+    "value_func_name": "ActionValueDistri",
+    "value_hidden_sizes": [128, 128],
+    "value_hidden_activation": "gelu",
+    "value_output_activation": "linear",
+    "policy_func_type": "DIFFUSION",
+    "policy_func_name": "DiffusionNet",
+    "policy_hidden_sizes": [128, 128],
+    "policy_hidden_activation": "mish",
+    "policy_num_steps": 10,
+    "policy_schedule": "vp",
+    "policy_beta_min": 0.1,
+    "policy_beta_max": 10.0,
+    "value_learning_rate": 1e-3,
+    "policy_learning_rate": 1e-3,
+    "alpha_learning_rate": 0.03,
+    "auto_alpha": True,
+    "alpha": 3.0,
+    "target_entropy_scale": 0.9,
+    "explore_noise_scale": 0.1,
+    "delay_alpha_update": 250,
+    "entropy_num_samples": 200,
+    "entropy_num_components": 3,
+    "gamma": 0.99,
+    "tau": 0.005,
+    "delay_update": 2,
+    "next_action_policy": "online",
+    "trainer": "off_serial_trainer",
+    "max_iteration": 20000,
+    "ini_network_dir": None,
+    "buffer_name": "replay_buffer",
+    "buffer_warm_size": 2000,
+    "buffer_max_size": 100_000,
+    "replay_batch_size": 256,
+    "sample_interval": 1,
+    "sampler_name": "off_sampler",
+    "sample_batch_size": 1,
+    "evaluator_name": "evaluator",
+    "num_eval_episode": 10,
+    "eval_interval": 1000,
+    "save_folder": None,
+    "apprfunc_save_interval": 2000,
+    "log_save_interval": 500,
+}
+
+if __name__ == "__main__":
+    main(KWARGS)

@@ -1,0 +1,59 @@
+"""DSAC-T with MLP networks on the crossroads scenario (env_id veh_meeting_crossroad): drive straight through an
+intersection while a surrounding vehicle of a hidden style (aggressive, normal, conservative) crosses.
+
+A short CPU budget: one env step and one update per iteration, 100-step episodes. Then
+    python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACT_<time> --runs 20
+Copy this file and edit KWARGS, or override any key on the command line, e.g.
+    python example_train/dsact/dsact_mlp_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1
+"""
+from gops_dsacd.train import main
+
+KWARGS = {
+    "env_id": "veh_meeting_crossroad",
+    "algorithm": "DSACT",
+    "enable_cuda": False,
+    "seed": 0,
+    "reward_scale": 1.0,
+    "vector_env_num": 1,
+    "value_func_type": "MLP",
+    "value_func_name": "ActionValueDistri",
+    "value_hidden_sizes": [128, 128],
+    "value_hidden_activation": "gelu",
+    "value_output_activation": "linear",
+    "policy_func_type": "MLP",
+    "policy_func_name": "StochaPolicy",
+    "policy_hidden_sizes": [128, 128],
+    "policy_hidden_activation": "gelu",
+    "policy_output_activation": "linear",
+    "policy_act_distribution": "TanhGaussDistribution",
+    "policy_min_log_std": -20.0,
+    "policy_max_log_std": 0.5,
+    "value_learning_rate": 1e-3,
+    "policy_learning_rate": 1e-3,
+    "alpha_learning_rate": 1e-3,
+    "auto_alpha": True,
+    "alpha": 0.2,
+    "gamma": 0.99,
+    "tau": 0.005,
+    "delay_update": 2,
+    "next_action_policy": "target",
+    "trainer": "off_serial_trainer",
+    "max_iteration": 20000,
+    "ini_network_dir": None,
+    "buffer_name": "replay_buffer",
+    "buffer_warm_size": 2000,
+    "buffer_max_size": 100_000,
+    "replay_batch_size": 256,
+    "sample_interval": 1,
+    "sampler_name": "off_sampler",
+    "sample_batch_size": 1,
+    "evaluator_name": "evaluator",
+    "num_eval_episode": 10,
+    "eval_interval": 1000,
+    "save_folder": None,
+    "apprfunc_save_interval": 2000,
+    "log_save_interval": 500,
+}
+
+if __name__ == "__main__":
+    main(KWARGS)
