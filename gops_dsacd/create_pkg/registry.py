@@ -33,6 +33,15 @@ class Registry:
             raise ValueError(f"{self.kind} {name!r} is already registered; pass overwrite=True to replace it")
         self._entries[name] = (entry, dict(default_kwargs))
 
+    def snapshot(self) -> dict[str, tuple[Callable | str, dict[str, Any]]]:
+        """The entries, to rebuild this registry in another process (the Ray trainers' actors), where names
+        registered at run time in the driver would otherwise be unknown."""
+        return dict(self._entries)
+
+    def restore(self, entries: dict[str, tuple[Callable | str, dict[str, Any]]]) -> None:
+        """Add the entries of a snapshot, replacing same-named ones."""
+        self._entries.update(entries)
+
     def names(self) -> list[str]:
         return sorted(self._entries)
 

@@ -14,7 +14,7 @@ import math
 import os
 import time
 from collections import defaultdict
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from tqdm import tqdm
@@ -78,6 +78,7 @@ class OffSerialTrainer:
                     bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}")
             if self.iteration % self.eval_interval:
                 self._evaluate(start)
+            self._finish_evaluations()
             self._save_apprfunc()
             self._save_checkpoint(start)
         except KeyboardInterrupt:
@@ -89,9 +90,15 @@ class OffSerialTrainer:
             self.log.close()
             plot_learning_curve(self.log.evaluation.path, os.path.join(self.save_folder, "learning_curve.png"),
                                 self.title)
-            self.sampler.close()
+            self._close()
         return {"iteration": self.iteration, "best_TAR": self.best_tar, "last_TAR": self.last_tar,
                 "save_folder": self.save_folder}
+
+    def _finish_evaluations(self) -> None:
+        """Hook: wait for evaluations still running elsewhere (the Ray trainers' evaluator actor)."""
+
+    def _close(self) -> None:
+        self.sampler.close()
 
     def _warm_up(self) -> None:
         while len(self.buffer) < self.warm_size:
@@ -108,10 +115,14 @@ class OffSerialTrainer:
         t0 = time.perf_counter()
         info = self.alg.local_update(data, it)
         self._window["alg_time_ms"].append(1000 * (time.perf_counter() - t0))
-        self._check_finite(info, it)
+        self._finish_iteration(info, start)
+
+    def _finish_iteration(self, info: dict[str, float], start: float) -> None:
+        """After the update of iteration self.iteration: NaN guard, log window, counters, periodic work."""
+        self._check_finite(info, self.iteration)
         for k, v in info.items():
             self._window[k].append(v)
-        self.iteration = it + 1
+        self.iteration += 1
         n = self.iteration
         if n % self.log_interval == 0:
             self._log(start)
@@ -130,22 +141,33 @@ class OffSerialTrainer:
         if returns:
             values["train_return"] = sum(returns) / len(returns)
         values["buffer_size"] = len(self.buffer)
-        if values.get("alg_time_ms"):
-            values["iterations_per_s"] = 1000.0 / (values["alg_time_ms"] + values.get("sampler_time_ms", 0.0)
-                                                   / self.sample_interval)
+        values.update(self._speed_values(values))
         self.log.log_train(self.iteration, values)
         self._window.clear()
 
+    def _speed_values(self, values: dict[str, float]) -> dict[str, float]:
+        """iterations_per_s of the window: one update plus a share of a sampling, back to back."""
+        if not values.get("alg_time_ms"):
+            return {}
+        return {"iterations_per_s": 1000.0 / (values["alg_time_ms"] + values.get("sampler_time_ms", 0.0)
+                                              / self.sample_interval)}
+
     def _evaluate(self, start: float) -> None:
         result = self.evaluator.run_evaluation(self.networks, self.iteration, self.device)
+        self._record_evaluation(result, self._elapsed(start), self.sampler.total_steps, self.networks.state_dict)
+
+    def _record_evaluation(self, result: dict[str, float], elapsed_s: float, samples: int,
+                           weights: Callable[[], dict[str, Any]]) -> None:
+        """Log an evaluation of the networks of iteration result["iteration"]; `weights` gives their state dict,
+        saved as the best networks when the return is the best so far."""
+        iteration = int(result["iteration"])
         self.last_tar = result["TAR"]
-        self.log.log_evaluation(self.iteration, result, self._elapsed(start), self.sampler.total_steps)
+        self.log.log_evaluation(iteration, result, elapsed_s, samples)
         if result["TAR"] > self.best_tar:
             self.best_tar = result["TAR"]
             for old in glob.glob(os.path.join(self.save_folder, "apprfunc", "*_opt.pkl")):
                 os.remove(old)
-            torch.save(self.networks.state_dict(),
-                       os.path.join(self.save_folder, "apprfunc", f"apprfunc_{self.iteration}_opt.pkl"))
+            torch.save(weights(), os.path.join(self.save_folder, "apprfunc", f"apprfunc_{iteration}_opt.pkl"))
 
     def _save_apprfunc(self) -> None:
         torch.save(self.networks.state_dict(),

@@ -111,6 +111,8 @@ register_keys({
         "time_dim": _spec("int", **POS_INT, doc="sinusoidal time-embedding size"),
         "time_hidden": _spec("int", **POS_INT, doc="hidden size of the time-embedding MLP"),
     }.items()},
+    "policy_clip_gradient": _spec("str", *_choice("hard", "inward"),
+                                  doc="gradient of the action-box clip of x0: none outside, or the inward part"),
     # entropy regulator of diffusion policies (DACER, DSAC-D)
     "delay_alpha_update": _spec("int", **POS_INT, doc="alpha and the mixture entropy every this many updates"),
     "entropy_num_samples": _spec("int", **POS_INT, doc="actions per state for the mixture fit"),
@@ -126,6 +128,9 @@ register_keys({
     "value_norm_min_std": _spec("float", **POS_FLOAT, doc="floor of the running z_std"),
     "value_mean_estimator": _spec("str", *_choice("sample_mean", "x0_one_step", "ddim_few_step", "mean_head"),
                                   doc="how the actor's mean Q is estimated from the DVN"),
+    "value_mean_head_body": _spec("str", *_choice("shared", "separate"),
+                                  doc="the mean head on the denoiser's last hidden layer, or its own MLP"),
+    "value_mean_head_weight": _spec("float", **POS_FLOAT, doc="weight of the mean head's MSE in the DVN loss"),
     "value_mean_samples": _spec("int", **POS_INT, doc="chains averaged by the sample_mean estimator"),
     "value_ddim_steps": _spec("int", **POS_INT, doc="steps of the ddim_few_step estimator"),
     "value_sample_clip": _spec("float", optional=True, **POS_FLOAT,
@@ -168,11 +173,30 @@ register_keys({
     "checkpoint_interval": _spec("int", optional=True, **POS_INT, doc="None means apprfunc_save_interval"),
     "save_buffer_in_checkpoint": _spec("bool"),
     "progress_bar": _spec("bool"),
+    # distributed trainers (off_async_trainer, off_sync_trainer on Ray); defaults in RAY_DEFAULTS
+    "num_samplers": _spec("int", **POS_INT, doc="Ray trainers: sampler actors, each with its own vector envs"),
+    "num_buffers": _spec("int", **POS_INT, doc="Ray trainers: replay-buffer actors (at most num_samplers)"),
+    "num_algs": _spec("int", **POS_INT, doc="Ray trainers: learners computing gradients (1: the driver alone)"),
+    "sampler_sync_interval": _spec("int", **POS_INT,
+                                   doc="Ray trainers: iterations between refreshes of the samplers' policy copies"),
+    "address": _spec("str", optional=True, doc="Ray cluster to join ('auto' or 'host:port'); None starts a local one"),
+    "ray_num_cpus": _spec("int", optional=True, **POS_INT, doc="CPUs of a local Ray cluster; None means all cores"),
+    "sampler_num_cpus": _spec("float", allowed="a number >= 0", check=_nonneg,
+                              doc="Ray trainers: CPUs each sampler actor reserves (fractions allowed)"),
+    "learner_num_cpus": _spec("float", allowed="a number >= 0", check=_nonneg,
+                              doc="Ray trainers: CPUs each learner actor reserves (num_algs > 1)"),
+    "sampler_max_restarts": _spec("int", **NONNEG_INT, doc="Ray trainers: restarts of a dead sampler actor"),
     # derived by init_args
     "obsv_dim": _spec("int", derived=True), "action_dim": _spec("int", derived=True),
     "action_high_limit": _spec("any", derived=True), "action_low_limit": _spec("any", derived=True),
     "action_type": _spec("str", derived=True), "resume_from": _spec("str", optional=True, derived=True),
 })
+
+
+RAY_TRAINERS = ("off_async_trainer", "off_sync_trainer")
+RAY_DEFAULTS: dict[str, Any] = {"num_samplers": 2, "num_buffers": 1, "num_algs": 1, "sampler_sync_interval": 10,
+                                "address": None, "ray_num_cpus": None, "sampler_num_cpus": 1.0,
+                                "learner_num_cpus": 1.0, "sampler_max_restarts": 10}
 
 
 def _type_ok(spec: KeySpec, value: Any) -> bool:
@@ -243,6 +267,19 @@ def _check_relations(kw: dict[str, Any]) -> None:
     if both("sample_batch_size", "vector_env_num") and kw["sample_batch_size"] % kw["vector_env_num"]:
         raise ConfigError(f"sample_batch_size={kw['sample_batch_size']} is not a multiple of "
                           f"vector_env_num={kw['vector_env_num']}; allowed: a multiple, each env steps equally")
+    if kw.get("trainer") in RAY_TRAINERS:
+        _check_ray_relations({**RAY_DEFAULTS, **kw})
     if both("policy_min_log_std", "policy_max_log_std") and kw["policy_min_log_std"] >= kw["policy_max_log_std"]:
         raise ConfigError(f"policy_min_log_std={kw['policy_min_log_std']} must be below "
                           f"policy_max_log_std={kw['policy_max_log_std']}")
+
+
+def _check_ray_relations(kw: dict[str, Any]) -> None:
+    if kw["num_buffers"] > kw["num_samplers"]:  # sampler i feeds buffer i % num_buffers: none may stay empty
+        raise ConfigError(f"num_buffers={kw['num_buffers']} is larger than num_samplers={kw['num_samplers']}; "
+                          f"allowed: num_buffers <= num_samplers (each buffer is fed by its own samplers)")
+    if kw["trainer"] == "off_sync_trainer" and kw.get("replay_batch_size") is not None \
+            and kw["replay_batch_size"] % kw["num_algs"]:
+        raise ConfigError(f"replay_batch_size={kw['replay_batch_size']} is not a multiple of num_algs="
+                          f"{kw['num_algs']}; allowed: a multiple (off_sync_trainer splits each batch among the "
+                          f"learners)")

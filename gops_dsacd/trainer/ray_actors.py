@@ -1,0 +1,267 @@
+"""What runs inside the Ray trainers' actors, as plain classes: `ray.remote` wraps them when a trainer starts, so this
+module imports without Ray and each worker's logic can be tested in one process.
+
+- SamplerWorker: its own vector envs (the registered sampler) and a policy copy that the learner refreshes;
+- BufferWorker: one replay buffer (the registered buffer);
+- EvaluatorWorker: the registered evaluator and its own copy of the networks;
+- LearnerWorker: a copy of the algorithm that computes gradients (`get_remote_update_info`) at weights it is sent.
+`average_updates` combines the gradients of several learners into one update for `remote_update`.
+Every worker first restores the driver's registries, so names registered at run time in the driver resolve there too.
+"""
+from __future__ import annotations
+
+import os
+import pickle
+import warnings
+from typing import Any
+
+import numpy as np
+import torch
+
+from gops_dsacd.trainer.checkpoint import rng_states, set_rng_states
+from gops_dsacd.utils.common import set_seed
+
+SAMPLER_SEED_STRIDE = 100_000  # sampler i seeds its envs from seed + i * stride: no overlap with other samplers
+LEARNER_SEED_OFFSET = 50_000  # learner j draws its noise from seed + offset + j
+
+
+class ActorLostError(RuntimeError):
+    """An actor the run cannot do without died; training stopped."""
+
+
+class BufferActorLostError(ActorLostError):
+    """A replay-buffer actor died: its transitions are gone, so training stops with the last checkpoint kept."""
+
+
+class SamplerActorLostError(ActorLostError):
+    """A sampler actor died more often than `sampler_max_restarts`."""
+
+
+class LearnerActorLostError(ActorLostError):
+    """A learner actor (num_algs > 1) died."""
+
+
+def registry_snapshot() -> dict[str, dict[str, Any]]:
+    """The entries of every registry an actor builds from, without those that cannot be pickled (with a warning)."""
+    import cloudpickle  # a dependency of Ray; it pickles functions defined in scripts by value
+
+    from gops_dsacd.create_pkg.create_alg import ALG_REGISTRY
+    from gops_dsacd.create_pkg.create_apprfunc import APPRFUNC_REGISTRY
+    from gops_dsacd.create_pkg.create_buffer import BUFFER_REGISTRY
+    from gops_dsacd.create_pkg.create_env import ENV_REGISTRY
+    from gops_dsacd.create_pkg.create_evaluator import EVALUATOR_REGISTRY
+    from gops_dsacd.create_pkg.create_sampler import SAMPLER_REGISTRY
+
+    out: dict[str, dict[str, Any]] = {}
+    for reg in (ALG_REGISTRY, APPRFUNC_REGISTRY, BUFFER_REGISTRY, ENV_REGISTRY, EVALUATOR_REGISTRY, SAMPLER_REGISTRY):
+        kept = {}
+        for name, entry in reg.snapshot().items():
+            try:
+                cloudpickle.dumps(entry)
+            except (pickle.PicklingError, TypeError, AttributeError) as exc:
+                warnings.warn(f"{reg.kind} {name!r} cannot be sent to the Ray actors ({exc}); they will not know it")
+                continue
+            kept[name] = entry
+        out[reg.kind] = kept
+    return out
+
+
+def restore_registries(snapshot: dict[str, dict[str, Any]] | None) -> None:
+    if not snapshot:
+        return
+    from gops_dsacd.create_pkg import (create_alg, create_apprfunc, create_buffer, create_env, create_evaluator,
+                                       create_sampler)
+
+    registries = {r.kind: r for r in (create_alg.ALG_REGISTRY, create_apprfunc.APPRFUNC_REGISTRY,
+                                      create_buffer.BUFFER_REGISTRY, create_env.ENV_REGISTRY,
+                                      create_evaluator.EVALUATOR_REGISTRY, create_sampler.SAMPLER_REGISTRY)}
+    for kind, entries in snapshot.items():
+        registries[kind].restore(entries)
+
+
+def _setup_process(registries: dict[str, dict[str, Any]] | None, num_threads: int) -> None:
+    restore_registries(registries)
+    torch.set_num_threads(max(1, num_threads))  # small networks: more threads than reserved CPUs only contend
+
+
+def _build_networks(kwargs: dict[str, Any]) -> Any:
+    """A CPU copy of the algorithm's networks (acting and evaluation run on CPU, as in GOPS)."""
+    from gops_dsacd.create_pkg.create_alg import create_alg
+
+    return create_alg(**{**kwargs, "enable_cuda": False}).networks
+
+
+Packed = dict[str, np.ndarray]  # a state dict as one flat array per dtype, in state-dict order
+
+
+def pack_state(networks: torch.nn.Module) -> Packed:
+    """The networks' state dict as one flat numpy array per dtype: Ray stores such arrays without pickling each
+    tensor (about ten times faster to send than the dict itself)."""
+    groups: dict[str, list[torch.Tensor]] = {}
+    for value in networks.state_dict().values():
+        groups.setdefault(str(value.dtype), []).append(value.detach().reshape(-1))
+    return {dtype: torch.cat(values).cpu().numpy() for dtype, values in groups.items()}
+
+
+def unpack_state(template: dict[str, torch.Tensor], packed: Packed) -> dict[str, torch.Tensor]:
+    """A state dict shaped like `template` (the receiver's own, same architecture) from packed arrays."""
+    offsets = dict.fromkeys(packed, 0)
+    out = {}
+    with warnings.catch_warnings():  # arrays from Ray's object store are read-only; they are only read here
+        warnings.simplefilter("ignore", UserWarning)
+        for key, value in template.items():
+            dtype, n = str(value.dtype), value.numel()
+            flat = torch.from_numpy(packed[dtype][offsets[dtype]:offsets[dtype] + n])
+            out[key] = flat.view(value.shape).clone()
+            offsets[dtype] += n
+    if any(offsets[d] != len(a) for d, a in packed.items()):
+        raise ValueError("packed weights do not match the receiving networks (another architecture?)")
+    return out
+
+
+def _load_weights(networks: Any, weights: Packed | None) -> None:
+    if weights is not None:
+        networks.load_state_dict(unpack_state(networks.state_dict(), weights))
+
+
+class SamplerWorker:
+    def __init__(self, kwargs: dict[str, Any], index: int, registries: dict[str, dict[str, Any]] | None = None,
+                 num_threads: int = 1):
+        from gops_dsacd.create_pkg.create_sampler import create_sampler
+
+        _setup_process(registries, num_threads)
+        self.index = index
+        seed = kwargs["seed"] + index * SAMPLER_SEED_STRIDE
+        if _actor_restarted():  # a restarted sampler must not replay the transitions it gave before
+            seed += 1 + os.getpid() % 9973
+        set_seed(seed)  # the policy's exploration noise
+        self.sampler = create_sampler(**{**kwargs, "seed": seed})
+        self.networks = _build_networks(kwargs)
+
+    def sample(self, weights: Packed | None = None,
+               random_action: bool = False) -> tuple[dict[str, Any], dict[str, Any]]:
+        """One batch of sample_batch_size env steps, acting with `weights` when given (else the last ones)."""
+        _load_weights(self.networks, weights)
+        batch, info = self.sampler.sample(None if random_action else self.networks, random_action=random_action)
+        info = {**info, "index": self.index, "steps": len(batch["obs"]),
+                "finished_returns": self.sampler.pop_finished_returns()}
+        return batch, info
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"sampler": self.sampler.state_dict(), "rng": rng_states()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.sampler.load_state_dict(state["sampler"])
+        set_rng_states(state["rng"])
+
+    def close(self) -> None:
+        self.sampler.close()
+
+
+class BufferWorker:
+    def __init__(self, kwargs: dict[str, Any], index: int, registries: dict[str, dict[str, Any]] | None = None):
+        from gops_dsacd.create_pkg.create_buffer import create_buffer
+
+        _setup_process(registries, 1)
+        self.buffer = create_buffer(**{**kwargs, "seed": kwargs["seed"] + index})
+
+    def add_batch(self, batch: dict[str, Any]) -> int:
+        self.buffer.add_batch(batch)
+        return len(self.buffer)
+
+    def sample_batch(self, batch_size: int) -> dict[str, torch.Tensor]:
+        return self.buffer.sample_batch(batch_size, "cpu")
+
+    def sample_batches(self, batch_size: int, count: int) -> list[dict[str, torch.Tensor]]:
+        """Several batches in one call: the learner pays one round trip per `count` updates."""
+        return [self.buffer.sample_batch(batch_size, "cpu") for _ in range(count)]
+
+    def size(self) -> int:
+        return len(self.buffer)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.buffer.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.buffer.load_state_dict(state)
+
+
+class EvaluatorWorker:
+    def __init__(self, kwargs: dict[str, Any], registries: dict[str, dict[str, Any]] | None = None,
+                 num_threads: int = 1):
+        from gops_dsacd.create_pkg.create_evaluator import create_evaluator
+
+        _setup_process(registries, num_threads)
+        set_seed(kwargs["seed"])  # a diffusion policy's chain draws noise even when acting deterministically
+        self.evaluator = create_evaluator(**kwargs)
+        self.networks = _build_networks(kwargs)
+
+    def evaluate(self, weights: Packed, iteration: int) -> dict[str, float]:
+        _load_weights(self.networks, weights)
+        return self.evaluator.run_evaluation(self.networks, iteration, "cpu")
+
+
+class LearnerWorker:
+    def __init__(self, kwargs: dict[str, Any], index: int, registries: dict[str, dict[str, Any]] | None = None,
+                 num_threads: int = 1):
+        from gops_dsacd.create_pkg.create_alg import create_alg
+
+        _setup_process(registries, num_threads)
+        set_seed(kwargs["seed"] + LEARNER_SEED_OFFSET + index)
+        self.alg = create_alg(**kwargs)
+
+    def compute(self, weights: Packed, data: dict[str, torch.Tensor],
+                iteration: int) -> tuple[dict[str, float], dict[str, Any]]:
+        """Gradients of the update of `iteration` at `weights` on `data`, on CPU for the trip back."""
+        _load_weights(self.alg.networks, weights)
+        info, update = self.alg.get_remote_update_info(data, iteration)
+        update["grads"] = {k: [None if g is None else g.cpu() for g in gs] for k, gs in update["grads"].items()}
+        update["stats"] = {k: v.cpu() for k, v in update["stats"].items()}
+        return info, update
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"rng": rng_states()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        set_rng_states(state["rng"])
+
+
+def _actor_restarted() -> bool:
+    try:
+        import ray
+
+        with warnings.catch_warnings():  # Ray warns about an attribute it reads internally
+            warnings.simplefilter("ignore")
+            return bool(ray.is_initialized() and ray.get_runtime_context().was_current_actor_reconstructed)
+    except (ImportError, AttributeError, RuntimeError):
+        return False
+
+
+def average_updates(results: list[tuple[dict[str, float], dict[str, Any]]]) -> tuple[dict[str, float],
+                                                                                     dict[str, Any]]:
+    """One update from the (info, update_info) of learners that computed at the same weights and iteration on
+    batches of equal size: gradients and floating statistics averaged, integer statistics (counters) taken from the
+    first, logged floats averaged. For a loss that is a batch mean of per-sample terms this is the update on the
+    concatenated batch; a batch statistic inside the loss (DSAC-T's b, DSAC-D's return statistics) makes it close,
+    not equal."""
+    infos, updates = [r[0] for r in results], [r[1] for r in results]
+    iterations = {u["iteration"] for u in updates}
+    if len(iterations) != 1:
+        raise ValueError(f"updates of different iterations {sorted(iterations)} cannot be averaged")
+    grads: dict[str, list[torch.Tensor | None]] = {}
+    for name in updates[0]["grads"]:
+        columns = zip(*(u["grads"][name] for u in updates))
+        grads[name] = [None if all(g is None for g in col)
+                       else torch.stack([torch.zeros_like(_first(col)) if g is None else g for g in col]).mean(0)
+                       for col in columns]
+    stats = {}
+    for key, value in updates[0]["stats"].items():
+        stats[key] = (torch.stack([u["stats"][key] for u in updates]).mean(0)
+                      if value.is_floating_point() else value)
+    keys = {k for i in infos for k in i}
+    info = {k: sum(i[k] for i in infos if k in i) / sum(1 for i in infos if k in i) for k in keys}
+    return info, {"iteration": iterations.pop(), "grads": grads, "stats": stats}
+
+
+def _first(column: tuple[torch.Tensor | None, ...]) -> torch.Tensor:
+    return next(g for g in column if g is not None)

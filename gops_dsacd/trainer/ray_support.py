@@ -1,0 +1,329 @@
+"""Driver-side handles of the Ray trainers' actors (the worker logic is in ray_actors.py). Imports Ray: only the Ray
+trainers import this module, after checking that Ray is installed.
+
+- RemoteSamplers: the sampler actors as one sampler: launch batches, collect the finished ones, restart handling,
+  states for checkpoints. A dead sampler is restarted by Ray (`max_restarts`); its lost batch is simply not counted.
+- RemoteBuffers: the replay-buffer actors; any loss of one raises BufferActorLostError.
+- RemoteEvaluator: the evaluation actor (restarted like a sampler; an evaluation cut short is run again).
+- LearnerGroup: learner actors that compute gradients at weights sent with each call (num_algs > 1).
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from typing import Any, Callable
+
+import ray
+from ray.exceptions import RayActorError
+
+from gops_dsacd.trainer.ray_actors import (ActorLostError, BufferActorLostError, BufferWorker, EvaluatorWorker, LearnerActorLostError,
+                                           LearnerWorker, SamplerActorLostError, SamplerWorker, average_updates)
+
+RESTART_BACKOFF_S = 0.2  # wait before calling a restarting actor again
+RESTART_TIMEOUT_S = 120.0  # an actor unreachable this long counts as lost
+
+
+def init_ray(cfg: dict[str, Any]) -> bool:
+    """Join the cluster at cfg["address"], or start a local one; True when this call started Ray (and the trainer
+    should shut it down). An already initialised Ray (a test's or the user's) is used as it is."""
+    if ray.is_initialized():
+        return False
+    if cfg["address"] is None:  # "local": never pick up a RAY_ADDRESS or a running `ray start` by accident
+        ray.init(address="local", num_cpus=cfg["ray_num_cpus"], include_dashboard=False)
+    else:
+        ray.init(address=cfg["address"])
+    return True
+
+
+def check_cluster_cpus(cfg: dict[str, Any], started_here: bool) -> None:
+    """Actors reserving more CPUs than the cluster has would wait forever: stop (local cluster) or warn (a joined
+    cluster may grow)."""
+    need = cfg["num_samplers"] * cfg["sampler_num_cpus"]
+    if cfg["num_algs"] > 1:
+        need += cfg["num_algs"] * cfg["learner_num_cpus"]
+    have = ray.cluster_resources().get("CPU", 0.0)
+    if need <= have + 1e-9:
+        return
+    msg = (f"the actors reserve num_samplers * sampler_num_cpus + num_algs * learner_num_cpus = {need:g} CPUs but "
+           f"the Ray cluster has {have:g}; lower sampler_num_cpus / learner_num_cpus (fractions are allowed) or add "
+           f"machines")
+    if started_here:
+        raise RuntimeError(msg)
+    warnings.warn(msg + "; actors wait until the cluster has them")
+
+
+def _kill(actors: list[Any]) -> None:
+    for actor in actors:
+        try:
+            ray.kill(actor)
+        except Exception:  # already gone: nothing to free
+            pass
+
+
+class RemoteSamplers:
+    def __init__(self, kwargs: dict[str, Any], cfg: dict[str, Any], registries: dict[str, Any]):
+        cpus = cfg["sampler_num_cpus"]
+        self.max_restarts = cfg["sampler_max_restarts"]
+        cls = ray.remote(num_cpus=cpus, max_restarts=self.max_restarts, max_task_retries=0)(SamplerWorker)
+        threads = max(1, int(cpus))
+        self.actors = [cls.remote(kwargs, i, registries, threads) for i in range(cfg["num_samplers"])]
+        self.in_flight: dict[Any, tuple[int, Any]] = {}  # info ref -> (sampler index, batch ref)
+        self.version = [-1] * len(self.actors)  # version of the weights each sampler holds (-1: its own initial)
+        self.broken_since: list[float | None] = [None] * len(self.actors)
+        self.retry_at = [0.0] * len(self.actors)
+        self.restarts = 0
+        self.total_steps = 0
+        self.finished_returns: list[float] = []
+
+    def __len__(self) -> int:
+        return len(self.actors)
+
+    @property
+    def num_in_flight(self) -> int:
+        return len(self.in_flight)
+
+    def idle(self) -> list[int]:
+        busy = {i for i, _ in self.in_flight.values()}
+        now = time.monotonic()
+        return [i for i in range(len(self.actors)) if i not in busy and now >= self.retry_at[i]]
+
+    def launch(self, i: int, weights: tuple[int, Any] | None, random_action: bool = False) -> None:
+        """Start one batch on sampler i; the weights (version, object ref) travel only if it lacks that version."""
+        ref = None
+        if weights is not None and self.version[i] != weights[0]:
+            ref = weights[1]
+            self.version[i] = weights[0]
+        batch_ref, info_ref = self.actors[i].sample.options(num_returns=2).remote(ref, random_action)
+        self.in_flight[info_ref] = (i, batch_ref)
+
+    def collect(self, timeout: float | None) -> list[tuple[int, Any, dict[str, Any]]]:
+        """(index, batch ref, info) of the finished batches: waits up to `timeout` s (None: until one finishes)."""
+        if not self.in_flight:
+            return []
+        refs = list(self.in_flight)
+        ready, rest = ray.wait(refs, num_returns=1, timeout=timeout)
+        if ready and rest:
+            ready += ray.wait(rest, num_returns=len(rest), timeout=0)[0]
+        out = []
+        for ref in ready:
+            i, batch_ref = self.in_flight.pop(ref)
+            try:
+                info = ray.get(ref)
+            except RayActorError as exc:
+                self._failed(i, exc)
+                continue
+            self.broken_since[i] = None
+            self.total_steps += info["steps"]
+            self.finished_returns += info.pop("finished_returns")
+            out.append((i, batch_ref, info))
+        return out
+
+    def _failed(self, i: int, exc: Exception) -> None:
+        """Sampler i died (Ray restarts it) or is still restarting: it gets the weights again and is retried soon."""
+        now = time.monotonic()
+        if self.broken_since[i] is None:
+            self.broken_since[i] = now
+            self.restarts += 1
+            warnings.warn(f"sampler actor {i} died ({type(exc).__name__}); Ray restarts it "
+                          f"(restart {self.restarts} of this run)")
+        if self.restarts > self.max_restarts or now - self.broken_since[i] > RESTART_TIMEOUT_S:
+            raise SamplerActorLostError(f"sampler actor {i} died and could not be restarted "
+                                        f"(sampler_max_restarts={self.max_restarts}): {exc}") from exc
+        self.version[i] = -1
+        self.retry_at[i] = now + RESTART_BACKOFF_S
+
+    def wait_until_idle(self) -> list[tuple[int, Any, dict[str, Any]]]:
+        out = []
+        while self.in_flight:
+            out += self.collect(timeout=None)
+        return out
+
+    def pop_finished_returns(self) -> list[float]:
+        returns, self.finished_returns = self.finished_returns, []
+        return returns
+
+    def state_dict(self) -> dict[str, Any]:
+        self.wait_until_idle()  # the caller routes nothing here: it drained the samplers before
+        states = [_get_retrying(lambda a=a: a.state_dict.remote(), f"sampler actor {i}", SamplerActorLostError)
+                  for i, a in enumerate(self.actors)]
+        return {"samplers": states, "total_steps": self.total_steps}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if "samplers" not in state:
+            raise ValueError("this checkpoint was written by off_serial_trainer; the Ray trainers resume only their "
+                             "own checkpoints (one sampler state per sampler actor)")
+        if len(state["samplers"]) != len(self.actors):
+            raise ValueError(f"the checkpoint holds {len(state['samplers'])} sampler states but num_samplers="
+                             f"{len(self.actors)}; resume with the num_samplers of that run")
+        ray.get([a.load_state_dict.remote(s) for a, s in zip(self.actors, state["samplers"])])
+        self.total_steps = state["total_steps"]
+
+    def close(self) -> None:
+        _kill(self.actors)
+
+
+class RemoteBuffers:
+    def __init__(self, kwargs: dict[str, Any], cfg: dict[str, Any], registries: dict[str, Any]):
+        n = cfg["num_buffers"]
+        # the buffers share buffer_max_size: more buffers hold the same number of transitions in all
+        per_buffer = {**kwargs, "buffer_max_size": math.ceil(kwargs["buffer_max_size"] / n)}
+        cls = ray.remote(num_cpus=0, max_restarts=0)(BufferWorker)
+        self.actors = [cls.remote(per_buffer, j, registries) for j in range(n)]
+        self.sizes = [0] * n
+        self.pending: dict[Any, int] = {}  # add_batch ref -> buffer index
+
+    def _lost(self, j: int, exc: Exception) -> BufferActorLostError:
+        return BufferActorLostError(f"replay-buffer actor {j} was lost ({type(exc).__name__}): its transitions are "
+                                    f"gone, training stops")
+
+    def add(self, j: int, batch_ref: Any) -> None:
+        self.pending[self.actors[j].add_batch.remote(batch_ref)] = j
+
+    def poll(self, block: bool = False) -> None:
+        """Take in the sizes reported by finished adds (all of them when `block`)."""
+        if not self.pending:
+            return
+        refs = list(self.pending)
+        ready = refs if block else ray.wait(refs, num_returns=len(refs), timeout=0)[0]
+        for ref in ready:
+            j = self.pending.pop(ref)
+            try:
+                self.sizes[j] = ray.get(ref)
+            except RayActorError as exc:
+                raise self._lost(j, exc) from exc
+
+    def sample(self, j: int, batch_size: int, count: int | None = None) -> Any:
+        """Object ref of one replay batch, or of a list of `count` batches."""
+        if count is None:
+            return self.actors[j].sample_batch.remote(batch_size)
+        return self.actors[j].sample_batches.remote(batch_size, count)
+
+    def get(self, ref: Any, j: int) -> Any:
+        try:
+            return ray.get(ref)
+        except RayActorError as exc:
+            raise self._lost(j, exc) from exc
+
+    def check_alive(self) -> None:
+        for j, a in enumerate(self.actors):
+            self.get(a.size.remote(), j)
+
+    def __len__(self) -> int:
+        self.poll()
+        return sum(self.sizes)
+
+    def state_dict(self) -> dict[str, Any]:
+        self.poll(block=True)
+        return {"buffers": [self.get(a.state_dict.remote(), j) for j, a in enumerate(self.actors)]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if "buffers" not in state:
+            raise ValueError("this checkpoint was written by off_serial_trainer; the Ray trainers resume only their "
+                             "own checkpoints (one buffer state per buffer actor)")
+        if len(state["buffers"]) != len(self.actors):
+            raise ValueError(f"the checkpoint holds {len(state['buffers'])} buffer states but num_buffers="
+                             f"{len(self.actors)}; resume with the num_buffers of that run")
+        ray.get([a.load_state_dict.remote(s) for a, s in zip(self.actors, state["buffers"])])
+        self.sizes = [s["size"] for s in state["buffers"]]
+
+    def close(self) -> None:
+        _kill(self.actors)
+
+
+class RemoteEvaluator:
+    def __init__(self, kwargs: dict[str, Any], cfg: dict[str, Any], registries: dict[str, Any]):
+        cls = ray.remote(num_cpus=0, max_restarts=cfg["sampler_max_restarts"], max_task_retries=0)(EvaluatorWorker)
+        self.actor = cls.remote(kwargs, registries)
+
+    def submit(self, weights_ref: Any, iteration: int) -> dict[str, Any]:
+        return {"ref": self.actor.evaluate.remote(weights_ref, iteration), "args": (weights_ref, iteration)}
+
+    def result(self, job: dict[str, Any], block: bool) -> dict[str, float] | None:
+        """The evaluation's result, or None while it runs (block=False); a restarted evaluator runs it again."""
+        if not block and not ray.wait([job["ref"]], timeout=0)[0]:
+            return None
+        try:
+            return ray.get(job["ref"])
+        except RayActorError:
+            return _get_retrying(lambda: self.actor.evaluate.remote(*job["args"]), "the evaluator actor",
+                                 ActorLostError)
+
+    def close(self) -> None:
+        _kill([self.actor])
+
+
+class LearnerGroup:
+    """num_algs learner actors; the driver's algorithm is the central learner that applies what they compute."""
+
+    def __init__(self, kwargs: dict[str, Any], cfg: dict[str, Any], registries: dict[str, Any],
+                 buffers: RemoteBuffers | None = None):
+        cpus = cfg["learner_num_cpus"]
+        gpus = 1.0 / cfg["num_algs"] if kwargs.get("enable_cuda") else 0  # they share the GPU (fractions)
+        cls = ray.remote(num_cpus=cpus, num_gpus=gpus, max_restarts=0)(LearnerWorker)
+        self.actors = [cls.remote(kwargs, j, registries, max(1, int(cpus))) for j in range(cfg["num_algs"])]
+        self.buffers = buffers
+        self.in_flight: dict[Any, int] = {}  # compute ref -> learner index
+
+    def __len__(self) -> int:
+        return len(self.actors)
+
+    def compute(self, j: int, weights_ref: Any, data: Any, iteration: int) -> Any:
+        ref = self.actors[j].compute.remote(weights_ref, data, iteration)
+        self.in_flight[ref] = j
+        return ref
+
+    def idle(self) -> list[int]:
+        busy = set(self.in_flight.values())
+        return [j for j in range(len(self.actors)) if j not in busy]
+
+    def get(self, ref: Any) -> tuple[dict[str, float], dict[str, Any]]:
+        j = self.in_flight.pop(ref)
+        try:
+            return ray.get(ref)
+        except RayActorError as exc:
+            if self.buffers is not None:  # a learner's batch comes from a buffer: name the buffer if it died
+                self.buffers.check_alive()
+            raise LearnerActorLostError(f"learner actor {j} was lost ({type(exc).__name__}); training stops") from exc
+
+    def wait_one(self) -> tuple[dict[str, float], dict[str, Any]]:
+        """The first finished gradient of those in flight."""
+        ready, _ = ray.wait(list(self.in_flight), num_returns=1)
+        return self.get(ready[0])
+
+    def sync_update(self, alg: Any, data: list[Any], iteration: int,
+                    weights_ref: Any | None = None) -> dict[str, float]:
+        """The learners compute at alg's current weights on data[j] (batches or object refs, equal sizes); their
+        average is applied to alg with remote_update. Returns the averaged logged values."""
+        from gops_dsacd.trainer.ray_actors import pack_state
+
+        if len(data) != len(self.actors):
+            raise ValueError(f"{len(data)} batches for {len(self.actors)} learners")
+        weights_ref = weights_ref if weights_ref is not None else ray.put(pack_state(alg.networks))
+        refs = [self.compute(j, weights_ref, d, iteration) for j, d in enumerate(data)]
+        info, update = average_updates([self.get(r) for r in refs])
+        alg.remote_update(update)
+        return info
+
+    def state_dict(self) -> list[dict[str, Any]]:
+        return ray.get([a.state_dict.remote() for a in self.actors])
+
+    def load_state_dict(self, states: list[dict[str, Any]]) -> None:
+        if len(states) != len(self.actors):
+            raise ValueError(f"the checkpoint holds {len(states)} learner states but num_algs={len(self.actors)}")
+        ray.get([a.load_state_dict.remote(s) for a, s in zip(self.actors, states)])
+
+    def close(self) -> None:
+        _kill(self.actors)
+
+
+def _get_retrying(call: Callable[[], Any], what: str, error: type[Exception]) -> Any:
+    """ray.get(call()), calling again while the actor restarts, up to RESTART_TIMEOUT_S."""
+    deadline = time.monotonic() + RESTART_TIMEOUT_S
+    while True:
+        try:
+            return ray.get(call())
+        except RayActorError as exc:
+            if time.monotonic() > deadline:
+                raise error(f"{what} is unreachable: {exc}") from exc
+            time.sleep(RESTART_BACKOFF_S)

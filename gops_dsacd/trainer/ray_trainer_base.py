@@ -1,0 +1,173 @@
+"""What the two Ray trainers share: the actors, warm-up, sample routing, evaluation in its own actor, checkpoints.
+
+It is the serial trainer with the sampler, buffer and evaluator replaced by handles of Ray actors, so the results
+folder, logs, NaN guard, Ctrl-C handling and resume are the serial trainer's own code. The subclasses write `_step`.
+Ray is imported only when a trainer is built; without it the error names the trainer and the install command.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from gops_dsacd.trainer.checkpoint import checkpoint_path
+from gops_dsacd.trainer.off_serial_trainer import OffSerialTrainer
+from gops_dsacd.trainer.ray_actors import ActorLostError, pack_state, registry_snapshot, unpack_state
+from gops_dsacd.utils.config import RAY_DEFAULTS
+
+
+def require_ray(trainer: str) -> Any:
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError(f"trainer={trainer!r} runs on Ray, which is not installed; install the extra with "
+                          f'pip install -e ".[ray]" (or use trainer="off_serial_trainer")') from exc
+    return ray
+
+
+class RayTrainerBase(OffSerialTrainer):
+    trainer_name = ""
+
+    def __init__(self, alg: Any, sampler: Any, buffer: Any, evaluator: Any, **kwargs: Any):
+        self.ray = require_ray(self.trainer_name)
+        from gops_dsacd.trainer import ray_support as rs
+
+        self.cfg = {**RAY_DEFAULTS, **{k: kwargs[k] for k in RAY_DEFAULTS if k in kwargs}}
+        self.samplers = self.buffers = self.remote_evaluator = self.learners = None
+        self._pending_eval: dict[str, Any] | None = None
+        self._sampler_weights: tuple[int, Any] | None = None
+        self._batches = 0  # batches delivered to the buffers since the warm-up
+        self._it0 = 0  # iteration at the end of the warm-up
+        self._batch_count = 0  # replay batches drawn: picks the buffer round-robin
+        self._last_log = (0, time.perf_counter())
+        sampler.close()  # the driver's own envs are not used: every sampler actor has its own
+        self._started_ray = rs.init_ray(self.cfg)
+        try:
+            rs.check_cluster_cpus(self.cfg, self._started_ray)
+            worker_kwargs = {k: v for k, v in kwargs.items() if k != "resume_from"}
+            registries = registry_snapshot()
+            self.buffers = rs.RemoteBuffers(worker_kwargs, self.cfg, registries)
+            self.samplers = rs.RemoteSamplers(worker_kwargs, self.cfg, registries)
+            self.remote_evaluator = rs.RemoteEvaluator(worker_kwargs, self.cfg, registries)
+            if self.cfg["num_algs"] > 1:
+                self.learners = rs.LearnerGroup(worker_kwargs, self.cfg, registries, self.buffers)
+            super().__init__(alg, self.samplers, self.buffers, self.remote_evaluator, **kwargs)
+        except BaseException:
+            self._close_actors()
+            raise
+        self.sync_interval = self.cfg["sampler_sync_interval"]
+        self.num_samplers, self.num_buffers = self.cfg["num_samplers"], self.cfg["num_buffers"]
+
+    def train(self) -> dict[str, Any]:
+        try:
+            return super().train()
+        except ActorLostError as exc:  # the checkpoint on disk is left as it is: say which one it is
+            path = checkpoint_path(self.save_folder)
+            kept = (f"the last checkpoint is kept at {path} (iteration {self._checkpoint_iteration})"
+                    if self._checkpoint_iteration >= 0 else "no checkpoint was written yet")
+            raise type(exc)(f"{exc} at iteration {self.iteration}; {kept}") from exc
+
+    # ---------------------------------------------------------------- samples
+    def _publish_sampler_weights(self) -> None:
+        """A new policy copy for the samplers: each takes it with its next batch."""
+        version = 0 if self._sampler_weights is None else self._sampler_weights[0] + 1
+        self._sampler_weights = (version, self.ray.put(pack_state(self.networks)))
+
+    def _route(self, results: list[tuple[int, Any, dict[str, Any]]]) -> None:
+        """Finished batches go to their sampler's buffer without passing through the driver."""
+        for i, batch_ref, info in sorted(results, key=lambda r: r[0]):  # sorted: the sync trainer is reproducible
+            self.buffers.add(i % self.num_buffers, batch_ref)
+            self._window["sampler_time_ms"].append(info["sampler_time_ms"])
+            self._batches += 1
+
+    def _warm_up(self) -> None:
+        """Random actions on every sampler until each buffer holds its share of buffer_warm_size."""
+        need = math.ceil(self.warm_size / self.num_buffers)
+        self.buffers.poll(block=True)
+        while min(self.buffers.sizes) < need:
+            for i in self.samplers.idle():
+                self.samplers.launch(i, None, random_action=True)
+            if not self.samplers.num_in_flight:
+                time.sleep(0.05)  # every sampler is restarting
+                continue
+            self._route(self.samplers.collect(timeout=None))
+            self.buffers.poll(block=True)
+        self._window.pop("sampler_time_ms", None)  # warm-up batches are not training samples
+        self._batches, self._it0 = 0, self.iteration
+        self._publish_sampler_weights()
+        self._last_log = (self.iteration, time.perf_counter())
+
+    def _batches_due(self, iteration: int) -> int:
+        """Batches the serial trainer's schedule has taken by the update of `iteration`: every sampler gives
+        sample_batch_size env steps every sample_interval iterations."""
+        return ((iteration - self._it0) // self.sample_interval + 1) * self.num_samplers
+
+    def _replay_batch(self, batch_size: int, count: int | None = None) -> tuple[Any, int]:
+        """(object ref of a replay batch, or of `count` of them, buffer index), the buffers taken in turn."""
+        j = self._batch_count % self.num_buffers
+        self._batch_count += 1
+        return self.buffers.sample(j, batch_size, count), j
+
+    # ---------------------------------------------------------------- evaluation in its own actor
+    def _evaluate(self, start: float) -> None:
+        self._poll_evaluation(block=True)  # one at a time: rows stay in order
+        weights = self.ray.put(pack_state(self.networks))
+        self._pending_eval = {"job": self.remote_evaluator.submit(weights, self.iteration), "weights": weights,
+                              "elapsed": self._elapsed(start), "samples": self.samplers.total_steps}
+
+    def _poll_evaluation(self, block: bool = False) -> None:
+        pending = self._pending_eval
+        if pending is None:
+            return
+        result = self.remote_evaluator.result(pending["job"], block)
+        if result is None:
+            return
+        self._pending_eval = None
+        self._record_evaluation(result, pending["elapsed"], pending["samples"],
+                                lambda: unpack_state(self.networks.state_dict(), self.ray.get(pending["weights"])))
+
+    def _finish_evaluations(self) -> None:
+        self._poll_evaluation(block=True)
+
+    # ---------------------------------------------------------------- logs, checkpoints, shutdown
+    def _speed_values(self, values: dict[str, float]) -> dict[str, float]:
+        """Wall-clock iterations per second (sampling and learning overlap, so their times do not add up)."""
+        it0, t0 = self._last_log
+        now = time.perf_counter()
+        self._last_log = (self.iteration, now)
+        out = {"sampler_restarts": float(self.samplers.restarts)}
+        if now > t0 and self.iteration > it0:
+            out["iterations_per_s"] = (self.iteration - it0) / (now - t0)
+        if self.iteration > self._it0:
+            out["batches_per_iteration"] = self._batches / (self.iteration - self._it0)
+        return out
+
+    def _quiesce(self) -> None:
+        """Every batch in flight delivered and stored, the evaluation in flight logged: a consistent state."""
+        self._route(self.samplers.wait_until_idle())
+        self.buffers.poll(block=True)
+        self._poll_evaluation(block=True)
+
+    def state(self, start: float) -> dict[str, Any]:
+        self._quiesce()
+        state = super().state(start)
+        state["trainer"] = self.trainer_name
+        state["learners"] = self.learners.state_dict() if self.learners is not None else None
+        state["batch_count"] = self._batch_count
+        return state
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        super().load_state(state)
+        self._batch_count = state.get("batch_count", 0)
+        if self.learners is not None and state.get("learners") is not None:
+            self.learners.load_state_dict(state["learners"])
+
+    def _close_actors(self) -> None:
+        for group in (self.samplers, self.learners, self.buffers, self.remote_evaluator):
+            if group is not None:
+                group.close()
+        if getattr(self, "_started_ray", False) and self.ray.is_initialized():
+            self.ray.shutdown()
+
+    def _close(self) -> None:
+        self._close_actors()

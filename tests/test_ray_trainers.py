@@ -1,0 +1,281 @@
+"""The Ray trainers (off_async_trainer, off_sync_trainer) on a local 2-CPU Ray cluster, short budgets.
+
+Actors start in fresh processes (a few seconds each on 2 cores), so the runs here are few and small.
+"""
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import math
+import os
+import sys
+
+import pytest
+import torch
+
+from gops_dsacd.create_pkg.create_alg import create_alg
+from gops_dsacd.create_pkg.create_env import create_env
+from gops_dsacd.trainer.checkpoint import load_checkpoint
+from gops_dsacd.trainer.ray_actors import BufferActorLostError, LearnerWorker, average_updates, pack_state
+from gops_dsacd.train import train
+from gops_dsacd.utils.cli import parse_args
+from gops_dsacd.utils.config import RAY_DEFAULTS, ConfigError, validate_config
+from gops_dsacd.utils.init_args import init_args
+from tests.conftest import pendulum_kwargs
+
+ray = pytest.importorskip("ray")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def ray_kwargs(algorithm: str, folder: str, trainer: str = "off_async_trainer", **over) -> dict:
+    """pendulum_kwargs with actors that fit two CPUs."""
+    kw = dict(trainer=trainer, num_samplers=1, sampler_num_cpus=0.5, learner_num_cpus=0.5)
+    kw.update(over)
+    return pendulum_kwargs(algorithm, folder, **kw)
+
+
+# small diffusion networks (DSAC-D's policy and value networks; DACER takes the policy part)
+DIFFUSION = dict(policy_func_type="DIFFUSION", policy_func_name="DiffusionNet", policy_hidden_activation="mish",
+                 policy_num_steps=4, value_func_type="DIFFUSION", value_func_name="DiffusionValueNet",
+                 value_hidden_activation="mish", value_num_steps=4, entropy_num_samples=30, delay_alpha_update=3)
+
+
+def rows(folder: str, name: str = "train_log.csv") -> list[dict[str, str]]:
+    with open(os.path.join(folder, name)) as f:
+        return list(csv.DictReader(f))
+
+
+# ---------------------------------------------------------------- without a cluster
+def test_missing_ray_names_the_trainer_and_the_extra(monkeypatch, small_kwargs):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
+    with pytest.raises(ImportError, match=r"off_async_trainer.*pip install -e \"\.\[ray\]\""):
+        train(small_kwargs("SAC", trainer="off_async_trainer"))
+
+
+def test_ray_keys_are_validated():
+    with pytest.raises(ConfigError, match="num_buffers=2 is larger than num_samplers=1"):
+        validate_config({"trainer": "off_async_trainer", "num_samplers": 1, "num_buffers": 2})
+    with pytest.raises(ConfigError, match="replay_batch_size=30 is not a multiple of num_algs=4"):
+        validate_config({"trainer": "off_sync_trainer", "num_algs": 4, "replay_batch_size": 30})
+    validate_config({"trainer": "off_async_trainer", "num_algs": 4, "replay_batch_size": 30})  # async: whole batches
+    with pytest.raises(ConfigError, match="'num_samplers' has value 0"):
+        validate_config({"num_samplers": 0})
+    with pytest.raises(ConfigError, match="'sampler_num_cpus' has value -1"):
+        validate_config({"sampler_num_cpus": -1})
+    assert validate_config({"address": "auto", "sampler_sync_interval": 5})["address"] == "auto"
+    assert parse_args({"algorithm": "SAC", "env_id": "gym_pendulum"}, ["--num_algs", "2", "--address", "none"]) \
+        == {"algorithm": "SAC", "env_id": "gym_pendulum", "num_algs": 2, "address": None}
+
+
+def _args(algorithm: str, folder: str, **over) -> dict:
+    """The kwargs after init_args (derived env sizes), as the trainers' actors receive them."""
+    kw = pendulum_kwargs(algorithm, folder, **over)
+    env = create_env(**kw)
+    args = init_args(env, **kw)
+    env.close()
+    return args
+
+
+def _batch(n: int, obs_dim: int = 3, act_dim: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {"obs": torch.randn(n, obs_dim, generator=g), "act": torch.rand(n, act_dim, generator=g) * 2 - 1,
+            "rew": torch.randn(n, generator=g), "obs2": torch.randn(n, obs_dim, generator=g),
+            "done": (torch.rand(n, generator=g) < 0.1).float()}
+
+
+def _halves(batch: dict[str, torch.Tensor]) -> list[dict[str, torch.Tensor]]:
+    n = len(batch["obs"]) // 2
+    return [{k: v[:n] for k, v in batch.items()}, {k: v[n:] for k, v in batch.items()}]
+
+
+def assert_same_algorithm_state(a, b) -> None:
+    sa, sb = a.networks.state_dict(), b.networks.state_dict()
+    for k in sa:
+        torch.testing.assert_close(sa[k], sb[k], rtol=1e-5, atol=1e-6, msg=lambda m: f"{k}: {m}")
+    for name, opt in a.networks.optimizers.items():
+        for pa, pb in zip(opt.state.values(), b.networks.optimizers[name].state.values()):
+            for key in pa:
+                torch.testing.assert_close(pa[key], pb[key], rtol=1e-5, atol=1e-7)
+
+
+def test_averaged_learner_gradients_equal_one_update_on_the_concatenated_batch_sac(monkeypatch, tmp_path):
+    """SAC's losses are batch means, so the mean of two learners' gradients on the halves is the gradient on the
+    whole batch. Its reparameterised noise is made a function of the row (else the halves draw other noise)."""
+    from gops_dsacd.utils.act_distribution import TanhGaussDistribution
+
+    def row_noise_rsample(self):
+        eps = torch.sin(37.0 * self.mean.detach() + 3.0 * self.std.detach())
+        return self._squash(self.mean + self.std * eps)
+
+    def row_noise_sample(self):
+        with torch.no_grad():
+            return row_noise_rsample(self)
+
+    monkeypatch.setattr(TanhGaussDistribution, "rsample", row_noise_rsample)  # the actor loss
+    monkeypatch.setattr(TanhGaussDistribution, "sample", row_noise_sample)  # the TD target
+    args = _args("SAC", str(tmp_path / "args"))
+    central = create_alg(**args)
+    reference = copy.deepcopy(central)
+    learners = [LearnerWorker(args, j) for j in range(2)]
+    for it, seed in ((0, 1), (1, 2), (2, 3)):
+        batch = _batch(64, seed=seed)
+        weights = pack_state(central.networks)
+        info, update = average_updates([w.compute(weights, d, it) for w, d in zip(learners, _halves(batch))])
+        central.remote_update(update)
+        ref_info = reference.local_update(batch, it)
+        assert math.isclose(info["loss_critic"], ref_info["loss_critic"], rel_tol=1e-5)
+        assert_same_algorithm_state(central, reference)
+
+
+# ---------------------------------------------------------------- on a local 2-CPU cluster
+def test_sync_two_learners_equal_one_learner_on_the_concatenated_batch(cluster, tmp_path):
+    """Learner actors (the sync trainer's update path): TD3 without target noise has no random draw, so two actors
+    on the halves, averaged, give one local update on the whole batch, at a critic-only and a policy iteration."""
+    from gops_dsacd.trainer.ray_actors import registry_snapshot
+    from gops_dsacd.trainer.ray_support import LearnerGroup
+
+    args = _args("TD3", str(tmp_path / "args"), target_noise_std=0.0)
+    group = LearnerGroup(args, {**RAY_DEFAULTS, "num_algs": 2, "learner_num_cpus": 0.5}, registry_snapshot())
+    try:
+        central = create_alg(**args)
+        reference = copy.deepcopy(central)
+        for it in (0, 1, 2):
+            batch = _batch(64, seed=10 + it)
+            info = group.sync_update(central, _halves(batch), it)
+            ref_info = reference.local_update(batch, it)
+            assert math.isclose(info["loss_critic"], ref_info["loss_critic"], rel_tol=1e-5)
+            assert_same_algorithm_state(central, reference)
+    finally:
+        group.close()
+
+
+def test_async_dsact_improves_past_random_with_serial_results_folder(cluster, tmp_path):
+    """Two samplers of 10 env steps every 10 iterations (2 env steps per update), Pendulum: random policies score
+    about -1200 to -1500. Policy and targets step every update with tau 0.02 (DSAC-T's defaults, delay 2 and
+    tau 0.005, need about twice the budget): the run learns by about 1500 iterations."""
+    kw = ray_kwargs("DSACT", str(tmp_path / "dsact"), num_samplers=2, value_hidden_sizes=[64, 64],
+                    policy_hidden_sizes=[64, 64], max_iteration=2000, buffer_warm_size=500, replay_batch_size=128,
+                    sample_batch_size=10, vector_env_num=1, sample_interval=10, sampler_sync_interval=10,
+                    delay_update=1, tau=0.02, eval_interval=250, num_eval_episode=2, log_save_interval=250,
+                    apprfunc_save_interval=1000, reward_scale=0.1)
+    out = train(kw)
+    folder = out["save_folder"]
+    assert out["iteration"] == 2000
+    cfg = json.load(open(os.path.join(folder, "config.json")))
+    assert cfg["trainer"] == "off_async_trainer" and cfg["num_samplers"] == 2
+    files = os.listdir(os.path.join(folder, "apprfunc"))
+    assert {"apprfunc_1000.pkl", "apprfunc_2000.pkl"} <= set(files) and any(f.endswith("_opt.pkl") for f in files)
+    assert any(f.startswith("events.out.tfevents") for f in os.listdir(folder))
+    assert os.path.isfile(os.path.join(folder, "learning_curve.png"))
+    state = load_checkpoint(folder)
+    assert state["iteration"] == 2000 and state["trainer"] == "off_async_trainer"
+    assert len(state["sampler"]["samplers"]) == 2 and len(state["buffer"]["buffers"]) == 1
+    log = rows(folder)
+    ratio = float(log[-1]["batches_per_iteration"])
+    assert 0.15 <= ratio <= 0.25, ratio  # the schedule: 2 batches per 10 iterations
+    evals = [float(r["TAR"]) for r in rows(folder, "evaluation.csv")]
+    assert [int(float(r["iteration"])) for r in rows(folder, "evaluation.csv")] == list(range(0, 2001, 250))
+    assert evals[0] < -900 and max(evals[-3:]) > -600, evals
+
+
+def test_killed_sampler_is_restarted_and_training_finishes(cluster, tmp_path, monkeypatch):
+    from gops_dsacd.trainer.off_async_trainer import OffAsyncTrainer
+
+    original = OffAsyncTrainer._finish_iteration
+    killed = []
+
+    def kill_at_20(self, info, start):
+        if self.iteration == 20 and not killed:
+            ray.kill(self.samplers.actors[0], no_restart=False)  # Ray restarts it (max_restarts)
+            killed.append(self.iteration)
+        return original(self, info, start)
+
+    monkeypatch.setattr(OffAsyncTrainer, "_finish_iteration", kill_at_20)
+    kw = ray_kwargs("SAC", str(tmp_path / "killed"), num_samplers=2, max_iteration=60)
+    with pytest.warns(UserWarning, match="sampler actor 0 died"):
+        out = train(kw)
+    assert killed and out["iteration"] == 60
+    log = rows(out["save_folder"])
+    assert float(log[-1]["sampler_restarts"]) >= 1
+    assert load_checkpoint(out["save_folder"])["iteration"] == 60
+
+
+def test_lost_buffer_stops_cleanly_and_keeps_the_last_checkpoint(cluster, tmp_path, monkeypatch):
+    from gops_dsacd.trainer.off_async_trainer import OffAsyncTrainer
+
+    original = OffAsyncTrainer._finish_iteration
+
+    def kill_buffer_at_25(self, info, start):
+        if self.iteration == 25:
+            ray.kill(self.buffers.actors[0])
+        return original(self, info, start)
+
+    monkeypatch.setattr(OffAsyncTrainer, "_finish_iteration", kill_buffer_at_25)
+    kw = ray_kwargs("SAC", str(tmp_path / "lost"), checkpoint_interval=20)
+    with pytest.raises(BufferActorLostError, match=r"replay-buffer actor 0 was lost.*last checkpoint is kept at "
+                                                   r".*checkpoint\.pt \(iteration 20\)"):
+        train(kw)
+    state = load_checkpoint(kw["save_folder"])
+    assert state["iteration"] == 20 and state["buffer"]["buffers"][0]["size"] > 0
+
+
+def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch):
+    from gops_dsacd.algorithm.sac import SAC
+
+    original = SAC.local_update
+
+    def interrupted(self, data, iteration):
+        if iteration == 12:
+            raise KeyboardInterrupt
+        return original(self, data, iteration)
+
+    monkeypatch.setattr(SAC, "local_update", interrupted)
+    kw = ray_kwargs("SAC", str(tmp_path / "ctrl_c"), max_iteration=30)
+    with pytest.raises(KeyboardInterrupt):
+        train(kw)
+    state = load_checkpoint(kw["save_folder"])
+    assert state["iteration"] == 12 and state["buffer"]["buffers"][0]["size"] >= 200
+    monkeypatch.setattr(SAC, "local_update", original)
+    out = train(parse_args({}, ["--resume", kw["save_folder"]]))
+    assert out["iteration"] == 30
+    assert [int(float(r["iteration"])) for r in rows(kw["save_folder"], "evaluation.csv")] == [0, 20, 30]
+
+
+def test_sync_trainer_runs_dsacd_with_two_learners(cluster, tmp_path):
+    """DSAC-D (diffusion policy and diffusion value networks) through the whole sync loop with gradient averaging."""
+    kw = ray_kwargs("DSACD", str(tmp_path / "dsacd"), trainer="off_sync_trainer", num_algs=2, max_iteration=20,
+                    eval_interval=10, apprfunc_save_interval=10, **DIFFUSION)
+    out = train(kw)
+    assert out["iteration"] == 20
+    log = rows(out["save_folder"])
+    assert len(log) == 4 and all(math.isfinite(float(r["loss_critic"])) for r in log)
+    assert load_checkpoint(out["save_folder"])["learners"] is not None
+
+
+@pytest.mark.slow
+def test_sync_trainer_resume_gives_the_same_losses(cluster, tmp_path):
+    common = dict(log_save_interval=1, checkpoint_interval=15, eval_interval=10, num_samplers=2, num_algs=2)
+    full = train(ray_kwargs("SAC", str(tmp_path / "full"), "off_sync_trainer", max_iteration=30, **common))
+    half = train(ray_kwargs("SAC", str(tmp_path / "half"), "off_sync_trainer", max_iteration=15, **common))
+    train(parse_args({}, ["--resume", half["save_folder"], "--max_iteration", "30"]))
+    keys = ("loss_critic", "q_mean", "alpha")
+    want = [[r.get(k) for k in keys] for r in rows(full["save_folder"])]
+    got = [[r.get(k) for k in keys] for r in rows(half["save_folder"])]
+    assert len(got) == 30 and got == want
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algorithm", ["SAC", "TD3", "DSACT", "DACER", "DSACD"])
+@pytest.mark.parametrize("trainer", ["off_async_trainer", "off_sync_trainer"])
+def test_every_algorithm_runs_on_both_ray_trainers(cluster, tmp_path, algorithm, trainer):
+    small = {"DACER": {k: v for k, v in DIFFUSION.items() if not k.startswith("value_")}, "DSACD": DIFFUSION}
+    out = train(ray_kwargs(algorithm, str(tmp_path / algorithm), trainer, num_samplers=2, num_algs=2,
+                           max_iteration=20, **small.get(algorithm, {})))
+    assert out["iteration"] == 20
