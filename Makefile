@@ -5,14 +5,14 @@ PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 DEMO := results/demo/dsact_pendulum
 
-.PHONY: setup demo test test-slow bench clean
+.PHONY: setup demo test test-slow bench bench-ray clean
 
 setup: $(VENV)/.installed
 
 $(VENV)/.installed: setup.py
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -c "import torch" 2>/dev/null || $(PIP) install -q torch==2.13.0
-	$(PIP) install -q -e ".[test]"
+	$(PIP) install -q -e ".[test,ray]"
 	touch $@
 
 # The headline run on a short budget (a few minutes on a CPU): train, then run the policy and plot it.
@@ -28,6 +28,10 @@ test-slow: setup
 
 bench: setup
 	$(PY) benchmarks/bench_update.py
+
+# off_async / off_sync against off_serial, DSAC-D on Hopper (several minutes on 2 cores)
+bench-ray: setup
+	$(PY) benchmarks/bench_ray_trainers.py --max-load 1.5
 
 clean:
 	rm -rf results/demo .pytest_cache
