@@ -228,3 +228,36 @@ def test_value_stand_in_scalar_return_given_a_2d_condition() -> None:
             _assert_two_modes(x.squeeze(1) * sd + mu, centre, centre - 80, centre + 80, 0.1 * sd.item())
             x = sched.ddim_sample_loop(net.chain_eps_fn(cond), (500, 1), generator=g)
             _assert_two_modes(x.squeeze(1) * sd + mu, centre, centre - 80, centre + 80, 0.1 * sd.item())
+
+
+def test_inward_clip_gradient_passes_only_the_part_that_points_back_inside() -> None:
+    from gops_dsacd.utils.diffusion import clamp_box
+
+    x = torch.tensor([-1.5, -0.5, 0.5, 1.5, 1.5, -1.5], requires_grad=True)
+    upstream = torch.tensor([1.0, 1.0, -1.0, -1.0, 1.0, -1.0])  # dL/d(clamped x)
+    hard = torch.autograd.grad(clamp_box(x, -1.0, 1.0, "hard"), x, upstream)[0]
+    inward = torch.autograd.grad(clamp_box(x, -1.0, 1.0, "inward"), x, upstream)[0]
+    assert hard.tolist() == [0.0, 1.0, -1.0, 0.0, 0.0, 0.0]
+    # x = 1.5 with dL/dx = +1: descent lowers x (inward), passed; with -1 it would push further out, blocked
+    assert inward.tolist() == [0.0, 1.0, -1.0, 0.0, 1.0, -1.0]
+    assert torch.equal(clamp_box(x, -1.0, 1.0, "inward"), x.clamp(-1, 1))
+    with pytest.raises(ValueError, match="clip gradient 'soft'; allowed: 'hard', 'inward'"):
+        clamp_box(x, -1.0, 1.0, "soft")
+
+
+def test_policy_with_inward_clip_gets_gradient_when_every_sample_sits_at_the_bound() -> None:
+    torch.manual_seed(0)
+    nets = {g: DiffusionNet(**SMALL, num_steps=5, clip_gradient=g) for g in ("hard", "inward")}
+    nets["inward"].load_state_dict(nets["hard"].state_dict())
+    obs = torch.randn(64, 3)
+    grads = {}
+    for g, net in nets.items():
+        with torch.no_grad():  # push every x0 prediction far above the box
+            [m for m in net.eps_net.rest if isinstance(m, torch.nn.Linear)][-1].bias.fill_(-50.0)
+        a = net.sample(obs, generator=torch.Generator().manual_seed(1))
+        assert torch.all(a == 1.0)
+        a.sum().backward()  # loss = sum(a): descent wants smaller actions, i.e. back inside
+        grads[g] = sum(p.grad.abs().sum().item() for p in net.parameters() if p.grad is not None)
+    assert grads["hard"] == 0.0 and grads["inward"] > 0.0
+    with pytest.raises(ValueError, match="clip_gradient='x'"):
+        DiffusionNet(**SMALL, clip_gradient="x")

@@ -88,19 +88,25 @@ def test_factory_builds_it_from_value_keys() -> None:
 
 
 # ------------------------------------------------------------------------------------------------ gradients
+@pytest.mark.parametrize("body", ["separate", "shared"])
 @pytest.mark.parametrize("estimator", ESTIMATORS)
-def test_every_estimator_is_differentiable_wrt_the_action_and_the_parameters(estimator: str) -> None:
+def test_every_estimator_is_differentiable_wrt_the_action_and_the_parameters(estimator: str, body: str) -> None:
     torch.manual_seed(0)
-    net = DiffusionValueNet(**SMALL, mean_estimator="mean_head")  # the head exists; unused by the other estimators
+    # the head exists; unused by the other estimators
+    net = DiffusionValueNet(**SMALL, mean_estimator="mean_head", mean_head_body=body)
     net.update_statistics(torch.tensor([900.0, 1100.0]))
     obs, act = _pairs()
     act.requires_grad_(True)
     q = net.mean_q(obs, act, estimator=estimator, n=None if estimator == "mean_head" else 3)
     q.sum().backward()
     assert act.grad is not None and act.grad.abs().sum() > 0 and torch.isfinite(act.grad).all()
-    unused = {"mean_head.weight", "mean_head.bias"} if estimator != "mean_head" else {
-        # the head reads the last hidden layer: the eps output layer is not on its path
-        f"eps_net.rest.{len(net.eps_net.rest) - 2}.weight", f"eps_net.rest.{len(net.eps_net.rest) - 2}.bias"}
+    head = {name for name, _ in net.named_parameters() if name.startswith("mean_head.")}
+    if estimator != "mean_head":
+        unused = head
+    elif body == "shared":  # the head reads the last hidden layer: the eps output layer is not on its path
+        unused = {f"eps_net.rest.{len(net.eps_net.rest) - 2}.weight", f"eps_net.rest.{len(net.eps_net.rest) - 2}.bias"}
+    else:  # its own MLP: nothing of the denoiser is on its path
+        unused = {name for name, _ in net.named_parameters() if not name.startswith("mean_head.")}
     for name, p in net.named_parameters():
         if name in unused:
             assert p.grad is None, name
@@ -108,9 +114,16 @@ def test_every_estimator_is_differentiable_wrt_the_action_and_the_parameters(est
             assert p.grad is not None and p.grad.abs().sum() > 0, f"{estimator}: no gradient reaches {name}"
 
 
+def test_mean_head_options_are_validated() -> None:
+    with pytest.raises(ValueError, match="mean_head_body='both'; allowed: 'shared', 'separate'"):
+        DiffusionValueNet(**SMALL, mean_head_body="both")
+    with pytest.raises(ValueError, match="mean_head_weight=0"):
+        DiffusionValueNet(**SMALL, mean_head_weight=0)
+
+
 def test_loss_reaches_every_parameter_and_treats_targets_as_constants() -> None:
     torch.manual_seed(0)
-    net = DiffusionValueNet(**SMALL, mean_estimator="mean_head")
+    net = DiffusionValueNet(**SMALL, mean_estimator="mean_head")  # default: its own body, also trained by loss()
     obs, act = _pairs(8)
     z = (torch.randn(8) * 300 + 2000).requires_grad_(True)
     net.loss(obs, act, z).backward()

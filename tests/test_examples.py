@@ -14,7 +14,8 @@ SCRIPTS = sorted(glob.glob(os.path.join(ROOT, "example_train", "*", "*.py")))
 
 def test_there_is_a_script_per_algorithm_and_task():
     names = {os.path.basename(p) for p in SCRIPTS}
-    for alg, net in (("sac", "mlp"), ("td3", "mlp"), ("dsact", "mlp"), ("dacer", "diffusion")):
+    for alg, net in (("sac", "mlp"), ("td3", "mlp"), ("dsact", "mlp"), ("dacer", "diffusion"),
+                     ("dsac_d", "diffusion")):
         for task in ("humanoid", "ant", "halfcheetah", "walker2d", "inverteddoublependulum", "hopper", "pusher",
                      "reacher", "swimmer", "pendulum"):
             assert f"{alg}_{net}_{task}_offserial.py" in names

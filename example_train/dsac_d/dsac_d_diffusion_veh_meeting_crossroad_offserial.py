@@ -27,7 +27,7 @@ KWARGS = {
     "value_norm_source": "reward",
     "value_norm_rate": 0.005,
     "value_mean_estimator": "mean_head",
-    "value_mean_head_body": "MEANBODY",
+    "value_mean_head_body": "separate",
     "value_mean_head_target": "mean",
     "value_sample_clip": 5.0,
     "policy_func_type": "DIFFUSION",

@@ -14,7 +14,7 @@ from torch.autograd.function import once_differentiable
 from torch.nn import functional as F
 
 from gops_dsacd.apprfunc.mlp import get_activation, mlp
-from gops_dsacd.utils.diffusion import DiffusionSchedule, TimeEmbedding
+from gops_dsacd.utils.diffusion import CLIP_GRADIENTS, DiffusionSchedule, TimeEmbedding
 
 ACTION_BOX = (-1.0, 1.0)
 # Below these sizes PyTorch's own mish is faster (one kernel, no Python autograd.Function overhead); measured
@@ -145,10 +145,12 @@ class DiffusionNet(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
                  hidden_activation: str = "mish", num_steps: int = 20, schedule: str = "vp", beta_min: float = 0.1,
                  beta_max: float = 10.0, time_dim: int = 16, time_hidden: int = 32, beta_start: float = 1e-4,
-                 beta_end: float = 2e-2, cosine_s: float = 0.008) -> None:
+                 beta_end: float = 2e-2, cosine_s: float = 0.008, clip_gradient: str = "hard") -> None:
         # Schedule options are named, not **kwargs: create_apprfunc hands every policy_* key to a **kwargs class.
         super().__init__()
-        self.obs_dim, self.act_dim = obs_dim, act_dim
+        if clip_gradient not in CLIP_GRADIENTS:
+            raise ValueError(f"clip_gradient={clip_gradient!r}; allowed: {', '.join(map(repr, CLIP_GRADIENTS))}")
+        self.obs_dim, self.act_dim, self.clip_gradient = obs_dim, act_dim, clip_gradient
         self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
         self.eps_net = ConditionalEpsMLP(obs_dim, act_dim, hidden_sizes, hidden_activation, num_steps, time_dim,
                                          time_hidden)
@@ -172,7 +174,7 @@ class DiffusionNet(nn.Module):
         B = obs.shape[0]
         out = self.schedule.p_sample_loop(self.eps_net.chain_eps_fn(obs, n), (B * n, self.act_dim),
                                           clip=ACTION_BOX, deterministic=deterministic, generator=generator,
-                                          noise=noise)
+                                          noise=noise, clip_gradient=self.clip_gradient)
         return out.view(B, n, self.act_dim) if n > 1 else out
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -232,10 +234,13 @@ class DiffusionValueNet(nn.Module):
       CAUTION: DDIM follows the probability-flow ODE, which for a scalar z maps prior quantiles to data quantiles, so
       from z_T = 0 alone many steps tend to the conditional MEDIAN, not the mean (one step is x0_one_step): by
       default it averages mean_samples starts (below).
-    - "mean_head": only when mean_estimator="mean_head" (the head then exists): a linear head on the body's last
-      hidden layer at the query input (z_t = 0, t = T), trained inside loss() by MSE on the same normalised targets
-      (added to the diffusion loss with weight 1; one more body forward and backward per loss). Cost: one body call.
-      Not a sample of the diffusion model: a regression of E[z0 | s, a] that shares the body.
+    - "mean_head": only when mean_estimator="mean_head" (the head then exists): a regression of E[z0 | s, a] trained
+      inside loss() by MSE (weight mean_head_weight, 1) on the normalised targets or on the mean_target given (DSAC-D
+      gives the TD target of means). mean_head_body "separate" (default): its own MLP on (s, a), hidden sizes and
+      activation of the denoiser; "shared": a linear head on the denoiser's last hidden layer at the query input
+      (z_t = 0, t = T). Measured on Pendulum (docs/diffusion.md): with the shared body the actor's signal is drowned
+      by the denoising gradients and DSAC-D did not learn in 8 000 iterations; with its own body it reaches -98.
+      Cost: one MLP call. Not a sample of the diffusion model.
     For the deterministic estimators (x0_one_step, ddim_few_step) n > 1 averages n starts at the prior's quantile
     midpoints z_T = Phi^-1((i + 1/2) / n), i < n (n = 1: z_T = 0): deterministic quadrature over z_T ~ N(0, 1),
     folded into the batch.
@@ -250,7 +255,8 @@ class DiffusionValueNet(nn.Module):
                  beta_end: float = 2e-2, cosine_s: float = 0.008, norm_mode: str = "running",
                  norm_rate: float = 0.005, norm_scale: float = 1.0, norm_shift: float = 0.0,
                  norm_min_std: float = 1e-2, mean_estimator: str = "mean_head", mean_samples: int = 8,
-                 ddim_steps: int = 4, sample_clip: float | None = 5.0) -> None:
+                 ddim_steps: int = 4, sample_clip: float | None = 5.0, mean_head_body: str = "separate",
+                 mean_head_weight: float = 1.0) -> None:
         super().__init__()
         if norm_mode not in self.NORM_MODES:
             raise ValueError(f"norm_mode={norm_mode!r}; allowed: {', '.join(map(repr, self.NORM_MODES))}")
@@ -264,6 +270,10 @@ class DiffusionValueNet(nn.Module):
         if mean_samples < 1:
             raise ValueError(f"mean_samples={mean_samples}; allowed: an integer >= 1")
         self._check_ddim_steps(ddim_steps, num_steps)
+        if mean_head_body not in ("shared", "separate"):
+            raise ValueError(f"mean_head_body={mean_head_body!r}; allowed: 'shared', 'separate'")
+        if not mean_head_weight > 0:
+            raise ValueError(f"mean_head_weight={mean_head_weight}; allowed: a number > 0")
         if sample_clip is not None and not sample_clip > 0:
             raise ValueError(f"sample_clip={sample_clip}; allowed: a number > 0 or None")
         # x0 predictions clipped to +/- sample_clip standard deviations of the NORMALISED return: an untrained chain
@@ -276,7 +286,12 @@ class DiffusionValueNet(nn.Module):
         self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
         self.eps_net = ConditionalEpsMLP(obs_dim + act_dim, 1, hidden_sizes, hidden_activation, num_steps, time_dim,
                                          time_hidden)
-        self.mean_head = nn.Linear(hidden_sizes[-1], 1) if mean_estimator == "mean_head" else None
+        self.mean_head_body, self.mean_head_weight = mean_head_body, float(mean_head_weight)
+        self.mean_head: nn.Module | None = None
+        if mean_estimator == "mean_head":
+            # "separate": its own MLP on (s, a) of the same sizes (no feature sharing with the denoiser)
+            self.mean_head = nn.Linear(hidden_sizes[-1], 1) if mean_head_body == "shared" else \
+                mlp([obs_dim + act_dim, *hidden_sizes, 1], hidden_activation)
         fixed = norm_mode == "fixed"
         self.register_buffer("z_mean", torch.tensor(float(norm_shift) if fixed else 0.0))
         self.register_buffer("z_var", torch.tensor(float(norm_scale) ** 2 if fixed else 1.0))
@@ -341,7 +356,7 @@ class DiffusionValueNet(nn.Module):
         loss = self.schedule.diffusion_loss(lambda x_t, t: self.eps_net(x_t, cond, t), x0, generator)
         if self.mean_head is not None:  # mean_target: a lower-variance target for the head (e.g. a TD target of means)
             head_target = x0.squeeze(1) if mean_target is None else self.normalise(mean_target.detach().reshape(B))
-            loss = loss + F.mse_loss(self._head(cond), head_target)
+            loss = loss + self.mean_head_weight * F.mse_loss(self._head(cond), head_target)
         return loss
 
     # ---------------------------------------------------------------- sampling
@@ -440,6 +455,8 @@ class DiffusionValueNet(nn.Module):
 
     def _head(self, cond: torch.Tensor) -> torch.Tensor:
         """The mean head [B] (model space) on the body's last hidden layer at the query input z_t = 0, t = T."""
+        if self.mean_head_body == "separate":
+            return self.mean_head(cond).squeeze(1)
         e = self.eps_net
         B = cond.shape[0]
         emb = e.time_emb(torch.tensor(self.num_steps - 1, device=cond.device)).expand(B, -1)

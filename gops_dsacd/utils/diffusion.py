@@ -18,6 +18,37 @@ from torch.nn import functional as F
 
 EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 SCHEDULES = ("vp", "linear", "cosine")
+CLIP_GRADIENTS = ("hard", "inward")
+
+
+class _InwardClamp(torch.autograd.Function):
+    """clamp(x, lo, hi) forward; backward passes the gradient where x is inside the box and, where x is outside,
+    only the part whose descent step points back inside (x > hi and dL/dx > 0, or x < lo and dL/dx < 0).
+
+    Why: with a hard clamp a chain whose x0 predictions all sit outside the action box gets exactly zero gradient
+    and can never come back (measured on Pendulum: a diffusion actor driven to the bound early stays there). A
+    straight-through clamp would instead let x0 drift further out without limit."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:  # type: ignore[override]
+        ctx.save_for_backward(x)
+        ctx.lo, ctx.hi = lo, hi
+        return x.clamp(lo, hi)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):  # type: ignore[override]
+        (x,) = ctx.saved_tensors
+        blocked = ((x > ctx.hi) & (grad < 0)) | ((x < ctx.lo) & (grad > 0))
+        return grad.masked_fill(blocked, 0.0), None, None
+
+
+def clamp_box(x: torch.Tensor, lo: float, hi: float, gradient: str = "hard") -> torch.Tensor:
+    """x clamped to [lo, hi]; gradient "hard" (torch.clamp: none outside) or "inward" (see _InwardClamp)."""
+    if gradient == "hard" or not torch.is_grad_enabled() or not x.requires_grad:
+        return x.clamp(lo, hi)
+    if gradient != "inward":
+        raise ValueError(f"clip gradient {gradient!r}; allowed: {', '.join(map(repr, CLIP_GRADIENTS))}")
+    return _InwardClamp.apply(x, lo, hi)
 
 
 def make_betas(num_steps: int, schedule: str = "vp", beta_min: float = 0.1, beta_max: float = 10.0,
@@ -126,12 +157,13 @@ class DiffusionSchedule(nn.Module):
 
     def p_sample_loop(self, eps_fn: EpsFn, shape: tuple[int, ...], clip: tuple[float, float] | None = (-1.0, 1.0),
                       deterministic: bool = False, generator: torch.Generator | None = None,
-                      noise: torch.Tensor | None = None) -> torch.Tensor:
+                      noise: torch.Tensor | None = None, clip_gradient: str = "hard") -> torch.Tensor:
         """DDPM ancestral sampling from x_T ~ N(0, I), differentiable through every step (reparameterised).
 
         clip: box for the x0 prediction (the action box for a policy; None for an unbounded target such as a
         normalised return). The last step returns the (clipped) x0 prediction itself: its posterior mean is exactly
-        x0 and no noise is added, so a clipped chain never leaves the box.
+        x0 and no noise is added, so a clipped chain never leaves the box. clip_gradient: "hard" or "inward"
+        (clamp_box).
         deterministic: no random draw at all. The chain starts at x_T = noise[0] if `noise` is given, else at the
         prior mean 0, and follows the posterior means without per-step noise. This is a deterministic map of the
         conditioning (an evaluation mode), NOT the mode of the model's distribution: for a multimodal model started
@@ -152,7 +184,7 @@ class DiffusionSchedule(nn.Module):
         for k, (rm1, c1, c2, _) in enumerate(self._loop):
             x0 = torch.add(x * ra[k], eps_fn(x, idx[k]), alpha=-rm1)  # predict_x0
             if clip is not None:
-                x0 = x0.clamp(*clip)
+                x0 = clamp_box(x0, *clip, gradient=clip_gradient)
             if k == T - 1:
                 return x0
             # posterior mean c1 x0 + c2 x_t (+ std noise)

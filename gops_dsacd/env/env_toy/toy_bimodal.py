@@ -50,37 +50,49 @@ def make_bimodal_bandit(max_episode_steps: int | None = None, render_mode: str |
 
 
 class MixtureReturnEnv(gym.Env):
-    """env_id toy_mixture_return: one step; whatever the action, the reward is drawn from a two-component mixture
-    (weights `weights`, means `means`, std `std`), so the return distribution at the start state is known exactly:
-    a test target for distributional critics. The observation is constant."""
+    """env_id toy_mixture_return: `horizon` steps (default 1); whatever the actions, the reward is 0 until the last
+    step, whose reward is drawn from a two-component mixture (weights `weights`, means `means`, std `std`). So the
+    return law at the start state is known exactly: gamma^(horizon - 1) times the mixture. With horizon > 1 a
+    critic has to carry the law back through bootstrapped targets, as in any real task. The observation is
+    (1, steps taken / horizon): a critic can tell the steps apart."""
 
     metadata = {"render_modes": []}
 
     def __init__(self, weights: tuple[float, float] = (0.7, 0.3), means: tuple[float, float] = (-1.0, 2.0),
-                 std: float = 0.1, action_dim: int = 1, render_mode: str | None = None):
+                 std: float = 0.1, action_dim: int = 1, horizon: int = 1, render_mode: str | None = None):
         if abs(sum(weights) - 1.0) > 1e-9 or min(weights) < 0:
             raise ValueError(f"weights={weights}: allowed: non-negative numbers summing to 1")
+        if int(horizon) != horizon or horizon < 1:
+            raise ValueError(f"horizon={horizon}: allowed: an integer >= 1")
         self.weights, self.means, self.std = np.asarray(weights, float), np.asarray(means, float), float(std)
+        self.horizon, self.t = int(horizon), 0
         self.action_space = gym.spaces.Box(-1.0, 1.0, (action_dim,), np.float32)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.render_mode = render_mode
 
+    def _obs(self) -> np.ndarray:
+        return np.array([1.0, self.t / self.horizon], dtype=np.float32)
+
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
-        return np.array([1.0, 0.0], dtype=np.float32), {}
+        self.t = 0
+        return self._obs(), {}
 
-    def sample_returns(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """n draws of the true return law (for comparisons)."""
+    def sample_returns(self, n: int, rng: np.random.Generator, gamma: float = 1.0) -> np.ndarray:
+        """n draws of the true law of the discounted return from the start state (for comparisons)."""
         k = rng.choice(len(self.weights), size=n, p=self.weights)
-        return self.means[k] + self.std * rng.standard_normal(n)
+        return gamma ** (self.horizon - 1) * (self.means[k] + self.std * rng.standard_normal(n))
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        self.t += 1
+        if self.t < self.horizon:
+            return self._obs(), 0.0, False, False, {}
         k = int(self.np_random.choice(len(self.weights), p=self.weights))
         r = float(self.means[k] + self.std * self.np_random.standard_normal())
-        return np.array([1.0, 0.0], dtype=np.float32), r, True, False, {"component": k}
+        return self._obs(), r, True, False, {"component": k}
 
 
 def make_mixture_return(max_episode_steps: int | None = None, render_mode: str | None = None,
                         **env_kwargs: Any) -> gym.Env:
     env = MixtureReturnEnv(render_mode=render_mode, **env_kwargs)
-    return gym.wrappers.TimeLimit(env, max_episode_steps or 10)  # terminates after one step; never cut
+    return gym.wrappers.TimeLimit(env, max_episode_steps or env.horizon + 10)  # terminates at the horizon; never cut

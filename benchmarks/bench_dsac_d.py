@@ -1,0 +1,254 @@
+"""A DSAC-D update taken apart, beside DACER and DSAC-T, with its arithmetic throughput.
+
+At HalfCheetah sizes by default (obs 17, act 6, batch 256, 3 x 256 hidden, T = 20 for both chains), on random
+batches already on the device, all in one invocation so that rows compare as ratios:
+(a) the parts of a DSAC-D update, each timed alone (median of --repeats x --iterations): the target (target policy
+    chain at s', one target-DVN chain per twin, the mean estimates; inference mode), the DVN loss (forward and
+    backward of both twins), the actor (policy chain, mean Q through the DVN, backward), the mixture entropy
+    (entropy_num_samples actions per state and the batched EM; runs every delay_alpha_update updates);
+(b) whole `local_update`s per second of DSACD, DACER and DSACT (DSAC-D and DACER amortise the entropy as they
+    train: every delay_alpha_update updates; the column "entropy" says what one estimate costs);
+(c) floating-point operations of one DSAC-D update (torch.utils.flop_counter: matrix products, forward and
+    backward) divided by its time, as a fraction of this machine's matrix-product throughput measured in the same
+    run, both for a large square product (the peak) and at the update's own shapes (batch x 256 x 256);
+(d) peak memory: CUDA max_memory_allocated, or on CPU the growth of the process's peak resident set (VmHWM).
+
+    python benchmarks/bench_dsac_d.py [--obs 17 --act 6 --batch 256 --hidden 256,256,256 --steps 20]
+        [--iterations 20 --repeats 3] [--threads N] [--device cpu|cuda] [--out FILE]
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import statistics
+import sys
+import time
+from typing import Any, Callable, Sequence
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from gops_dsacd.create_pkg.create_alg import create_alg  # noqa: E402
+from gops_dsacd.utils.machine import cpu_name  # noqa: E402
+
+
+def alg_kwargs(name: str, a: argparse.Namespace) -> dict[str, Any]:
+    hidden = [int(h) for h in a.hidden.split(",")]
+    kw = dict(algorithm=name, obsv_dim=a.obs, action_dim=a.act, action_type="continu",
+              action_high_limit=[1.0] * a.act, action_low_limit=[-1.0] * a.act, enable_cuda=a.device == "cuda",
+              value_learning_rate=1e-4, policy_learning_rate=1e-4, alpha_learning_rate=3e-2,
+              value_hidden_sizes=hidden, policy_hidden_sizes=hidden, policy_num_steps=a.steps,
+              delay_alpha_update=a.alpha_interval)
+    if name == "DSACD":
+        kw.update(value_num_steps=a.steps, value_hidden_activation="mish", policy_hidden_activation="mish")
+    elif name == "DACER":
+        kw.update(value_hidden_activation="gelu", policy_hidden_activation="mish")
+    else:
+        kw.update(value_hidden_activation="gelu", policy_hidden_activation="gelu")
+    return kw
+
+
+def random_batches(a: argparse.Namespace, n: int = 4) -> list[dict[str, torch.Tensor]]:
+    g = torch.Generator().manual_seed(0)
+    B = a.batch
+    return [{k: v.to(a.device) for k, v in {
+        "obs": torch.randn(B, a.obs, generator=g), "act": torch.rand(B, a.act, generator=g) * 2 - 1,
+        "rew": torch.randn(B, generator=g), "obs2": torch.randn(B, a.obs, generator=g),
+        "done": (torch.rand(B, generator=g) < 0.05).float()}.items()} for _ in range(n)]
+
+
+def sync(device: str) -> None:
+    if device == "cuda":
+        torch.cuda.synchronize()
+
+
+def time_it(fn: Callable[[], Any], a: argparse.Namespace, iterations: int | None = None) -> list[float]:
+    """Seconds per call, one value per repeat, after one untimed call."""
+    n = a.iterations if iterations is None else iterations
+    fn()
+    out = []
+    for _ in range(a.repeats):
+        sync(a.device)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        sync(a.device)
+        out.append((time.perf_counter() - t0) / n)
+    return out
+
+
+def part_fns(alg: Any, batch: dict[str, torch.Tensor]) -> dict[str, Callable[[], Any]]:
+    """The update's parts as the algorithm runs them (same calls, same order of tensors)."""
+    n = alg.networks
+    obs, act, rew, obs2, done = alg.batch(batch)
+    alpha = n.log_alpha.detach().exp()
+
+    def target() -> Any:
+        return alg.compute_target(obs, act, rew, obs2, done, alpha)
+
+    z0, y_mean, _ = target()
+
+    def dvn_loss() -> None:
+        n.zero_grad(set_to_none=True)
+        (n.q1.loss(obs, act, z0, update_stats=False, mean_target=y_mean)
+         + n.q2.loss(obs, act, z0, update_stats=False, mean_target=y_mean)).backward()
+
+    def actor() -> None:
+        n.zero_grad(set_to_none=True)
+        with n.critics_frozen():
+            new_act, _ = n.sample_action(obs)
+            (-torch.min(n.q1.mean_q(obs, new_act), n.q2.mean_q(obs, new_act)).mean()).backward()
+
+    def entropy() -> Any:
+        with torch.no_grad():
+            return n.regulator.estimate_entropy(n.policy, obs, alpha)
+
+    return {"target (inference)": target, "DVN loss, fwd + bwd": dvn_loss, "actor chain, fwd + bwd": actor,
+            "mixture entropy (one estimate)": entropy}
+
+
+def whole_update(alg: Any, batches: list[dict[str, torch.Tensor]], start: int = 1) -> Callable[[], None]:
+    it = [start]
+
+    def step() -> None:
+        alg.local_update(batches[it[0] % len(batches)], it[0])
+        it[0] += 1
+
+    return step
+
+
+def matmul_throughput(m: int, k: int, n: int, a: argparse.Namespace, seconds: float = 0.5) -> float:
+    """FLOP/s of an [m, k] x [k, n] float32 product on the device (2 m k n per product)."""
+    x = torch.randn(m, k, device=a.device)
+    w = torch.randn(k, n, device=a.device)
+    torch.mm(x, w)
+    count, t0 = 0, time.perf_counter()
+    sync(a.device)
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(10):
+            torch.mm(x, w)
+        count += 10
+        sync(a.device)
+    return 2.0 * m * k * n * count / (time.perf_counter() - t0)
+
+
+def update_flops(alg: Any, batch: dict[str, torch.Tensor], iteration: int) -> int:
+    with FlopCounterMode(display=False) as counter:
+        alg.local_update(batch, iteration)
+    return int(counter.get_total_flops())
+
+
+def peak_rss_kib() -> int:
+    try:
+        with open("/proc/self/status") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("VmHWM"))
+    except (OSError, StopIteration):
+        return 0
+
+
+def table(header: Sequence[str], rows: list[Sequence[Any]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|",
+            *["| " + " | ".join(str(c) for c in r) + " |" for r in rows]]
+
+
+def parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--obs", type=int, default=17)
+    p.add_argument("--act", type=int, default=6)
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--hidden", default="256,256,256")
+    p.add_argument("--steps", type=int, default=20, help="T of both chains")
+    p.add_argument("--alpha-interval", type=int, default=10_000, help="delay_alpha_update")
+    p.add_argument("--iterations", type=int, default=20)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--out", default=None)
+    p.add_argument("--quick", action="store_true", help="tiny sizes and counts (for tests)")
+    a = p.parse_args(argv)
+    if a.quick:
+        a.obs, a.act, a.batch, a.hidden, a.steps, a.iterations, a.repeats = 5, 2, 16, "16,16", 4, 1, 1
+    return a
+
+
+def main(argv: Sequence[str] | None = None) -> str:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    a = parse(argv)
+    if a.device == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("bench_dsac_d: --device cuda but torch.cuda.is_available() is False")
+    if a.threads is not None:
+        torch.set_num_threads(a.threads)
+    gpu = torch.cuda.get_device_name() if a.device == "cuda" else "none used"
+    lines = ["### Machine", "",
+             f"- command: `python {' '.join(['benchmarks/bench_dsac_d.py', *argv])}`",
+             f"- date: {datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M:%S %Z')}",
+             f"- CPU: {cpu_name()}, {os.cpu_count()} cores; GPU: {gpu}; torch {torch.__version__}, threads "
+             f"{torch.get_num_threads()}, Python {platform.python_version()}",
+             "- load average (1/5/15 min) at start: " + "/".join(f"{x:.2f}" for x in os.getloadavg()),
+             f"- sizes: obs {a.obs}, act {a.act}, batch {a.batch}, hidden {a.hidden}, T = {a.steps} (policy and "
+             f"DVN), delay_alpha_update {a.alpha_interval}", ""]
+    batches = random_batches(a)
+    rss0 = peak_rss_kib()
+    if a.device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    torch.manual_seed(0)
+    dsacd = create_alg(**alg_kwargs("DSACD", a))
+    fns = part_fns(dsacd, batches[0])
+    rows, parts_ms = [], {}
+    for label, fn in fns.items():
+        sec = time_it(fn, a, 1 if label.startswith("mixture") else None)
+        parts_ms[label] = 1e3 * statistics.median(sec)
+        rows.append([label, f"{parts_ms[label]:.1f}", f"{1e3 * min(sec):.1f}-{1e3 * max(sec):.1f}"])
+        print(f"part {label}: {parts_ms[label]:.1f} ms", file=sys.stderr)
+    lines += ["### Parts of one DSAC-D update (ms, median; min-max)", "",
+              *table(["part", "ms", "min-max"], rows), ""]
+
+    rows, whole_ms = [], {}
+    for name in ("DSACD", "DACER", "DSACT"):
+        torch.manual_seed(0)
+        alg = dsacd if name == "DSACD" else create_alg(**alg_kwargs(name, a))
+        sec = time_it(whole_update(alg, batches), a)
+        whole_ms[name] = 1e3 * statistics.median(sec)
+        rows.append([name, f"{whole_ms[name]:.1f}", f"{1e3 / whole_ms[name]:.1f}",
+                     f"{whole_ms[name] / whole_ms['DSACD']:.2f}"])
+        print(f"update {name}: {whole_ms[name]:.1f} ms", file=sys.stderr)
+    lines += ["### Whole updates (policy step every 2nd update, entropy every delay_alpha_update, not in the timed "
+              "window)", "", *table(["algorithm", "ms/update", "updates/s", "time / DSAC-D's"], rows), ""]
+
+    flops_policy = update_flops(dsacd, batches[0], 2)  # an update with the policy step
+    flops_critic = update_flops(dsacd, batches[1], 3)  # critic only
+    flops_mean = 0.5 * (flops_policy + flops_critic)
+    hidden = [int(h) for h in a.hidden.split(",")]
+    peak = matmul_throughput(2048, 2048, 2048, a)
+    at_size = matmul_throughput(a.batch, hidden[0], hidden[-1], a)
+    achieved = flops_mean / (whole_ms["DSACD"] / 1e3)
+    lines += ["### Arithmetic throughput of the DSAC-D update", "",
+              *table(["quantity", "value"], [
+                  ["matrix-product FLOPs, update with policy step", f"{flops_policy / 1e9:.3f} G"],
+                  ["matrix-product FLOPs, critic-only update", f"{flops_critic / 1e9:.3f} G"],
+                  ["achieved (mean FLOPs / median update time)", f"{achieved / 1e9:.1f} GFLOP/s"],
+                  ["matmul 2048 x 2048 x 2048 (peak)", f"{peak / 1e9:.1f} GFLOP/s"],
+                  [f"matmul {a.batch} x {hidden[0]} x {hidden[-1]} (the update's shape)", f"{at_size / 1e9:.1f} GFLOP/s"],
+                  ["fraction of peak", f"{achieved / peak:.2f}"],
+                  ["fraction of the at-shape throughput", f"{achieved / at_size:.2f}"]]), ""]
+    if a.device == "cuda":
+        mem = f"{torch.cuda.max_memory_allocated() / 2 ** 20:.0f} MiB (CUDA max_memory_allocated)"
+    else:
+        mem = f"{(peak_rss_kib() - rss0) / 1024:.0f} MiB (growth of the process's peak resident set)"
+    lines += [f"Peak memory of the three algorithms' updates: {mem}.", "",
+              "Load average (1/5/15 min) at end: " + "/".join(f"{x:.2f}" for x in os.getloadavg())]
+    text = "\n".join(lines) + "\n"
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(text)
+    else:
+        print(text)
+    return text
+
+
+if __name__ == "__main__":
+    main()

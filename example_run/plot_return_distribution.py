@@ -1,0 +1,79 @@
+"""The return distribution a trained critic predicts at chosen states, beside Monte-Carlo returns of the policy
+from those exact states (env state saved and restored, not re-simulated from a reset).
+
+    python example_run/plot_return_distribution.py results/toy_mixture_return/DSACD_<t> --steps 0
+    python example_run/plot_return_distribution.py results/gym_hopper/DSACD_<t> --steps 0,100,300 --mc 100
+
+States are those visited by one evaluation episode of the policy (seed --seed) at the steps given; at each one the
+policy's action is taken. A DiffusionValueNet (DSAC-D) is sampled through its reverse chain; a Gaussian critic
+(DSAC-T, DACER) is drawn from N(mean, std). Writes return_distribution.png and return_distribution.csv (step,
+critic mean / std, MC mean / std, W1) into --out (default: <folder>/return_distribution/).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+
+import numpy as np
+import torch
+
+from gops_dsacd.create_pkg.create_env import create_env
+from gops_dsacd.utils.policy_runner import load_policy
+from gops_dsacd.utils.return_distribution import compare_at_state, plot_return_comparison, policy_acts_own_law
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("folder")
+    p.add_argument("--iteration", default="best", help='a number, "best" or "last"')
+    p.add_argument("--steps", default="0", help="comma-separated steps of the episode to compare at")
+    p.add_argument("--critic-samples", type=int, default=1000)
+    p.add_argument("--mc", type=int, default=200, help="Monte-Carlo rollouts per state")
+    p.add_argument("--max-steps", type=int, default=1000, help="rollout length cap")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None)
+    a = p.parse_args(argv)
+    steps = sorted({int(s) for s in a.steps.split(",")})
+    if steps[0] < 0:
+        raise SystemExit(f"--steps {a.steps}: steps must be >= 0")
+    args, alg, path = load_policy(a.folder, a.iteration)
+    out = a.out or os.path.join(a.folder, "return_distribution")
+    os.makedirs(out, exist_ok=True)
+    env = create_env(**{**args, "reward_scale": 1.0})
+    gamma, scale = float(args.get("gamma", 0.99)), float(args.get("reward_scale", 1.0))
+    obs, _ = env.reset(seed=a.seed)
+    torch.manual_seed(a.seed)
+    own_law = policy_acts_own_law(alg.networks)
+    results, rows, t, done = [], [], 0, False
+    while t <= steps[-1] and not done:
+        if t in steps:
+            r = compare_at_state(env, alg.networks, obs, None, gamma, scale, a.critic_samples, a.mc, a.max_steps,
+                                 a.seed + t)
+            results.append((f"step {t}", r))
+            rows.append({"step": t, "critic": r["critic_kind"], "critic_mean": r["critic_mean"],
+                         "critic_std": r["critic_std"], "mc_mean": r["mc_mean"], "mc_std": r["mc_std"],
+                         "w1": r["w1"], "mc_cut": r["mc_cut"]})
+            print(f"step {t}: W1 {r['w1']:.4g}  critic {r['critic_mean']:.4g} +/- {r['critic_std']:.3g}  "
+                  f"MC {r['mc_mean']:.4g} +/- {r['mc_std']:.3g}  ({r['critic_kind']})")
+        with torch.no_grad():
+            act = alg.networks.act(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0), own_law)[0].numpy()
+        obs, _, terminated, truncated, _ = env.step(act)
+        done, t = terminated or truncated, t + 1
+    missing = [s for s in steps if s not in {row["step"] for row in rows}]
+    if missing:
+        print(f"the episode ended at step {t}: no state at steps {missing}")
+    if not rows:
+        raise SystemExit("no state to compare at")
+    with open(os.path.join(out, "return_distribution.csv"), "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    png = plot_return_comparison(results, os.path.join(out, "return_distribution.png"),
+                                 f"{args['algorithm']} on {args['env_id']} ({os.path.basename(path)})")
+    print(f"wrote {png}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

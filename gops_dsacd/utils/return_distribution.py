@@ -1,0 +1,147 @@
+"""Return distributions checked against the truth: what a critic predicts at (s, a) beside Monte-Carlo returns of
+the current policy from that exact state (restored with env_state, not re-simulated from a reset).
+
+- `critic_return_samples`: n samples of the critic's return law at (s, a) in RAW reward units: a diffusion value
+  network (DiffusionValueNet) samples its reverse chain; a Gaussian critic (ActionValueDistri, DSAC-T) draws from
+  N(mean, std); a scalar critic gives its point value n times. Twin critics: the net the algorithms' targets use
+  (DSAC-T rule: the one with the lower mean at (s, a)).
+- `monte_carlo_returns`: n discounted returns from the saved env state, first action given, then the policy.
+- `wasserstein1`: the 1-D Wasserstein-1 distance of two sample sets (scipy's, on the empirical laws).
+- `compare_at_state`: both plus the distances, ready for `plot_return_comparison`.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.stats import wasserstein_distance
+
+from gops_dsacd.env.env_state import get_env_state, set_env_state
+
+
+def wasserstein1(a: np.ndarray, b: np.ndarray) -> float:
+    """W1 between the empirical laws of two 1-D sample sets (any sizes)."""
+    a, b = np.asarray(a, dtype=np.float64).ravel(), np.asarray(b, dtype=np.float64).ravel()
+    if a.size == 0 or b.size == 0:
+        raise ValueError(f"wasserstein1 needs samples on both sides, got {a.size} and {b.size}")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError("wasserstein1: samples contain NaN or inf")
+    return float(wasserstein_distance(a, b))
+
+
+def _pick_twin(networks: Any, obs: torch.Tensor, act: torch.Tensor) -> torch.nn.Module:
+    """The critic the targets take: the one with the lower mean at (obs, act) (a single critic is returned as is)."""
+    if not hasattr(networks, "q2"):
+        return networks.q1
+    m1, m2 = networks.q1(obs, act), networks.q2(obs, act)
+    if m1.dim() == 2:
+        m1, m2 = m1[..., 0], m2[..., 0]
+    return networks.q1 if float(m1.mean()) <= float(m2.mean()) else networks.q2
+
+
+@torch.no_grad()
+def critic_return_samples(networks: Any, obs: np.ndarray, act: np.ndarray, n: int, reward_scale: float = 1.0,
+                          seed: int = 0) -> tuple[np.ndarray, str]:
+    """(n samples of the critic's return at one (obs, act) in raw reward units, a label of the critic kind)."""
+    obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32)).reshape(1, -1)
+    act_t = torch.as_tensor(np.asarray(act, dtype=np.float32)).reshape(1, -1)
+    net = _pick_twin(networks, obs_t, act_t)
+    generator = torch.Generator().manual_seed(seed)
+    if hasattr(net, "sample") and hasattr(net, "schedule"):  # DiffusionValueNet
+        z = net.sample(obs_t, act_t, n=n, generator=generator).reshape(-1)
+        kind = "diffusion value network"
+    else:
+        out = net(obs_t, act_t)
+        if out.dim() == 2 and out.shape[-1] == 2:  # (mean, std): DSAC-T's Gaussian
+            z = out[0, 0] + out[0, 1] * torch.randn(n, generator=generator)
+            kind = "Gaussian critic"
+        else:
+            z = out.reshape(1).expand(n)
+            kind = "point critic"
+    return (z.double() / reward_scale).numpy(), kind
+
+
+@torch.no_grad()
+def monte_carlo_returns(env: Any, state: dict[str, Any], networks: Any, first_action: np.ndarray, n: int,
+                        gamma: float, max_steps: int = 1000, deterministic: bool = True,
+                        seed: int = 0) -> dict[str, Any]:
+    """n discounted returns (raw rewards, info["raw_reward"]) from the env state `state` (get_env_state): the first
+    action is `first_action`, then networks.act(obs, deterministic). The env's own random draws are made fresh for
+    each rollout (the restored generator would repeat one future n times); the policy's by torch seeded once.
+    A rollout stops at termination, at the env's time limit or after max_steps (then `cut` counts it: its return
+    misses the tail, gamma^max_steps of the scale)."""
+    torch.manual_seed(seed)
+    returns, cut = np.empty(n), 0
+    for k in range(n):
+        set_env_state(env, state)
+        env.unwrapped._np_random = np.random.default_rng([seed, k])
+        act, total, discount = np.asarray(first_action, dtype=np.float32), 0.0, 1.0
+        for _ in range(max_steps):
+            obs, _, terminated, truncated, info = env.step(act)
+            total += discount * float(info["raw_reward"])
+            discount *= gamma
+            if terminated:
+                break
+            if truncated:
+                cut += 1
+                break
+            act = networks.act(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0), deterministic)[0].numpy()
+        else:
+            cut += 1
+        returns[k] = total
+    return {"returns": returns, "cut": cut}
+
+
+def policy_acts_own_law(networks: Any) -> bool:
+    """The `deterministic` flag of act() that samples the policy's own law: a diffusion policy (no log pi) samples
+    its chain with deterministic=True (only the added exploration noise is dropped); a Gaussian policy samples with
+    deterministic=False."""
+    return not getattr(networks, "policy_has_log_prob", True)
+
+
+def compare_at_state(env: Any, networks: Any, obs: np.ndarray, act: np.ndarray | None, gamma: float,
+                     reward_scale: float = 1.0, n_critic: int = 1000, n_mc: int = 200, max_steps: int = 1000,
+                     seed: int = 0) -> dict[str, Any]:
+    """Critic samples and Monte-Carlo returns at the env's CURRENT state (whose observation is obs); act None takes
+    one action of the policy. Returns samples, W1, means and stds, in raw reward units."""
+    own_law = policy_acts_own_law(networks)
+    if act is None:
+        torch.manual_seed(seed)
+        with torch.no_grad():
+            act = networks.act(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0), own_law)[0].numpy()
+    state = get_env_state(env)
+    z, kind = critic_return_samples(networks, obs, act, n_critic, reward_scale, seed)
+    mc = monte_carlo_returns(env, state, networks, act, n_mc, gamma, max_steps, own_law, seed)
+    set_env_state(env, state)
+    g = mc["returns"]
+    return {"critic_samples": z, "critic_kind": kind, "mc_returns": g, "mc_cut": mc["cut"], "action": act,
+            "w1": wasserstein1(z, g), "critic_mean": float(z.mean()), "critic_std": float(z.std()),
+            "mc_mean": float(g.mean()), "mc_std": float(g.std())}
+
+
+def plot_return_comparison(results: list[tuple[str, dict[str, Any]]], path: str, title: str = "") -> str:
+    """One panel per (label, compare_at_state result): histograms of critic samples and MC returns, W1 in the title."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(results), 1, figsize=(6.5, 2.4 * len(results)), squeeze=False)
+    for ax, (label, r) in zip(axes[:, 0], results):
+        both = np.concatenate([r["critic_samples"], r["mc_returns"]])
+        lo, hi = np.percentile(both, [0.5, 99.5])
+        pad = 0.05 * (hi - lo + 1e-9)
+        bins = np.linspace(lo - pad, hi + pad, 60)
+        ax.hist(r["mc_returns"], bins=bins, density=True, alpha=0.5, color="k", label="Monte-Carlo returns")
+        ax.hist(r["critic_samples"], bins=bins, density=True, alpha=0.5, color="tab:orange", label=r["critic_kind"])
+        ax.set_title(f"{label}: W1 = {r['w1']:.3g} (MC mean {r['mc_mean']:.3g}, critic mean {r['critic_mean']:.3g})",
+                     fontsize=9)
+        ax.legend(fontsize=8)
+    axes[-1, 0].set_xlabel("discounted return (raw reward units)")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

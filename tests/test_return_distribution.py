@@ -1,0 +1,81 @@
+"""The return-distribution tools (utils/return_distribution.py): W1, critic samples of each critic kind, Monte-Carlo
+returns from a restored env state, and the toy env with a known multi-step return law."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+
+from gops_dsacd.apprfunc.mlp import ActionValueDistri
+from gops_dsacd.create_pkg.create_env import create_env
+from gops_dsacd.env.env_state import get_env_state
+from gops_dsacd.utils.return_distribution import critic_return_samples, monte_carlo_returns, wasserstein1
+
+
+def test_wasserstein1_of_shifted_laws_is_the_shift_and_bad_input_raises():
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal(5000)
+    assert wasserstein1(a, a + 0.7) == pytest.approx(0.7, abs=1e-9)
+    # N(0, 1) against N(0, 2^2): W1 = E|X - 2X| over the quantile coupling = E|X| = sqrt(2 / pi)
+    assert wasserstein1(a, 2 * a) == pytest.approx(np.sqrt(2 / np.pi), rel=0.05)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        wasserstein1(np.array([0.0, np.nan]), a)
+    with pytest.raises(ValueError, match="samples on both sides"):
+        wasserstein1(np.array([]), a)
+
+
+class _Twin(torch.nn.Module):
+    """Two Gaussian critics; q2 has the lower mean everywhere (the one the targets take)."""
+
+    def __init__(self):
+        super().__init__()
+        self.q1, self.q2 = ActionValueDistri(obs_dim=2, act_dim=1, hidden_sizes=[8]), \
+            ActionValueDistri(obs_dim=2, act_dim=1, hidden_sizes=[8])
+        for q, mean in ((self.q1, 5.0), (self.q2, 3.0)):
+            last = q.q[-2] if isinstance(q.q[-1], torch.nn.Identity) else q.q[-1]
+            torch.nn.init.zeros_(last.weight)
+            last.bias.data = torch.tensor([mean, float(np.log(np.expm1(2.0)))])  # softplus(raw) = 2
+
+
+def test_gaussian_critic_samples_are_its_normal_in_raw_units_from_the_lower_twin():
+    z, kind = critic_return_samples(_Twin(), np.zeros(2), np.zeros(1), 20000, reward_scale=0.5, seed=0)
+    assert kind == "Gaussian critic"
+    # q2: N(3, 2^2) in scaled units -> N(6, 4^2) raw
+    assert abs(z.mean() - 6.0) < 0.1 and abs(z.std() - 4.0) < 0.1
+    assert stats.kstest((z - 6.0) / 4.0, "norm").pvalue > 0.01
+
+
+class _ZeroPolicy:
+    policy_has_log_prob = True
+
+    def act(self, obs, deterministic):
+        return torch.zeros(obs.shape[0], 1)
+
+
+@pytest.mark.parametrize("horizon", [1, 3])
+def test_monte_carlo_returns_from_a_restored_state_follow_the_known_law(horizon: int):
+    gamma = 0.9
+    env = create_env(env_id="toy_mixture_return", env_kwargs={"horizon": horizon})
+    env.reset(seed=0)
+    state = get_env_state(env)
+    mc = monte_carlo_returns(env, state, _ZeroPolicy(), np.zeros(1), 3000, gamma, seed=0)
+    assert mc["cut"] == 0
+    truth = env.unwrapped.sample_returns(20000, np.random.default_rng(1), gamma)
+    g = mc["returns"]
+    assert len(np.unique(g)) > 2900  # fresh env draws per rollout, not one future repeated
+    assert wasserstein1(g, truth) < 0.05
+    assert abs(np.mean(g < 0.5 * gamma ** (horizon - 1)) - 0.7) < 0.03
+
+
+def test_toy_env_horizon_gives_zero_rewards_then_the_mixture_and_validates():
+    env = create_env(env_id="toy_mixture_return", env_kwargs={"horizon": 3})
+    obs, _ = env.reset(seed=0)
+    assert obs.tolist() == [1.0, 0.0]
+    seen = []
+    for _ in range(3):
+        obs, r, term, trunc, _ = env.step(np.zeros(1))
+        seen.append((r, term))
+    assert seen[0] == (0.0, False) and seen[1] == (0.0, False) and seen[2][1] and not trunc
+    with pytest.raises(ValueError, match="horizon=0"):
+        create_env(env_id="toy_mixture_return", env_kwargs={"horizon": 0})
