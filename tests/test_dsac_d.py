@@ -1,6 +1,6 @@
-"""DSAC-D as far as it is built: construction rules, the update schedule, exact remote updates (running return
-statistics included), the reward-fed normalisation, and the toy env with a known return law. Learning checks come
-with the issue that finishes DSAC-D."""
+"""DSAC-D: construction rules, the update schedule, exact remote updates (running return statistics included), the
+reward-fed normalisation, the toy env with a known return law, the DVN recovering it (against DSAC-T's Gaussian), an
+update that changes exactly the intended parameters, and learning on Pendulum."""
 from __future__ import annotations
 
 import copy
@@ -78,3 +78,107 @@ def test_mixture_return_env_has_the_stated_law():
     rewards = np.array(rewards)
     assert abs(np.mean(rewards < 0.5) - 0.7) < 0.03
     assert abs(rewards[rewards < 0.5].mean() + 1.0) < 0.02 and abs(rewards[rewards > 0.5].mean() - 2.0) < 0.02
+
+
+TOY = dict(env_id="toy_mixture_return", env_kwargs={"horizon": 2}, seed=0, reward_scale=1.0, tau=0.01,
+           value_hidden_sizes=[64, 64, 64], policy_hidden_sizes=[32, 32], value_learning_rate=3e-3,
+           policy_learning_rate=1e-3, alpha_learning_rate=1e-3, max_iteration=2000, buffer_warm_size=256,
+           buffer_max_size=100_000, replay_batch_size=128, sample_batch_size=4, vector_env_num=4,
+           eval_interval=2000, num_eval_episode=1, log_save_interval=1000, apprfunc_save_interval=2000,
+           progress_bar=False, record_value_bias=False)
+TOY_ALGS = {
+    "DSACD": dict(algorithm="DSACD", policy_func_type="DIFFUSION", policy_func_name="DiffusionNet",
+                  policy_num_steps=3, policy_hidden_activation="mish", value_func_type="DIFFUSION",
+                  value_func_name="DiffusionValueNet", value_num_steps=20, value_hidden_activation="mish"),
+    "DSACT": dict(algorithm="DSACT", policy_func_type="MLP", policy_func_name="StochaPolicy",
+                  value_func_type="MLP", value_func_name="ActionValueDistri", value_hidden_activation="gelu"),
+}
+
+
+def test_dvn_recovers_a_multimodal_return_law_that_the_dsact_gaussian_cannot(tmp_path):
+    """toy_mixture_return, 2 steps: return at the start = gamma * (-1 w.p. 0.7, +2 w.p. 0.3, std 0.1), carried
+    back through one bootstrapped target. DVN samples at the start state: both modes within 10 % of the spread
+    between them, masses within 10 points, W1 to the true law at most half that of DSAC-T's Gaussian."""
+    from gops_dsacd.train import train
+    from gops_dsacd.utils.policy_runner import load_policy
+    from gops_dsacd.utils.return_distribution import critic_return_samples, wasserstein1
+
+    env = create_env(env_id="toy_mixture_return", env_kwargs={"horizon": 2})
+    gamma = 0.99
+    truth = env.unwrapped.sample_returns(20000, np.random.default_rng(0), gamma)
+    lo, hi = -1.0 * gamma, 2.0 * gamma
+    w1 = {}
+    for name, over in TOY_ALGS.items():
+        folder = train({**TOY, **over, "save_folder": str(tmp_path / name)})["save_folder"]
+        _, alg, _ = load_policy(folder, "last")
+        obs, _ = env.reset(seed=0)
+        z, _ = critic_return_samples(alg.networks, obs, np.zeros(1), 4000, seed=1)
+        w1[name] = wasserstein1(z, truth)
+        if name == "DSACD":
+            low = z < 0.5 * (lo + hi)
+            assert abs(low.mean() - 0.7) < 0.10, low.mean()
+            assert abs(np.median(z[low]) - lo) < 0.1 * (hi - lo), np.median(z[low])
+            assert abs(np.median(z[~low]) - hi) < 0.1 * (hi - lo), np.median(z[~low])
+    assert 2.0 * w1["DSACD"] < w1["DSACT"], w1
+
+
+def _grads(module: torch.nn.Module) -> dict[str, torch.Tensor | None]:
+    return {k: None if p.grad is None else p.grad.clone() for k, p in module.named_parameters()}
+
+
+def test_update_changes_the_intended_parameters_and_the_actor_step_leaves_the_dvns_alone():
+    alg = make_dsacd()
+    n = alg.networks
+    batch = make_batch(0)
+    torch.manual_seed(5)
+    alg.compute_gradients(batch, 1)  # critic-only step
+    critic_only = {q: _grads(getattr(n, q)) for q in ("q1", "q2")}
+    assert all(g is None for g in _grads(n.policy).values())
+    torch.manual_seed(5)
+    alg.compute_gradients(batch, 2)  # policy step: same draws for the critic part first
+    for q in ("q1", "q2"):  # the actor loss passes through the DVNs but leaves no gradient in them (tolerance:
+        # the first call moved the running return statistics a little)
+        for k, g in _grads(getattr(n, q)).items():
+            assert g is not None and torch.allclose(g, critic_only[q][k], rtol=1e-3, atol=1e-6), (q, k)
+    assert all(g is not None and g.abs().sum() > 0 for g in _grads(n.policy).values())
+    for target in ("q1_target", "q2_target", "policy_target"):
+        assert all(p.grad is None for p in getattr(n, target).parameters()), target
+    before = {k: v.clone() for k, v in n.state_dict().items()}
+    alg.local_update(batch, 2)
+    after = n.state_dict()
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    for prefix in ("q1.", "q2.", "policy.", "q1_target.", "q2_target.", "policy_target."):
+        assert any(k.startswith(prefix) for k in changed), prefix
+
+
+def test_resume_gives_the_same_losses(tmp_path):
+    from gops_dsacd.train import train
+    from gops_dsacd.utils.cli import parse_args
+    from tests.conftest import pendulum_kwargs
+    from tests.test_trainer import _rows
+
+    kw = dict(policy_func_type="DIFFUSION", policy_func_name="DiffusionNet", value_func_type="DIFFUSION",
+              value_func_name="DiffusionValueNet", policy_num_steps=3, value_num_steps=3, entropy_num_samples=20,
+              delay_alpha_update=7, log_save_interval=1, checkpoint_interval=12, eval_interval=12)
+    full = train(pendulum_kwargs("DSACD", str(tmp_path / "full"), max_iteration=24, **kw))
+    half = train(pendulum_kwargs("DSACD", str(tmp_path / "half"), max_iteration=12, **kw))
+    train(parse_args({}, ["--resume", half["save_folder"], "--max_iteration", "24"]))
+    keys = ("loss_critic", "q_mean", "alpha", "z_mean", "z_std")
+    want = [[r.get(k) for k in keys] for r in _rows(full["save_folder"])]
+    got = [[r.get(k) for k in keys] for r in _rows(half["save_folder"])]
+    assert len(got) == 24 and got == want
+
+
+@pytest.mark.slow
+def test_dsacd_learns_pendulum(tmp_path):
+    """Measured (seed 0, 2026-12-12): evaluation -1163 at 0, -404 at 5 000, -98 at 8 000 iterations; 6 min here."""
+    from gops_dsacd.train import train
+    from tests.conftest import pendulum_kwargs
+    from tests.test_dacer import PENDULUM, _evals
+
+    kw = pendulum_kwargs("DSACD", str(tmp_path / "dsacd"), **{**PENDULUM, "max_iteration": 8000},
+                         policy_func_type="DIFFUSION", policy_func_name="DiffusionNet", policy_num_steps=10,
+                         policy_hidden_activation="mish", delay_alpha_update=500, value_func_type="DIFFUSION",
+                         value_func_name="DiffusionValueNet", value_num_steps=10, value_hidden_activation="mish")
+    evals = _evals(train(kw)["save_folder"])
+    assert evals[0] < -900 and max(evals[-3:]) > -450, evals

@@ -255,7 +255,7 @@ class DiffusionValueNet(nn.Module):
                  beta_end: float = 2e-2, cosine_s: float = 0.008, norm_mode: str = "running",
                  norm_rate: float = 0.005, norm_scale: float = 1.0, norm_shift: float = 0.0,
                  norm_min_std: float = 1e-2, mean_estimator: str = "mean_head", mean_samples: int = 8,
-                 ddim_steps: int = 4, sample_clip: float | None = 5.0, mean_head_body: str = "separate",
+                 ddim_steps: int | None = None, sample_clip: float | None = 5.0, mean_head_body: str = "separate",
                  mean_head_weight: float = 1.0) -> None:
         super().__init__()
         if norm_mode not in self.NORM_MODES:
@@ -269,6 +269,7 @@ class DiffusionValueNet(nn.Module):
                              f"{', '.join(map(repr, self.MEAN_ESTIMATORS))}")
         if mean_samples < 1:
             raise ValueError(f"mean_samples={mean_samples}; allowed: an integer >= 1")
+        ddim_steps = min(4, num_steps) if ddim_steps is None else ddim_steps  # None: 4 steps, or T if shorter
         self._check_ddim_steps(ddim_steps, num_steps)
         if mean_head_body not in ("shared", "separate"):
             raise ValueError(f"mean_head_body={mean_head_body!r}; allowed: 'shared', 'separate'")
