@@ -17,7 +17,8 @@ import torch
 from gops_dsacd.create_pkg.create_alg import create_alg
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.trainer.checkpoint import load_checkpoint
-from gops_dsacd.trainer.ray_actors import BufferActorLostError, LearnerWorker, average_updates, pack_state
+from gops_dsacd.trainer.ray_actors import (BufferActorLostError, LearnerWorker, average_updates, pack_state,
+                                           unpack_update)
 from gops_dsacd.train import train
 from gops_dsacd.utils.cli import parse_args
 from gops_dsacd.utils.config import RAY_DEFAULTS, ConfigError, validate_config
@@ -127,7 +128,8 @@ def test_averaged_learner_gradients_equal_one_update_on_the_concatenated_batch_s
     for it, seed in ((0, 1), (1, 2), (2, 3)):
         batch = _batch(64, seed=seed)
         weights = pack_state(central.networks)
-        info, update = average_updates([w.compute(weights, d, it) for w, d in zip(learners, _halves(batch))])
+        results = [w.compute(weights, d, it) for w, d in zip(learners, _halves(batch))]
+        info, update = average_updates([(i, unpack_update(u)) for i, u in results])
         central.remote_update(update)
         ref_info = reference.local_update(batch, it)
         assert math.isclose(info["loss_critic"], ref_info["loss_critic"], rel_tol=1e-5)

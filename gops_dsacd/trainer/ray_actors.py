@@ -10,6 +10,7 @@ Every worker first restores the driver's registries, so names registered at run 
 """
 from __future__ import annotations
 
+import math
 import os
 import pickle
 import warnings
@@ -120,8 +121,46 @@ def unpack_state(template: dict[str, torch.Tensor], packed: Packed) -> dict[str,
 
 
 def _load_weights(networks: Any, weights: Packed | None) -> None:
-    if weights is not None:
-        networks.load_state_dict(unpack_state(networks.state_dict(), weights))
+    """Copy packed weights straight into the networks' parameters and buffers (no intermediate state dict)."""
+    if weights is None:
+        return
+    offsets = dict.fromkeys(weights, 0)
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # read-only arrays from the object store, only read
+        for value in networks.state_dict().values():  # state-dict tensors alias the live ones
+            dtype, n = str(value.dtype), value.numel()
+            value.copy_(torch.from_numpy(weights[dtype][offsets[dtype]:offsets[dtype] + n]).view(value.shape))
+            offsets[dtype] += n
+    if any(offsets[d] != len(a) for d, a in weights.items()):
+        raise ValueError("packed weights do not match the receiving networks (another architecture?)")
+
+
+def pack_update(update: dict[str, Any]) -> dict[str, Any]:
+    """An update_info with each optimizer's gradients as one flat array (cheap to send), None entries noted."""
+    grads = {}
+    for name, gs in update["grads"].items():
+        present = [g for g in gs if g is not None]
+        flat = torch.cat([g.detach().reshape(-1) for g in present]).cpu().numpy() if present else None
+        grads[name] = {"flat": flat, "shapes": [None if g is None else tuple(g.shape) for g in gs]}
+    return {**update, "grads": grads, "stats": {k: v.detach().cpu() for k, v in update["stats"].items()}}
+
+
+def unpack_update(update: dict[str, Any]) -> dict[str, Any]:
+    """The inverse of pack_update: gradients as lists of tensors again, for average_updates / remote_update."""
+    grads = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # read-only arrays: remote_update copies them
+        for name, packed in update["grads"].items():
+            out, offset = [], 0
+            for shape in packed["shapes"]:
+                if shape is None:
+                    out.append(None)
+                    continue
+                n = math.prod(shape)
+                out.append(torch.from_numpy(packed["flat"][offset:offset + n]).view(shape))
+                offset += n
+            grads[name] = out
+    return {**update, "grads": grads}
 
 
 class SamplerWorker:
@@ -212,12 +251,10 @@ class LearnerWorker:
 
     def compute(self, weights: Packed, data: dict[str, torch.Tensor],
                 iteration: int) -> tuple[dict[str, float], dict[str, Any]]:
-        """Gradients of the update of `iteration` at `weights` on `data`, on CPU for the trip back."""
+        """Gradients of the update of `iteration` at `weights` on `data`, packed (pack_update) for the trip back."""
         _load_weights(self.alg.networks, weights)
         info, update = self.alg.get_remote_update_info(data, iteration)
-        update["grads"] = {k: [None if g is None else g.cpu() for g in gs] for k, gs in update["grads"].items()}
-        update["stats"] = {k: v.cpu() for k, v in update["stats"].items()}
-        return info, update
+        return info, pack_update(update)
 
     def state_dict(self) -> dict[str, Any]:
         return {"rng": rng_states()}

@@ -17,8 +17,9 @@ from typing import Any, Callable
 import ray
 from ray.exceptions import RayActorError
 
-from gops_dsacd.trainer.ray_actors import (ActorLostError, BufferActorLostError, BufferWorker, EvaluatorWorker, LearnerActorLostError,
-                                           LearnerWorker, SamplerActorLostError, SamplerWorker, average_updates)
+from gops_dsacd.trainer.ray_actors import (ActorLostError, BufferActorLostError, BufferWorker, EvaluatorWorker,
+                                           LearnerActorLostError, LearnerWorker, SamplerActorLostError,
+                                           SamplerWorker, average_updates, unpack_update)
 
 RESTART_BACKOFF_S = 0.2  # wait before calling a restarting actor again
 RESTART_TIMEOUT_S = 120.0  # an actor unreachable this long counts as lost
@@ -280,7 +281,8 @@ class LearnerGroup:
     def get(self, ref: Any) -> tuple[dict[str, float], dict[str, Any]]:
         j = self.in_flight.pop(ref)
         try:
-            return ray.get(ref)
+            info, update = ray.get(ref)
+            return info, unpack_update(update)
         except RayActorError as exc:
             if self.buffers is not None:  # a learner's batch comes from a buffer: name the buffer if it died
                 self.buffers.check_alive()
