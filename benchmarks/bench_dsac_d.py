@@ -228,13 +228,13 @@ def main(argv: Sequence[str] | None = None) -> str:
     achieved = flops_mean / (whole_ms["DSACD"] / 1e3)
     lines += ["### Arithmetic throughput of the DSAC-D update", "",
               *table(["quantity", "value"], [
-                  ["matrix-product FLOPs, update with policy step", f"{flops_policy / 1e9:.3f} G"],
-                  ["matrix-product FLOPs, critic-only update", f"{flops_critic / 1e9:.3f} G"],
+                  ["matrix-product FLOPs, update with policy step", f"{flops_policy / 1e6:.2f} M"],
+                  ["matrix-product FLOPs, critic-only update", f"{flops_critic / 1e6:.2f} M"],
                   ["achieved (mean FLOPs / median update time)", f"{achieved / 1e9:.1f} GFLOP/s"],
                   ["matmul 2048 x 2048 x 2048 (peak)", f"{peak / 1e9:.1f} GFLOP/s"],
                   [f"matmul {a.batch} x {hidden[0]} x {hidden[-1]} (the update's shape)", f"{at_size / 1e9:.1f} GFLOP/s"],
-                  ["fraction of peak", f"{achieved / peak:.2f}"],
-                  ["fraction of the at-shape throughput", f"{achieved / at_size:.2f}"]]), ""]
+                  ["fraction of peak", f"{achieved / peak:.3g}"],
+                  ["fraction of the at-shape throughput", f"{achieved / at_size:.3g}"]]), ""]
     if a.device == "cuda":
         mem = f"{torch.cuda.max_memory_allocated() / 2 ** 20:.0f} MiB (CUDA max_memory_allocated)"
     else:

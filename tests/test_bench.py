@@ -40,3 +40,31 @@ def test_quick_run_writes_expected_rows(tmp_path):
 def test_unknown_algorithm_stops_with_its_name():
     with pytest.raises(SystemExit, match="NOPE"):
         load_bench().main(["--quick", "--algorithms", "NOPE"])
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "benchmarks", f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_dsac_d_benchmark_reports_parts_whole_updates_and_throughput(tmp_path):
+    text = _load("bench_dsac_d").main(["--quick", "--out", str(tmp_path / "b.md")])
+    got = {r[0]: r[1:] for r in rows(text)}
+    for part in ("target (inference)", "DVN loss, fwd + bwd", "actor chain, fwd + bwd",
+                 "mixture entropy (one estimate)", "DSACD", "DACER", "DSACT"):
+        assert float(got[part][0]) > 0, part
+    assert float(got["matrix-product FLOPs, update with policy step"][0].split()[0]) > \
+        float(got["matrix-product FLOPs, critic-only update"][0].split()[0]) > 0
+    assert 0 < float(got["fraction of peak"][0]) and "Peak memory" in text
+
+
+def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
+    summary = _load("learning").main(["--algorithms", "SAC,DSACD", "--tasks", "inverteddoublependulum",
+                                      "--seeds", "0", "--iterations", "30", "--out", str(tmp_path)])
+    assert [(r["algorithm"], r["seeds"], r["paper_1.5M"]) for r in summary] == [("SAC", 1, 9360), ("DSACD", 1, 9360)]
+    assert (tmp_path / "learning_runs.csv").is_file() and (tmp_path / "curves_inverteddoublependulum.png").is_file()
+    assert "not the paper's 1.5 M" in (tmp_path / "learning_summary.md").read_text()
+    with pytest.raises(SystemExit):
+        _load("learning").main(["--algorithms", "PPO"])
