@@ -13,7 +13,7 @@ mode's overrides (budget, network sizes, chain length, warm-up), and trains with
 
 Modes (every number is also a command-line key):
   cpu: 64 x 64 networks, T = 10 for both chains, 4 envs x 1 step and one update of batch 128 per iteration,
-       --iterations 5000 by default, 1 000 warm-up samples, alpha every 250 updates, evaluation every
+       --iterations 3000 by default, 1 000 warm-up samples, alpha every 250 updates, evaluation every
        iterations / 20 with 3 episodes. Sized for this 2-core CPU (see docs/results.md for the time it took).
   gpu: the scripts' own networks (3 x 256, T = 20), 4 envs x 5 steps and one update of batch 256 per iteration,
        --iterations 30000 by default, sized for one H100 in about 10 minutes per run of DSAC-D; run with --device cuda.
@@ -49,7 +49,7 @@ PAPER = {("DSACD", "hopper"): 4573, ("DACER", "hopper"): 4104, ("DSACT", "hopper
          ("DSACT", "inverteddoublependulum"): 9360, ("SAC", "inverteddoublependulum"): 9360,
          ("TD3", "inverteddoublependulum"): 9347}
 MODES: dict[str, dict[str, Any]] = {
-    "cpu": dict(iterations=5000, hidden=[64, 64], steps=10, vector_env_num=4, sample_batch_size=4,
+    "cpu": dict(iterations=3000, hidden=[64, 64], steps=10, vector_env_num=4, sample_batch_size=4,
                 replay_batch_size=128, buffer_warm_size=1000, delay_alpha_update=250, num_eval_episode=3),
     "gpu": dict(iterations=30000, hidden=None, steps=20, vector_env_num=4, sample_batch_size=20,
                 replay_batch_size=256, buffer_warm_size=10000, delay_alpha_update=2000, num_eval_episode=5),
@@ -117,6 +117,41 @@ def curves(eval_csvs: list[tuple[str, list[str]]], png: str, title: str) -> None
     plt.close(fig)
 
 
+def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Sequence[str]) -> list[dict[str, Any]]:
+    """learning_runs.csv, and learning_summary.csv / .md over the runs finished so far."""
+    with open(os.path.join(a.out, "learning_runs.csv"), "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    summary = []
+    for task in dict.fromkeys(r["task"] for r in rows):
+        for alg in dict.fromkeys(r["algorithm"] for r in rows):
+            mine = [r for r in rows if r["task"] == task and r["algorithm"] == alg]
+            if not mine:
+                continue
+            tars = [r["best_final_tar"] for r in mine]
+            biases = [r["value_relative_bias"] for r in mine if r["value_relative_bias"] == r["value_relative_bias"]]
+            summary.append({"task": task, "algorithm": alg, "seeds": len(mine), "iterations": a.iterations,
+                            "mean_best_final_tar": round(statistics.mean(tars), 1),
+                            "std": round(statistics.pstdev(tars), 1),
+                            "mean_relative_value_bias": round(statistics.mean(biases), 3) if biases else "",
+                            "paper_1.5M": PAPER.get((alg, task), ""),
+                            "wall_s_per_run": round(statistics.mean(r["wall_s"] for r in mine), 1)})
+    with open(os.path.join(a.out, "learning_summary.csv"), "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(summary[0]))
+        writer.writeheader()
+        writer.writerows(summary)
+    head = list(summary[0])
+    md = [f"Command: `python benchmarks/learning.py {' '.join(argv)}`; {datetime.date.today()}; {cpu_name()}, "
+          f"{os.cpu_count()} cores, device {a.device}, {a.threads} torch thread(s). Budget: {a.iterations} "
+          f"iterations per run ({a.mode} mode), not the paper's 1.5 M.", "",
+          "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|",
+          *["| " + " | ".join(str(r[k]) for k in head) + " |" for r in summary]]
+    with open(os.path.join(a.out, "learning_summary.md"), "w") as f:
+        f.write("\n".join(md) + "\n")
+    return summary
+
+
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--mode", choices=tuple(MODES), default="cpu")
@@ -148,9 +183,9 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     seeds = [int(s) for s in a.seeds.split(",")]
     os.makedirs(a.out, exist_ok=True)
     rows: list[dict[str, Any]] = []
-    for task in tasks:
-        for alg in algs:
-            for seed in seeds:
+    for seed in seeds:  # seed-major: an interrupted benchmark still holds complete comparisons
+        for task in tasks:
+            for alg in algs:
                 folder = os.path.join(a.out, "runs", task, f"{alg}_seed{seed}")
                 t0 = time.time()
                 with warnings.catch_warnings():
@@ -162,38 +197,13 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                 rows.append(row)
                 print(f"{task} {alg} seed {seed}: best final TAR {row['best_final_tar']:.1f}, "
                       f"bias {row['value_bias']:.2f}, {row['wall_s']} s", flush=True)
-                with open(os.path.join(a.out, "learning_runs.csv"), "w", newline="") as f:
-                    writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-                    writer.writeheader()
-                    writer.writerows(rows)
+                write_outputs(rows, a, argv)
+    for task in tasks:
         curves([(alg, [os.path.join(a.out, "runs", task, f"{alg}_seed{s}", "evaluation.csv") for s in seeds])
                 for alg in algs], os.path.join(a.out, f"curves_{task}.png"),
                f"{task}, {a.iterations} iterations ({a.mode} mode), {len(seeds)} seeds")
-    summary = []
-    for task in tasks:
-        for alg in algs:
-            mine = [r for r in rows if r["task"] == task and r["algorithm"] == alg]
-            tars = [r["best_final_tar"] for r in mine]
-            biases = [r["value_relative_bias"] for r in mine if r["value_relative_bias"] == r["value_relative_bias"]]
-            summary.append({"task": task, "algorithm": alg, "seeds": len(mine), "iterations": a.iterations,
-                            "mean_best_final_tar": round(statistics.mean(tars), 1),
-                            "std": round(statistics.pstdev(tars), 1),
-                            "mean_relative_value_bias": round(statistics.mean(biases), 3) if biases else "",
-                            "paper_1.5M": PAPER.get((alg, task), ""),
-                            "wall_s_per_run": round(statistics.mean(r["wall_s"] for r in mine), 1)})
-    with open(os.path.join(a.out, "learning_summary.csv"), "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(summary[0]))
-        writer.writeheader()
-        writer.writerows(summary)
-    head = list(summary[0])
-    md = [f"Command: `python benchmarks/learning.py {' '.join(argv)}`; {datetime.date.today()}; {cpu_name()}, "
-          f"{os.cpu_count()} cores, device {a.device}, {a.threads} torch thread(s). Budget: {a.iterations} "
-          f"iterations per run ({a.mode} mode), not the paper's 1.5 M.", "",
-          "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|",
-          *["| " + " | ".join(str(r[k]) for k in head) + " |" for r in summary]]
-    with open(os.path.join(a.out, "learning_summary.md"), "w") as f:
-        f.write("\n".join(md) + "\n")
-    print("\n".join(md))
+    summary = write_outputs(rows, a, argv)
+    print(open(os.path.join(a.out, "learning_summary.md")).read())
     return summary
 
 
