@@ -170,9 +170,12 @@ def test_crossroad_keeping_speed_meets_normal_and_yielding_avoids_it():
     keep = lambda obs: analysis._lane_keep(analysis._unscale(obs, env), env)  # noqa: E731
     for seed in range(3):
         for style in STYLES:
-            run = analysis.rollout(env, keep, seed, {"style": style})
+            options = {"style": style, "arrival_offset": -0.6}  # inside the collision window of about +/- 0.95 s
+            run = analysis.rollout(env, keep, seed, options)
             assert run["collision"] == (style == "normal"), (seed, style)
-            assert not analysis.rollout(env, analysis.scripted_yield(env), seed, {"style": style})["collision"]
+            assert not analysis.rollout(env, analysis.scripted_yield(env), seed, options)["collision"]
+    far = analysis.rollout(env, keep, 0, {"style": "normal", "arrival_offset": -1.15})
+    assert not far["collision"]  # a normal vehicle far enough ahead needs no reaction
 
 
 def test_style_draws_follow_the_probabilities_and_fixing_one_keeps_the_other_draws():

@@ -6,7 +6,12 @@ along the centre of its lane (y = -lane_width / 2) at v_ref; the surrounding veh
 (x = +lane_width / 2) on the kinematic model, so the two paths cross at the conflict point
 (+lane_width / 2, -lane_width / 2). At reset the ego starts `ego_distance` before the conflict point; the surrounding
 vehicle gets a speed v0 and is placed so that at constant speeds it would reach the conflict point `arrival_offset`
-seconds after the ego would (drawn near 0: without a reaction they meet).
+seconds after the ego would. The default draw, -1.1 to -0.7 s, puts it 0.7 to 1.1 s ahead (it comes from the right
+and has priority); the two-circle models collide when the arrivals are less than about 0.95 s apart, so an ego
+that keeps v_ref hits a vehicle keeping its speed in about 2 draws of 3 and has to give way by up to 0.25 s.
+Measured with DSAC-T at 20 000 iterations: with (-0.4, 0.4) every such draw collides unless the ego brakes for a
+second or more, and it still hit every normal vehicle; with (-1.2, -0.4) it learned one fixed slow-down and hit
+39 % of them (those less than 0.8 s ahead).
 
 Its style is drawn at reset with `style_probs` and sets its acceleration while it is within `react_distance` of the
 conflict point and has not passed it:
@@ -53,7 +58,7 @@ class VehMeetingCrossroadEnv(VehMeetingEnv):
                  ego_heading_range: tuple[float, float] = (-0.02, 0.02),
                  ego_speed_range: tuple[float, float] = (-0.5, 0.5),
                  sur_speed_range: tuple[float, float] = (6.0, 8.0),
-                 arrival_offset_range: tuple[float, float] = (-0.4, 0.4), react_distance: float = 30.0,
+                 arrival_offset_range: tuple[float, float] = (-1.1, -0.7), react_distance: float = 30.0,
                  aggressive_accel: float = 3.0, aggressive_max_speed: float = 14.0, conservative_decel: float = 3.0,
                  yield_speed: float = 1.5, resume_accel: float = 1.5, accel_noise_std: float = 0.3,
                  steer_max: float = 0.25, accel_max: float = 3.0, reward_weights: Mapping[str, float] | None = None,
