@@ -52,7 +52,7 @@ def dsacd_kwargs(env_id: str, folder: str, max_iteration: int, hidden: list[int]
                 value_learning_rate=1e-4, policy_learning_rate=1e-4, alpha_learning_rate=3e-2,
                 delay_alpha_update=10_000, max_iteration=max_iteration, buffer_warm_size=2000,
                 buffer_max_size=100_000, replay_batch_size=256, sample_interval=1, num_eval_episode=1,
-                eval_interval=10 * max_iteration, log_save_interval=10, apprfunc_save_interval=max_iteration,
+                eval_interval=10 * max_iteration, log_save_interval=max_iteration, apprfunc_save_interval=max_iteration,
                 save_folder=folder, progress_bar=False)
 
 
@@ -169,7 +169,9 @@ def main(argv: Sequence[str] | None = None) -> str:
     rates: dict[str, list[float]] = {n: [] for n in names}
     steps: dict[str, float] = {}
     root = tempfile.mkdtemp(prefix="bench_ray_")
-    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
     try:
         for r in range(a.repeats):
             for name in names:
@@ -178,7 +180,8 @@ def main(argv: Sequence[str] | None = None) -> str:
                 steps[name] = out["env_steps_per_iteration"]
                 print(f"# {name} repeat {r}: {out['rate']:.3f} iterations/s", flush=True)
     finally:
-        ray.shutdown()
+        if started:
+            ray.shutdown()
         shutil.rmtree(root, ignore_errors=True)
     serial = [statistics.median(v) for k, v in rates.items() if split(k)[0] == "serial"]
     base = max(serial) if serial else None

@@ -158,18 +158,35 @@ def test_sync_two_learners_equal_one_learner_on_the_concatenated_batch(cluster, 
         group.close()
 
 
-def test_async_dsact_improves_past_random_with_serial_results_folder(cluster, tmp_path):
-    """Two samplers of 10 env steps every 10 iterations (2 env steps per update), Pendulum: random policies score
-    about -1200 to -1500. Policy and targets step every update with tau 0.02 (DSAC-T's defaults, delay 2 and
-    tau 0.005, need about twice the budget): the run learns by about 1500 iterations."""
+def test_async_dsact_improves_past_random_and_survives_a_killed_sampler(cluster, tmp_path, monkeypatch):
+    """Two samplers of 10 env steps every 10 iterations (2 env steps per update) on Pendulum, where random policies
+    score about -1200 to -1500; sampler 0 is killed at iteration 300 (Ray restarts it) and training goes on. Policy
+    and targets step every update with tau 0.02 (DSAC-T's defaults, delay 2 and tau 0.005, need about twice the
+    budget): the run learns by about 1500 iterations. The results folder is the serial trainer's."""
+    from gops_dsacd.trainer.off_async_trainer import OffAsyncTrainer
+
+    original = OffAsyncTrainer._finish_iteration
+    killed = []
+
+    def kill_sampler_at_300(self, info, start):
+        if self.iteration == 300 and not killed:
+            ray.kill(self.samplers.actors[0], no_restart=False)  # a crash: Ray restarts it (max_restarts)
+            killed.append(self.iteration)
+        return original(self, info, start)
+
+    monkeypatch.setattr(OffAsyncTrainer, "_finish_iteration", kill_sampler_at_300)
     kw = ray_kwargs("DSACT", str(tmp_path / "dsact"), num_samplers=2, value_hidden_sizes=[64, 64],
                     policy_hidden_sizes=[64, 64], max_iteration=2000, buffer_warm_size=500, replay_batch_size=128,
                     sample_batch_size=10, vector_env_num=1, sample_interval=10, sampler_sync_interval=10,
                     delay_update=1, tau=0.02, eval_interval=250, num_eval_episode=2, log_save_interval=250,
                     apprfunc_save_interval=1000, reward_scale=0.1)
-    out = train(kw)
+    with pytest.warns(UserWarning, match="sampler actor 0 died"):
+        out = train(kw)
     folder = out["save_folder"]
-    assert out["iteration"] == 2000
+    assert killed == [300] and out["iteration"] == 2000
+    log = rows(folder)
+    assert float(log[0]["sampler_restarts"]) == 0 and float(log[-1]["sampler_restarts"]) >= 1
+    assert 0.15 <= float(log[-1]["batches_per_iteration"]) <= 0.25  # the schedule: 2 batches per 10 iterations
     cfg = json.load(open(os.path.join(folder, "config.json")))
     assert cfg["trainer"] == "off_async_trainer" and cfg["num_samplers"] == 2
     files = os.listdir(os.path.join(folder, "apprfunc"))
@@ -179,34 +196,10 @@ def test_async_dsact_improves_past_random_with_serial_results_folder(cluster, tm
     state = load_checkpoint(folder)
     assert state["iteration"] == 2000 and state["trainer"] == "off_async_trainer"
     assert len(state["sampler"]["samplers"]) == 2 and len(state["buffer"]["buffers"]) == 1
-    log = rows(folder)
-    ratio = float(log[-1]["batches_per_iteration"])
-    assert 0.15 <= ratio <= 0.25, ratio  # the schedule: 2 batches per 10 iterations
-    evals = [float(r["TAR"]) for r in rows(folder, "evaluation.csv")]
-    assert [int(float(r["iteration"])) for r in rows(folder, "evaluation.csv")] == list(range(0, 2001, 250))
-    assert evals[0] < -900 and max(evals[-3:]) > -600, evals
-
-
-def test_killed_sampler_is_restarted_and_training_finishes(cluster, tmp_path, monkeypatch):
-    from gops_dsacd.trainer.off_async_trainer import OffAsyncTrainer
-
-    original = OffAsyncTrainer._finish_iteration
-    killed = []
-
-    def kill_at_20(self, info, start):
-        if self.iteration == 20 and not killed:
-            ray.kill(self.samplers.actors[0], no_restart=False)  # Ray restarts it (max_restarts)
-            killed.append(self.iteration)
-        return original(self, info, start)
-
-    monkeypatch.setattr(OffAsyncTrainer, "_finish_iteration", kill_at_20)
-    kw = ray_kwargs("SAC", str(tmp_path / "killed"), num_samplers=2, max_iteration=60)
-    with pytest.warns(UserWarning, match="sampler actor 0 died"):
-        out = train(kw)
-    assert killed and out["iteration"] == 60
-    log = rows(out["save_folder"])
-    assert float(log[-1]["sampler_restarts"]) >= 1
-    assert load_checkpoint(out["save_folder"])["iteration"] == 60
+    evals = rows(folder, "evaluation.csv")
+    assert [int(float(r["iteration"])) for r in evals] == list(range(0, 2001, 250))
+    returns = [float(r["TAR"]) for r in evals]
+    assert returns[0] < -900 and max(returns[-3:]) > -600, returns
 
 
 def test_lost_buffer_stops_cleanly_and_keeps_the_last_checkpoint(cluster, tmp_path, monkeypatch):
@@ -281,3 +274,20 @@ def test_every_algorithm_runs_on_both_ray_trainers(cluster, tmp_path, algorithm,
     out = train(ray_kwargs(algorithm, str(tmp_path / algorithm), trainer, num_samplers=2, num_algs=2,
                            max_iteration=20, **small.get(algorithm, {})))
     assert out["iteration"] == 20
+
+
+@pytest.mark.slow
+def test_benchmark_script_writes_its_table(cluster, tmp_path):
+    import importlib.util
+
+    from tests.conftest import ROOT
+
+    spec = importlib.util.spec_from_file_location("bench_ray", os.path.join(ROOT, "benchmarks", "bench_ray_trainers.py"))
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "bench.md"
+    text = bench.main(["--hidden", "16", "--steps", "2", "--iterations", "4", "--skip", "2",
+                       "--configs", "serial:1,async:1", "--out", str(out)])
+    assert out.read_text() == text and "date:" in text and "CPU:" in text
+    table = [line for line in text.splitlines() if line.startswith("| serial") or line.startswith("| async")]
+    assert len(table) == 2 and "1.00x" in table[0]

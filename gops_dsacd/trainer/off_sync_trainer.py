@@ -11,7 +11,6 @@ the concatenated batch; a batch statistic inside a loss (DSAC-T's b, DSAC-D's re
 from __future__ import annotations
 
 import time
-from typing import Any
 
 from gops_dsacd.trainer.ray_trainer_base import RayTrainerBase
 
@@ -29,7 +28,7 @@ class OffSyncTrainer(RayTrainerBase):
         info = self._update(it)
         self._window["alg_time_ms"].append(1000 * (time.perf_counter() - t0))
         if sampling:
-            self._collect_round()
+            self._sample_round(self._sampler_weights, launched=True)
         if (it + 1) % self.sync_interval == 0:
             self._publish_sampler_weights()
         self._poll_evaluation()
@@ -43,20 +42,3 @@ class OffSyncTrainer(RayTrainerBase):
         share = self.batch_size // len(self.learners)  # validated: replay_batch_size % num_algs == 0
         batches = [self._replay_batch(share)[0] for _ in range(len(self.learners))]
         return self.learners.sync_update(self.alg, batches, it)
-
-    def _collect_round(self) -> None:
-        """Wait until every sampler delivered its batch of this round; a sampler that died is relaunched once Ray
-        has restarted it. The batches are stored in sampler order."""
-        delivered: list[tuple[int, Any, dict[str, Any]]] = []
-        while True:
-            delivered += self.samplers.collect(timeout=None)
-            done = {r[0] for r in delivered}
-            if len(done) == len(self.samplers):
-                break
-            for i in self.samplers.idle():
-                if i not in done:
-                    self.samplers.launch(i, self._sampler_weights)
-            if not self.samplers.num_in_flight:
-                time.sleep(0.05)  # the missing samplers are restarting
-        self._route(delivered)
-        self.buffers.poll(block=True)

@@ -161,6 +161,17 @@ class RemoteSamplers:
         self.total_steps = state["total_steps"]
 
     def close(self) -> None:
+        """Close the envs first (an async vector env has worker processes of its own), then end the actors."""
+        refs = []
+        for a in self.actors:
+            try:
+                refs.append(a.close.remote())
+            except Exception:  # a dead actor has nothing to close
+                pass
+        try:
+            ray.wait(refs, num_returns=len(refs), timeout=10)
+        except Exception:
+            pass
         _kill(self.actors)
 
 

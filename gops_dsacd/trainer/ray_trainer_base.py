@@ -35,7 +35,8 @@ class RayTrainerBase(OffSerialTrainer):
         self.cfg = {**RAY_DEFAULTS, **{k: kwargs[k] for k in RAY_DEFAULTS if k in kwargs}}
         self.samplers = self.buffers = self.remote_evaluator = self.learners = None
         self._pending_eval: dict[str, Any] | None = None
-        self._sampler_weights: tuple[int, Any] | None = None
+        self._sampler_weights: tuple[int, Any] | None = None  # (version, object ref) of the samplers' policy copy
+        self._resumed_sampler_weights: Any = None
         self._batches = 0  # batches delivered to the buffers since the warm-up
         self._it0 = 0  # iteration at the end of the warm-up
         self._batch_count = 0  # replay batches drawn: picks the buffer round-robin
@@ -68,10 +69,11 @@ class RayTrainerBase(OffSerialTrainer):
             raise type(exc)(f"{exc} at iteration {self.iteration}; {kept}") from exc
 
     # ---------------------------------------------------------------- samples
-    def _publish_sampler_weights(self) -> None:
-        """A new policy copy for the samplers: each takes it with its next batch."""
+    def _publish_sampler_weights(self, packed: Any = None) -> None:
+        """A new policy copy for the samplers (the current networks unless `packed` is given): each takes it with
+        its next batch."""
         version = 0 if self._sampler_weights is None else self._sampler_weights[0] + 1
-        self._sampler_weights = (version, self.ray.put(pack_state(self.networks)))
+        self._sampler_weights = (version, self.ray.put(pack_state(self.networks) if packed is None else packed))
 
     def _route(self, results: list[tuple[int, Any, dict[str, Any]]]) -> None:
         """Finished batches go to their sampler's buffer without passing through the driver."""
@@ -81,21 +83,39 @@ class RayTrainerBase(OffSerialTrainer):
             self._batches += 1
 
     def _warm_up(self) -> None:
-        """Random actions on every sampler until each buffer holds its share of buffer_warm_size."""
+        """Random actions until each buffer holds its share of buffer_warm_size, in rounds of one batch from every
+        sampler stored in sampler order (so that a seeded sync run is reproducible)."""
         need = math.ceil(self.warm_size / self.num_buffers)
         self.buffers.poll(block=True)
         while min(self.buffers.sizes) < need:
-            for i in self.samplers.idle():
-                self.samplers.launch(i, None, random_action=True)
-            if not self.samplers.num_in_flight:
-                time.sleep(0.05)  # every sampler is restarting
-                continue
-            self._route(self.samplers.collect(timeout=None))
-            self.buffers.poll(block=True)
+            self._sample_round(None, random_action=True)
         self._window.pop("sampler_time_ms", None)  # warm-up batches are not training samples
         self._batches, self._it0 = 0, self.iteration
-        self._publish_sampler_weights()
+        # a resumed run acts with the policy copy its samplers had, not with the newer networks
+        self._publish_sampler_weights(self._resumed_sampler_weights)
+        self._resumed_sampler_weights = None
         self._last_log = (self.iteration, time.perf_counter())
+
+    def _sample_round(self, weights: tuple[int, Any] | None, random_action: bool = False,
+                      launched: bool = False) -> None:
+        """One batch from every sampler (launched here unless `launched`), stored in sampler order once all are
+        in; a sampler that died is launched again once Ray has restarted it."""
+        if not launched:
+            for i in self.samplers.idle():
+                self.samplers.launch(i, weights, random_action)
+        delivered: list[tuple[int, Any, dict[str, Any]]] = []
+        while True:
+            delivered += self.samplers.collect(timeout=None)
+            done = {r[0] for r in delivered}
+            if len(done) == len(self.samplers):
+                break
+            for i in self.samplers.idle():
+                if i not in done:
+                    self.samplers.launch(i, weights, random_action)
+            if not self.samplers.num_in_flight:
+                time.sleep(0.05)  # the missing samplers are restarting
+        self._route(delivered)
+        self.buffers.poll(block=True)
 
     def _batches_due(self, iteration: int) -> int:
         """Batches the serial trainer's schedule has taken by the update of `iteration`: every sampler gives
@@ -154,11 +174,13 @@ class RayTrainerBase(OffSerialTrainer):
         state["trainer"] = self.trainer_name
         state["learners"] = self.learners.state_dict() if self.learners is not None else None
         state["batch_count"] = self._batch_count
+        state["sampler_weights"] = None if self._sampler_weights is None else self.ray.get(self._sampler_weights[1])
         return state
 
     def load_state(self, state: dict[str, Any]) -> None:
         super().load_state(state)
         self._batch_count = state.get("batch_count", 0)
+        self._resumed_sampler_weights = state.get("sampler_weights")
         if self.learners is not None and state.get("learners") is not None:
             self.learners.load_state_dict(state["learners"])
 
