@@ -132,10 +132,14 @@ class DSACD(DelayedActorCriticAlgorithm):
         online = self.next_action_policy == "online"
         act2, _ = n.sample_action(obs2, n.policy if online else n.policy_target, noisy=online)
         if self.target_selection == "lower_mean":
-            z1, z2 = n.q1_target.sample(obs2, act2), n.q2_target.sample(obs2, act2)
             m1, m2 = n.q1_target.mean_q(obs2, act2), n.q2_target.mean_q(obs2, act2)  # default: the mean head
             lower = m1 < m2
-            z_next, m_next = torch.where(lower, z1, z2), torch.where(lower, m1, m2)
+            m_next = torch.where(lower, m1, m2)
+            # only the selected net's chain runs for each row: one chain's cost over the batch instead of two
+            z_next = torch.empty_like(m1)
+            for net, rows in ((n.q1_target, lower.nonzero().squeeze(1)), (n.q2_target, (~lower).nonzero().squeeze(1))):
+                if rows.numel():
+                    z_next[rows] = net.sample(obs2[rows], act2[rows])
         else:  # same chain noise for both nets, element-wise min
             noise = n.q1_target.schedule.draw_noise((obs2.shape[0], 1), device=obs2.device)
             z_next = torch.min(n.q1_target.sample(obs2, act2, noise=noise), n.q2_target.sample(obs2, act2, noise=noise))
