@@ -1,7 +1,9 @@
 """DACER (DSAC-T critic, diffusion policy, entropy regulator) with a DiffusionNet policy on the crossroads scenario
 (env_id veh_meeting_crossroad): drive through an intersection while a vehicle of a hidden style crosses.
 
-A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps. Then
+A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps; the
+learning rates are those that kept DSAC-T stable here (not yet measured with this algorithm on this task). Run
+with OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DACER_<time>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dacer/dacer_diffusion_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1
@@ -28,8 +30,8 @@ KWARGS = {
     "policy_schedule": "vp",
     "policy_beta_min": 0.1,
     "policy_beta_max": 10.0,
-    "value_learning_rate": 1e-3,
-    "policy_learning_rate": 1e-3,
+    "value_learning_rate": 3e-4,
+    "policy_learning_rate": 3e-4,
     "alpha_learning_rate": 0.03,
     "auto_alpha": True,
     "alpha": 3.0,
@@ -53,8 +55,8 @@ KWARGS = {
     "sampler_name": "off_sampler",
     "sample_batch_size": 1,
     "evaluator_name": "evaluator",
-    "num_eval_episode": 10,
-    "eval_interval": 1000,
+    "num_eval_episode": 20,
+    "eval_interval": 2000,
     "save_folder": None,
     "apprfunc_save_interval": 2000,
     "log_save_interval": 500,

@@ -1,7 +1,9 @@
 """DSAC-D (twin diffusion value networks, DiffusionNet policy, entropy regulator) on the crossroads scenario
 (env_id veh_meeting_crossroad): drive through an intersection while a vehicle of a hidden style crosses.
 
-A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps. Then
+A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps; the
+learning rates are those that kept DSAC-T stable here (not yet measured with this algorithm on this task). Run
+with OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsac_d/dsac_d_diffusion_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1
@@ -38,8 +40,8 @@ KWARGS = {
     "policy_schedule": "vp",
     "policy_beta_min": 0.1,
     "policy_beta_max": 10.0,
-    "value_learning_rate": 1e-3,
-    "policy_learning_rate": 1e-3,
+    "value_learning_rate": 3e-4,
+    "policy_learning_rate": 3e-4,
     "alpha_learning_rate": 0.03,
     "auto_alpha": True,
     "alpha": 3.0,
@@ -66,8 +68,8 @@ KWARGS = {
     "sampler_name": "off_sampler",
     "sample_batch_size": 1,
     "evaluator_name": "evaluator",
-    "num_eval_episode": 10,
-    "eval_interval": 1000,
+    "num_eval_episode": 20,
+    "eval_interval": 2000,
     "save_folder": None,
     "apprfunc_save_interval": 2000,
     "log_save_interval": 500,

@@ -1,7 +1,11 @@
 """DSAC-T with MLP networks on the crossroads scenario (env_id veh_meeting_crossroad): drive straight through an
 intersection while a surrounding vehicle of a hidden style (aggressive, normal, conservative) crosses.
 
-A short CPU budget: one env step and one update per iteration, 100-step episodes. Then
+A short CPU budget: one env step and one update per iteration, 100-step episodes. Measured (docs/results.md): the
+policy is collision-free in every evaluation from iteration 10 000 on and over 90 fresh episodes at 18 000 (about
+10 minutes on a shared 2-core CPU with OMP_NUM_THREADS=1; learning rates of 1e-3 learned faster but unstably).
+Small networks on a small CPU: run with OMP_NUM_THREADS=1 (two threads competing with other jobs were many times
+slower here). Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACT_<time> --runs 20
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsact/dsact_mlp_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1
@@ -28,9 +32,9 @@ KWARGS = {
     "policy_act_distribution": "TanhGaussDistribution",
     "policy_min_log_std": -20.0,
     "policy_max_log_std": 0.5,
-    "value_learning_rate": 1e-3,
-    "policy_learning_rate": 1e-3,
-    "alpha_learning_rate": 1e-3,
+    "value_learning_rate": 3e-4,
+    "policy_learning_rate": 3e-4,
+    "alpha_learning_rate": 3e-4,
     "auto_alpha": True,
     "alpha": 0.2,
     "gamma": 0.99,
@@ -48,8 +52,8 @@ KWARGS = {
     "sampler_name": "off_sampler",
     "sample_batch_size": 1,
     "evaluator_name": "evaluator",
-    "num_eval_episode": 10,
-    "eval_interval": 1000,
+    "num_eval_episode": 20,
+    "eval_interval": 2000,
     "save_folder": None,
     "apprfunc_save_interval": 2000,
     "log_save_interval": 500,

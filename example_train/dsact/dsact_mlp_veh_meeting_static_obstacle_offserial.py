@@ -1,7 +1,11 @@
 """DSAC-T with MLP networks on the static-obstacle scenario (env_id veh_meeting_static_obstacle): pass an obstacle
 standing on the reference line, on the left or on the right (both equally good), and come back to the line.
 
-A short CPU budget: one env step and one update per iteration, 100-step episodes. Then
+A short CPU budget: one env step and one update per iteration, 100-step episodes. Measured (docs/results.md): the
+policy is collision-free in every evaluation from iteration 8 000 on, and returns about -33 (a scripted swerve: -31)
+from 26 000 (10 minutes on a shared 2-core CPU with OMP_NUM_THREADS=1; learning rates of 1e-3 were faster to a first
+collision-free policy and then unstable). Small networks on a small CPU: run with OMP_NUM_THREADS=1 (two threads
+competing with other jobs were many times slower here). Then
     python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACT_<time> --runs 50
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsact/dsact_mlp_veh_meeting_static_obstacle_offserial.py --max_iteration 40000 --seed 1
@@ -28,9 +32,9 @@ KWARGS = {
     "policy_act_distribution": "TanhGaussDistribution",
     "policy_min_log_std": -20.0,
     "policy_max_log_std": 0.5,
-    "value_learning_rate": 1e-3,
-    "policy_learning_rate": 1e-3,
-    "alpha_learning_rate": 1e-3,
+    "value_learning_rate": 3e-4,
+    "policy_learning_rate": 3e-4,
+    "alpha_learning_rate": 3e-4,
     "auto_alpha": True,
     "alpha": 0.2,
     "gamma": 0.99,
@@ -38,7 +42,7 @@ KWARGS = {
     "delay_update": 2,
     "next_action_policy": "target",
     "trainer": "off_serial_trainer",
-    "max_iteration": 20000,
+    "max_iteration": 40000,
     "ini_network_dir": None,
     "buffer_name": "replay_buffer",
     "buffer_warm_size": 2000,
@@ -48,10 +52,10 @@ KWARGS = {
     "sampler_name": "off_sampler",
     "sample_batch_size": 1,
     "evaluator_name": "evaluator",
-    "num_eval_episode": 10,
-    "eval_interval": 1000,
+    "num_eval_episode": 20,
+    "eval_interval": 2000,
     "save_folder": None,
-    "apprfunc_save_interval": 2000,
+    "apprfunc_save_interval": 4000,
     "log_save_interval": 500,
 }
 
