@@ -268,6 +268,15 @@ def test_crossroad_analysis_per_style_and_critic_plots(tmp_path):
     critic = analysis.critic_return_distribution(Networks(), "ActionValueDistri", result["start_obs"],
                                                  result["start_act"], reward_scale=0.5)
     assert critic == {"kind": "gaussian", "mean": -40.0, "std": 10.0}
+
+    class Scalar(torch.nn.Module):  # SAC's or TD3's ActionValue: [B]
+        def forward(self, obs, act):
+            return torch.tensor([-6.0])
+
+    point = analysis.critic_return_distribution(type("N", (), {"q1": Scalar()})(), "ActionValue",
+                                                result["start_obs"], result["start_act"], reward_scale=2.0)
+    assert point == {"kind": "point", "value": -3.0, "mean": -3.0}
+    analysis.plot_return_distribution(point, result, str(tmp_path / "r3.png"))
     from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
 
     Networks.q1 = DiffusionValueNet(len(OBS_NAMES), 2, hidden_sizes=(8,), num_steps=3, ddim_steps=2)

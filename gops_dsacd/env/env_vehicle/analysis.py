@@ -299,7 +299,8 @@ def critic_return_distribution(networks: Any, value_func_name: str, obs: np.ndar
     if out.shape[-1] == 2 and out.dim() == 2:
         mean, std = (float(v) / reward_scale for v in out[0])
         return {"kind": "gaussian", "mean": mean, "std": std}
-    return {"kind": "point", "value": float(out.reshape(-1)[0]) / reward_scale, "mean": float(out.reshape(-1)[0]) / reward_scale}
+    value = float(out.reshape(-1)[0]) / reward_scale
+    return {"kind": "point", "value": value, "mean": value}
 
 
 def plot_return_distribution(critic: dict[str, Any], result: dict[str, Any], png: str,
