@@ -198,33 +198,37 @@ def main(argv: Sequence[str] | None = None) -> str:
     torch.manual_seed(0)
     dsacd = create_alg(**alg_kwargs("DSACD", a))
     fns = part_fns(dsacd, batches[0])
-    rows, parts_ms = [], {}
-    for label, fn in fns.items():
-        sec = time_it(fn, a, 1 if label.startswith("mixture") else None)
-        parts_ms[label] = 1e3 * statistics.median(sec)
-        rows.append([label, f"{parts_ms[label]:.1f}", f"{1e3 * min(sec):.1f}-{1e3 * max(sec):.1f}"])
-        print(f"part {label}: {parts_ms[label]:.1f} ms", file=sys.stderr)
-    lines += ["### Parts of one DSAC-D update (ms, median; min-max)", "",
-              *table(["part", "ms", "min-max"], rows), ""]
-
-    rows, whole_ms = [], {}
-    for name in ("DSACD", "DACER", "DSACT"):
+    algs = {"DSACD": dsacd}
+    for name in ("DACER", "DSACT"):
         torch.manual_seed(0)
-        alg = dsacd if name == "DSACD" else create_alg(**alg_kwargs(name, a))
-        sec = time_it(whole_update(alg, batches), a)
-        whole_ms[name] = 1e3 * statistics.median(sec)
-        rows.append([name, f"{whole_ms[name]:.1f}", f"{1e3 / whole_ms[name]:.1f}",
-                     f"{whole_ms[name] / whole_ms['DSACD']:.2f}"])
-        print(f"update {name}: {whole_ms[name]:.1f} ms", file=sys.stderr)
+        algs[name] = create_alg(**alg_kwargs(name, a))
+    hidden = [int(h) for h in a.hidden.split(",")]
+    # Interleaved: every repeat times every part, every whole update and the matrix products once, so that a load
+    # change on a shared machine moves all of them alike (the medians then compare as ratios)
+    timers: dict[str, Callable[[], Any]] = {**fns, **{name: whole_update(alg, batches) for name, alg in algs.items()}}
+    counts = {label: (1 if label.startswith("mixture") else a.iterations) for label in timers}
+    for label, fn in timers.items():  # one untimed call each
+        fn()
+    sec: dict[str, list[float]] = {label: [] for label in timers}
+    flops_s: dict[str, list[float]] = {"peak": [], "at_size": []}
+    for _ in range(a.repeats):
+        for label, fn in timers.items():
+            sec[label] += time_it(fn, argparse.Namespace(**{**vars(a), "repeats": 1}), counts[label])
+        flops_s["peak"].append(matmul_throughput(2048, 2048, 2048, a, 0.3))
+        flops_s["at_size"].append(matmul_throughput(a.batch, hidden[0], hidden[-1], a, 0.3))
+    med = {label: 1e3 * statistics.median(v) for label, v in sec.items()}
+    rows = [[label, f"{med[label]:.1f}", f"{1e3 * min(sec[label]):.1f}-{1e3 * max(sec[label]):.1f}"] for label in fns]
+    lines += [f"### Parts of one DSAC-D update (ms, median of {a.repeats} interleaved repeats; min-max)", "",
+              *table(["part", "ms", "min-max"], rows), ""]
+    whole_ms = {name: med[name] for name in algs}
+    rows = [[name, f"{whole_ms[name]:.1f}", f"{1e3 / whole_ms[name]:.1f}", f"{whole_ms[name] / whole_ms['DSACD']:.2f}"]
+            for name in algs]
     lines += ["### Whole updates (policy step every 2nd update, entropy every delay_alpha_update, not in the timed "
               "window)", "", *table(["algorithm", "ms/update", "updates/s", "time / DSAC-D's"], rows), ""]
-
     flops_policy = update_flops(dsacd, batches[0], 2)  # an update with the policy step
     flops_critic = update_flops(dsacd, batches[1], 3)  # critic only
     flops_mean = 0.5 * (flops_policy + flops_critic)
-    hidden = [int(h) for h in a.hidden.split(",")]
-    peak = matmul_throughput(2048, 2048, 2048, a)
-    at_size = matmul_throughput(a.batch, hidden[0], hidden[-1], a)
+    peak, at_size = statistics.median(flops_s["peak"]), statistics.median(flops_s["at_size"])
     achieved = flops_mean / (whole_ms["DSACD"] / 1e3)
     lines += ["### Arithmetic throughput of the DSAC-D update", "",
               *table(["quantity", "value"], [
