@@ -16,7 +16,8 @@ Modes (every number is also a command-line key):
        --iterations 3000 by default, 1 000 warm-up samples, alpha every 250 updates, evaluation every
        iterations / 20 with 3 episodes. Sized for this 2-core CPU (see docs/results.md for the time it took).
   gpu: the scripts' own networks (3 x 256, T = 20), 4 envs x 5 steps and one update of batch 256 per iteration,
-       --iterations 30000 by default, sized for one H100 in about 10 minutes per run of DSAC-D; run with --device cuda.
+       --iterations 30000 by default, meant for one H100 (about 10 minutes per DSAC-D run at an estimated
+       20 ms per update; not measured: no GPU was lent to this task); run with --device cuda.
 
     python benchmarks/learning.py --mode cpu --algorithms DSACD,DACER,DSACT,SAC \\
         --tasks inverteddoublependulum,hopper --seeds 0,1,2 [--iterations N] [--out DIR]
