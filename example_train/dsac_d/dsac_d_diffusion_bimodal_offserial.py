@@ -1,0 +1,40 @@
+"""DSAC-D on the bimodal bandit (env_id toy_bimodal_bandit): one step, two equally good actions (a = -0.6 and +0.6).
+
+A fast check of what a diffusion policy learns when the best policy is multimodal (a couple of minutes on a CPU).
+Then: python example_run/plot_action_samples.py <results folder> <a DSAC-T folder> --out actions.png
+Copy this file and edit KWARGS, or override any key on the command line, e.g.
+    python example_train/dsac_d/dsac_d_diffusion_bimodal_offserial.py --max_iteration 3000 --seed 1
+"""
+from gops_dsacd.train import main
+
+KWARGS = {
+    "env_id": "toy_bimodal_bandit",
+    "algorithm": "DSACD",
+    "seed": 0,
+    "value_func_type": "DIFFUSION",
+    "value_func_name": "DiffusionValueNet",
+    "value_hidden_sizes": [128, 128],
+    "value_hidden_activation": "mish",
+    "value_num_steps": 20,
+    "policy_func_type": "DIFFUSION",
+    "policy_func_name": "DiffusionNet",
+    "policy_hidden_sizes": [64, 64],
+    "policy_hidden_activation": "mish",
+    "policy_num_steps": 20,
+    "value_learning_rate": 3e-3,
+    "policy_learning_rate": 1e-3,
+    "alpha_learning_rate": 3e-2,
+    "delay_alpha_update": 100,
+    "max_iteration": 1500,
+    "buffer_warm_size": 1000,
+    "buffer_max_size": 100_000,
+    "replay_batch_size": 128,
+    "sample_batch_size": 1,
+    "eval_interval": 500,
+    "num_eval_episode": 5,
+    "log_save_interval": 100,
+    "apprfunc_save_interval": 500,
+}
+
+if __name__ == "__main__":
+    main(KWARGS)
