@@ -2,10 +2,12 @@
 
 Every configuration trains the same DSAC-D (3 x 256 mish networks, T = 20 for the policy and the value chains,
 batch 256) on --env at the same samples-per-update ratio: 20 env steps per iteration from 4 envs in all (serial:
-one sampler, 4 envs, sample_batch_size 20; Ray: --num-samplers samplers sharing the 4 envs and the 20 steps). Timed:
-the wall clock from iteration --skip to --skip + --iterations, hooked into the trainer's `_finish_iteration`
+one sampler, 4 envs, sample_batch_size 20; Ray: --num-samplers sampler actors sharing the 4 envs and the 20 steps).
+Timed: the wall clock from iteration --skip to --skip + --iterations, hooked into the trainer's `_finish_iteration`
 (start-up, warm-up and the first evaluation are left out; no evaluation or checkpoint falls inside). All
-configurations run in one invocation, one after another, so their rows compare as ratios.
+configurations run in one invocation, one after another, so their rows compare as ratios. The last two columns,
+averaged over the timed iterations from train_log.csv, say where the time goes: the driver's time per update (with num_algs 2:
+applying a learner actor's gradients) and a sampler's time per batch.
 
 Configurations (--configs, each NAME:THREADS, THREADS = torch threads of the driver): serial (off_serial_trainer);
 async (off_async_trainer, the driver learns); async2 (off_async_trainer, num_algs 2 learner actors compute gradients,
@@ -14,7 +16,7 @@ Ray runs share one local cluster of all cores; their actors reserve the cores in
 against the fastest serial row, so give serial at every thread count worth trying (serial:1,serial:2).
 
     python benchmarks/bench_ray_trainers.py [--env gym_hopper] [--iterations 60] [--skip 10] [--repeats 1]
-        [--configs serial:1,serial:2,async:1,async2:1] [--num-samplers 2] [--max-load 1.5] [--out FILE]
+        [--configs serial:1,serial:2,async:1,async2:1] [--num-samplers 1] [--max-load 1.5] [--out FILE]
 """
 from __future__ import annotations
 
@@ -43,7 +45,8 @@ CONFIGS = {"serial": ("off_serial_trainer", 1), "async": ("off_async_trainer", 1
            "async2": ("off_async_trainer", 2), "sync2": ("off_sync_trainer", 2)}
 
 
-def dsacd_kwargs(env_id: str, folder: str, max_iteration: int, hidden: list[int], steps: int) -> dict[str, Any]:
+def dsacd_kwargs(env_id: str, folder: str, max_iteration: int, hidden: list[int], steps: int,
+                 log_interval: int | None = None) -> dict[str, Any]:
     net = dict(hidden_sizes=hidden, hidden_activation="mish", num_steps=steps)
     return dict(env_id=env_id, algorithm="DSACD", seed=0, reward_scale=0.2,
                 value_func_type="DIFFUSION", value_func_name="DiffusionValueNet",
@@ -52,7 +55,8 @@ def dsacd_kwargs(env_id: str, folder: str, max_iteration: int, hidden: list[int]
                 value_learning_rate=1e-4, policy_learning_rate=1e-4, alpha_learning_rate=3e-2,
                 delay_alpha_update=10_000, max_iteration=max_iteration, buffer_warm_size=2000,
                 buffer_max_size=100_000, replay_batch_size=256, sample_interval=1, num_eval_episode=1,
-                eval_interval=10 * max_iteration, log_save_interval=max_iteration, apprfunc_save_interval=max_iteration,
+                eval_interval=10 * max_iteration, log_save_interval=log_interval or max_iteration,
+                apprfunc_save_interval=10 * max_iteration,  # networks and checkpoint only after the timed loop
                 save_folder=folder, progress_bar=False)
 
 
@@ -84,7 +88,8 @@ def run_config(config: str, a: argparse.Namespace, folder: str) -> dict[str, Any
     name, threads = split(config)
     trainer, num_algs = CONFIGS[name]
     total = a.skip + a.iterations
-    kw = dsacd_kwargs(a.env, folder, total, [int(h) for h in a.hidden.split(",")], a.steps)
+    # one log row per --skip iterations: the rows after the first cover the timed iterations only
+    kw = dsacd_kwargs(a.env, folder, total, [int(h) for h in a.hidden.split(",")], a.steps, log_interval=a.skip)
     kw["trainer"] = trainer
     if trainer == "off_serial_trainer":
         kw.update(vector_env_num=TOTAL_ENVS, sample_batch_size=STEPS_PER_ITERATION)
@@ -104,10 +109,18 @@ def run_config(config: str, a: argparse.Namespace, folder: str) -> dict[str, Any
         clock.close()
         torch.set_num_threads(before)
     with open(os.path.join(folder, "train_log.csv")) as f:
-        last = list(csv.DictReader(f))[-1]
+        timed_rows = [r for r in csv.DictReader(f) if float(r["iteration"]) > a.skip]
+    last = timed_rows[-1]
     batches = float(last.get("batches_per_iteration", 1.0))
     per_batch = kw["sample_batch_size"]
-    return {"rate": clock.rate(), "env_steps_per_iteration": batches * per_batch}
+
+    def mean(key: str) -> float:  # rows are windows of equal length
+        return statistics.fmean(float(r[key]) for r in timed_rows if r.get(key))
+
+    # the learner's time per update in the driver (a whole update, or applying a learner actor's gradients) and a
+    # sampler's time per batch: where an iteration's time goes
+    return {"rate": clock.rate(), "env_steps_per_iteration": batches * per_batch,
+            "alg_ms": mean("alg_time_ms"), "sampler_ms": mean("sampler_time_ms")}
 
 
 def machine_info(argv: Sequence[str]) -> list[str]:
@@ -143,7 +156,9 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--iterations", type=int, default=60, help="timed iterations per run")
     p.add_argument("--skip", type=int, default=10, help="untimed iterations first")
     p.add_argument("--repeats", type=int, default=1, help="runs of every configuration, interleaved; median")
-    p.add_argument("--num-samplers", type=int, default=2)
+    p.add_argument("--num-samplers", type=int, default=1,
+                   help="samplers sharing the 4 envs: 1 does the serial sampler's work on its own core; more split it "
+                        "into more, smaller policy calls (more work in all)")
     p.add_argument("--sync-interval", type=int, default=10, help="sampler_sync_interval")
     p.add_argument("--hidden", default="256,256,256")
     p.add_argument("--steps", type=int, default=20, help="diffusion steps T of both chains")
@@ -154,6 +169,8 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
                or not (c.partition(":")[2] or "1").isdigit()]
     if unknown or STEPS_PER_ITERATION % args.num_samplers or TOTAL_ENVS % args.num_samplers:
         p.error(f"unknown configs {unknown}" if unknown else "--num-samplers must divide 4 (envs) and 20 (steps)")
+    if args.skip < 1 or args.iterations % args.skip:
+        p.error("--iterations must be a multiple of --skip (one log row per --skip iterations)")
     return args
 
 
@@ -168,6 +185,7 @@ def main(argv: Sequence[str] | None = None) -> str:
     names = a.configs.split(",")
     rates: dict[str, list[float]] = {n: [] for n in names}
     steps: dict[str, float] = {}
+    times: dict[str, tuple[float, float]] = {}
     root = tempfile.mkdtemp(prefix="bench_ray_")
     started = not ray.is_initialized()
     if started:
@@ -178,6 +196,7 @@ def main(argv: Sequence[str] | None = None) -> str:
                 out = run_config(name, a, os.path.join(root, f"{name}_{r}"))
                 rates[name].append(out["rate"])
                 steps[name] = out["env_steps_per_iteration"]
+                times[name] = (out["alg_ms"], out["sampler_ms"])
                 print(f"# {name} repeat {r}: {out['rate']:.3f} iterations/s", flush=True)
     finally:
         if started:
@@ -188,13 +207,14 @@ def main(argv: Sequence[str] | None = None) -> str:
     lines += [f"#### DSAC-D on {a.env}: {a.iterations} timed iterations after {a.skip}, "
               f"{a.repeats} run(s) each (median)", "",
               "| config | trainer and sampling | driver threads | iterations/s | ms/iteration | vs best serial "
-              "| env steps/iteration |",
-              "|---|---|---|---|---|---|---|"]
+              "| env steps/iteration | driver learner ms/update | sampler ms/batch |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for name in names:
         rate = statistics.median(rates[name])
         ratio = f"{rate / base:.2f}x" if base else "-"
         lines.append(f"| {split(name)[0]} | {describe(name, a)} | {split(name)[1]} | {rate:.2f} | "
-                     f"{1000 / rate:.0f} | {ratio} | {steps[name]:.1f} |")
+                     f"{1000 / rate:.0f} | {ratio} | {steps[name]:.1f} | {times[name][0]:.0f} | "
+                     f"{times[name][1]:.0f} |")
     lines += ["", "Load average (1/5/15 min) at end: " + "/".join(f"{x:.2f}" for x in os.getloadavg())]
     text = "\n".join(lines) + "\n"
     if a.out:

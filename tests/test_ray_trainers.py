@@ -144,7 +144,7 @@ def test_sync_two_learners_equal_one_learner_on_the_concatenated_batch(cluster, 
     from gops_dsacd.trainer.ray_support import LearnerGroup
 
     args = _args("TD3", str(tmp_path / "args"), target_noise_std=0.0)
-    group = LearnerGroup(args, {**RAY_DEFAULTS, "num_algs": 2, "learner_num_cpus": 0.5}, registry_snapshot())
+    group = LearnerGroup(args, {**RAY_DEFAULTS, "num_algs": 2, "learner_num_cpus": 0.5}, registry_snapshot(args))
     try:
         central = create_alg(**args)
         reference = copy.deepcopy(central)
@@ -286,8 +286,27 @@ def test_benchmark_script_writes_its_table(cluster, tmp_path):
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     out = tmp_path / "bench.md"
-    text = bench.main(["--hidden", "16", "--steps", "2", "--iterations", "4", "--skip", "2",
+    text = bench.main(["--hidden", "16", "--steps", "2", "--iterations", "4", "--skip", "2", "--num-samplers", "2",
                        "--configs", "serial:1,async:1", "--out", str(out)])
     assert out.read_text() == text and "date:" in text and "CPU:" in text
     table = [line for line in text.splitlines() if line.startswith("| serial") or line.startswith("| async")]
     assert len(table) == 2 and "1.00x" in table[0]
+
+
+def test_registry_snapshot_ships_only_the_entries_the_run_names():
+    """An entry registered in the driver by a module the workers cannot import (a test module, a notebook) must not
+    travel unless the run uses it: the whole-registry snapshot broke every actor once a test module had registered
+    an env."""
+    from gops_dsacd.create_pkg.create_env import ENV_REGISTRY, register
+    from gops_dsacd.trainer.ray_actors import registry_snapshot
+
+    register("only_in_this_driver", lambda **kw: None, overwrite=True)
+    try:
+        snap = registry_snapshot({"algorithm": "DSACT", "env_id": "gym_pendulum", "policy_func_type": "MLP",
+                                  "policy_func_name": "StochaPolicy", "value_func_type": "MLP",
+                                  "value_func_name": "ActionValueDistri"})
+        assert set(snap["env"]) == {"gym_pendulum"} and set(snap["alg"]) == {"DSACT"}
+        assert set(snap["apprfunc"]) == {"MLP/StochaPolicy", "MLP/ActionValueDistri"}
+        assert "only_in_this_driver" in registry_snapshot()["env"]
+    finally:
+        ENV_REGISTRY._entries.pop("only_in_this_driver", None)

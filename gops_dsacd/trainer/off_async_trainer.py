@@ -9,8 +9,8 @@ the weights they were last sent, and the driver applies each as it arrives (`rem
 
 The samples-per-update ratio is the serial trainer's: every sampler gives sample_batch_size env steps per
 sample_interval iterations (num_samplers * sample_batch_size / sample_interval env steps per iteration); the
-samplers may run one round of batches ahead of that schedule and the learner one round behind it before either
-waits, which is what lets them overlap. Evaluation runs in its own actor.
+samplers may run two rounds of batches ahead of that schedule (each with up to two batches queued, so none idles
+waiting for the driver) and the learner one round behind it before either waits, which lets them overlap. Evaluation runs in its own actor.
 """
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ from gops_dsacd.trainer.ray_actors import pack_state
 from gops_dsacd.trainer.ray_trainer_base import RayTrainerBase
 
 PREFETCH_BATCHES = 4  # replay batches per call to a buffer actor: one round trip per four updates
+SAMPLER_QUEUE = 2  # batches queued per sampler: it starts the next as soon as one is done
 
 
 class OffAsyncTrainer(RayTrainerBase):
@@ -46,21 +47,23 @@ class OffAsyncTrainer(RayTrainerBase):
         self._finish_iteration(info, start)
 
     def _feed_samplers(self) -> None:
-        """Keep the samplers within one round of the schedule: launch idle ones while the delivered and running
-        batches are fewer than due plus a round; store what finished; wait while the learner is a round ahead."""
-        due, lead = self._batches_due(self.iteration), self.num_samplers
+        """Keep the samplers near the schedule: launch batches (up to SAMPLER_QUEUE per sampler, so that a sampler
+        never idles waiting for the driver) while the delivered and running ones are fewer than due plus
+        SAMPLER_QUEUE rounds; store what finished; wait while the learner is a round ahead of the samples."""
+        due, rounds = self._batches_due(self.iteration), self.num_samplers
         while True:
-            for i in self.samplers.idle():
-                if self._batches + self.samplers.num_in_flight >= due + lead:
+            while self._batches + self.samplers.num_in_flight < due + SAMPLER_QUEUE * rounds:
+                free = self.samplers.idle(depth=SAMPLER_QUEUE)
+                if not free:
                     break
-                self.samplers.launch(i, self._sampler_weights)
-            behind = self._batches < due - lead
+                self.samplers.launch(free[0], self._sampler_weights)
+            behind = self._batches < due - rounds
             if behind and not self.samplers.num_in_flight:
                 time.sleep(0.05)  # every idle sampler is restarting
                 continue
             self._route(self.samplers.collect(timeout=None if behind else 0))
             self.buffers.poll()
-            if self._batches >= due - lead:
+            if self._batches >= due - rounds:
                 return
 
     def _local_update(self) -> dict[str, float]:

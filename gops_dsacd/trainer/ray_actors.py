@@ -42,8 +42,10 @@ class LearnerActorLostError(ActorLostError):
     """A learner actor (num_algs > 1) died."""
 
 
-def registry_snapshot() -> dict[str, dict[str, Any]]:
-    """The entries of every registry an actor builds from, without those that cannot be pickled (with a warning)."""
+def registry_snapshot(kwargs: dict[str, Any] | None = None) -> dict[str, dict[str, Any]]:
+    """The entries of every registry an actor builds from, without those that cannot be pickled (with a warning).
+    With kwargs, only the entries this run names (its algorithm, env, networks, buffer, sampler, evaluator): an
+    entry registered elsewhere in the driver (a test module, a notebook) may not be importable in a worker."""
     import cloudpickle  # a dependency of Ray; it pickles functions defined in scripts by value
 
     from gops_dsacd.create_pkg.create_alg import ALG_REGISTRY
@@ -53,10 +55,16 @@ def registry_snapshot() -> dict[str, dict[str, Any]]:
     from gops_dsacd.create_pkg.create_evaluator import EVALUATOR_REGISTRY
     from gops_dsacd.create_pkg.create_sampler import SAMPLER_REGISTRY
 
+    used = None
+    if kwargs is not None:
+        used = {v for v in kwargs.values() if isinstance(v, str)}
+        used |= {f"{kwargs.get(k + '_func_type')}/{kwargs.get(k + '_func_name')}" for k in ("policy", "value")}
     out: dict[str, dict[str, Any]] = {}
     for reg in (ALG_REGISTRY, APPRFUNC_REGISTRY, BUFFER_REGISTRY, ENV_REGISTRY, EVALUATOR_REGISTRY, SAMPLER_REGISTRY):
         kept = {}
         for name, entry in reg.snapshot().items():
+            if used is not None and name not in used:
+                continue
             try:
                 cloudpickle.dumps(entry)
             except (pickle.PicklingError, TypeError, AttributeError) as exc:
@@ -270,7 +278,7 @@ def _actor_restarted() -> bool:
         with warnings.catch_warnings():  # Ray warns about an attribute it reads internally
             warnings.simplefilter("ignore")
             return bool(ray.is_initialized() and ray.get_runtime_context().was_current_actor_reconstructed)
-    except (ImportError, AttributeError, RuntimeError):
+    except (ImportError, AttributeError, RuntimeError, AssertionError):  # not inside an actor
         return False
 
 

@@ -84,10 +84,14 @@ class RemoteSamplers:
     def num_in_flight(self) -> int:
         return len(self.in_flight)
 
-    def idle(self) -> list[int]:
-        busy = {i for i, _ in self.in_flight.values()}
+    def idle(self, depth: int = 1) -> list[int]:
+        """Samplers with fewer than `depth` batches in flight (not waiting out a restart), least busy first."""
+        busy = [0] * len(self.actors)
+        for i, _ in self.in_flight.values():
+            busy[i] += 1
         now = time.monotonic()
-        return [i for i in range(len(self.actors)) if i not in busy and now >= self.retry_at[i]]
+        free = [i for i in range(len(self.actors)) if busy[i] < depth and now >= self.retry_at[i]]
+        return sorted(free, key=lambda i: busy[i])
 
     def launch(self, i: int, weights: tuple[int, Any] | None, random_action: bool = False) -> None:
         """Start one batch on sampler i; the weights (version, object ref) travel only if it lacks that version."""

@@ -33,6 +33,8 @@ class RayTrainerBase(OffSerialTrainer):
         from gops_dsacd.trainer import ray_support as rs
 
         self.cfg = {**RAY_DEFAULTS, **{k: kwargs[k] for k in RAY_DEFAULTS if k in kwargs}}
+        self.sync_interval = self.cfg["sampler_sync_interval"]
+        self.num_samplers, self.num_buffers = self.cfg["num_samplers"], self.cfg["num_buffers"]
         self.samplers = self.buffers = self.remote_evaluator = self.learners = None
         self._pending_eval: dict[str, Any] | None = None
         self._sampler_weights: tuple[int, Any] | None = None  # (version, object ref) of the samplers' policy copy
@@ -46,7 +48,7 @@ class RayTrainerBase(OffSerialTrainer):
         try:
             rs.check_cluster_cpus(self.cfg, self._started_ray)
             worker_kwargs = {k: v for k, v in kwargs.items() if k != "resume_from"}
-            registries = registry_snapshot()
+            registries = registry_snapshot(worker_kwargs)
             self.buffers = rs.RemoteBuffers(worker_kwargs, self.cfg, registries)
             self.samplers = rs.RemoteSamplers(worker_kwargs, self.cfg, registries)
             self.remote_evaluator = rs.RemoteEvaluator(worker_kwargs, self.cfg, registries)
@@ -56,8 +58,6 @@ class RayTrainerBase(OffSerialTrainer):
         except BaseException:
             self._close_actors()
             raise
-        self.sync_interval = self.cfg["sampler_sync_interval"]
-        self.num_samplers, self.num_buffers = self.cfg["num_samplers"], self.cfg["num_buffers"]
 
     def train(self) -> dict[str, Any]:
         try:
