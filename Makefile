@@ -21,7 +21,7 @@ demo: setup
 	$(PY) example_run/run_policy.py $(DEMO) --episodes 3
 
 test: setup
-	$(PY) -m pytest -q -m "not slow" tests
+	$(PY) -m pytest -q -m "not slow" --durations=15 tests
 
 test-slow: setup
 	$(PY) -m pytest -q -m slow tests
