@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
+import math
 import os
 import platform
 import shutil
@@ -96,7 +97,7 @@ def run_config(config: str, a: argparse.Namespace, folder: str) -> dict[str, Any
     else:
         n = a.num_samplers
         actors = n + (num_algs if num_algs > 1 else 0)
-        share = round(os.cpu_count() / actors, 3)  # every actor reserves a fair share of the cores
+        share = math.floor(1000 * os.cpu_count() / actors) / 1000  # a fair share of the cores, never above them
         kw.update(num_samplers=n, num_algs=num_algs, vector_env_num=TOTAL_ENVS // n,
                   sample_batch_size=STEPS_PER_ITERATION // n, sampler_sync_interval=a.sync_interval,
                   sampler_num_cpus=share, learner_num_cpus=share)
@@ -189,7 +190,7 @@ def main(argv: Sequence[str] | None = None) -> str:
     root = tempfile.mkdtemp(prefix="bench_ray_")
     started = not ray.is_initialized()
     if started:
-        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+        ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
     try:
         for r in range(a.repeats):
             for name in names:

@@ -30,7 +30,7 @@ ray = pytest.importorskip("ray")
 
 @pytest.fixture(scope="module")
 def cluster():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)  # never a running cluster
     yield
     ray.shutdown()
 
@@ -156,6 +156,20 @@ def test_sync_two_learners_equal_one_learner_on_the_concatenated_batch(cluster, 
             assert_same_algorithm_state(central, reference)
     finally:
         group.close()
+
+
+def test_actors_the_cluster_cannot_place_stop_the_run(cluster):
+    from gops_dsacd.trainer.ray_support import wait_ready
+
+    class Huge:
+        pass
+
+    actor = ray.remote(num_cpus=64)(Huge).remote()  # more CPUs than the 2-CPU cluster has: never placed
+    try:
+        with pytest.raises(RuntimeError, match="1 of 1 actors did not start within 1 s.*sampler_num_cpus"):
+            wait_ready([actor], timeout_s=1)
+    finally:
+        ray.kill(actor)
 
 
 def test_async_dsact_improves_past_random_and_survives_a_killed_sampler(cluster, tmp_path, monkeypatch):

@@ -23,6 +23,7 @@ from gops_dsacd.trainer.ray_actors import (ActorLostError, BufferActorLostError,
 
 RESTART_BACKOFF_S = 0.2  # wait before calling a restarting actor again
 RESTART_TIMEOUT_S = 120.0  # an actor unreachable this long counts as lost
+ACTOR_START_TIMEOUT_S = 300.0  # actors not placed by then wait for resources the cluster lacks
 
 
 def init_ray(cfg: dict[str, Any]) -> bool:
@@ -52,6 +53,18 @@ def check_cluster_cpus(cfg: dict[str, Any], started_here: bool) -> None:
     if started_here:
         raise RuntimeError(msg)
     warnings.warn(msg + "; actors wait until the cluster has them")
+
+
+def wait_ready(actors: list[Any], timeout_s: float = ACTOR_START_TIMEOUT_S) -> None:
+    """Block until every actor is constructed; an actor that failed to build raises its error here, and actors
+    still unplaced after `timeout_s` (their CPU reservations exceed what the cluster offers) stop the run."""
+    refs = [a.__ray_ready__.remote() for a in actors]
+    ready, pending = ray.wait(refs, num_returns=len(refs), timeout=timeout_s)
+    ray.get(ready)  # raises the construction error of an actor that failed
+    if pending:
+        raise RuntimeError(f"{len(pending)} of {len(refs)} actors did not start within {timeout_s:g} s: the cluster "
+                           f"lacks the CPUs (or GPUs) they reserve; lower sampler_num_cpus / learner_num_cpus or add "
+                           f"machines (ray status shows the resources)")
 
 
 def _kill(actors: list[Any]) -> None:

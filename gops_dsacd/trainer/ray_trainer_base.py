@@ -54,6 +54,8 @@ class RayTrainerBase(OffSerialTrainer):
             self.remote_evaluator = rs.RemoteEvaluator(worker_kwargs, self.cfg, registries)
             if self.cfg["num_algs"] > 1:
                 self.learners = rs.LearnerGroup(worker_kwargs, self.cfg, registries, self.buffers)
+            rs.wait_ready(self.samplers.actors + self.buffers.actors + [self.remote_evaluator.actor]
+                          + (self.learners.actors if self.learners is not None else []))
             super().__init__(alg, self.samplers, self.buffers, self.remote_evaluator, **kwargs)
         except BaseException:
             self._close_actors()
