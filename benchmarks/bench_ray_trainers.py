@@ -6,8 +6,8 @@ one sampler, 4 envs, sample_batch_size 20; Ray: --num-samplers sampler actors sh
 Timed: the wall clock from iteration --skip to --skip + --iterations, hooked into the trainer's `_finish_iteration`
 (start-up, warm-up and the first evaluation are left out; no evaluation or checkpoint falls inside). All
 configurations run in one invocation, one after another, so their rows compare as ratios. The last two columns,
-averaged over the timed iterations from train_log.csv, say where the time goes: the driver's time per update (with num_algs 2:
-applying a learner actor's gradients) and a sampler's time per batch.
+averaged over the timed iterations from train_log.csv, say where the time goes: the driver's time per update (with
+num_algs 2: applying a learner actor's gradients) and a sampler's time per batch.
 
 Configurations (--configs, each NAME:THREADS, THREADS = torch threads of the driver): serial (off_serial_trainer);
 async (off_async_trainer, the driver learns); async2 (off_async_trainer, num_algs 2 learner actors compute gradients,
@@ -15,7 +15,7 @@ the driver applies them); sync2 (off_sync_trainer, num_algs 2, gradients average
 Ray runs share one local cluster of all cores; their actors reserve the cores in fractions. The speed-up column is
 against the fastest serial row, so give serial at every thread count worth trying (serial:1,serial:2).
 
-    python benchmarks/bench_ray_trainers.py [--env gym_hopper] [--iterations 60] [--skip 10] [--repeats 1]
+    python benchmarks/bench_ray_trainers.py [--env gym_hopper] [--iterations 60] [--skip 20] [--repeats 1]
         [--configs serial:1,serial:2,async:1,async2:1] [--num-samplers 1] [--max-load 1.5] [--out FILE]
 """
 from __future__ import annotations
@@ -54,7 +54,10 @@ def dsacd_kwargs(env_id: str, folder: str, max_iteration: int, hidden: list[int]
                 policy_func_type="DIFFUSION", policy_func_name="DiffusionNet",
                 **{f"value_{k}": v for k, v in net.items()}, **{f"policy_{k}": v for k, v in net.items()},
                 value_learning_rate=1e-4, policy_learning_rate=1e-4, alpha_learning_rate=3e-2,
-                delay_alpha_update=10_000, max_iteration=max_iteration, buffer_warm_size=2000,
+                # the mixture-entropy estimate runs at iteration 0 and then every 10 000 updates: with the paper's
+                # 200 samples per state it takes ~15 s, which with num_algs 2 keeps one learner actor busy through the
+                # whole timed window; 8 samples keep it out of the window and change nothing inside it
+                delay_alpha_update=10_000, entropy_num_samples=8, max_iteration=max_iteration, buffer_warm_size=2000,
                 buffer_max_size=100_000, replay_batch_size=256, sample_interval=1, num_eval_episode=1,
                 eval_interval=10 * max_iteration, log_save_interval=log_interval or max_iteration,
                 apprfunc_save_interval=10 * max_iteration,  # networks and checkpoint only after the timed loop
@@ -97,7 +100,7 @@ def run_config(config: str, a: argparse.Namespace, folder: str) -> dict[str, Any
     else:
         n = a.num_samplers
         actors = n + (num_algs if num_algs > 1 else 0)
-        share = math.floor(1000 * os.cpu_count() / actors) / 1000  # a fair share of the cores, never above them
+        share = min(1.0, math.floor(1000 * os.cpu_count() / actors) / 1000)  # a fair share, never above the cores
         kw.update(num_samplers=n, num_algs=num_algs, vector_env_num=TOTAL_ENVS // n,
                   sample_batch_size=STEPS_PER_ITERATION // n, sampler_sync_interval=a.sync_interval,
                   sampler_num_cpus=share, learner_num_cpus=share)
@@ -145,8 +148,8 @@ def describe(config: str, a: argparse.Namespace) -> str:
     if trainer == "off_serial_trainer":
         return f"{trainer}: 1 sampler x {TOTAL_ENVS} envs x {STEPS_PER_ITERATION} steps"
     n = a.num_samplers
-    return (f"{trainer}: {n} samplers x {TOTAL_ENVS // n} envs x {STEPS_PER_ITERATION // n} steps, "
-            f"num_algs {num_algs}")
+    samplers = f"{n} sampler{'s' if n > 1 else ''}"
+    return f"{trainer}: {samplers} x {TOTAL_ENVS // n} envs x {STEPS_PER_ITERATION // n} steps, num_algs {num_algs}"
 
 
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -155,7 +158,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--configs", default="serial:1,serial:2,async:1,async2:1",
                    help=f"comma-separated NAME:THREADS, NAME of {', '.join(CONFIGS)}")
     p.add_argument("--iterations", type=int, default=60, help="timed iterations per run")
-    p.add_argument("--skip", type=int, default=10, help="untimed iterations first")
+    p.add_argument("--skip", type=int, default=20, help="untimed iterations first")
     p.add_argument("--repeats", type=int, default=1, help="runs of every configuration, interleaved; median")
     p.add_argument("--num-samplers", type=int, default=1,
                    help="samplers sharing the 4 envs: 1 does the serial sampler's work on its own core; more split it "

@@ -296,7 +296,8 @@ def test_benchmark_script_writes_its_table(cluster, tmp_path):
 
     from tests.conftest import ROOT
 
-    spec = importlib.util.spec_from_file_location("bench_ray", os.path.join(ROOT, "benchmarks", "bench_ray_trainers.py"))
+    path = os.path.join(ROOT, "benchmarks", "bench_ray_trainers.py")
+    spec = importlib.util.spec_from_file_location("bench_ray", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     out = tmp_path / "bench.md"

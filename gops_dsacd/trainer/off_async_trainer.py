@@ -4,13 +4,15 @@
 batch goes straight to its sampler's buffer actor (sampler i feeds buffer i % `num_buffers`). The samplers' policy
 copies are refreshed from the learner every `sampler_sync_interval` iterations. The learner is the driver's
 algorithm (on the GPU with enable_cuda), which draws replay batches from the buffers in turn, four per call, the
-next four requested while the current ones are used. With `num_algs > 1`, learner actors compute gradients (`get_remote_update_info`) at
-the weights they were last sent, and the driver applies each as it arrives (`remote_update`, one iteration each).
+next four requested while the current ones are used. With `num_algs > 1`, learner actors compute gradients
+(`get_remote_update_info`) at the weights they were last sent, and the driver applies each as it arrives
+(`remote_update`, one iteration each).
 
 The samples-per-update ratio is the serial trainer's: every sampler gives sample_batch_size env steps per
 sample_interval iterations (num_samplers * sample_batch_size / sample_interval env steps per iteration); the
 samplers may run two rounds of batches ahead of that schedule (each with up to two batches queued, so none idles
-waiting for the driver) and the learner one round behind it before either waits, which lets them overlap. Evaluation runs in its own actor.
+waiting for the driver) and the learner one round behind it before either waits, which lets them overlap.
+Evaluation runs in its own actor.
 """
 from __future__ import annotations
 

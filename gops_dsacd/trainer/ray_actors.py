@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 import pickle
+import time
 import warnings
 from typing import Any
 
@@ -260,8 +261,10 @@ class LearnerWorker:
     def compute(self, weights: Packed, data: dict[str, torch.Tensor],
                 iteration: int) -> tuple[dict[str, float], dict[str, Any]]:
         """Gradients of the update of `iteration` at `weights` on `data`, packed (pack_update) for the trip back."""
+        t0 = time.perf_counter()
         _load_weights(self.alg.networks, weights)
         info, update = self.alg.get_remote_update_info(data, iteration)
+        info["learner_time_ms"] = 1000 * (time.perf_counter() - t0)  # in the actor: compare with the driver's rate
         return info, pack_update(update)
 
     def state_dict(self) -> dict[str, Any]:

@@ -80,8 +80,9 @@ class RemoteSamplers:
         cpus = cfg["sampler_num_cpus"]
         self.max_restarts = cfg["sampler_max_restarts"]
         cls = ray.remote(num_cpus=cpus, max_restarts=self.max_restarts, max_task_retries=0)(SamplerWorker)
-        threads = max(1, int(cpus))
-        self.actors = [cls.remote(kwargs, i, registries, threads) for i in range(cfg["num_samplers"])]
+        # one torch thread whatever the reservation: acting on a few envs gains nothing from more, and spinning
+        # threads on shared cores cost a lot
+        self.actors = [cls.remote(kwargs, i, registries, 1) for i in range(cfg["num_samplers"])]
         self.in_flight: dict[Any, tuple[int, Any]] = {}  # info ref -> (sampler index, batch ref)
         self.version = [-1] * len(self.actors)  # version of the weights each sampler holds (-1: its own initial)
         self.broken_since: list[float | None] = [None] * len(self.actors)
