@@ -94,14 +94,12 @@ def part_fns(alg: Any, batch: dict[str, torch.Tensor]) -> dict[str, Callable[[],
 
     def dvn_loss() -> None:
         n.zero_grad(set_to_none=True)
-        (n.q1.loss(obs, act, z0, update_stats=False, mean_target=y_mean)
-         + n.q2.loss(obs, act, z0, update_stats=False, mean_target=y_mean)).backward()
+        alg.critic_loss(obs, act, z0, y_mean).backward()
 
     def actor() -> None:
         n.zero_grad(set_to_none=True)
         with n.critics_frozen():
-            new_act, _ = n.sample_action(obs)
-            (-torch.min(n.q1.mean_q(obs, new_act), n.q2.mean_q(obs, new_act)).mean()).backward()
+            alg.actor_loss(obs)[0].backward()
 
     def entropy() -> Any:
         with torch.no_grad():

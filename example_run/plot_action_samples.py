@@ -18,6 +18,7 @@ import torch  # noqa: E402
 
 from gops_dsacd.create_pkg.create_env import create_env  # noqa: E402
 from gops_dsacd.utils.policy_runner import load_policy  # noqa: E402
+from gops_dsacd.utils.return_distribution import policy_acts_own_law  # noqa: E402
 
 
 def action_samples(folder: str, n: int, seed: int = 0, iteration: str = "last") -> tuple[str, np.ndarray]:
@@ -29,8 +30,7 @@ def action_samples(folder: str, n: int, seed: int = 0, iteration: str = "last") 
     obs, _ = env.reset(seed=seed)
     torch.manual_seed(seed)
     obs_t = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0).repeat(n, 1)
-    own_noise_only = not getattr(alg.networks, "policy_has_log_prob", True)
-    acts = alg.networks.act(obs_t, deterministic=own_noise_only).numpy()
+    acts = alg.networks.act(obs_t, deterministic=policy_acts_own_law(alg.networks)).numpy()
     return f"{args['algorithm']} ({args['policy_func_name']})", acts
 
 

@@ -88,10 +88,7 @@ class DSACD(DelayedActorCriticAlgorithm):
             pseudo = self.reward_scale_targets(rew, done)
             n.q1.update_statistics(pseudo)
             n.q2.update_statistics(pseudo)
-        update_from_targets = self.norm_source == "target"
-        mean_target = y_mean if self.mean_head_target == "mean" else None
-        loss_q = n.q1.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target) + \
-            n.q2.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target)
+        loss_q = self.critic_loss(obs, act, z0, y_mean)
         loss_q.backward()
         stats = {f"{q}.{b}": n.get_buffer(f"{q}.{b}") for q in ("q1", "q2") for b in NORM_BUFFERS}
         stats["spread_ema"] = spread
@@ -99,17 +96,30 @@ class DSACD(DelayedActorCriticAlgorithm):
                 "z_mean": n.q1.z_mean, "z_std": n.q1.z_std}
         if self.is_policy_step(iteration):
             with n.critics_frozen():
-                new_act, _ = n.sample_action(obs)
-                q = torch.min(n.q1.mean_q(obs, new_act), n.q2.mean_q(obs, new_act))
-                loss_pi = -q.mean()
+                loss_pi, q = self.actor_loss(obs)
                 loss_pi.backward()
-            logs.update(loss_actor=loss_pi, q_mean=q.detach().mean())
+            logs.update(loss_actor=loss_pi, q_mean=q.mean())
         if self.auto_alpha and self.is_alpha_step(iteration):
             entropy = n.regulator.estimate_entropy(n.policy, obs, alpha)
             n.regulator.alpha_loss(n.log_alpha, entropy).backward()
             logs["policy_entropy"] = entropy
             stats["last_entropy"] = entropy
         return to_floats(logs), stats
+
+    def critic_loss(self, obs: torch.Tensor, act: torch.Tensor, z0: torch.Tensor, y_mean: torch.Tensor) -> torch.Tensor:
+        """Both DVNs' noise-prediction losses on z0, with their mean heads fitted to y_mean (or to z0)."""
+        n = self.networks
+        update_from_targets = self.norm_source == "target"
+        mean_target = y_mean if self.mean_head_target == "mean" else None
+        return n.q1.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target) + \
+            n.q2.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target)
+
+    def actor_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(-mean min_k Q_k(s, a_theta(s)), the min Q detached); call with the critics frozen."""
+        n = self.networks
+        new_act, _ = n.sample_action(obs)
+        q = torch.min(n.q1.mean_q(obs, new_act), n.q2.mean_q(obs, new_act))
+        return -q.mean(), q.detach()
 
     @torch.no_grad()
     def reward_scale_targets(self, rew: torch.Tensor, done: torch.Tensor) -> torch.Tensor:

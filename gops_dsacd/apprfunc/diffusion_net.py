@@ -455,7 +455,8 @@ class DiffusionValueNet(nn.Module):
         raise AssertionError("unreachable")
 
     def _head(self, cond: torch.Tensor) -> torch.Tensor:
-        """The mean head [B] (model space) on the body's last hidden layer at the query input z_t = 0, t = T."""
+        """The mean head [B] (model space): its own MLP on cond ("separate"), or a linear head on the denoiser's last
+        hidden layer at the query input z_t = 0, t = T ("shared")."""
         if self.mean_head_body == "separate":
             return self.mean_head(cond).squeeze(1)
         e = self.eps_net

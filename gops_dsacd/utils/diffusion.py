@@ -44,10 +44,10 @@ class _InwardClamp(torch.autograd.Function):
 
 def clamp_box(x: torch.Tensor, lo: float, hi: float, gradient: str = "hard") -> torch.Tensor:
     """x clamped to [lo, hi]; gradient "hard" (torch.clamp: none outside) or "inward" (see _InwardClamp)."""
+    if gradient not in CLIP_GRADIENTS:
+        raise ValueError(f"clip gradient {gradient!r}; allowed: {', '.join(map(repr, CLIP_GRADIENTS))}")
     if gradient == "hard" or not torch.is_grad_enabled() or not x.requires_grad:
         return x.clamp(lo, hi)
-    if gradient != "inward":
-        raise ValueError(f"clip gradient {gradient!r}; allowed: {', '.join(map(repr, CLIP_GRADIENTS))}")
     return _InwardClamp.apply(x, lo, hi)
 
 
