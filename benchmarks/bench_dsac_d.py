@@ -12,9 +12,13 @@ batches already on the device, all in one invocation so that rows compare as rat
     backward) divided by its time, as a fraction of this machine's matrix-product throughput measured in the same
     run, both for a large square product (the peak) and at the update's own shapes (batch x 256 x 256);
 (d) peak memory: CUDA max_memory_allocated, or on CPU the growth of the process's peak resident set (VmHWM).
+With --compile, DSAC-D and DACER also run with policy_compile_chain = value_compile_chain = True (each diffusion
+chain one torch.compile graph) beside the eager ones, interleaved in the same repeats; the first calls, which
+compile, are timed apart: "first 2 updates" (update 0 estimates the entropy; a cold inductor cache, e.g.
+TORCHINDUCTOR_CACHE_DIR set to an empty folder, shows the one-off compilation cost).
 
     python benchmarks/bench_dsac_d.py [--obs 17 --act 6 --batch 256 --hidden 256,256,256 --steps 20]
-        [--iterations 20 --repeats 3] [--threads N] [--device cpu|cuda] [--out FILE]
+        [--iterations 20 --repeats 3] [--threads N] [--device cpu|cuda] [--compile] [--out FILE]
 """
 from __future__ import annotations
 
@@ -36,7 +40,7 @@ from gops_dsacd.create_pkg.create_alg import create_alg  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name  # noqa: E402
 
 
-def alg_kwargs(name: str, a: argparse.Namespace) -> dict[str, Any]:
+def alg_kwargs(name: str, a: argparse.Namespace, compiled: bool = False) -> dict[str, Any]:
     hidden = [int(h) for h in a.hidden.split(",")]
     kw = dict(algorithm=name, obsv_dim=a.obs, action_dim=a.act, action_type="continu",
               action_high_limit=[1.0] * a.act, action_low_limit=[-1.0] * a.act, enable_cuda=a.device == "cuda",
@@ -49,6 +53,8 @@ def alg_kwargs(name: str, a: argparse.Namespace) -> dict[str, Any]:
         kw.update(value_hidden_activation="gelu", policy_hidden_activation="mish")
     else:
         kw.update(value_hidden_activation="gelu", policy_hidden_activation="gelu")
+    if compiled:
+        kw.update(policy_compile_chain=True, value_compile_chain=name == "DSACD")
     return kw
 
 
@@ -165,6 +171,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--compile", action="store_true", help="also time DSAC-D and DACER with compiled chains")
     p.add_argument("--out", default=None)
     p.add_argument("--quick", action="store_true", help="tiny sizes and counts (for tests)")
     a = p.parse_args(argv)
@@ -193,19 +200,30 @@ def main(argv: Sequence[str] | None = None) -> str:
     rss0 = peak_rss_kib()
     if a.device == "cuda":
         torch.cuda.reset_peak_memory_stats()
-    torch.manual_seed(0)
-    dsacd = create_alg(**alg_kwargs("DSACD", a))
-    fns = part_fns(dsacd, batches[0])
-    algs = {"DSACD": dsacd}
-    for name in ("DACER", "DSACT"):
-        torch.manual_seed(0)
-        algs[name] = create_alg(**alg_kwargs(name, a))
+    variants = ["eager", "compiled"] if a.compile else ["eager"]
+    algs: dict[str, Any] = {}
+    first_updates: dict[str, float] = {}  # updates 0 (with the entropy estimate) and 1: where compiled chains compile
+    for variant in variants:
+        suffix = "" if variant == "eager" else " (compiled chains)"
+        for name in ("DSACD", "DACER", "DSACT"):
+            if name == "DSACT" and variant != "eager":
+                continue  # no diffusion chain to compile
+            torch.manual_seed(0)
+            alg = algs[name + suffix] = create_alg(**alg_kwargs(name, a, variant != "eager"))
+            t0 = time.perf_counter()
+            for iteration in (0, 1):
+                alg.local_update(batches[iteration], iteration)
+            first_updates[name + suffix] = time.perf_counter() - t0
+    fns: dict[str, Callable[[], Any]] = {}
+    for variant in variants:
+        suffix = "" if variant == "eager" else " (compiled chains)"
+        fns.update({label + suffix: fn for label, fn in part_fns(algs["DSACD" + suffix], batches[0]).items()})
     hidden = [int(h) for h in a.hidden.split(",")]
     # Interleaved: every repeat times every part, every whole update and the matrix products once, so that a load
     # change on a shared machine moves all of them alike (the medians then compare as ratios)
     timers: dict[str, Callable[[], Any]] = {**fns, **{name: whole_update(alg, batches) for name, alg in algs.items()}}
     counts = {label: (1 if label.startswith("mixture") else a.iterations) for label in timers}
-    for label, fn in timers.items():  # one untimed call each
+    for fn in timers.values():  # one untimed call each
         fn()
     sec: dict[str, list[float]] = {label: [] for label in timers}
     flops_s: dict[str, list[float]] = {"peak": [], "at_size": []}
@@ -219,29 +237,32 @@ def main(argv: Sequence[str] | None = None) -> str:
     lines += [f"### Parts of one DSAC-D update (ms, median of {a.repeats} interleaved repeats; min-max)", "",
               *table(["part", "ms", "min-max"], rows), ""]
     whole_ms = {name: med[name] for name in algs}
-    rows = [[name, f"{whole_ms[name]:.1f}", f"{1e3 / whole_ms[name]:.1f}", f"{whole_ms[name] / whole_ms['DSACD']:.2f}"]
-            for name in algs]
+    rows = [[name, f"{whole_ms[name]:.1f}", f"{1e3 / whole_ms[name]:.1f}", f"{whole_ms[name] / whole_ms['DSACD']:.2f}",
+             f"{first_updates[name]:.1f}"] for name in algs]
     lines += ["### Whole updates (policy step every 2nd update, entropy every delay_alpha_update, not in the timed "
-              "window)", "", *table(["algorithm", "ms/update", "updates/s", "time / DSAC-D's"], rows), ""]
-    flops_policy = update_flops(dsacd, batches[0], 2)  # an update with the policy step
+              "window)", "", *table(["algorithm", "ms/update", "updates/s", "time / eager DSAC-D's",
+                                     "first 2 updates, s (entropy estimate; compilations)"], rows), ""]
+    flops_policy = update_flops(dsacd := algs["DSACD"], batches[0], 2)  # an update with the policy step
     flops_critic = update_flops(dsacd, batches[1], 3)  # critic only
     flops_mean = 0.5 * (flops_policy + flops_critic)
     peak, at_size = statistics.median(flops_s["peak"]), statistics.median(flops_s["at_size"])
-    achieved = flops_mean / (whole_ms["DSACD"] / 1e3)
-    lines += ["### Arithmetic throughput of the DSAC-D update", "",
-              *table(["quantity", "value"], [
-                  ["matrix-product FLOPs, update with policy step", f"{flops_policy / 1e6:.2f} M"],
+    quantities = [["matrix-product FLOPs, update with policy step", f"{flops_policy / 1e6:.2f} M"],
                   ["matrix-product FLOPs, critic-only update", f"{flops_critic / 1e6:.2f} M"],
-                  ["achieved (mean FLOPs / median update time)", f"{achieved / 1e9:.1f} GFLOP/s"],
                   ["matmul 2048 x 2048 x 2048 (peak)", f"{peak / 1e9:.1f} GFLOP/s"],
-                  [f"matmul {a.batch} x {hidden[0]} x {hidden[-1]} (the update's shape)", f"{at_size / 1e9:.1f} GFLOP/s"],
-                  ["fraction of peak", f"{achieved / peak:.3g}"],
-                  ["fraction of the at-shape throughput", f"{achieved / at_size:.3g}"]]), ""]
+                  [f"matmul {a.batch} x {hidden[0]} x {hidden[-1]} (the update's shape)",
+                   f"{at_size / 1e9:.1f} GFLOP/s"]]
+    for name in algs:
+        if name.startswith("DSACD"):
+            achieved = flops_mean / (whole_ms[name] / 1e3)
+            quantities += [[f"{name}: achieved (mean FLOPs / median update time)", f"{achieved / 1e9:.1f} GFLOP/s"],
+                           [f"{name}: fraction of peak", f"{achieved / peak:.3g}"],
+                           [f"{name}: fraction of the at-shape throughput", f"{achieved / at_size:.3g}"]]
+    lines += ["### Arithmetic throughput of the DSAC-D update", "", *table(["quantity", "value"], quantities), ""]
     if a.device == "cuda":
         mem = f"{torch.cuda.max_memory_allocated() / 2 ** 20:.0f} MiB (CUDA max_memory_allocated)"
     else:
         mem = f"{(peak_rss_kib() - rss0) / 1024:.0f} MiB (growth of the process's peak resident set)"
-    lines += [f"Peak memory of the three algorithms' updates: {mem}.", "",
+    lines += [f"Peak memory of all the algorithms' updates: {mem}.", "",
               "Load average (1/5/15 min) at end: " + "/".join(f"{x:.2f}" for x in os.getloadavg())]
     text = "\n".join(lines) + "\n"
     if a.out:

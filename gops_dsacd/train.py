@@ -13,7 +13,7 @@ from gops_dsacd.create_pkg.create_trainer import TRAINER_REGISTRY, create_traine
 from gops_dsacd.create_pkg.registry import UnknownNameError
 from gops_dsacd.utils.cli import parse_args
 from gops_dsacd.utils.config import ConfigError, validate_config
-from gops_dsacd.utils.init_args import TRAINING_DEFAULTS, init_args
+from gops_dsacd.utils.init_args import TRAINING_DEFAULTS, init_args, save_config
 
 
 def check_names(args: dict[str, Any]) -> None:
@@ -39,6 +39,11 @@ def train(args: dict[str, Any]) -> dict[str, Any]:
     args = init_args(env, **args)
     env.close()
     alg = create_alg(**args)
+    # config.json also records the network arguments left to defaults, so the run rebuilds even if a default changes
+    recorded = {k: v for k, v in getattr(alg, "network_args", {}).items() if k not in args}
+    if recorded:
+        args = {**args, **recorded}
+        save_config(args)
     sampler = create_sampler(**args)
     buffer = create_buffer(**args)
     evaluator = create_evaluator(**args)

@@ -57,7 +57,7 @@ def test_dsac_d_benchmark_reports_parts_whole_updates_and_throughput(tmp_path):
         assert float(got[part][0]) > 0, part
     assert float(got["matrix-product FLOPs, update with policy step"][0].split()[0]) > \
         float(got["matrix-product FLOPs, critic-only update"][0].split()[0]) > 0
-    assert 0 < float(got["fraction of peak"][0]) and "Peak memory" in text
+    assert 0 < float(got["DSACD: fraction of peak"][0]) and "Peak memory" in text
 
 
 def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):

@@ -113,3 +113,34 @@ def test_register_keys_for_plugins():
     assert validate_config({"my_plugin_rate": 2})["my_plugin_rate"] == 2.0
     with pytest.raises(ConfigError, match="my_plugin_rate"):
         validate_config({"my_plugin_rate": -2})
+
+
+def test_config_json_records_network_defaults_so_a_changed_default_still_rebuilds_the_run(tmp_path, small_kwargs):
+    """A DSAC-D run that leaves the DVN's mean-head body, T and the func types to defaults: config.json names them,
+    so when a default changes later (here: the registry's default for the DVN) the run still rebuilds as trained."""
+    import json
+    import os
+
+    from gops_dsacd.create_pkg.create_apprfunc import APPRFUNC_REGISTRY, register
+    from gops_dsacd.utils.policy_runner import load_policy
+
+    kw = small_kwargs("DSACD", max_iteration=4, apprfunc_save_interval=4, eval_interval=4, buffer_warm_size=64,
+                      policy_num_steps=3, value_num_steps=3)
+    for key in ("value_func_type", "value_func_name", "policy_func_type", "policy_func_name", "value_hidden_activation"):
+        kw.pop(key)  # DSACD's own defaults: DIFFUSION / DiffusionValueNet, DiffusionNet, mish
+    train(kw)
+    cfg = json.load(open(os.path.join(kw["save_folder"], "config.json")))
+    assert cfg["value_func_name"] == "DiffusionValueNet" and cfg["policy_func_name"] == "DiffusionNet"
+    assert cfg["value_mean_head_body"] == "separate" and cfg["value_hidden_activation"] == "mish"
+    assert cfg["value_sample_clip"] == 5.0 and cfg["value_ddim_steps"] is None and cfg["policy_compile_chain"] is False
+    validate_config(cfg, allow_derived=True)  # every recorded key is a known key with an allowed value
+    old = APPRFUNC_REGISTRY._entries["DIFFUSION/DiffusionValueNet"]
+    try:
+        register("DIFFUSION", "DiffusionValueNet", "gops_dsacd.apprfunc.diffusion_net:DiffusionValueNet",
+                 overwrite=True, mean_head_body="shared")  # a later version changes the default
+        cfg_without = {k: v for k, v in cfg.items() if k != "value_mean_head_body"}
+        assert create_alg.create_alg(**cfg_without).networks.q1.mean_head_body == "shared"  # what an unrecorded run would get
+        _, alg, _ = load_policy(kw["save_folder"], 4)  # the saved weights load into the rebuilt networks
+        assert alg.networks.q1.mean_head_body == "separate"
+    finally:
+        APPRFUNC_REGISTRY._entries["DIFFUSION/DiffusionValueNet"] = old

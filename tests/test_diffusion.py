@@ -261,3 +261,85 @@ def test_policy_with_inward_clip_gets_gradient_when_every_sample_sits_at_the_bou
     assert grads["hard"] == 0.0 and grads["inward"] > 0.0
     with pytest.raises(ValueError, match="clip_gradient='x'"):
         DiffusionNet(**SMALL, clip_gradient="x")
+
+
+def test_mish_formula_matches_pytorch_values_and_gradients_including_extremes() -> None:
+    from gops_dsacd.apprfunc.diffusion_net import mish_formula
+    x = torch.cat((torch.linspace(-60, 60, 2001), torch.tensor([-1e4, 1e4])), 0).requires_grad_()
+    ref = x.detach().clone().requires_grad_()
+    y, y_ref = mish_formula(x), F.mish(ref)
+    assert torch.allclose(y, y_ref, atol=1e-5, rtol=1e-5)
+    y.sum().backward()
+    y_ref.sum().backward()
+    assert torch.isfinite(x.grad).all() and torch.allclose(x.grad, ref.grad, atol=1e-5)
+
+
+# compile_chain: tiny nets and T = 3 keep the compilations to seconds (a cold inductor cache costs ~30 s once)
+COMPILE_SMALL = dict(obs_dim=3, act_dim=2, hidden_sizes=(16, 16), num_steps=3)
+
+
+def test_compiled_chain_gives_the_eager_samples_and_gradients() -> None:
+    """Same generator, same noise: the compiled chain reproduces the eager one (values and every parameter's
+    gradient) for the policy, with and without autograd, and for the diffusion value network."""
+    from gops_dsacd.apprfunc.diffusion_net import COMPILE_MIN_ROWS, DiffusionValueNet
+    torch.manual_seed(0)
+    eager = DiffusionNet(**COMPILE_SMALL)
+    compiled = DiffusionNet(**COMPILE_SMALL, compile_chain=True)
+    compiled.load_state_dict(eager.state_dict())
+    obs = torch.randn(COMPILE_MIN_ROWS + 6, 3)
+    outs = []
+    for net in (eager, compiled):
+        a = net.sample(obs, generator=torch.Generator().manual_seed(1))
+        (a * torch.linspace(-1, 1, 2)).sum().backward()
+        outs.append((a.detach(), [p.grad.clone() for p in net.parameters()]))
+    assert torch.allclose(outs[0][0], outs[1][0], atol=1e-5)
+    for g_eager, g_compiled in zip(outs[0][1], outs[1][1]):
+        assert torch.allclose(g_eager, g_compiled, atol=1e-5, rtol=1e-4)
+    with torch.no_grad():  # a second batch size and no autograd: another graph, same law
+        a_e = eager.sample(obs[:-3], n=2, generator=torch.Generator().manual_seed(2))
+        a_c = compiled.sample(obs[:-3], n=2, generator=torch.Generator().manual_seed(2))
+    assert torch.allclose(a_e, a_c, atol=1e-5)
+    dvn_e = DiffusionValueNet(3, 2, hidden_sizes=(16, 16), num_steps=3)
+    dvn_c = DiffusionValueNet(3, 2, hidden_sizes=(16, 16), num_steps=3, compile_chain=True)
+    dvn_c.load_state_dict(dvn_e.state_dict())
+    act = torch.rand(obs.shape[0], 2) * 2 - 1
+    with torch.no_grad():
+        z_e = dvn_e.sample(obs, act, generator=torch.Generator().manual_seed(3))
+        z_c = dvn_c.sample(obs, act, generator=torch.Generator().manual_seed(3))
+    assert torch.allclose(z_e, z_c, atol=1e-4)
+
+
+def test_compiled_chain_falls_back_to_eager_with_a_warning_and_small_batches_stay_eager(monkeypatch) -> None:
+    import gops_dsacd.apprfunc.diffusion_net as dn
+
+    calls = []
+
+    def broken(*args, **kwargs):
+        calls.append(args[2].shape[0])
+        raise RuntimeError("no C++ compiler here")
+
+    monkeypatch.setattr(dn, "_compiled_chain", broken)
+    monkeypatch.setattr(dn, "_compile_error", None)
+    torch.manual_seed(0)
+    net = DiffusionNet(**COMPILE_SMALL, compile_chain=True)
+    ref = DiffusionNet(**COMPILE_SMALL)
+    ref.load_state_dict(net.state_dict())
+    small = torch.randn(dn.COMPILE_MIN_ROWS - 1, 3)
+    net.sample(small)
+    assert calls == []  # below COMPILE_MIN_ROWS: never compiled
+    obs = torch.randn(dn.COMPILE_MIN_ROWS, 3)
+    with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler here"):
+        a = net.sample(obs, generator=torch.Generator().manual_seed(0))
+    assert calls == [dn.COMPILE_MIN_ROWS]
+    assert torch.allclose(a, ref.sample(obs, generator=torch.Generator().manual_seed(0)))
+    net.sample(obs)  # eager from now on, no second attempt
+    assert calls == [dn.COMPILE_MIN_ROWS]
+
+
+@pytest.mark.parametrize("bad", ["yes", 1, None])
+def test_compile_chain_must_be_a_bool(bad) -> None:
+    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    with pytest.raises(ValueError, match="compile_chain"):
+        DiffusionNet(**SMALL, compile_chain=bad)
+    with pytest.raises(ValueError, match="compile_chain"):
+        DiffusionValueNet(3, 2, compile_chain=bad)

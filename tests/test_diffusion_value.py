@@ -208,7 +208,7 @@ class _GaussianEps(nn.Module):
         return 0.8 * cond[:, :1] - 0.5 * cond[:, -1:]
 
     def forward(self, x_t: torch.Tensor, cond: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        ab = self.ab[t].reshape(-1, 1) if t.dim() else self.ab[t]
+        ab = self.ab[t].reshape(-1, 1) if torch.is_tensor(t) and t.dim() else self.ab[t]  # chains pass ints
         return (1 - ab).sqrt() * (x_t - ab.sqrt() * self.mu(cond)) / (ab * self.sd ** 2 + 1 - ab) + 0 * self.anchor
 
     def chain_eps_fn(self, cond: torch.Tensor, n: int = 1):

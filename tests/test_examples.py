@@ -23,6 +23,8 @@ def test_there_is_a_script_per_algorithm_and_task():
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: os.path.relpath(p, ROOT))
 def test_example_runs_two_iterations(script, tmp_path, monkeypatch):
+    # the MuJoCo DSAC-D and DACER scripts compile their chains; two iterations would spend minutes compiling
+    monkeypatch.setattr("gops_dsacd.apprfunc.diffusion_net.COMPILE_MIN_ROWS", 10 ** 9)
     folder = tmp_path / "run"
     monkeypatch.setattr(sys, "argv", [script, "--max_iteration", "2", "--buffer_warm_size", "40",
                                       "--replay_batch_size", "16", "--buffer_max_size", "1000",

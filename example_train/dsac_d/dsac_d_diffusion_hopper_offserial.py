@@ -22,6 +22,7 @@ KWARGS = {
     "value_schedule": "vp",
     "value_beta_min": 0.1,
     "value_beta_max": 10.0,
+    "value_compile_chain": True,
     "value_norm_mode": "running",
     "value_norm_source": "reward",
     "value_norm_rate": 0.005,
@@ -37,6 +38,7 @@ KWARGS = {
     "policy_schedule": "vp",
     "policy_beta_min": 0.1,
     "policy_beta_max": 10.0,
+    "policy_compile_chain": True,  # one torch.compile graph per chain: faster updates after ~1 min of compiling
     "value_learning_rate": 0.0001,
     "policy_learning_rate": 0.0001,
     "alpha_learning_rate": 0.03,

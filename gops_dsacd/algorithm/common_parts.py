@@ -13,8 +13,8 @@ from torch import nn
 
 from gops_dsacd.algorithm.base import AlgorithmBase, ApproxContainerBase
 from gops_dsacd.algorithm.entropy_regulator import EntropyRegulator
-from gops_dsacd.create_pkg.create_apprfunc import (APPRFUNC_REGISTRY, create_apprfunc,
-                                                  get_apprfunc_dict)
+from gops_dsacd.create_pkg.create_apprfunc import (APPRFUNC_REGISTRY, create_apprfunc, get_apprfunc_dict,
+                                                  network_config_keys)
 from gops_dsacd.utils.act_distribution import get_distribution_cls
 from gops_dsacd.utils.common import get_device, polyak_update, set_requires_grad
 
@@ -138,6 +138,7 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         self.delay_update = kwargs.get("delay_update", delay_update)
         self.device = get_device(kwargs.get("enable_cuda", False))
         self.networks = container_cls(**kwargs).to(self.device)
+        self.network_args = network_config_keys(kwargs)  # what the networks were built with: for config.json
 
     def is_policy_step(self, iteration: int) -> bool:
         return iteration % self.delay_update == 0

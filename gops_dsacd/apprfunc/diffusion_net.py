@@ -6,59 +6,18 @@ steps from a_T ~ N(0, I), differentiable end to end (reparameterised), the x0 pr
 """
 from __future__ import annotations
 
+import warnings
 from typing import Callable, Sequence
 
 import torch
 from torch import nn
-from torch.autograd.function import once_differentiable
 from torch.nn import functional as F
 
+from gops_dsacd.apprfunc.activation import fast_mish, mish_formula  # noqa: F401 (re-exported)
 from gops_dsacd.apprfunc.mlp import get_activation, mlp
 from gops_dsacd.utils.diffusion import CLIP_GRADIENTS, DiffusionSchedule, TimeEmbedding
 
 ACTION_BOX = (-1.0, 1.0)
-# Below these sizes PyTorch's own mish is faster (one kernel, no Python autograd.Function overhead); measured
-# crossovers on the 2-core Xeon: ~4k elements without autograd, ~12k with forward + backward.
-FAST_MISH_MIN_NUMEL, FAST_MISH_MIN_NUMEL_GRAD = 4096, 16384
-
-
-class _Mish(torch.autograd.Function):
-    """mish(x) = x tanh(softplus(x)) = x - 2x / ((1 + e^x)^2 + 1), from vectorised exp and arithmetic.
-
-    Why: PyTorch's CPU mish kernel is scalar; on a 256 x 256 tensor it costs more than the 256-wide matmul before
-    it (measured in benchmarks/bench_diffusion_sampling.py). Same values to ~1e-6 (tests/test_diffusion.py).
-    """
-
-    @staticmethod
-    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        p = torch.exp(x).add_(1.0)  # 1 + e^x; for x > 44, p*p = inf, r = 0 and mish(x) = x, as it should
-        r = torch.reciprocal(p.mul(p).add_(1.0))
-        ctx.save_for_backward(x, r, p)
-        return torch.addcmul(x, x, r, value=-2.0)
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, g: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        x, r, p = ctx.saved_tensors
-        # tanh(sp) = 1 - 2r, 1 - tanh^2 = 4 r (1 - r), sigmoid(x) = 1 - 1/p: d/dx = tanh(sp) + x (1 - tanh^2) sigmoid
-        sig = torch.reciprocal(p).neg_().add_(1.0)
-        q = torch.addcmul(r, r, r, value=-1.0).mul_(x)
-        return torch.rsub(r, 1.0, alpha=2.0).addcmul_(q, sig, value=4.0).mul_(g)
-
-
-def _mish_values(x: torch.Tensor) -> torch.Tensor:
-    """The forward of _Mish without autograd bookkeeping (acting, target chains)."""
-    p = torch.exp(x).add_(1.0)
-    return torch.addcmul(x, x, torch.reciprocal(p.mul_(p).add_(1.0)), value=-2.0)
-
-
-def fast_mish(x: torch.Tensor) -> torch.Tensor:
-    """mish, vectorised for large CPU tensors, PyTorch's kernel otherwise."""
-    if x.device.type != "cpu":
-        return F.mish(x)
-    if x.requires_grad and torch.is_grad_enabled():
-        return _Mish.apply(x) if x.numel() >= FAST_MISH_MIN_NUMEL_GRAD else F.mish(x)
-    return _mish_values(x) if x.numel() >= FAST_MISH_MIN_NUMEL else F.mish(x)
 
 
 def activation_fn(name: str) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -127,10 +86,56 @@ class ConditionalEpsMLP(nn.Module):
         w_x_t = w_x.t().contiguous()  # a contiguous [x_dim, H] operand: ~30 % faster addmm at batch 1
         act, tail = self._tail()
 
-        def eps_fn(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return tail(act(torch.addmm(bases[int(t)], x_t, w_x_t)))
+        def eps_fn(x_t: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
+            return tail(act(torch.addmm(bases[t if isinstance(t, int) else int(t)], x_t, w_x_t)))
 
         return eps_fn
+
+
+# ---------------------------------------------------------------------------------------------- compiled chains
+# compile_chain=True runs a whole reverse chain (all T steps) as one torch.compile graph, forward and backward: the
+# element-wise work between the matrix products (mish, its derivative, the chain's adds) fuses into a few loops.
+# Measured at HalfCheetah sizes, 1 thread (benchmarks/bench_dsac_d.py --compile): docs/benchmarks.md. Small batches
+# stay eager: a compiled call has a fixed overhead, and batch-1 acting was measured slower compiled.
+COMPILE_MIN_ROWS = 64
+_compiled_chain: Callable | None = None
+_compile_error: str | None = None
+
+
+def _chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: torch.Tensor, n: int, noise: torch.Tensor,
+           clip: tuple[float, float] | None, clip_gradient: str) -> torch.Tensor:
+    return schedule.p_sample_loop(eps_net.chain_eps_fn(cond, n), tuple(noise.shape[1:]), clip=clip, noise=noise,
+                                  clip_gradient=clip_gradient)
+
+
+def sample_chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: torch.Tensor, n: int,
+                 shape: tuple[int, ...], clip: tuple[float, float] | None, deterministic: bool = False,
+                 generator: torch.Generator | None = None, noise: torch.Tensor | None = None,
+                 clip_gradient: str = "hard", compile_chain: bool = False) -> torch.Tensor:
+    """One reverse chain of eps_net at cond (n chains per row), [shape]: DiffusionSchedule.p_sample_loop, eagerly or,
+    with compile_chain, stochastic and at least COMPILE_MIN_ROWS rows, as one compiled graph. The noise is drawn
+    eagerly either way (same generator, same values), so both paths give the same samples up to rounding. If
+    torch.compile fails (no C++ compiler, unsupported device), a warning says why once and every chain runs eagerly."""
+    global _compiled_chain, _compile_error
+    if compile_chain and not deterministic and shape[0] >= COMPILE_MIN_ROWS and _compile_error is None:
+        if noise is None:
+            noise = schedule.draw_noise(shape, generator, device=cond.device, dtype=cond.dtype)
+        schedule._loop_tensors(cond.device, cond.dtype)  # fill the cache outside the traced region
+        if _compiled_chain is None:
+            _compiled_chain = torch.compile(_chain, dynamic=True)
+        try:
+            return _compiled_chain(eps_net, schedule, cond, n, noise, clip, clip_gradient)
+        except Exception as err:  # noqa: BLE001 - any compile failure: fall back to the eager chain below
+            _compile_error = f"{type(err).__name__}: {err}"
+            warnings.warn(f"compile_chain: torch.compile failed, the diffusion chains run eagerly from now on "
+                          f"({_compile_error[:400]})", RuntimeWarning, stacklevel=2)
+    return schedule.p_sample_loop(eps_net.chain_eps_fn(cond, n), shape, clip=clip, deterministic=deterministic,
+                                  generator=generator, noise=noise, clip_gradient=clip_gradient)
+
+
+def _check_compile_chain(value: object) -> None:
+    if not isinstance(value, bool):
+        raise ValueError(f"compile_chain={value!r}; allowed: True or False")
 
 
 class DiffusionNet(nn.Module):
@@ -145,12 +150,15 @@ class DiffusionNet(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
                  hidden_activation: str = "mish", num_steps: int = 20, schedule: str = "vp", beta_min: float = 0.1,
                  beta_max: float = 10.0, time_dim: int = 16, time_hidden: int = 32, beta_start: float = 1e-4,
-                 beta_end: float = 2e-2, cosine_s: float = 0.008, clip_gradient: str = "hard") -> None:
+                 beta_end: float = 2e-2, cosine_s: float = 0.008, clip_gradient: str = "hard",
+                 compile_chain: bool = False) -> None:
         # Schedule options are named, not **kwargs: create_apprfunc hands every policy_* key to a **kwargs class.
         super().__init__()
         if clip_gradient not in CLIP_GRADIENTS:
             raise ValueError(f"clip_gradient={clip_gradient!r}; allowed: {', '.join(map(repr, CLIP_GRADIENTS))}")
+        _check_compile_chain(compile_chain)
         self.obs_dim, self.act_dim, self.clip_gradient = obs_dim, act_dim, clip_gradient
+        self.compile_chain = compile_chain
         self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
         self.eps_net = ConditionalEpsMLP(obs_dim, act_dim, hidden_sizes, hidden_activation, num_steps, time_dim,
                                          time_hidden)
@@ -172,9 +180,8 @@ class DiffusionNet(nn.Module):
         noise: optional [T, B*n, act_dim] pre-drawn chain noise (row b*n + j is sample j of state b).
         """
         B = obs.shape[0]
-        out = self.schedule.p_sample_loop(self.eps_net.chain_eps_fn(obs, n), (B * n, self.act_dim),
-                                          clip=ACTION_BOX, deterministic=deterministic, generator=generator,
-                                          noise=noise, clip_gradient=self.clip_gradient)
+        out = sample_chain(self.eps_net, self.schedule, obs, n, (B * n, self.act_dim), ACTION_BOX, deterministic,
+                           generator, noise, self.clip_gradient, self.compile_chain)
         return out.view(B, n, self.act_dim) if n > 1 else out
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -256,8 +263,10 @@ class DiffusionValueNet(nn.Module):
                  norm_rate: float = 0.005, norm_scale: float = 1.0, norm_shift: float = 0.0,
                  norm_min_std: float = 1e-2, mean_estimator: str = "mean_head", mean_samples: int = 8,
                  ddim_steps: int | None = None, sample_clip: float | None = 5.0, mean_head_body: str = "separate",
-                 mean_head_weight: float = 1.0) -> None:
+                 mean_head_weight: float = 1.0, compile_chain: bool = False) -> None:
         super().__init__()
+        _check_compile_chain(compile_chain)
+        self.compile_chain = compile_chain
         if norm_mode not in self.NORM_MODES:
             raise ValueError(f"norm_mode={norm_mode!r}; allowed: {', '.join(map(repr, self.NORM_MODES))}")
         if not 0.0 < norm_rate <= 1.0:
@@ -367,9 +376,8 @@ class DiffusionValueNet(nn.Module):
         at batch B*n (row b*n + j is sample j of pair b). Reparameterised: differentiable w.r.t. act and the
         parameters. deterministic / noise ([T, B*n, 1]) as in DiffusionSchedule.p_sample_loop."""
         B = obs.shape[0]
-        x = self.schedule.p_sample_loop(self.eps_net.chain_eps_fn(torch.cat((obs, act), dim=-1), n), (B * n, 1),
-                                        clip=self._clip, deterministic=deterministic, generator=generator,
-                                        noise=noise)
+        x = sample_chain(self.eps_net, self.schedule, torch.cat((obs, act), dim=-1), n, (B * n, 1), self._clip,
+                         deterministic, generator, noise, compile_chain=self.compile_chain)
         z = self.denormalise(x.squeeze(1))
         self._last_samples = (z.detach(), n)
         return z.view(B, n) if n > 1 else z

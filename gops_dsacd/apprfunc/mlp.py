@@ -10,8 +10,10 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from gops_dsacd.apprfunc.activation import Mish
+
 ACTIVATIONS: dict[str, type[nn.Module]] = {
-    "relu": nn.ReLU, "gelu": nn.GELU, "mish": nn.Mish, "tanh": nn.Tanh, "elu": nn.ELU,
+    "relu": nn.ReLU, "gelu": nn.GELU, "mish": Mish, "tanh": nn.Tanh, "elu": nn.ELU,
     "linear": nn.Identity, "sigmoid": nn.Sigmoid, "softplus": nn.Softplus,
 }
 

@@ -34,12 +34,44 @@ def get_apprfunc_dict(key: str, **kwargs: Any) -> dict[str, Any]:
     return d
 
 
-def create_apprfunc(**kwargs: Any) -> nn.Module:
-    """Build `kwargs["apprfunc"]/kwargs["name"]` with the constructor arguments found in kwargs."""
+def apprfunc_call_args(**kwargs: Any) -> dict[str, Any]:
+    """The arguments create_apprfunc passes to the class for these kwargs, with the constructor's own defaults
+    filled in (what the network is actually built with)."""
     key = f"{kwargs['apprfunc']}/{kwargs['name']}"
     cls, defaults = APPRFUNC_REGISTRY.get(key)
     args = {**defaults, **{k: v for k, v in kwargs.items() if k not in ("apprfunc", "name")}}
     params = inspect.signature(cls).parameters
     if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
         args = {k: v for k, v in args.items() if k in params}
-    return cls(**args)
+    for name, p in params.items():
+        if p.default is not inspect.Parameter.empty and p.kind is not inspect.Parameter.VAR_KEYWORD:
+            args.setdefault(name, p.default)
+    return args
+
+
+def network_config_keys(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The `value_*` / `policy_*` config keys of every argument the networks are built with from these kwargs
+    (func type and name, given values and constructor defaults): recorded in config.json, a run rebuilds the same
+    networks even after a default changes. Only keys the config knows, with plain values (lists for tuples)."""
+    from gops_dsacd.utils.config import KEYS  # lazy: config imports nothing from here, keep it that way
+
+    out: dict[str, Any] = {}
+    for key in ("value", "policy"):
+        if f"{key}_func_type" not in kwargs or f"{key}_func_name" not in kwargs:
+            continue
+        args = apprfunc_call_args(**get_apprfunc_dict(key, **kwargs))
+        entries = {"func_type": kwargs[f"{key}_func_type"], "func_name": kwargs[f"{key}_func_name"], **args}
+        for name, value in entries.items():
+            full = f"{key}_{name}"
+            if isinstance(value, tuple):
+                value = list(value)
+            if full in KEYS and (value is None or isinstance(value, (bool, int, float, str, list))):
+                out[full] = value
+    return out
+
+
+def create_apprfunc(**kwargs: Any) -> nn.Module:
+    """Build `kwargs["apprfunc"]/kwargs["name"]` with the constructor arguments found in kwargs."""
+    key = f"{kwargs['apprfunc']}/{kwargs['name']}"
+    cls, _ = APPRFUNC_REGISTRY.get(key)
+    return cls(**apprfunc_call_args(**kwargs))

@@ -110,6 +110,8 @@ register_keys({
         "cosine_s": _spec("float", **POS_FLOAT, doc="cosine schedule offset"),
         "time_dim": _spec("int", **POS_INT, doc="sinusoidal time-embedding size"),
         "time_hidden": _spec("int", **POS_INT, doc="hidden size of the time-embedding MLP"),
+        "compile_chain": _spec("bool", doc="run each reverse chain of >= 64 rows as one torch.compile graph "
+                                           "(faster updates after a one-off compilation; docs/benchmarks.md)"),
     }.items()},
     "policy_clip_gradient": _spec("str", *_choice("hard", "inward"),
                                   doc="gradient of the action-box clip of x0: none outside, or the inward part"),

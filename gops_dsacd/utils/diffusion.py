@@ -2,7 +2,8 @@
 
 Conventions (generic over the sample shape and the conditioning):
 - A step index `t` is 0-based: t = 0..T-1 stands for the paper's t = 1..T. It is either a LongTensor of shape [B]
-  (one step per sample, as in training) or a 0-d LongTensor (one step for the whole batch, as in sampling).
+  (one step per sample, as in training) or, for one step of the whole batch, a Python int (what the sampling loops
+  pass: indexing with it needs no host sync and torch.compile traces it as a constant) or a 0-d LongTensor.
 - `eps_fn(x_t, t) -> eps` predicts the noise of x_t; it closes over whatever it is conditioned on (s, or (s, a)).
 - Every buffer is derived from the constructor arguments and is non-persistent: it stays out of state_dict, so a
   checkpoint can never silently replace the schedule that the Python-float copies below were built from.
@@ -16,7 +17,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+EpsFn = Callable[[torch.Tensor, "int | torch.Tensor"], torch.Tensor]
 SCHEDULES = ("vp", "linear", "cosine")
 CLIP_GRADIENTS = ("hard", "inward")
 
@@ -136,15 +137,14 @@ class DiffusionSchedule(nn.Module):
         return mean, var, self._at(self.posterior_log_variance, t, x_t).expand_as(x_t)
 
     def _loop_tensors(self, device: torch.device, dtype: torch.dtype) -> tuple:
-        """(step indices, sqrt(1/ab), posterior coef2, sqrt(ab_prev), std) in loop order, made once per device and
-        dtype. Built outside inference mode so that a chain with autograd can use what an acting call cached."""
+        """(sqrt(1/ab), posterior coef2, sqrt(ab_prev), std) in loop order, made once per device and dtype. Built
+        outside inference mode so that a chain with autograd can use what an acting call cached."""
         key = (device, dtype)
         if key not in self._cache:
             with torch.inference_mode(False), torch.no_grad():
                 def rev(v: torch.Tensor) -> tuple[torch.Tensor, ...]:
                     return v.flip(0).to(device, dtype).unbind(0)
-                self._cache[key] = (torch.arange(self.num_steps - 1, -1, -1, device=device).unbind(0),
-                                    rev(self.sqrt_recip_alpha_bars), rev(self.posterior_mean_coef2),
+                self._cache[key] = (rev(self.sqrt_recip_alpha_bars), rev(self.posterior_mean_coef2),
                                     rev(self.alpha_bars_prev.sqrt()), self._loop_std.to(device, dtype))
         return self._cache[key]
 
@@ -171,7 +171,7 @@ class DiffusionSchedule(nn.Module):
         noise: optional pre-drawn [T, *shape] noise (see draw_noise), e.g. shared between twin networks.
         """
         device, dtype, T = self.betas.device, self.betas.dtype, self.num_steps
-        idx, ra, c2_t, _, std = self._loop_tensors(device, dtype)
+        ra, c2_t, _, std = self._loop_tensors(device, dtype)
         if noise is not None and tuple(noise.shape) != (T, *shape):
             raise ValueError(f"noise has shape {tuple(noise.shape)}; expected (num_steps, *shape) = {(T, *shape)}")
         if deterministic:
@@ -182,7 +182,7 @@ class DiffusionSchedule(nn.Module):
             # std_k * noise_k for every step in one op; the last step adds none.
             scaled = (noise[1:] * std[:T - 1].view(T - 1, *(1,) * len(shape))).unbind(0)
         for k, (rm1, c1, c2, _) in enumerate(self._loop):
-            x0 = torch.add(x * ra[k], eps_fn(x, idx[k]), alpha=-rm1)  # predict_x0
+            x0 = torch.add(x * ra[k], eps_fn(x, T - 1 - k), alpha=-rm1)  # predict_x0
             if clip is not None:
                 x0 = clamp_box(x0, *clip, gradient=clip_gradient)
             if k == T - 1:
@@ -200,10 +200,10 @@ class DiffusionSchedule(nn.Module):
         option for twin value networks. Differentiable like p_sample_loop.
         """
         device, dtype = self.betas.device, self.betas.dtype
-        idx, ra, _, sab_prev, _ = self._loop_tensors(device, dtype)
+        ra, _, sab_prev, _ = self._loop_tensors(device, dtype)
         x = noise[0] if noise is not None else torch.randn(shape, generator=generator, device=device, dtype=dtype)
         for k, (rm1, _, _, s1ab_prev) in enumerate(self._loop):
-            eps = eps_fn(x, idx[k])
+            eps = eps_fn(x, self.num_steps - 1 - k)
             x0 = torch.add(x * ra[k], eps, alpha=-rm1)
             if clip is not None:
                 x0 = x0.clamp(*clip)
