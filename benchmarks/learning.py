@@ -16,6 +16,7 @@ Modes (every number is also a command-line key):
        --iterations 3000 by default, 1 000 warm-up samples, alpha every 250 updates, evaluation every
        iterations / 20 with 3 episodes. Sized for this 2-core CPU (see docs/results.md for the time it took).
   gpu: the scripts' own networks (3 x 256, T = 20), 4 envs x 5 steps and one update of batch 256 per iteration,
+       compiled diffusion chains (--no-compile to switch off; cpu mode: off, --compile to switch on),
        --iterations 30000 by default, meant for one H100 (about 10 minutes per DSAC-D run at an estimated
        20 ms per update; not measured: no GPU was lent to this task); run with --device cuda.
 
@@ -55,6 +56,8 @@ MODES: dict[str, dict[str, Any]] = {
     "gpu": dict(iterations=30000, hidden=None, steps=20, vector_env_num=4, sample_batch_size=20,
                 replay_batch_size=256, buffer_warm_size=10000, delay_alpha_update=2000, num_eval_episode=5),
 }
+# compiled diffusion chains (docs/benchmarks.md): worth their minutes of compiling only on long runs
+COMPILE_BY_MODE = {"cpu": False, "gpu": True}
 
 
 def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: str) -> dict[str, Any]:
@@ -71,10 +74,12 @@ def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: st
               enable_cuda=a.device == "cuda")
     if m["hidden"] is not None:
         kw.update(value_hidden_sizes=m["hidden"], policy_hidden_sizes=m["hidden"])
+    compiled = COMPILE_BY_MODE[a.mode] if a.compile is None else a.compile
     if alg in ("DSACD", "DACER"):
-        kw.update(policy_num_steps=m["steps"], delay_alpha_update=m["delay_alpha_update"])
+        kw.update(policy_num_steps=m["steps"], delay_alpha_update=m["delay_alpha_update"],
+                  policy_compile_chain=compiled)
     if alg == "DSACD":
-        kw.update(value_num_steps=m["steps"])
+        kw.update(value_num_steps=m["steps"], value_compile_chain=compiled)
     return kw
 
 
@@ -162,6 +167,8 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--iterations", type=int, default=None, help="update budget per run (default: the mode's)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
+                   help="compiled diffusion chains (default: off in cpu mode, on in gpu mode)")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     a.iterations = a.iterations or MODES[a.mode]["iterations"]
