@@ -2,7 +2,7 @@
 scenario (env_id veh_meeting_static_obstacle): pass an obstacle on the reference line on the left or the right.
 
 A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps; the
-learning rates are those that kept DSAC-T stable here (not yet measured with this algorithm on this task). Run
+learning rates are those that kept DSAC-T stable here; results of this script: docs/results.md. Run
 with OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACD_<time>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
@@ -25,9 +25,13 @@ KWARGS = {
     "value_schedule": "vp",
     "value_beta_min": 0.1,
     "value_beta_max": 10.0,
-    "value_norm_mode": "running",
+    # Fixed return normalisation from the reward bounds (returns between about -110, a collision, and -10): the
+    # running statistics fed from rewards see the rare -100 penalty as reward spread and set z_std near 400, so
+    # the DVN's targets span 1 % of its unit (measured: every evaluation collided; docs/results.md)
+    "value_norm_mode": "fixed",
+    "value_norm_shift": -60.0,
+    "value_norm_scale": 40.0,
     "value_norm_source": "reward",
-    "value_norm_rate": 0.005,
     "value_mean_estimator": "mean_head",
     "value_mean_head_body": "separate",
     "value_mean_head_target": "mean",
