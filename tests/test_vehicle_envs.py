@@ -324,3 +324,17 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
     with pytest.raises(SystemExit, match="this analysis needs"):
         other = "analyze_crossroad.py" if script == "analyze_static_obstacle.py" else "analyze_static_obstacle.py"
         runpy.run_path(os.path.join(ROOT, "example_run", other))["main"]([folder, "--runs", "1"])
+    fresh = runpy.run_path(os.path.join(ROOT, "example_run", "evaluate_vehicle_episodes.py"))["main"](
+        [folder, "--episodes", "2", "--stochastic", "--out", str(tmp_path / "fresh.csv")])
+    assert fresh["returns"].shape == (2,) and 0 <= fresh["collisions"] <= 2
+    assert len((tmp_path / "fresh.csv").read_text().splitlines()) == 3
+
+
+def test_fresh_episodes_count_collisions_of_a_straight_policy_and_none_of_a_swerve():
+    env = create_env(env_id="veh_meeting_static_obstacle")
+    straight = analysis.fresh_episodes(env, analysis.scripted_swerve(env, 0), 3)
+    swerve = analysis.fresh_episodes(env, analysis.scripted_swerve(env, 1), 3)
+    assert straight["collisions"] == 3 and swerve["collisions"] == 0 and swerve["off_road"] == 0
+    assert swerve["mean_return"] > straight["mean_return"] and straight["returns"].shape == (3,)
+    assert [r["x"][0] for r in swerve["runs"]] == [r["x"][0] for r in analysis.fresh_episodes(
+        env, analysis.scripted_swerve(env, 1), 3)["runs"]]  # same seeds, same starts

@@ -126,6 +126,20 @@ def write_csv(path: str, header: Sequence[str], rows: Sequence[Sequence[Any]]) -
     return path
 
 
+FRESH_SEED = 50_000  # episode seeds from here: above every seed training (seed + k) and evaluation use
+
+
+def fresh_episodes(env: Any, policy: Policy, n: int, seed: int = FRESH_SEED) -> dict[str, Any]:
+    """n episodes of either scenario from seeds seed, seed + 1, ... (randomised starts, drawn styles): return
+    (mean, std), collision and off-road counts. torch is seeded so that a stochastic network policy repeats."""
+    torch.manual_seed(seed)
+    runs = [rollout(env, policy, seed + k) for k in range(n)]
+    returns = np.asarray([r["return"] for r in runs])
+    return {"runs": runs, "returns": returns, "mean_return": float(returns.mean()),
+            "std_return": float(returns.std()), "collisions": sum(r["collision"] for r in runs),
+            "off_road": sum(r["off_road"] for r in runs)}
+
+
 # ---------------------------------------------------------------------- scenario 1: static obstacle
 def classify_pass(run: dict[str, Any], obstacle: Sequence[float]) -> str:
     """"left" / "right": the ego passed the obstacle's centre (x) on that side without colliding or leaving the

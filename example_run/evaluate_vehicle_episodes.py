@@ -1,0 +1,50 @@
+"""Fresh episodes of a policy trained on either vehicle scenario: randomised starts (and, on the crossroads, drawn
+styles) from seeds that no training or evaluation used (50 000 onwards by default); return, collisions, off road.
+
+    python example_run/evaluate_vehicle_episodes.py results/veh_meeting_crossroad/DSACD_<time> --episodes 90
+    python example_run/evaluate_vehicle_episodes.py <folder> --iteration last --stochastic
+
+Writes <folder>/fresh_<iteration>_<deterministic|stochastic>.csv (one row per episode) unless --out names a file.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+
+from gops_dsacd.create_pkg.create_env import create_env
+from gops_dsacd.env.env_vehicle import analysis
+from gops_dsacd.utils.policy_runner import load_policy
+
+ENV_IDS = ("veh_meeting_static_obstacle", "veh_meeting_crossroad")
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("folder", help="results folder with config.json and apprfunc/")
+    p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic mode")
+    p.add_argument("--seed", type=int, default=analysis.FRESH_SEED, help="first episode seed")
+    p.add_argument("--out", default=None, help="CSV path")
+    a = p.parse_args(argv)
+    if a.episodes < 1:
+        p.error(f"--episodes {a.episodes}: allowed: an integer >= 1")
+    args, alg, path = load_policy(a.folder, a.iteration)
+    if args["env_id"] not in ENV_IDS:
+        raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; allowed: {', '.join(ENV_IDS)}")
+    env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
+    result = analysis.fresh_episodes(env, analysis.network_policy(alg.networks, not a.stochastic), a.episodes, a.seed)
+    mode = "stochastic" if a.stochastic else "deterministic"
+    name = os.path.splitext(os.path.basename(path))[0]
+    out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}.csv")
+    analysis.write_csv(out, ["seed", "return", "steps", "collision", "off_road"],
+                       [[a.seed + k, r["return"], len(r["rew"]), int(r["collision"]), int(r["off_road"])]
+                        for k, r in enumerate(result["runs"])])
+    print(f"{args['algorithm']} ({name}), {a.episodes} fresh {mode} episodes from seed {a.seed}: return "
+          f"{result['mean_return']:.1f} +- {result['std_return']:.1f}, collisions {result['collisions']}, "
+          f"off road {result['off_road']}; {out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
