@@ -203,6 +203,7 @@ def main(argv: Sequence[str] | None = None) -> str:
     variants = ["eager", "compiled"] if a.compile else ["eager"]
     algs: dict[str, Any] = {}
     first_updates: dict[str, float] = {}  # updates 0 (with the entropy estimate) and 1: where compiled chains compile
+    fns: dict[str, Callable[[], Any]] = {}
     for variant in variants:
         suffix = "" if variant == "eager" else " (compiled chains)"
         for name in ("DSACD", "DACER", "DSACT"):
@@ -214,10 +215,8 @@ def main(argv: Sequence[str] | None = None) -> str:
             for iteration in (0, 1):
                 alg.local_update(batches[iteration], iteration)
             first_updates[name + suffix] = time.perf_counter() - t0
-    fns: dict[str, Callable[[], Any]] = {}
-    for variant in variants:
-        suffix = "" if variant == "eager" else " (compiled chains)"
-        fns.update({label + suffix: fn for label, fn in part_fns(algs["DSACD" + suffix], batches[0]).items()})
+            if name == "DSACD":
+                fns.update({label + suffix: fn for label, fn in part_fns(alg, batches[0]).items()})
     hidden = [int(h) for h in a.hidden.split(",")]
     # Interleaved: every repeat times every part, every whole update and the matrix products once, so that a load
     # change on a shared machine moves all of them alike (the medians then compare as ratios)

@@ -52,12 +52,12 @@ PAPER = {("DSACD", "hopper"): 4573, ("DACER", "hopper"): 4104, ("DSACT", "hopper
          ("TD3", "inverteddoublependulum"): 9347}
 MODES: dict[str, dict[str, Any]] = {
     "cpu": dict(iterations=3000, hidden=[64, 64], steps=10, vector_env_num=4, sample_batch_size=4,
-                replay_batch_size=128, buffer_warm_size=1000, delay_alpha_update=250, num_eval_episode=3),
+                replay_batch_size=128, buffer_warm_size=1000, delay_alpha_update=250, num_eval_episode=3,
+                compile=False),
     "gpu": dict(iterations=30000, hidden=None, steps=20, vector_env_num=4, sample_batch_size=20,
-                replay_batch_size=256, buffer_warm_size=10000, delay_alpha_update=2000, num_eval_episode=5),
-}
-# compiled diffusion chains (docs/benchmarks.md): worth their minutes of compiling only on long runs
-COMPILE_BY_MODE = {"cpu": False, "gpu": True}
+                replay_batch_size=256, buffer_warm_size=10000, delay_alpha_update=2000, num_eval_episode=5,
+                compile=True),
+}  # compile: compiled diffusion chains (docs/benchmarks.md), worth their minutes of compiling only on long runs
 
 
 def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: str) -> dict[str, Any]:
@@ -74,7 +74,7 @@ def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: st
               enable_cuda=a.device == "cuda")
     if m["hidden"] is not None:
         kw.update(value_hidden_sizes=m["hidden"], policy_hidden_sizes=m["hidden"])
-    compiled = COMPILE_BY_MODE[a.mode] if a.compile is None else a.compile
+    compiled = m["compile"] if a.compile is None else a.compile
     if alg in ("DSACD", "DACER"):
         kw.update(policy_num_steps=m["steps"], delay_alpha_update=m["delay_alpha_update"],
                   policy_compile_chain=compiled)

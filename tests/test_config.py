@@ -134,7 +134,7 @@ def test_config_json_records_network_defaults_so_a_changed_default_still_rebuild
     assert cfg["value_mean_head_body"] == "separate" and cfg["value_hidden_activation"] == "mish"
     assert cfg["value_sample_clip"] == 5.0 and cfg["value_ddim_steps"] is None and cfg["policy_compile_chain"] is False
     validate_config(cfg, allow_derived=True)  # every recorded key is a known key with an allowed value
-    old = APPRFUNC_REGISTRY._entries["DIFFUSION/DiffusionValueNet"]
+    old = APPRFUNC_REGISTRY.snapshot()
     try:
         register("DIFFUSION", "DiffusionValueNet", "gops_dsacd.apprfunc.diffusion_net:DiffusionValueNet",
                  overwrite=True, mean_head_body="shared")  # a later version changes the default
@@ -143,4 +143,4 @@ def test_config_json_records_network_defaults_so_a_changed_default_still_rebuild
         _, alg, _ = load_policy(kw["save_folder"], 4)  # the saved weights load into the rebuilt networks
         assert alg.networks.q1.mean_head_body == "separate"
     finally:
-        APPRFUNC_REGISTRY._entries["DIFFUSION/DiffusionValueNet"] = old
+        APPRFUNC_REGISTRY.restore(old)

@@ -87,7 +87,7 @@ class ConditionalEpsMLP(nn.Module):
         act, tail = self._tail()
 
         def eps_fn(x_t: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
-            return tail(act(torch.addmm(bases[t if isinstance(t, int) else int(t)], x_t, w_x_t)))
+            return tail(act(torch.addmm(bases[int(t)], x_t, w_x_t)))
 
         return eps_fn
 

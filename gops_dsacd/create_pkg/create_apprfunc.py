@@ -7,6 +7,7 @@ from typing import Any
 from torch import nn
 
 from gops_dsacd.create_pkg.registry import Registry
+from gops_dsacd.utils.config import KEYS
 
 APPRFUNC_REGISTRY = Registry("apprfunc", "func_type/func_name")
 
@@ -53,8 +54,6 @@ def network_config_keys(kwargs: dict[str, Any]) -> dict[str, Any]:
     """The `value_*` / `policy_*` config keys of every argument the networks are built with from these kwargs
     (func type and name, given values and constructor defaults): recorded in config.json, a run rebuilds the same
     networks even after a default changes. Only keys the config knows, with plain values (lists for tuples)."""
-    from gops_dsacd.utils.config import KEYS  # lazy: config imports nothing from here, keep it that way
-
     out: dict[str, Any] = {}
     for key in ("value", "policy"):
         if f"{key}_func_type" not in kwargs or f"{key}_func_name" not in kwargs:
