@@ -40,7 +40,8 @@ from gops_dsacd.create_pkg.create_alg import create_alg  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name  # noqa: E402
 
 
-def alg_kwargs(name: str, a: argparse.Namespace, compiled: bool = False) -> dict[str, Any]:
+def alg_kwargs(name: str, a: argparse.Namespace, compiled: bool = False,
+               policy_dtype: str = "float32") -> dict[str, Any]:
     hidden = [int(h) for h in a.hidden.split(",")]
     kw = dict(algorithm=name, obsv_dim=a.obs, action_dim=a.act, action_type="continu",
               action_high_limit=[1.0] * a.act, action_low_limit=[-1.0] * a.act, enable_cuda=a.device == "cuda",
@@ -55,6 +56,8 @@ def alg_kwargs(name: str, a: argparse.Namespace, compiled: bool = False) -> dict
         kw.update(value_hidden_activation="gelu", policy_hidden_activation="gelu")
     if compiled:
         kw.update(policy_compile_chain=True, value_compile_chain=name == "DSACD")
+    if name != "DSACT":
+        kw.update(policy_matmul_dtype=policy_dtype)
     return kw
 
 
@@ -125,10 +128,11 @@ def whole_update(alg: Any, batches: list[dict[str, torch.Tensor]], start: int = 
     return step
 
 
-def matmul_throughput(m: int, k: int, n: int, a: argparse.Namespace, seconds: float = 0.5) -> float:
-    """FLOP/s of an [m, k] x [k, n] float32 product on the device (2 m k n per product)."""
-    x = torch.randn(m, k, device=a.device)
-    w = torch.randn(k, n, device=a.device)
+def matmul_throughput(m: int, k: int, n: int, a: argparse.Namespace, seconds: float = 0.5,
+                      dtype: torch.dtype = torch.float32) -> float:
+    """FLOP/s of an [m, k] x [k, n] product in dtype on the device (2 m k n per product)."""
+    x = torch.randn(m, k, device=a.device, dtype=dtype)
+    w = torch.randn(k, n, device=a.device, dtype=dtype)
     torch.mm(x, w)
     count, t0 = 0, time.perf_counter()
     sync(a.device)
@@ -172,6 +176,8 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--compile", action="store_true", help="also time DSAC-D and DACER with compiled chains")
+    p.add_argument("--bf16", action="store_true", help="also time DSAC-D and DACER with policy_matmul_dtype "
+                   "bfloat16 (compiled chains with --compile); the DVN stays float32")
     p.add_argument("--out", default=None)
     p.add_argument("--quick", action="store_true", help="tiny sizes and counts (for tests)")
     a = p.parse_args(argv)
@@ -200,17 +206,18 @@ def main(argv: Sequence[str] | None = None) -> str:
     rss0 = peak_rss_kib()
     if a.device == "cuda":
         torch.cuda.reset_peak_memory_stats()
-    variants = ["eager", "compiled"] if a.compile else ["eager"]
+    variants = [("", False, "float32")] + ([(" (compiled chains)", True, "float32")] if a.compile else [])
+    if a.bf16:
+        variants.append((" (compiled, bf16 policy)" if a.compile else " (bf16 policy)", a.compile, "bfloat16"))
     algs: dict[str, Any] = {}
     first_updates: dict[str, float] = {}  # updates 0 (with the entropy estimate) and 1: where compiled chains compile
     fns: dict[str, Callable[[], Any]] = {}
-    for variant in variants:
-        suffix = "" if variant == "eager" else " (compiled chains)"
+    for suffix, compiled, policy_dtype in variants:
         for name in ("DSACD", "DACER", "DSACT"):
-            if name == "DSACT" and variant != "eager":
-                continue  # no diffusion chain to compile
+            if name == "DSACT" and suffix:
+                continue  # no diffusion chain to compile or to run in bfloat16
             torch.manual_seed(0)
-            alg = algs[name + suffix] = create_alg(**alg_kwargs(name, a, variant != "eager"))
+            alg = algs[name + suffix] = create_alg(**alg_kwargs(name, a, compiled, policy_dtype))
             t0 = time.perf_counter()
             for iteration in (0, 1):
                 alg.local_update(batches[iteration], iteration)
@@ -225,12 +232,14 @@ def main(argv: Sequence[str] | None = None) -> str:
     for fn in timers.values():  # one untimed call each
         fn()
     sec: dict[str, list[float]] = {label: [] for label in timers}
-    flops_s: dict[str, list[float]] = {"peak": [], "at_size": []}
+    flops_s: dict[str, list[float]] = {"peak": [], "at_size": [], "peak_bf16": []}
     for _ in range(a.repeats):
         for label, fn in timers.items():
             sec[label] += time_it(fn, argparse.Namespace(**{**vars(a), "repeats": 1}), counts[label])
         flops_s["peak"].append(matmul_throughput(2048, 2048, 2048, a, 0.3))
         flops_s["at_size"].append(matmul_throughput(a.batch, hidden[0], hidden[-1], a, 0.3))
+        if a.bf16:
+            flops_s["peak_bf16"].append(matmul_throughput(2048, 2048, 2048, a, 0.3, torch.bfloat16))
     med = {label: 1e3 * statistics.median(v) for label, v in sec.items()}
     rows = [[label, f"{med[label]:.1f}", f"{1e3 * min(sec[label]):.1f}-{1e3 * max(sec[label]):.1f}"] for label in fns]
     lines += [f"### Parts of one DSAC-D update (ms, median of {a.repeats} interleaved repeats; min-max)", "",
@@ -250,8 +259,11 @@ def main(argv: Sequence[str] | None = None) -> str:
                   ["matmul 2048 x 2048 x 2048 (peak)", f"{peak / 1e9:.1f} GFLOP/s"],
                   [f"matmul {a.batch} x {hidden[0]} x {hidden[-1]} (the update's shape)",
                    f"{at_size / 1e9:.1f} GFLOP/s"]]
+    if a.bf16:
+        quantities.append(["matmul 2048 x 2048 x 2048, bfloat16 (peak)",
+                           f"{statistics.median(flops_s['peak_bf16']) / 1e9:.1f} GFLOP/s"])
     for name in algs:
-        if name.startswith("DSACD"):
+        if name.startswith("DSACD") and "bf16" not in name:  # a bf16 update has no single-dtype peak to divide by
             achieved = flops_mean / (whole_ms[name] / 1e3)
             quantities += [[f"{name}: achieved (mean FLOPs / median update time)", f"{achieved / 1e9:.1f} GFLOP/s"],
                            [f"{name}: fraction of peak", f"{achieved / peak:.3g}"],

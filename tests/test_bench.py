@@ -50,14 +50,16 @@ def _load(name: str):
 
 
 def test_dsac_d_benchmark_reports_parts_whole_updates_and_throughput(tmp_path):
-    text = _load("bench_dsac_d").main(["--quick", "--out", str(tmp_path / "b.md")])
+    text = _load("bench_dsac_d").main(["--quick", "--bf16", "--out", str(tmp_path / "b.md")])
     got = {r[0]: r[1:] for r in rows(text)}
     for part in ("target (inference)", "DVN loss, fwd + bwd", "actor chain, fwd + bwd",
-                 "mixture entropy (one estimate)", "DSACD", "DACER", "DSACT"):
+                 "mixture entropy (one estimate)", "DSACD", "DACER", "DSACT", "actor chain, fwd + bwd (bf16 policy)",
+                 "DACER (bf16 policy)", "DSACD (bf16 policy)"):
         assert float(got[part][0]) > 0, part
     assert float(got["matrix-product FLOPs, update with policy step"][0].split()[0]) > \
         float(got["matrix-product FLOPs, critic-only update"][0].split()[0]) > 0
     assert 0 < float(got["DSACD: fraction of peak"][0]) and "Peak memory" in text
+    assert "DSACD (bf16 policy): fraction of peak" not in got  # no single-dtype peak for a mixed update
 
 
 def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):

@@ -343,3 +343,47 @@ def test_compile_chain_must_be_a_bool(bad) -> None:
         DiffusionNet(**SMALL, compile_chain=bad)
     with pytest.raises(ValueError, match="compile_chain"):
         DiffusionValueNet(3, 2, compile_chain=bad)
+
+
+def test_bfloat16_matmuls_give_float32_outputs_close_to_float32_and_gradients_everywhere() -> None:
+    """matmul_dtype='bfloat16': the denoiser's hidden layers in bfloat16 (8 bits of mantissa), the chain in float32.
+    Same weights, same noise: a 20-step chain's actions agree to bfloat16 precision, not bit for bit, and every
+    float32 parameter still gets a gradient through the casts."""
+    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    torch.manual_seed(0)
+    ref = DiffusionNet(**SMALL, num_steps=20)
+    low = DiffusionNet(**SMALL, num_steps=20, matmul_dtype="bfloat16")
+    low.load_state_dict(ref.state_dict())
+    obs = torch.randn(64, 3)
+    a_ref = ref.sample(obs, generator=torch.Generator().manual_seed(1))
+    a_low = low.sample(obs, generator=torch.Generator().manual_seed(1))
+    assert a_low.dtype == torch.float32 and all(p.dtype == torch.float32 for p in low.parameters())
+    err = (a_low - a_ref).abs()
+    assert 0 < err.max() < 0.1 and err.mean() < 0.02, (err.max(), err.mean())
+    a_low.sum().backward()
+    for name, p in low.named_parameters():
+        assert p.grad is not None and p.grad.dtype == torch.float32 and p.grad.abs().sum() > 0, name
+    eps_ref = ref.eps(obs, a_ref.detach(), torch.full((64,), 5))
+    eps_low = low.eps(obs, a_ref.detach(), torch.full((64,), 5))  # the per-sample form (training loss) too
+    assert eps_low.dtype == torch.float32 and (eps_low - eps_ref).abs().max() < 0.05
+    dvn = DiffusionValueNet(3, 2, hidden_sizes=(16, 16), num_steps=3, matmul_dtype="bfloat16")
+    z = dvn.sample(obs, torch.zeros(64, 2))
+    assert z.dtype == torch.float32 and torch.isfinite(z).all()
+    with pytest.raises(ValueError, match="matmul_dtype='float16'; allowed: 'float32', 'bfloat16'"):
+        DiffusionNet(**SMALL, matmul_dtype="float16")
+
+
+def test_matmul_dtype_key_reaches_both_networks_and_bad_values_are_refused() -> None:
+    from gops_dsacd.create_pkg.create_alg import create_alg
+    from gops_dsacd.utils.config import ConfigError, validate_config
+    from tests.test_algorithms import make_kwargs
+
+    alg = create_alg(**make_kwargs("DSACD", policy_func_type="DIFFUSION", policy_func_name="DiffusionNet",
+                                   value_func_type="DIFFUSION", value_func_name="DiffusionValueNet",
+                                   policy_num_steps=3, value_num_steps=3, policy_matmul_dtype="bfloat16",
+                                   value_matmul_dtype="bfloat16"))
+    n = alg.networks
+    assert {n.policy.eps_net.matmul_dtype, n.q1.eps_net.matmul_dtype, n.q2_target.eps_net.matmul_dtype} == \
+        {torch.bfloat16}
+    with pytest.raises(ConfigError, match="policy_matmul_dtype"):
+        validate_config({"algorithm": "DACER", "env_id": "gym_pendulum", "policy_matmul_dtype": "half"})

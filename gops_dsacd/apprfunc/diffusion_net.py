@@ -18,6 +18,7 @@ from gops_dsacd.apprfunc.mlp import get_activation, mlp
 from gops_dsacd.utils.diffusion import CLIP_GRADIENTS, DiffusionSchedule, TimeEmbedding
 
 ACTION_BOX = (-1.0, 1.0)
+MATMUL_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 
 
 def activation_fn(name: str) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -30,14 +31,22 @@ class ConditionalEpsMLP(nn.Module):
 
     The first layer is a plain Linear (so state_dict is ordinary) but a chain applies it in parts:
     W [c; x_t; emb] + b = (W_c c + b) + W_x x_t + W_e emb, where only W_x x_t changes from step to step.
+
+    matmul_dtype "bfloat16": the hidden layers (products, biases, activations) run in bfloat16, from bfloat16 copies
+    of the float32 weights made once per call or chain (differentiable casts: gradients and optimizer state stay
+    float32); the output eps is float32, so the chain's own arithmetic stays float32. On CPUs with AMX or
+    AVX512-BF16 the products are 3 to 4 times faster (docs/benchmarks.md); elsewhere bfloat16 is emulated and slow.
     """
 
     def __init__(self, cond_dim: int, x_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
                  hidden_activation: str = "mish", num_steps: int = 20, time_dim: int = 16,
-                 time_hidden: int = 32) -> None:
+                 time_hidden: int = 32, matmul_dtype: str = "float32") -> None:
         super().__init__()
         if len(hidden_sizes) < 1:
             raise ValueError("hidden_sizes must name at least one layer")
+        if matmul_dtype not in MATMUL_DTYPES:
+            raise ValueError(f"matmul_dtype={matmul_dtype!r}; allowed: {', '.join(map(repr, MATMUL_DTYPES))}")
+        self.matmul_dtype = MATMUL_DTYPES[matmul_dtype]
         self.cond_dim, self.x_dim, self.time_dim = cond_dim, x_dim, time_dim
         self.hidden_activation = hidden_activation
         self.time_emb = TimeEmbedding(num_steps, time_dim, time_hidden, "mish")
@@ -51,7 +60,9 @@ class ConditionalEpsMLP(nn.Module):
         if emb.dim() == 1:
             emb = emb.expand(x_t.shape[0], -1)
         act, tail = self._tail()
-        return tail(act(self.first(torch.cat((cond, x_t, emb), dim=-1))))
+        dt = self.matmul_dtype
+        h = F.linear(torch.cat((cond, x_t, emb), dim=-1).to(dt), self.first.weight.to(dt), self.first.bias.to(dt))
+        return tail(act(h))
 
     def _tail(self) -> tuple[Callable[[torch.Tensor], torch.Tensor], Callable[[torch.Tensor], torch.Tensor]]:
         """(activation, layers after the first hidden one) as plain functions over this module's parameters.
@@ -59,14 +70,15 @@ class ConditionalEpsMLP(nn.Module):
         (Pre-transposed contiguous weights would make each batch-1 matrix-vector product ~30 % faster, but the
         transposed copy of a 256 x 256 weight costs as much as it saves over a 20-step chain: not done.)
         """
-        act = activation_fn(self.hidden_activation)
+        act, dt = activation_fn(self.hidden_activation), self.matmul_dtype
         linears = [m for m in self.rest if isinstance(m, nn.Linear)]
-        hidden, (w_out, b_out) = [(m.weight, m.bias) for m in linears[:-1]], (linears[-1].weight, linears[-1].bias)
+        hidden = [(m.weight.to(dt), m.bias.to(dt)) for m in linears[:-1]]  # no-op casts in float32
+        w_out, b_out = linears[-1].weight.to(dt), linears[-1].bias.to(dt)
 
         def tail(h: torch.Tensor) -> torch.Tensor:
             for w, b in hidden:
                 h = act(F.linear(h, w, b))
-            return F.linear(h, w_out, b_out)
+            return F.linear(h, w_out, b_out).float()
 
         return act, tail
 
@@ -82,12 +94,13 @@ class ConditionalEpsMLP(nn.Module):
         h_c = F.linear(cond, w_c, self.first.bias)
         if n > 1:
             h_c = h_c.repeat_interleave(n, dim=0)  # the cond part once per row, not once per sample
-        bases = (h_c.unsqueeze(0) + F.linear(self.time_emb.table(), w_e).unsqueeze(1)).unbind(0)
-        w_x_t = w_x.t().contiguous()  # a contiguous [x_dim, H] operand: ~30 % faster addmm at batch 1
+        dt = self.matmul_dtype
+        bases = (h_c.unsqueeze(0) + F.linear(self.time_emb.table(), w_e).unsqueeze(1)).to(dt).unbind(0)
+        w_x_t = w_x.t().contiguous().to(dt)  # a contiguous [x_dim, H] operand: ~30 % faster addmm at batch 1
         act, tail = self._tail()
 
         def eps_fn(x_t: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
-            return tail(act(torch.addmm(bases[int(t)], x_t, w_x_t)))
+            return tail(act(torch.addmm(bases[int(t)], x_t.to(dt), w_x_t)))
 
         return eps_fn
 
@@ -151,7 +164,7 @@ class DiffusionNet(nn.Module):
                  hidden_activation: str = "mish", num_steps: int = 20, schedule: str = "vp", beta_min: float = 0.1,
                  beta_max: float = 10.0, time_dim: int = 16, time_hidden: int = 32, beta_start: float = 1e-4,
                  beta_end: float = 2e-2, cosine_s: float = 0.008, clip_gradient: str = "hard",
-                 compile_chain: bool = False) -> None:
+                 compile_chain: bool = False, matmul_dtype: str = "float32") -> None:
         # Schedule options are named, not **kwargs: create_apprfunc hands every policy_* key to a **kwargs class.
         super().__init__()
         if clip_gradient not in CLIP_GRADIENTS:
@@ -161,7 +174,7 @@ class DiffusionNet(nn.Module):
         self.compile_chain = compile_chain
         self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
         self.eps_net = ConditionalEpsMLP(obs_dim, act_dim, hidden_sizes, hidden_activation, num_steps, time_dim,
-                                         time_hidden)
+                                         time_hidden, matmul_dtype)
 
     @property
     def num_steps(self) -> int:
@@ -263,7 +276,7 @@ class DiffusionValueNet(nn.Module):
                  norm_rate: float = 0.005, norm_scale: float = 1.0, norm_shift: float = 0.0,
                  norm_min_std: float = 1e-2, mean_estimator: str = "mean_head", mean_samples: int = 8,
                  ddim_steps: int | None = None, sample_clip: float | None = 5.0, mean_head_body: str = "separate",
-                 mean_head_weight: float = 1.0, compile_chain: bool = False) -> None:
+                 mean_head_weight: float = 1.0, compile_chain: bool = False, matmul_dtype: str = "float32") -> None:
         super().__init__()
         _check_compile_chain(compile_chain)
         self.compile_chain = compile_chain
@@ -295,7 +308,7 @@ class DiffusionValueNet(nn.Module):
         self.mean_estimator, self.mean_samples, self.ddim_steps = mean_estimator, mean_samples, ddim_steps
         self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
         self.eps_net = ConditionalEpsMLP(obs_dim + act_dim, 1, hidden_sizes, hidden_activation, num_steps, time_dim,
-                                         time_hidden)
+                                         time_hidden, matmul_dtype)  # the mean head stays float32
         self.mean_head_body, self.mean_head_weight = mean_head_body, float(mean_head_weight)
         self.mean_head: nn.Module | None = None
         if mean_estimator == "mean_head":

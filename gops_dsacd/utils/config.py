@@ -112,6 +112,8 @@ register_keys({
         "time_hidden": _spec("int", **POS_INT, doc="hidden size of the time-embedding MLP"),
         "compile_chain": _spec("bool", doc="run each reverse chain of >= 64 rows as one torch.compile graph "
                                            "(faster updates after a one-off compilation; docs/benchmarks.md)"),
+        "matmul_dtype": _spec("str", *_choice("float32", "bfloat16"),
+                              doc="dtype of the denoiser's hidden layers (bfloat16: AMX / AVX512-BF16 CPUs, GPUs)"),
     }.items()},
     "policy_clip_gradient": _spec("str", *_choice("hard", "inward"),
                                   doc="gradient of the action-box clip of x0: none outside, or the inward part"),
