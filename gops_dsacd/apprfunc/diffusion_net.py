@@ -111,6 +111,10 @@ class ConditionalEpsMLP(nn.Module):
 # Measured at HalfCheetah sizes, 1 thread (benchmarks/bench_dsac_d.py --compile): docs/benchmarks.md. Small batches
 # stay eager: a compiled call has a fixed overhead, and batch-1 acting was measured slower compiled.
 COMPILE_MIN_ROWS = 64
+# One function compiles to a graph per network kind (policy / DVN: other input widths), autograd or not, dtype and
+# batch-size class: DSAC-D beside DACER in one process needs more than dynamo's default limit of 8, past which the
+# chains would silently run eagerly. Raised for this function's compilations only.
+CHAIN_RECOMPILE_LIMIT = 64
 _compiled_chain: Callable | None = None
 _compile_error: str | None = None
 
@@ -137,7 +141,8 @@ def sample_chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: 
         if _compiled_chain is None:
             _compiled_chain = torch.compile(_chain, dynamic=True)
         try:
-            return _compiled_chain(eps_net, schedule, cond, n, noise, clip, clip_gradient)
+            with torch._dynamo.config.patch(recompile_limit=CHAIN_RECOMPILE_LIMIT):
+                return _compiled_chain(eps_net, schedule, cond, n, noise, clip, clip_gradient)
         except Exception as err:  # noqa: BLE001 - any compile failure: fall back to the eager chain below
             _compile_error = f"{type(err).__name__}: {err}"
             warnings.warn(f"compile_chain: torch.compile failed, the diffusion chains run eagerly from now on "
