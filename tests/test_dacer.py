@@ -101,11 +101,14 @@ PENDULUM = dict(value_hidden_sizes=[64, 64], policy_hidden_sizes=[64, 64], max_i
 
 
 def test_dacer_learns_pendulum(tmp_path):
+    """6 000 iterations: at 4 000 the seeds ended at -438 / -218 / -461 (max of the last 3 evaluations; seed 2
+    below the -450 bar), so rounding-level changes decided the test. At 6 000 seeds 0 to 3 reached -105 / -155 /
+    -186 / -159 (measured 2026-12-12, 55 to 83 s each here)."""
     from gops_dsacd.train import train
     from tests.conftest import pendulum_kwargs
 
-    kw = pendulum_kwargs("DACER", str(tmp_path / "dacer"), **PENDULUM, policy_num_steps=10,
-                         policy_hidden_activation="mish", delay_alpha_update=500)
+    kw = pendulum_kwargs("DACER", str(tmp_path / "dacer"), **{**PENDULUM, "max_iteration": 6000},
+                         policy_num_steps=10, policy_hidden_activation="mish", delay_alpha_update=500)
     evals = _evals(train(kw)["save_folder"])
     assert evals[0] < -900 and max(evals[-3:]) > -450, evals
 
