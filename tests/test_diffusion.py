@@ -365,12 +365,49 @@ def test_bfloat16_matmuls_give_float32_outputs_close_to_float32_and_gradients_ev
         assert p.grad is not None and p.grad.dtype == torch.float32 and p.grad.abs().sum() > 0, name
     eps_ref = ref.eps(obs, a_ref.detach(), torch.full((64,), 5))
     eps_low = low.eps(obs, a_ref.detach(), torch.full((64,), 5))  # the per-sample form (training loss) too
-    assert eps_low.dtype == torch.float32 and (eps_low - eps_ref).abs().max() < 0.05
-    dvn = DiffusionValueNet(3, 2, hidden_sizes=(16, 16), num_steps=3, matmul_dtype="bfloat16")
-    z = dvn.sample(obs, torch.zeros(64, 2))
-    assert z.dtype == torch.float32 and torch.isfinite(z).all()
+    assert eps_low.dtype == torch.float32 and 0 < (eps_low - eps_ref).abs().max() < 0.05
+    dvn_ref = DiffusionValueNet(3, 2, hidden_sizes=(16, 16), num_steps=3)
+    dvn_low = DiffusionValueNet(3, 2, hidden_sizes=(16, 16), num_steps=3, matmul_dtype="bfloat16")
+    dvn_low.load_state_dict(dvn_ref.state_dict())
+    act = torch.zeros(64, 2)
+    z_ref = dvn_ref.sample(obs, act, generator=torch.Generator().manual_seed(2))
+    z_low = dvn_low.sample(obs, act, generator=torch.Generator().manual_seed(2))
+    assert z_low.dtype == torch.float32 and 0 < (z_low - z_ref).abs().max() < 0.1
     with pytest.raises(ValueError, match="matmul_dtype='float16'; allowed: 'float32', 'bfloat16'"):
         DiffusionNet(**SMALL, matmul_dtype="float16")
+
+
+def test_default_matmul_dtype_keeps_the_parameters_dtype() -> None:
+    """'float32' means no casts: a float64 network samples in float64."""
+    torch.manual_seed(0)
+    net = DiffusionNet(**SMALL, num_steps=5).double()
+    obs = torch.randn(8, 3, dtype=torch.float64)
+    assert net.sample(obs).dtype == torch.float64
+    assert net.eps(obs, torch.zeros(8, 2, dtype=torch.float64), torch.full((8,), 2)).dtype == torch.float64
+
+
+def test_fast_mish_in_bfloat16_is_computed_in_float32() -> None:
+    x = torch.linspace(-12, 12, 20001)
+    for grad in (False, True):
+        xb = x.to(torch.bfloat16).requires_grad_(grad)
+        y = fast_mish(xb)
+        assert y.dtype == torch.bfloat16
+        # bfloat16 rounding of input and output only (the float32-in-bfloat16 formula was off by up to 0.025)
+        assert (y.double() - F.mish(xb.detach().double())).abs().max() < 0.01
+    assert float(fast_mish(torch.tensor([-8.0], dtype=torch.bfloat16))) < 0  # mish(-8) = -0.0027, not 0
+
+
+def test_compiled_bfloat16_chain_gives_the_eager_bfloat16_samples() -> None:
+    from gops_dsacd.apprfunc.diffusion_net import COMPILE_MIN_ROWS
+    torch.manual_seed(0)
+    eager = DiffusionNet(**COMPILE_SMALL, matmul_dtype="bfloat16")
+    compiled = DiffusionNet(**COMPILE_SMALL, matmul_dtype="bfloat16", compile_chain=True)
+    compiled.load_state_dict(eager.state_dict())
+    obs = torch.randn(COMPILE_MIN_ROWS, 3)
+    with torch.no_grad():
+        a_e = eager.sample(obs, generator=torch.Generator().manual_seed(1))
+        a_c = compiled.sample(obs, generator=torch.Generator().manual_seed(1))
+    assert a_c.dtype == torch.float32 and (a_e - a_c).abs().max() < 0.05
 
 
 def test_matmul_dtype_key_reaches_both_networks_and_bad_values_are_refused() -> None:
@@ -383,7 +420,6 @@ def test_matmul_dtype_key_reaches_both_networks_and_bad_values_are_refused() -> 
                                    policy_num_steps=3, value_num_steps=3, policy_matmul_dtype="bfloat16",
                                    value_matmul_dtype="bfloat16"))
     n = alg.networks
-    assert {n.policy.eps_net.matmul_dtype, n.q1.eps_net.matmul_dtype, n.q2_target.eps_net.matmul_dtype} == \
-        {torch.bfloat16}
+    assert {n.policy.eps_net.low_dtype, n.q1.eps_net.low_dtype, n.q2_target.eps_net.low_dtype} == {torch.bfloat16}
     with pytest.raises(ConfigError, match="policy_matmul_dtype"):
         validate_config({"algorithm": "DACER", "env_id": "gym_pendulum", "policy_matmul_dtype": "half"})

@@ -50,11 +50,15 @@ def mish_formula(x: torch.Tensor) -> torch.Tensor:
 
 
 def fast_mish(x: torch.Tensor) -> torch.Tensor:
-    """mish, vectorised for large CPU tensors, PyTorch's kernel otherwise; the traceable formula under compile."""
+    """mish, vectorised for large CPU tensors, PyTorch's kernel otherwise; the traceable formula under compile.
+    bfloat16 / float16 inputs are computed in float32 eagerly: x - 2x r cancels for negative x in 8 bits of
+    mantissa (mish(-8) came out 0); inductor upcasts the compiled formula by itself."""
     if torch.compiler.is_compiling():
         return mish_formula(x)
     if x.device.type != "cpu":
         return F.mish(x)
+    if x.dtype in (torch.bfloat16, torch.float16):
+        return fast_mish(x.float()).to(x.dtype)
     if x.requires_grad and torch.is_grad_enabled():
         return _Mish.apply(x) if x.numel() >= FAST_MISH_MIN_NUMEL_GRAD else F.mish(x)
     return _mish_values(x) if x.numel() >= FAST_MISH_MIN_NUMEL else F.mish(x)

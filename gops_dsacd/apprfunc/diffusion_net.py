@@ -18,7 +18,7 @@ from gops_dsacd.apprfunc.mlp import get_activation, mlp
 from gops_dsacd.utils.diffusion import CLIP_GRADIENTS, DiffusionSchedule, TimeEmbedding
 
 ACTION_BOX = (-1.0, 1.0)
-MATMUL_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+MATMUL_DTYPES = {"float32": None, "bfloat16": torch.bfloat16}  # None: the parameters' own dtype, no casts
 
 
 def activation_fn(name: str) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -32,10 +32,12 @@ class ConditionalEpsMLP(nn.Module):
     The first layer is a plain Linear (so state_dict is ordinary) but a chain applies it in parts:
     W [c; x_t; emb] + b = (W_c c + b) + W_x x_t + W_e emb, where only W_x x_t changes from step to step.
 
-    matmul_dtype "bfloat16": the hidden layers (products, biases, activations) run in bfloat16, from bfloat16 copies
-    of the float32 weights made once per call or chain (differentiable casts: gradients and optimizer state stay
-    float32); the output eps is float32, so the chain's own arithmetic stays float32. On CPUs with AMX or
-    AVX512-BF16 the products are 3 to 4 times faster (docs/benchmarks.md); elsewhere bfloat16 is emulated and slow.
+    matmul_dtype "bfloat16": the hidden layers (products, biases, activations, and their backward) run in
+    bfloat16, from bfloat16 copies of the weights made once per call or chain (differentiable casts; a chain's T
+    steps add their weight gradients up on that copy, in bfloat16, before it reaches the float32 .grad). The output
+    layer, the eps it returns, the chain's own arithmetic, the parameters and the optimizer stay in the parameters'
+    dtype. On CPUs with AMX or AVX512-BF16 the products are 3 to 4 times faster (docs/benchmarks.md); elsewhere
+    bfloat16 is emulated and slow. "float32" (default): no casts at all, everything in the parameters' dtype.
     """
 
     def __init__(self, cond_dim: int, x_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
@@ -46,7 +48,7 @@ class ConditionalEpsMLP(nn.Module):
             raise ValueError("hidden_sizes must name at least one layer")
         if matmul_dtype not in MATMUL_DTYPES:
             raise ValueError(f"matmul_dtype={matmul_dtype!r}; allowed: {', '.join(map(repr, MATMUL_DTYPES))}")
-        self.matmul_dtype = MATMUL_DTYPES[matmul_dtype]
+        self.matmul_dtype, self.low_dtype = matmul_dtype, MATMUL_DTYPES[matmul_dtype]
         self.cond_dim, self.x_dim, self.time_dim = cond_dim, x_dim, time_dim
         self.hidden_activation = hidden_activation
         self.time_emb = TimeEmbedding(num_steps, time_dim, time_hidden, "mish")
@@ -60,8 +62,8 @@ class ConditionalEpsMLP(nn.Module):
         if emb.dim() == 1:
             emb = emb.expand(x_t.shape[0], -1)
         act, tail = self._tail()
-        dt = self.matmul_dtype
-        h = F.linear(torch.cat((cond, x_t, emb), dim=-1).to(dt), self.first.weight.to(dt), self.first.bias.to(dt))
+        h, low = torch.cat((cond, x_t, emb), dim=-1), self.low_dtype
+        h = self.first(h) if low is None else F.linear(h.to(low), self.first.weight.to(low), self.first.bias.to(low))
         return tail(act(h))
 
     def _tail(self) -> tuple[Callable[[torch.Tensor], torch.Tensor], Callable[[torch.Tensor], torch.Tensor]]:
@@ -70,15 +72,15 @@ class ConditionalEpsMLP(nn.Module):
         (Pre-transposed contiguous weights would make each batch-1 matrix-vector product ~30 % faster, but the
         transposed copy of a 256 x 256 weight costs as much as it saves over a 20-step chain: not done.)
         """
-        act, dt = activation_fn(self.hidden_activation), self.matmul_dtype
+        act, low = activation_fn(self.hidden_activation), self.low_dtype
         linears = [m for m in self.rest if isinstance(m, nn.Linear)]
-        hidden = [(m.weight.to(dt), m.bias.to(dt)) for m in linears[:-1]]  # no-op casts in float32
-        w_out, b_out = linears[-1].weight.to(dt), linears[-1].bias.to(dt)
+        hidden = [(m.weight, m.bias) if low is None else (m.weight.to(low), m.bias.to(low)) for m in linears[:-1]]
+        w_out, b_out = linears[-1].weight, linears[-1].bias  # the small output layer in the parameters' dtype
 
         def tail(h: torch.Tensor) -> torch.Tensor:
             for w, b in hidden:
                 h = act(F.linear(h, w, b))
-            return F.linear(h, w_out, b_out).float()
+            return F.linear(h.to(w_out.dtype), w_out, b_out)  # .to: a no-op without low_dtype
 
         return act, tail
 
@@ -94,13 +96,16 @@ class ConditionalEpsMLP(nn.Module):
         h_c = F.linear(cond, w_c, self.first.bias)
         if n > 1:
             h_c = h_c.repeat_interleave(n, dim=0)  # the cond part once per row, not once per sample
-        dt = self.matmul_dtype
-        bases = (h_c.unsqueeze(0) + F.linear(self.time_emb.table(), w_e).unsqueeze(1)).to(dt).unbind(0)
-        w_x_t = w_x.t().contiguous().to(dt)  # a contiguous [x_dim, H] operand: ~30 % faster addmm at batch 1
+        low = self.low_dtype
+        bases = h_c.unsqueeze(0) + F.linear(self.time_emb.table(), w_e).unsqueeze(1)
+        w_x_t = w_x.t().contiguous()  # a contiguous [x_dim, H] operand: ~30 % faster addmm at batch 1
+        if low is not None:
+            bases, w_x_t = bases.to(low), w_x_t.to(low)
+        bases = bases.unbind(0)
         act, tail = self._tail()
 
         def eps_fn(x_t: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
-            return tail(act(torch.addmm(bases[int(t)], x_t.to(dt), w_x_t)))
+            return tail(act(torch.addmm(bases[int(t)], x_t if low is None else x_t.to(low), w_x_t)))
 
         return eps_fn
 
