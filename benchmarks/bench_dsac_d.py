@@ -12,8 +12,9 @@ batches already on the device, all in one invocation so that rows compare as rat
     backward) divided by its time, as a fraction of this machine's matrix-product throughput measured in the same
     run, both for a large square product (the peak) and at the update's own shapes (batch x 256 x 256);
 (d) peak memory: CUDA max_memory_allocated, or on CPU the growth of the process's peak resident set (VmHWM).
-With --compile, DSAC-D and DACER also run with policy_compile_chain = value_compile_chain = True (each diffusion
-chain one torch.compile graph) beside the eager ones, interleaved in the same repeats; the first calls, which
+With --compile, DSAC-D and DACER also run with policy_compile_chain = value_compile_chain = value_compile_loss =
+True (each diffusion chain, and the DVN loss, one torch.compile graph) beside the eager ones, interleaved in the
+same repeats; the first calls, which
 compile, are timed apart: "first 2 updates" (update 0 estimates the entropy; a cold inductor cache, e.g.
 TORCHINDUCTOR_CACHE_DIR set to an empty folder, shows the one-off compilation cost).
 
@@ -55,7 +56,7 @@ def alg_kwargs(name: str, a: argparse.Namespace, compiled: bool = False,
     else:
         kw.update(value_hidden_activation="gelu", policy_hidden_activation="gelu")
     if compiled:
-        kw.update(policy_compile_chain=True, value_compile_chain=name == "DSACD")
+        kw.update(policy_compile_chain=True, value_compile_chain=name == "DSACD", value_compile_loss=name == "DSACD")
     if name != "DSACT":
         kw.update(policy_matmul_dtype=policy_dtype)
     return kw

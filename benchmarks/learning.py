@@ -79,7 +79,7 @@ def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: st
         kw.update(policy_num_steps=m["steps"], delay_alpha_update=m["delay_alpha_update"],
                   policy_compile_chain=compiled)
     if alg == "DSACD":
-        kw.update(value_num_steps=m["steps"], value_compile_chain=compiled)
+        kw.update(value_num_steps=m["steps"], value_compile_chain=compiled, value_compile_loss=compiled)
     return kw
 
 

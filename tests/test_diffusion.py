@@ -318,8 +318,8 @@ def test_compiled_chain_falls_back_to_eager_with_a_warning_and_small_batches_sta
         calls.append(args[2].shape[0])
         raise RuntimeError("no C++ compiler here")
 
-    monkeypatch.setattr(dn, "_compiled_chain", broken)
-    monkeypatch.setattr(dn, "_compile_error", None)
+    monkeypatch.setattr(dn.COMPILED_CHAIN, "compiled", broken)
+    monkeypatch.setattr(dn.COMPILED_CHAIN, "error", None)
     torch.manual_seed(0)
     net = DiffusionNet(**COMPILE_SMALL, compile_chain=True)
     ref = DiffusionNet(**COMPILE_SMALL)
@@ -334,6 +334,53 @@ def test_compiled_chain_falls_back_to_eager_with_a_warning_and_small_batches_sta
     assert torch.allclose(a, ref.sample(obs, generator=torch.Generator().manual_seed(0)))
     net.sample(obs)  # eager from now on, no second attempt
     assert calls == [dn.COMPILE_MIN_ROWS]
+
+
+def _dvn_loss_and_grads(net, generator_seed: int = 4):
+    from gops_dsacd.apprfunc.diffusion_net import COMPILE_MIN_ROWS
+    g = torch.Generator().manual_seed(0)
+    B = COMPILE_MIN_ROWS + 5
+    obs, act, z = torch.randn(B, 3, generator=g), torch.rand(B, 2, generator=g) * 2 - 1, 10 * torch.randn(B, generator=g)
+    net.zero_grad(set_to_none=True)
+    loss = net.loss(obs, act, z, generator=torch.Generator().manual_seed(generator_seed), mean_target=z + 1.0)
+    loss.backward()
+    return loss.detach(), [p.grad.clone() for p in net.parameters()]
+
+
+@pytest.mark.parametrize("body", ["separate", "shared"])
+def test_compiled_dvn_loss_gives_the_eager_loss_and_gradients(body: str) -> None:
+    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    torch.manual_seed(0)
+    kw = dict(hidden_sizes=(16, 16), num_steps=3, mean_head_body=body, norm_mode="fixed", norm_scale=10.0)
+    eager = DiffusionValueNet(3, 2, **kw)
+    compiled = DiffusionValueNet(3, 2, **kw, compile_loss=True)
+    compiled.load_state_dict(eager.state_dict())
+    (l_e, g_e), (l_c, g_c) = _dvn_loss_and_grads(eager), _dvn_loss_and_grads(compiled)
+    from gops_dsacd.apprfunc.diffusion_net import COMPILED_DVN_LOSS
+    assert COMPILED_DVN_LOSS.error is None and COMPILED_DVN_LOSS.compiled is not None  # it did run compiled
+    assert torch.allclose(l_e, l_c, rtol=1e-5, atol=1e-6)
+    for a, b in zip(g_e, g_c):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-6)
+    assert not torch.equal(l_e, _dvn_loss_and_grads(eager, generator_seed=5)[0])  # the draws matter
+
+
+def test_compiled_dvn_loss_falls_back_to_eager_with_a_warning(monkeypatch) -> None:
+    import gops_dsacd.apprfunc.diffusion_net as dn
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no C++ compiler here")
+
+    monkeypatch.setattr(dn.COMPILED_DVN_LOSS, "compiled", broken)
+    monkeypatch.setattr(dn.COMPILED_DVN_LOSS, "error", None)
+    torch.manual_seed(0)
+    net = dn.DiffusionValueNet(3, 2, hidden_sizes=(16, 16), num_steps=3, compile_loss=True, norm_mode="fixed")
+    ref = dn.DiffusionValueNet(3, 2, hidden_sizes=(16, 16), num_steps=3, norm_mode="fixed")
+    ref.load_state_dict(net.state_dict())
+    with pytest.warns(RuntimeWarning, match="compile_loss: torch.compile failed.*no C\\+\\+ compiler here"):
+        loss = _dvn_loss_and_grads(net)[0]
+    assert torch.equal(loss, _dvn_loss_and_grads(ref)[0])
+    with pytest.raises(ValueError, match="compile_loss='yes'; allowed: True or False"):
+        dn.DiffusionValueNet(3, 2, compile_loss="yes")
 
 
 @pytest.mark.parametrize("bad", ["yes", 1, None])

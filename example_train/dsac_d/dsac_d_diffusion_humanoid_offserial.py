@@ -23,6 +23,7 @@ KWARGS = {
     "value_beta_min": 0.1,
     "value_beta_max": 10.0,
     "value_compile_chain": True,
+    "value_compile_loss": True,
     "value_norm_mode": "running",
     "value_norm_source": "reward",
     "value_norm_rate": 0.005,

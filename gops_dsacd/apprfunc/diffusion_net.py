@@ -113,15 +113,38 @@ class ConditionalEpsMLP(nn.Module):
 # ---------------------------------------------------------------------------------------------- compiled chains
 # compile_chain=True runs a whole reverse chain (all T steps) as one torch.compile graph, forward and backward: the
 # element-wise work between the matrix products (mish, its derivative, the chain's adds) fuses into a few loops.
-# Measured at HalfCheetah sizes, 1 thread (benchmarks/bench_dsac_d.py --compile): docs/benchmarks.md. Small batches
-# stay eager: a compiled call has a fixed overhead, and batch-1 acting was measured slower compiled.
+# compile_loss=True (the DVN) does the same for its training loss. Measured at HalfCheetah sizes
+# (benchmarks/bench_dsac_d.py --compile): docs/benchmarks.md. Small batches stay eager: a compiled call has a fixed
+# overhead, and batch-1 acting was measured slower compiled.
 COMPILE_MIN_ROWS = 64
 # One function compiles to a graph per network kind (policy / DVN: other input widths), autograd or not, dtype and
 # batch-size class: DSAC-D beside DACER in one process needs more than dynamo's default limit of 8, past which the
-# chains would silently run eagerly. Raised for this function's compilations only.
+# chains would silently run eagerly. Raised for these functions' compilations only.
 CHAIN_RECOMPILE_LIMIT = 64
-_compiled_chain: Callable | None = None
-_compile_error: str | None = None
+
+
+class CompiledFunction:
+    """torch.compile(fn, dynamic=True), made on first use. If compiling fails (no C++ compiler, unsupported device),
+    a RuntimeWarning says why once and every later call returns None: the caller then runs fn eagerly."""
+
+    def __init__(self, fn: Callable, option: str) -> None:
+        self.fn, self.option = fn, option
+        self.compiled: Callable | None = None
+        self.error: str | None = None
+
+    def __call__(self, *args: object) -> torch.Tensor | None:
+        if self.error is not None:
+            return None
+        if self.compiled is None:
+            self.compiled = torch.compile(self.fn, dynamic=True)
+        try:
+            with torch._dynamo.config.patch(recompile_limit=CHAIN_RECOMPILE_LIMIT):
+                return self.compiled(*args)
+        except Exception as err:  # noqa: BLE001 - any compile failure: the caller falls back to eager
+            self.error = f"{type(err).__name__}: {err}"
+            warnings.warn(f"{self.option}: torch.compile failed, this part runs eagerly from now on "
+                          f"({self.error[:400]})", RuntimeWarning, stacklevel=3)
+            return None
 
 
 def _chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: torch.Tensor, n: int, noise: torch.Tensor,
@@ -130,28 +153,23 @@ def _chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: torch.
                                   clip_gradient=clip_gradient)
 
 
+COMPILED_CHAIN = CompiledFunction(_chain, "compile_chain")
+
+
 def sample_chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: torch.Tensor, n: int,
                  shape: tuple[int, ...], clip: tuple[float, float] | None, deterministic: bool = False,
                  generator: torch.Generator | None = None, noise: torch.Tensor | None = None,
                  clip_gradient: str = "hard", compile_chain: bool = False) -> torch.Tensor:
     """One reverse chain of eps_net at cond (n chains per row), [shape]: DiffusionSchedule.p_sample_loop, eagerly or,
     with compile_chain, stochastic and at least COMPILE_MIN_ROWS rows, as one compiled graph. The noise is drawn
-    eagerly either way (same generator, same values), so both paths give the same samples up to rounding. If
-    torch.compile fails (no C++ compiler, unsupported device), a warning says why once and every chain runs eagerly."""
-    global _compiled_chain, _compile_error
-    if compile_chain and not deterministic and shape[0] >= COMPILE_MIN_ROWS and _compile_error is None:
+    eagerly either way (same generator, same values), so both paths give the same samples up to rounding."""
+    if compile_chain and not deterministic and shape[0] >= COMPILE_MIN_ROWS and COMPILED_CHAIN.error is None:
         if noise is None:
             noise = schedule.draw_noise(shape, generator, device=cond.device, dtype=cond.dtype)
         schedule._loop_tensors(cond.device, cond.dtype)  # fill the cache outside the traced region
-        if _compiled_chain is None:
-            _compiled_chain = torch.compile(_chain, dynamic=True)
-        try:
-            with torch._dynamo.config.patch(recompile_limit=CHAIN_RECOMPILE_LIMIT):
-                return _compiled_chain(eps_net, schedule, cond, n, noise, clip, clip_gradient)
-        except Exception as err:  # noqa: BLE001 - any compile failure: fall back to the eager chain below
-            _compile_error = f"{type(err).__name__}: {err}"
-            warnings.warn(f"compile_chain: torch.compile failed, the diffusion chains run eagerly from now on "
-                          f"({_compile_error[:400]})", RuntimeWarning, stacklevel=2)
+        out = COMPILED_CHAIN(eps_net, schedule, cond, n, noise, clip, clip_gradient)
+        if out is not None:
+            return out
     return schedule.p_sample_loop(eps_net.chain_eps_fn(cond, n), shape, clip=clip, deterministic=deterministic,
                                   generator=generator, noise=noise, clip_gradient=clip_gradient)
 
@@ -224,6 +242,18 @@ class DiffusionNet(nn.Module):
         return a.squeeze(0) if single else a
 
 
+def _dvn_loss_terms(net: "DiffusionValueNet", x0: torch.Tensor, cond: torch.Tensor, t: torch.Tensor,
+                    noise: torch.Tensor, head_target: torch.Tensor | None) -> torch.Tensor:
+    """The DVN's loss from drawn steps and noise: L_simple, + weight * MSE(mean head, head_target) with the head."""
+    loss = net.schedule.diffusion_loss(lambda x_t, tt: net.eps_net(x_t, cond, tt), x0, t=t, noise=noise)
+    if net.mean_head is not None:
+        loss = loss + net.mean_head_weight * F.mse_loss(net._head(cond), head_target)
+    return loss
+
+
+COMPILED_DVN_LOSS = CompiledFunction(_dvn_loss_terms, "compile_loss")
+
+
 class DiffusionValueNet(nn.Module):
     """The diffusion value network (DVN) of DSAC-D: a conditional diffusion model of the return Z(s, a)
     (algorithm_spec.md section 4; registry: DIFFUSION/DiffusionValueNet).
@@ -286,10 +316,13 @@ class DiffusionValueNet(nn.Module):
                  norm_rate: float = 0.005, norm_scale: float = 1.0, norm_shift: float = 0.0,
                  norm_min_std: float = 1e-2, mean_estimator: str = "mean_head", mean_samples: int = 8,
                  ddim_steps: int | None = None, sample_clip: float | None = 5.0, mean_head_body: str = "separate",
-                 mean_head_weight: float = 1.0, compile_chain: bool = False, matmul_dtype: str = "float32") -> None:
+                 mean_head_weight: float = 1.0, compile_chain: bool = False, matmul_dtype: str = "float32",
+                 compile_loss: bool = False) -> None:
         super().__init__()
         _check_compile_chain(compile_chain)
-        self.compile_chain = compile_chain
+        if not isinstance(compile_loss, bool):
+            raise ValueError(f"compile_loss={compile_loss!r}; allowed: True or False")
+        self.compile_chain, self.compile_loss = compile_chain, compile_loss
         if norm_mode not in self.NORM_MODES:
             raise ValueError(f"norm_mode={norm_mode!r}; allowed: {', '.join(map(repr, self.NORM_MODES))}")
         if not 0.0 < norm_rate <= 1.0:
@@ -386,11 +419,15 @@ class DiffusionValueNet(nn.Module):
             self.update_statistics(z)
         x0 = self.normalise(z).unsqueeze(1)
         cond = torch.cat((obs, act), dim=-1)
-        loss = self.schedule.diffusion_loss(lambda x_t, t: self.eps_net(x_t, cond, t), x0, generator)
+        t, noise = self.schedule.draw_loss_inputs(x0, generator)  # eagerly: compiled and eager draw the same
+        head_target = None
         if self.mean_head is not None:  # mean_target: a lower-variance target for the head (e.g. a TD target of means)
             head_target = x0.squeeze(1) if mean_target is None else self.normalise(mean_target.detach().reshape(B))
-            loss = loss + self.mean_head_weight * F.mse_loss(self._head(cond), head_target)
-        return loss
+        if self.compile_loss and B >= COMPILE_MIN_ROWS:
+            loss = COMPILED_DVN_LOSS(self, x0, cond, t, noise, head_target)
+            if loss is not None:
+                return loss
+        return _dvn_loss_terms(self, x0, cond, t, noise, head_target)
 
     # ---------------------------------------------------------------- sampling
     def sample(self, obs: torch.Tensor, act: torch.Tensor, n: int = 1, deterministic: bool = False,

@@ -115,6 +115,7 @@ register_keys({
         "matmul_dtype": _spec("str", *_choice("float32", "bfloat16"),
                               doc="dtype of the denoiser's hidden layers (bfloat16: AMX / AVX512-BF16 CPUs, GPUs)"),
     }.items()},
+    "value_compile_loss": _spec("bool", doc="run the DVN's training loss (batch >= 64) as one torch.compile graph"),
     "policy_clip_gradient": _spec("str", *_choice("hard", "inward"),
                                   doc="gradient of the action-box clip of x0: none outside, or the inward part"),
     # entropy regulator of diffusion policies (DACER, DSAC-D)

@@ -211,15 +211,24 @@ class DiffusionSchedule(nn.Module):
             x = x0 if k == self.num_steps - 1 else torch.add(x0 * sab_prev[k], eps, alpha=s1ab_prev)
         return x
 
+    def draw_loss_inputs(self, x0: torch.Tensor, generator: torch.Generator | None = None
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(t ~ U{0..T-1} per row of x0, eps ~ N(0, I) of x0's shape): what diffusion_loss draws, in its order."""
+        t = torch.randint(0, self.num_steps, (x0.shape[0],), generator=generator, device=x0.device)
+        return t, torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
+
     def diffusion_loss(self, eps_fn: EpsFn, x0: torch.Tensor, generator: torch.Generator | None = None,
-                       reduction: str = "mean") -> torch.Tensor:
+                       reduction: str = "mean", t: torch.Tensor | None = None,
+                       noise: torch.Tensor | None = None) -> torch.Tensor:
         """L_simple = || eps - eps_fn(q_sample(x0, t, eps), t) ||^2, one t ~ U{0..T-1} per sample (row of x0).
 
-        reduction "none" gives the per-sample loss [B] (mean over the sample's other dimensions).
+        reduction "none" gives the per-sample loss [B] (mean over the sample's other dimensions). t and noise:
+        pre-drawn (draw_loss_inputs), e.g. outside a compiled region; both or neither.
         """
         B = x0.shape[0]
-        t = torch.randint(0, self.num_steps, (B,), generator=generator, device=x0.device)
-        eps = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
+        if (t is None) != (noise is None):
+            raise ValueError("diffusion_loss: give both t and noise, or neither")
+        t, eps = self.draw_loss_inputs(x0, generator) if t is None else (t, noise)
         err = F.mse_loss(eps_fn(self.q_sample(x0, t, eps), t), eps, reduction="none")
         per_sample = err.reshape(B, -1).mean(1)
         return per_sample.mean() if reduction == "mean" else per_sample
