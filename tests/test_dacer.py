@@ -101,13 +101,13 @@ PENDULUM = dict(value_hidden_sizes=[64, 64], policy_hidden_sizes=[64, 64], max_i
 
 
 def test_dacer_learns_pendulum(tmp_path):
-    """6 000 iterations: at 4 000 the seeds ended at -438 / -218 / -461 (max of the last 3 evaluations; seed 2
-    below the -450 bar), so rounding-level changes decided the test. At 6 000 seeds 0 to 3 reached -105 / -155 /
-    -186 / -159 (measured 2026-12-12, 55 to 83 s each here)."""
+    """5 000 iterations: at 4 000 the seeds ended at -438 / -218 / -461 (max of the last 3 evaluations; seed 2
+    below the -450 bar), so rounding-level changes decided the test. Runs of 6 000 iterations, seeds 0 to 3
+    (2026-12-12), had reached -133 / -161 / -218 / -240 by 5 000 and -105 / -155 / -186 / -159 at 6 000."""
     from gops_dsacd.train import train
     from tests.conftest import pendulum_kwargs
 
-    kw = pendulum_kwargs("DACER", str(tmp_path / "dacer"), **{**PENDULUM, "max_iteration": 6000},
+    kw = pendulum_kwargs("DACER", str(tmp_path / "dacer"), **{**PENDULUM, "max_iteration": 5000},
                          policy_num_steps=10, policy_hidden_activation="mish", delay_alpha_update=500)
     evals = _evals(train(kw)["save_folder"])
     assert evals[0] < -900 and max(evals[-3:]) > -450, evals
