@@ -60,6 +60,7 @@ def _wait_for_port(port: int, head: subprocess.Popen, timeout_s: float = 120.0) 
     raise TimeoutError(f"the Ray head did not open port {port} within {timeout_s} s")
 
 
+@pytest.mark.slow  # 30 to 60 s of process start-ups (the head, a fresh driver, its actors); `make test-slow`
 @pytest.mark.skipif(not os.path.exists(RAY_CLI), reason="the ray command-line tool is not installed")
 def test_trainer_joins_a_running_cluster_by_address(tmp_path):
     """Token authentication on, as the README asks for a cluster that other machines reach: the head and the
