@@ -102,8 +102,8 @@ PENDULUM = dict(value_hidden_sizes=[64, 64], policy_hidden_sizes=[64, 64], max_i
 
 def test_dacer_learns_pendulum(tmp_path):
     """5 000 iterations: at 4 000 the seeds ended at -438 / -218 / -461 (max of the last 3 evaluations; seed 2
-    below the -450 bar), so rounding-level changes decided the test. Runs of 6 000 iterations, seeds 0 to 3
-    (2026-12-12), had reached -133 / -161 / -218 / -240 by 5 000 and -105 / -155 / -186 / -159 at 6 000."""
+    below the -450 bar), so rounding-level changes decided the test. At 5 000, seeds 0 to 3 reach -158 / -159 /
+    -217 / -244 (fused Adam, 2026-12-12; 64 to 69 s each here at 1 thread)."""
     from gops_dsacd.train import train
     from tests.conftest import pendulum_kwargs
 
