@@ -14,9 +14,8 @@ batches already on the device, all in one invocation so that rows compare as rat
 (d) peak memory: CUDA max_memory_allocated, or on CPU the growth of the process's peak resident set (VmHWM).
 With --compile, DSAC-D and DACER also run with policy_compile_chain = value_compile_chain = value_compile_loss =
 True (each diffusion chain, and the DVN loss, one torch.compile graph) beside the eager ones, interleaved in the
-same repeats; the first calls, which
-compile, are timed apart: "first 2 updates" (update 0 estimates the entropy; a cold inductor cache, e.g.
-TORCHINDUCTOR_CACHE_DIR set to an empty folder, shows the one-off compilation cost).
+same repeats; the first calls, which compile, are timed apart: "first 2 updates" (update 0 estimates the entropy;
+a cold inductor cache, e.g. TORCHINDUCTOR_CACHE_DIR set to an empty folder, shows the one-off compilation cost).
 
     python benchmarks/bench_dsac_d.py [--obs 17 --act 6 --batch 256 --hidden 256,256,256 --steps 20]
         [--iterations 20 --repeats 3] [--threads N] [--device cpu|cuda] [--compile] [--out FILE]

@@ -174,9 +174,9 @@ def sample_chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: 
                                   generator=generator, noise=noise, clip_gradient=clip_gradient)
 
 
-def _check_compile_chain(value: object) -> None:
+def _check_bool(name: str, value: object) -> None:
     if not isinstance(value, bool):
-        raise ValueError(f"compile_chain={value!r}; allowed: True or False")
+        raise ValueError(f"{name}={value!r}; allowed: True or False")
 
 
 class DiffusionNet(nn.Module):
@@ -197,7 +197,7 @@ class DiffusionNet(nn.Module):
         super().__init__()
         if clip_gradient not in CLIP_GRADIENTS:
             raise ValueError(f"clip_gradient={clip_gradient!r}; allowed: {', '.join(map(repr, CLIP_GRADIENTS))}")
-        _check_compile_chain(compile_chain)
+        _check_bool("compile_chain", compile_chain)
         self.obs_dim, self.act_dim, self.clip_gradient = obs_dim, act_dim, clip_gradient
         self.compile_chain = compile_chain
         self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
@@ -319,9 +319,8 @@ class DiffusionValueNet(nn.Module):
                  mean_head_weight: float = 1.0, compile_chain: bool = False, matmul_dtype: str = "float32",
                  compile_loss: bool = False) -> None:
         super().__init__()
-        _check_compile_chain(compile_chain)
-        if not isinstance(compile_loss, bool):
-            raise ValueError(f"compile_loss={compile_loss!r}; allowed: True or False")
+        _check_bool("compile_chain", compile_chain)
+        _check_bool("compile_loss", compile_loss)
         self.compile_chain, self.compile_loss = compile_chain, compile_loss
         if norm_mode not in self.NORM_MODES:
             raise ValueError(f"norm_mode={norm_mode!r}; allowed: {', '.join(map(repr, self.NORM_MODES))}")
