@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from gops_dsacd.utils.gmm_entropy import gmm_entropy, mixture_entropy_formula  # noqa: E402
+from gops_dsacd.utils.gmm_entropy import GMMWorkspace, gmm_entropy, mixture_entropy_formula  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name as cpu_model  # noqa: E402
 
 
@@ -92,23 +92,28 @@ def _run(a: argparse.Namespace) -> str:
              f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; torch {torch.__version__}, "
              f"sklearn {sklearn.__version__}, numpy {np.__version__}; threads {a.threads}",
              f"# {a.states} states x {a.samples} samples, K=3 full covariance, reg_covar 1e-6, tol 1e-3",
-             "| d | gmm_entropy (ms, median) | sklearn loop (ms) | speed-up | H mean torch | H mean sklearn "
-             "| diff (rel.*) | EM iters mean/max (torch) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| d | gmm_entropy, fresh memory (ms, median) | with a workspace (ms, median) | sklearn loop (ms) "
+             "| speed-up (workspace) | H mean torch | H mean sklearn | diff (rel.*) | EM iters mean/max (torch) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     print("\n".join(lines), flush=True)
     for d in a.dims:
         x = policy_actions(a.states, a.samples, d, seed=d)
         xt = torch.from_numpy(x)
-        gmm_entropy(xt)  # warm-up (allocator, BLAS init)
-        times = []
-        for _ in range(a.repeats):
+        workspace = GMMWorkspace()  # as the entropy regulator keeps one between estimates
+        gmm_entropy(xt, workspace=workspace)  # warm-up (allocator, BLAS init, the workspace's memory)
+        fresh, reused = [], []
+        for _ in range(a.repeats):  # interleaved, so that a change of machine speed hits both
             t0 = time.perf_counter()
-            h, p = gmm_entropy(xt, n_components=3, return_params=True)
-            times.append(time.perf_counter() - t0)
+            gmm_entropy(xt, n_components=3)
+            t1 = time.perf_counter()
+            h, p = gmm_entropy(xt, n_components=3, return_params=True, workspace=workspace)
+            fresh.append(t1 - t0)
+            reused.append(time.perf_counter() - t1)
         h_sk, t_sk = sklearn_loop(x, 3)
-        t = statistics.median(times)
+        t = statistics.median(reused)
         ht, hs = h.double().mean().item(), float(h_sk.mean())
-        lines.append(f"| {d} | {t * 1e3:.1f} | {t_sk * 1e3:.0f} | {t_sk / t:.0f}x | {ht:.4f} | {hs:.4f} | "
+        lines.append(f"| {d} | {statistics.median(fresh) * 1e3:.1f} | {t * 1e3:.1f} | {t_sk * 1e3:.0f} | "
+                     f"{t_sk / t:.0f}x | {ht:.4f} | {hs:.4f} | "
                      f"{abs(ht - hs) / max(abs(hs), 0.5 * d) * 100:.2f} % | {p.n_iter.double().mean():.1f}/"
                      f"{int(p.n_iter.max())} |")
         print(lines[-1], flush=True)

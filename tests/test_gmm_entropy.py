@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from gops_dsacd.utils.gmm_entropy import fit_gmm, gmm_entropy, mixture_entropy_formula
+import gops_dsacd.utils.gmm_entropy as gmm_mod
 
 LOG_2PIE = math.log(2 * math.pi * math.e)
 
@@ -212,3 +213,18 @@ def test_benchmark_script_smoke(tmp_path):
     text = bench.main(["--states", "4", "--repeats", "1", "--dims", "2", "--out", str(tmp_path / "b.md")])
     assert (tmp_path / "b.md").read_text() == text and "CPU:" in text and "torch " in text
     assert [r.split("|")[1].strip() for r in text.splitlines() if r.startswith("| 2 ")] == ["2"]
+
+
+def test_workspace_reuse_gives_the_fresh_answer(monkeypatch):
+    # small blocks: several blocks per fit, compaction moving rows across blocks, reuse after a shape change
+    monkeypatch.setattr(gmm_mod, "_BLOCK_BYTES", 64 * 1024)
+    ws = gmm_mod.GMMWorkspace()
+    for states, dim, seed in ((40, 3, 1), (12, 5, 2), (40, 3, 3)):
+        x, _ = make_mixture(states, 150, dim, 3, sep=1.5, seed=seed)
+        fresh = fit_gmm(x, 3)
+        reused = fit_gmm(x, 3, workspace=ws)
+        assert fresh.n_iter.min() < fresh.n_iter.max()  # some states finished early: compaction ran
+        for a, b in zip(fresh, reused):
+            assert torch.equal(a, b)
+    assert ws.nbytes >= 64 * 1024 * 2  # it kept its blocks
+    assert torch.equal(gmm_entropy(x, 3, workspace=ws), gmm_entropy(x, 3))

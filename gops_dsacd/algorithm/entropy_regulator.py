@@ -14,7 +14,7 @@ from typing import Any
 
 import torch
 
-from gops_dsacd.utils.gmm_entropy import gmm_entropy
+from gops_dsacd.utils.gmm_entropy import GMMWorkspace, gmm_entropy
 
 
 class EntropyRegulator:
@@ -26,6 +26,7 @@ class EntropyRegulator:
         given = kwargs.get("target_entropy")
         scale = kwargs.get("target_entropy_scale", 0.9)
         self.target_entropy = -scale * kwargs["action_dim"] if given is None else float(given)
+        self.gmm_workspace = GMMWorkspace()  # feature memory reused from one estimate to the next
         if self.num_samples < self.num_components:
             raise ValueError(f"entropy_num_samples={self.num_samples} must be at least "
                              f"entropy_num_components={self.num_components}")
@@ -42,7 +43,8 @@ class EntropyRegulator:
         actions = policy.sample(obs, n=self.num_samples)  # [B, N, d], one chain at batch B * N
         if actions.dim() == 2:  # num_samples == 1 returns [B, d]
             actions = actions.unsqueeze(1)
-        return gmm_entropy(self.add_noise(actions, alpha), n_components=self.num_components).mean()
+        return gmm_entropy(self.add_noise(actions, alpha), n_components=self.num_components,
+                           workspace=self.gmm_workspace).mean()
 
     def alpha_loss(self, log_alpha: torch.Tensor, entropy: torch.Tensor) -> torch.Tensor:
         """Gradient H_hat - H_target on log alpha: alpha (the noise) shrinks while the entropy is above target."""

@@ -19,6 +19,7 @@ from torch import Tensor
 _LOG_2PI = math.log(2.0 * math.pi)
 _EXP_FLOOR = -50.0  # lower log-responsibilities are clamped: denormals make exp and gemm ~100x slower
 _BLOCK_BYTES = 16 * 2 ** 20  # features per tensor: bigger ones are mmapped afresh each call (costly page faults)
+_COMPACT_AT = 0.9  # compact the working set once this share of its rows or fewer is still running
 _Params = tuple[Tensor, Tensor, Tensor, Tensor]  # weights [b,K], means [b,K,d], covs [b,K,d,d], chol(covs)
 
 
@@ -82,11 +83,37 @@ def _kmeans_resp(x: Tensor, k: int, gen: torch.Generator, kmeans_iter: int) -> T
     return onehot
 
 
+class GMMWorkspace:
+    """Memory for the per-sample features of `fit_gmm`, kept from one fit to the next.
+
+    Features written to fresh memory are page-faulted in on every fit: at d = 17 that was about a sixth of a fit's
+    time. A caller that estimates entropies again and again (the entropy regulator) keeps one workspace and passes
+    it. It holds the largest feature set seen so far (about 70 MB for 256 states x 200 samples at d = 17) until it
+    is dropped. One fit at a time: not for two threads at once.
+    """
+
+    def __init__(self) -> None:
+        self._blocks: list[Tensor] = []
+
+    def block(self, i: int, numel: int, like: Tensor) -> Tensor:
+        """Flat storage of at least `numel` elements of like's dtype and device for block i."""
+        while len(self._blocks) <= i:
+            self._blocks.append(like.new_empty(0))
+        blk = self._blocks[i]
+        if blk.numel() < numel or blk.dtype != like.dtype or blk.device != like.device:
+            blk = self._blocks[i] = like.new_empty(max(numel, _BLOCK_BYTES // like.element_size()))
+        return blk[:numel]
+
+    @property
+    def nbytes(self) -> int:
+        return sum(b.numel() * b.element_size() for b in self._blocks)
+
+
 class _Features:
     """phi(x) = [x_i x_j for i <= j (row-major), x, 1] for each state, stored in blocks of whole states, with
     in-place compaction (no reallocation) when states converge."""
 
-    def __init__(self, x: Tensor) -> None:
+    def __init__(self, x: Tensor, workspace: Optional[GMMWorkspace] = None) -> None:
         b, n, d = x.shape
         iu = torch.triu_indices(d, d, device=x.device)
         self.d, self.m, self.f = d, iu.shape[1], iu.shape[1] + d + 1
@@ -96,11 +123,14 @@ class _Features:
         self.flat, self.full = iu[0] * d + iu[1], full.flatten()  # triangle <-> flat d*d
         self.eye = torch.eye(d, dtype=torch.float64, device=x.device)
         self.rows = max(1, _BLOCK_BYTES // (n * self.f * x.element_size()))
-        self.blocks = [self._build(x[a:a + self.rows]) for a in range(0, max(b, 1), self.rows)]
+        starts = range(0, max(b, 1), self.rows)
+        self.blocks = [self._build(x[a:a + self.rows], None if workspace is None else workspace.block(
+            i, x[a:a + self.rows].shape[0] * n * self.f, x)) for i, a in enumerate(starts)]
         self.b = b
 
-    def _build(self, x: Tensor) -> Tensor:
-        phi = torch.empty(x.shape[:2] + (self.f,), dtype=x.dtype, device=x.device)
+    def _build(self, x: Tensor, storage: Optional[Tensor]) -> Tensor:
+        shape = x.shape[:2] + (self.f,)
+        phi = torch.empty(shape, dtype=x.dtype, device=x.device) if storage is None else storage.view(shape)
         j = 0
         for i in range(self.d):  # written in place: a gather on the last dim or a cat would be much slower
             torch.mul(x[..., i:i + 1], x[..., i:], out=phi[..., j:j + self.d - i])
@@ -174,11 +204,13 @@ def _exp_resp(logp: Tensor) -> tuple[Tensor, Tensor]:
 @torch.no_grad()
 def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: float = 1e-3,
             reg_covar: float = 1e-6, init: str = "kmeans++", n_init: int = 1,
-            generator: Optional[torch.Generator] = None, kmeans_iter: int = 5) -> GMMParams:
+            generator: Optional[torch.Generator] = None, kmeans_iter: int = 5,
+            workspace: Optional[GMMWorkspace] = None) -> GMMParams:
     """Fit a K-component full-covariance GMM to each state's samples [B, N, d] by batched EM.
 
     init: "kmeans++" (seeding + up to `kmeans_iter` Lloyd steps, like sklearn's "kmeans") or "random" (random
     soft responsibilities). n_init runs are stacked along the batch; the best lower bound per state is kept.
+    workspace: a GMMWorkspace whose memory the features reuse (see there); None allocates afresh.
     generator None means a fixed seed 0, so that the estimate is deterministic and leaves the global RNG alone.
     EM runs in float64 (float32 features were tried: with clipped actions many samples sit exactly on the bound,
     and the cancellation in the quadratic forms then moved entropies by nats); only the k-means labels use float32.
@@ -202,7 +234,7 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
     else:
         resp = torch.rand((x.shape[0], n_components, x.shape[1]), generator=gen, device=x.device, dtype=x.dtype)
         resp = resp / resp.sum(1, keepdim=True)
-    phi = _Features(x)
+    phi = _Features(x, workspace)
     eye = phi.eye.expand(x.shape[0], n_components, d, d)  # fallback at the start: mean 0, covariance reg_covar * I
     cur = phi.m_step(resp, reg_covar, (x.new_zeros(eye.shape[:2]), x.new_zeros(eye.shape[:3]), reg_covar * eye,
                                        reg_covar ** 0.5 * eye))
@@ -227,7 +259,7 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
             n_live = int(live.sum())
             if n_live == 0:
                 break
-            if n_live <= 0.8 * live.numel():  # compaction: later iterations only touch the states still running
+            if n_live <= _COMPACT_AT * live.numel():  # compaction: later iterations only touch the states still running
                 order = phi.compact(live)
                 act, lb, live = act[order], lb[order], live[order]
                 cur = tuple(t[order] for t in cur)  # type: ignore[assignment]
@@ -270,16 +302,18 @@ def gmm_entropy(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol
                 reg_covar: float = 1e-6, init: str = "kmeans++", n_init: int = 1,
                 generator: Optional[torch.Generator] = None, return_params: bool = False,
                 method: str = "formula", mc_samples: int = 4096,
-                kmeans_iter: int = 5) -> Tensor | tuple[Tensor, GMMParams]:
+                kmeans_iter: int = 5,
+                workspace: Optional[GMMWorkspace] = None) -> Tensor | tuple[Tensor, GMMParams]:
     """Per-state entropy estimate [B] (float32, on the input's device) of the actions [B, N, d] sampled per state.
 
     method "formula": the paper's upper bound at the fitted GMM; "monte_carlo": -E[log f(a)] of the fitted GMM with
     `mc_samples` draws per state. return_params=True returns (entropy, GMMParams) with float64 parameters.
+    workspace: memory reused by the fit (GMMWorkspace; see there), for callers that estimate repeatedly.
     """
     if method not in ("formula", "monte_carlo"):
         raise ValueError(f"method must be 'formula' or 'monte_carlo', got {method!r}")
     gen = generator if generator is not None else torch.Generator(device=actions.device).manual_seed(0)
-    p = fit_gmm(actions, n_components, max_iter, tol, reg_covar, init, n_init, gen, kmeans_iter)
+    p = fit_gmm(actions, n_components, max_iter, tol, reg_covar, init, n_init, gen, kmeans_iter, workspace)
     h = mixture_entropy_formula(p.weights, p.covariances) if method == "formula" else _mc_entropy(p, mc_samples, gen)
     h = h.to(torch.float32)
     return (h, p) if return_params else h
