@@ -163,7 +163,10 @@ class DiffusionSchedule(nn.Module):
         clip: box for the x0 prediction (the action box for a policy; None for an unbounded target such as a
         normalised return). The last step returns the (clipped) x0 prediction itself: its posterior mean is exactly
         x0 and no noise is added, so a clipped chain never leaves the box. clip_gradient: "hard" or "inward"
-        (clamp_box).
+        (clamp_box). "inward" applies to the last clip only, the one that makes the action; the intermediate x0
+        predictions keep the hard clip. At the early, noisy steps x0 = (x_t - sqrt(1 - ab) eps) / sqrt(ab) is far
+        outside the box and scaled by 1 / sqrt(ab): passing their gradient made it noise, and a diffusion actor on
+        the bimodal bandit stopped learning (its samples stayed spread over the box; docs/results.md).
         deterministic: no random draw at all. The chain starts at x_T = noise[0] if `noise` is given, else at the
         prior mean 0, and follows the posterior means without per-step noise. This is a deterministic map of the
         conditioning (an evaluation mode), NOT the mode of the model's distribution: for a multimodal model started
@@ -184,7 +187,7 @@ class DiffusionSchedule(nn.Module):
         for k, (rm1, c1, c2, _) in enumerate(self._loop):
             x0 = torch.add(x * ra[k], eps_fn(x, T - 1 - k), alpha=-rm1)  # predict_x0
             if clip is not None:
-                x0 = clamp_box(x0, *clip, gradient=clip_gradient)
+                x0 = clamp_box(x0, *clip, gradient=clip_gradient if k == T - 1 else "hard")
             if k == T - 1:
                 return x0
             # posterior mean c1 x0 + c2 x_t (+ std noise)
