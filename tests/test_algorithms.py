@@ -18,6 +18,7 @@ from torch import nn
 from gops_dsacd.algorithm.base import AlgorithmBase
 from gops_dsacd.algorithm.dsact import DSACT
 from gops_dsacd.create_pkg.create_alg import create_alg
+from gops_dsacd.utils.config import validate_config
 
 ALGS = ("SAC", "TD3", "DSACT")
 
@@ -73,6 +74,23 @@ def test_delayed_iteration_steps_only_the_critics(algorithm: str) -> None:
     for key in ("policy", "targets", "log_alpha"):
         assert same(before[key], after[key]), key
     assert "loss_actor" not in info and "loss_critic" in info
+
+
+@pytest.mark.parametrize("algorithm", ALGS)
+def test_before_policy_update_start_only_critics_and_their_targets_step(algorithm: str) -> None:
+    alg = make_alg(algorithm, delay_update=2, policy_update_start=4)
+    n = alg.networks
+    for iteration in (0, 2):  # policy iterations by the delay, but before the start
+        before = snapshot(alg)
+        info = alg.local_update(make_batch(iteration), iteration)
+        after = snapshot(alg)
+        assert not same(before["critics"], after["critics"]) and "loss_actor" not in info
+        assert same(before["policy"], after["policy"]) and same(before["log_alpha"], after["log_alpha"])
+        assert not same(params(n.q1_target), before["targets"][:len(params(n.q1_target))])
+    info = alg.local_update(make_batch(4), 4)
+    assert "loss_actor" in info
+    with pytest.raises(ValueError, match="policy_update_start"):
+        validate_config({"algorithm": algorithm, "env_id": "gym_pendulum", "policy_update_start": -1})
 
 
 @pytest.mark.parametrize("algorithm", ALGS)

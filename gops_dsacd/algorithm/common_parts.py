@@ -138,15 +138,22 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
     networks: ActorTwinCritic
 
     def setup(self, container_cls: type[ActorTwinCritic], kwargs: dict[str, Any], *, delay_update: int) -> None:
-        """The keys every one of them reads (gamma, tau, delay_update, enable_cuda), then the networks."""
+        """The keys every one of them reads (gamma, tau, delay_update, policy_update_start, enable_cuda), then the
+        networks."""
         self.gamma = kwargs.get("gamma", 0.99)
         self.tau = kwargs.get("tau", 0.005)
         self.delay_update = kwargs.get("delay_update", delay_update)
+        # critics alone before this update: an actor that follows an untrained critic's first slope can commit
+        # to one mode of a multimodal task before the critic has seen both (docs/results.md)
+        self.policy_update_start = kwargs.get("policy_update_start", 0)
         self.device = get_device(kwargs.get("enable_cuda", False))
         self.networks = container_cls(**kwargs).to(self.device)
         self.network_args = network_config_keys(kwargs)  # what the networks were built with: for config.json
 
     def is_policy_step(self, iteration: int) -> bool:
+        return iteration >= self.policy_update_start and self.is_target_step(iteration)
+
+    def is_target_step(self, iteration: int) -> bool:
         return iteration % self.delay_update == 0
 
     def batch(self, data: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
@@ -167,7 +174,7 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         return names
 
     def after_step(self, iteration: int) -> None:
-        if self.is_policy_step(iteration):
+        if self.is_target_step(iteration):  # the critics' targets follow them from the start
             for target, source in self.networks.target_pairs():
                 polyak_update(target, source, self.tau)
 

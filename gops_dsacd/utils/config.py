@@ -95,6 +95,7 @@ register_keys({
     "alpha": _spec("float", **POS_FLOAT, doc="entropy coefficient (initial value when auto_alpha)"),
     "target_entropy": _spec("float", optional=True, doc="None means -dim(A)"),
     "delay_update": _spec("int", **POS_INT, doc="policy, alpha and target updates every this many updates"),
+    "policy_update_start": _spec("int", **NONNEG_INT, doc="updates of the critics alone before the policy's first"),
     "next_action_policy": _spec("str", *_choice("target", "online"), doc="which policy draws a' in the TD target"),
     "explore_noise_std": _spec("float", allowed="a number >= 0", check=_nonneg),
     "target_noise_std": _spec("float", allowed="a number >= 0", check=_nonneg),
