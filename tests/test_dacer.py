@@ -138,3 +138,68 @@ def test_td3_takes_diffusionnet_by_kwargs_and_learns(tmp_path):
                          policy_func_name="DiffusionNet", policy_num_steps=10, policy_hidden_activation="mish")
     evals = _evals(train(kw)["save_folder"])
     assert evals[0] < -900 and max(evals[-3:]) > -450, evals
+
+
+def test_weighted_denoising_actor_refuses_what_it_cannot_use():
+    with pytest.raises(ValueError, match="weighted_denoising.*neither a Gaussian policy"):
+        create_alg(**make_kwargs("DSACT", actor_loss="weighted_denoising"))
+    with pytest.raises(ValueError, match="neither a Gaussian policy nor actor_entropy_weight"):
+        make_dacer(actor_loss="weighted_denoising", actor_entropy_weight=0.1)
+    with pytest.raises(ValueError, match="actor_candidates \\+ actor_uniform_candidates = 1; allowed: at least 2"):
+        make_dacer(actor_loss="weighted_denoising", actor_candidates=0, actor_uniform_candidates=1)
+    with pytest.raises(ValueError, match="actor_loss='q'; allowed: 'reparameterised', 'weighted_denoising'"):
+        make_dacer(actor_loss="q")
+
+
+class _PeakCritic(torch.nn.Module):
+    """A fixed distributional critic whose mean peaks at a = (0.5, -0.5): [mu, sigma]."""
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        mu = -(act - torch.tensor([0.5, -0.5])).square().sum(-1)
+        return torch.stack((mu, torch.ones_like(mu)), -1)
+
+
+@pytest.mark.parametrize("own", [0, 8])
+def test_weighted_denoising_actor_moves_the_policy_to_the_critics_peak(own):
+    alg = make_dacer(actor_loss="weighted_denoising", actor_candidates=own, actor_uniform_candidates=24,
+                     actor_weight_temperature=0.3, policy_hidden_sizes=[32, 32])
+    n = alg.networks
+    n.q1 = n.q2 = _PeakCritic()
+    obs = torch.randn(32, 3, generator=torch.Generator().manual_seed(0))
+    opt = torch.optim.Adam(n.policy.parameters(), lr=1e-2)
+
+    def distance() -> float:
+        with torch.no_grad():
+            return (n.policy.sample(obs, n=16) - torch.tensor([0.5, -0.5])).norm(dim=-1).mean().item()
+
+    start = distance()
+    for _ in range(150):
+        loss, ess = alg.actor_loss_weighted_denoising(obs)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert 1.0 < ess.item() < own + 24  # the weights prefer some candidates, not one alone
+    assert distance() < 0.5 * start, (start, distance())
+
+
+def test_diffusion_policy_keeps_both_modes_of_the_bandit_where_the_gaussian_cannot(tmp_path):
+    """toy_bimodal_bandit (equal reward bumps at a = -0.6 and +0.6, width 0.15). DACER with the weighted-denoising
+    actor, its example script as is (1 500 iterations, about 80 s here): 200 samples of the policy's chain at the
+    start state, at least 15 % within 0.1 of each bump (a uniform policy puts 10 % there). Seeds 0-3 gave 0.505 /
+    0.33 (this test), 0.355 / 0.425, 0.53 / 0.335, 0.475 / 0.315 (docs/results.md). DSAC-T's tanh-Gaussian, its
+    example script for 1 000 iterations: not two modes. It stays wide over the valley: 0.10 / 0.115 here."""
+    import runpy
+
+    from gops_dsacd.train import train
+    from tests.conftest import ROOT
+
+    plot = runpy.run_path(os.path.join(ROOT, "example_run", "plot_action_samples.py"))
+    shares = {}
+    for name, script, over in (("diffusion", "dacer/dacer_diffusion_bimodal_weighted_offserial.py", {}),
+                               ("gaussian", "dsact/dsact_mlp_bimodal_offserial.py", {"max_iteration": 1000})):
+        kwargs = runpy.run_path(os.path.join(ROOT, "example_train", script))["KWARGS"]
+        folder = train({**kwargs, **over, "save_folder": str(tmp_path / name), "progress_bar": False})["save_folder"]
+        _, acts = plot["action_samples"](folder, 200)
+        shares[name] = plot["mode_shares"](acts, [-0.6, 0.6], 0.1)
+    assert min(shares["diffusion"]) >= 0.15, shares
+    assert sum(s >= 0.15 for s in shares["gaussian"]) <= 1, shares

@@ -229,9 +229,11 @@ class DiffusionNet(nn.Module):
         """One reparameterised action per state, [B, act_dim], in [-1, 1]."""
         return self.sample(obs)
 
-    def loss(self, obs: torch.Tensor, act: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """The diffusion loss L_simple of the actions `act` (in [-1, 1]) given obs: behaviour cloning."""
-        return self.schedule.diffusion_loss(lambda a_t, t: self.eps_net(a_t, obs, t), act, generator)
+    def loss(self, obs: torch.Tensor, act: torch.Tensor, generator: torch.Generator | None = None,
+             reduction: str = "mean") -> torch.Tensor:
+        """The diffusion loss L_simple of the actions `act` (in [-1, 1]) given obs: behaviour cloning.
+        reduction "none": one loss per row [B] (for weighted fits)."""
+        return self.schedule.diffusion_loss(lambda a_t, t: self.eps_net(a_t, obs, t), act, generator, reduction)
 
     @torch.inference_mode()
     def act(self, obs: torch.Tensor, deterministic: bool = False,

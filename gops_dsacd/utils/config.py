@@ -150,6 +150,13 @@ register_keys({
                               doc="which target DVN sample enters z0"),
     "bounded_target": _spec("bool", doc="clip z0 to the online mean +/- 3 b (DSAC-T's bound, for the DVN)"),
     "target_entropy_term": _spec("str", *_choice("none", "constant"), doc="entropy in the DVN target"),
+    "actor_loss": _spec("str", *_choice("reparameterised", "weighted_denoising"),
+                        doc="DSACT / DACER with a diffusion policy: -Q through the chain, or the policy's own "
+                            "diffusion loss on Q-weighted candidate actions"),
+    "actor_candidates": _spec("int", **NONNEG_INT, doc="weighted_denoising: policy samples per state"),
+    "actor_uniform_candidates": _spec("int", **NONNEG_INT, doc="weighted_denoising: uniform draws per state"),
+    "actor_weight_temperature": _spec("float", **POS_FLOAT,
+                                      doc="weighted_denoising: softmax temperature on the per-state standardised Q"),
     "actor_entropy_weight": _spec("float", allowed="a number >= 0", check=_nonneg,
                                   doc="diffusion actor: weight of a kernel entropy bonus (0 = DACER's loss)"),
     "actor_entropy_samples": _spec("int", allowed="an integer >= 2", check=lambda v: v >= 2,
