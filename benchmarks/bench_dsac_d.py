@@ -108,7 +108,7 @@ def part_fns(alg: Any, batch: dict[str, torch.Tensor]) -> dict[str, Callable[[],
     def actor() -> None:
         n.zero_grad(set_to_none=True)
         with n.critics_frozen():
-            alg.actor_loss(obs)[0].backward()
+            alg.reparameterised_actor_loss(obs)[0].backward()
 
     def entropy() -> Any:
         with torch.no_grad():

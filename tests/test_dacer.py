@@ -141,9 +141,9 @@ def test_td3_takes_diffusionnet_by_kwargs_and_learns(tmp_path):
 
 
 def test_weighted_denoising_actor_refuses_what_it_cannot_use():
-    with pytest.raises(ValueError, match="weighted_denoising.*neither a Gaussian policy"):
+    with pytest.raises(ValueError, match="weighted_denoising' fits a diffusion policy.*Gaussian policy"):
         create_alg(**make_kwargs("DSACT", actor_loss="weighted_denoising"))
-    with pytest.raises(ValueError, match="neither a Gaussian policy nor actor_entropy_weight"):
+    with pytest.raises(ValueError, match="takes no actor_entropy_weight > 0"):
         make_dacer(actor_loss="weighted_denoising", actor_entropy_weight=0.1)
     with pytest.raises(ValueError, match="actor_candidates \\+ actor_uniform_candidates = 1; allowed: at least 2"):
         make_dacer(actor_loss="weighted_denoising", actor_candidates=0, actor_uniform_candidates=1)
@@ -174,7 +174,7 @@ def test_weighted_denoising_actor_moves_the_policy_to_the_critics_peak(own):
 
     start = distance()
     for _ in range(150):
-        loss, ess = alg.actor_loss_weighted_denoising(obs)
+        loss, ess = alg.weighted_denoising_loss(obs, n.estimate_q)
         opt.zero_grad()
         loss.backward()
         opt.step()

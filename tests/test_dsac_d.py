@@ -151,6 +151,25 @@ def test_update_changes_the_intended_parameters_and_the_actor_step_leaves_the_dv
         assert any(k.startswith(prefix) for k in changed), prefix
 
 
+@pytest.mark.parametrize("own", [0, 4])
+def test_weighted_denoising_actor_steps_the_policy_and_leaves_the_dvns_alone(own):
+    alg = make_dsacd(actor_loss="weighted_denoising", actor_candidates=own, actor_uniform_candidates=6)
+    n = alg.networks
+    batch = make_batch(0)
+    torch.manual_seed(5)
+    alg.compute_gradients(batch, 1)  # critic-only step
+    critic_only = {q: _grads(getattr(n, q)) for q in ("q1", "q2")}
+    torch.manual_seed(5)
+    info, _ = alg.compute_gradients(batch, 2)
+    for q in ("q1", "q2"):
+        for k, g in _grads(getattr(n, q)).items():
+            assert g is not None and torch.allclose(g, critic_only[q][k], rtol=1e-3, atol=1e-6), (q, k)
+    assert all(g is not None and g.abs().sum() > 0 for g in _grads(n.policy).values())
+    assert 1.0 <= info["actor_weight_ess"] <= own + 6 and "loss_actor" in info
+    with pytest.raises(ValueError, match="a Gaussian policy has its own actor loss"):
+        create_alg(**make_kwargs("DSACT", actor_loss="weighted_denoising"))
+
+
 def test_resume_gives_the_same_losses(tmp_path):
     from gops_dsacd.train import train
     from gops_dsacd.utils.cli import parse_args

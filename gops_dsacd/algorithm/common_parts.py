@@ -6,7 +6,7 @@ from __future__ import annotations
 import copy
 import math
 from contextlib import contextmanager
-from typing import Any, Iterable, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 import torch
 from torch import nn
@@ -132,6 +132,9 @@ def policy_has_log_prob(kwargs: dict[str, Any]) -> bool:
     return getattr(cls, "has_log_prob", True)
 
 
+ACTOR_LOSSES = ("reparameterised", "weighted_denoising")  # the second for diffusion policies only
+
+
 class DelayedActorCriticAlgorithm(AlgorithmBase):
     """Construction, schedule and batch handling of the three algorithms; the subclass calls `setup` first."""
 
@@ -149,6 +152,47 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         self.device = get_device(kwargs.get("enable_cuda", False))
         self.networks = container_cls(**kwargs).to(self.device)
         self.network_args = network_config_keys(kwargs)  # what the networks were built with: for config.json
+
+    def setup_actor_loss(self, kwargs: dict[str, Any]) -> None:
+        """`actor_loss`: "reparameterised" (the algorithm's own) or "weighted_denoising" (a diffusion policy only;
+        see weighted_denoising_loss), with its keys."""
+        self.actor_loss_kind = kwargs.get("actor_loss", "reparameterised")
+        self.actor_candidates = kwargs.get("actor_candidates", 16)
+        self.actor_uniform_candidates = kwargs.get("actor_uniform_candidates", 16)
+        self.actor_weight_temperature = kwargs.get("actor_weight_temperature", 0.5)
+        if self.actor_loss_kind not in ACTOR_LOSSES:
+            raise ValueError(f"actor_loss={self.actor_loss_kind!r}; allowed: {', '.join(map(repr, ACTOR_LOSSES))}")
+        if self.actor_loss_kind == "weighted_denoising" and self.networks.policy_has_log_prob:
+            raise ValueError("actor_loss='weighted_denoising' fits a diffusion policy (DiffusionNet) by its own "
+                             "loss; a Gaussian policy has its own actor loss")
+        if self.actor_candidates + self.actor_uniform_candidates < 2:
+            raise ValueError(f"actor_candidates + actor_uniform_candidates = "
+                             f"{self.actor_candidates + self.actor_uniform_candidates}; allowed: at least 2 (the "
+                             "weights standardise Q over a state's candidates)")
+
+    def weighted_denoising_loss(self, obs: torch.Tensor, q_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+                                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The policy's own diffusion loss on candidate actions, each weighted by softmax(z / tau) over its state's
+        candidates; z is q_fn (the pessimistic mean Q, [B * C]) standardised per state, tau =
+        `actor_weight_temperature`. Candidates: `actor_candidates` samples of the policy and
+        `actor_uniform_candidates` uniform draws in the box, per state.
+
+        Why: a maximum-likelihood fit covers every weighted mode, where -Q through the chain lets the split between
+        equally good modes drift until one is gone (docs/results.md); the uniform draws give a lost mode mass back.
+        Returns (loss, the mean effective sample size 1 / sum w^2 of the weights)."""
+        policy = self.networks.policy
+        with torch.no_grad():
+            b, m, d = obs.shape[0], self.actor_candidates, policy.act_dim
+            own = policy.sample(obs, n=m).reshape(b, m, d) if m > 0 else obs.new_empty(b, 0, d)
+            uniform = 2.0 * torch.rand(b, self.actor_uniform_candidates, d, device=obs.device) - 1.0
+            cand = torch.cat((own, uniform), dim=1)  # [B, C, d]
+            c = cand.shape[1]
+            flat_obs, flat_act = obs.repeat_interleave(c, dim=0), cand.reshape(b * c, d)
+            q = q_fn(flat_obs, flat_act).view(b, c)
+            z = (q - q.mean(1, keepdim=True)) / (q.std(1, keepdim=True) + 1e-6)
+            weights = torch.softmax(z / self.actor_weight_temperature, dim=1)
+        per_candidate = policy.loss(flat_obs, flat_act, reduction="none").view(b, c)
+        return (weights * per_candidate).sum(1).mean(), (1.0 / weights.square().sum(1)).mean()
 
     def is_policy_step(self, iteration: int) -> bool:
         return iteration >= self.policy_update_start and self.is_target_step(iteration)

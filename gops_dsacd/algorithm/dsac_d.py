@@ -14,7 +14,8 @@ exploration noise, as DACER does):
         (the default mean estimator), MSE toward y = r + gamma (1 - d) mean'(s', a') of the selected target net
         (`value_mean_head_target="mean"`, a low-variance TD target as DSAC-T uses for its mean; "sample" uses z0)
 Actor: L_pi = -mean min_k Q_k(s, a_theta(s)), Q_k = the DVN mean estimate (`value_mean_estimator`), back-propagated
-through the DVN (parameters frozen) and the policy's chain. Policy and Polyak targets every `delay_update` (2);
+through the DVN (parameters frozen) and the policy's chain (`actor_loss="weighted_denoising"`, not the paper's:
+the policy's diffusion loss on Q-weighted candidate actions, common_parts.weighted_denoising_loss). Policy and Polyak targets every `delay_update` (2);
 alpha and exploration noise from DACER's entropy regulator (algorithm/entropy_regulator.py). The paper's Algorithm 1
 schedule (policy, entropy, alpha and targets every 10 000 updates) is delay_update = delay_alpha_update = 10000.
 The DVNs' running return statistics (their normalised return space) are buffers fed from the rewards of each batch
@@ -69,6 +70,7 @@ class DSACD(DelayedActorCriticAlgorithm):
         self.target_entropy_term = kwargs.get("target_entropy_term", "none")
         self.norm_source = kwargs.get("value_norm_source", "reward")
         self.mean_head_target = kwargs.get("value_mean_head_target", "mean")
+        self.setup_actor_loss(kwargs)
         for key, value, allowed in (("next_action_policy", self.next_action_policy, ("target", "online")),
                                     ("target_selection", self.target_selection, ("lower_mean", "min_shared_noise")),
                                     ("target_entropy_term", self.target_entropy_term, ("none", "constant")),
@@ -96,9 +98,13 @@ class DSACD(DelayedActorCriticAlgorithm):
                 "z_mean": n.q1.z_mean, "z_std": n.q1.z_std}
         if self.is_policy_step(iteration):
             with n.critics_frozen():
-                loss_pi, q = self.actor_loss(obs)
+                if self.actor_loss_kind == "weighted_denoising":  # not the paper's (docs/diffusion.md)
+                    loss_pi, logs["actor_weight_ess"] = self.weighted_denoising_loss(obs, self.mean_q)
+                else:
+                    loss_pi, q = self.reparameterised_actor_loss(obs)
+                    logs["q_mean"] = q.mean()
                 loss_pi.backward()
-            logs.update(loss_actor=loss_pi, q_mean=q.mean())
+            logs["loss_actor"] = loss_pi
         if self.auto_alpha and self.is_alpha_step(iteration):
             entropy = n.regulator.estimate_entropy(n.policy, obs, alpha)
             n.regulator.alpha_loss(n.log_alpha, entropy).backward()
@@ -114,11 +120,14 @@ class DSACD(DelayedActorCriticAlgorithm):
         return n.q1.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target) + \
             n.q2.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target)
 
-    def actor_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def mean_q(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """min_k Q_k(s, a): the DVN mean estimates (`value_mean_estimator`) the actor reads."""
+        return torch.min(self.networks.q1.mean_q(obs, act), self.networks.q2.mean_q(obs, act))
+
+    def reparameterised_actor_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(-mean min_k Q_k(s, a_theta(s)), the min Q detached); call with the critics frozen."""
-        n = self.networks
-        new_act, _ = n.sample_action(obs)
-        q = torch.min(n.q1.mean_q(obs, new_act), n.q2.mean_q(obs, new_act))
+        new_act, _ = self.networks.sample_action(obs)
+        q = self.mean_q(obs, new_act)
         return -q.mean(), q.detach()
 
     @torch.no_grad()

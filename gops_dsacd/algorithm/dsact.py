@@ -34,9 +34,6 @@ class ApproxContainer(StochasticActorTwinCritic):
         self.register_buffer("mean_std2", torch.tensor(-1.0))
 
 
-ACTOR_LOSSES = ("reparameterised", "weighted_denoising")  # the second for diffusion policies only
-
-
 class DSACT(DelayedActorCriticAlgorithm):
     def __init__(self, **kwargs: Any) -> None:
         kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValueDistri",
@@ -53,20 +50,10 @@ class DSACT(DelayedActorCriticAlgorithm):
         if self.actor_entropy_weight > 0 and self.networks.policy_has_log_prob:
             raise ValueError("actor_entropy_weight is for policies without log pi (DiffusionNet); a Gaussian "
                              "policy has its own entropy term")
-        self.actor_loss = kwargs.get("actor_loss", "reparameterised")
-        self.actor_candidates = kwargs.get("actor_candidates", 16)
-        self.actor_uniform_candidates = kwargs.get("actor_uniform_candidates", 16)
-        self.actor_weight_temperature = kwargs.get("actor_weight_temperature", 0.5)
-        if self.actor_loss not in ACTOR_LOSSES:
-            raise ValueError(f"actor_loss={self.actor_loss!r}; allowed: {', '.join(map(repr, ACTOR_LOSSES))}")
-        if self.actor_loss == "weighted_denoising" and (self.networks.policy_has_log_prob
-                                                        or self.actor_entropy_weight > 0):
-            raise ValueError("actor_loss='weighted_denoising' fits a diffusion policy (DiffusionNet) by its own "
-                             "loss; it takes neither a Gaussian policy nor actor_entropy_weight > 0")
-        if self.actor_candidates + self.actor_uniform_candidates < 2:
-            raise ValueError(f"actor_candidates + actor_uniform_candidates = "
-                             f"{self.actor_candidates + self.actor_uniform_candidates}; allowed: at least 2 (the "
-                             "weights standardise Q over a state's candidates)")
+        self.setup_actor_loss(kwargs)
+        if self.actor_loss_kind == "weighted_denoising" and self.actor_entropy_weight > 0:
+            raise ValueError("actor_loss='weighted_denoising' takes no actor_entropy_weight > 0 (the kernel entropy "
+                             "bonus is for the reparameterised actor loss)")
         if self.next_action_policy not in ("target", "online"):
             raise ValueError(f"next_action_policy must be 'target' or 'online', got {self.next_action_policy!r}")
 
@@ -88,8 +75,8 @@ class DSACT(DelayedActorCriticAlgorithm):
                 "q_std": 0.5 * (sigma1 + sigma2).mean(), "target_q_mean": y.mean()}
         if self.is_policy_step(iteration):  # policy and alpha step only now: skip their gradients otherwise
             with n.critics_frozen():
-                if self.actor_loss == "weighted_denoising":  # not DACER's: see actor_loss_weighted_denoising
-                    loss_pi, logs["actor_weight_ess"] = self.actor_loss_weighted_denoising(obs)
+                if self.actor_loss_kind == "weighted_denoising":  # not DACER's: see actor_loss_weighted_denoising
+                    loss_pi, logs["actor_weight_ess"] = self.weighted_denoising_loss(obs, n.estimate_q)
                     log_prob = None
                 elif self.actor_entropy_weight > 0:  # diffusion policy with a kernel entropy bonus (not DACER's)
                     loss_pi, spread = self.actor_loss_with_kde_entropy(obs)
@@ -121,28 +108,6 @@ class DSACT(DelayedActorCriticAlgorithm):
         q = torch.min(n.q1(flat_obs, flat_act)[..., 0], n.q2(flat_obs, flat_act)[..., 0])
         entropy = kde_entropy(acts, self.actor_entropy_bandwidth)
         return -q.mean() - self.actor_entropy_weight * entropy.mean(), entropy.detach().mean()
-
-    def actor_loss_weighted_denoising(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The policy's own diffusion loss on candidate actions, each weighted by softmax(z / tau) over its state's
-        candidates; z is min(mu_1, mu_2) standardised per state, tau = `actor_weight_temperature`. Candidates:
-        `actor_candidates` samples of the policy and `actor_uniform_candidates` uniform draws in the box, per state.
-
-        Why: a maximum-likelihood fit covers every weighted mode, where -Q through the chain lets the split between
-        equally good modes drift until one is gone (docs/results.md); the uniform draws give a lost mode mass back.
-        Returns (loss, the mean effective sample size 1 / sum w^2 of the weights)."""
-        n = self.networks
-        with torch.no_grad():
-            b, m, d = obs.shape[0], self.actor_candidates, n.policy.act_dim
-            own = n.policy.sample(obs, n=m).reshape(b, m, d) if m > 0 else obs.new_empty(b, 0, d)
-            uniform = 2.0 * torch.rand(b, self.actor_uniform_candidates, d, device=obs.device) - 1.0
-            cand = torch.cat((own, uniform), dim=1)  # [B, C, d]
-            c = cand.shape[1]
-            flat_obs, flat_act = obs.repeat_interleave(c, dim=0), cand.reshape(b * c, d)
-            q = torch.min(n.q1(flat_obs, flat_act)[..., 0], n.q2(flat_obs, flat_act)[..., 0]).view(b, c)
-            z = (q - q.mean(1, keepdim=True)) / (q.std(1, keepdim=True) + 1e-6)
-            weights = torch.softmax(z / self.actor_weight_temperature, dim=1)
-        per_candidate = n.policy.loss(flat_obs, flat_act, reduction="none").view(b, c)
-        return (weights * per_candidate).sum(1).mean(), (1.0 / weights.square().sum(1)).mean()
 
     @torch.no_grad()
     def compute_targets(self, rew: torch.Tensor, done: torch.Tensor, obs2: torch.Tensor,
