@@ -102,13 +102,12 @@ def _run(a: argparse.Namespace) -> str:
         workspace = GMMWorkspace()  # as the entropy regulator keeps one between estimates
         gmm_entropy(xt, workspace=workspace)  # warm-up (allocator, BLAS init, the workspace's memory)
         fresh, reused = [], []
-        for _ in range(a.repeats):  # interleaved, so that a change of machine speed hits both
-            t0 = time.perf_counter()
-            gmm_entropy(xt, n_components=3)
-            t1 = time.perf_counter()
-            h, p = gmm_entropy(xt, n_components=3, return_params=True, workspace=workspace)
-            fresh.append(t1 - t0)
-            reused.append(time.perf_counter() - t1)
+        for r in range(a.repeats):  # interleaved, first one then the other, so that machine speed hits both
+            for use_workspace in ((False, True) if r % 2 == 0 else (True, False)):
+                t0 = time.perf_counter()
+                h, p = gmm_entropy(xt, n_components=3, return_params=True,
+                                   workspace=workspace if use_workspace else None)
+                (reused if use_workspace else fresh).append(time.perf_counter() - t0)
         h_sk, t_sk = sklearn_loop(x, 3)
         t = statistics.median(reused)
         ht, hs = h.double().mean().item(), float(h_sk.mean())

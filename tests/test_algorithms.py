@@ -76,21 +76,36 @@ def test_delayed_iteration_steps_only_the_critics(algorithm: str) -> None:
     assert "loss_actor" not in info and "loss_critic" in info
 
 
-@pytest.mark.parametrize("algorithm", ALGS)
+DIFFUSION_SMALL = dict(policy_func_type="DIFFUSION", policy_func_name="DiffusionNet", policy_num_steps=3,
+                       value_num_steps=3, entropy_num_samples=20, delay_alpha_update=2,
+                       policy_hidden_activation="mish", value_hidden_activation="mish")
+
+
+@pytest.mark.parametrize("algorithm", ALGS + ("DACER", "DSACD"))
 def test_before_policy_update_start_only_critics_and_their_targets_step(algorithm: str) -> None:
-    alg = make_alg(algorithm, delay_update=2, policy_update_start=4)
+    extra = DIFFUSION_SMALL if algorithm in ("DACER", "DSACD") else {}
+    alg = make_alg(algorithm, delay_update=2, policy_update_start=4, **extra)
     n = alg.networks
-    for iteration in (0, 2):  # policy iterations by the delay, but before the start
+    for iteration in (0, 2):  # policy (and regulator alpha) iterations by their schedules, but before the start
         before = snapshot(alg)
         info = alg.local_update(make_batch(iteration), iteration)
         after = snapshot(alg)
         assert not same(before["critics"], after["critics"]) and "loss_actor" not in info
         assert same(before["policy"], after["policy"]) and same(before["log_alpha"], after["log_alpha"])
         assert not same(params(n.q1_target), before["targets"][:len(params(n.q1_target))])
+    before = snapshot(alg)
     info = alg.local_update(make_batch(4), 4)
-    assert "loss_actor" in info
+    assert "loss_actor" in info and not same(before["policy"], snapshot(alg)["policy"])
+    if algorithm != "TD3":
+        assert not same(before["log_alpha"], snapshot(alg)["log_alpha"])
     with pytest.raises(ValueError, match="policy_update_start"):
         validate_config({"algorithm": algorithm, "env_id": "gym_pendulum", "policy_update_start": -1})
+
+
+@pytest.mark.parametrize("algorithm", ("SAC", "TD3"))
+def test_algorithms_without_another_actor_loss_refuse_one(algorithm: str) -> None:
+    with pytest.raises(ValueError, match=f"actor_loss='weighted_denoising': {algorithm} has only its own"):
+        make_alg(algorithm, actor_loss="weighted_denoising", **(DIFFUSION_SMALL if algorithm == "TD3" else {}))
 
 
 @pytest.mark.parametrize("algorithm", ALGS)

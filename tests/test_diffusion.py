@@ -470,3 +470,17 @@ def test_matmul_dtype_key_reaches_both_networks_and_bad_values_are_refused() -> 
     assert {n.policy.eps_net.low_dtype, n.q1.eps_net.low_dtype, n.q2_target.eps_net.low_dtype} == {torch.bfloat16}
     with pytest.raises(ConfigError, match="policy_matmul_dtype"):
         validate_config({"algorithm": "DACER", "env_id": "gym_pendulum", "policy_matmul_dtype": "half"})
+
+
+@pytest.mark.parametrize("gradient", ["hard", "inward"])
+def test_inward_gradient_applies_to_the_action_clip_only(gradient, monkeypatch) -> None:
+    """The intermediate x0 predictions keep the hard clip: their inward gradient was noise (docs/results.md)."""
+    import gops_dsacd.utils.diffusion as diffusion_mod
+
+    modes = []
+    real = diffusion_mod.clamp_box
+    monkeypatch.setattr(diffusion_mod, "clamp_box", lambda x, lo, hi, gradient="hard":
+                        modes.append(gradient) or real(x, lo, hi, gradient))
+    net = DiffusionNet(**SMALL, num_steps=5, clip_gradient=gradient)
+    net.sample(torch.randn(4, 3)).sum().backward()
+    assert modes == ["hard"] * 4 + [gradient]

@@ -155,20 +155,33 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
 
     def setup_actor_loss(self, kwargs: dict[str, Any]) -> None:
         """`actor_loss`: "reparameterised" (the algorithm's own) or "weighted_denoising" (a diffusion policy only;
-        see weighted_denoising_loss), with its keys."""
+        see weighted_denoising_loss), with its keys. For DSACT, DACER and DSACD; SAC and TD3 call refuse_actor_loss."""
         self.actor_loss_kind = kwargs.get("actor_loss", "reparameterised")
         self.actor_candidates = kwargs.get("actor_candidates", 16)
         self.actor_uniform_candidates = kwargs.get("actor_uniform_candidates", 16)
         self.actor_weight_temperature = kwargs.get("actor_weight_temperature", 0.5)
         if self.actor_loss_kind not in ACTOR_LOSSES:
             raise ValueError(f"actor_loss={self.actor_loss_kind!r}; allowed: {', '.join(map(repr, ACTOR_LOSSES))}")
-        if self.actor_loss_kind == "weighted_denoising" and self.networks.policy_has_log_prob:
+        if self.actor_loss_kind != "weighted_denoising":
+            return
+        if self.networks.policy_has_log_prob:
             raise ValueError("actor_loss='weighted_denoising' fits a diffusion policy (DiffusionNet) by its own "
                              "loss; a Gaussian policy has its own actor loss")
+        for key in ("actor_candidates", "actor_uniform_candidates"):
+            if not getattr(self, key) >= 0:
+                raise ValueError(f"{key}={getattr(self, key)}; allowed: an integer >= 0")
+        if not self.actor_weight_temperature > 0:
+            raise ValueError(f"actor_weight_temperature={self.actor_weight_temperature}; allowed: a number > 0")
         if self.actor_candidates + self.actor_uniform_candidates < 2:
             raise ValueError(f"actor_candidates + actor_uniform_candidates = "
                              f"{self.actor_candidates + self.actor_uniform_candidates}; allowed: at least 2 (the "
                              "weights standardise Q over a state's candidates)")
+
+    def refuse_actor_loss(self, kwargs: dict[str, Any]) -> None:
+        """For the algorithms that have only their own actor loss: a request for another is an error, not ignored."""
+        if kwargs.get("actor_loss", "reparameterised") != "reparameterised":
+            raise ValueError(f"actor_loss={kwargs['actor_loss']!r}: {type(self).__name__} has only its own actor "
+                             "loss ('reparameterised'); 'weighted_denoising' is read by DSACT, DACER and DSACD")
 
     def weighted_denoising_loss(self, obs: torch.Tensor, q_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
                                 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -184,7 +197,7 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         with torch.no_grad():
             b, m, d = obs.shape[0], self.actor_candidates, policy.act_dim
             own = policy.sample(obs, n=m).reshape(b, m, d) if m > 0 else obs.new_empty(b, 0, d)
-            uniform = 2.0 * torch.rand(b, self.actor_uniform_candidates, d, device=obs.device) - 1.0
+            uniform = obs.new_empty(b, self.actor_uniform_candidates, d).uniform_(-1.0, 1.0)
             cand = torch.cat((own, uniform), dim=1)  # [B, C, d]
             c = cand.shape[1]
             flat_obs, flat_act = obs.repeat_interleave(c, dim=0), cand.reshape(b * c, d)
@@ -205,9 +218,12 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         return tuple(data[k].to(self.device) for k in BATCH_KEYS)
 
     def is_alpha_step(self, iteration: int) -> bool:
-        """alpha follows the policy, or the entropy regulator's own schedule for a diffusion policy."""
+        """alpha follows the policy, or the entropy regulator's own schedule for a diffusion policy; neither before
+        `policy_update_start`."""
         regulator = getattr(self.networks, "regulator", None)
-        return regulator.is_alpha_step(iteration) if regulator is not None else self.is_policy_step(iteration)
+        if regulator is None:
+            return self.is_policy_step(iteration)
+        return iteration >= self.policy_update_start and regulator.is_alpha_step(iteration)
 
     def optimizers_to_step(self, iteration: int) -> list[str]:
         names = ["q1", "q2"]

@@ -14,10 +14,11 @@ exploration noise, as DACER does):
         (the default mean estimator), MSE toward y = r + gamma (1 - d) mean'(s', a') of the selected target net
         (`value_mean_head_target="mean"`, a low-variance TD target as DSAC-T uses for its mean; "sample" uses z0)
 Actor: L_pi = -mean min_k Q_k(s, a_theta(s)), Q_k = the DVN mean estimate (`value_mean_estimator`), back-propagated
-through the DVN (parameters frozen) and the policy's chain (`actor_loss="weighted_denoising"`, not the paper's:
-the policy's diffusion loss on Q-weighted candidate actions, common_parts.weighted_denoising_loss). Policy and Polyak targets every `delay_update` (2);
-alpha and exploration noise from DACER's entropy regulator (algorithm/entropy_regulator.py). The paper's Algorithm 1
-schedule (policy, entropy, alpha and targets every 10 000 updates) is delay_update = delay_alpha_update = 10000.
+through the DVN (parameters frozen) and the policy's chain. Not the paper's, selectable: `actor_loss=
+"weighted_denoising"`, the policy's diffusion loss on Q-weighted candidates (common_parts.weighted_denoising_loss).
+Policy and Polyak targets every `delay_update` (2); alpha and exploration noise from DACER's entropy regulator
+(algorithm/entropy_regulator.py). The paper's Algorithm 1 schedule (policy, entropy, alpha and targets every 10 000
+updates) is delay_update = delay_alpha_update = 10000.
 The DVNs' running return statistics (their normalised return space) are buffers fed from the rewards of each batch
 scaled by the effective horizon (`value_norm_source="reward"`; "target" feeds them z0, which we measured to diverge
 on Pendulum) and returned as stats, so a remote update stores exactly what its loss used.
@@ -169,7 +170,7 @@ class DSACD(DelayedActorCriticAlgorithm):
         y_mean = rew + discount * (m_next + entropy_bonus)
         spread = ema_of_mean(n.spread_ema, (z_next - m_next).abs().mean() * math.sqrt(math.pi / 2), self.tau_b)
         if self.bounded_target:
-            mu = torch.min(n.q1.mean_q(obs, act), n.q2.mean_q(obs, act))
+            mu = self.mean_q(obs, act)
             bound = 3.0 * spread.clamp(min=1e-6)
             z0 = mu + torch.clamp(z0 - mu, -bound, bound)
         return z0, y_mean, spread

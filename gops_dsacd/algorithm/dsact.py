@@ -75,7 +75,7 @@ class DSACT(DelayedActorCriticAlgorithm):
                 "q_std": 0.5 * (sigma1 + sigma2).mean(), "target_q_mean": y.mean()}
         if self.is_policy_step(iteration):  # policy and alpha step only now: skip their gradients otherwise
             with n.critics_frozen():
-                if self.actor_loss_kind == "weighted_denoising":  # not DACER's: see actor_loss_weighted_denoising
+                if self.actor_loss_kind == "weighted_denoising":  # not DACER's: common_parts.weighted_denoising_loss
                     loss_pi, logs["actor_weight_ess"] = self.weighted_denoising_loss(obs, n.estimate_q)
                     log_prob = None
                 elif self.actor_entropy_weight > 0:  # diffusion policy with a kernel entropy bonus (not DACER's)

@@ -35,6 +35,7 @@ class TD3(DelayedActorCriticAlgorithm):
         kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValue",
                   "policy_func_type": "MLP", "policy_func_name": "DetermPolicy", **kwargs}
         self.setup(ApproxContainer, kwargs, delay_update=2)
+        self.refuse_actor_loss(kwargs)
         self.target_noise_std = kwargs.get("target_noise_std", 0.2)
         self.target_noise_clip = kwargs.get("target_noise_clip", 0.5)
 

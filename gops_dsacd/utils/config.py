@@ -95,7 +95,8 @@ register_keys({
     "alpha": _spec("float", **POS_FLOAT, doc="entropy coefficient (initial value when auto_alpha)"),
     "target_entropy": _spec("float", optional=True, doc="None means -dim(A)"),
     "delay_update": _spec("int", **POS_INT, doc="policy, alpha and target updates every this many updates"),
-    "policy_update_start": _spec("int", **NONNEG_INT, doc="updates of the critics alone before the policy's first"),
+    "policy_update_start": _spec("int", **NONNEG_INT,
+                                 doc="updates of the critics alone (no policy or alpha step) first"),
     "next_action_policy": _spec("str", *_choice("target", "online"), doc="which policy draws a' in the TD target"),
     "explore_noise_std": _spec("float", allowed="a number >= 0", check=_nonneg),
     "target_noise_std": _spec("float", allowed="a number >= 0", check=_nonneg),
@@ -151,8 +152,8 @@ register_keys({
     "bounded_target": _spec("bool", doc="clip z0 to the online mean +/- 3 b (DSAC-T's bound, for the DVN)"),
     "target_entropy_term": _spec("str", *_choice("none", "constant"), doc="entropy in the DVN target"),
     "actor_loss": _spec("str", *_choice("reparameterised", "weighted_denoising"),
-                        doc="DSACT / DACER with a diffusion policy: -Q through the chain, or the policy's own "
-                            "diffusion loss on Q-weighted candidate actions"),
+                        doc="DSACT / DACER / DSACD with a diffusion policy: -Q through the chain, or the "
+                            "policy's own diffusion loss on Q-weighted candidate actions"),
     "actor_candidates": _spec("int", **NONNEG_INT, doc="weighted_denoising: policy samples per state"),
     "actor_uniform_candidates": _spec("int", **NONNEG_INT, doc="weighted_denoising: uniform draws per state"),
     "actor_weight_temperature": _spec("float", **POS_FLOAT,
