@@ -187,7 +187,8 @@ def test_diffusion_policy_keeps_both_modes_of_the_bandit_where_the_gaussian_cann
     actor, its example script as is (1 500 iterations, about 80 s here): 200 samples of the policy's chain at the
     start state, at least 15 % within 0.1 of each bump (a uniform policy puts 10 % there). Seeds 0-3 gave 0.505 /
     0.33 (this test), 0.355 / 0.425, 0.53 / 0.335, 0.475 / 0.315 (docs/results.md). DSAC-T's tanh-Gaussian, its
-    example script for 1 000 iterations: not two modes. It stays wide over the valley: 0.10 / 0.115 here."""
+    example script for 4 000 iterations: one mode. It sits wide over the valley until it commits to one bump,
+    between iterations 2 500 and 3 500 in seeds 0-3 (at 4 000: 100 / 0, 0 / 99.5, 0 / 98.5, 100 / 0 %)."""
     import runpy
 
     from gops_dsacd.train import train
@@ -196,10 +197,10 @@ def test_diffusion_policy_keeps_both_modes_of_the_bandit_where_the_gaussian_cann
     plot = runpy.run_path(os.path.join(ROOT, "example_run", "plot_action_samples.py"))
     shares = {}
     for name, script, over in (("diffusion", "dacer/dacer_diffusion_bimodal_weighted_offserial.py", {}),
-                               ("gaussian", "dsact/dsact_mlp_bimodal_offserial.py", {"max_iteration": 1000})):
+                               ("gaussian", "dsact/dsact_mlp_bimodal_offserial.py", {"max_iteration": 4000})):
         kwargs = runpy.run_path(os.path.join(ROOT, "example_train", script))["KWARGS"]
         folder = train({**kwargs, **over, "save_folder": str(tmp_path / name), "progress_bar": False})["save_folder"]
         _, acts = plot["action_samples"](folder, 200)
         shares[name] = plot["mode_shares"](acts, [-0.6, 0.6], 0.1)
     assert min(shares["diffusion"]) >= 0.15, shares
-    assert sum(s >= 0.15 for s in shares["gaussian"]) <= 1, shares
+    assert max(shares["gaussian"]) >= 0.5 and min(shares["gaussian"]) < 0.15, shares
