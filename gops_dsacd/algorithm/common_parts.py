@@ -68,8 +68,9 @@ class ActorTwinCritic(ApproxContainerBase):
         """min(Q1, Q2)(obs, act), shape [B], in scaled reward units: the pessimistic value the algorithms act on
         (SAC's and DSAC-T's actor loss and every TD target take the min of the twins; TD3's actor uses Q1 alone,
         its targets the min). A distributional critic (ActionValueDistri, output [B, 2] = (mean, std)) contributes
-        its mean column [..., 0]; a scalar critic (ActionValue, output [B]) its value. For SAC and DSAC-T it is the
-        soft value (it includes the discounted entropy bonus of later steps) of the stochastic policy."""
+        its mean column [..., 0]; a scalar critic (ActionValue, or DSAC-D's DiffusionValueNet, whose forward is its
+        mean estimate; output [B]) its value. For SAC and DSAC-T it is the soft value (it includes the discounted
+        entropy bonus of later steps) of the stochastic policy."""
         q1, q2 = self.q1(obs, act), self.q2(obs, act)
         if q1.shape != act.shape[:-1]:  # [B, 2]: (mean, std) of the return
             q1, q2 = q1[..., 0], q2[..., 0]

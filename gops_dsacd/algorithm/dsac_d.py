@@ -100,7 +100,7 @@ class DSACD(DelayedActorCriticAlgorithm):
         if self.is_policy_step(iteration):
             with n.critics_frozen():
                 if self.actor_loss_kind == "weighted_denoising":  # not the paper's (docs/diffusion.md)
-                    loss_pi, logs["actor_weight_ess"] = self.weighted_denoising_loss(obs, self.mean_q)
+                    loss_pi, logs["actor_weight_ess"] = self.weighted_denoising_loss(obs, n.estimate_q)
                 else:
                     loss_pi, q = self.reparameterised_actor_loss(obs)
                     logs["q_mean"] = q.mean()
@@ -121,14 +121,11 @@ class DSACD(DelayedActorCriticAlgorithm):
         return n.q1.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target) + \
             n.q2.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target)
 
-    def mean_q(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """min_k Q_k(s, a): the DVN mean estimates (`value_mean_estimator`) the actor reads."""
-        return torch.min(self.networks.q1.mean_q(obs, act), self.networks.q2.mean_q(obs, act))
-
     def reparameterised_actor_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(-mean min_k Q_k(s, a_theta(s)), the min Q detached); call with the critics frozen."""
-        new_act, _ = self.networks.sample_action(obs)
-        q = self.mean_q(obs, new_act)
+        n = self.networks
+        new_act, _ = n.sample_action(obs)
+        q = torch.min(n.q1.mean_q(obs, new_act), n.q2.mean_q(obs, new_act))  # estimate_q is no_grad: not here
         return -q.mean(), q.detach()
 
     @torch.no_grad()
@@ -170,7 +167,7 @@ class DSACD(DelayedActorCriticAlgorithm):
         y_mean = rew + discount * (m_next + entropy_bonus)
         spread = ema_of_mean(n.spread_ema, (z_next - m_next).abs().mean() * math.sqrt(math.pi / 2), self.tau_b)
         if self.bounded_target:
-            mu = self.mean_q(obs, act)
+            mu = n.estimate_q(obs, act)
             bound = 3.0 * spread.clamp(min=1e-6)
             z0 = mu + torch.clamp(z0 - mu, -bound, bound)
         return z0, y_mean, spread
