@@ -28,6 +28,39 @@ def test_buffer_wraps_around_and_keeps_newest():
     assert sorted(buf.data["rew"].tolist()) == list(range(115, 125))
 
 
+def test_mirror_augmentation_flips_about_half_the_rows_and_leaves_the_stored_data_alone():
+    buf = ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=100, seed=1,
+                       buffer_mirror_obs_signs=[1, -1, 1], buffer_mirror_act_signs=[-1])
+    buf.add_batch(_batch(1, 50))
+    s = buf.sample_batch(4000)
+    obs, act, obs2, rew = (s[k].numpy() for k in ("obs", "act", "obs2", "rew"))
+    flipped = obs[:, 1] < 0
+    assert 0.46 < flipped.mean() < 0.54  # a fair coin per row: 4000 draws, ~5 standard deviations of margin
+    assert np.array_equal(obs[:, 0], rew) and np.array_equal(obs[:, 2], rew)  # kept entries untouched
+    assert np.array_equal(np.abs(obs[:, 1]), rew) and np.array_equal(act[:, 0] < 0, flipped)
+    assert np.array_equal(obs2[:, 1] < 0, flipped) and np.array_equal(obs2[:, 0], rew + 1)  # same flip per row
+    assert np.all(buf.data["obs"][:50] > 0) and np.all(buf.data["act"][:50] > 0)  # the buffer itself is unchanged
+
+
+@pytest.mark.parametrize("obs_signs, act_signs, match", [
+    ([1, -1], [-1], "buffer_mirror_obs_signs=.*3 entries"),
+    ([1, -1, 2], [-1], "buffer_mirror_obs_signs=.*each 1 or -1"),
+    ([1, -1, 1], [1, 1], "buffer_mirror_act_signs=.*1 entries"),
+    ([1, -1, 1], None, "go together"),
+])
+def test_mirror_signs_are_checked_before_anything_is_stored(obs_signs, act_signs, match):
+    with pytest.raises(ValueError, match=match):
+        ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=10, buffer_mirror_obs_signs=obs_signs,
+                     buffer_mirror_act_signs=act_signs)
+
+
+def test_mirror_sign_keys_are_validated_in_the_config():
+    from gops_dsacd.utils.config import ConfigError, validate_config
+    with pytest.raises(ConfigError, match="buffer_mirror_act_signs.*1 and -1"):
+        validate_config({"buffer_mirror_act_signs": [0, 1]})
+    assert validate_config({"buffer_mirror_obs_signs": None})["buffer_mirror_obs_signs"] is None
+
+
 def test_buffer_state_roundtrip():
     a = ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=8, seed=1)
     a.add_batch(_batch(0, 11))

@@ -89,6 +89,16 @@ def test_cli_types_and_yaml(tmp_path):
         parse_args(base, ["--auto_alpha", "maybe"])
     with pytest.raises(ConfigError, match="unknown config key 'sed'"):
         parse_args(base, ["--sed", "3"])
+    # a list that starts with a negative entry is a value, not an option name, with or without "="
+    signs = parse_args(base, ["--buffer_mirror_act_signs", "-1,1", "--buffer_mirror_obs_signs=-1,1,1"])
+    assert signs["buffer_mirror_act_signs"] == [-1, 1] and signs["buffer_mirror_obs_signs"] == [-1, 1, 1]
+
+
+def test_mirror_signs_of_the_wrong_length_stop_the_run_before_its_folder_exists(tmp_path, small_kwargs):
+    kw = small_kwargs("SAC", buffer_mirror_obs_signs=[1, -1], buffer_mirror_act_signs=[-1])  # pendulum: 3 obs
+    with pytest.raises(ConfigError, match=r"buffer_mirror_obs_signs=\[1, -1\]; allowed: 3 entries"):
+        train(kw)
+    assert not (tmp_path / "SAC").exists()
 
 
 def test_validation_before_anything_is_built(tmp_path, small_kwargs):

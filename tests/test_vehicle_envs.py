@@ -148,6 +148,32 @@ def test_symmetric_start_is_symmetric():
     assert left[-1] == pytest.approx(-right[-1], abs=1e-12) and left[-1] > 1.0
 
 
+def test_static_obstacle_is_symmetric_under_its_declared_mirror_signs():
+    """The signs the replay buffer's mirror augmentation uses: a mirrored start and mirrored actions give mirrored
+    observations and the same rewards and flags, step by step, off the centre line too."""
+    obs_signs = np.array(VehMeetingStaticObstacleEnv.MIRROR_OBS_SIGNS, dtype=np.float32)
+    act_signs = np.array(VehMeetingStaticObstacleEnv.MIRROR_ACT_SIGNS)
+    assert obs_signs.size == len(OBS_NAMES) and act_signs.size == 2
+    start = {"obstacle_distance": 27.0, "obstacle_offset": 0.2, "ego_lateral": -0.15, "ego_heading": 0.01,
+             "ego_speed": 0.3}
+    mirrored = {**start, "obstacle_offset": -0.2, "ego_lateral": 0.15, "ego_heading": -0.01}
+    rng = np.random.default_rng(0)
+    actions = [np.array([0.12, 1.0]) * rng.uniform(-1, 1, 2) + np.array([0.04, 0.0]) for _ in range(60)]
+    a_env, b_env = VehMeetingStaticObstacleEnv(), VehMeetingStaticObstacleEnv()
+    oa, _ = a_env.reset(seed=0, options=start)
+    ob, _ = b_env.reset(seed=0, options=mirrored)
+    assert np.allclose(ob, oa * obs_signs, atol=1e-6) and abs(oa[1]) > 0.01
+    steps = 0
+    for act in actions:
+        oa, ra, ta, _, ia = a_env.step(act)
+        ob, rb, tb, _, ib = b_env.step(act * act_signs)
+        assert np.allclose(ob, oa * obs_signs, atol=1e-5) and rb == pytest.approx(ra, abs=1e-9) and ta == tb
+        steps += 1
+        if ta:
+            break
+    assert steps >= 20 and np.abs(oa[[1, 2, 4, 5, 7, 8]]).max() > 0.05  # it went somewhere asymmetric
+
+
 def test_styles_reach_the_conflict_point_in_order():
     arrival = {}
     for style in STYLES:

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
+import sys
 from typing import Any, Sequence
 
 import yaml
@@ -52,6 +54,19 @@ def _words(t: str) -> str:
             "int_list": "a list of integers like 256,256", "dict": "a YAML mapping"}.get(t, t)
 
 
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    """`--key -1,1` -> `--key=-1,1` for known keys: argparse takes a value that starts with "-" and is not a plain
+    negative number (a list like the mirror signs) for an option name."""
+    out: list[str] = []
+    for tok in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and out[-1][2:] in KEYS \
+                and re.fullmatch(r"-\d[\d.eE+-]*(,\s*-?\d[\d.eE+-]*)*", tok):
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
+
+
 def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description="Train with the kwargs of this script; any key can be overridden.",
                                      epilog="Example: --max_iteration 2000 --seed 3 --policy_hidden_sizes 64,64")
@@ -61,7 +76,7 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
     user_keys = sorted(k for k, s in KEYS.items() if not s.derived)
     for key in user_keys:
         parser.add_argument(f"--{key}", dest=key, default=None, metavar=KEYS[key].type.upper())
-    ns, unknown = parser.parse_known_args(argv)
+    ns, unknown = parser.parse_known_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     if unknown:
         flag = next((u for u in unknown if u.startswith("--")), unknown[0])
         raise ConfigError(unknown_key_message(flag.lstrip("-").split("=")[0]) if flag.startswith("--")

@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import numpy as np
+
 
 class ConfigError(ValueError):
     """A bad key or value in the kwargs dict."""
@@ -170,6 +172,13 @@ register_keys({
     "buffer_name": _spec("str"),
     "buffer_warm_size": _spec("int", **NONNEG_INT),
     "buffer_max_size": _spec("int", **POS_INT),
+    "buffer_mirror_obs_signs": _spec("int_list", optional=True, allowed="a list of 1 and -1 entries",
+                                     check=lambda v: all(x in (1, -1) for x in v),
+                                     doc="mirror augmentation: per observation entry 1 (kept) or -1 (negated); "
+                                         "with buffer_mirror_act_signs, None = off (replay_buffer)"),
+    "buffer_mirror_act_signs": _spec("int_list", optional=True, allowed="a list of 1 and -1 entries",
+                                     check=lambda v: all(x in (1, -1) for x in v),
+                                     doc="mirror augmentation: per action entry 1 or -1 (see the obs signs)"),
     "replay_batch_size": _spec("int", **POS_INT),
     "sample_interval": _spec("int", **POS_INT),
     "sampler_name": _spec("str"),
@@ -267,6 +276,26 @@ def validate_config(kwargs: dict[str, Any], allow_derived: bool = False) -> dict
             out[key] = list(value)
     _check_relations(out)
     return out
+
+
+def check_mirror_signs(obs_signs: Any, act_signs: Any, obsv_dim: int, action_dim: int
+                       ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The (obs, act) sign vectors of a mirror symmetry (the replay buffer's augmentation) as float32 arrays, or
+    None when both are None; checked against the env's dimensions (init_args, before anything is written)."""
+    if obs_signs is None and act_signs is None:
+        return None
+    if obs_signs is None or act_signs is None:
+        raise ConfigError("buffer_mirror_obs_signs and buffer_mirror_act_signs go together; got "
+                          f"obs signs {obs_signs!r} and act signs {act_signs!r}")
+    out = []
+    for key, signs, dim in (("buffer_mirror_obs_signs", obs_signs, obsv_dim),
+                            ("buffer_mirror_act_signs", act_signs, action_dim)):
+        arr = np.asarray(signs)
+        if arr.shape != (dim,) or not np.all((arr == 1) | (arr == -1)):
+            raise ConfigError(f"{key}={list(signs)!r}; allowed: {dim} entries, each 1 or -1 (the env's "
+                              f"{'observation' if key.endswith('obs_signs') else 'action'} dimension)")
+        out.append(arr.astype(np.float32))
+    return out[0], out[1]
 
 
 def _check_relations(kw: dict[str, Any]) -> None:

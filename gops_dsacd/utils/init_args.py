@@ -12,7 +12,7 @@ import torch
 
 from gops_dsacd.env.wrappers import ActionScaleWrapper
 from gops_dsacd.utils.common import set_seed
-from gops_dsacd.utils.config import validate_config
+from gops_dsacd.utils.config import check_mirror_signs, validate_config
 
 # Keys every run has; an example script overrides them. Algorithm-specific keys default inside each algorithm.
 TRAINING_DEFAULTS: dict[str, Any] = {
@@ -20,6 +20,7 @@ TRAINING_DEFAULTS: dict[str, Any] = {
     "vector_env_num": 1, "vector_env_type": "sync",
     "trainer": "off_serial_trainer", "max_iteration": 10_000, "ini_network_dir": None,
     "buffer_name": "replay_buffer", "buffer_warm_size": 10_000, "buffer_max_size": 1_000_000,
+    "buffer_mirror_obs_signs": None, "buffer_mirror_act_signs": None,
     "replay_batch_size": 256, "sample_interval": 1,
     "sampler_name": "off_sampler", "sample_batch_size": 20,
     "evaluator_name": "evaluator", "num_eval_episode": 10, "eval_interval": 5_000, "eval_deterministic": True,
@@ -50,6 +51,8 @@ def init_args(env: gym.Env, **kwargs: Any) -> dict[str, Any]:
     args["obsv_dim"] = int(obs_space.shape[0])
     args["action_dim"] = int(np.prod(act_space.shape))
     args["action_type"] = "continu"
+    check_mirror_signs(args["buffer_mirror_obs_signs"], args["buffer_mirror_act_signs"], args["obsv_dim"],
+                       args["action_dim"])
     scaler = _find_wrapper(env, ActionScaleWrapper)
     low, high = (scaler._low, scaler._high) if scaler is not None else (act_space.low, act_space.high)
     args["action_high_limit"] = [float(x) for x in high]

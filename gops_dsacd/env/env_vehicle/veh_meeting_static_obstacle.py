@@ -32,6 +32,11 @@ class VehMeetingStaticObstacleEnv(VehMeetingEnv):
     # e_lon, e_lat, e_phi, e_speed (m, m, rad, m/s), v, omega (m/s, rad/s), rel_x, rel_y (m), rel_heading (rad),
     # rel_speed (m/s): an obstacle 30 m ahead reads 1.5, a 2.5 m swerve 1.25
     OBS_SCALES = np.array([5.0, 2.0, 0.5, 2.0, 1.0, 0.5, 20.0, 4.0, np.pi, 10.0])
+    # The road, the reference line and every draw are symmetric about y = 0: mirroring the scene (y -> -y) negates
+    # e_lat, e_phi, v, omega, rel_y, rel_heading and the steering angle and leaves the reward unchanged. For the
+    # replay buffer's mirror augmentation (buffer_mirror_obs_signs / buffer_mirror_act_signs; tests check it).
+    MIRROR_OBS_SIGNS = (1, -1, -1, 1, -1, -1, 1, -1, -1, 1)
+    MIRROR_ACT_SIGNS = (-1, 1)
 
     def __init__(self, lane_width: float = 3.75, v_ref: float = 8.0, dt: float = 0.1,
                  obstacle_distance_range: tuple[float, float] = (25.0, 35.0),

@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from gops_dsacd.utils.config import check_mirror_signs
+
 FIELDS = ("obs", "act", "rew", "obs2", "done", "trunc")
 
 
@@ -22,10 +24,18 @@ class ReplayBuffer:
     """Transitions (obs, act, rew, obs2, done=terminated, trunc=truncated) in float32 arrays.
 
     `done` is the only flag the TD target uses; `trunc` is kept so that tools can tell a time-limit cut apart.
+
+    Mirror augmentation (buffer_mirror_obs_signs / buffer_mirror_act_signs, off by default): for an env whose
+    dynamics and reward are symmetric under flipping the signs of some observation and action entries (the
+    static-obstacle road: lateral error, heading, yaw rate, the obstacle's lateral position and heading; steering),
+    each sampled transition is mirrored with probability 1/2 (obs, act, obs2 times the signs; reward and flags
+    unchanged). The critics then see both sides of the symmetry equally often. Not the paper's method.
     """
 
     def __init__(self, obsv_dim: int, action_dim: int, buffer_max_size: int = 1_000_000, seed: int = 0,
-                 **_other_keys: Any):
+                 buffer_mirror_obs_signs: list[int] | None = None,
+                 buffer_mirror_act_signs: list[int] | None = None, **_other_keys: Any):
+        self.mirror = check_mirror_signs(buffer_mirror_obs_signs, buffer_mirror_act_signs, obsv_dim, action_dim)
         self.max_size = int(buffer_max_size)
         shapes = {"obs": (obsv_dim,), "act": (action_dim,), "rew": (), "obs2": (obsv_dim,), "done": (), "trunc": ()}
         need = sum(4 * self.max_size * int(np.prod(s)) for s in shapes.values())
@@ -58,7 +68,13 @@ class ReplayBuffer:
         if self.size == 0:
             raise RuntimeError("sample_batch on an empty replay buffer")
         idx = self.rng.integers(0, self.size, size=batch_size)
-        return {k: torch.from_numpy(self.data[k][idx]).to(device) for k in ("obs", "act", "rew", "obs2", "done")}
+        batch = {k: self.data[k][idx] for k in ("obs", "act", "rew", "obs2", "done")}  # fancy indexing: copies
+        if self.mirror is not None:
+            flip = self.rng.random(batch_size) < 0.5
+            obs_signs, act_signs = self.mirror
+            for k, signs in (("obs", obs_signs), ("act", act_signs), ("obs2", obs_signs)):
+                batch[k][flip] *= signs
+        return {k: torch.from_numpy(v).to(device) for k, v in batch.items()}
 
     # ---- checkpointing: only the filled part is written ----
     def state_dict(self) -> dict[str, Any]:
