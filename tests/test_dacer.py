@@ -159,6 +159,36 @@ class _PeakCritic(torch.nn.Module):
         return torch.stack((mu, torch.ones_like(mu)), -1)
 
 
+def test_batch_weight_scale_keeps_a_flat_state_near_uniform_and_a_steep_one_sharp():
+    """Two states: Q varies 100 times more over the actions in state 1 than in state 0. Per-state scaling gives both
+    the same sharp weights; the batch-pooled scale leaves state 0's nearly uniform."""
+    class _TwoScaleCritic(torch.nn.Module):
+        def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+            mu = -(act - 0.5).square().sum(-1) * torch.where(obs[:, 0] > 0, 100.0, 1.0)
+            return torch.stack((mu, torch.ones_like(mu)), -1)
+
+    ess = {}
+    for scale in ("state", "batch"):
+        alg = make_dacer(actor_loss="weighted_denoising", actor_candidates=0, actor_uniform_candidates=64,
+                         actor_weight_temperature=0.3, actor_weight_scale=scale, policy_hidden_sizes=[16])
+        alg.networks.q1 = alg.networks.q2 = _TwoScaleCritic()
+        per_state = []
+        for sign in (-1.0, 1.0):
+            torch.manual_seed(0)
+            obs = torch.full((64, 3), sign)
+            per_state.append(alg.weighted_denoising_loss(obs, alg.networks.estimate_q)[1].item())
+        obs = torch.cat((torch.full((32, 3), -1.0), torch.full((32, 3), 1.0)))
+        torch.manual_seed(0)
+        ess[scale] = per_state, alg.weighted_denoising_loss(obs, alg.networks.estimate_q)[1].item()
+    (flat_alone, steep_alone), _ = ess["state"]
+    assert abs(flat_alone - steep_alone) < 0.1 * steep_alone and steep_alone < 32  # per-state: equally sharp
+    # pooled over a batch of both states: the flat half's weights are nearly uniform (ESS near 64), the steep half's
+    # sharp, so the batch-mean ESS lies far above the per-state one
+    assert ess["batch"][1] > 1.5 * ess["state"][1] and ess["batch"][1] > 32, ess
+    with pytest.raises(ValueError, match="actor_weight_scale='global'; allowed: 'state', 'batch'"):
+        make_dacer(actor_loss="weighted_denoising", actor_weight_scale="global")
+
+
 @pytest.mark.parametrize("own", [0, 8])
 def test_weighted_denoising_actor_moves_the_policy_to_the_critics_peak(own):
     alg = make_dacer(actor_loss="weighted_denoising", actor_candidates=own, actor_uniform_candidates=24,

@@ -133,6 +133,7 @@ def policy_has_log_prob(kwargs: dict[str, Any]) -> bool:
     return getattr(cls, "has_log_prob", True)
 
 
+ACTOR_WEIGHT_SCALES = ("state", "batch")
 ACTOR_LOSSES = ("reparameterised", "weighted_denoising")  # the second for diffusion policies only
 
 
@@ -161,6 +162,7 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         self.actor_candidates = kwargs.get("actor_candidates", 16)
         self.actor_uniform_candidates = kwargs.get("actor_uniform_candidates", 16)
         self.actor_weight_temperature = kwargs.get("actor_weight_temperature", 0.5)
+        self.actor_weight_scale = kwargs.get("actor_weight_scale", "state")
         if self.actor_loss_kind not in ACTOR_LOSSES:
             raise ValueError(f"actor_loss={self.actor_loss_kind!r}; allowed: {', '.join(map(repr, ACTOR_LOSSES))}")
         if self.actor_loss_kind != "weighted_denoising":
@@ -173,6 +175,9 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
                 raise ValueError(f"{key}={getattr(self, key)}; allowed: an integer >= 0")
         if not self.actor_weight_temperature > 0:
             raise ValueError(f"actor_weight_temperature={self.actor_weight_temperature}; allowed: a number > 0")
+        if self.actor_weight_scale not in ACTOR_WEIGHT_SCALES:
+            raise ValueError(f"actor_weight_scale={self.actor_weight_scale!r}; allowed: "
+                             f"{', '.join(map(repr, ACTOR_WEIGHT_SCALES))}")
         if self.actor_candidates + self.actor_uniform_candidates < 2:
             raise ValueError(f"actor_candidates + actor_uniform_candidates = "
                              f"{self.actor_candidates + self.actor_uniform_candidates}; allowed: at least 2 (the "
@@ -187,9 +192,14 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
     def weighted_denoising_loss(self, obs: torch.Tensor, q_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
                                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """The policy's own diffusion loss on candidate actions, each weighted by softmax(z / tau) over its state's
-        candidates; z is q_fn (the pessimistic mean Q, [B * C]) standardised per state, tau =
-        `actor_weight_temperature`. Candidates: `actor_candidates` samples of the policy and
+        candidates; z is q_fn (the pessimistic mean Q, [B * C]) minus its state's mean, divided by its state's
+        standard deviation (`actor_weight_scale="state"`) or by one standard deviation pooled over the batch
+        ("batch"), tau = `actor_weight_temperature`. Candidates: `actor_candidates` samples of the policy and
         `actor_uniform_candidates` uniform draws in the box, per state.
+
+        "state" makes every state equally sharp, however flat its Q is: a state where the action barely matters
+        (the static obstacle far ahead) then follows the critic's noise. "batch" keeps such a state's weights near
+        uniform and sharpens only where Q really differs between actions (a maximum-entropy policy's logic).
 
         Why: a maximum-likelihood fit covers every weighted mode, where -Q through the chain lets the split between
         equally good modes drift until one is gone (docs/results.md); the uniform draws give a lost mode mass back.
@@ -203,7 +213,9 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
             c = cand.shape[1]
             flat_obs, flat_act = obs.repeat_interleave(c, dim=0), cand.reshape(b * c, d)
             q = q_fn(flat_obs, flat_act).view(b, c)
-            z = (q - q.mean(1, keepdim=True)) / (q.std(1, keepdim=True) + 1e-6)
+            centred = q - q.mean(1, keepdim=True)
+            scale = centred.std(1, keepdim=True) if self.actor_weight_scale == "state" else centred.std()
+            z = centred / (scale + 1e-6)
             weights = torch.softmax(z / self.actor_weight_temperature, dim=1)
         per_candidate = policy.loss(flat_obs, flat_act, reduction="none").view(b, c)
         return (weights * per_candidate).sum(1).mean(), (1.0 / weights.square().sum(1)).mean()

@@ -159,7 +159,10 @@ register_keys({
     "actor_candidates": _spec("int", **NONNEG_INT, doc="weighted_denoising: policy samples per state"),
     "actor_uniform_candidates": _spec("int", **NONNEG_INT, doc="weighted_denoising: uniform draws per state"),
     "actor_weight_temperature": _spec("float", **POS_FLOAT,
-                                      doc="weighted_denoising: softmax temperature on the per-state standardised Q"),
+                                      doc="weighted_denoising: softmax temperature on the standardised Q"),
+    "actor_weight_scale": _spec("str", *_choice("state", "batch"),
+                                doc="weighted_denoising: Q divided by its per-state std, or by one std pooled "
+                                    "over the batch"),
     "actor_entropy_weight": _spec("float", allowed="a number >= 0", check=_nonneg,
                                   doc="diffusion actor: weight of a kernel entropy bonus (0 = DACER's loss)"),
     "actor_entropy_samples": _spec("int", allowed="an integer >= 2", check=lambda v: v >= 2,

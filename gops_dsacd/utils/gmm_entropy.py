@@ -110,8 +110,8 @@ class GMMWorkspace:
 
 
 class _Features:
-    """phi(x) = [x_i x_j for i <= j (row-major), x, 1] for each state, stored in blocks of whole states, with
-    in-place compaction (no reallocation) when states converge."""
+    """phi(x) = [x_i x_j for i <= j (row-major), x, 1] for each state, stored as [F, N] per state in blocks of
+    whole states, with in-place compaction (no reallocation) when states converge."""
 
     def __init__(self, x: Tensor, workspace: Optional[GMMWorkspace] = None) -> None:
         b, n, d = x.shape
@@ -129,21 +129,25 @@ class _Features:
         self.b = b
 
     def _build(self, x: Tensor, storage: Optional[Tensor]) -> Tensor:
-        shape = x.shape[:2] + (self.f,)
+        # stored transposed, [rows, F, N]: each feature is one contiguous run over the samples, so the products
+        # below write whole rows (3 to 5 times faster to build than [rows, N, F], measured at d = 17)
+        shape = (x.shape[0], self.f, x.shape[1])
         phi = torch.empty(shape, dtype=x.dtype, device=x.device) if storage is None else storage.view(shape)
+        xt = x.mT
         j = 0
-        for i in range(self.d):  # written in place: a gather on the last dim or a cat would be much slower
-            torch.mul(x[..., i:i + 1], x[..., i:], out=phi[..., j:j + self.d - i])
+        for i in range(self.d):
+            torch.mul(xt[:, i:i + 1], xt[:, i:], out=phi[:, j:j + self.d - i])
             j += self.d - i
-        phi[..., j:j + self.d], phi[..., -1] = x, 1.0
+        phi[:, j:j + self.d], phi[:, -1] = xt, 1.0
         return phi
 
     def _apply(self, a: Tensor, out: Tensor, transpose: bool) -> Tensor:
+        """a @ phi^T per state ([b, K, F] -> [b, K, N]; transpose) or a @ phi ([b, K, N] -> [b, K, F])."""
         for c, blk in enumerate(self.blocks):
             lo, hi = c * self.rows, min((c + 1) * self.rows, self.b)
             if lo >= hi:
                 break
-            torch.bmm(a[lo:hi], blk[: hi - lo].mT if transpose else blk[: hi - lo], out=out[lo:hi])
+            torch.bmm(a[lo:hi], blk[: hi - lo] if transpose else blk[: hi - lo].mT, out=out[lo:hi])
         return out
 
     def log_prob(self, p: _Params) -> Tensor:
@@ -156,7 +160,7 @@ class _Features:
         logdet = 2.0 * chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)
         const = weights.log() - 0.5 * (self.d * _LOG_2PI + logdet + (pm * means).sum(-1))
         theta = torch.cat([-0.5 * quad, pm, const[..., None]], -1)  # [b, K, F]
-        n = self.blocks[0].shape[1]
+        n = self.blocks[0].shape[2]
         return self._apply(theta, theta.new_empty(self.b, theta.shape[1], n), transpose=True)
 
     def m_step(self, resp: Tensor, reg: float, prev: _Params) -> _Params:
