@@ -5,7 +5,8 @@ once in torch, following sklearn's algorithm (k-means init, full covariances wit
 the change of the mean log-likelihood), so that sklearn stays the reference in tests.
 
 Speed: each EM step is one batched matrix product against per-sample features phi(x) = [x_i x_j (i <= j), x, 1],
-built once and stored [F, N] per state: E-step theta(w, mu, Sigma) @ phi^T gives all log-densities, M-step resp @ phi all sufficient statistics.
+built once and stored [F, N] per state: E-step theta(w, mu, Sigma) @ phi^T gives all log-densities, M-step
+resp @ phi all sufficient statistics.
 No [batch, N, K, d] tensor is formed in the loop, and converged states leave the working set. All float64.
 """
 from __future__ import annotations
