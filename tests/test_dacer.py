@@ -189,6 +189,31 @@ def test_batch_weight_scale_keeps_a_flat_state_near_uniform_and_a_steep_one_shar
         make_dacer(actor_loss="weighted_denoising", actor_weight_scale="global")
 
 
+def test_mirror_target_policy_gives_the_mirror_image_of_the_action_at_the_mirrored_state_for_half_the_rows():
+    class _Recorder(torch.nn.Module):
+        """A one-sided policy: action (0.5, 0.2) whatever the state; remembers the states it was asked about."""
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            self.seen = obs.clone()
+            return torch.tensor([0.5, 0.2]).expand(obs.shape[0], 2)
+
+    signs = dict(buffer_mirror_obs_signs=[1, -1, 1], buffer_mirror_act_signs=[-1, 1])
+    alg = make_dacer(mirror_target_policy=True, **signs)
+    policy = _Recorder()
+    obs2 = torch.rand(2000, 3) + 0.1  # every entry > 0, so a mirrored row shows in its sign
+    torch.manual_seed(0)
+    act2, log_prob2 = alg.next_action(obs2, policy, noisy=False)
+    flipped = policy.seen[:, 1] < 0
+    assert log_prob2 is None and 0.45 < flipped.float().mean().item() < 0.55
+    assert torch.equal(policy.seen[:, [0, 2]], obs2[:, [0, 2]]) and torch.equal(policy.seen[:, 1].abs(), obs2[:, 1])
+    assert torch.equal(act2[:, 0], torch.where(flipped, -0.5, 0.5)) and torch.all(act2[:, 1] == 0.2)
+    assert make_dacer().next_action(obs2, policy, noisy=False)[0][:, 0].eq(0.5).all()  # off: the policy as it is
+    with pytest.raises(ValueError, match="mirror_target_policy=True needs the symmetry"):
+        make_dacer(mirror_target_policy=True)
+    with pytest.raises(ValueError, match="mirror_target_policy=True: SAC does not read it"):
+        create_alg(**make_kwargs("SAC", mirror_target_policy=True, **signs))
+
+
 @pytest.mark.parametrize("own", [0, 8])
 def test_weighted_denoising_actor_moves_the_policy_to_the_critics_peak(own):
     alg = make_dacer(actor_loss="weighted_denoising", actor_candidates=own, actor_uniform_candidates=24,

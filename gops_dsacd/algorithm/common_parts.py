@@ -17,6 +17,7 @@ from gops_dsacd.create_pkg.create_apprfunc import (APPRFUNC_REGISTRY, create_app
                                                   network_config_keys)
 from gops_dsacd.utils.act_distribution import get_distribution_cls
 from gops_dsacd.utils.common import get_device, polyak_update, set_requires_grad
+from gops_dsacd.utils.config import check_mirror_signs
 
 BATCH_KEYS = ("obs", "act", "rew", "obs2", "done")
 
@@ -154,6 +155,29 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         self.device = get_device(kwargs.get("enable_cuda", False))
         self.networks = container_cls(**kwargs).to(self.device)
         self.network_args = network_config_keys(kwargs)  # what the networks were built with: for config.json
+        self.target_mirror = None  # (obs signs, act signs) with mirror_target_policy; see next_action
+        if kwargs.get("mirror_target_policy", False):
+            signs = check_mirror_signs(kwargs.get("buffer_mirror_obs_signs"), kwargs.get("buffer_mirror_act_signs"),
+                                       kwargs["obsv_dim"], kwargs["action_dim"])
+            if signs is None:
+                raise ValueError("mirror_target_policy=True needs the symmetry: set buffer_mirror_obs_signs and "
+                                 "buffer_mirror_act_signs (docs/environments.md)")
+            self.target_mirror = tuple(torch.as_tensor(v, device=self.device) for v in signs)
+
+    def next_action(self, obs2: torch.Tensor, policy: nn.Module, noisy: bool
+                    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The TD target's next action (and log pi): networks.sample_action at s', or, with `mirror_target_policy`,
+        from the mirror-symmetrised policy: for a random half of the rows the mirror image M_a pi(M_s s').
+
+        Why: with mirrored transitions alone the critic still learns Q of the policy as it is, and a policy that
+        leans to one side makes that side worth more under itself (docs/results.md). Q of the symmetrised policy is
+        symmetric. A reflection keeps densities, so log pi needs no correction. Not the paper's method."""
+        if self.target_mirror is None:
+            return self.networks.sample_action(obs2, policy, noisy=noisy)
+        obs_signs, act_signs = self.target_mirror
+        flip = torch.rand(obs2.shape[0], 1, device=obs2.device) < 0.5
+        act2, log_prob2 = self.networks.sample_action(torch.where(flip, obs2 * obs_signs, obs2), policy, noisy=noisy)
+        return torch.where(flip, act2 * act_signs, act2), log_prob2
 
     def setup_actor_loss(self, kwargs: dict[str, Any]) -> None:
         """`actor_loss`: "reparameterised" (the algorithm's own) or "weighted_denoising" (a diffusion policy only;
@@ -184,7 +208,11 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
                              "weights standardise Q over a state's candidates)")
 
     def refuse_actor_loss(self, kwargs: dict[str, Any]) -> None:
-        """For the algorithms that have only their own actor loss: a request for another is an error, not ignored."""
+        """For the algorithms that have only their own actor loss (and their own TD target, so no
+        mirror_target_policy): a request for another is an error, not ignored."""
+        if kwargs.get("mirror_target_policy", False):
+            raise ValueError(f"mirror_target_policy=True: {type(self).__name__} does not read it; it is read by "
+                             "DSACT, DACER and DSACD")
         if kwargs.get("actor_loss", "reparameterised") != "reparameterised":
             raise ValueError(f"actor_loss={kwargs['actor_loss']!r}: {type(self).__name__} has only its own actor "
                              "loss ('reparameterised'); 'weighted_denoising' is read by DSACT, DACER and DSACD")

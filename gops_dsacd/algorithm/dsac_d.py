@@ -147,7 +147,7 @@ class DSACD(DelayedActorCriticAlgorithm):
         """(z0 [B], y_mean = r + gamma (1 - d) mean'(s', a') [B] for the mean head, the new EMA of the sample spread)."""
         n = self.networks
         online = self.next_action_policy == "online"
-        act2, _ = n.sample_action(obs2, n.policy if online else n.policy_target, noisy=online)
+        act2, _ = self.next_action(obs2, n.policy if online else n.policy_target, noisy=online)
         if self.target_selection == "lower_mean":
             m1, m2 = n.q1_target.mean_q(obs2, act2), n.q2_target.mean_q(obs2, act2)  # default: the mean head
             lower = m1 < m2

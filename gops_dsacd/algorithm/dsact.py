@@ -115,7 +115,7 @@ class DSACT(DelayedActorCriticAlgorithm):
         """(y, y_s): the TD target of the mean and the sampled TD target, both shape [B]."""
         n = self.networks
         online = self.next_action_policy == "online"
-        act2, log_prob2 = n.sample_action(obs2, n.policy if online else n.policy_target, noisy=online)
+        act2, log_prob2 = self.next_action(obs2, n.policy if online else n.policy_target, noisy=online)
         mu1, sigma1 = n.q1_target(obs2, act2).unbind(-1)
         mu2, sigma2 = n.q2_target(obs2, act2).unbind(-1)
         lower1 = mu1 < mu2  # sample the return of the pessimistic target critic

@@ -160,6 +160,8 @@ register_keys({
     "actor_uniform_candidates": _spec("int", **NONNEG_INT, doc="weighted_denoising: uniform draws per state"),
     "actor_weight_temperature": _spec("float", **POS_FLOAT,
                                       doc="weighted_denoising: softmax temperature on the standardised Q"),
+    "mirror_target_policy": _spec("bool", doc="DSACT / DACER / DSACD: the TD target's next action from the "
+                                              "mirror-symmetrised policy (needs the buffer_mirror_* signs)"),
     "actor_weight_scale": _spec("str", *_choice("state", "batch"),
                                 doc="weighted_denoising: Q divided by its per-state std, or by one std pooled "
                                     "over the batch"),
