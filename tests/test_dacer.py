@@ -100,6 +100,7 @@ PENDULUM = dict(value_hidden_sizes=[64, 64], policy_hidden_sizes=[64, 64], max_i
                 log_save_interval=500, apprfunc_save_interval=4000, reward_scale=0.1)
 
 
+@pytest.mark.slow  # 65 to 100 s here; the bandit test below keeps a DACER learning check in the default suite
 def test_dacer_learns_pendulum(tmp_path):
     """5 000 iterations: at 4 000 the seeds ended at -438 / -218 / -461 (max of the last 3 evaluations; seed 2
     below the -450 bar), so rounding-level changes decided the test. At 5 000, seeds 0 to 3 reach -158 / -159 /

@@ -278,6 +278,7 @@ def test_mish_formula_matches_pytorch_values_and_gradients_including_extremes() 
 COMPILE_SMALL = dict(obs_dim=3, act_dim=2, hidden_sizes=(16, 16), num_steps=3)
 
 
+@pytest.mark.slow  # 55 s of compilation here; the bfloat16 and DVN-loss compile checks stay in the default suite
 def test_compiled_chain_gives_the_eager_samples_and_gradients() -> None:
     """Same generator, same noise: the compiled chain reproduces the eager one (values and every parameter's
     gradient) for the policy, with and without autograd, and for the diffusion value network."""

@@ -172,6 +172,7 @@ def test_actors_the_cluster_cannot_place_stop_the_run(cluster):
         ray.kill(actor)
 
 
+@pytest.mark.slow  # 50 to 75 s here; the other async-trainer checks stay in the default suite
 def test_async_dsact_improves_past_random_and_survives_a_killed_sampler(cluster, tmp_path, monkeypatch):
     """Two samplers of 10 env steps every 10 iterations (2 env steps per update) on Pendulum, where random policies
     score about -1200 to -1500; sampler 0 is killed at iteration 300 (Ray restarts it) and training goes on. Policy
