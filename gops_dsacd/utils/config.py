@@ -59,6 +59,7 @@ def _spec(type_: str, allowed: str = "", check: Callable | None = None, **kw: An
 POS_INT = dict(allowed="an integer >= 1", check=lambda v: v >= 1)
 NONNEG_INT = dict(allowed="an integer >= 0", check=_nonneg)
 POS_FLOAT = dict(allowed="a number > 0", check=_positive)
+SIGNS = dict(optional=True, allowed="a list of 1 and -1 entries", check=lambda v: all(x in (1, -1) for x in v))
 UNIT = dict(allowed="a number in (0, 1]", check=lambda v: 0 < v <= 1)
 ACT = dict(zip(("allowed", "check"), _choice(*ACTIVATIONS)))
 HIDDEN = dict(allowed="a non-empty list of integers >= 1", check=lambda v: len(v) > 0 and all(h >= 1 for h in v))
@@ -177,12 +178,10 @@ register_keys({
     "buffer_name": _spec("str"),
     "buffer_warm_size": _spec("int", **NONNEG_INT),
     "buffer_max_size": _spec("int", **POS_INT),
-    "buffer_mirror_obs_signs": _spec("int_list", optional=True, allowed="a list of 1 and -1 entries",
-                                     check=lambda v: all(x in (1, -1) for x in v),
+    "buffer_mirror_obs_signs": _spec("int_list", **SIGNS,
                                      doc="mirror augmentation: per observation entry 1 (kept) or -1 (negated); "
                                          "with buffer_mirror_act_signs, None = off (replay_buffer)"),
-    "buffer_mirror_act_signs": _spec("int_list", optional=True, allowed="a list of 1 and -1 entries",
-                                     check=lambda v: all(x in (1, -1) for x in v),
+    "buffer_mirror_act_signs": _spec("int_list", **SIGNS,
                                      doc="mirror augmentation: per action entry 1 or -1 (see the obs signs)"),
     "replay_batch_size": _spec("int", **POS_INT),
     "sample_interval": _spec("int", **POS_INT),
