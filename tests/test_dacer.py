@@ -213,6 +213,8 @@ def test_mirror_target_policy_gives_the_mirror_image_of_the_action_at_the_mirror
         make_dacer(mirror_target_policy=True)
     with pytest.raises(ValueError, match="mirror_target_policy=True: SAC does not read it"):
         create_alg(**make_kwargs("SAC", mirror_target_policy=True, **signs))
+    with pytest.raises(ValueError, match="mirror_target_policy=True: TD3 does not read it"):  # without the signs too
+        create_alg(**make_kwargs("TD3", mirror_target_policy=True))
 
 
 @pytest.mark.parametrize("own", [0, 8])

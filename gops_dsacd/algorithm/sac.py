@@ -35,8 +35,8 @@ class SAC(DelayedActorCriticAlgorithm):
             raise ValueError(f"SAC needs log pi(a|s) in its target and actor loss, and policy "
                              f"{kwargs['policy_func_type']}/{kwargs['policy_func_name']} has no log-density; "
                              f"use DACER or DSACT (entropy from a Gaussian mixture) or TD3 with this policy")
+        self.refuse_actor_loss(kwargs)  # before the networks are built: a refused key costs nothing
         self.setup(ApproxContainer, kwargs, delay_update=1)
-        self.refuse_actor_loss(kwargs)
         self.auto_alpha = kwargs.get("auto_alpha", True)
         self.target_entropy = target_entropy(kwargs)
 

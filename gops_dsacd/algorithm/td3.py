@@ -34,8 +34,8 @@ class TD3(DelayedActorCriticAlgorithm):
     def __init__(self, **kwargs: Any) -> None:
         kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValue",
                   "policy_func_type": "MLP", "policy_func_name": "DetermPolicy", **kwargs}
+        self.refuse_actor_loss(kwargs)  # before the networks are built: a refused key costs nothing
         self.setup(ApproxContainer, kwargs, delay_update=2)
-        self.refuse_actor_loss(kwargs)
         self.target_noise_std = kwargs.get("target_noise_std", 0.2)
         self.target_noise_clip = kwargs.get("target_noise_clip", 0.5)
 
