@@ -3,19 +3,27 @@ centre line), each classified as a left pass, a right pass or a failure, all dra
 
     python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACT_<time> --runs 50
     python example_run/analyze_static_obstacle.py <folder> --iteration last --deterministic
+    python example_run/analyze_static_obstacle.py <folder> --iteration all --runs 50
 
 Writes into <folder>/static_obstacle_<iteration>/ (or --out): runs.csv (class, return, steps, max/min y per run),
 summary.csv (counts and mean return) and trajectories.png. A DSAC-D (diffusion) policy that keeps both modes shows
-two families; a unimodal Gaussian policy (DSAC-T) one.
+two families; a unimodal Gaussian policy (DSAC-T) one. `--iteration all` runs every saved network (the numbered
+apprfunc_<it>.pkl) with the same seeds and writes <folder>/static_obstacle_all/ (or --out): families.csv (one row
+per network: counts, mean return, the evaluation return logged at that iteration) and families.png, so that one
+can see whether a split holds from network to network.
 """
 from __future__ import annotations
 
 import argparse
+import csv
 import os
+from typing import Any
+
+import torch
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.policy_runner import load_policy
+from gops_dsacd.utils.policy_runner import find_apprfunc, load_policy, saved_iterations
 
 ENV_ID = "veh_meeting_static_obstacle"
 
@@ -23,7 +31,8 @@ ENV_ID = "veh_meeting_static_obstacle"
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
-    p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
+    p.add_argument("--iteration", default="best",
+                   help='saved iteration, "best" (default), "last" or "all" (every saved network, one table)')
     p.add_argument("--runs", type=int, default=50, help="rollouts from the symmetric start")
     p.add_argument("--deterministic", action="store_true", help="the policy's mode instead of sampling")
     p.add_argument("--seed", type=int, default=0)
@@ -31,9 +40,13 @@ def main(argv: list[str] | None = None) -> dict:
     a = p.parse_args(argv)
     if a.runs < 1:
         p.error(f"--runs {a.runs}: allowed: an integer >= 1")
-    args, alg, path = load_policy(a.folder, a.iteration)
+    if a.iteration not in ("best", "last", "all") and not a.iteration.isdigit():
+        p.error(f"--iteration {a.iteration}: allowed: best, last, all or a saved iteration number")
+    args, alg, path = load_policy(a.folder, "last" if a.iteration == "all" else a.iteration)
     if args["env_id"] != ENV_ID:
         raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; this analysis needs {ENV_ID!r}")
+    if a.iteration == "all":
+        return _all_networks(a, args, alg)
     out = a.out or os.path.join(a.folder, "static_obstacle_" + os.path.splitext(os.path.basename(path))[0])
     os.makedirs(out, exist_ok=True)
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
@@ -51,6 +64,43 @@ def main(argv: list[str] | None = None) -> dict:
           f"right {c['right']}, failure {c['failure']}, mean return {result['mean_return']:.2f}")
     print(f"plots and CSV in {out}")
     return {**result, "out_dir": out}
+
+
+def _evaluation_returns(folder: str) -> dict[int, float]:
+    """TAR by iteration from the run's evaluation.csv (empty if there is none)."""
+    path = os.path.join(folder, "evaluation.csv")
+    if not os.path.exists(path):
+        return {}
+    with open(path, newline="") as f:
+        return {int(float(r["iteration"])): float(r["TAR"]) for r in csv.DictReader(f)}
+
+
+def _all_networks(a: argparse.Namespace, args: dict[str, Any], alg: Any) -> dict:
+    """Every numbered saved network through the same seeded runs; one row each."""
+    out = a.out or os.path.join(a.folder, "static_obstacle_all")
+    os.makedirs(out, exist_ok=True)
+    env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
+    policy = analysis.network_policy(alg.networks, a.deterministic)
+    tar = _evaluation_returns(a.folder)
+    rows = []
+    for it in saved_iterations(a.folder):
+        alg.networks.load_state_dict(torch.load(find_apprfunc(a.folder, it), map_location="cpu"))
+        alg.networks.eval()
+        result = analysis.static_obstacle_runs(env, policy, a.runs, a.seed)
+        rows.append({"iteration": it, **result["counts"], "mean_return": round(result["mean_return"], 4),
+                     "evaluation_return": round(tar[it], 4) if it in tar else ""})
+        c = result["counts"]
+        print(f"{it}: left {c['left']}, right {c['right']}, failure {c['failure']}, "
+              f"mean return {result['mean_return']:.2f}", flush=True)
+    env.close()
+    header = ["iteration", "left", "right", "failure", "mean_return", "evaluation_return"]
+    analysis.write_csv(os.path.join(out, "families.csv"), header, [[r[k] for k in header] for r in rows])
+    mode = "deterministic" if a.deterministic else "stochastic"
+    analysis.plot_static_obstacle_families(rows, os.path.join(out, "families.png"),
+                                           f"{args['algorithm']}: {a.runs} {mode} runs per saved network")
+    both = sum(1 for r in rows if r["left"] > 0 and r["right"] > 0)
+    print(f"{len(rows)} saved networks, {both} with both families; table and plot in {out}")
+    return {"rows": rows, "out_dir": out}
 
 
 if __name__ == "__main__":

@@ -341,6 +341,15 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
         result = run["main"]([folder, "--runs", "3", "--out", out])
         assert sum(result["counts"].values()) == 3
         names = ("runs.csv", "summary.csv", "trajectories.png")
+        every = run["main"]([folder, "--runs", "2", "--iteration", "all", "--out", str(tmp_path / "all")])
+        from gops_dsacd.utils.policy_runner import saved_iterations
+        assert [r["iteration"] for r in every["rows"]] == saved_iterations(folder) and len(every["rows"]) >= 1
+        assert all(r["left"] + r["right"] + r["failure"] == 2 for r in every["rows"])
+        lines = (tmp_path / "all" / "families.csv").read_text().splitlines()
+        assert lines[0].startswith("iteration,left,right,failure") and len(lines) == len(every["rows"]) + 1
+        assert (tmp_path / "all" / "families.png").stat().st_size > 0
+        with pytest.raises(SystemExit):  # argparse's error: a value that is no saved iteration's name
+            run["main"]([folder, "--iteration", "latest"])
     else:
         result = run["main"]([folder, "--runs", "1", "--critic_samples", "30", "--out", out])
         assert result["critic"]["kind"] == "samples" and set(result["styles"]) == set(STYLES)

@@ -17,6 +17,12 @@ from gops_dsacd.utils.init_args import load_config
 from gops_dsacd.utils.plot import plot_series
 
 
+def saved_iterations(folder: str) -> list[int]:
+    """The iterations of the numbered apprfunc/apprfunc_<it>.pkl files (not the best network's _opt), ascending."""
+    files = glob.glob(os.path.join(folder, "apprfunc", "apprfunc_*.pkl"))
+    return sorted(int(m.group(1)) for f in files if (m := re.search(r"apprfunc_(\d+)\.pkl$", f)))
+
+
 def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
     """The .pkl of `iteration`: a number, "best" (the *_opt.pkl) or "last"."""
     files = glob.glob(os.path.join(folder, "apprfunc", "apprfunc_*.pkl"))

@@ -207,6 +207,34 @@ def plot_static_obstacle(result: dict[str, Any], png: str, title: str = "") -> s
     return png
 
 
+def plot_static_obstacle_families(rows: Sequence[dict[str, Any]], png: str, title: str = "") -> str:
+    """Share of left passes, right passes and failures per saved network (rows: iteration and the three counts),
+    as stacked bars: whether a run keeps both families, and for how long."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    its = [r["iteration"] for r in rows]
+    pos = np.arange(len(rows))
+    bottom = np.zeros(len(rows))
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.5 * len(rows) + 2.0), 3.2))
+    for c in PASS_CLASSES:
+        share = np.array([r[c] / max(1, sum(r[k] for k in PASS_CLASSES)) for r in rows])
+        ax.bar(pos, share, bottom=bottom, color=PASS_COLOURS[c], label=c, width=0.8)
+        bottom += share
+    ax.set_xticks(pos, [str(i) for i in its], rotation=60, fontsize=7)
+    ax.set_xlabel("saved network (iteration)")
+    ax.set_ylabel("share of runs")
+    ax.set_ylim(0.0, 1.0)
+    ax.set_title(title or "runs from the symmetric start, per saved network", fontsize=9)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    return png
+
+
 def write_static_obstacle_csv(result: dict[str, Any], path: str) -> str:
     rows = [(k, r["class"], round(r["return"], 4), len(r["rew"]), round(float(np.max(r["y"])), 4),
              round(float(np.min(r["y"])), 4)) for k, r in enumerate(result["runs"])]
