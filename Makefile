@@ -29,7 +29,7 @@ test-slow: setup
 bench: setup
 	$(PY) benchmarks/bench_update.py
 
-# off_async / off_sync against off_serial, DSAC-D on Hopper (several minutes on 2 cores)
+# off_async (one and two learners) against off_serial, DSAC-D on Hopper (several minutes on 2 cores; add sync2:1 to --configs for off_sync)
 bench-ray: setup
 	$(PY) benchmarks/bench_ray_trainers.py --max-load 1.5
 

@@ -39,3 +39,8 @@ def test_dacer_actor_entropy_option_runs_and_refuses_gaussian_policies():
     assert "actor_kde_entropy" in info and math.isfinite(info["loss_actor"])
     with pytest.raises(ValueError, match="actor_entropy_weight is for policies without log pi"):
         create_alg(**make_kwargs("DSACT", actor_entropy_weight=0.3))
+    for algorithm, extra in (("SAC", {}), ("TD3", {}), ("DSACD", dict(
+            policy_func_type="DIFFUSION", policy_func_name="DiffusionNet", value_func_type="DIFFUSION",
+            value_func_name="DiffusionValueNet"))):  # those without the bonus refuse it instead of ignoring it
+        with pytest.raises(ValueError, match=f"actor_entropy_weight=0.3: {algorithm} does not read it"):
+            create_alg(**make_kwargs(algorithm, actor_entropy_weight=0.3, **extra))

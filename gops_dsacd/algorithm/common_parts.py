@@ -138,6 +138,14 @@ ACTOR_WEIGHT_SCALES = ("state", "batch")
 ACTOR_LOSSES = ("reparameterised", "weighted_denoising")  # the second for diffusion policies only
 
 
+def refuse_actor_entropy_weight(algorithm: str, kwargs: dict[str, Any]) -> None:
+    """The kernel entropy bonus is DSACT's and DACER's (a diffusion policy under their actor loss); elsewhere a
+    weight > 0 would be silently ignored, so it is an error."""
+    if kwargs.get("actor_entropy_weight", 0.0) > 0:
+        raise ValueError(f"actor_entropy_weight={kwargs['actor_entropy_weight']}: {algorithm} does not read it; it "
+                         "is read by DSACT and DACER with a diffusion policy")
+
+
 class DelayedActorCriticAlgorithm(AlgorithmBase):
     """Construction, schedule and batch handling of the three algorithms; the subclass calls `setup` first."""
 
@@ -216,6 +224,7 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         if kwargs.get("actor_loss", "reparameterised") != "reparameterised":
             raise ValueError(f"actor_loss={kwargs['actor_loss']!r}: {type(self).__name__} has only its own actor "
                              "loss ('reparameterised'); 'weighted_denoising' is read by DSACT, DACER and DSACD")
+        refuse_actor_entropy_weight(type(self).__name__, kwargs)
 
     def weighted_denoising_loss(self, obs: torch.Tensor, q_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
                                 ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -31,7 +31,7 @@ from typing import Any
 import torch
 
 from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
-                                               policy_has_log_prob, to_floats)
+                                               policy_has_log_prob, refuse_actor_entropy_weight, to_floats)
 from gops_dsacd.utils.distributional import ema_of_mean
 
 DSACD_DEFAULTS: dict[str, Any] = {
@@ -61,6 +61,7 @@ class DSACD(DelayedActorCriticAlgorithm):
             raise ValueError(f"DSACD's critic is the diffusion value network (value_func_type='DIFFUSION', "
                              f"value_func_name='DiffusionValueNet'), got {kwargs['value_func_type']}/"
                              f"{kwargs['value_func_name']}; for a Gaussian critic use DACER")
+        refuse_actor_entropy_weight("DSACD", kwargs)
         self.setup(ApproxContainer, kwargs, delay_update=2)
         tau_b = kwargs.get("tau_b")
         self.tau_b = self.tau if tau_b is None else tau_b
