@@ -55,6 +55,15 @@ def test_resume_gives_the_same_losses(small_kwargs, tmp_path, algorithm):
     got = [[r.get(k) for k in keys] for r in _rows(half["save_folder"])]
     assert len(got) == 30 and got == want
     assert _rows(full["save_folder"], "evaluation.csv")[-1]["TAR"] == _rows(half["save_folder"], "evaluation.csv")[-1]["TAR"]
+    # rows read back and rewritten on resume keep their text: integers stay integers (the half run's own final
+    # evaluation at 15 stays in its history, so compare the rows the two files share)
+    full_cells = {r["iteration"]: r for r in _rows(full["save_folder"], "evaluation.csv")}
+    resumed_rows = _rows(half["save_folder"], "evaluation.csv")
+    assert all(r["iteration"].isdigit() and r["collected_samples"].isdigit() for r in resumed_rows)
+    same = [k for k in resumed_rows[0] if k != "total_time_s"]  # everything but the wall clock
+    assert all([full_cells[r["iteration"]][k] for k in same] == [r[k] for k in same]
+               for r in resumed_rows if r["iteration"] in full_cells)
+    assert [r["iteration"] for r in _rows(half["save_folder"])] == [r["iteration"] for r in _rows(full["save_folder"])]
 
 
 def test_nan_stops_with_named_loss_and_keeps_last_good(small_kwargs, monkeypatch):

@@ -8,6 +8,14 @@ from typing import Any
 from gops_dsacd.utils.tensorboard_tags import tb_tag
 
 
+def _number(text: str) -> int | float:
+    """A CSV cell read back as it was written: integers (iterations, sample counts) stay integers."""
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)
+
+
 class CsvTable:
     """Rows kept in memory and the file rewritten on every append: columns may grow, files stay small."""
 
@@ -16,7 +24,7 @@ class CsvTable:
         self.rows: list[dict[str, Any]] = []
         if os.path.isfile(path):
             with open(path) as f:
-                self.rows = [{k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
+                self.rows = [{k: _number(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
 
     def truncate_after(self, iteration: int) -> None:
         """Drop rows written after a checkpoint (a resumed run writes them again)."""
