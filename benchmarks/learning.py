@@ -21,7 +21,7 @@ Modes (every number is also a command-line key):
        20 ms per update; not measured: no GPU was lent to this task); run with --device cuda.
 
     python benchmarks/learning.py --mode cpu --algorithms DSACD,DACER,DSACT,SAC \\
-        --tasks inverteddoublependulum,hopper --seeds 0,1,2 [--iterations N] [--out DIR]
+        --tasks inverteddoublependulum,hopper --seeds 0,1,2 [--iterations N] [--out DIR] [--set KEY=VALUE ...]
 """
 from __future__ import annotations
 
@@ -80,6 +80,7 @@ def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: st
                   policy_compile_chain=compiled)
     if alg == "DSACD":
         kw.update(value_num_steps=m["steps"], value_compile_chain=compiled, value_compile_loss=compiled)
+    kw.update(getattr(a, "overrides", {}))
     return kw
 
 
@@ -169,8 +170,22 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
                    help="compiled diffusion chains (default: off in cpu mode, on in gpu mode)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key in every run, after the mode's (repeatable; an ablation: "
+                        "--set value_mean_head_target=sample); parsed and checked like the train scripts' flags")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
+    from gops_dsacd.utils.cli import parse_value
+    from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message
+    a.overrides = {}
+    for item in a.set:
+        key, sep, text = item.partition("=")
+        if not sep or key not in KEYS:
+            p.error(f"--set {item!r}: " + ("expected KEY=VALUE" if not sep else unknown_key_message(key)))
+        try:
+            a.overrides[key] = parse_value(key, text)
+        except ConfigError as e:
+            p.error(f"--set {item!r}: {e}")
     a.iterations = a.iterations or MODES[a.mode]["iterations"]
     for alg in a.algorithms.split(","):
         if alg not in SCRIPTS:

@@ -70,3 +70,10 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     assert "not the paper's 1.5 M" in (tmp_path / "learning_summary.md").read_text()
     with pytest.raises(SystemExit):
         _load("learning").main(["--algorithms", "PPO"])
+    for bad in ("no_such_key=1", "value_learning_rate=fast", "gamma"):  # refused before any run starts
+        with pytest.raises(SystemExit):
+            _load("learning").main(["--set", bad, "--out", str(tmp_path / "never")])
+        assert not (tmp_path / "never").exists()
+    a = _load("learning").parse(["--set", "value_mean_head_target=sample", "--set", "tau=0.01"])
+    kw = _load("learning").run_kwargs("DSACD", "hopper", 0, a, str(tmp_path / "x"))
+    assert kw["value_mean_head_target"] == "sample" and kw["tau"] == 0.01
