@@ -38,6 +38,8 @@ from typing import Any, Sequence
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from gops_dsacd.utils.cli import parse_value  # noqa: E402
+from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -175,8 +177,6 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
                         "--set value_mean_head_target=sample); parsed and checked like the train scripts' flags")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
-    from gops_dsacd.utils.cli import parse_value
-    from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message
     a.overrides = {}
     for item in a.set:
         key, sep, text = item.partition("=")

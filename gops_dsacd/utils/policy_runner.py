@@ -17,10 +17,14 @@ from gops_dsacd.utils.init_args import load_config
 from gops_dsacd.utils.plot import plot_series
 
 
+def _numbered(files: list[str]) -> dict[int, str]:
+    """iteration -> path of the numbered apprfunc_<it>.pkl among files (the best network's _opt left out)."""
+    return {int(m.group(1)): f for f in files if (m := re.search(r"apprfunc_(\d+)\.pkl$", f))}
+
+
 def saved_iterations(folder: str) -> list[int]:
     """The iterations of the numbered apprfunc/apprfunc_<it>.pkl files (not the best network's _opt), ascending."""
-    files = glob.glob(os.path.join(folder, "apprfunc", "apprfunc_*.pkl"))
-    return sorted(int(m.group(1)) for f in files if (m := re.search(r"apprfunc_(\d+)\.pkl$", f)))
+    return sorted(_numbered(glob.glob(os.path.join(folder, "apprfunc", "apprfunc_*.pkl"))))
 
 
 def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
@@ -33,7 +37,7 @@ def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
         if best:
             return best[0]
         iteration = "last"
-    numbered = {int(m.group(1)): f for f in files if (m := re.search(r"apprfunc_(\d+)\.pkl$", f))}
+    numbered = _numbered(files)
     if iteration == "last":
         return numbered[max(numbered)]
     if int(iteration) not in numbered:

@@ -29,7 +29,8 @@ class ReplayBuffer:
     dynamics and reward are symmetric under flipping the signs of some observation and action entries (the
     static-obstacle road: lateral error, heading, lateral speed, yaw rate, the obstacle's lateral position and
     heading; steering), each sampled transition is mirrored with probability 1/2 (obs, act, obs2 times the
-    signs; reward and flags unchanged). The critics then see both sides of the symmetry equally often. Not the paper's method.
+    signs; reward and flags unchanged). The critics then see both sides of the symmetry equally often. Not the
+    paper's method.
     """
 
     def __init__(self, obsv_dim: int, action_dim: int, buffer_max_size: int = 1_000_000, seed: int = 0,
