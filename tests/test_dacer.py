@@ -190,6 +190,33 @@ def test_batch_weight_scale_keeps_a_flat_state_near_uniform_and_a_steep_one_shar
         make_dacer(actor_loss="weighted_denoising", actor_weight_scale="global")
 
 
+@pytest.mark.parametrize("algorithm", ("DACER", "DSACD"))
+def test_next_action_policy_picks_the_policy_and_the_noise_of_a_prime(algorithm: str) -> None:
+    """target: the target policy as it is; online: the online policy plus noise; target_noisy: the target policy
+    plus the regulator's noise lambda alpha N(0, I), clipped to the box."""
+    class _Constant(torch.nn.Module):
+        def __init__(self, value: float) -> None:
+            super().__init__()
+            self.value = value
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return torch.full((obs.shape[0], 2), self.value)
+
+    obs2 = torch.rand(4000, 3)
+    expected_std = 0.1 * 3.0  # explore_noise_scale lambda (default 0.1) times alpha (3.0 here)
+    for choice, mean, std in (("target", -0.2, 0.0), ("online", 0.3, expected_std), ("target_noisy", -0.2, expected_std)):
+        alg = make_dacer(algorithm, next_action_policy=choice, alpha=3.0)
+        alg.networks.policy, alg.networks.policy_target = _Constant(0.3), _Constant(-0.2)
+        act2, _ = alg.td_next_action(obs2)
+        assert act2.mean().item() == pytest.approx(mean, abs=0.02), choice
+        assert act2.std().item() == pytest.approx(std, abs=0.02), choice
+        assert act2.abs().max() <= 1.0
+    with pytest.raises(ValueError, match="next_action_policy='sideways'; allowed: 'target', 'online', 'target_noisy'"):
+        make_dacer(algorithm, next_action_policy="sideways")
+    with pytest.raises(ValueError, match="'target_noisy' adds the exploration noise of a policy without log pi"):
+        create_alg(**make_kwargs("DSACT", next_action_policy="target_noisy"))
+
+
 def test_mirror_target_policy_gives_the_mirror_image_of_the_action_at_the_mirrored_state_for_half_the_rows():
     class _Recorder(torch.nn.Module):
         """A one-sided policy: action (0.5, 0.2) whatever the state; remembers the states it was asked about."""

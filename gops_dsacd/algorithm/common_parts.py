@@ -146,6 +146,9 @@ def refuse_actor_entropy_weight(algorithm: str, kwargs: dict[str, Any]) -> None:
                          "is read by DSACT and DACER with a diffusion policy")
 
 
+NEXT_ACTION_POLICIES = ("target", "online", "target_noisy")
+
+
 class DelayedActorCriticAlgorithm(AlgorithmBase):
     """Construction, schedule and batch handling of the three algorithms; the subclass calls `setup` first."""
 
@@ -171,6 +174,26 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
                 raise ValueError("mirror_target_policy=True needs the symmetry: set buffer_mirror_obs_signs and "
                                  "buffer_mirror_act_signs (docs/environments.md)")
             self.target_mirror = tuple(torch.as_tensor(v, device=self.device) for v in signs)
+
+    def setup_next_action(self, kwargs: dict[str, Any], default: str) -> None:
+        """`next_action_policy`, the policy that draws a' in the TD target: "target" the target policy as it is;
+        "online" the online policy with the entropy regulator's exploration noise (DACER's choice); "target_noisy"
+        the target policy with that noise, TD3's target smoothing at the regulator's scale lambda alpha (measured
+        against DSAC-D's value overestimation, docs/results.md; a diffusion policy only: a policy with log pi
+        samples its own noise)."""
+        self.next_action_policy = kwargs.get("next_action_policy", default)
+        if self.next_action_policy not in NEXT_ACTION_POLICIES:
+            raise ValueError(f"next_action_policy={self.next_action_policy!r}; allowed: "
+                             f"{', '.join(map(repr, NEXT_ACTION_POLICIES))}")
+        if self.next_action_policy == "target_noisy" and self.networks.policy_has_log_prob:
+            raise ValueError("next_action_policy='target_noisy' adds the exploration noise of a policy without "
+                             "log pi (DiffusionNet); this policy samples its own noise: use 'target'")
+
+    def td_next_action(self, obs2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """a' (and log pi) for the TD target, from the policy and noise `next_action_policy` names."""
+        online = self.next_action_policy == "online"
+        policy = self.networks.policy if online else self.networks.policy_target
+        return self.next_action(obs2, policy, noisy=self.next_action_policy != "target")
 
     def next_action(self, obs2: torch.Tensor, policy: nn.Module, noisy: bool
                     ) -> tuple[torch.Tensor, torch.Tensor | None]:

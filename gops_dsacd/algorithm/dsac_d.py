@@ -1,8 +1,8 @@
 """DSAC-D: distributional soft actor-critic with diffusion policy (the paper; spec section 4).
 
 Critic: twin diffusion value networks (DVN, apprfunc DIFFUSION/DiffusionValueNet), conditional diffusion models of
-the return Z(s, a), with targets. With a' from the target policy (`next_action_policy="target"`; "online" adds the
-exploration noise, as DACER does):
+the return Z(s, a), with targets. With a' from the target policy (`next_action_policy="target"`; "online": the online
+policy with the exploration noise, as DACER does; "target_noisy": the target policy with that noise):
   z'  = ONE sample of the full reverse chain of a target DVN at (s', a'), taken from the net whose mean is lower
         (`target_selection="lower_mean"`, the DSAC-T rule; "min_shared_noise": both chains from the same noise,
         element-wise min)
@@ -66,15 +66,14 @@ class DSACD(DelayedActorCriticAlgorithm):
         tau_b = kwargs.get("tau_b")
         self.tau_b = self.tau if tau_b is None else tau_b
         self.auto_alpha = kwargs.get("auto_alpha", True)
-        self.next_action_policy = kwargs.get("next_action_policy", "target")
+        self.setup_next_action(kwargs, default="target")
         self.target_selection = kwargs.get("target_selection", "lower_mean")
         self.bounded_target = kwargs.get("bounded_target", False)
         self.target_entropy_term = kwargs.get("target_entropy_term", "none")
         self.norm_source = kwargs.get("value_norm_source", "reward")
         self.mean_head_target = kwargs.get("value_mean_head_target", "mean")
         self.setup_actor_loss(kwargs)
-        for key, value, allowed in (("next_action_policy", self.next_action_policy, ("target", "online")),
-                                    ("target_selection", self.target_selection, ("lower_mean", "min_shared_noise")),
+        for key, value, allowed in (("target_selection", self.target_selection, ("lower_mean", "min_shared_noise")),
                                     ("target_entropy_term", self.target_entropy_term, ("none", "constant")),
                                     ("value_norm_source", self.norm_source, ("reward", "target")),
                                     ("value_mean_head_target", self.mean_head_target, ("mean", "sample"))):
@@ -147,8 +146,7 @@ class DSACD(DelayedActorCriticAlgorithm):
                        done: torch.Tensor, alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(z0 [B], y_mean = r + gamma (1 - d) mean'(s', a') [B] for the mean head, the new EMA of the sample spread)."""
         n = self.networks
-        online = self.next_action_policy == "online"
-        act2, _ = self.next_action(obs2, n.policy if online else n.policy_target, noisy=online)
+        act2, _ = self.td_next_action(obs2)
         if self.target_selection == "lower_mean":
             m1, m2 = n.q1_target.mean_q(obs2, act2), n.q2_target.mean_q(obs2, act2)  # default: the mean head
             lower = m1 < m2

@@ -43,7 +43,7 @@ class DSACT(DelayedActorCriticAlgorithm):
         self.tau_b = self.tau if tau_b is None else tau_b
         self.auto_alpha = kwargs.get("auto_alpha", True)
         self.target_entropy = target_entropy(kwargs)
-        self.next_action_policy = kwargs.get("next_action_policy", "target")
+        self.setup_next_action(kwargs, default="target")
         self.actor_entropy_weight = kwargs.get("actor_entropy_weight", 0.0)
         self.actor_entropy_samples = kwargs.get("actor_entropy_samples", 16)
         self.actor_entropy_bandwidth = kwargs.get("actor_entropy_bandwidth", 0.1)
@@ -54,8 +54,6 @@ class DSACT(DelayedActorCriticAlgorithm):
         if self.actor_loss_kind == "weighted_denoising" and self.actor_entropy_weight > 0:
             raise ValueError("actor_loss='weighted_denoising' takes no actor_entropy_weight > 0 (the kernel entropy "
                              "bonus is for the reparameterised actor loss)")
-        if self.next_action_policy not in ("target", "online"):
-            raise ValueError(f"next_action_policy must be 'target' or 'online', got {self.next_action_policy!r}")
 
     def compute_gradients(self, data: dict[str, torch.Tensor],
                           iteration: int) -> tuple[dict[str, float], dict[str, torch.Tensor]]:
@@ -114,8 +112,7 @@ class DSACT(DelayedActorCriticAlgorithm):
                         alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(y, y_s): the TD target of the mean and the sampled TD target, both shape [B]."""
         n = self.networks
-        online = self.next_action_policy == "online"
-        act2, log_prob2 = self.next_action(obs2, n.policy if online else n.policy_target, noisy=online)
+        act2, log_prob2 = self.td_next_action(obs2)
         mu1, sigma1 = n.q1_target(obs2, act2).unbind(-1)
         mu2, sigma2 = n.q2_target(obs2, act2).unbind(-1)
         lower1 = mu1 < mu2  # sample the return of the pessimistic target critic
