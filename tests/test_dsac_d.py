@@ -62,6 +62,29 @@ def test_statistics_come_from_rewards_not_from_bootstrapped_samples():
     assert 10.0 < q1.z_std.item() < 40.0
 
 
+def test_target_dvns_average_their_statistics_like_their_parameters():
+    """A target DVN's output is z_mean + z_std * h(params): its statistics follow the online ones at tau, as its
+    parameters do, so it stays the running average of the online function ("copy", the earlier rule, copies them)."""
+    from gops_dsacd.utils.common import polyak_update
+
+    source, target = torch.nn.BatchNorm1d(2), torch.nn.BatchNorm1d(2)
+    source.running_mean.fill_(4.0)
+    source.num_batches_tracked.fill_(7)
+    polyak_update(target, source, 0.25, average_buffers=True)
+    assert torch.allclose(target.running_mean, torch.full((2,), 1.0)) and int(target.num_batches_tracked) == 7
+    polyak_update(target, source, 0.25)
+    assert torch.equal(target.running_mean, source.running_mean)
+    for rule, expected in (("average", lambda old, new: old + 0.005 * (new - old)), ("copy", lambda old, new: new)):
+        alg = make_dsacd(value_target_statistics=rule, tau=0.005)
+        old = float(alg.networks.q1_target.z_mean)
+        alg.local_update(make_batch(0), 0)  # the first batch sets the online statistics; iteration 0 is a target step
+        new = float(alg.networks.q1.z_mean)
+        assert abs(new - old) > 0.1
+        assert float(alg.networks.q1_target.z_mean) == pytest.approx(expected(old, new), rel=1e-6)
+    with pytest.raises(ValueError, match="value_target_statistics='lagged'; allowed: 'average', 'copy'"):
+        make_dsacd(value_target_statistics="lagged")
+
+
 def test_schedule_policy_every_second_update_alpha_on_its_own():
     alg = make_dsacd(delay_update=2)
     seen = [set(alg.local_update(make_batch(it), it)) for it in range(4)]

@@ -166,6 +166,7 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         self.device = get_device(kwargs.get("enable_cuda", False))
         self.networks = container_cls(**kwargs).to(self.device)
         self.network_args = network_config_keys(kwargs)  # what the networks were built with: for config.json
+        self.average_target_statistics = False  # DSAC-D: its DVNs' running statistics (utils/common.polyak_update)
         self.target_mirror = None  # (obs signs, act signs) with mirror_target_policy; see next_action
         if kwargs.get("mirror_target_policy", False):
             signs = check_mirror_signs(kwargs.get("buffer_mirror_obs_signs"), kwargs.get("buffer_mirror_act_signs"),
@@ -309,7 +310,7 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
     def after_step(self, iteration: int) -> None:
         if self.is_target_step(iteration):  # the critics' targets follow them from the start
             for target, source in self.networks.target_pairs():
-                polyak_update(target, source, self.tau)
+                polyak_update(target, source, self.tau, average_buffers=self.average_target_statistics)
 
 
 def target_entropy(kwargs: dict[str, Any]) -> float:

@@ -72,11 +72,14 @@ class DSACD(DelayedActorCriticAlgorithm):
         self.target_entropy_term = kwargs.get("target_entropy_term", "none")
         self.norm_source = kwargs.get("value_norm_source", "reward")
         self.mean_head_target = kwargs.get("value_mean_head_target", "mean")
+        target_statistics = kwargs.get("value_target_statistics", "average")
+        self.average_target_statistics = target_statistics == "average"
         self.setup_actor_loss(kwargs)
         for key, value, allowed in (("target_selection", self.target_selection, ("lower_mean", "min_shared_noise")),
                                     ("target_entropy_term", self.target_entropy_term, ("none", "constant")),
                                     ("value_norm_source", self.norm_source, ("reward", "target")),
-                                    ("value_mean_head_target", self.mean_head_target, ("mean", "sample"))):
+                                    ("value_mean_head_target", self.mean_head_target, ("mean", "sample")),
+                                    ("value_target_statistics", target_statistics, ("average", "copy"))):
             if value not in allowed:
                 raise ValueError(f"{key}={value!r}; allowed: {', '.join(map(repr, allowed))}")
 

@@ -16,12 +16,22 @@ def set_seed(seed: int) -> None:
 
 
 @torch.no_grad()
-def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """target <- (1 - tau) target + tau source, parameters only (buffers are copied)."""
+def polyak_update(target: nn.Module, source: nn.Module, tau: float, average_buffers: bool = False) -> None:
+    """target <- (1 - tau) target + tau source for the parameters; buffers are copied, or, with average_buffers,
+    the floating-point ones averaged like the parameters (and the rest copied).
+
+    Why average: a network whose output is mapped through running statistics (DiffusionValueNet's z_mean, z_std)
+    computes z_mean + z_std * h(params). Copying the statistics onto lagging parameters makes the target read
+    today's statistics with the parameters of about 1 / tau updates ago; while the statistics drift (returns grow as
+    the policy improves) that is a bias, compounded by bootstrapping (docs/results.md). Averaged, both lag alike and
+    the target stays the running average of the online function. Constant buffers are unchanged by the average."""
     t_params, s_params = list(target.parameters()), list(source.parameters())
     torch._foreach_lerp_(t_params, s_params, tau)
     for tb, sb in zip(target.buffers(), source.buffers()):
-        tb.copy_(sb)
+        if average_buffers and tb.is_floating_point():
+            tb.lerp_(sb, tau)
+        else:
+            tb.copy_(sb)
 
 
 def set_requires_grad(params: Iterable[nn.Parameter], flag: bool) -> None:
