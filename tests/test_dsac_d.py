@@ -74,13 +74,19 @@ def test_target_dvns_average_their_statistics_like_their_parameters():
     assert torch.allclose(target.running_mean, torch.full((2,), 1.0)) and int(target.num_batches_tracked) == 7
     polyak_update(target, source, 0.25)
     assert torch.equal(target.running_mean, source.running_mean)
-    for rule, expected in (("average", lambda old, new: old + 0.005 * (new - old)), ("copy", lambda old, new: new)):
+    for rule in ("average", "copy"):
         alg = make_dsacd(value_target_statistics=rule, tau=0.005)
+        alg.local_update(make_batch(0), 0)  # the first batch sets the statistics; a fresh target takes them as they are
+        assert float(alg.networks.q1_target.z_mean) == float(alg.networks.q1.z_mean)
         old = float(alg.networks.q1_target.z_mean)
-        alg.local_update(make_batch(0), 0)  # the first batch sets the online statistics; iteration 0 is a target step
+        batch = make_batch(1)
+        batch["rew"] = batch["rew"] + 5.0
+        alg.local_update(batch, 1)
+        alg.local_update(batch, 2)  # a target step
         new = float(alg.networks.q1.z_mean)
-        assert abs(new - old) > 0.1
-        assert float(alg.networks.q1_target.z_mean) == pytest.approx(expected(old, new), rel=1e-6)
+        assert abs(new - old) > 0.01
+        expected = old + 0.005 * (new - old) if rule == "average" else new
+        assert float(alg.networks.q1_target.z_mean) == pytest.approx(expected, rel=1e-6)
     with pytest.raises(ValueError, match="value_target_statistics='lagged'; allowed: 'average', 'copy'"):
         make_dsacd(value_target_statistics="lagged")
 

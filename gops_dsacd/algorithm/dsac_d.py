@@ -116,6 +116,19 @@ class DSACD(DelayedActorCriticAlgorithm):
             stats["last_entropy"] = entropy
         return to_floats(logs), stats
 
+    def after_step(self, iteration: int) -> None:
+        """Polyak targets; a target DVN that has never had statistics (z_count 0: its initial 0 / 1 describe no data)
+        takes the online ones as they are, then averages them from the next target step on."""
+        if self.average_target_statistics and self.is_target_step(iteration):
+            n = self.networks
+            with torch.no_grad():
+                for target, source in ((n.q1_target, n.q1), (n.q2_target, n.q2)):
+                    fresh = target.z_count == 0  # a tensor: no host sync
+                    for name in NORM_BUFFERS[:3]:
+                        buf = target.get_buffer(name)
+                        buf.copy_(torch.where(fresh, source.get_buffer(name), buf))
+        super().after_step(iteration)
+
     def critic_loss(self, obs: torch.Tensor, act: torch.Tensor, z0: torch.Tensor, y_mean: torch.Tensor) -> torch.Tensor:
         """Both DVNs' noise-prediction losses on z0, with their mean heads fitted to y_mean (or to z0)."""
         n = self.networks

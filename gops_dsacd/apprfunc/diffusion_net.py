@@ -264,7 +264,8 @@ class DiffusionValueNet(nn.Module):
     x0 predictions clipped to +/- sample_clip (5) in the normalised space only, the schedule is the policy's (DiffusionSchedule, VP by default).
 
     Normalised return space. The model lives in x = (z - z_mean) / z_std, z in reward units. The statistics are
-    buffers (in state_dict, copied to a target net by polyak_update):
+    buffers (in state_dict; DSAC-D averages them into a target net at tau like the parameters, utils/common.
+    polyak_update, so the target stays the running average of the online function):
     - norm_mode "running": z_mean, z_var (z_std = sqrt(z_var) floored at norm_min_std) track the training targets by
       an EMA of rate norm_rate, the first batch initialising them (z_count = number of target batches seen). One
       update treats the old statistics and the batch as a mixture of weights 1 - r and r:
