@@ -86,16 +86,25 @@ def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: st
     return kw
 
 
+def _mean_or_blank(values: list[float]) -> float | str:
+    finite = [v for v in values if v == v]
+    return round(statistics.mean(finite), 1) if finite else ""
+
+
 def final_metric(eval_csv: str, iterations: int) -> dict[str, float]:
-    """Best TAR among evaluations in the final 10 % of iterations; the last value bias (NaN if not recorded)."""
+    """Best TAR among evaluations in the final 10 % of iterations; the last value bias (NaN if not recorded) and the
+    mean value bias over the evaluations of the second half (one evaluation's bias swings by tens between
+    neighbours, docs/results.md)."""
     with open(eval_csv) as f:
         rows = list(csv.DictReader(f))
     final = [r for r in rows if int(r["iteration"]) >= 0.9 * iterations] or rows[-1:]
+    late = [float(r["value_bias"]) for r in rows if int(r["iteration"]) >= 0.5 * iterations and r.get("value_bias")]
     last = rows[-1]
     nan = float("nan")
     return {"best_final_tar": max(float(r["TAR"]) for r in final), "last_tar": float(last["TAR"]),
             "first_tar": float(rows[0]["TAR"]), "value_bias": float(last.get("value_bias") or nan),
-            "value_relative_bias": float(last.get("value_relative_bias") or nan)}
+            "value_relative_bias": float(last.get("value_relative_bias") or nan),
+            "value_bias_second_half": statistics.mean(late) if late else nan}
 
 
 def curves(eval_csvs: list[tuple[str, list[str]]], png: str, title: str) -> None:
@@ -144,6 +153,7 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
                             "mean_best_final_tar": round(statistics.mean(tars), 1),
                             "std": round(statistics.pstdev(tars), 1),
                             "mean_relative_value_bias": round(statistics.mean(biases), 3) if biases else "",
+                            "mean_value_bias_second_half": _mean_or_blank([r["value_bias_second_half"] for r in mine]),
                             "paper_1.5M": PAPER.get((alg, task), ""),
                             "wall_s_per_run": round(statistics.mean(r["wall_s"] for r in mine), 1)})
     with open(os.path.join(a.out, "learning_summary.csv"), "w", newline="") as f:

@@ -77,3 +77,13 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     a = _load("learning").parse(["--set", "value_mean_head_target=sample", "--set", "tau=0.01"])
     kw = _load("learning").run_kwargs("DSACD", "hopper", 0, a, str(tmp_path / "x"))
     assert kw["value_mean_head_target"] == "sample" and kw["tau"] == 0.01
+
+
+def test_learning_final_metric_averages_the_bias_of_the_second_half(tmp_path):
+    path = tmp_path / "evaluation.csv"
+    rows = [(0, 10.0, 50.0), (500, 30.0, 40.0), (1000, 20.0, -10.0), (1500, 25.0, 30.0), (2000, 22.0, 10.0)]
+    path.write_text("iteration,TAR,value_bias,value_relative_bias\n" +
+                    "".join(f"{i},{t},{b},0.1\n" for i, t, b in rows))
+    got = _load("learning").final_metric(str(path), 2000)
+    assert got["best_final_tar"] == 22.0 and got["value_bias"] == 10.0  # only 2000 is in the final 10 %
+    assert got["value_bias_second_half"] == pytest.approx((-10.0 + 30.0 + 10.0) / 3)

@@ -160,6 +160,26 @@ def test_running_statistics_ema_floor_and_convergence() -> None:
     assert torch.allclose(x, torch.tensor([0.0, 2.0])) and torch.allclose(const.denormalise(x), torch.tensor([7., 8.]))
 
 
+@pytest.mark.parametrize("body", ("separate", "shared"))
+def test_popart_keeps_the_head_estimate_in_reward_units_when_the_statistics_move(body: str) -> None:
+    obs, act = _pairs(8)
+    for popart in (True, False):
+        torch.manual_seed(0)
+        net = DiffusionValueNet(**SMALL, mean_head_body=body, mean_head_popart=popart, norm_rate=0.5)
+        net.update_statistics(torch.randn(64) * 30 + 100)  # the first batch: 0 / 1 -> about 100 / 30
+        before = net.mean_q(obs, act, "mean_head")
+        net.update_statistics(torch.randn(64) * 80 + 400)  # both statistics move far
+        after = net.mean_q(obs, act, "mean_head")
+        assert net.z_mean.item() > 200
+        if popart:
+            assert torch.allclose(after, before, rtol=1e-5, atol=1e-3)
+        else:
+            assert (after - before).abs().min() > 50
+    before = net.mean_q(obs, act, "mean_head")
+    net.preserve_head_outputs(net.z_mean.clone(), net.z_std.clone())  # unchanged statistics: nothing moves
+    assert torch.equal(net.mean_q(obs, act, "mean_head"), before)
+
+
 def test_fixed_normalisation_and_update_stats_false_leave_the_statistics_alone() -> None:
     obs, act = _pairs()
     fixed = DiffusionValueNet(**PLAIN, norm_mode="fixed", norm_scale=250.0, norm_shift=1000.0)

@@ -33,6 +33,7 @@ def test_refuses_gaussian_policy_and_gaussian_critic():
 
 @pytest.mark.parametrize("option", [{}, {"target_selection": "min_shared_noise"}, {"bounded_target": True},
                                     {"target_entropy_term": "constant"}, {"next_action_policy": "online"},
+                                    {"value_mean_head_popart": True}, {"value_target_statistics": "copy"},
                                     {"mirror_target_policy": True, "buffer_mirror_obs_signs": [1, -1, 1],
                                      "buffer_mirror_act_signs": [-1, 1]}])
 def test_remote_update_equals_local_update(option):

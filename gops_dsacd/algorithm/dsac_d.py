@@ -116,6 +116,15 @@ class DSACD(DelayedActorCriticAlgorithm):
             stats["last_entropy"] = entropy
         return to_floats(logs), stats
 
+    def apply_gradients(self, iteration: int, stats: dict[str, torch.Tensor]) -> None:
+        """As the base, with the DVN heads' Pop-Art correction (value_mean_head_popart) for the statistics stored:
+        a remote update's statistics reach this copy here (a no-op locally, where they were applied already)."""
+        for q in ("q1", "q2"):
+            net = self.networks.get_submodule(q)
+            net.preserve_head_outputs(stats[f"{q}.z_mean"].to(net.z_mean.device),
+                                      stats[f"{q}.z_std"].to(net.z_std.device))
+        super().apply_gradients(iteration, stats)
+
     def after_step(self, iteration: int) -> None:
         """Polyak targets; a target DVN that has never had statistics (z_count 0: its initial 0 / 1 describe no data)
         takes the online ones as they are, then averages them from the next target step on."""

@@ -320,9 +320,10 @@ class DiffusionValueNet(nn.Module):
                  norm_min_std: float = 1e-2, mean_estimator: str = "mean_head", mean_samples: int = 8,
                  ddim_steps: int | None = None, sample_clip: float | None = 5.0, mean_head_body: str = "separate",
                  mean_head_weight: float = 1.0, compile_chain: bool = False, matmul_dtype: str = "float32",
-                 compile_loss: bool = False) -> None:
+                 compile_loss: bool = False, mean_head_popart: bool = False) -> None:
         super().__init__()
         _check_bool("compile_chain", compile_chain)
+        _check_bool("mean_head_popart", mean_head_popart)
         _check_bool("compile_loss", compile_loss)
         self.compile_chain, self.compile_loss = compile_chain, compile_loss
         if norm_mode not in self.NORM_MODES:
@@ -355,6 +356,7 @@ class DiffusionValueNet(nn.Module):
         self.eps_net = ConditionalEpsMLP(obs_dim + act_dim, 1, hidden_sizes, hidden_activation, num_steps, time_dim,
                                          time_hidden, matmul_dtype)  # the mean head stays float32
         self.mean_head_body, self.mean_head_weight = mean_head_body, float(mean_head_weight)
+        self.mean_head_popart = mean_head_popart and mean_estimator == "mean_head"
         self.mean_head: nn.Module | None = None
         if mean_estimator == "mean_head":
             # "separate": its own MLP on (s, a) of the same sizes (no feature sharing with the denoiser)
@@ -402,10 +404,31 @@ class DiffusionValueNet(nn.Module):
         first = self.z_count == 0
         new_mean = torch.where(first, m_b, mean + r * d)
         new_var = torch.where(first, v_b, (1.0 - r) * var + r * v_b + r * (1.0 - r) * d * d)
+        new_std = new_var.sqrt().clamp(min=self.norm_min_std).to(self.z_std.dtype)
+        self.preserve_head_outputs(new_mean.to(self.z_mean.dtype), new_std)
         self.z_mean.copy_(new_mean)
         self.z_var.copy_(new_var)
-        self.z_std.copy_(new_var.sqrt().clamp(min=self.norm_min_std))
+        self.z_std.copy_(new_std)
         self.z_count.add_(1)
+
+    @torch.no_grad()
+    def preserve_head_outputs(self, new_mean: torch.Tensor, new_std: torch.Tensor) -> None:
+        """With mean_head_popart (Pop-Art, van Hasselt et al. 2016): before the statistics become (new_mean,
+        new_std), rescale the head's output layer so that its estimate in reward units, z_mean + z_std * (w phi + b),
+        stays what it was: w <- w std / std', b <- (std b + mean - mean') / std'. Otherwise the head lags the moving
+        statistics, and bootstrapping compounds the lag (docs/results.md). A no-op where the statistics do not change
+        (so a remote update that stores the statistics its worker already applied changes nothing) and at the first
+        statistics; no host sync.
+        The denoiser has no such exact correction: its output law does not transform with its data space."""
+        if not self.mean_head_popart:
+            return
+        layer = self.mean_head if isinstance(self.mean_head, nn.Linear) else \
+            [m for m in self.mean_head.modules() if isinstance(m, nn.Linear)][-1]
+        # the first statistics replace the initial 0 / 1, which describe no data: nothing to preserve
+        keep = (self.z_count == 0) | ((new_mean == self.z_mean) & (new_std == self.z_std))
+        ratio = self.z_std / new_std
+        layer.weight.copy_(torch.where(keep, layer.weight, layer.weight * ratio))
+        layer.bias.copy_(torch.where(keep, layer.bias, (self.z_std * layer.bias + self.z_mean - new_mean) / new_std))
 
     # ---------------------------------------------------------------- training
     def loss(self, obs: torch.Tensor, act: torch.Tensor, z_target: torch.Tensor, update_stats: bool = True,
