@@ -26,6 +26,7 @@ KWARGS = {
     "value_compile_loss": True,
     "value_norm_mode": "running",
     "value_norm_source": "reward",
+    "value_target_statistics": "average",  # target DVNs average the statistics like their parameters
     "value_norm_rate": 0.005,
     "value_mean_estimator": "mean_head",
     "value_mean_head_body": "separate",
