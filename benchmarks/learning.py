@@ -5,7 +5,8 @@ mode's overrides (budget, network sizes, chain length, warm-up), and trains with
 --out (default results/learning_benchmark/<mode>/):
   runs/<task>/<alg>_seed<k>/     every run's own results folder (config.json, evaluation.csv, networks, ...)
   learning_runs.csv              one row per run: best evaluation return in the final 10 % of iterations, the last
-                                 value bias and relative bias, wall time
+                                 value bias and relative bias, the mean value bias over the second half's
+                                 evaluations (value_bias_second_half), wall time
   learning_summary.csv / .md     per algorithm and task: mean and std over seeds of that metric (the paper's Table:
                                  "the mean of the highest return values observed in the final 10 % of iteration
                                  steps per run"), mean value bias, and the paper's number for comparison

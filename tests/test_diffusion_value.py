@@ -173,11 +173,18 @@ def test_popart_keeps_the_head_estimate_in_reward_units_when_the_statistics_move
         assert net.z_mean.item() > 200
         if popart:
             assert torch.allclose(after, before, rtol=1e-5, atol=1e-3)
+            before = net.mean_q(obs, act, "mean_head")
+            net.preserve_head_outputs(net.z_mean.clone(), net.z_std.clone())  # unchanged statistics: nothing moves
+            assert torch.equal(net.mean_q(obs, act, "mean_head"), before)
         else:
             assert (after - before).abs().min() > 50
-    before = net.mean_q(obs, act, "mean_head")
-    net.preserve_head_outputs(net.z_mean.clone(), net.z_std.clone())  # unchanged statistics: nothing moves
-    assert torch.equal(net.mean_q(obs, act, "mean_head"), before)
+    torch.manual_seed(0)
+    fresh = DiffusionValueNet(**SMALL, mean_head_body=body, mean_head_popart=True)
+    weights = [p.clone() for p in fresh.mean_head.parameters()]
+    fresh.update_statistics(torch.randn(64) * 30 + 100)  # the first statistics replace 0 / 1: the head is left alone
+    assert all(torch.equal(a, b) for a, b in zip(weights, fresh.mean_head.parameters()))
+    with pytest.raises(ValueError, match="mean_head_popart=True rescales the mean head, which needs mean_estimator"):
+        DiffusionValueNet(**PLAIN, mean_head_popart=True)
 
 
 def test_fixed_normalisation_and_update_stats_false_leave_the_statistics_alone() -> None:

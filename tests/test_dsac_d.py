@@ -34,6 +34,7 @@ def test_refuses_gaussian_policy_and_gaussian_critic():
 @pytest.mark.parametrize("option", [{}, {"target_selection": "min_shared_noise"}, {"bounded_target": True},
                                     {"target_entropy_term": "constant"}, {"next_action_policy": "online"},
                                     {"value_mean_head_popart": True}, {"value_target_statistics": "copy"},
+                                    {"next_action_policy": "target_noisy"},
                                     {"mirror_target_policy": True, "buffer_mirror_obs_signs": [1, -1, 1],
                                      "buffer_mirror_act_signs": [-1, 1]}])
 def test_remote_update_equals_local_update(option):
@@ -90,6 +91,26 @@ def test_target_dvns_average_their_statistics_like_their_parameters():
         assert float(alg.networks.q1_target.z_mean) == pytest.approx(expected, rel=1e-6)
     with pytest.raises(ValueError, match="value_target_statistics='lagged'; allowed: 'average', 'copy'"):
         make_dsacd(value_target_statistics="lagged")
+    with pytest.raises(ValueError, match="value_mean_head_popart=True with value_target_statistics='copy'"):
+        make_dsacd(value_mean_head_popart=True, value_target_statistics="copy")
+
+
+def test_resume_of_a_run_made_before_the_statistics_rule_keeps_the_copy_rule(tmp_path):
+    """config.json now records value_target_statistics; a folder without it was made under "copy"."""
+    import json
+
+    from gops_dsacd.utils.cli import parse_args
+
+    for recorded, expected in ((None, "copy"), ("average", "average")):
+        config = {"algorithm": "DSACD", "env_id": "gym_pendulum", "max_iteration": 10}
+        if recorded is not None:
+            config["value_target_statistics"] = recorded
+        folder = tmp_path / str(recorded)
+        folder.mkdir()
+        (folder / "config.json").write_text(json.dumps(config))
+        assert parse_args({}, ["--resume", str(folder)])["value_target_statistics"] == expected
+    assert "value_target_statistics" not in parse_args({"algorithm": "DSACD", "env_id": "gym_pendulum"}, [])
+    assert make_dsacd().network_args["value_target_statistics"] == "average"  # what train.py writes to config.json
 
 
 def test_schedule_policy_every_second_update_alpha_on_its_own():

@@ -188,7 +188,8 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
                              f"{', '.join(map(repr, NEXT_ACTION_POLICIES))}")
         if self.next_action_policy == "target_noisy" and self.networks.policy_has_log_prob:
             raise ValueError("next_action_policy='target_noisy' adds the exploration noise of a policy without "
-                             "log pi (DiffusionNet); this policy samples its own noise: use 'target'")
+                             "log pi (DiffusionNet); this policy samples its own noise: allowed for it: 'target', "
+                             "'online'")
 
     def td_next_action(self, obs2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """a' (and log pi) for the TD target, from the policy and noise `next_action_policy` names."""

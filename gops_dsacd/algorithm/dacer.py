@@ -2,7 +2,8 @@
 
 DSAC-T's twin distributional critic with a DiffusionNet policy, so every log pi term drops out:
   a' = clip(a_theta(s') + lambda alpha N(0, I), -1, 1)    the online policy with exploration noise (DACER's choice;
-                                                          next_action_policy="target" uses the target policy)
+                                                          next_action_policy="target" uses the target policy,
+                                                          "target_noisy" the target policy with that noise)
   y  = r + gamma (1 - d) min(mu'_1, mu'_2)(s', a'),   y_s = r + gamma (1 - d) z'   (z' from the lower-mean critic)
   L_k = DSAC-T critic loss with the bounded target (utils/distributional.py)
   L_pi = -mean min(mu_1, mu_2)(s, a_theta(s)), back-propagated through all T denoising steps, critics frozen

@@ -74,6 +74,10 @@ class DSACD(DelayedActorCriticAlgorithm):
         self.mean_head_target = kwargs.get("value_mean_head_target", "mean")
         target_statistics = kwargs.get("value_target_statistics", "average")
         self.average_target_statistics = target_statistics == "average"
+        self.network_args["value_target_statistics"] = target_statistics  # config.json: a resume keeps the rule
+        if kwargs.get("value_mean_head_popart", False) and target_statistics == "copy":
+            raise ValueError("value_mean_head_popart=True with value_target_statistics='copy': the copied statistics "
+                             "would meet target heads that were never rescaled; allowed with 'average'")
         self.setup_actor_loss(kwargs)
         for key, value, allowed in (("target_selection", self.target_selection, ("lower_mean", "min_shared_noise")),
                                     ("target_entropy_term", self.target_entropy_term, ("none", "constant")),

@@ -275,9 +275,10 @@ class DiffusionValueNet(nn.Module):
     Raw returns are never clipped. Consequence of moving statistics: the model is trained on
     (z0 - z_mean) / z_std with the statistics of the moment and every sample / mean estimate is mapped back with the
     CURRENT statistics, so when they move, outputs in reward units move with them (by about the change of z_mean
-    plus x times the change of z_std) until the network has followed; with a slow rate (0.005 = a time constant of
-    200 updates) this lag is small compared to the TD targets' own drift. There is no Pop-Art-style output
-    correction: a diffusion model's output law does not transform with an affine change of its data space.
+    plus x times the change of z_std) until the network has followed. Bootstrapping compounds such lags: target
+    nets that copied the statistics onto lagging parameters overestimated by 1.5 to 2 times (docs/results.md), so
+    DSAC-D averages them. The mean head has an optional Pop-Art correction (mean_head_popart); the denoiser has
+    none: a diffusion model's output law does not transform with an affine change of its data space.
 
     API: loss(obs, act, z_target) (noise-prediction loss on normalised targets; updates the statistics first);
     sample(obs, act, n) (reward units, [B] or [B, n]); mean_q(obs, act, estimator) ([B], differentiable w.r.t. act
@@ -356,7 +357,10 @@ class DiffusionValueNet(nn.Module):
         self.eps_net = ConditionalEpsMLP(obs_dim + act_dim, 1, hidden_sizes, hidden_activation, num_steps, time_dim,
                                          time_hidden, matmul_dtype)  # the mean head stays float32
         self.mean_head_body, self.mean_head_weight = mean_head_body, float(mean_head_weight)
-        self.mean_head_popart = mean_head_popart and mean_estimator == "mean_head"
+        if mean_head_popart and mean_estimator != "mean_head":
+            raise ValueError(f"mean_head_popart=True rescales the mean head, which needs mean_estimator='mean_head'; "
+                             f"got mean_estimator={mean_estimator!r}")
+        self.mean_head_popart = mean_head_popart
         self.mean_head: nn.Module | None = None
         if mean_estimator == "mean_head":
             # "separate": its own MLP on (s, a) of the same sizes (no feature sharing with the denoiser)

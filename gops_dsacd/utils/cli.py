@@ -67,6 +67,11 @@ def _join_negative_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
+# keys whose default changed after runs were made that did not record them: (algorithm, the earlier default), so
+# that --resume of such a run continues it under the rule it started with (train.py now records them)
+EARLIER_DEFAULTS: dict[str, tuple[str, Any]] = {"value_target_statistics": ("DSACD", "copy")}
+
+
 def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description="Train with the kwargs of this script; any key can be overridden.",
                                      epilog="Example: --max_iteration 2000 --seed 3 --policy_hidden_sizes 64,64")
@@ -88,6 +93,9 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         raise SystemExit(0)
     if ns.resume:
         args = {k: v for k, v in load_config(ns.resume).items() if k not in DERIVED_KEYS}
+        for key, (algorithm, earlier) in EARLIER_DEFAULTS.items():
+            if args.get("algorithm") == algorithm and key not in args:  # made before config.json recorded the key
+                args[key] = earlier
         args["resume_from"] = os.path.abspath(ns.resume)
         args["save_folder"] = os.path.abspath(ns.resume)
     else:

@@ -24,7 +24,8 @@ def polyak_update(target: nn.Module, source: nn.Module, tau: float, average_buff
     computes z_mean + z_std * h(params). Copying the statistics onto lagging parameters makes the target read
     today's statistics with the parameters of about 1 / tau updates ago; while the statistics drift (returns grow as
     the policy improves) that is a bias, compounded by bootstrapping (docs/results.md). Averaged, both lag alike and
-    the target stays the running average of the online function. Constant buffers are unchanged by the average."""
+    the target stays close to the running average of the online function (the statistics and the parameters are
+    averaged separately, so to first order). Constant buffers are unchanged by the average."""
     t_params, s_params = list(target.parameters()), list(source.parameters())
     torch._foreach_lerp_(t_params, s_params, tau)
     for tb, sb in zip(target.buffers(), source.buffers()):

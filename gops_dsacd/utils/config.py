@@ -152,7 +152,7 @@ register_keys({
     "value_norm_source": _spec("str", *_choice("reward", "target"),
                                doc="DSAC-D: what feeds the DVN's running return statistics"),
     "value_target_statistics": _spec("str", *_choice("average", "copy"),
-                                     doc="target DVNs' return statistics: Polyak-averaged like their parameters, or "
+                                     doc="DSAC-D: the target DVNs' return statistics: Polyak-averaged like their parameters, or "
                                          "copied from the online DVNs (before 2026-12-12)"),
     "value_mean_head_target": _spec("str", *_choice("mean", "sample"),
                                     doc="DSAC-D: the mean head's target, the TD target of means or the sampled z0"),
