@@ -87,9 +87,10 @@ def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: st
     return kw
 
 
-def _mean_or_blank(values: list[float]) -> float | str:
+def _mean_or_blank(values: list[float], digits: int) -> float | str:
+    """The mean of the values that are not NaN, rounded; "" when there are none."""
     finite = [v for v in values if v == v]
-    return round(statistics.mean(finite), 1) if finite else ""
+    return round(statistics.mean(finite), digits) if finite else ""
 
 
 def final_metric(eval_csv: str, iterations: int) -> dict[str, float]:
@@ -149,12 +150,12 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
             if not mine:
                 continue
             tars = [r["best_final_tar"] for r in mine]
-            biases = [r["value_relative_bias"] for r in mine if r["value_relative_bias"] == r["value_relative_bias"]]
             summary.append({"task": task, "algorithm": alg, "seeds": len(mine), "iterations": a.iterations,
                             "mean_best_final_tar": round(statistics.mean(tars), 1),
                             "std": round(statistics.pstdev(tars), 1),
-                            "mean_relative_value_bias": round(statistics.mean(biases), 3) if biases else "",
-                            "mean_value_bias_second_half": _mean_or_blank([r["value_bias_second_half"] for r in mine]),
+                            "mean_relative_value_bias": _mean_or_blank([r["value_relative_bias"] for r in mine], 3),
+                            "mean_value_bias_second_half": _mean_or_blank([r["value_bias_second_half"] for r in mine],
+                                                                          1),
                             "paper_1.5M": PAPER.get((alg, task), ""),
                             "wall_s_per_run": round(statistics.mean(r["wall_s"] for r in mine), 1)})
     with open(os.path.join(a.out, "learning_summary.csv"), "w", newline="") as f:

@@ -125,8 +125,9 @@ class DSACD(DelayedActorCriticAlgorithm):
         a remote update's statistics reach this copy here (a no-op locally, where they were applied already)."""
         for q in ("q1", "q2"):
             net = self.networks.get_submodule(q)
-            net.preserve_head_outputs(stats[f"{q}.z_mean"].to(net.z_mean.device),
-                                      stats[f"{q}.z_std"].to(net.z_std.device))
+            if net.mean_head_popart:  # nothing to do per update otherwise
+                net.preserve_head_outputs(stats[f"{q}.z_mean"].to(net.z_mean.device),
+                                          stats[f"{q}.z_std"].to(net.z_std.device))
         super().apply_gradients(iteration, stats)
 
     def after_step(self, iteration: int) -> None:
