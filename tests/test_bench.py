@@ -87,3 +87,13 @@ def test_learning_final_metric_averages_the_bias_of_the_second_half(tmp_path):
     got = _load("learning").final_metric(str(path), 2000)
     assert got["best_final_tar"] == 22.0 and got["value_bias"] == 10.0  # only 2000 is in the final 10 %
     assert got["value_bias_second_half"] == pytest.approx((-10.0 + 30.0 + 10.0) / 3)
+
+
+def test_dvn_location_slope_weights_the_centre_and_reports_every_row():
+    m = _load("dvn_location_slope")
+    assert m.centre_weight(1.0) == 0.0  # no shrinkage: the centre has no pull
+    assert m.centre_weight(0.973) == pytest.approx(0.99 * 0.027 / (1 - 0.99 * 0.973))
+    assert m.centre_weight(0.9) > m.centre_weight(0.99) > 0 > m.centre_weight(1.01)  # stretching pushes away
+    text = m.main(["--steps", "20", "--norms=-60:40,-20:10"])
+    body = [line for line in text.splitlines() if line.startswith("| -")]
+    assert len(body) == 2 and all(float(line.split("|")[3]) == float(line.split("|")[3]) for line in body)  # no NaN
