@@ -101,7 +101,8 @@ register_keys({
     "policy_update_start": _spec("int", **NONNEG_INT,
                                  doc="updates of the critics alone (no policy or alpha step) first"),
     "next_action_policy": _spec("str", *_choice("target", "online", "target_noisy"),
-                                doc="which policy draws a' in the TD target (and whether the exploration noise is added)"),
+                                doc="which policy draws a' in the TD target (and whether the exploration noise is "
+                                    "added)"),
     "explore_noise_std": _spec("float", allowed="a number >= 0", check=_nonneg),
     "target_noise_std": _spec("float", allowed="a number >= 0", check=_nonneg),
     "target_noise_clip": _spec("float", allowed="a number >= 0", check=_nonneg),
@@ -152,8 +153,8 @@ register_keys({
     "value_norm_source": _spec("str", *_choice("reward", "target"),
                                doc="DSAC-D: what feeds the DVN's running return statistics"),
     "value_target_statistics": _spec("str", *_choice("average", "copy"),
-                                     doc="DSAC-D: the target DVNs' return statistics: Polyak-averaged like their parameters, or "
-                                         "copied from the online DVNs (before 2026-12-12)"),
+                                     doc="DSAC-D: the target DVNs' return statistics: Polyak-averaged like their "
+                                         "parameters, or copied from the online DVNs (before 2026-12-12)"),
     "value_mean_head_target": _spec("str", *_choice("mean", "sample"),
                                     doc="DSAC-D: the mean head's target, the TD target of means or the sampled z0"),
     "target_selection": _spec("str", *_choice("lower_mean", "min_shared_noise"),
