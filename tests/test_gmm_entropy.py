@@ -215,9 +215,8 @@ def test_benchmark_script_smoke(tmp_path):
     assert [r.split("|")[1].strip() for r in text.splitlines() if r.startswith("| 2 ")] == ["2"]
 
 
-def test_workspace_reuse_gives_the_fresh_answer(monkeypatch):
-    # small blocks: several blocks per fit, compaction moving rows across blocks, reuse after a shape change
-    monkeypatch.setattr(gmm_mod, "_BLOCK_BYTES", 64 * 1024)
+def test_workspace_reuse_gives_the_fresh_answer():
+    # reuse after a shape change, smaller then larger; compaction shrinks the working set inside the kept buffer
     ws = gmm_mod.GMMWorkspace()
     for states, dim, seed in ((40, 3, 1), (12, 5, 2), (40, 3, 3)):
         x, _ = make_mixture(states, 150, dim, 3, sep=1.5, seed=seed)
@@ -226,5 +225,5 @@ def test_workspace_reuse_gives_the_fresh_answer(monkeypatch):
         assert fresh.n_iter.min() < fresh.n_iter.max()  # some states finished early: compaction ran
         for a, b in zip(fresh, reused):
             assert torch.equal(a, b)
-    assert ws.nbytes >= 64 * 1024 * 2  # it kept its blocks
+    assert ws.nbytes == 40 * 3 * 3 * 150 * 4  # it kept its largest float32 buffer (B K d N)
     assert torch.equal(gmm_entropy(x, 3, workspace=ws), gmm_entropy(x, 3))

@@ -26,7 +26,7 @@ class EntropyRegulator:
         given = kwargs.get("target_entropy")
         scale = kwargs.get("target_entropy_scale", 0.9)
         self.target_entropy = -scale * kwargs["action_dim"] if given is None else float(given)
-        self.gmm_workspace = GMMWorkspace()  # feature memory reused from one estimate to the next
+        self.gmm_workspace = GMMWorkspace()  # the fit's scratch memory, reused from one estimate to the next
         if self.num_samples < self.num_components:
             raise ValueError(f"entropy_num_samples={self.num_samples} must be at least "
                              f"entropy_num_components={self.num_components}")

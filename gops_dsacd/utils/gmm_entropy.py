@@ -4,13 +4,14 @@ DACER fits scikit-learn's GaussianMixture state by state (seconds per estimate).
 once in torch, following sklearn's algorithm (k-means init, full covariances with reg_covar on the diagonal, stop on
 the change of the mean log-likelihood), so that sklearn stays the reference in tests.
 
-Speed: each EM step is one batched matrix product against per-sample features phi(x) = [x_i x_j (i <= j), x, 1],
-built once and stored [F, N] per state: E-step theta(w, mu, Sigma) @ phi^T gives all log-densities, M-step
-resp @ phi all sufficient statistics.
-No [batch, N, K, d] tensor is formed in the loop, and converged states leave the working set. All float64.
+Speed: the per-sample work of an EM step is two batched products per state, in float32 on the centred samples:
+the E-step whitens the samples for all K components at once, [L_k^-1, -L_k^-1 mu_k] @ [x; 1]; the M-step sums
+r_nk (x_n - mu_k) [x_n; 1]^T. The small per-component work (Cholesky, inverse factor, log-determinant) stays in
+float64. Converged states leave the working set. docs/benchmarks.md has the timings and what was tried before.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import NamedTuple, Optional
 
@@ -19,9 +20,7 @@ from torch import Tensor
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _EXP_FLOOR = -50.0  # lower log-responsibilities are clamped: denormals make exp and gemm ~100x slower
-_BLOCK_BYTES = 16 * 2 ** 20  # features per tensor: bigger ones are mmapped afresh each call (costly page faults)
-_COMPACT_AT = 0.9  # compact the working set once this share of its rows or fewer is still running
-_Params = tuple[Tensor, Tensor, Tensor, Tensor]  # weights [b,K], means [b,K,d], covs [b,K,d,d], chol(covs)
+_Params = tuple[Tensor, Tensor, Tensor, Tensor]  # weights [b,K], means [b,K,d], covs [b,K,d,d], L^-1 (covs = L L^T)
 
 
 class GMMParams(NamedTuple):
@@ -85,112 +84,104 @@ def _kmeans_resp(x: Tensor, k: int, gen: torch.Generator, kmeans_iter: int) -> T
 
 
 class GMMWorkspace:
-    """Memory for the per-sample features of `fit_gmm`, kept from one fit to the next.
+    """Scratch memory of `fit_gmm`, kept from one fit to the next.
 
-    Features written to fresh memory are page-faulted in on every fit: at d = 17 that was about a sixth of a fit's
-    time. A caller that estimates entropies again and again (the entropy regulator) keeps one workspace and passes
-    it. It holds the largest feature set seen so far (about 70 MB for 256 states x 200 samples at d = 17) until it
-    is dropped. One fit at a time: not for two threads at once.
+    One EM step writes two [b, K, d, N] float32 intermediates (10 MB for 256 states x 200 samples x 3 components at
+    d = 17) into one buffer. Fresh memory of that size is page-faulted in on every fit; a caller that estimates
+    entropies again and again (the entropy regulator) keeps one workspace and passes it. It holds the largest
+    buffer seen so far until it is dropped. One fit at a time: not for two threads at once.
     """
 
     def __init__(self) -> None:
-        self._blocks: list[Tensor] = []
+        self._buffer: Tensor = torch.empty(0)
 
-    def block(self, i: int, numel: int, like: Tensor) -> Tensor:
-        """Flat storage of at least `numel` elements of like's dtype and device for block i."""
-        while len(self._blocks) <= i:
-            self._blocks.append(like.new_empty(0))
-        blk = self._blocks[i]
-        if blk.numel() < numel or blk.dtype != like.dtype or blk.device != like.device:
-            blk = self._blocks[i] = like.new_empty(max(numel, _BLOCK_BYTES // like.element_size()))
-        return blk[:numel]
+    def buffer(self, numel: int, like: Tensor) -> Tensor:
+        """Flat storage of at least `numel` elements of like's dtype and device."""
+        buf = self._buffer
+        if buf.numel() < numel or buf.dtype != like.dtype or buf.device != like.device:
+            buf = self._buffer = like.new_empty(numel)
+        return buf[:numel]
 
     @property
     def nbytes(self) -> int:
-        return sum(b.numel() * b.element_size() for b in self._blocks)
+        return self._buffer.numel() * self._buffer.element_size()
 
 
-class _Features:
-    """phi(x) = [x_i x_j for i <= j (row-major), x, 1] for each state, stored as [F, N] per state in blocks of
-    whole states, with in-place compaction (no reallocation) when states converge."""
+def _augment(x: Tensor) -> tuple[Tensor, Tensor]:
+    """[x, 1] per sample, as [b, N, d + 1] and, transposed and contiguous, [b, d + 1, N]: the column of ones
+    carries the means' offsets and the responsibilities' sums through the same products."""
+    xa = torch.cat([x, x.new_ones(x.shape[:2] + (1,))], -1)
+    return xa, xa.mT.contiguous()
 
-    def __init__(self, x: Tensor, workspace: Optional[GMMWorkspace] = None) -> None:
-        b, n, d = x.shape
-        iu = torch.triu_indices(d, d, device=x.device)
-        self.d, self.m, self.f = d, iu.shape[1], iu.shape[1] + d + 1
-        self.coef = torch.where(iu[0] == iu[1], 1.0, 2.0).to(device=x.device, dtype=torch.float64)
-        full = torch.empty(d, d, dtype=torch.long, device=x.device)
-        full[iu[0], iu[1]] = full[iu[1], iu[0]] = torch.arange(self.m, device=x.device)
-        self.flat, self.full = iu[0] * d + iu[1], full.flatten()  # triangle <-> flat d*d
-        self.eye = torch.eye(d, dtype=torch.float64, device=x.device)
-        self.rows = max(1, _BLOCK_BYTES // (n * self.f * x.element_size()))
-        starts = range(0, max(b, 1), self.rows)
-        self.blocks = [self._build(x[a:a + self.rows], None if workspace is None else workspace.block(
-            i, x[a:a + self.rows].shape[0] * n * self.f, x)) for i, a in enumerate(starts)]
-        self.b = b
 
-    def _build(self, x: Tensor, storage: Optional[Tensor]) -> Tensor:
-        # stored transposed, [rows, F, N]: each feature is one contiguous run over the samples, so the products
-        # below write whole rows (3 to 5 times faster to build than [rows, N, F], measured at d = 17)
-        shape = (x.shape[0], self.f, x.shape[1])
-        phi = torch.empty(shape, dtype=x.dtype, device=x.device) if storage is None else storage.view(shape)
-        xt = x.mT
-        j = 0
-        for i in range(self.d):
-            torch.mul(xt[:, i:i + 1], xt[:, i:], out=phi[:, j:j + self.d - i])
-            j += self.d - i
-        phi[:, j:j + self.d], phi[:, -1] = xt, 1.0
-        return phi
+@contextlib.contextmanager
+def _one_thread(device: torch.device):
+    """Run the enclosed CPU work on one thread. LAPACK's batched calls on small matrices (Cholesky and triangular
+    solve, 768 of 17 x 17) took 5.0 ms with 2 threads against 2.0 to 2.7 ms with 1 here (docs/benchmarks.md), and
+    torch has no per-call thread count, so the process's count is lowered around them and restored."""
+    threads = torch.get_num_threads()
+    if device.type != "cpu" or threads == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
-    def _apply(self, a: Tensor, out: Tensor, transpose: bool) -> Tensor:
-        """a @ phi^T per state ([b, K, F] -> [b, K, N]; transpose) or a @ phi ([b, K, N] -> [b, K, F])."""
-        for c, blk in enumerate(self.blocks):
-            lo, hi = c * self.rows, min((c + 1) * self.rows, self.b)
-            if lo >= hi:
-                break
-            torch.bmm(a[lo:hi], blk[: hi - lo] if transpose else blk[: hi - lo].mT, out=out[lo:hi])
-        return out
 
-    def log_prob(self, p: _Params) -> Tensor:
-        """log(w_k N(x_n | mu_k, Sigma_k)) as [b, K, N]: theta @ phi^T with the quadratic form's coefficients."""
-        weights, means, _, chol = p
-        linv = torch.linalg.solve_triangular(chol, self.eye.expand_as(chol), upper=False)
-        prec = linv.mT @ linv
-        pm = (prec @ means[..., None])[..., 0]
-        quad = prec.flatten(-2)[..., self.flat] * self.coef  # coefficient of x_i x_j: off-diagonal pairs twice
-        logdet = 2.0 * chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-        const = weights.log() - 0.5 * (self.d * _LOG_2PI + logdet + (pm * means).sum(-1))
-        theta = torch.cat([-0.5 * quad, pm, const[..., None]], -1)  # [b, K, F]
-        n = self.blocks[0].shape[2]
-        return self._apply(theta, theta.new_empty(self.b, theta.shape[1], n), transpose=True)
-
-    def m_step(self, resp: Tensor, reg: float, prev: _Params) -> _Params:
-        """sklearn's M-step from the sufficient statistics resp @ phi (resp [b, K, N])."""
-        b, k, n = resp.shape
-        t = self._apply(resp, resp.new_empty(b, k, self.f), transpose=False)
-        nk = t[..., -1] + 10.0 * torch.finfo(torch.float64).eps  # sklearn's floor: an empty component stays
-        means = t[..., self.m:self.m + self.d] / nk[..., None]
-        # moment form of the covariance: accurate in float64 because the data are centred per state
-        covs = t[..., self.full].view(b, k, self.d, self.d) / nk[..., None, None] - means[..., :, None] * means[
-            ..., None, :] + reg * self.eye
+def _factor(covs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Cholesky factor L of each covariance, its inverse L^-1 and cholesky_ex's info (> 0: not positive definite)."""
+    with _one_thread(covs.device):
         chol, info = torch.linalg.cholesky_ex(covs)
-        keep = (info > 0) | (nk < 1e-8)
-        if bool(keep.any()):  # a component that emptied out or lost definiteness keeps its previous mean and cov
-            means = torch.where(keep[..., None], prev[1], means)
-            covs = torch.where(keep[..., None, None], prev[2], covs)
-            chol = torch.where(keep[..., None, None], prev[3], chol)
-        return nk / n, means, covs, chol
+        eye = torch.eye(covs.shape[-1], dtype=covs.dtype, device=covs.device)
+        linv = torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False)
+    return chol, linv, info
 
-    def compact(self, live: Tensor) -> Tensor:
-        """Drop the rows not in `live` by moving live rows from the tail into the holes; returns the new order."""
-        order = torch.arange(self.b, device=live.device)
-        m = int(live.sum())
-        holes, tail = order[:m][~live[:m]].tolist(), order[m:][live[m:]].tolist()
-        for dst, src in zip(holes, tail):
-            self.blocks[dst // self.rows][dst % self.rows].copy_(self.blocks[src // self.rows][src % self.rows])
-            order[dst] = src
-        self.b = m
-        return order[:m]
+
+def _log_prob(xat: Tensor, p: _Params, buf: Tensor) -> Tensor:
+    """log(w_k N(x_n | mu_k, Sigma_k)) as [b, K, N] (xat [b, d + 1, N] from `_augment`; buf holds b K d N).
+
+    y = L_k^-1 (x_n - mu_k) for all components in one product per state, [L^-1, -L^-1 mu] (K d x (d + 1)) times
+    [x; 1]; the squared norm of y is the Mahalanobis distance. Computed in xat's dtype from float64 parameters.
+    """
+    weights, means, _, linv = p
+    b, k, d = means.shape
+    n = xat.shape[2]
+    w_aug = torch.cat([linv, -(linv @ means[..., None])], -1).view(b, k * d, d + 1).to(xat.dtype)
+    logdet = -2.0 * linv.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+    const = (weights.log() - 0.5 * (d * _LOG_2PI + logdet)).to(xat.dtype)
+    y = buf.view(b, k * d, n)
+    torch.bmm(w_aug, xat, out=y)
+    return y.square_().view(b, k, d, n).sum(2).mul_(-0.5).add_(const[..., None])
+
+
+def _m_step(xa: Tensor, xat: Tensor, resp: Tensor, reg: float, prev: _Params, buf: Tensor) -> _Params:
+    """sklearn's M-step (resp [b, K, N]; xa, xat from `_augment`; buf holds b K d N elements).
+
+    The covariance is formed from the centred samples, sum_n r_nk (x_n - mu_k) [x_n; 1]^T: its last column is
+    sum_n r_nk (x_n - mu_k), about 0, and subtracting it times mu_k gives sum_n r_nk (x_n - mu_k)(x_n - mu_k)^T.
+    Centring before the product keeps float32 accurate where a component sits on the action bound (variance 0):
+    the moment form E[x x^T] - mu mu^T loses it to cancellation.
+    """
+    b, k, n = resp.shape
+    d = xa.shape[2] - 1
+    s = torch.bmm(resp, xa)  # [b, K, d + 1]: sum r x and sum r
+    nk = s[..., -1].double() + 10.0 * torch.finfo(torch.float64).eps  # sklearn's floor: an empty component stays
+    means = s[..., :d] / nk.to(s.dtype)[..., None]
+    centred = buf.view(b, k, d, n)
+    torch.sub(xat[:, None, :d], means[..., None], out=centred).mul_(resp[:, :, None, :])
+    pt = torch.bmm(xat, centred.view(b, k * d, n).mT).view(b, d + 1, k, d).permute(0, 2, 3, 1).double()
+    means = means.double()
+    covs = (pt[..., :d] - pt[..., d:] * means[..., None, :]) / nk[..., None, None]
+    covs = 0.5 * (covs + covs.mT) + reg * torch.eye(d, dtype=torch.float64, device=covs.device)
+    _, linv, info = _factor(covs)
+    keep = (info > 0) | (nk < 1e-8)
+    if bool(keep.any()):  # a component that emptied out or lost definiteness keeps its previous mean and cov
+        means = torch.where(keep[..., None], prev[1], means)
+        covs = torch.where(keep[..., None, None], prev[2], covs)
+        linv = torch.where(keep[..., None, None], prev[3], linv)
+    return nk / n, means, covs, linv
 
 
 def _exp_resp(logp: Tensor) -> tuple[Tensor, Tensor]:
@@ -215,11 +206,11 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
 
     init: "kmeans++" (seeding + up to `kmeans_iter` Lloyd steps, like sklearn's "kmeans") or "random" (random
     soft responsibilities). n_init runs are stacked along the batch; the best lower bound per state is kept.
-    workspace: a GMMWorkspace whose memory the features reuse (see there); None allocates afresh.
+    workspace: a GMMWorkspace whose scratch memory the fit reuses (see there); None allocates afresh.
     generator None means a fixed seed 0, so that the estimate is deterministic and leaves the global RNG alone.
-    EM runs in float64 (float32 features were tried: with clipped actions many samples sit exactly on the bound,
-    and the cancellation in the quadratic forms then moved entropies by nats); only the k-means labels use float32.
-    Returns float64 parameters.
+    The per-sample products run in float32 on samples centred per state and per component (see `_m_step`; float32
+    moment features, x_i x_j, were tried and moved entropies by nats on clipped actions); the parameters are
+    float64. Returns float64 parameters.
     """
     _check(actions, n_components)
     if init not in ("kmeans++", "random"):
@@ -235,39 +226,38 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
     gen = generator if generator is not None else torch.Generator(device=x.device).manual_seed(0)
     if init == "kmeans++":
         # float32 is enough to pick initial labels and halves the cost of the Lloyd steps
-        resp = _kmeans_resp(x.float(), n_components, gen, kmeans_iter).double()
+        resp = _kmeans_resp(x.float(), n_components, gen, kmeans_iter)
     else:
         resp = torch.rand((x.shape[0], n_components, x.shape[1]), generator=gen, device=x.device, dtype=x.dtype)
         resp = resp / resp.sum(1, keepdim=True)
-    phi = _Features(x, workspace)
-    eye = phi.eye.expand(x.shape[0], n_components, d, d)  # fallback at the start: mean 0, covariance reg_covar * I
-    cur = phi.m_step(resp, reg_covar, (x.new_zeros(eye.shape[:2]), x.new_zeros(eye.shape[:3]), reg_covar * eye,
-                                       reg_covar ** 0.5 * eye))
-    out, bt = [t.clone() for t in cur[:3]], x.shape[0]
-    lower = torch.full((bt,), -math.inf, dtype=torch.float64, device=x.device)
-    n_iter = torch.zeros(bt, dtype=torch.long, device=x.device)
-    converged = torch.zeros(bt, dtype=torch.bool, device=x.device)
-    act, prev_lb = torch.arange(bt, device=x.device), lower.clone()  # act: global index of each working row
-    live = torch.ones(bt, dtype=torch.bool, device=x.device)  # working rows not finished yet
+    xa, xat = _augment(x.float())
+    b, n, k = x.shape[0], x.shape[1], n_components
+    numel = b * k * d * n
+    buf = xa.new_empty(numel) if workspace is None else workspace.buffer(numel, xa)
+    eye = torch.eye(d, dtype=torch.float64, device=x.device).expand(b, k, d, d)
+    start = (x.new_zeros(b, k), x.new_zeros(b, k, d), reg_covar * eye, reg_covar ** -0.5 * eye)  # the fallback:
+    cur = _m_step(xa, xat, resp.float(), reg_covar, start, buf)  # a component empty at the start gets mean 0, reg I
+    out = [t.clone() for t in cur[:3]]
+    lower = torch.full((b,), -math.inf, dtype=torch.float64, device=x.device)
+    n_iter = torch.zeros(b, dtype=torch.long, device=x.device)
+    converged = torch.zeros(b, dtype=torch.bool, device=x.device)
+    act, prev_lb = torch.arange(b, device=x.device), lower.clone()  # act: global index of each working row
     for it in range(1, max_iter + 1):
-        resp, lse = _exp_resp(phi.log_prob(cur))
-        lb = lse.mean(1)
-        cur = phi.m_step(resp, reg_covar, cur)
+        resp, lse = _exp_resp(_log_prob(xat, cur, buf[:act.numel() * k * d * n]))
+        lb = lse.double().mean(1)
+        cur = _m_step(xa, xat, resp, reg_covar, cur, buf[:act.numel() * k * d * n])
         done = (lb - prev_lb).abs() < tol
-        fin = live if it == max_iter else live & done
-        if bool(fin.any()):  # finished states are written out once and never read back from the working set
+        fin = torch.ones_like(done) if it == max_iter else done
+        if bool(fin.any()):  # finished states are written out and leave the working set
             idx = act[fin]
             for o, t in zip(out, cur):
                 o[idx] = t[fin]
             lower[idx], n_iter[idx], converged[idx] = lb[fin], it, done[fin]
-            live = live & ~fin
-            n_live = int(live.sum())
-            if n_live == 0:
+            run = ~fin
+            if not bool(run.any()):
                 break
-            if n_live <= _COMPACT_AT * live.numel():  # compaction: later iterations only touch the states still running
-                order = phi.compact(live)
-                act, lb, live = act[order], lb[order], live[order]
-                cur = tuple(t[order] for t in cur)  # type: ignore[assignment]
+            act, lb, xa, xat = act[run], lb[run], xa[run], xat[run]
+            cur = tuple(t[run] for t in cur)  # type: ignore[assignment]
         prev_lb = lb
     weights, means, covs = out
     if n_init > 1:  # keep, per state, the run with the highest lower bound (sklearn's rule)
@@ -287,18 +277,19 @@ def mixture_entropy_formula(weights: Tensor, covs: Tensor) -> Tensor:
 
 
 def _mc_entropy(p: GMMParams, n: int, gen: torch.Generator) -> Tensor:
-    """-E[log f(a)] over n draws a ~ f of each fitted mixture f (unbiased for its true entropy), in chunks of
-    draws so that the features stay small."""
+    """-E[log f(a)] over n draws a ~ f of each fitted mixture f (unbiased for its true entropy), in float64, in
+    chunks of draws so that the intermediates stay small."""
     w, means, covs = p.weights, p.means, p.covariances
     b, k, d = means.shape
-    chol, rows = torch.linalg.cholesky(covs), torch.arange(b, device=means.device)[:, None]
+    (chol, linv, _), rows = _factor(covs), torch.arange(b, device=means.device)[:, None]
     total = torch.zeros(b, dtype=means.dtype, device=means.device)
-    chunk = max(16, 2 ** 21 // (max(b, 1) * (d * (d + 1) // 2 + d + 1)))
+    chunk = max(16, 2 ** 21 // (max(b, 1) * k * d))
     for m in [chunk] * (n // chunk) + ([n % chunk] if n % chunk else []):
         comp = torch.multinomial(w, m, replacement=True, generator=gen)  # [b, m]
         z = torch.randn(b, m, d, 1, generator=gen, device=means.device, dtype=means.dtype)
         a = means[rows, comp] + (chol[rows, comp] @ z)[..., 0]
-        total -= torch.logsumexp(_Features(a).log_prob((w, means, covs, chol)), 1).sum(-1)
+        total -= torch.logsumexp(_log_prob(_augment(a)[1], (w, means, covs, linv), a.new_empty(b * k * d * m)),
+                                 1).sum(-1)
     return total / n
 
 
