@@ -142,6 +142,24 @@ def test_empty_components_and_constant_dimension_stay_finite():
     assert math.isfinite(h) and close(h, float(sklearn_entropy(y, 2).mean()), 4)
 
 
+def test_component_on_the_bound_keeps_zero_variance_in_float32():
+    # the per-sample products run in float32: a component whose samples all sit on the bound in one dimension must
+    # still get variance reg_covar there (centring before the product; a moment form loses it to cancellation),
+    # and its other covariance entries must match the float64 sample covariance
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(16, 200, 6, generator=g) * 0.1
+    x[:, :100] += 0.6
+    x[:, :100, 0] = 1.0
+    x[:, 100:] -= 0.6
+    p = fit_gmm(x, 2)
+    on_bound = p.means[..., 0].argmax(-1)
+    cov = p.covariances[torch.arange(16), on_bound]
+    assert (cov[:, 0, 0] - 1e-6).abs().max() < 1e-9
+    xs = x[:, :100, 1:].double()
+    ref = (xs - xs.mean(1, keepdim=True)).mT @ (xs - xs.mean(1, keepdim=True)) / 100
+    assert torch.allclose(cov[:, 1:, 1:], ref + 1e-6 * torch.eye(5, dtype=torch.float64), rtol=1e-4, atol=1e-7)
+
+
 def test_clipped_policy_actions_match_sklearn():
     # the realistic case: modes near the action bound, a quarter of all coordinates clipped exactly to +-1. EM then
     # has many local optima and a state's estimate moves by up to ~1.5 nats between initialisations (sklearn's own
