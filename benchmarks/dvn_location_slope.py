@@ -8,6 +8,10 @@ DSAC-D's target z0 = r + gamma z' with such samples has the fixed point z* = (r 
 the weight on the centre, gamma (1 - k) / (1 - gamma k), is 0.73 for k = 0.973 at gamma = 0.99.
 
     python benchmarks/dvn_location_slope.py [--steps 3000] [--seeds 0,1] [--norms=-60:40,-20:10,-17.5:7.5]
+        [--chain-targets return,residual]
+
+--chain-targets: the DVN's chain_target ("return", the paper's model of z; "residual", the chain centred on the
+mean head). For "residual" the chain slope measures head + residual samples.
 
 Prints a markdown table (one row per normalisation and seed).
 """
@@ -31,11 +35,12 @@ def true_mean(s: torch.Tensor) -> torch.Tensor:
 
 
 def fit_and_measure(shift: float, scale: float, steps: int, seed: int, hidden: int = 128,
-                    num_steps: int = 10) -> dict[str, float]:
+                    num_steps: int = 10, chain_target: str = "return") -> dict[str, float]:
     """Train on synthetic returns, then the slope and error of the chain's sample means and of the mean head."""
     torch.manual_seed(seed)
     net = DiffusionValueNet(3, 1, hidden_sizes=(hidden, hidden), num_steps=num_steps, norm_mode="fixed",
-                            norm_shift=shift, norm_scale=scale, mean_estimator="mean_head", sample_clip=12.0)
+                            norm_shift=shift, norm_scale=scale, mean_estimator="mean_head", sample_clip=12.0,
+                            chain_target=chain_target)
     opt = torch.optim.Adam(net.parameters(), lr=3e-4)
     for _ in range(steps):
         s, a = torch.randn(256, 3), torch.rand(256, 1) * 2 - 1
@@ -65,16 +70,18 @@ def main(argv: list[str] | None = None) -> str:
     p.add_argument("--seeds", default="0")
     p.add_argument("--norms", default="-60:40,-20:10,-17.5:7.5", help="shift:scale pairs (use --norms=...)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--chain-targets", default="return", help="comma list of return, residual")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
-    lines = ["| shift / scale | seed | chain slope | centre weight at gamma 0.99 | chain mean abs error | "
-             "head slope | head abs error | s |", "|---|---|---|---|---|---|---|---|"]
-    for pair in a.norms.split(","):
+    lines = ["| chain target | shift / scale | seed | chain slope | centre weight at gamma 0.99 | "
+             "chain mean abs error | "
+             "head slope | head abs error | s |", "|---|---|---|---|---|---|---|---|---|"]
+    for chain_target, pair in ((c, p) for c in a.chain_targets.split(",") for p in a.norms.split(",")):
         shift, scale = (float(v) for v in pair.split(":"))
         for seed in (int(v) for v in a.seeds.split(",")):
             t0 = time.perf_counter()
-            r = fit_and_measure(shift, scale, a.steps, seed)
-            lines.append(f"| {shift:g} / {scale:g} | {seed} | {r['chain_slope']:.3f} | "
+            r = fit_and_measure(shift, scale, a.steps, seed, chain_target=chain_target)
+            lines.append(f"| {chain_target} | {shift:g} / {scale:g} | {seed} | {r['chain_slope']:.3f} | "
                          f"{centre_weight(r['chain_slope']):+.2f} | {r['chain_abs_err']:.2f} | "
                          f"{r['head_slope']:.3f} | {r['head_abs_err']:.2f} | {time.perf_counter() - t0:.0f} |")
             print(lines[-1], flush=True)

@@ -55,7 +55,8 @@ def main(argv: list[str] | None = None) -> dict:
                                       f"{args['algorithm']} ({args['value_func_name']}): return at the start")
     rows = [(s, "monte_carlo", float(g)) for s, v in result["styles"].items() for g in v["discounted_returns"]]
     if critic["kind"] == "samples":
-        rows += [("all", "critic_sample", float(z)) for z in critic["samples"]]
+        rows += [("all", "critic_sample", float(z)) for z in critic["samples"]] + [
+            ("all", "critic_estimate", critic["estimate"])]
     else:
         rows += [("all", "critic_mean", critic["mean"])] + (
             [("all", "critic_std", critic["std"])] if critic["kind"] == "gaussian" else [])
@@ -63,7 +64,8 @@ def main(argv: list[str] | None = None) -> dict:
     for style, v in result["styles"].items():
         print(f"{style:>12}: steady-state lateral error {v['steady_lateral_error_cm']:.2f} cm, collisions "
               f"{100 * v['collision_rate']:.0f} %, mean return {v['mean_return']:.2f}")
-    print(f"critic at the start ({critic['kind']}): mean {critic['mean']:.2f}; plots and CSV in {out}")
+    estimate = f", its mean estimate {critic['estimate']:.2f}" if "estimate" in critic else ""
+    print(f"critic at the start ({critic['kind']}): mean {critic['mean']:.2f}{estimate}; plots and CSV in {out}")
     return {**result, "critic": critic, "out_dir": out}
 
 

@@ -94,6 +94,7 @@ def test_dvn_location_slope_weights_the_centre_and_reports_every_row():
     assert m.centre_weight(1.0) == 0.0  # no shrinkage: the centre has no pull
     assert m.centre_weight(0.973) == pytest.approx(0.99 * 0.027 / (1 - 0.99 * 0.973))
     assert m.centre_weight(0.9) > m.centre_weight(0.99) > 0 > m.centre_weight(1.01)  # stretching pushes away
-    text = m.main(["--steps", "20", "--norms=-60:40,-20:10"])
-    body = [line for line in text.splitlines() if line.startswith("| -")]
-    assert len(body) == 2 and all(float(line.split("|")[3]) == float(line.split("|")[3]) for line in body)  # no NaN
+    text = m.main(["--steps", "20", "--norms=-60:40,-20:10", "--chain-targets", "return,residual"])
+    body = [line for line in text.splitlines() if line.startswith("| re")]
+    assert [line.split("|")[1].strip() for line in body] == ["return"] * 2 + ["residual"] * 2
+    assert all(float(line.split("|")[4]) == float(line.split("|")[4]) for line in body)  # no NaN

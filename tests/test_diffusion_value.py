@@ -114,6 +114,35 @@ def test_every_estimator_is_differentiable_wrt_the_action_and_the_parameters(est
             assert p.grad is not None and p.grad.abs().sum() > 0, f"{estimator}: no gradient reaches {name}"
 
 
+def test_chain_target_is_validated() -> None:
+    with pytest.raises(ValueError, match="chain_target='head'; allowed: 'return', 'residual'"):
+        DiffusionValueNet(**SMALL, chain_target="head")
+    with pytest.raises(ValueError, match="chain_target='residual'.*needs mean_estimator='mean_head'"):
+        DiffusionValueNet(**PLAIN, chain_target="residual")
+
+
+def test_residual_chain_is_centred_on_the_head() -> None:
+    # the chain's data space is (z - head) / z_std, the head a constant there; samples and the DDIM estimators add
+    # the head back in reward units
+    torch.manual_seed(0)
+    net = DiffusionValueNet(**SMALL, norm_mode="fixed", norm_shift=-50.0, norm_scale=20.0, chain_target="residual")
+    obs, act = _pairs(6)
+    cond = torch.cat((obs, act), -1)
+    head = net.mean_q(obs, act)
+    z = head + torch.linspace(-30, 30, 6)
+    assert torch.allclose(net.chain_space(z, cond), torch.linspace(-30, 30, 6) / 20.0, atol=1e-5)
+    assert torch.allclose(net.chain_to_reward(net.chain_space(z, cond), cond), z, atol=1e-4)
+    noise = net.schedule.draw_noise((6, 1))
+    x = net.sample(obs, act, noise=noise, deterministic=False)
+    plain = copy.deepcopy(net)
+    plain.chain_target = "return"
+    assert torch.allclose(x - head, plain.sample(obs, act, noise=noise) - plain.denormalise(torch.zeros(())),
+                          atol=1e-4)
+    z = z.detach().requires_grad_(True)
+    net.loss(obs, act, z).backward()
+    assert z.grad is None and all(p.grad is not None for p in net.mean_head.parameters())
+
+
 def test_mean_head_options_are_validated() -> None:
     with pytest.raises(ValueError, match="mean_head_body='both'; allowed: 'shared', 'separate'"):
         DiffusionValueNet(**SMALL, mean_head_body="both")

@@ -34,7 +34,7 @@ def test_refuses_gaussian_policy_and_gaussian_critic():
 @pytest.mark.parametrize("option", [{}, {"target_selection": "min_shared_noise"}, {"bounded_target": True},
                                     {"target_entropy_term": "constant"}, {"next_action_policy": "online"},
                                     {"value_mean_head_popart": True}, {"value_target_statistics": "copy"},
-                                    {"next_action_policy": "target_noisy"},
+                                    {"next_action_policy": "target_noisy"}, {"value_chain_target": "residual"},
                                     {"mirror_target_policy": True, "buffer_mirror_obs_signs": [1, -1, 1],
                                      "buffer_mirror_act_signs": [-1, 1]}])
 def test_remote_update_equals_local_update(option):
@@ -51,6 +51,26 @@ def test_remote_update_equals_local_update(option):
         assert info_a == info_c
         assert_same_state(a, b)
     assert int(b.networks.q1.z_count) == 4
+
+
+def test_with_the_defaults_the_chain_does_not_steer_the_policy():
+    # the actor reads the mean heads, the heads learn from the TD target of means and the statistics from rewards:
+    # a different chain (here one centred on the head) changes only the chains. Fitting the heads to the sampled
+    # z0 (value_mean_head_target="sample") couples them, and the policy changes too.
+    def run(**over):
+        alg = make_dsacd(**over)
+        for it in range(6):
+            torch.manual_seed(11 + it)
+            alg.local_update(make_batch(it), it)
+        return alg.networks.state_dict()
+
+    def changed(sd):
+        return sorted({".".join(k.split(".")[:2]) for k in base if not torch.equal(base[k], sd[k])})
+
+    base = run()
+    assert changed(run(value_chain_target="residual")) == [
+        "q1.eps_net", "q1_target.eps_net", "q2.eps_net", "q2_target.eps_net", "spread_ema"]
+    assert {"policy.eps_net", "q1.mean_head"} <= set(changed(run(value_mean_head_target="sample")))
 
 
 def test_statistics_come_from_rewards_not_from_bootstrapped_samples():

@@ -309,6 +309,8 @@ def test_crossroad_analysis_per_style_and_critic_plots(tmp_path):
     dvn = analysis.critic_return_distribution(Networks(), "DiffusionValueNet", result["start_obs"],
                                               result["start_act"], reward_scale=1.0, n=50)
     assert dvn["kind"] == "samples" and dvn["samples"].shape == (50,) and np.all(np.isfinite(dvn["samples"]))
+    o, a = (torch.as_tensor(v, dtype=torch.float32)[None] for v in (result["start_obs"], result["start_act"]))
+    assert dvn["estimate"] == pytest.approx(float(Networks.q1(o, a)))  # the mean head: the Q the actor follows
     analysis.write_crossroad_csv(result, str(tmp_path / "styles.csv"))
     analysis.plot_crossroad(result, str(tmp_path / "t.png"), str(tmp_path / "s.png"))
     analysis.plot_return_distribution(critic, result, str(tmp_path / "r.png"))

@@ -14,8 +14,10 @@ policy with the exploration noise, as DACER does; "target_noisy": the target pol
         (the default mean estimator), MSE toward y = r + gamma (1 - d) mean'(s', a') of the selected target net
         (`value_mean_head_target="mean"`, a low-variance TD target as DSAC-T uses for its mean; "sample" uses z0)
 Actor: L_pi = -mean min_k Q_k(s, a_theta(s)), Q_k = the DVN mean estimate (`value_mean_estimator`), back-propagated
-through the DVN (parameters frozen) and the policy's chain. Not the paper's, selectable: `actor_loss=
-"weighted_denoising"`, the policy's diffusion loss on Q-weighted candidates (common_parts.weighted_denoising_loss).
+through the DVN (parameters frozen) and the policy's chain. With the default mean head and head target, the chain's
+samples enter only the DVN loss: nothing the chain learns reaches the actor (tests/test_dsac_d.py). Not the
+paper's, selectable: `actor_loss="weighted_denoising"`, the policy's diffusion loss on Q-weighted candidates
+(common_parts.weighted_denoising_loss).
 Policy and Polyak targets every `delay_update` (2); alpha and exploration noise from DACER's entropy regulator
 (algorithm/entropy_regulator.py). The paper's Algorithm 1 schedule (policy, entropy, alpha and targets every 10 000
 updates) is delay_update = delay_alpha_update = 10000.

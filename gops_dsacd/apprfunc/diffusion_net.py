@@ -280,6 +280,13 @@ class DiffusionValueNet(nn.Module):
     DSAC-D averages them. The mean head has an optional Pop-Art correction (mean_head_popart); the denoiser has
     none: a diffusion model's output law does not transform with an affine change of its data space.
 
+    chain_target "residual" (not the paper's; needs the mean head): the chain models the return's deviation from
+    the mean head, x = (z - head(s, a)) / z_std, the head taken as a constant in the loss, and samples come back as
+    head(s, a) + z_std x. The location then comes from the head's regression, not from the chain. At a coarse
+    scale the chain shrinks its sample means toward its data-space centre (benchmarks/dvn_location_slope.py), and
+    bootstrapping z0 = r + gamma z' multiplies that shrinkage (docs/diffusion.md). A residual centred at 0 has
+    nothing to shrink toward except its own mean. Default "return": the paper's model of z itself.
+
     API: loss(obs, act, z_target) (noise-prediction loss on normalised targets; updates the statistics first);
     sample(obs, act, n) (reward units, [B] or [B, n]); mean_q(obs, act, estimator) ([B], differentiable w.r.t. act
     and the parameters); forward(obs, act) = mean_q with the default estimator; statistics() for logging.
@@ -312,6 +319,7 @@ class DiffusionValueNet(nn.Module):
 
     NORM_MODES = ("running", "fixed")
     MEAN_ESTIMATORS = ("sample_mean", "x0_one_step", "ddim_few_step", "mean_head")
+    CHAIN_TARGETS = ("return", "residual")
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
                  hidden_activation: str = "mish", num_steps: int = 20, schedule: str = "vp", beta_min: float = 0.1,
@@ -321,7 +329,7 @@ class DiffusionValueNet(nn.Module):
                  norm_min_std: float = 1e-2, mean_estimator: str = "mean_head", mean_samples: int = 8,
                  ddim_steps: int | None = None, sample_clip: float | None = 5.0, mean_head_body: str = "separate",
                  mean_head_weight: float = 1.0, compile_chain: bool = False, matmul_dtype: str = "float32",
-                 compile_loss: bool = False, mean_head_popart: bool = False) -> None:
+                 compile_loss: bool = False, mean_head_popart: bool = False, chain_target: str = "return") -> None:
         super().__init__()
         _check_bool("compile_chain", compile_chain)
         _check_bool("mean_head_popart", mean_head_popart)
@@ -361,6 +369,12 @@ class DiffusionValueNet(nn.Module):
             raise ValueError(f"mean_head_popart=True rescales the mean head, which needs mean_estimator='mean_head'; "
                              f"got mean_estimator={mean_estimator!r}")
         self.mean_head_popart = mean_head_popart
+        if chain_target not in self.CHAIN_TARGETS:
+            raise ValueError(f"chain_target={chain_target!r}; allowed: {', '.join(map(repr, self.CHAIN_TARGETS))}")
+        if chain_target == "residual" and mean_estimator != "mean_head":
+            raise ValueError(f"chain_target='residual' centres the chain on the mean head, which needs "
+                             f"mean_estimator='mean_head'; got mean_estimator={mean_estimator!r}")
+        self.chain_target = chain_target
         self.mean_head: nn.Module | None = None
         if mean_estimator == "mean_head":
             # "separate": its own MLP on (s, a) of the same sizes (no feature sharing with the denoiser)
@@ -392,6 +406,22 @@ class DiffusionValueNet(nn.Module):
     def denormalise(self, x: torch.Tensor) -> torch.Tensor:
         """Model space -> reward units, with the current statistics."""
         return x * self.z_std + self.z_mean
+
+    def chain_space(self, z: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """Returns z [B] (reward units) -> the chain's data space: (z - z_mean) / z_std, or with chain_target
+        "residual" (z - head(s, a)) / z_std, the head's estimate taken as a constant."""
+        if self.chain_target == "return":
+            return self.normalise(z)
+        with torch.no_grad():
+            centre = self.denormalise(self._head(cond))
+        return (z - centre) / self.z_std
+
+    def chain_to_reward(self, x: torch.Tensor, cond: torch.Tensor, n: int = 1) -> torch.Tensor:
+        """The inverse of chain_space for chain outputs x [B*n] (row b*n + j belongs to row b of cond)."""
+        if self.chain_target == "return":
+            return self.denormalise(x)
+        centre = self.denormalise(self._head(cond))
+        return (centre.repeat_interleave(n) if n > 1 else centre) + x * self.z_std
 
     @torch.no_grad()
     def update_statistics(self, z_target: torch.Tensor) -> None:
@@ -446,12 +476,12 @@ class DiffusionValueNet(nn.Module):
         z = z_target.detach().reshape(B)
         if update_stats:
             self.update_statistics(z)
-        x0 = self.normalise(z).unsqueeze(1)
         cond = torch.cat((obs, act), dim=-1)
+        x0 = self.chain_space(z, cond).unsqueeze(1)
         t, noise = self.schedule.draw_loss_inputs(x0, generator)  # eagerly: compiled and eager draw the same
         head_target = None
         if self.mean_head is not None:  # mean_target: a lower-variance target for the head (e.g. a TD target of means)
-            head_target = x0.squeeze(1) if mean_target is None else self.normalise(mean_target.detach().reshape(B))
+            head_target = self.normalise(z if mean_target is None else mean_target.detach().reshape(B))
         if self.compile_loss and B >= COMPILE_MIN_ROWS:
             loss = COMPILED_DVN_LOSS(self, x0, cond, t, noise, head_target)
             if loss is not None:
@@ -465,9 +495,10 @@ class DiffusionValueNet(nn.Module):
         at batch B*n (row b*n + j is sample j of pair b). Reparameterised: differentiable w.r.t. act and the
         parameters. deterministic / noise ([T, B*n, 1]) as in DiffusionSchedule.p_sample_loop."""
         B = obs.shape[0]
-        x = sample_chain(self.eps_net, self.schedule, torch.cat((obs, act), dim=-1), n, (B * n, 1), self._clip,
-                         deterministic, generator, noise, compile_chain=self.compile_chain)
-        z = self.denormalise(x.squeeze(1))
+        cond = torch.cat((obs, act), dim=-1)
+        x = sample_chain(self.eps_net, self.schedule, cond, n, (B * n, 1), self._clip, deterministic, generator,
+                         noise, compile_chain=self.compile_chain)
+        z = self.chain_to_reward(x.squeeze(1), cond, n)
         self._last_samples = (z.detach(), n)
         return z.view(B, n) if n > 1 else z
 
@@ -505,7 +536,7 @@ class DiffusionValueNet(nn.Module):
         x_T = self._prior_quantiles(m, cond.shape[0], cond.device, cond.dtype)
         k = 1 if est == "x0_one_step" else (self.ddim_steps if ddim_steps is None else ddim_steps)
         x0 = self._ddim(cond, x_T, k, m).view(cond.shape[0], m).mean(1)
-        return self.denormalise(x0)
+        return self.chain_to_reward(x0, cond)
 
     def _prior_quantiles(self, m: int, B: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
         """[B*m, 1] starts, row b*m + i = Phi^-1((i + 1/2) / m) (0 for m = 1)."""

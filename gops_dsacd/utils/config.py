@@ -145,6 +145,9 @@ register_keys({
     "value_mean_head_weight": _spec("float", **POS_FLOAT, doc="weight of the mean head's MSE in the DVN loss"),
     "value_mean_head_popart": _spec("bool", doc="rescale the mean head's output layer when the running statistics "
                                                 "move, so its estimate in reward units stays (Pop-Art)"),
+    "value_chain_target": _spec("str", *_choice("return", "residual"),
+                                doc="what the DVN chain models: the return (the paper), or its deviation from the "
+                                    "mean head (needs value_mean_estimator='mean_head')"),
     "value_mean_samples": _spec("int", **POS_INT, doc="chains averaged by the sample_mean estimator"),
     "value_ddim_steps": _spec("int", optional=True, **POS_INT,
                               doc="steps of the ddim_few_step estimator (None: min(4, value_num_steps))"),

@@ -328,15 +328,17 @@ def plot_crossroad(result: dict[str, Any], trajectories_png: str, speeds_png: st
 def critic_return_distribution(networks: Any, value_func_name: str, obs: np.ndarray, act: np.ndarray,
                                reward_scale: float, n: int = 2000) -> dict[str, Any]:
     """The first critic's return law at (obs, act), in unscaled reward units: samples of a DiffusionValueNet
-    ({"kind": "samples", "samples": [n]}) or the (mean, std) of a Gaussian ActionValueDistri ({"kind":
-    "gaussian"}); any other critic gives {"kind": "point", "value"} (a scalar Q)."""
+    ({"kind": "samples", "samples": [n], "estimate": its default mean estimate, the Q the actor follows}) or the
+    (mean, std) of a Gaussian ActionValueDistri ({"kind": "gaussian"}); any other critic gives {"kind": "point",
+    "value"} (a scalar Q)."""
     o = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
     a = torch.as_tensor(act, dtype=torch.float32).unsqueeze(0)
     q1 = networks.q1
     with torch.no_grad():
         if value_func_name == "DiffusionValueNet":
             z = q1.sample(o, a, n=n).reshape(-1).double().numpy() / reward_scale
-            return {"kind": "samples", "samples": z, "mean": float(z.mean())}
+            return {"kind": "samples", "samples": z, "mean": float(z.mean()),
+                    "estimate": float(q1(o, a).reshape(-1)[0]) / reward_scale}
         out = q1(o, a)
     if out.shape[-1] == 2 and out.dim() == 2:
         mean, std = (float(v) / reward_scale for v in out[0])
