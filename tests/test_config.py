@@ -152,5 +152,10 @@ def test_config_json_records_network_defaults_so_a_changed_default_still_rebuild
         assert create_alg.create_alg(**cfg_without).networks.q1.mean_head_body == "shared"  # what an unrecorded run would get
         _, alg, _ = load_policy(kw["save_folder"], 4)  # the saved weights load into the rebuilt networks
         assert alg.networks.q1.mean_head_body == "separate"
+        with pytest.raises(ValueError, match=r"iteration='4_opt'; allowed: 'best', 'last' or a saved iteration "
+                                             r"number \(4\)"):
+            load_policy(kw["save_folder"], "4_opt")
+        with pytest.raises(FileNotFoundError, match="no apprfunc_3.pkl"):
+            load_policy(kw["save_folder"], 3)
     finally:
         APPRFUNC_REGISTRY.restore(old)

@@ -40,6 +40,9 @@ def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
     numbered = _numbered(files)
     if iteration == "last":
         return numbered[max(numbered)]
+    if not str(iteration).lstrip("-").isdigit():
+        raise ValueError(f"iteration={iteration!r}; allowed: 'best', 'last' or a saved iteration number "
+                         f"({', '.join(map(str, sorted(numbered)))})")
     if int(iteration) not in numbered:
         raise FileNotFoundError(f"no apprfunc_{iteration}.pkl in {folder!r}; saved iterations: {sorted(numbered)}")
     return numbered[int(iteration)]
