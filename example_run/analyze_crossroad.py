@@ -8,7 +8,7 @@ collision rate and return; trajectory and speed plots per style; the critic's re
 
 Writes into <folder>/crossroad_<iteration>/ (or --out): styles.csv, trajectories.png, speeds.png,
 return_distribution.png and start_returns.csv (every Monte-Carlo discounted start return, and the critic's samples
-or Gaussian).
+and mean estimate, or Gaussian).
 """
 from __future__ import annotations
 
