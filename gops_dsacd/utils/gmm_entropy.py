@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from typing import NamedTuple, Optional
+from typing import Iterator, NamedTuple, Optional
 
 import torch
 from torch import Tensor
@@ -115,7 +115,7 @@ def _augment(x: Tensor) -> tuple[Tensor, Tensor]:
 
 
 @contextlib.contextmanager
-def _one_thread(device: torch.device):
+def _one_thread(device: torch.device) -> Iterator[None]:
     """Run the enclosed CPU work on one thread. LAPACK's batched calls on small matrices (Cholesky and triangular
     solve, 768 of 17 x 17) took 5.0 ms with 2 threads against 2.0 to 2.7 ms with 1 here (docs/benchmarks.md), and
     torch has no per-call thread count, so the process's count is lowered around them and restored."""
@@ -224,13 +224,13 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
     shift = x.mean(1, keepdim=True)
     x = (x - shift).repeat(n_init, 1, 1)  # the entropy is shift-invariant; centring keeps the moments accurate
     gen = generator if generator is not None else torch.Generator(device=x.device).manual_seed(0)
+    x32 = x.float()  # the per-sample work is float32 (see above)
     if init == "kmeans++":
-        # float32 is enough to pick initial labels and halves the cost of the Lloyd steps
-        resp = _kmeans_resp(x.float(), n_components, gen, kmeans_iter)
+        resp = _kmeans_resp(x32, n_components, gen, kmeans_iter)
     else:
         resp = torch.rand((x.shape[0], n_components, x.shape[1]), generator=gen, device=x.device, dtype=x.dtype)
         resp = resp / resp.sum(1, keepdim=True)
-    xa, xat = _augment(x.float())
+    xa, xat = _augment(x32)
     b, n, k = x.shape[0], x.shape[1], n_components
     numel = b * k * d * n
     buf = xa.new_empty(numel) if workspace is None else workspace.buffer(numel, xa)
@@ -243,9 +243,10 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
     converged = torch.zeros(b, dtype=torch.bool, device=x.device)
     act, prev_lb = torch.arange(b, device=x.device), lower.clone()  # act: global index of each working row
     for it in range(1, max_iter + 1):
-        resp, lse = _exp_resp(_log_prob(xat, cur, buf[:act.numel() * k * d * n]))
+        scratch = buf[:act.numel() * k * d * n]  # the working rows' share of the buffer
+        resp, lse = _exp_resp(_log_prob(xat, cur, scratch))
         lb = lse.double().mean(1)
-        cur = _m_step(xa, xat, resp, reg_covar, cur, buf[:act.numel() * k * d * n])
+        cur = _m_step(xa, xat, resp, reg_covar, cur, scratch)
         done = (lb - prev_lb).abs() < tol
         fin = torch.ones_like(done) if it == max_iter else done
         if bool(fin.any()):  # finished states are written out and leave the working set
