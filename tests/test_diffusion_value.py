@@ -399,3 +399,79 @@ def test_mean_q_estimators_land_near_the_true_conditional_mean(fitted, s0: float
         assert abs(err) < tol, (key, est, err)
     for est in ("x0_one_step", "ddim_few_step"):
         assert torch.isfinite(fitted["sample_mean"].mean_q(obs[:4], act[:4], estimator=est, n=1)).all()
+
+
+# ------------------------------------------------------------------------------------------------ the clip window
+def _fit_far_tail(net: DiffusionValueNet, steps: int = 600) -> None:
+    """Z | s = -9 + N(0, 0.3^2) where s_0 < -0.5 (a quarter of the rows), else 1 + N(0, 0.3^2): in the model space
+    of a fixed 0 / 1 normalisation, the low targets sit beyond the +/- 5 of sample_clip (as a terminal step of an
+    alive-bonus task does under reward-fed statistics)."""
+    g = torch.Generator().manual_seed(0)
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    for _ in range(steps):
+        s = torch.rand(256, 2, generator=g) * 2 - 1
+        z = torch.where(s[:, 0] < -0.5, -9.0, 1.0) + 0.3 * torch.randn(256, generator=g)
+        loss = net.loss(s, torch.zeros(256, 1), z, generator=g)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+
+@pytest.mark.parametrize("track", [True, False])
+def test_the_clip_window_widens_to_the_targets_so_the_chain_reaches_them(track: bool, monkeypatch) -> None:
+    torch.manual_seed(0)
+    net = DiffusionValueNet(2, 1, (64, 64, 64), num_steps=10, norm_mode="fixed", norm_shift=0.0, norm_scale=1.0,
+                            mean_estimator="sample_mean")
+    if not track:  # the fixed +/- 5 clip of before: it cuts the low mode off at -5
+        monkeypatch.setattr(net, "track_target_range", lambda x0: None)
+    _fit_far_tail(net)
+    lo, hi = net.clip_window()
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        low = net.sample(torch.tensor([[-0.9, 0.0]]).expand(1000, 2), torch.zeros(1000, 1), generator=g)
+        high = net.sample(torch.tensor([[0.5, 0.0]]).expand(1000, 2), torch.zeros(1000, 1), generator=g)
+    assert abs(high.median().item() - 1.0) < 0.5  # the mode inside +/- 5 is unaffected either way
+    if track:
+        assert -10.5 < lo.item() < -9.0 and hi.item() == 5.0  # the targets' minimum, the default upper bound
+        assert abs(low.median().item() + 9.0) < 0.7
+    else:
+        assert (lo.item(), hi.item()) == (-5.0, 5.0) and low.min().item() >= -5.0
+
+
+def test_the_clip_window_does_not_feed_itself_through_bootstrapping() -> None:
+    """Targets r + gamma z' from the net's own samples (r = 0): an untrained chain pins its samples at the clip's
+    edges, yet the window must stay at +/- sample_clip (a margin beyond the targets would grow it to 99)."""
+    torch.manual_seed(0)
+    net = DiffusionValueNet(2, 1, (16, 16, 16), num_steps=5, norm_mode="fixed", mean_estimator="sample_mean")
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    edge = 0
+    for _ in range(100):
+        s = torch.rand(256, 2) * 2 - 1
+        with torch.no_grad():
+            z_next = net.sample(s, torch.zeros(256, 1))
+        edge = max(edge, int((z_next.abs() > 4.99).sum()))
+        loss = net.loss(s, torch.zeros(256, 1), 0.99 * z_next)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert edge > 0  # the chain did sit on the edges
+    lo, hi = net.clip_window()
+    assert (lo.item(), hi.item()) == (-5.0, 5.0) and -5.0 < net.target_lo.item() and net.target_hi.item() < 5.0
+
+
+def test_the_clip_window_is_saved_and_older_state_dicts_still_load() -> None:
+    net = DiffusionValueNet(**SMALL)
+    obs, act = _pairs(8)
+    net.loss(obs, act, torch.tensor([-40.0, 1, 2, 3, 4, 5, 6, 70]))  # normalised by the first batch's statistics
+    sd = net.state_dict()
+    assert sd["target_lo"].item() < -1.0 and sd["target_hi"].item() > 1.0
+    fresh = DiffusionValueNet(**SMALL)
+    fresh.load_state_dict(sd)
+    assert torch.equal(fresh.target_lo, net.target_lo) and torch.equal(fresh.target_hi, net.target_hi)
+    old = {k: v for k, v in sd.items() if k not in ("target_lo", "target_hi")}  # saved before the window existed
+    fresh.load_state_dict(old)
+    assert (fresh.target_lo.item(), fresh.target_hi.item()) == (0.0, 0.0)
+    with pytest.raises(RuntimeError, match="Unexpected"):
+        fresh.load_state_dict({**sd, "not_a_buffer": torch.zeros(())})
+    with pytest.raises(ValueError, match="sample_clip"):
+        DiffusionValueNet(**SMALL, sample_clip=0.0)

@@ -68,8 +68,9 @@ def test_with_the_defaults_the_chain_does_not_steer_the_policy():
         return sorted({".".join(k.split(".")[:2]) for k in base if not torch.equal(base[k], sd[k])})
 
     base = run()
-    assert changed(run(value_chain_target="residual")) == [
-        "q1.eps_net", "q1_target.eps_net", "q2.eps_net", "q2_target.eps_net", "spread_ema"]
+    chain_parts = [f"{q}.{part}" for q in ("q1", "q1_target", "q2", "q2_target")
+                   for part in ("eps_net", "target_hi", "target_lo")]  # the denoiser and its clip window
+    assert changed(run(value_chain_target="residual")) == sorted(chain_parts + ["spread_ema"])
     assert {"policy.eps_net", "q1.mean_head"} <= set(changed(run(value_mean_head_target="sample")))
 
 
@@ -82,6 +83,21 @@ def test_statistics_come_from_rewards_not_from_bootstrapped_samples():
     q1 = alg.networks.q1
     assert abs(q1.z_mean.item() - (-200.0)) < 5.0  # horizon 1 / (1 - 0.99) = 100 times the mean reward
     assert 10.0 < q1.z_std.item() < 40.0
+
+
+def test_equal_rewards_keep_the_spread_floor_of_the_statistics():
+    # a batch of one repeated reward (an alive bonus with nothing else) has no spread of its own: the floor,
+    # 10 % of |H E[r]|, must still hold, or z_std decays to norm_min_std and the normalised targets blow up
+    alg = make_dsacd()
+    batch = make_batch(0)
+    batch["rew"] = torch.full_like(batch["rew"], 5.0)
+    batch["done"] = torch.zeros_like(batch["done"])
+    pseudo = alg.reward_scale_targets(batch["rew"], batch["done"])
+    assert abs(pseudo.mean().item() - 500.0) < 1e-3 and abs(pseudo.std(unbiased=False).item() - 50.0) < 1e-3
+    for it in range(3):
+        alg.local_update(batch, it)
+    q1 = alg.networks.q1
+    assert abs(q1.z_mean.item() - 500.0) < 1.0 and abs(q1.z_std.item() - 50.0) < 1.0
 
 
 def test_target_dvns_average_their_statistics_like_their_parameters():

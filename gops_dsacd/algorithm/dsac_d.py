@@ -40,7 +40,7 @@ DSACD_DEFAULTS: dict[str, Any] = {
     "value_func_type": "DIFFUSION", "value_func_name": "DiffusionValueNet", "value_hidden_activation": "mish",
     "policy_func_type": "DIFFUSION", "policy_func_name": "DiffusionNet", "policy_hidden_activation": "mish",
 }
-NORM_BUFFERS = ("z_mean", "z_var", "z_std", "z_count")
+NORM_BUFFERS = ("z_mean", "z_var", "z_std", "z_count", "target_lo", "target_hi")  # the first 3: the statistics
 
 
 class ApproxContainer(StochasticActorTwinCritic):
@@ -170,7 +170,13 @@ class DSACD(DelayedActorCriticAlgorithm):
         mean = rew.mean()
         spread = torch.sqrt(rew.var(unbiased=False) + (0.1 * mean) ** 2)
         centred = rew - mean
-        unit = centred / centred.pow(2).mean().sqrt().clamp(min=1e-8)  # zero mean, unit spread
+        rms = centred.pow(2).mean().sqrt()
+        # zero mean, unit spread; a batch of equal rewards has no pattern of its own, so +/- 1 alternating keeps the
+        # floor (else the spread would decay to norm_min_std and blow the normalised targets up)
+        alternating = 1.0 - 2.0 * (torch.arange(rew.numel(), device=rew.device) % 2).to(rew.dtype).view_as(rew)
+        alternating = alternating - alternating.mean()
+        alternating = alternating / alternating.pow(2).mean().sqrt().clamp(min=1e-8)
+        unit = torch.where(rms > 1e-8, centred / rms.clamp(min=1e-8), alternating)
         return horizon * (mean + spread * unit)
 
     @torch.no_grad()

@@ -15,7 +15,7 @@ from torch.nn import functional as F
 
 from gops_dsacd.apprfunc.activation import fast_mish, mish_formula  # noqa: F401 (re-exported)
 from gops_dsacd.apprfunc.mlp import get_activation, mlp
-from gops_dsacd.utils.diffusion import CLIP_GRADIENTS, DiffusionSchedule, TimeEmbedding
+from gops_dsacd.utils.diffusion import CLIP_GRADIENTS, Box, DiffusionSchedule, TimeEmbedding
 
 ACTION_BOX = (-1.0, 1.0)
 MATMUL_DTYPES = {"float32": None, "bfloat16": torch.bfloat16}  # None: the parameters' own dtype, no casts
@@ -148,7 +148,7 @@ class CompiledFunction:
 
 
 def _chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: torch.Tensor, n: int, noise: torch.Tensor,
-           clip: tuple[float, float] | None, clip_gradient: str) -> torch.Tensor:
+           clip: Box | None, clip_gradient: str) -> torch.Tensor:
     return schedule.p_sample_loop(eps_net.chain_eps_fn(cond, n), tuple(noise.shape[1:]), clip=clip, noise=noise,
                                   clip_gradient=clip_gradient)
 
@@ -157,7 +157,7 @@ COMPILED_CHAIN = CompiledFunction(_chain, "compile_chain")
 
 
 def sample_chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: torch.Tensor, n: int,
-                 shape: tuple[int, ...], clip: tuple[float, float] | None, deterministic: bool = False,
+                 shape: tuple[int, ...], clip: Box | None, deterministic: bool = False,
                  generator: torch.Generator | None = None, noise: torch.Tensor | None = None,
                  clip_gradient: str = "hard", compile_chain: bool = False) -> torch.Tensor:
     """One reverse chain of eps_net at cond (n chains per row), [shape]: DiffusionSchedule.p_sample_loop, eagerly or,
@@ -261,7 +261,8 @@ class DiffusionValueNet(nn.Module):
     (algorithm_spec.md section 4; registry: DIFFUSION/DiffusionValueNet).
 
     eps(z_t, (s, a), t) is the ConditionalEpsMLP body with cond = concat(obs, act) and x = z (size 1); the chain has
-    x0 predictions clipped to +/- sample_clip (5) in the normalised space only, the schedule is the policy's (DiffusionSchedule, VP by default).
+    x0 predictions clipped in the normalised space only, to +/- sample_clip (5) widened to the range of the training
+    targets (track_target_range); the schedule is the policy's (DiffusionSchedule, VP by default).
 
     Normalised return space. The model lives in x = (z - z_mean) / z_std, z in reward units. The statistics are
     buffers (in state_dict; DSAC-D averages them into a target net at tau like the parameters, utils/common.
@@ -356,8 +357,10 @@ class DiffusionValueNet(nn.Module):
             raise ValueError(f"sample_clip={sample_clip}; allowed: a number > 0 or None")
         # x0 predictions clipped to +/- sample_clip standard deviations of the NORMALISED return: an untrained chain
         # amplifies its noise prediction by sqrt(1 / alpha_bar_T - 1) (12 for VP), and bootstrapped targets fed back
-        # into the running statistics would otherwise blow the scale up before the network has learned anything
-        self._clip = None if sample_clip is None else (-float(sample_clip), float(sample_clip))
+        # into the running statistics would otherwise blow the scale up before the network has learned anything.
+        # The window widens to the training targets' range (target_lo / target_hi, see track_target_range): with
+        # reward-fed statistics a terminal step of an alive-bonus task sits near -10 (docs/diffusion.md)
+        self._clip = None if sample_clip is None else float(sample_clip)
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.norm_mode, self.norm_rate, self.norm_min_std = norm_mode, norm_rate, norm_min_std
         self.mean_estimator, self.mean_samples, self.ddim_steps = mean_estimator, mean_samples, ddim_steps
@@ -385,6 +388,8 @@ class DiffusionValueNet(nn.Module):
         self.register_buffer("z_var", torch.tensor(float(norm_scale) ** 2 if fixed else 1.0))
         self.register_buffer("z_std", torch.tensor(float(norm_scale) if fixed else 1.0))
         self.register_buffer("z_count", torch.tensor(0, dtype=torch.long))
+        self.register_buffer("target_lo", torch.tensor(0.0))  # envelope of the normalised training targets
+        self.register_buffer("target_hi", torch.tensor(0.0))
         self._last_samples: tuple[torch.Tensor, int] | None = None  # (detached [B*n] reward-unit samples, n)
         self._ddim_plans: dict[int, list[tuple[int, float, float, float, float]]] = {}
         self._starts: dict[tuple[int, torch.device, torch.dtype], torch.Tensor] = {}
@@ -446,6 +451,36 @@ class DiffusionValueNet(nn.Module):
         self.z_count.add_(1)
 
     @torch.no_grad()
+    def track_target_range(self, x0: torch.Tensor) -> None:
+        """Widen the chain's clip window to the training targets x0 (chain space). target_lo / target_hi follow an
+        envelope of the batch extremes: they jump out to a new extreme at once and relax toward the batch's at
+        norm_rate, so the window follows the targets as the statistics move. The clip is then
+        [min(-sample_clip, target_lo), max(sample_clip, target_hi)].
+
+        Why: reward-fed statistics put z_std at H sqrt(Var r + 0.01 E[r]^2), so with an alive bonus a terminal step
+        (Q = r) normalises to about -E[r] / (0.1 E[r]) = -10, where a fixed +/- 5 clip cut every sample of it off.
+        No margin beyond the targets: a bootstrapped target r + gamma z' of a chain pinned at the edge lies inside
+        the window unless the rewards themselves push it out, so the window cannot feed itself."""
+        lo, hi = x0.detach().min().to(self.target_lo.dtype), x0.detach().max().to(self.target_hi.dtype)
+        r = self.norm_rate
+        self.target_lo.copy_(torch.minimum(lo, self.target_lo + r * (lo - self.target_lo)))
+        self.target_hi.copy_(torch.maximum(hi, self.target_hi + r * (hi - self.target_hi)))
+
+    def clip_window(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(lo, hi) of the chain's x0 clip in chain space (0-d tensors), or None without a clip."""
+        if self._clip is None:
+            return None
+        return self.target_lo.clamp(max=-self._clip), self.target_hi.clamp(min=self._clip)
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs):  # type: ignore[no-untyped-def]
+        # networks saved before the clip window existed load with an empty envelope (the plain +/- sample_clip)
+        for name in ("target_lo", "target_hi"):
+            state_dict.setdefault(prefix + name, torch.zeros_like(getattr(self, name)))
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
+
+    @torch.no_grad()
     def preserve_head_outputs(self, new_mean: torch.Tensor, new_std: torch.Tensor) -> None:
         """With mean_head_popart (Pop-Art, van Hasselt et al. 2016): before the statistics become (new_mean,
         new_std), rescale the head's output layer so that its estimate in reward units, z_mean + z_std * (w phi + b),
@@ -478,6 +513,8 @@ class DiffusionValueNet(nn.Module):
             self.update_statistics(z)
         cond = torch.cat((obs, act), dim=-1)
         x0 = self.chain_space(z, cond).unsqueeze(1)
+        if self._clip is not None:
+            self.track_target_range(x0)
         t, noise = self.schedule.draw_loss_inputs(x0, generator)  # eagerly: compiled and eager draw the same
         head_target = None
         if self.mean_head is not None:  # mean_target: a lower-variance target for the head (e.g. a TD target of means)
@@ -496,7 +533,7 @@ class DiffusionValueNet(nn.Module):
         parameters. deterministic / noise ([T, B*n, 1]) as in DiffusionSchedule.p_sample_loop."""
         B = obs.shape[0]
         cond = torch.cat((obs, act), dim=-1)
-        x = sample_chain(self.eps_net, self.schedule, cond, n, (B * n, 1), self._clip, deterministic, generator,
+        x = sample_chain(self.eps_net, self.schedule, cond, n, (B * n, 1), self.clip_window(), deterministic, generator,
                          noise, compile_chain=self.compile_chain)
         z = self.chain_to_reward(x.squeeze(1), cond, n)
         self._last_samples = (z.detach(), n)

@@ -20,6 +20,7 @@ from torch.nn import functional as F
 EpsFn = Callable[[torch.Tensor, "int | torch.Tensor"], torch.Tensor]
 SCHEDULES = ("vp", "linear", "cosine")
 CLIP_GRADIENTS = ("hard", "inward")
+Box = tuple[float | torch.Tensor, float | torch.Tensor]  # clip bounds: numbers or 0-d tensors (the DVN's window)
 
 
 class _InwardClamp(torch.autograd.Function):
@@ -43,7 +44,8 @@ class _InwardClamp(torch.autograd.Function):
         return grad.masked_fill(blocked, 0.0), None, None
 
 
-def clamp_box(x: torch.Tensor, lo: float, hi: float, gradient: str = "hard") -> torch.Tensor:
+def clamp_box(x: torch.Tensor, lo: float | torch.Tensor, hi: float | torch.Tensor,
+              gradient: str = "hard") -> torch.Tensor:
     """x clamped to [lo, hi]; gradient "hard" (torch.clamp: none outside) or "inward" (see _InwardClamp)."""
     if gradient not in CLIP_GRADIENTS:
         raise ValueError(f"clip gradient {gradient!r}; allowed: {', '.join(map(repr, CLIP_GRADIENTS))}")
@@ -155,7 +157,7 @@ class DiffusionSchedule(nn.Module):
         return torch.randn((self.num_steps, *shape), generator=generator, device=dev,
                            dtype=dtype or self.betas.dtype)
 
-    def p_sample_loop(self, eps_fn: EpsFn, shape: tuple[int, ...], clip: tuple[float, float] | None = (-1.0, 1.0),
+    def p_sample_loop(self, eps_fn: EpsFn, shape: tuple[int, ...], clip: Box | None = (-1.0, 1.0),
                       deterministic: bool = False, generator: torch.Generator | None = None,
                       noise: torch.Tensor | None = None, clip_gradient: str = "hard") -> torch.Tensor:
         """DDPM ancestral sampling from x_T ~ N(0, I), differentiable through every step (reparameterised).
@@ -194,7 +196,7 @@ class DiffusionSchedule(nn.Module):
             x = torch.add(x * c2_t[k] if deterministic else torch.add(scaled[k], x, alpha=c2), x0, alpha=c1)
         raise AssertionError("unreachable")
 
-    def ddim_sample_loop(self, eps_fn: EpsFn, shape: tuple[int, ...], clip: tuple[float, float] | None = None,
+    def ddim_sample_loop(self, eps_fn: EpsFn, shape: tuple[int, ...], clip: Box | None = None,
                          generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """DDIM (eta = 0) over all T steps: x_{t-1} = sqrt(ab_{t-1}) x0 + sqrt(1 - ab_{t-1}) eps.
 
