@@ -17,6 +17,7 @@ $(VENV)/.installed: setup.py
 
 # The headline run on a short budget (a few minutes on a CPU): train, then run the policy and plot it.
 demo: setup
+	rm -rf $(DEMO)  # a run refuses a folder that holds an earlier run; the demo's output is made afresh
 	$(PY) example_train/dsact/dsact_mlp_pendulum_offserial.py --save_folder $(DEMO)
 	$(PY) example_run/run_policy.py $(DEMO) --episodes 3
 

@@ -17,6 +17,7 @@ import os
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
+from gops_dsacd.utils.cli import run_cli
 from gops_dsacd.utils.policy_runner import load_policy
 
 ENV_ID = "veh_meeting_crossroad"
@@ -70,4 +71,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

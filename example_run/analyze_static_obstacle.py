@@ -23,6 +23,7 @@ import torch
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
+from gops_dsacd.utils.cli import run_cli
 from gops_dsacd.utils.policy_runner import find_apprfunc, load_policy, saved_iterations
 
 ENV_ID = "veh_meeting_static_obstacle"
@@ -104,4 +105,4 @@ def _all_networks(a: argparse.Namespace, args: dict[str, Any], alg: Any) -> dict
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -13,6 +13,7 @@ import os
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
+from gops_dsacd.utils.cli import run_cli
 from gops_dsacd.utils.policy_runner import load_policy
 
 ENV_IDS = ("veh_meeting_static_obstacle", "veh_meeting_crossroad")
@@ -47,4 +48,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

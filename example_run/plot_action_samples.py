@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from gops_dsacd.create_pkg.create_env import create_env  # noqa: E402
+from gops_dsacd.utils.cli import run_cli  # noqa: E402
 from gops_dsacd.utils.policy_runner import load_policy  # noqa: E402
 from gops_dsacd.utils.return_distribution import policy_acts_own_law  # noqa: E402
 
@@ -66,4 +67,4 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from gops_dsacd.create_pkg.create_env import create_env
+from gops_dsacd.utils.cli import run_cli
 from gops_dsacd.utils.policy_runner import load_policy
 from gops_dsacd.utils.return_distribution import compare_at_state, plot_return_comparison, policy_acts_own_law
 
@@ -34,9 +35,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
-    steps = sorted({int(s) for s in a.steps.split(",")})
+    try:
+        steps = sorted({int(s) for s in a.steps.split(",")})
+    except ValueError:
+        p.error(f"--steps {a.steps!r}: allowed: comma-separated integers >= 0, e.g. 0,100")
     if steps[0] < 0:
-        raise SystemExit(f"--steps {a.steps}: steps must be >= 0")
+        p.error(f"--steps {a.steps}: allowed: comma-separated integers >= 0")
+    for flag, value in (("--critic-samples", a.critic_samples), ("--mc", a.mc), ("--max-steps", a.max_steps)):
+        if value < 1:  # checked before any rollout: W1 needs samples on both sides
+            p.error(f"{flag} {value}: allowed: an integer >= 1")
     args, alg, path = load_policy(a.folder, a.iteration)
     out = a.out or os.path.join(a.folder, "return_distribution")
     os.makedirs(out, exist_ok=True)
@@ -76,4 +83,4 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

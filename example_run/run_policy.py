@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 
+from gops_dsacd.utils.cli import run_cli
 from gops_dsacd.utils.policy_runner import run_policy
 
 
@@ -34,4 +35,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

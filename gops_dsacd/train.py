@@ -13,7 +13,7 @@ from gops_dsacd.create_pkg.create_trainer import TRAINER_REGISTRY, create_traine
 from gops_dsacd.create_pkg.registry import UnknownNameError
 from gops_dsacd.utils.cli import parse_args
 from gops_dsacd.utils.config import ConfigError, validate_config
-from gops_dsacd.utils.init_args import TRAINING_DEFAULTS, init_args, save_config
+from gops_dsacd.utils.init_args import TRAINING_DEFAULTS, init_args, make_results_folder, save_config
 
 
 def check_names(args: dict[str, Any]) -> None:
@@ -32,32 +32,45 @@ def check_names(args: dict[str, Any]) -> None:
                                     key_name=f"{net}_func_type/{net}_func_name")
 
 
-def train(args: dict[str, Any]) -> dict[str, Any]:
-    args = validate_config(args, allow_derived="resume_from" in args)
+def build(args: dict[str, Any]) -> Any:
+    """Everything up to the trainer, in GOPS's order. Nothing is written to disk until the algorithm is built (its
+    own checks of the network and algorithm combination run there): a bad combination leaves no folder behind. A
+    resumed run rewrites config.json only once its checkpoint has loaded, so a resume that fails (an override that
+    changes the networks' shapes, another algorithm) leaves the folder usable."""
+    args = validate_config(args, allow_derived=True)
     check_names(args)
     env = create_env(**args)
-    args = init_args(env, **args)
+    args = init_args(env, make_folder=False, **args)
     env.close()
     alg = create_alg(**args)
     # config.json also records the network arguments left to defaults, so the run rebuilds even if a default changes
-    recorded = {k: v for k, v in getattr(alg, "network_args", {}).items() if k not in args}
-    if recorded:
-        args = {**args, **recorded}
-        save_config(args)
+    args = {**args, **{k: v for k, v in getattr(alg, "network_args", {}).items() if k not in args}}
+    make_results_folder(args)
     sampler = create_sampler(**args)
     buffer = create_buffer(**args)
     evaluator = create_evaluator(**args)
     trainer = create_trainer(alg, sampler, buffer, evaluator, **args)
-    return trainer.train()
+    if "resume_from" in args:
+        save_config(args)
+    return trainer
+
+
+def train(args: dict[str, Any]) -> dict[str, Any]:
+    return build(args).train()
 
 
 def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
-    """Entry point of an example_train script: command-line overrides of `defaults`, then train. A bad key or value
-    exits with one line naming it (no traceback)."""
+    """Entry point of an example_train script: command-line overrides of `defaults`, then train. A bad key or value,
+    or a combination the algorithm refuses, exits with one line naming it (no traceback) before anything is
+    written; Ctrl-C stops at the end of the current iteration, after saving a checkpoint."""
     try:
         args = parse_args(defaults, argv)
-        validate_config(args, allow_derived="resume_from" in args)
-        check_names(args)
+        trainer = build(args)
     except (ConfigError, UnknownNameError) as exc:
         raise SystemExit(f"config error: {exc}") from None
-    return train(args)
+    except ValueError as exc:  # the factories' and algorithms' own checks of the kwargs
+        raise SystemExit(f"error: {exc}") from None
+    try:
+        return trainer.train()
+    except KeyboardInterrupt:
+        raise SystemExit(130) from None  # the trainer has said where the checkpoint is

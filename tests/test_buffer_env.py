@@ -144,3 +144,15 @@ def test_all_paper_tasks_build():
             dims[env_id] = env.observation_space.shape[0]
             env.close()
     assert dims["gym_humanoid"] == 348 and dims["gym_ant"] == 105 and len(dims) == 10
+
+
+@pytest.mark.parametrize("env_id,wrong", [("gym_pendulum", np.zeros(2)), ("gym_pendulum", np.zeros(0)),
+                                          ("veh_meeting_crossroad", np.zeros(1)), ("toy_bimodal_bandit", np.zeros(2)),
+                                          ("toy_mixture_return", np.zeros(()))])
+def test_an_action_of_the_wrong_shape_raises_before_numpy_broadcasts_it(env_id, wrong):
+    env = create_env(env_id=env_id)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action of shape \(\d?,?\) given to .*; allowed: shape"):
+        env.step(wrong)
+    env.step(np.zeros(env.action_space.shape))  # the right shape still steps
+    env.close()

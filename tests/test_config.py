@@ -1,3 +1,6 @@
+import json
+import os
+
 import pytest
 
 from gops_dsacd.create_pkg import create_alg, create_env
@@ -159,3 +162,73 @@ def test_config_json_records_network_defaults_so_a_changed_default_still_rebuild
             load_policy(kw["save_folder"], 3)
     finally:
         APPRFUNC_REGISTRY.restore(old)
+
+
+def test_yaml_reads_exponent_numbers_as_numbers(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("value_learning_rate: 1e-3\npolicy_learning_rate: 3E-4\nseed: 7\nenv_kwargs: {}\n")
+    args = parse_args({"env_id": "gym_pendulum", "algorithm": "SAC"}, ["--config", str(cfg)])
+    assert args["value_learning_rate"] == 1e-3 and args["policy_learning_rate"] == 3e-4 and args["seed"] == 7
+
+
+def test_a_bad_algorithm_network_combination_leaves_no_folder(tmp_path, small_kwargs):
+    kw = small_kwargs("SAC", policy_func_type="DIFFUSION", policy_func_name="DiffusionNet")
+    with pytest.raises(ValueError, match="SAC needs log pi"):
+        train(kw)
+    assert not os.path.exists(kw["save_folder"])
+    from gops_dsacd.train import main
+
+    with pytest.raises(SystemExit) as e:  # one line from an example script
+        main(kw, ["--save_folder", kw["save_folder"]])
+    assert str(e.value).startswith("error: ") and "SAC needs log pi" in str(e.value)
+    with pytest.raises(ValueError, match="beta_min=20.0 > beta_max=1.0"):
+        train(small_kwargs("DACER", policy_beta_min=20.0, policy_beta_max=1.0))
+
+
+def test_a_new_run_refuses_a_folder_that_holds_an_earlier_run(small_kwargs):
+    kw = small_kwargs("SAC", max_iteration=20)
+    train(kw)
+    before = sorted(os.listdir(kw["save_folder"]))
+    with pytest.raises(ConfigError, match="already holds files of an earlier run; continue it with --resume"):
+        train({**kw, "seed": 3})
+    assert sorted(os.listdir(kw["save_folder"])) == before
+
+
+def test_a_failed_resume_leaves_the_run_folder_usable(small_kwargs):
+    kw = small_kwargs("SAC", max_iteration=20)
+    train(kw)
+    folder = kw["save_folder"]
+    saved = open(os.path.join(folder, "config.json")).read()
+    with pytest.raises(RuntimeError, match="size mismatch"):  # an override that changes the networks' shapes
+        train(parse_args({}, ["--resume", folder, "--policy_hidden_sizes", "16,16", "--max_iteration", "30"]))
+    assert open(os.path.join(folder, "config.json")).read() == saved
+    assert train(parse_args({}, ["--resume", folder, "--max_iteration", "30"]))["iteration"] == 30
+    assert json.load(open(os.path.join(folder, "config.json")))["max_iteration"] == 30  # written once it loaded
+
+
+def test_a_saved_config_json_starts_a_new_run(tmp_path, small_kwargs):
+    kw = small_kwargs("SAC", max_iteration=20)
+    train(kw)
+    cfg = json.load(open(os.path.join(kw["save_folder"], "config.json")))
+    assert cfg["action_dim"] == 1  # derived keys are in it
+    out = train({**cfg, "save_folder": str(tmp_path / "again")})
+    assert out["iteration"] == 20
+    with pytest.raises(ConfigError, match="'action_dim'=2 is derived from the env, which gives 1"):
+        train({**cfg, "action_dim": 2, "save_folder": str(tmp_path / "wrong")})
+    assert not (tmp_path / "wrong").exists()
+
+
+@pytest.mark.parametrize("algorithm,over,needle", [
+    ("TD3", dict(policy_func_name="StochaPolicy"), "TD3 takes as policy_func_type/policy_func_name a deterministic"),
+    ("SAC", dict(policy_act_distribution="DiracDistribution"), "needs policy_act_distribution in TanhGauss"),
+    ("DSACT", dict(value_func_name="ActionValue"), "DSACT takes as value_func_type/value_func_name a Gaussian"),
+    ("SAC", dict(value_func_name="ActionValueDistri"), "got 'MLP/ActionValueDistri', a Gaussian return"),
+    ("SAC", dict(policy_func_name="ActionValue"), "got 'MLP/ActionValue', a scalar Q network"),
+    ("SAC", dict(value_func_type="DIFFUSION", value_func_name="DiffusionValueNet"), "a diffusion value network"),
+    ("DACER", dict(value_func_name="ActionValue"), "DACER takes as value_func_type/value_func_name a Gaussian")])
+def test_networks_an_algorithm_cannot_read_are_refused_before_the_run(small_kwargs, algorithm, over, needle):
+    # these used to crash after the first evaluation with a shape error, or (a DVN in SAC) train silently
+    kw = small_kwargs(algorithm, **over)
+    with pytest.raises(ValueError, match=needle):
+        train(kw)
+    assert not os.path.exists(kw["save_folder"])

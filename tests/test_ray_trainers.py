@@ -9,6 +9,7 @@ import csv
 import json
 import math
 import os
+import signal
 import sys
 
 import pytest
@@ -242,16 +243,17 @@ def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch):
     original = SAC.local_update
 
     def interrupted(self, data, iteration):
+        info = original(self, data, iteration)
         if iteration == 12:
-            raise KeyboardInterrupt
-        return original(self, data, iteration)
+            os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C: the trainer stops once this iteration is done
+        return info
 
     monkeypatch.setattr(SAC, "local_update", interrupted)
     kw = ray_kwargs("SAC", str(tmp_path / "ctrl_c"), max_iteration=30)
     with pytest.raises(KeyboardInterrupt):
         train(kw)
     state = load_checkpoint(kw["save_folder"])
-    assert state["iteration"] == 12 and state["buffer"]["buffers"][0]["size"] >= 200
+    assert state["iteration"] == 13 and state["buffer"]["buffers"][0]["size"] >= 200
     monkeypatch.setattr(SAC, "local_update", original)
     out = train(parse_args({}, ["--resume", kw["save_folder"]]))
     assert out["iteration"] == 30

@@ -1,6 +1,7 @@
 import csv
 import json
 import os
+import signal
 
 import numpy as np
 import pytest
@@ -106,21 +107,82 @@ def test_nan_parameter_is_caught(small_kwargs, monkeypatch):
         train(small_kwargs("TD3"))
 
 
-def test_ctrl_c_saves_checkpoint(small_kwargs, monkeypatch):
+def _sigint_after(monkeypatch, cls, iteration, presses=1):
+    """Ctrl-C (a real SIGINT to this process) `presses` times right after the update of `iteration`."""
+    original = cls.local_update
+
+    def interrupted(self, data, it):
+        info = original(self, data, it)
+        if it == iteration:
+            for _ in range(presses):
+                os.kill(os.getpid(), signal.SIGINT)
+        return info
+
+    monkeypatch.setattr(cls, "local_update", interrupted)
+
+
+def test_ctrl_c_stops_after_the_iteration_and_the_resumed_run_is_identical(small_kwargs, tmp_path, monkeypatch):
+    from gops_dsacd.algorithm.sac import SAC
+
+    common = dict(max_iteration=30, log_save_interval=5, eval_interval=10)  # iteration 12 sits inside a log window
+    full = train(small_kwargs("SAC", save_folder=str(tmp_path / "full"), **common))
+    _sigint_after(monkeypatch, SAC, 12)
+    cut = small_kwargs("SAC", save_folder=str(tmp_path / "cut"), **common)
+    with pytest.raises(KeyboardInterrupt):
+        train(cut)
+    assert load_checkpoint(cut["save_folder"])["iteration"] == 13  # the step it was in finished first
+    monkeypatch.undo()
+    train(parse_args({}, ["--resume", cut["save_folder"]]))
+    keys = ("iteration", "loss_critic", "loss_actor", "alpha")
+    assert [[r[k] for k in keys] for r in _rows(cut["save_folder"])] == \
+        [[r[k] for k in keys] for r in _rows(full["save_folder"])]  # the row at 15 averages 10..14 in both
+    same = ("iteration", "TAR", "collected_samples")
+    assert [[r[k] for k in same] for r in _rows(cut["save_folder"], "evaluation.csv")] == \
+        [[r[k] for k in same] for r in _rows(full["save_folder"], "evaluation.csv")]
+
+
+def test_a_second_ctrl_c_stops_at_once_without_a_checkpoint(small_kwargs, monkeypatch):
+    from gops_dsacd.algorithm.sac import SAC
+
+    _sigint_after(monkeypatch, SAC, 12, presses=2)
+    kw = small_kwargs("SAC")
+    with pytest.raises(KeyboardInterrupt):
+        train(kw)
+    assert not os.path.exists(checkpoint_path(kw["save_folder"]))  # none at 12: a mid-step state is not saved
+
+
+def test_an_error_from_diverged_parameters_is_reported_as_non_finite(small_kwargs, monkeypatch):
+    # torch.normal refuses a NaN std before the loss is ever NaN: the NaN guard must still name it and keep the
+    # last good state
     from gops_dsacd.algorithm.sac import SAC
 
     original = SAC.local_update
 
-    def interrupted(self, data, iteration):
-        if iteration == 12:
-            raise KeyboardInterrupt
+    def diverging(self, data, iteration):
+        if iteration == 27:
+            with torch.no_grad():
+                next(self.networks.policy.parameters()).fill_(float("nan"))
+            raise RuntimeError("normal expects all elements of std >= 0.0")
         return original(self, data, iteration)
 
-    monkeypatch.setattr(SAC, "local_update", interrupted)
+    monkeypatch.setattr(SAC, "local_update", diverging)
     kw = small_kwargs("SAC")
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(NonFiniteError, match="parameter policy.* at iteration 27 .RuntimeError: normal expects"):
         train(kw)
-    assert load_checkpoint(kw["save_folder"])["iteration"] == 12
+    state = load_checkpoint(kw["save_folder"])
+    assert state["iteration"] == 25 and all(torch.isfinite(v).all() for v in state["alg"]["networks"].values()
+                                            if torch.is_tensor(v) and v.is_floating_point())
+
+
+def test_an_error_with_finite_parameters_is_not_relabelled(small_kwargs, monkeypatch):
+    from gops_dsacd.algorithm.sac import SAC
+
+    def broken(self, data, iteration):
+        raise RuntimeError("a bug, not a divergence")
+
+    monkeypatch.setattr(SAC, "local_update", broken)
+    with pytest.raises(RuntimeError, match="a bug, not a divergence"):
+        train(small_kwargs("SAC"))
 
 
 @pytest.mark.parametrize("algorithm", ["SAC", "DSACT"])
@@ -139,3 +201,29 @@ def test_short_run_improves_past_random(tmp_path, algorithm):
     evals = [float(r["TAR"]) for r in _rows(out["save_folder"], "evaluation.csv")]
     assert evals[0] < -900  # untrained
     assert max(evals[-3:]) > -450, evals
+
+
+def test_resume_is_exact_with_async_vector_envs(small_kwargs, tmp_path):
+    # the envs live in worker processes: their states travel through the env_state attribute (get_attr/set_attr)
+    common = dict(max_iteration=30, log_save_interval=1, checkpoint_interval=15, eval_interval=10,
+                  vector_env_type="async")
+    full = train(small_kwargs("SAC", save_folder=str(tmp_path / "full"), **common))
+    half = train(small_kwargs("SAC", save_folder=str(tmp_path / "half"), **{**common, "max_iteration": 15}))
+    state = load_checkpoint(half["save_folder"])
+    assert state["sampler"]["envs"] is not None and len(state["sampler"]["envs"]) == 2
+    train(parse_args({}, ["--resume", half["save_folder"], "--max_iteration", "30"]))
+    keys = ("iteration", "loss_critic", "loss_actor", "alpha")
+    assert [[r[k] for k in keys] for r in _rows(half["save_folder"])] == \
+        [[r[k] for k in keys] for r in _rows(full["save_folder"])]
+
+
+def test_extending_a_finished_diffusion_run_continues_it_exactly(small_kwargs, tmp_path):
+    # 25 is off the evaluation schedule (10): the extra final evaluation samples the diffusion chain, and must not
+    # move the RNG that the longer run continues from
+    common = dict(log_save_interval=1, eval_interval=10, apprfunc_save_interval=50)
+    full = train(small_kwargs("DACER", max_iteration=30, save_folder=str(tmp_path / "full"), **common))
+    short = train(small_kwargs("DACER", max_iteration=25, save_folder=str(tmp_path / "short"), **common))
+    train(parse_args({}, ["--resume", short["save_folder"], "--max_iteration", "30"]))
+    keys = ("iteration", "loss_critic", "loss_actor")
+    assert [[r[k] for k in keys] for r in _rows(short["save_folder"])] == \
+        [[r[k] for k in keys] for r in _rows(full["save_folder"])]

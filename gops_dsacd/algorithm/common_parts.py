@@ -128,6 +128,37 @@ class StochasticActorTwinCritic(ActorTwinCritic):
         return action.clamp(-1.0, 1.0)  # a no-op for tanh-Gauss; bounds a plain Gaussian
 
 
+ROLES = {"deterministic_policy": ("a deterministic policy", "MLP/DetermPolicy"),  # role: (what it is, built-in)
+         "stochastic_policy": ("a Gaussian policy", "MLP/StochaPolicy"),
+         "diffusion_policy": ("a diffusion policy", "DIFFUSION/DiffusionNet"),
+         "scalar_q": ("a scalar Q network", "MLP/ActionValue"),
+         "gaussian_q": ("a Gaussian return distribution", "MLP/ActionValueDistri"),
+         "diffusion_q": ("a diffusion value network", "DIFFUSION/DiffusionValueNet"),
+         "state_value": ("a state-value network", "MLP/StateValue")}
+LOG_PROB_DISTRIBUTIONS = ("TanhGaussDistribution", "GaussDistribution")
+
+
+def require_networks(algorithm: str, kwargs: dict[str, Any], value: tuple[str, ...],
+                     policy: tuple[str, ...]) -> None:
+    """ValueError, before anything is built, when the value or policy network configured is not of a role (the
+    class attribute `role`) the algorithm's math reads; such a run used to crash after its first evaluation with a
+    shape error, or to train something else silently. A network class without a `role` (a plugin) is let through.
+    A Gaussian policy also needs a distribution with a log-density."""
+    for key, allowed in (("value", value), ("policy", policy)):
+        name = f"{kwargs[key + '_func_type']}/{kwargs[key + '_func_name']}"
+        cls, _ = APPRFUNC_REGISTRY.get(name)
+        role = getattr(cls, "role", None)
+        if role is not None and role not in allowed:
+            wanted = " or ".join(f"{ROLES[r][0]} ({ROLES[r][1]})" for r in allowed)
+            raise ValueError(f"{algorithm} takes as {key}_func_type/{key}_func_name {wanted}; got {name!r}, "
+                             f"{ROLES[role][0] if role in ROLES else role}")
+        if role == "stochastic_policy":
+            dist = kwargs.get("policy_act_distribution", "TanhGaussDistribution")
+            if dist not in LOG_PROB_DISTRIBUTIONS:
+                raise ValueError(f"{algorithm} with a Gaussian policy needs policy_act_distribution in "
+                                 f"{', '.join(LOG_PROB_DISTRIBUTIONS)}; got {dist!r}")
+
+
 def policy_has_log_prob(kwargs: dict[str, Any]) -> bool:
     """Whether the configured policy class has a log-density, read off the registry without building it."""
     cls, _ = APPRFUNC_REGISTRY.get(f"{kwargs['policy_func_type']}/{kwargs['policy_func_name']}")

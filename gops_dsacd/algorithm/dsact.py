@@ -19,7 +19,7 @@ from typing import Any
 import torch
 
 from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
-                                               entropy_alpha_loss, target_entropy, to_floats)
+                                               entropy_alpha_loss, require_networks, target_entropy, to_floats)
 from gops_dsacd.utils.distributional import bounded_target, dsact_critic_loss, ema_of_mean, sample_clipped_normal
 from gops_dsacd.utils.kde_entropy import kde_entropy
 
@@ -38,6 +38,8 @@ class DSACT(DelayedActorCriticAlgorithm):
     def __init__(self, **kwargs: Any) -> None:
         kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValueDistri",
                   "policy_func_type": "MLP", "policy_func_name": "StochaPolicy", **kwargs}
+        require_networks(type(self).__name__, kwargs, value=("gaussian_q",),
+                         policy=("stochastic_policy", "diffusion_policy"))
         self.setup(ApproxContainer, kwargs, delay_update=2)
         tau_b = kwargs.get("tau_b")
         self.tau_b = self.tau if tau_b is None else tau_b

@@ -13,8 +13,8 @@ from typing import Any
 import torch
 
 from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
-                                               entropy_alpha_loss, policy_has_log_prob, target_entropy,
-                                               to_floats)
+                                               entropy_alpha_loss, policy_has_log_prob, require_networks,
+                                               target_entropy, to_floats)
 
 
 class ApproxContainer(StochasticActorTwinCritic):
@@ -31,6 +31,7 @@ class SAC(DelayedActorCriticAlgorithm):
                              f"got {kwargs['next_action_policy']!r}")
         kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValue",
                   "policy_func_type": "MLP", "policy_func_name": "StochaPolicy", **kwargs}
+        require_networks("SAC", kwargs, value=("scalar_q",), policy=("stochastic_policy", "diffusion_policy"))
         if not policy_has_log_prob(kwargs):
             raise ValueError(f"SAC needs log pi(a|s) in its target and actor loss, and policy "
                              f"{kwargs['policy_func_type']}/{kwargs['policy_func_name']} has no log-density; "

@@ -12,7 +12,8 @@ from typing import Any
 
 import torch
 
-from gops_dsacd.algorithm.common_parts import ActorTwinCritic, DelayedActorCriticAlgorithm, to_floats
+from gops_dsacd.algorithm.common_parts import (ActorTwinCritic, DelayedActorCriticAlgorithm, require_networks,
+                                               to_floats)
 
 
 class ApproxContainer(ActorTwinCritic):
@@ -34,6 +35,7 @@ class TD3(DelayedActorCriticAlgorithm):
     def __init__(self, **kwargs: Any) -> None:
         kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValue",
                   "policy_func_type": "MLP", "policy_func_name": "DetermPolicy", **kwargs}
+        require_networks("TD3", kwargs, value=("scalar_q",), policy=("deterministic_policy", "diffusion_policy"))
         self.refuse_actor_loss(kwargs)  # before the networks are built: a refused key costs nothing
         self.setup(ApproxContainer, kwargs, delay_update=2)
         self.target_noise_std = kwargs.get("target_noise_std", 0.2)

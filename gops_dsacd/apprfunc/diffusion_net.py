@@ -186,6 +186,8 @@ class DiffusionNet(nn.Module):
     diffusion (behaviour-cloning) loss; act(obs): the no-grad acting path. There is no log-density.
     """
 
+    role = "diffusion_policy"  # what algorithms check it against (common_parts.require_networks)
+
     has_log_prob = False  # algorithms: no log pi for this policy (entropy comes from the mixture estimator)
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
@@ -317,6 +319,8 @@ class DiffusionValueNet(nn.Module):
     midpoints z_T = Phi^-1((i + 1/2) / n), i < n (n = 1: z_T = 0): deterministic quadrature over z_T ~ N(0, 1),
     folded into the batch.
     """
+
+    role = "diffusion_q"  # what algorithms check it against (common_parts.require_networks)
 
     NORM_MODES = ("running", "fixed")
     MEAN_ESTIMATORS = ("sample_mean", "x0_one_step", "ddim_few_step", "mean_head")

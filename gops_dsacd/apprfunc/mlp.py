@@ -37,6 +37,7 @@ def mlp(sizes: Sequence[int], hidden_activation: str, output_activation: str = "
 
 class DetermPolicy(nn.Module):
     """obs -> action in [-1, 1] (tanh on the output)."""
+    role = "deterministic_policy"  # what algorithms check it against (common_parts.require_networks)
 
     def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
                  hidden_activation: str = "gelu",
@@ -54,6 +55,7 @@ class StochaPolicy(nn.Module):
     std_type: "mlp_shared" (one MLP with a 2*act_dim head), "mlp_separated" (a mean MLP and a log-std MLP),
     "parameter" (a state-independent log-std parameter).
     """
+    role = "stochastic_policy"  # what algorithms check it against (common_parts.require_networks)
 
     STD_TYPES = ("mlp_shared", "mlp_separated", "parameter")
 
@@ -88,6 +90,7 @@ class StochaPolicy(nn.Module):
 
 class ActionValue(nn.Module):
     """(obs, act) -> Q, shape [B]."""
+    role = "scalar_q"  # what algorithms check it against (common_parts.require_networks)
 
     def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
                  hidden_activation: str = "gelu",
@@ -101,6 +104,7 @@ class ActionValue(nn.Module):
 
 class ActionValueDistri(nn.Module):
     """(obs, act) -> [B, 2] = (mean, std) of the return, std = softplus(raw) (DSAC-T)."""
+    role = "gaussian_q"  # what algorithms check it against (common_parts.require_networks)
 
     def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
                  hidden_activation: str = "gelu",
@@ -115,6 +119,7 @@ class ActionValueDistri(nn.Module):
 
 class StateValue(nn.Module):
     """obs -> V, shape [B]."""
+    role = "state_value"  # what algorithms check it against (common_parts.require_networks)
 
     def __init__(self, *, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256, 256),
                  hidden_activation: str = "gelu",

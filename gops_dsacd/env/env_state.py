@@ -74,11 +74,22 @@ def set_env_state(env: gym.Env, state: dict[str, Any]) -> None:
 
 
 def get_vector_env_state(venv: gym.vector.VectorEnv) -> list[dict[str, Any]] | None:
-    """States of a SyncVectorEnv's envs; None for AsyncVectorEnv (its envs live in other processes)."""
+    """States of a vector env's envs: read directly for a SyncVectorEnv, through the `env_state` attribute of the
+    envs of create_env (RewardScaleWrapper) for an AsyncVectorEnv, whose envs live in worker processes; None for
+    an AsyncVectorEnv of other envs."""
     envs = getattr(venv, "envs", None)
-    return None if envs is None else [get_env_state(e) for e in envs]
+    if envs is not None:
+        return [get_env_state(e) for e in envs]
+    try:
+        return list(venv.get_attr("env_state"))
+    except AttributeError:
+        return None
 
 
 def set_vector_env_state(venv: gym.vector.VectorEnv, states: list[dict[str, Any]]) -> None:
-    for e, s in zip(venv.envs, states):
+    envs = getattr(venv, "envs", None)
+    if envs is None:
+        venv.set_attr("env_state", list(states))
+        return
+    for e, s in zip(envs, states):
         set_env_state(e, s)

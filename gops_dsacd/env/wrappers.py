@@ -10,12 +10,13 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
+from gops_dsacd.env.env_state import get_env_state, set_env_state
 from gops_dsacd.utils.common import scale_action
 
 
 class ActionScaleWrapper(gym.ActionWrapper):
-    """The agent acts in [-1, 1]^d; the env receives [low, high]. NaN or inf actions raise, others are clipped (and
-    counted in info["action_clipped"])."""
+    """The agent acts in [-1, 1]^d; the env receives [low, high]. Actions of the wrong shape and NaN or inf actions
+    raise, others are clipped (and counted in info["action_clipped"])."""
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
@@ -39,8 +40,12 @@ class ActionScaleWrapper(gym.ActionWrapper):
 
     def action(self, action: np.ndarray) -> np.ndarray:
         action = np.asarray(action, dtype=np.float64)
+        name = self.env.spec.id if self.env.spec else self.env
+        if action.shape != self.action_space.shape:  # numpy would broadcast a wrong shape into the env silently
+            raise ValueError(f"action of shape {action.shape} given to {name}; allowed: shape "
+                             f"{self.action_space.shape}")
         if not np.all(np.isfinite(action)):
-            raise ValueError(f"non-finite action {action.tolist()} given to {self.env.spec.id if self.env.spec else self.env}")
+            raise ValueError(f"non-finite action {action.tolist()} given to {name}")
         unit = np.clip(action, -1.0, 1.0)
         return scale_action(unit, self._low, self._high).astype(self.env.action_space.dtype)
 
@@ -62,6 +67,17 @@ class RewardScaleWrapper(gym.Wrapper):
     def __init__(self, env: gym.Env, reward_scale: float):
         super().__init__(env)
         self.reward_scale = float(reward_scale)
+
+    @property
+    def env_state(self) -> dict[str, Any]:
+        """The exact state of this env (env_state.get_env_state); settable. An attribute, so that an
+        AsyncVectorEnv can read and restore the states of the envs in its worker processes (get_attr / set_attr)
+        for an exact resume. create_env makes this wrapper the outermost one."""
+        return get_env_state(self)
+
+    @env_state.setter
+    def env_state(self, state: dict[str, Any]) -> None:
+        set_env_state(self, state)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict]:
         obs, reward, terminated, truncated, info = self.env.step(action)

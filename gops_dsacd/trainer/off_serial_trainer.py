@@ -3,8 +3,9 @@
 Every `eval_interval` a deterministic evaluation on its own env, every `log_save_interval` TensorBoard and CSV logs,
 every `apprfunc_save_interval` the networks, every `checkpoint_interval` a complete checkpoint (networks, targets,
 optimizers, running statistics, replay buffer, env states, RNG states, counters) from which `--resume` continues
-exactly. Ctrl-C saves a checkpoint; a non-finite loss or parameter stops with an error after saving the last good
-state. Nothing is written outside `save_folder`.
+exactly. Ctrl-C stops at the end of the iteration and saves a checkpoint there; a non-finite loss or parameter,
+or an error in the update with non-finite parameters, stops with an error after saving the last good state.
+Nothing is written outside `save_folder`.
 """
 from __future__ import annotations
 
@@ -12,6 +13,9 @@ import copy
 import glob
 import math
 import os
+import signal
+import sys
+import threading
 import time
 from collections import defaultdict
 from typing import Any, Callable
@@ -24,6 +28,37 @@ from gops_dsacd.trainer.checkpoint import (checkpoint_path, load_checkpoint, rng
 from gops_dsacd.trainer.run_log import RunLog
 from gops_dsacd.utils.common import get_device
 from gops_dsacd.utils.plot import plot_learning_curve
+
+
+class StopRequest:
+    """SIGINT during training: the first Ctrl-C asks the loop to stop at the end of the current iteration, where
+    the trainer saves a checkpoint that an uninterrupted run passes through (a checkpoint taken mid-step held the
+    new samples under the old iteration number, and the resumed run diverged); a second Ctrl-C stops at once.
+    Outside the main thread (no signal handlers there) Ctrl-C keeps Python's default."""
+
+    def __init__(self) -> None:
+        self.presses = 0
+        self._old: Any = None
+
+    @property
+    def requested(self) -> bool:
+        return self.presses > 0
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.presses += 1
+        if self.presses > 1:
+            raise KeyboardInterrupt
+        print("\nCtrl-C: stopping at the end of this iteration, with a checkpoint (Ctrl-C again: at once, without)",
+              file=sys.stderr, flush=True)
+
+    def __enter__(self) -> "StopRequest":
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
 
 
 class NonFiniteError(FloatingPointError):
@@ -64,26 +99,45 @@ class OffSerialTrainer:
     # ---------------------------------------------------------------- main loop
     def train(self) -> dict[str, Any]:
         start = time.perf_counter()
+        if self.iteration >= self.max_iteration:
+            print(f"{self.title}: the run is at iteration {self.iteration} already (max_iteration "
+                  f"{self.max_iteration}); pass a larger --max_iteration to continue it", file=sys.stderr)
         bar = tqdm(total=self.max_iteration, initial=self.iteration, disable=not self.show_progress,
                    desc=self.title, dynamic_ncols=True, smoothing=0.05)
+        stop = StopRequest()
         try:
-            self._warm_up()
-            if self.iteration == 0:
-                self._evaluate(start)
-            self._remember_good_state()
-            while self.iteration < self.max_iteration:
-                self._step(start)
-                bar.update(1)
-                if self.last_tar is not None and self.iteration % self.log_interval == 0:
-                    bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}")
-            if self.iteration % self.eval_interval:
-                self._evaluate(start)
-            self._finish_evaluations()
-            self._save_apprfunc()
-            self._save_checkpoint(start)
+            with stop:
+                self._warm_up()
+                if self.iteration == 0 and not stop.requested:
+                    self._evaluate(start)
+                self._remember_good_state()
+                while self.iteration < self.max_iteration and not stop.requested:
+                    try:
+                        self._step(start)
+                    except (RuntimeError, ValueError) as exc:  # e.g. torch.normal refusing a NaN std
+                        self._raise_if_diverged(exc)
+                        raise
+                    bar.update(1)
+                    if self.last_tar is not None and self.iteration % self.log_interval == 0:
+                        bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}")
+                if stop.requested:  # between two iterations: the state an uninterrupted run passes through
+                    path = self._save_checkpoint(start)
+                    bar.write(f"stopped by Ctrl-C at iteration {self.iteration}; checkpoint saved to {path}; "
+                              f"continue with --resume {self.save_folder}")
+                    raise KeyboardInterrupt
+                if self.iteration % self.eval_interval:
+                    # off the evaluation schedule: its chain draws must not move the RNG that a longer run of the
+                    # same seed (or this one, resumed with a larger max_iteration) continues from
+                    with torch.random.fork_rng(devices=[self.device] if self.device.type == "cuda" else []):
+                        self._evaluate(start)
+                self._finish_evaluations()
+                self._save_apprfunc()
+                self._save_checkpoint(start)
         except KeyboardInterrupt:
-            path = self._save_checkpoint(start)
-            bar.write(f"interrupted at iteration {self.iteration}; checkpoint saved to {path}")
+            if not stop.requested or stop.presses > 1:
+                bar.write(f"stopped at once at iteration {self.iteration}; the checkpoint on disk is from iteration "
+                          f"{self._checkpoint_iteration}" if self._checkpoint_iteration >= 0 else
+                          f"stopped at once at iteration {self.iteration}; no checkpoint was written")
             raise
         finally:
             bar.close()
@@ -180,7 +234,8 @@ class OffSerialTrainer:
         return {"iteration": self.iteration, "best_tar": self.best_tar, "last_tar": self.last_tar,
                 "elapsed_s": self._elapsed(start), "alg": self.alg.checkpoint_state(),
                 "buffer": self.buffer.state_dict() if self.save_buffer else None,
-                "sampler": self.sampler.state_dict(), "rng": rng_states()}
+                "sampler": self.sampler.state_dict(), "rng": rng_states(),
+                "log_window": {k: list(v) for k, v in self._window.items()}}  # the averages of the next log row
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.iteration, self.best_tar, self.last_tar = state["iteration"], state["best_tar"], state["last_tar"]
@@ -190,6 +245,7 @@ class OffSerialTrainer:
             self.buffer.load_state_dict(state["buffer"])
         self.sampler.load_state_dict(state["sampler"])
         set_rng_states(state["rng"])
+        self._window = defaultdict(list, {k: list(v) for k, v in state.get("log_window", {}).items()})
 
     def _save_checkpoint(self, start: float) -> str:
         self._checkpoint_iteration = self.iteration
@@ -203,16 +259,30 @@ class OffSerialTrainer:
     def _check_finite(self, info: dict[str, float], iteration: int) -> None:
         bad = [k for k, v in info.items() if not math.isfinite(v)]
         if not bad:
-            params = [p.detach() for p in self.networks.parameters()]
-            norms = torch.stack(torch._foreach_norm(params)) if params else torch.zeros(1)
-            if not bool(torch.isfinite(norms).all()):
-                names = [n for n, p in self.networks.named_parameters() if not torch.isfinite(p).all()]
-                bad = [f"parameter {names[0]}" if names else "parameter"]
+            param = self._non_finite_parameter()
+            bad = [] if param is None else [param]
         if not bad:
             return
         where = self._save_last_good_state()
         raise NonFiniteError(f"non-finite {', '.join(bad)} at iteration {iteration} "
                              f"(value {info.get(bad[0], 'nan')}); {where}")
+
+    def _non_finite_parameter(self) -> str | None:
+        params = [p.detach() for p in self.networks.parameters()]
+        norms = torch.stack(torch._foreach_norm(params)) if params else torch.zeros(1)
+        if bool(torch.isfinite(norms).all()):
+            return None
+        names = [n for n, p in self.networks.named_parameters() if not torch.isfinite(p).all()]
+        return f"parameter {names[0]}" if names else "parameter"
+
+    def _raise_if_diverged(self, exc: BaseException) -> None:
+        """An error inside a step whose cause is divergence (a NaN reached a sampler or a distribution before the
+        NaN guard saw it): NonFiniteError with the last good state saved, as for a non-finite loss."""
+        bad = self._non_finite_parameter()
+        if bad is not None:
+            where = self._save_last_good_state()
+            raise NonFiniteError(f"non-finite {bad} at iteration {self.iteration} ({type(exc).__name__}: "
+                                 f"{str(exc)[:200]}); {where}") from exc
 
     def _save_last_good_state(self) -> str:
         path = checkpoint_path(self.save_folder)

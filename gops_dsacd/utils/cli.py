@@ -9,7 +9,7 @@ import argparse
 import os
 import re
 import sys
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import yaml
 
@@ -72,6 +72,20 @@ def _join_negative_values(argv: Sequence[str]) -> list[str]:
 EARLIER_DEFAULTS: dict[str, tuple[str, Any]] = {"value_target_statistics": ("DSACD", "copy")}
 
 
+class _YamlLoader(yaml.SafeLoader):
+    """YAML 1.1 reads 1e-3 (no dot, or an unsigned exponent) as a string; YAML 1.2 and Python read it as a number,
+    and so do we, so that a value means the same in a --config file as on the command line."""
+
+
+_YamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
+
+
+def load_yaml(path: str) -> Any:
+    with open(path) as f:
+        return yaml.load(f, Loader=_YamlLoader)
+
+
 def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description="Train with the kwargs of this script; any key can be overridden.",
                                      epilog="Example: --max_iteration 2000 --seed 3 --policy_hidden_sizes 64,64")
@@ -101,8 +115,7 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
     else:
         args = dict(defaults)
     if ns.config:
-        with open(ns.config) as f:
-            from_file = yaml.safe_load(f) or {}
+        from_file = load_yaml(ns.config) or {}
         if not isinstance(from_file, dict):
             raise ConfigError(f"--config {ns.config!r} must hold a mapping of key: value, got {type(from_file).__name__}")
         args.update(from_file)
@@ -110,4 +123,13 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         text = getattr(ns, key)
         if text is not None:
             args[key] = parse_value(key, text)
-    return validate_config(args, allow_derived="resume_from" in args)
+    return validate_config(args, allow_derived=True)  # derived keys (a config.json as --config) must match the env
+
+
+def run_cli(main: Callable[[], Any]) -> Any:
+    """Run an example_run script's main: a wrong folder, iteration or value exits with one line naming it (the
+    messages say what is allowed), not a traceback."""
+    try:
+        return main()
+    except (FileNotFoundError, ValueError) as exc:
+        raise SystemExit(f"error: {exc}") from None

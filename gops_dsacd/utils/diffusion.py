@@ -60,6 +60,10 @@ def make_betas(num_steps: int, schedule: str = "vp", beta_min: float = 0.1, beta
     T = num_steps
     if T < 1:
         raise ValueError(f"num_steps={T}; allowed: an integer >= 1")
+    if schedule == "vp" and not beta_min <= beta_max:  # a reversed schedule adds the most noise first
+        raise ValueError(f"beta_min={beta_min} > beta_max={beta_max}; allowed: beta_min <= beta_max")
+    if schedule == "linear" and not beta_start <= beta_end:
+        raise ValueError(f"beta_start={beta_start} > beta_end={beta_end}; allowed: beta_start <= beta_end")
     if schedule == "vp":
         # alpha_t = exp(-b_min/T - 0.5 (b_max - b_min)(2t - 1)/T^2): alpha_bar_T = exp(-b_min - (b_max - b_min)/2)
         t = torch.arange(1, T + 1, dtype=torch.float64)

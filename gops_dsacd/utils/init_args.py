@@ -12,7 +12,7 @@ import torch
 
 from gops_dsacd.env.wrappers import ActionScaleWrapper
 from gops_dsacd.utils.common import set_seed
-from gops_dsacd.utils.config import check_mirror_signs, validate_config
+from gops_dsacd.utils.config import ConfigError, check_mirror_signs, validate_config
 
 # Keys every run has; an example script overrides them. Algorithm-specific keys default inside each algorithm.
 TRAINING_DEFAULTS: dict[str, Any] = {
@@ -40,7 +40,11 @@ def _find_wrapper(env: gym.Env, cls: type) -> gym.Env | None:
         env = env.env
 
 
-def init_args(env: gym.Env, **kwargs: Any) -> dict[str, Any]:
+def init_args(env: gym.Env, make_folder: bool = True, **kwargs: Any) -> dict[str, Any]:
+    """Defaults filled, the env's dimensions and bounds derived, the seed set; with make_folder the results folder
+    made and config.json written (`make_results_folder`). Derived keys given (a config.json of an earlier run) must
+    match what this env dictates."""
+    given = {k: kwargs[k] for k in DERIVED_KEYS if k in kwargs}
     args = {**TRAINING_DEFAULTS, **{k: v for k, v in kwargs.items() if k not in DERIVED_KEYS}}
     args = validate_config(args, allow_derived=True)
     if args["enable_cuda"] and not torch.cuda.is_available():
@@ -57,16 +61,34 @@ def init_args(env: gym.Env, **kwargs: Any) -> dict[str, Any]:
     low, high = (scaler._low, scaler._high) if scaler is not None else (act_space.low, act_space.high)
     args["action_high_limit"] = [float(x) for x in high]
     args["action_low_limit"] = [float(x) for x in low]
+    for key, value in given.items():
+        if value != args[key]:
+            raise ConfigError(f"config key {key!r}={value!r} is derived from the env, which gives {args[key]!r}; "
+                              "leave it out")
     if args["checkpoint_interval"] is None:
         args["checkpoint_interval"] = args["apprfunc_save_interval"]
     if args["save_folder"] is None:
         stamp = datetime.datetime.now().strftime("%y%m%d-%H%M%S")
         args["save_folder"] = os.path.join("results", args["env_id"], f"{args['algorithm']}_{stamp}")
     args["save_folder"] = os.path.abspath(args["save_folder"])
-    os.makedirs(os.path.join(args["save_folder"], "apprfunc"), exist_ok=True)
     set_seed(args["seed"])
-    save_config(args)
+    if make_folder:
+        make_results_folder(args)
     return args
+
+
+def make_results_folder(args: dict[str, Any]) -> str:
+    """Make save_folder (and apprfunc/) and write config.json. A fresh run refuses a folder that already holds a
+    run: its CSV rows, networks and checkpoint would mix with the new ones. A resumed run writes config.json later,
+    once its checkpoint has loaded (train.py), so that a failed resume leaves the folder as it was."""
+    folder = args["save_folder"]
+    if "resume_from" not in args and os.path.isdir(folder) and os.listdir(folder):
+        raise ConfigError(f"save_folder {folder!r} already holds files of an earlier run; continue it with "
+                          "--resume, or choose another save_folder")
+    os.makedirs(os.path.join(folder, "apprfunc"), exist_ok=True)
+    if "resume_from" not in args:
+        save_config(args)
+    return folder
 
 
 def save_config(args: dict[str, Any]) -> str:

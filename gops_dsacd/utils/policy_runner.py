@@ -83,6 +83,7 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": "rgb_array" if video else None})
     base_seed = (args.get("seed", 0) if seed is None else seed) + EVAL_SEED_OFFSET
     returns, notes = [], []
+    torch.manual_seed(base_seed)  # a diffusion policy's chain samples even in deterministic mode: --seed seeds it
     for k in range(episodes):
         try:
             ep = run_episode(env, alg.networks, deterministic, base_seed + k, record_frames=video and k == 0)

@@ -1,6 +1,8 @@
 """Off-policy sampler: `sample_batch_size` env steps per call from `vector_env_num` envs stepped together."""
 from __future__ import annotations
 
+import warnings
+
 import time
 from typing import Any
 
@@ -76,11 +78,19 @@ class OffSampler:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.obs = state["obs"]
         self.rng.bit_generator.state = state["rng"]
-        if state["envs"] is not None and hasattr(self.env, "envs"):
-            set_vector_env_state(self.env, state["envs"])
         self.total_steps = state["total_steps"]
         self.episode_return = state["episode_return"].copy()
         self.episode_length = state["episode_length"].copy()
+        if state["envs"] is not None:
+            set_vector_env_state(self.env, state["envs"])
+            return
+        # no env states saved: start fresh episodes rather than splice the saved obs onto new ones
+        warnings.warn("this checkpoint holds no env states (an AsyncVectorEnv of envs without the env_state "
+                      "attribute): the resumed run starts fresh episodes, so it is not identical to an "
+                      "uninterrupted one", RuntimeWarning, stacklevel=2)
+        self.obs, _ = self.env.reset(seed=int(self.rng.integers(2 ** 31)))
+        self.episode_return = np.zeros_like(self.episode_return)
+        self.episode_length = np.zeros_like(self.episode_length)
 
     def close(self) -> None:
         self.env.close()
