@@ -1,7 +1,10 @@
 """The calling sequence of every off-policy example_train script, in one place."""
 from __future__ import annotations
 
+import os
 from typing import Any, Sequence
+
+import torch
 
 from gops_dsacd.create_pkg.create_alg import ALG_REGISTRY, create_alg
 from gops_dsacd.create_pkg.create_apprfunc import APPRFUNC_REGISTRY
@@ -32,6 +35,20 @@ def check_names(args: dict[str, Any]) -> None:
                                     key_name=f"{net}_func_type/{net}_func_name")
 
 
+def check_initial_networks(alg: Any, path: str | None) -> None:
+    """ini_network_dir (a saved apprfunc .pkl) loads into these networks: checked before the results folder is made."""
+    if not path:
+        return
+    if not os.path.isfile(path):
+        raise ConfigError(f"ini_network_dir={path!r} is not a file; allowed: a saved networks file such as "
+                          "<run>/apprfunc/apprfunc_<iteration>.pkl")
+    try:  # the trainer loads it again, the same way
+        alg.networks.load_state_dict(torch.load(path, map_location="cpu"))
+    except Exception as exc:  # noqa: BLE001 - any unreadable or mismatched file is the user's key to fix
+        raise ConfigError(f"ini_network_dir={path!r} does not load into the {type(alg).__name__} networks: "
+                          f"{type(exc).__name__}: {str(exc)[:300]}") from None
+
+
 def build(args: dict[str, Any]) -> Any:
     """Everything up to the trainer, in GOPS's order. Nothing is written to disk until the algorithm is built (its
     own checks of the network and algorithm combination run there): a bad combination leaves no folder behind. A
@@ -45,6 +62,7 @@ def build(args: dict[str, Any]) -> Any:
     alg = create_alg(**args)
     # config.json also records the network arguments left to defaults, so the run rebuilds even if a default changes
     args = {**args, **{k: v for k, v in getattr(alg, "network_args", {}).items() if k not in args}}
+    check_initial_networks(alg, args.get("ini_network_dir"))
     make_results_folder(args)
     sampler = create_sampler(**args)
     buffer = create_buffer(**args)

@@ -232,3 +232,19 @@ def test_networks_an_algorithm_cannot_read_are_refused_before_the_run(small_kwar
     with pytest.raises(ValueError, match=needle):
         train(kw)
     assert not os.path.exists(kw["save_folder"])
+
+
+def test_a_bad_ini_network_dir_is_refused_before_the_run(tmp_path, small_kwargs):
+    for path, needle in ((str(tmp_path), "is not a file"), (str(tmp_path / "none.pkl"), "is not a file")):
+        kw = small_kwargs("SAC", ini_network_dir=path)
+        with pytest.raises(ConfigError, match=needle):
+            train(kw)
+        assert not os.path.exists(kw["save_folder"])
+    run = train(small_kwargs("TD3", max_iteration=20, save_folder=str(tmp_path / "td3")))
+    pkl = os.path.join(run["save_folder"], "apprfunc", "apprfunc_20.pkl")
+    kw = small_kwargs("SAC", ini_network_dir=pkl, save_folder=str(tmp_path / "sac"))
+    with pytest.raises(ConfigError, match="does not load into the SAC networks"):
+        train(kw)
+    assert not os.path.exists(kw["save_folder"])
+    assert train(small_kwargs("TD3", max_iteration=20, ini_network_dir=pkl,
+                              save_folder=str(tmp_path / "td3_again")))["iteration"] == 20
