@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 import os
 
 import pytest
@@ -98,3 +99,18 @@ def test_dvn_location_slope_weights_the_centre_and_reports_every_row():
     body = [line for line in text.splitlines() if line.startswith("| re")]
     assert [line.split("|")[1].strip() for line in body] == ["return"] * 2 + ["residual"] * 2
     assert all(float(line.split("|")[4]) == float(line.split("|")[4]) for line in body)  # no NaN
+
+
+@pytest.mark.parametrize("algorithm", ["DSACT", "TD3"])
+def test_probe_critic_actions_reports_the_critic_beside_the_returns(small_kwargs, algorithm):
+    from gops_dsacd.train import train
+
+    spec = importlib.util.spec_from_file_location("probe", os.path.join(ROOT, "benchmarks", "probe_critic_actions.py"))
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    folder = train(small_kwargs(algorithm, max_iteration=20))["save_folder"]
+    out = probe.main([folder, "20", "--episodes", "1"])
+    assert out["states"] == 200  # one Pendulum episode
+    assert all(math.isfinite(v) for v in out.values())
+    # Pendulum's rewards are all <= 0: the Monte-Carlo returns are too
+    assert out["monte_carlo"] <= 0
