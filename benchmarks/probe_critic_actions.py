@@ -8,7 +8,8 @@ Tells a critic that ranks actions (Q at the policy's action above the others) fr
     python benchmarks/probe_critic_actions.py results/veh_meeting_crossroad/DSACD_<t> 30000 [--episodes 5]
 
 Episodes run from seeds 50 000 on (never used in training), deterministic policy; the Monte-Carlo return of a step
-ignores rewards after the episode's end (a time-limit cut: the crossroads' late steps cost about 0.01 each).
+ignores rewards after the episode's end (a time-limit cut: the crossroads' late steps cost about 0.01 each). Q is
+divided by the run's reward_scale, so both are in reward units.
 """
 from __future__ import annotations
 
@@ -38,6 +39,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     args, alg, _ = load_policy(a.folder, a.iteration)
     gamma = float(args.get("gamma", 0.99)) if a.gamma is None else a.gamma
     env = create_env(**{**args, "reward_scale": 1.0})
+    reward_scale = float(args.get("reward_scale", 1.0))  # the critics learned scaled returns: undo it
     n = alg.networks
     torch.manual_seed(0)
     obs_list, returns = [], []
@@ -62,7 +64,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         act = n.act(obs, True)
 
         def q(action: torch.Tensor) -> float:
-            return float(torch.min(critic_mean(n.q1, obs, action), critic_mean(n.q2, obs, action)).mean())
+            q_min = torch.min(critic_mean(n.q1, obs, action), critic_mean(n.q2, obs, action))
+            return float(q_min.mean()) / reward_scale
 
         out = {"states": float(len(obs)), "monte_carlo": float(np.mean(returns)), "q_policy": q(act),
                "q_noise_0.05": q((act + 0.05 * torch.randn_like(act)).clamp(-1, 1)),

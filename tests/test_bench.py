@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import math
 import os
 
@@ -114,3 +115,12 @@ def test_probe_critic_actions_reports_the_critic_beside_the_returns(small_kwargs
     assert all(math.isfinite(v) for v in out.values())
     # Pendulum's rewards are all <= 0: the Monte-Carlo returns are too
     assert out["monte_carlo"] <= 0
+    # the critics learned returns in units of reward_scale: the probe reports Q in reward units, beside the returns
+    config_path = os.path.join(folder, "config.json")
+    with open(config_path) as f:
+        config = json.load(f)
+    with open(config_path, "w") as f:
+        json.dump({**config, "reward_scale": 10.0 * config.get("reward_scale", 1.0)}, f)
+    scaled = probe.main([folder, "20", "--episodes", "1"])
+    assert scaled["monte_carlo"] == pytest.approx(out["monte_carlo"])
+    assert scaled["q_policy"] == pytest.approx(out["q_policy"] / 10.0, rel=1e-5)
