@@ -27,10 +27,13 @@ KWARGS = {
     "value_beta_max": 10.0,
     # Fixed return normalisation from the reward bounds (returns between about -110, a collision, and -10): the
     # running statistics fed from rewards see the rare -100 penalty as reward spread and set z_std near 400, so
-    # the DVN's targets span 1 % of its unit (measured: every evaluation collided; docs/results.md)
+    # the DVN's targets span 1 % of its unit (measured: every evaluation collided; docs/results.md).
+    # Scale 10 puts that range on the sample clip (+/- 5). The mean head the actor follows works in these units:
+    # at scale 40 it climbed above every possible return (+41 at 60 000 iterations), at 10 it stayed below the
+    # returns (docs/results.md, "TD3's critic overestimates too")
     "value_norm_mode": "fixed",
     "value_norm_shift": -60.0,
-    "value_norm_scale": 40.0,
+    "value_norm_scale": 10.0,
     "value_norm_source": "reward",
     "value_target_statistics": "average",  # target DVNs average the statistics like their parameters
     "value_mean_estimator": "mean_head",
