@@ -51,3 +51,33 @@ def test_policy_runner_writes_plots_and_csv(tmp_path, small_kwargs):
         assert len(f.readlines()) == 201  # header + Pendulum's 200 steps
     with pytest.raises(FileNotFoundError, match="saved iterations"):
         run["main"]([folder, "--iteration", "999"])
+
+
+def _fake_run(folder, reward_scale, q_means):
+    os.makedirs(folder)
+    with open(os.path.join(folder, "config.json"), "w") as f:
+        f.write('{"reward_scale": %r}' % reward_scale)
+    with open(os.path.join(folder, "train_log.csv"), "w") as f:
+        f.write("iteration,q_mean,loss_critic\n")
+        for i, q in enumerate(q_means):
+            f.write(f"{100 * i},{'' if q is None else q},1.0\n")  # an empty cell: a row that did not log q_mean
+
+
+def test_train_log_plot_compares_runs_in_reward_units(tmp_path):
+    plot = runpy.run_path(os.path.join(ROOT, "example_run", "plot_train_logs.py"))
+    _fake_run(str(tmp_path / "a"), 1.0, [-4.0, None, -2.0, 0.0])
+    _fake_run(str(tmp_path / "b"), 10.0, [-40.0, -20.0, -10.0, 20.0])
+    png = str(tmp_path / "q.png")
+    out = plot["main"]([str(tmp_path / "a"), str(tmp_path / "b"), "--label", "a", "--label", "b", "--reward_units", "--hline", "0",
+                        "--out", png])
+    assert os.path.getsize(png) > 1000
+    assert list(out["a"][0]) == [0, 200, 300] and list(out["a"][1]) == [-4.0, -2.0, 0.0]  # the empty cell skipped
+    assert list(out["b"][1]) == [-4.0, -2.0, -1.0, 2.0]  # divided by its reward_scale of 10
+    smoothed = plot["main"]([str(tmp_path / "b"), "--smooth", "2", "--out", png])["b"][1]
+    assert list(smoothed) == [-40.0, -30.0, -15.0, 5.0]  # trailing means over 2 rows, the first over 1
+    with pytest.raises(ValueError, match="'q_max' is not in .*its columns: iteration, loss_critic, q_mean"):
+        plot["main"]([str(tmp_path / "a"), "--column", "q_max", "--out", png])
+    with pytest.raises(ValueError, match="--label given 2 times for 1 folders"):
+        plot["main"]([str(tmp_path / "a"), "--label", "x", "--label", "y", "--out", png])
+    with pytest.raises(FileNotFoundError, match="train_log.csv does not exist"):
+        plot["main"]([str(tmp_path), "--out", png])

@@ -55,3 +55,23 @@ def plot_series(series: Sequence[Sequence[float]], labels: Sequence[str], png: s
     fig.savefig(png, dpi=110)
     plt.close(fig)
     return png
+
+
+def plot_curves(curves: Sequence[tuple[str, Sequence[float], Sequence[float]]], png: str, xlabel: str, ylabel: str,
+                title: str = "", hline: float | None = None) -> str:
+    """One line per (label, xs, ys), e.g. a training-log column of several runs; `hline` draws a reference level
+    (e.g. 0, the highest possible return of a task whose rewards are all negative)."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, xs, ys in curves:
+        ax.plot(xs, ys, label=label, lw=1.2)
+    if hline is not None:
+        ax.axhline(hline, color="k", lw=0.8, ls="--")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png

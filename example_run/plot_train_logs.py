@@ -1,0 +1,71 @@
+"""One column of the training logs (train_log.csv) of several runs against iteration, in one figure.
+
+    python example_run/plot_train_logs.py results/a results/b --column q_mean --label "scale 40" --label "scale 10" \
+        --reward_units --smooth 5 --hline 0 --out q_mean.png
+
+--reward_units divides each run's values by its reward_scale (config.json): TD3's, SAC's and DSAC-T's critics learn
+scaled returns; a DVN's q_mean is in the env's (scaled) reward units too. Prints the last value of each run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import numpy as np
+
+from gops_dsacd.utils.cli import run_cli
+from gops_dsacd.utils.plot import plot_curves, read_csv
+
+
+def log_column(folder: str, column: str, reward_units: bool = False,
+               smooth: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(iterations, values) of `column` in folder/train_log.csv, rows without it skipped; `smooth` > 1 takes a
+    trailing mean over that many logged rows."""
+    path = os.path.join(folder, "train_log.csv")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path} does not exist: give results folders of training runs")
+    rows = read_csv(path)
+    names = sorted({k for r in rows for k in r})
+    if column not in names:
+        raise ValueError(f"column {column!r} is not in {path}; its columns: {', '.join(names)}")
+    if smooth < 1:
+        raise ValueError(f"smooth={smooth}; allowed: an integer >= 1")
+    xs = np.array([r["iteration"] for r in rows if column in r])
+    ys = np.array([r[column] for r in rows if column in r])
+    if reward_units:
+        with open(os.path.join(folder, "config.json")) as f:
+            ys = ys / float(json.load(f).get("reward_scale", 1.0))
+    if smooth > 1 and len(ys):
+        csum = np.cumsum(np.insert(ys, 0, 0.0))
+        counts = np.minimum(np.arange(1, len(ys) + 1), smooth)
+        ys = (csum[1:] - csum[np.arange(1, len(ys) + 1) - counts]) / counts
+    return xs, ys
+
+
+def main(argv: list[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("folders", nargs="+", help="results folders with train_log.csv")
+    p.add_argument("--column", default="q_mean")
+    p.add_argument("--label", action="append", default=None,
+                   help="one per folder, in order (repeat the option; default: the folder names)")
+    p.add_argument("--reward_units", action="store_true", help="divide by each run's reward_scale")
+    p.add_argument("--smooth", type=int, default=1, help="trailing mean over this many logged rows")
+    p.add_argument("--hline", type=float, default=None, help="a reference level to draw")
+    p.add_argument("--title", default="")
+    p.add_argument("--out", default="train_logs.png")
+    a = p.parse_args(argv)
+    labels = a.label or [os.path.basename(os.path.normpath(f)) for f in a.folders]
+    if len(labels) != len(a.folders):
+        raise ValueError(f"--label given {len(labels)} times for {len(a.folders)} folders")
+    curves = {label: log_column(folder, a.column, a.reward_units, a.smooth) for label, folder in zip(labels, a.folders)}
+    plot_curves([(label, xs, ys) for label, (xs, ys) in curves.items()], a.out, "iteration",
+                a.column + (" (reward units)" if a.reward_units else ""), a.title, a.hline)
+    for label, (xs, ys) in curves.items():
+        print(f"{label}: {a.column} {ys[-1]:.3f} at iteration {xs[-1]:.0f}" if len(ys) else f"{label}: no rows")
+    print(f"figure: {a.out}")
+    return curves
+
+
+if __name__ == "__main__":
+    run_cli(main)
