@@ -29,8 +29,8 @@ KWARGS = {
     # running statistics fed from rewards see the rare -100 penalty as reward spread and set z_std near 400, so
     # the DVN's targets span 1 % of its unit (measured: every evaluation collided; docs/results.md).
     # Scale 10 puts that range on the sample clip (+/- 5). The mean head the actor follows works in these units:
-    # at scale 40 it climbed above every possible return (+41 at 60 000 iterations), at 10 it stayed below the
-    # returns (docs/results.md, "TD3's critic overestimates too")
+    # at scale 40 it climbed above every possible return (+41 at 60 000 iterations), at 10 it stayed within 9 of
+    # the returns in two seeds (docs/results.md, "TD3's critic overestimates too")
     "value_norm_mode": "fixed",
     "value_norm_shift": -60.0,
     "value_norm_scale": 10.0,
