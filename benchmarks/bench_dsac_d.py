@@ -130,16 +130,19 @@ def whole_update(alg: Any, batches: list[dict[str, torch.Tensor]], start: int = 
 
 def matmul_throughput(m: int, k: int, n: int, a: argparse.Namespace, seconds: float = 0.5,
                       dtype: torch.dtype = torch.float32) -> float:
-    """FLOP/s of an [m, k] x [k, n] product in dtype on the device (2 m k n per product)."""
+    """FLOP/s of an [m, k] x [k, n] product in dtype on the device (2 m k n per product). On a CPU the clock is read
+    after every product, so a slow dtype costs one product past `seconds`, not ten: bfloat16 without AVX-512 BF16
+    ran at 0.3 GFLOP/s on an AVX2 VM, 59 s for one 2048^3 product."""
     x = torch.randn(m, k, device=a.device, dtype=dtype)
     w = torch.randn(k, n, device=a.device, dtype=dtype)
     torch.mm(x, w)
+    per_check = 10 if a.device == "cuda" else 1  # a GPU syncs per check: amortise that over 10 products
     count, t0 = 0, time.perf_counter()
     sync(a.device)
     while time.perf_counter() - t0 < seconds:
-        for _ in range(10):
+        for _ in range(per_check):
             torch.mm(x, w)
-        count += 10
+        count += per_check
         sync(a.device)
     return 2.0 * m * k * n * count / (time.perf_counter() - t0)
 
@@ -179,10 +182,12 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--bf16", action="store_true", help="also time DSAC-D and DACER with policy_matmul_dtype "
                    "bfloat16 (compiled chains with --compile); the DVN stays float32")
     p.add_argument("--out", default=None)
+    p.add_argument("--peak_size", type=int, default=2048, help="side of the square product that measures the peak")
     p.add_argument("--quick", action="store_true", help="tiny sizes and counts (for tests)")
     a = p.parse_args(argv)
     if a.quick:
         a.obs, a.act, a.batch, a.hidden, a.steps, a.iterations, a.repeats = 5, 2, 16, "16,16", 4, 1, 1
+        a.peak_size = 256
     return a
 
 
@@ -236,10 +241,11 @@ def main(argv: Sequence[str] | None = None) -> str:
     for _ in range(a.repeats):
         for label, fn in timers.items():
             sec[label] += time_it(fn, argparse.Namespace(**{**vars(a), "repeats": 1}), counts[label])
-        flops_s["peak"].append(matmul_throughput(2048, 2048, 2048, a, 0.3))
+        flops_s["peak"].append(matmul_throughput(a.peak_size, a.peak_size, a.peak_size, a, 0.3))
         flops_s["at_size"].append(matmul_throughput(a.batch, hidden[0], hidden[-1], a, 0.3))
         if a.bf16:
-            flops_s["peak_bf16"].append(matmul_throughput(2048, 2048, 2048, a, 0.3, torch.bfloat16))
+            flops_s["peak_bf16"].append(matmul_throughput(a.peak_size, a.peak_size, a.peak_size, a, 0.3,
+                                                          torch.bfloat16))
     med = {label: 1e3 * statistics.median(v) for label, v in sec.items()}
     rows = [[label, f"{med[label]:.1f}", f"{1e3 * min(sec[label]):.1f}-{1e3 * max(sec[label]):.1f}"] for label in fns]
     lines += [f"### Parts of one DSAC-D update (ms, median of {a.repeats} interleaved repeats; min-max)", "",
@@ -256,11 +262,11 @@ def main(argv: Sequence[str] | None = None) -> str:
     peak, at_size = statistics.median(flops_s["peak"]), statistics.median(flops_s["at_size"])
     quantities = [["matrix-product FLOPs, update with policy step", f"{flops_policy / 1e6:.2f} M"],
                   ["matrix-product FLOPs, critic-only update", f"{flops_critic / 1e6:.2f} M"],
-                  ["matmul 2048 x 2048 x 2048 (peak)", f"{peak / 1e9:.1f} GFLOP/s"],
+                  [f"matmul {a.peak_size} x {a.peak_size} x {a.peak_size} (peak)", f"{peak / 1e9:.1f} GFLOP/s"],
                   [f"matmul {a.batch} x {hidden[0]} x {hidden[-1]} (the update's shape)",
                    f"{at_size / 1e9:.1f} GFLOP/s"]]
     if a.bf16:
-        quantities.append(["matmul 2048 x 2048 x 2048, bfloat16 (peak)",
+        quantities.append([f"matmul {a.peak_size} x {a.peak_size} x {a.peak_size}, bfloat16 (peak)",
                            f"{statistics.median(flops_s['peak_bf16']) / 1e9:.1f} GFLOP/s"])
     for name in algs:
         if name.startswith("DSACD") and "bf16" not in name:  # a bf16 update has no single-dtype peak to divide by
