@@ -485,3 +485,19 @@ def test_inward_gradient_applies_to_the_action_clip_only(gradient, monkeypatch) 
     net = DiffusionNet(**SMALL, num_steps=5, clip_gradient=gradient)
     net.sample(torch.randn(4, 3)).sum().backward()
     assert modes == ["hard"] * 4 + [gradient]
+
+
+def test_bfloat16_warns_on_a_cpu_without_bfloat16_products(monkeypatch) -> None:
+    """An AVX2-only CPU ran a bfloat16 product 390 times slower than float32: say so when the net is built there,
+    and stay silent for float32 or where torch reports AVX-512."""
+    import warnings as warnings_module
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX2")
+    with pytest.warns(RuntimeWarning, match="capability is 'AVX2'.*use 'float32'"):
+        DiffusionNet(**SMALL, matmul_dtype="bfloat16")
+    with warnings_module.catch_warnings():
+        warnings_module.simplefilter("error")
+        DiffusionNet(**SMALL)  # float32: nothing to say
+        monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
+        DiffusionNet(**SMALL, matmul_dtype="bfloat16")

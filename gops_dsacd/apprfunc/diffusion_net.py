@@ -26,6 +26,18 @@ def activation_fn(name: str) -> Callable[[torch.Tensor], torch.Tensor]:
     return fast_mish if name == "mish" else get_activation(name)()
 
 
+def warn_if_bfloat16_is_slow_here(matmul_dtype: str) -> None:
+    """bfloat16 products need AVX512-BF16 / AMX on an x86 CPU: on an AVX2-only VM one 2048^3 product took 59 s
+    against 0.15 s in float32 (docs/benchmarks.md). Warn where no GPU is visible and torch reports no AVX-512."""
+    if matmul_dtype != "bfloat16" or torch.cuda.is_available():
+        return
+    capability = torch.backends.cpu.get_cpu_capability()
+    if "AVX512" not in capability and "AMX" not in capability:
+        warnings.warn(f"matmul_dtype='bfloat16' on a CPU whose torch capability is {capability!r} (no AVX-512): "
+                      f"bfloat16 products may run hundreds of times slower than float32 here; use 'float32'",
+                      RuntimeWarning, stacklevel=3)
+
+
 class ConditionalEpsMLP(nn.Module):
     """eps(x_t, c, t): MLP on concat(c, x_t, time embedding), `hidden_activation` between layers, linear output.
 
@@ -49,6 +61,7 @@ class ConditionalEpsMLP(nn.Module):
         if matmul_dtype not in MATMUL_DTYPES:
             raise ValueError(f"matmul_dtype={matmul_dtype!r}; allowed: {', '.join(map(repr, MATMUL_DTYPES))}")
         self.matmul_dtype, self.low_dtype = matmul_dtype, MATMUL_DTYPES[matmul_dtype]
+        warn_if_bfloat16_is_slow_here(matmul_dtype)
         self.cond_dim, self.x_dim, self.time_dim = cond_dim, x_dim, time_dim
         self.hidden_activation = hidden_activation
         self.time_emb = TimeEmbedding(num_steps, time_dim, time_hidden, "mish")
