@@ -36,10 +36,8 @@ def log_column(folder: str, column: str, reward_units: bool = False,
     if reward_units:
         with open(os.path.join(folder, "config.json")) as f:
             ys = ys / float(json.load(f).get("reward_scale", 1.0))
-    if smooth > 1 and len(ys):
-        csum = np.cumsum(np.insert(ys, 0, 0.0))
-        counts = np.minimum(np.arange(1, len(ys) + 1), smooth)
-        ys = (csum[1:] - csum[np.arange(1, len(ys) + 1) - counts]) / counts
+    if smooth > 1:
+        ys = np.array([ys[max(0, i + 1 - smooth):i + 1].mean() for i in range(len(ys))])
     return xs, ys
 
 

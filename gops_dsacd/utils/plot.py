@@ -41,36 +41,25 @@ def plot_learning_curve(eval_csv: str, png: str, title: str = "") -> str | None:
 
 def plot_series(series: Sequence[Sequence[float]], labels: Sequence[str], png: str, xlabel: str, ylabel: str,
                 title: str = "") -> str:
-    """One line per series (e.g. each state or action dimension over an episode)."""
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for ys, label in zip(series, labels):
-        ax.plot(ys, label=label, lw=1)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    if len(labels) <= 12:
-        ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
-    return png
+    """One line per series against its index (e.g. each state or action dimension over an episode)."""
+    return plot_curves([(label, range(len(ys)), ys) for ys, label in zip(series, labels)], png, xlabel, ylabel, title)
 
 
 def plot_curves(curves: Sequence[tuple[str, Sequence[float], Sequence[float]]], png: str, xlabel: str, ylabel: str,
                 title: str = "", hline: float | None = None) -> str:
     """One line per (label, xs, ys), e.g. a training-log column of several runs; `hline` draws a reference level
-    (e.g. 0, the highest possible return of a task whose rewards are all negative)."""
+    (e.g. 0, the highest possible return of a task whose rewards are all negative). No legend past 12 lines."""
     fig, ax = plt.subplots(figsize=(7, 4))
     for label, xs, ys in curves:
-        ax.plot(xs, ys, label=label, lw=1.2)
+        ax.plot(xs, ys, label=label, lw=1)
     if hline is not None:
         ax.axhline(hline, color="k", lw=0.8, ls="--")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if len(curves) <= 12:
+        ax.legend(fontsize=7, ncol=2 if len(curves) > 6 else 1)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
     plt.close(fig)
