@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Any, Sequence
 
 import torch
@@ -15,7 +16,7 @@ from gops_dsacd.create_pkg.create_sampler import SAMPLER_REGISTRY, create_sample
 from gops_dsacd.create_pkg.create_trainer import TRAINER_REGISTRY, create_trainer
 from gops_dsacd.create_pkg.registry import UnknownNameError
 from gops_dsacd.utils.cli import parse_args
-from gops_dsacd.utils.config import ConfigError, validate_config
+from gops_dsacd.utils.config import ConfigError, unread_algorithm_keys, validate_config
 from gops_dsacd.utils.init_args import TRAINING_DEFAULTS, init_args, make_results_folder, save_config
 
 
@@ -49,12 +50,28 @@ def check_initial_networks(alg: Any, path: str | None) -> None:
                           f"{type(exc).__name__}: {str(exc)[:300]}") from None
 
 
+class UnreadKeyWarning(UserWarning):
+    """Given keys that the chosen algorithm and networks do not read (filter it like any warning)."""
+
+
+def warn_unread_keys(given: list[str], alg: Any, args: dict[str, Any]) -> None:
+    """UnreadKeyWarning naming the given algorithm keys that this algorithm and its networks do not read (keys of
+    another algorithm's script after --algorithm, or of a network type not chosen): they change nothing."""
+    unread = unread_algorithm_keys(given, getattr(alg, "keys_read", None))
+    if unread:
+        value, policy = (f"{args.get(k + '_func_type')}/{args.get(k + '_func_name')}" for k in ("value", "policy"))
+        warnings.warn(f"{args['algorithm']} with value network {value} and policy {policy} does not read "
+                      f"{', '.join(unread)}: {'this key changes' if len(unread) == 1 else 'these keys change'} "
+                      "nothing in this run", UnreadKeyWarning, stacklevel=3)
+
+
 def build(args: dict[str, Any]) -> Any:
     """Everything up to the trainer, in GOPS's order. Nothing is written to disk until the algorithm is built (its
     own checks of the network and algorithm combination run there): a bad combination leaves no folder behind. A
     resumed run rewrites config.json only once its checkpoint has loaded, so a resume that fails (an override that
     changes the networks' shapes, another algorithm) leaves the folder usable."""
     args = validate_config(args, allow_derived=True)
+    given = list(args)
     check_names(args)
     env = create_env(**args)
     args = init_args(env, make_folder=False, **args)
@@ -62,6 +79,7 @@ def build(args: dict[str, Any]) -> Any:
     alg = create_alg(**args)
     # config.json also records the network arguments left to defaults, so the run rebuilds even if a default changes
     args = {**args, **{k: v for k, v in getattr(alg, "network_args", {}).items() if k not in args}}
+    warn_unread_keys(given, alg, args)
     check_initial_networks(alg, args.get("ini_network_dir"))
     make_results_folder(args)
     sampler = create_sampler(**args)

@@ -53,6 +53,10 @@ class ApproxContainerBase(nn.Module):
 
 class AlgorithmBase(ABC):
     networks: ApproxContainerBase
+    # The algorithm keys (config.KEYS with algorithm_key) that this instance and its networks read and that have an
+    # effect with the choices made (a network lists its arguments without effect in `unused_args`); train.build warns
+    # about the given keys outside it. None: not declared (a plugin), no check.
+    keys_read: set[str] | None = None
 
     @abstractmethod
     def compute_gradients(self, data: Batch, iteration: int) -> tuple[dict[str, float], dict[str, torch.Tensor]]:

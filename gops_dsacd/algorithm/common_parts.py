@@ -53,6 +53,8 @@ class ActorTwinCritic(ApproxContainerBase):
         self.action_distribution_cls = get_distribution_cls(kwargs.get("policy_act_distribution", "default"),
                                                             default_distribution)
         value_lr = kwargs.get("value_learning_rate", default_lr)
+        # the algorithm keys read here (the networks' own are their constructors' arguments): see AlgorithmBase
+        self.keys_read = {"value_learning_rate", "policy_learning_rate"}
         self.optimizers = {"q1": fused_adam(self.q1.parameters(), value_lr),
                            "q2": fused_adam(self.q2.parameters(), value_lr),
                            "policy": fused_adam(self.policy.parameters(), kwargs.get("policy_learning_rate", default_lr))}
@@ -107,6 +109,8 @@ class StochasticActorTwinCritic(ActorTwinCritic):
         self.log_alpha = nn.Parameter(torch.tensor(math.log(kwargs.get("alpha", alpha0))), requires_grad=auto_alpha)
         if auto_alpha:
             self.optimizers["alpha"] = torch.optim.Adam([self.log_alpha], lr=kwargs.get("alpha_learning_rate", alpha_lr))
+        self.keys_read |= {"auto_alpha", "alpha"} | ({"alpha_learning_rate"} if auto_alpha else set())
+        self.keys_read |= {"policy_act_distribution"} if self.policy_has_log_prob else self.regulator.keys_read
 
     def sample_action(self, obs: torch.Tensor, policy: nn.Module | None = None,
                       noisy: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -197,6 +201,10 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         self.device = get_device(kwargs.get("enable_cuda", False))
         self.networks = container_cls(**kwargs).to(self.device)
         self.network_args = network_config_keys(kwargs)  # what the networks were built with: for config.json
+        unused = {f"{key}_{arg}" for key, net in (("value", self.networks.q1), ("policy", self.networks.policy))
+                  for arg in getattr(net, "unused_args", ())}  # constructor arguments without effect here
+        self.keys_read = {"gamma", "tau", "delay_update", "policy_update_start",
+                          "enable_cuda"} | self.networks.keys_read | (set(self.network_args) - unused)
         self.average_target_statistics = False  # DSAC-D: its DVNs' running statistics (utils/common.polyak_update)
         self.target_mirror = None  # (obs signs, act signs) with mirror_target_policy; see next_action
         if kwargs.get("mirror_target_policy", False):
@@ -214,6 +222,7 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         against DSAC-D's value overestimation, docs/results.md; a diffusion policy only: a policy with log pi
         samples its own noise)."""
         self.next_action_policy = kwargs.get("next_action_policy", default)
+        self.keys_read |= {"next_action_policy", "mirror_target_policy"}  # next_action reads the mirror
         if self.next_action_policy not in NEXT_ACTION_POLICIES:
             raise ValueError(f"next_action_policy={self.next_action_policy!r}; allowed: "
                              f"{', '.join(map(repr, NEXT_ACTION_POLICIES))}")
@@ -253,8 +262,12 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         self.actor_weight_scale = kwargs.get("actor_weight_scale", "state")
         if self.actor_loss_kind not in ACTOR_LOSSES:
             raise ValueError(f"actor_loss={self.actor_loss_kind!r}; allowed: {', '.join(map(repr, ACTOR_LOSSES))}")
+        if not self.networks.policy_has_log_prob:  # a Gaussian policy takes only its own actor loss
+            self.keys_read.add("actor_loss")
         if self.actor_loss_kind != "weighted_denoising":
             return
+        self.keys_read |= {"actor_candidates", "actor_uniform_candidates", "actor_weight_temperature",
+                           "actor_weight_scale"}
         if self.networks.policy_has_log_prob:
             raise ValueError("actor_loss='weighted_denoising' fits a diffusion policy (DiffusionNet) by its own "
                              "loss; a Gaussian policy has its own actor loss")

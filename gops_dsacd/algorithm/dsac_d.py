@@ -81,6 +81,8 @@ class DSACD(DelayedActorCriticAlgorithm):
             raise ValueError("value_mean_head_popart=True with value_target_statistics='copy': the copied statistics "
                              "would meet target heads that were never rescaled; allowed with 'average'")
         self.setup_actor_loss(kwargs)
+        self.keys_read |= {"tau_b", "target_selection", "bounded_target", "target_entropy_term", "value_norm_source",
+                           "value_mean_head_target", "value_target_statistics"}
         for key, value, allowed in (("target_selection", self.target_selection, ("lower_mean", "min_shared_noise")),
                                     ("target_entropy_term", self.target_entropy_term, ("none", "constant")),
                                     ("value_norm_source", self.norm_source, ("reward", "target")),

@@ -53,6 +53,10 @@ class DSACT(DelayedActorCriticAlgorithm):
             raise ValueError("actor_entropy_weight is for policies without log pi (DiffusionNet); a Gaussian "
                              "policy has its own entropy term")
         self.setup_actor_loss(kwargs)
+        self.keys_read |= {"tau_b"} | ({"target_entropy"} if self.auto_alpha else set())
+        if not self.networks.policy_has_log_prob and self.actor_loss_kind == "reparameterised":
+            self.keys_read |= {"actor_entropy_weight"} | ({"actor_entropy_samples", "actor_entropy_bandwidth"}
+                                                          if self.actor_entropy_weight > 0 else set())
         if self.actor_loss_kind == "weighted_denoising" and self.actor_entropy_weight > 0:
             raise ValueError("actor_loss='weighted_denoising' takes no actor_entropy_weight > 0 (the kernel entropy "
                              "bonus is for the reparameterised actor loss)")

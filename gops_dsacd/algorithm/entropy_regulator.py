@@ -26,6 +26,8 @@ class EntropyRegulator:
         given = kwargs.get("target_entropy")
         scale = kwargs.get("target_entropy_scale", 0.9)
         self.target_entropy = -scale * kwargs["action_dim"] if given is None else float(given)
+        self.keys_read = {"delay_alpha_update", "entropy_num_samples", "entropy_num_components", "explore_noise_scale",
+                          "target_entropy", "target_entropy_scale"}
         self.gmm_workspace = GMMWorkspace()  # the fit's scratch memory, reused from one estimate to the next
         if self.num_samples < self.num_components:
             raise ValueError(f"entropy_num_samples={self.num_samples} must be at least "

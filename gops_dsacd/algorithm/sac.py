@@ -40,6 +40,7 @@ class SAC(DelayedActorCriticAlgorithm):
         self.setup(ApproxContainer, kwargs, delay_update=1)
         self.auto_alpha = kwargs.get("auto_alpha", True)
         self.target_entropy = target_entropy(kwargs)
+        self.keys_read |= {"target_entropy"} if self.auto_alpha else set()
 
     def compute_gradients(self, data: dict[str, torch.Tensor],
                           iteration: int) -> tuple[dict[str, float], dict[str, torch.Tensor]]:

@@ -22,6 +22,7 @@ class ApproxContainer(ActorTwinCritic):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(kwargs, policy_target=True, default_lr=3e-4, default_distribution="DiracDistribution")
         self.explore_noise_std = kwargs.get("explore_noise_std", 0.1)
+        self.keys_read.add("explore_noise_std")
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
@@ -40,6 +41,7 @@ class TD3(DelayedActorCriticAlgorithm):
         self.setup(ApproxContainer, kwargs, delay_update=2)
         self.target_noise_std = kwargs.get("target_noise_std", 0.2)
         self.target_noise_clip = kwargs.get("target_noise_clip", 0.5)
+        self.keys_read |= {"target_noise_std", "target_noise_clip"}
 
     def compute_gradients(self, data: dict[str, torch.Tensor],
                           iteration: int) -> tuple[dict[str, float], dict[str, torch.Tensor]]:

@@ -15,7 +15,7 @@ from torch.nn import functional as F
 
 from gops_dsacd.apprfunc.activation import fast_mish, mish_formula  # noqa: F401 (re-exported)
 from gops_dsacd.apprfunc.mlp import get_activation, mlp
-from gops_dsacd.utils.diffusion import CLIP_GRADIENTS, Box, DiffusionSchedule, TimeEmbedding
+from gops_dsacd.utils.diffusion import CLIP_GRADIENTS, Box, DiffusionSchedule, TimeEmbedding, unused_schedule_args
 
 ACTION_BOX = (-1.0, 1.0)
 MATMUL_DTYPES = {"float32": None, "bfloat16": torch.bfloat16}  # None: the parameters' own dtype, no casts
@@ -218,6 +218,7 @@ class DiffusionNet(nn.Module):
         self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
         self.eps_net = ConditionalEpsMLP(obs_dim, act_dim, hidden_sizes, hidden_activation, num_steps, time_dim,
                                          time_hidden, matmul_dtype)
+        self.unused_args = unused_schedule_args(schedule)  # taken, but without effect here: see unread keys
 
     @property
     def num_steps(self) -> int:
@@ -410,6 +411,12 @@ class DiffusionValueNet(nn.Module):
         self._last_samples: tuple[torch.Tensor, int] | None = None  # (detached [B*n] reward-unit samples, n)
         self._ddim_plans: dict[int, list[tuple[int, float, float, float, float]]] = {}
         self._starts: dict[tuple[int, torch.device, torch.dtype], torch.Tensor] = {}
+        # taken, but without effect with these choices (train warns when a user sets one: config.unread keys)
+        self.unused_args = unused_schedule_args(schedule) | ({"norm_min_std"} if fixed else {"norm_scale", "norm_shift"})
+        self.unused_args |= {"sample_mean": {"ddim_steps"}, "ddim_few_step": set()}.get(
+            mean_estimator, {"mean_samples", "ddim_steps"})
+        if mean_estimator != "mean_head":
+            self.unused_args |= {"mean_head_body", "mean_head_weight"}
 
     @property
     def num_steps(self) -> int:

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import difflib
 import math
-from dataclasses import dataclass
-from typing import Any, Callable
+from dataclasses import dataclass, replace
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
@@ -28,13 +28,19 @@ class KeySpec:
     optional: bool = False  # None is allowed
     derived: bool = False  # set by init_args, never by the user
     doc: str = ""
+    algorithm_key: bool = False  # read by an algorithm or its networks: train.build warns where the chosen ones don't
 
 
 KEYS: dict[str, KeySpec] = {}
 
 
-def register_keys(specs: dict[str, KeySpec], overwrite: bool = False) -> None:
+def register_keys(specs: dict[str, KeySpec], overwrite: bool = False, algorithm_keys: bool = False) -> None:
+    """Add keys. `algorithm_keys=True` marks them as read by an algorithm or its networks (not by the env or the
+    trainer and its parts): a run names those of them that its algorithm and networks do not read
+    (`unread_algorithm_keys`)."""
     for name, spec in specs.items():
+        if algorithm_keys:
+            spec = replace(spec, algorithm_key=True)
         if name in KEYS and not overwrite and KEYS[name] != spec:
             raise ValueError(f"config key {name!r} is already registered with a different spec")
         KEYS[name] = spec
@@ -75,6 +81,10 @@ register_keys({
     "env_kwargs": _spec("dict", doc="extra keyword arguments for the env factory"),
     "vector_env_num": _spec("int", **POS_INT),
     "vector_env_type": _spec("str", *_choice("sync", "async")),
+})
+
+# What the algorithms and their networks read (each algorithm declares which of these it reads: keys_read)
+register_keys({
     # networks
     "value_func_name": _spec("str"), "value_func_type": _spec("str"),
     "value_hidden_sizes": _spec("int_list", **HIDDEN),
@@ -181,6 +191,9 @@ register_keys({
     "actor_entropy_samples": _spec("int", allowed="an integer >= 2", check=lambda v: v >= 2,
                                    doc="chains per state for the kernel entropy"),
     "actor_entropy_bandwidth": _spec("float", **POS_FLOAT, doc="kernel bandwidth in action units"),
+}, algorithm_keys=True)
+
+register_keys({
     # training loop
     "trainer": _spec("str"),
     "max_iteration": _spec("int", **POS_INT),
@@ -290,6 +303,15 @@ def validate_config(kwargs: dict[str, Any], allow_derived: bool = False) -> dict
             out[key] = list(value)
     _check_relations(out)
     return out
+
+
+def unread_algorithm_keys(given: Iterable[str], keys_read: Iterable[str] | None) -> list[str]:
+    """The given algorithm keys (`algorithm_key`) outside `keys_read`, what the algorithm declares that it and its
+    networks read: they would change nothing. An algorithm that declares nothing (None, a plugin) is not checked."""
+    if keys_read is None:
+        return []
+    read = set(keys_read)
+    return sorted(k for k in given if k in KEYS and KEYS[k].algorithm_key and k not in read)
 
 
 def check_mirror_signs(obs_signs: Any, act_signs: Any, obsv_dim: int, action_dim: int
