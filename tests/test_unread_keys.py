@@ -4,6 +4,7 @@ and a key it says it reads changes something)."""
 from __future__ import annotations
 
 import glob
+import json
 import os
 import runpy
 import warnings
@@ -178,3 +179,21 @@ def test_a_registered_algorithm_key_is_checked():
         assert unread_algorithm_keys(["my_plugin_rate"], {"tau"}) == ["my_plugin_rate"]
     finally:
         del KEYS["my_plugin_rate"]
+
+
+def test_a_resumed_run_warns_of_nothing(tmp_path):
+    """config.json records the networks' arguments, but not those without effect (another schedule's): resuming
+    a DSAC-D run gives no warning."""
+    from gops_dsacd.train import train
+    from gops_dsacd.utils.cli import parse_args
+
+    script = os.path.join(ROOT, "example_train/dsac_d/dsac_d_diffusion_pendulum_offserial.py")
+    kw = _script_kwargs(script, tmp_path, max_iteration=2, buffer_warm_size=32, replay_batch_size=32,
+                        eval_interval=2, num_eval_episode=1, apprfunc_save_interval=2, policy_num_steps=2,
+                        value_num_steps=2, value_hidden_sizes=[8], policy_hidden_sizes=[8], entropy_num_samples=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnreadKeyWarning)
+        folder = train(kw)["save_folder"]
+        build(parse_args({}, ["--resume", folder, "--max_iteration", "4"]))
+    recorded = json.load(open(os.path.join(folder, "config.json")))
+    assert "policy_beta_max" in recorded and "policy_beta_start" not in recorded  # the VP schedule's, not linear's

@@ -200,11 +200,13 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         self.policy_update_start = kwargs.get("policy_update_start", 0)
         self.device = get_device(kwargs.get("enable_cuda", False))
         self.networks = container_cls(**kwargs).to(self.device)
-        self.network_args = network_config_keys(kwargs)  # what the networks were built with: for config.json
         unused = {f"{key}_{arg}" for key, net in (("value", self.networks.q1), ("policy", self.networks.policy))
                   for arg in getattr(net, "unused_args", ())}  # constructor arguments without effect here
+        # what the networks were built with, for config.json; not the arguments without effect, so that a resumed
+        # run's config.json holds no key that the unread-key warning would name
+        self.network_args = {k: v for k, v in network_config_keys(kwargs).items() if k not in unused}
         self.keys_read = {"gamma", "tau", "delay_update", "policy_update_start",
-                          "enable_cuda"} | self.networks.keys_read | (set(self.network_args) - unused)
+                          "enable_cuda"} | self.networks.keys_read | set(self.network_args)
         self.average_target_statistics = False  # DSAC-D: its DVNs' running statistics (utils/common.polyak_update)
         self.target_mirror = None  # (obs signs, act signs) with mirror_target_policy; see next_action
         if kwargs.get("mirror_target_policy", False):
