@@ -289,3 +289,20 @@ def test_diffusion_policy_keeps_both_modes_of_the_bandit_where_the_gaussian_cann
         shares[name] = plot["mode_shares"](acts, [-0.6, 0.6], 0.1)
     assert min(shares["diffusion"]) >= 0.15, shares
     assert max(shares["gaussian"]) >= 0.5 and min(shares["gaussian"]) < 0.15, shares
+
+
+def test_the_actor_step_logs_the_fraction_of_actions_at_the_bound():
+    from gops_dsacd.algorithm.common_parts import at_bound_fraction
+
+    assert at_bound_fraction(torch.tensor([[1.0, 0.5], [-1.0, 0.9995]])).item() == 0.75
+    for algorithm in ("DACER", "DSACD"):
+        over = {"value_func_type": "DIFFUSION", "value_func_name": "DiffusionValueNet", "value_num_steps": 3,
+                "value_hidden_activation": "mish"} if algorithm == "DSACD" else {}
+        alg = make_dacer(algorithm, **over)
+        info = alg.local_update(make_batch(0), 0)  # update 0 is a policy step
+        assert 0.0 <= info["actor_actions_at_bound"] <= 1.0
+        with torch.no_grad():  # drive every chain to the bound: the policy's last layer says "far outside"
+            last = [m for m in alg.networks.policy.modules() if isinstance(m, torch.nn.Linear)][-1]
+            last.weight.zero_()
+            last.bias.fill_(-50.0)
+        assert alg.local_update(make_batch(1), 2)["actor_actions_at_bound"] == 1.0

@@ -371,6 +371,13 @@ def entropy_alpha_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_e
     return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
 
 
+def at_bound_fraction(action: torch.Tensor) -> torch.Tensor:
+    """The fraction of action entries at the box bound (|a| >= 0.999). A diffusion chain clips its x0 prediction to
+    the box, and with policy_clip_gradient="hard" no gradient comes back from outside: a policy whose actions all sit
+    there stops learning (docs/results.md, DSAC-D on Hopper); this logged fraction shows it."""
+    return (action.abs() >= 0.999).float().mean()
+
+
 def to_floats(logs: dict[str, torch.Tensor]) -> dict[str, float]:
     """Logged scalars as floats with one device synchronisation (one .tolist()) instead of one .item() each."""
     values = torch.stack([torch.as_tensor(v, dtype=torch.float32).detach().reshape(()) for v in logs.values()])

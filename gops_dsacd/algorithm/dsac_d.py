@@ -33,7 +33,8 @@ from typing import Any
 import torch
 
 from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
-                                               policy_has_log_prob, refuse_actor_entropy_weight, to_floats)
+                                               at_bound_fraction, policy_has_log_prob, refuse_actor_entropy_weight,
+                                               to_floats)
 from gops_dsacd.utils.distributional import ema_of_mean
 
 DSACD_DEFAULTS: dict[str, Any] = {
@@ -113,8 +114,9 @@ class DSACD(DelayedActorCriticAlgorithm):
                 if self.actor_loss_kind == "weighted_denoising":  # not the paper's (docs/diffusion.md)
                     loss_pi, logs["actor_weight_ess"] = self.weighted_denoising_loss(obs, n.estimate_q)
                 else:
-                    loss_pi, q = self.reparameterised_actor_loss(obs)
+                    loss_pi, q, new_act = self.reparameterised_actor_loss(obs)
                     logs["q_mean"] = q.mean()
+                    logs["actor_actions_at_bound"] = at_bound_fraction(new_act)
                 loss_pi.backward()
             logs["loss_actor"] = loss_pi
         if self.auto_alpha and self.is_alpha_step(iteration):
@@ -155,12 +157,12 @@ class DSACD(DelayedActorCriticAlgorithm):
         return n.q1.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target) + \
             n.q2.loss(obs, act, z0, update_stats=update_from_targets, mean_target=mean_target)
 
-    def reparameterised_actor_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(-mean min_k Q_k(s, a_theta(s)), the min Q detached); call with the critics frozen."""
+    def reparameterised_actor_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(-mean min_k Q_k(s, a_theta(s)), the min Q and the actions, detached); call with the critics frozen."""
         n = self.networks
         new_act, _ = n.sample_action(obs)
         q = torch.min(n.q1.mean_q(obs, new_act), n.q2.mean_q(obs, new_act))  # estimate_q is no_grad: not here
-        return -q.mean(), q.detach()
+        return -q.mean(), q.detach(), new_act.detach()
 
     @torch.no_grad()
     def reward_scale_targets(self, rew: torch.Tensor, done: torch.Tensor) -> torch.Tensor:

@@ -19,7 +19,8 @@ from typing import Any
 import torch
 
 from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
-                                               entropy_alpha_loss, require_networks, target_entropy, to_floats)
+                                               at_bound_fraction, entropy_alpha_loss, require_networks,
+                                               target_entropy, to_floats)
 from gops_dsacd.utils.distributional import bounded_target, dsact_critic_loss, ema_of_mean, sample_clipped_normal
 from gops_dsacd.utils.kde_entropy import kde_entropy
 
@@ -90,6 +91,8 @@ class DSACT(DelayedActorCriticAlgorithm):
                     new_act, log_prob = n.sample_action(obs)
                     q = torch.min(n.q1(obs, new_act)[..., 0], n.q2(obs, new_act)[..., 0])
                     loss_pi = -q.mean() if log_prob is None else (alpha * log_prob - q).mean()
+                    if log_prob is None:  # a diffusion policy: its clipped chain can stick at the bound
+                        logs["actor_actions_at_bound"] = at_bound_fraction(new_act.detach())
                 loss_pi.backward()
             logs["loss_actor"] = loss_pi
             if log_prob is not None:
