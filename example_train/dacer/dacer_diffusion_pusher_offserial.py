@@ -28,6 +28,7 @@ KWARGS = {
     "policy_beta_min": 0.1,
     "policy_beta_max": 10.0,
     "policy_compile_chain": True,  # one torch.compile graph per chain: faster after 1-3 min of compiling, once per machine
+    "policy_clip_gradient": "inward",  # a chain stuck at the action bound can come back (docs/results.md)
     "value_learning_rate": 0.0001,
     "policy_learning_rate": 0.0001,
     "alpha_learning_rate": 0.03,
