@@ -145,7 +145,8 @@ def test_config_json_records_network_defaults_so_a_changed_default_still_rebuild
     cfg = json.load(open(os.path.join(kw["save_folder"], "config.json")))
     assert cfg["value_func_name"] == "DiffusionValueNet" and cfg["policy_func_name"] == "DiffusionNet"
     assert cfg["value_mean_head_body"] == "separate" and cfg["value_hidden_activation"] == "mish"
-    assert cfg["value_sample_clip"] == 5.0 and cfg["value_ddim_steps"] is None and cfg["policy_compile_chain"] is False
+    assert cfg["value_sample_clip"] == 5.0 and cfg["policy_compile_chain"] is False
+    assert "value_ddim_steps" not in cfg  # no effect with the mean-head estimator: not recorded (unread keys)
     validate_config(cfg, allow_derived=True)  # every recorded key is a known key with an allowed value
     old = APPRFUNC_REGISTRY.snapshot()
     try:

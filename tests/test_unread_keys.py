@@ -173,12 +173,12 @@ def test_an_algorithm_that_declares_nothing_is_not_checked():
 
 
 def test_a_registered_algorithm_key_is_checked():
-    register_keys({"my_plugin_rate": KEYS["tau"]}, algorithm_keys=True)
+    register_keys({"my_plugin_alg_rate": KEYS["tau"]}, algorithm_keys=True)
     try:
-        assert KEYS["my_plugin_rate"].algorithm_key
-        assert unread_algorithm_keys(["my_plugin_rate"], {"tau"}) == ["my_plugin_rate"]
+        assert KEYS["my_plugin_alg_rate"].algorithm_key
+        assert unread_algorithm_keys(["my_plugin_alg_rate"], {"tau"}) == ["my_plugin_alg_rate"]
     finally:
-        del KEYS["my_plugin_rate"]
+        del KEYS["my_plugin_alg_rate"]
 
 
 def test_a_resumed_run_warns_of_nothing(tmp_path):
