@@ -16,7 +16,7 @@ from gops_dsacd.create_pkg.create_sampler import SAMPLER_REGISTRY, create_sample
 from gops_dsacd.create_pkg.create_trainer import TRAINER_REGISTRY, create_trainer
 from gops_dsacd.create_pkg.registry import UnknownNameError
 from gops_dsacd.utils.cli import parse_args
-from gops_dsacd.utils.config import ConfigError, unread_algorithm_keys, validate_config
+from gops_dsacd.utils.config import RAY_DEFAULTS, RAY_TRAINERS, ConfigError, unread_algorithm_keys, validate_config
 from gops_dsacd.utils.init_args import TRAINING_DEFAULTS, init_args, make_results_folder, save_config
 
 
@@ -56,12 +56,19 @@ class UnreadKeyWarning(UserWarning):
 
 def warn_unread_keys(given: list[str], alg: Any, args: dict[str, Any]) -> None:
     """UnreadKeyWarning naming the given algorithm keys that this algorithm and its networks do not read (keys of
-    another algorithm's script after --algorithm, or of a network type not chosen): they change nothing."""
+    another algorithm's script after --algorithm, or of a network type not chosen), and the Ray trainers' keys
+    given to another trainer: they change nothing."""
     unread = unread_algorithm_keys(given, getattr(alg, "keys_read", None))
     if unread:
         value, policy = (f"{args.get(k + '_func_type')}/{args.get(k + '_func_name')}" for k in ("value", "policy"))
         warnings.warn(f"{args['algorithm']} with value network {value} and policy {policy} does not read "
                       f"{', '.join(unread)}: {'this key changes' if len(unread) == 1 else 'these keys change'} "
+                      "nothing in this run", UnreadKeyWarning, stacklevel=3)
+    trainer = args.get("trainer", TRAINING_DEFAULTS["trainer"])
+    ray_keys = sorted(k for k in given if k in RAY_DEFAULTS)
+    if ray_keys and trainer not in RAY_TRAINERS:
+        warnings.warn(f"trainer {trainer!r} does not read {', '.join(ray_keys)}: only the Ray trainers "
+                      f"({', '.join(RAY_TRAINERS)}) do; {'it changes' if len(ray_keys) == 1 else 'they change'} "
                       "nothing in this run", UnreadKeyWarning, stacklevel=3)
 
 

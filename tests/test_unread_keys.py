@@ -197,3 +197,10 @@ def test_a_resumed_run_warns_of_nothing(tmp_path):
         build(parse_args({}, ["--resume", folder, "--max_iteration", "4"]))
     recorded = json.load(open(os.path.join(folder, "config.json")))
     assert "policy_beta_max" in recorded and "policy_beta_start" not in recorded  # the VP schedule's, not linear's
+
+
+def test_ray_keys_with_the_serial_trainer_are_named(tmp_path):
+    script = os.path.join(ROOT, "example_train/sac/sac_mlp_pendulum_offserial.py")
+    with pytest.warns(UnreadKeyWarning, match=r"trainer 'off_serial_trainer' does not read num_buffers, "
+                                               r"num_samplers: only the Ray trainers"):
+        build(_script_kwargs(script, tmp_path, num_samplers=3, num_buffers=2))
