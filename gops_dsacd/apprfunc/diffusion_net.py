@@ -412,9 +412,12 @@ class DiffusionValueNet(nn.Module):
         self._ddim_plans: dict[int, list[tuple[int, float, float, float, float]]] = {}
         self._starts: dict[tuple[int, torch.device, torch.dtype], torch.Tensor] = {}
         # taken, but without effect with these choices (train warns when a user sets one: config.unread keys)
-        self.unused_args = unused_schedule_args(schedule) | ({"norm_min_std"} if fixed else {"norm_scale", "norm_shift"})
-        self.unused_args |= {"sample_mean": {"ddim_steps"}, "ddim_few_step": set()}.get(
-            mean_estimator, {"mean_samples", "ddim_steps"})
+        self.unused_args = unused_schedule_args(schedule)
+        self.unused_args |= {"norm_min_std"} if fixed else {"norm_scale", "norm_shift"}
+        if mean_estimator != "ddim_few_step":
+            self.unused_args.add("ddim_steps")
+        if mean_estimator not in ("sample_mean", "ddim_few_step"):
+            self.unused_args.add("mean_samples")
         if mean_estimator != "mean_head":
             self.unused_args |= {"mean_head_body", "mean_head_weight"}
 

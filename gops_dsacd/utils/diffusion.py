@@ -18,15 +18,15 @@ from torch import nn
 from torch.nn import functional as F
 
 EpsFn = Callable[[torch.Tensor, "int | torch.Tensor"], torch.Tensor]
-SCHEDULES = ("vp", "linear", "cosine")
 SCHEDULE_ARGS = {"vp": ("beta_min", "beta_max"), "linear": ("beta_start", "beta_end"), "cosine": ("cosine_s",)}
+SCHEDULES = tuple(SCHEDULE_ARGS)
+CLIP_GRADIENTS = ("hard", "inward")
+Box = tuple[float | torch.Tensor, float | torch.Tensor]  # clip bounds: numbers or 0-d tensors (the DVN's window)
 
 
 def unused_schedule_args(schedule: str) -> set[str]:
     """The schedule arguments that `schedule` does not use (the other schedules' own)."""
     return {a for name, args in SCHEDULE_ARGS.items() if name != schedule for a in args}
-CLIP_GRADIENTS = ("hard", "inward")
-Box = tuple[float | torch.Tensor, float | torch.Tensor]  # clip bounds: numbers or 0-d tensors (the DVN's window)
 
 
 class _InwardClamp(torch.autograd.Function):
