@@ -64,6 +64,7 @@ def test_posterior_is_the_gaussian_conditional() -> None:
 
 
 def test_time_embedding_table_matches_per_step_calls() -> None:
+    torch.manual_seed(0)  # its weights must not depend on which tests ran before (allclose's atol is 1e-8)
     emb = TimeEmbedding(20, 16)
     t = torch.tensor([0, 5, 19])
     assert emb(t).shape == (3, 16) and torch.allclose(emb.table()[t], emb(t))
