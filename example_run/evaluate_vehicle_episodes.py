@@ -1,5 +1,7 @@
 """Fresh episodes of a policy trained on either vehicle scenario: randomised starts (and, on the crossroads, drawn
-styles) from seeds that no training or evaluation used (50 000 onwards by default); return, collisions, off road.
+styles) from seeds that no training or evaluation used (50 000 onwards by default); return, collisions, off road,
+and the steady-state lateral error (mean |lateral offset| after --transient seconds, over the runs without
+collision; on the static obstacle it includes the pass itself).
 
     python example_run/evaluate_vehicle_episodes.py results/veh_meeting_crossroad/DSACD_<time> --episodes 90
     python example_run/evaluate_vehicle_episodes.py <folder> --iteration last --stochastic
@@ -26,24 +28,30 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic mode")
     p.add_argument("--seed", type=int, default=analysis.FRESH_SEED, help="first episode seed")
+    p.add_argument("--transient", type=float, default=3.0, help="seconds left out of the steady-state error")
     p.add_argument("--out", default=None, help="CSV path")
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error(f"--episodes {a.episodes}: allowed: an integer >= 1")
+    if not a.transient >= 0.0:
+        p.error(f"--transient {a.transient}: allowed: a number of seconds >= 0")
     args, alg, path = load_policy(a.folder, a.iteration)
     if args["env_id"] not in ENV_IDS:
         raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; allowed: {', '.join(ENV_IDS)}")
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
-    result = analysis.fresh_episodes(env, analysis.network_policy(alg.networks, not a.stochastic), a.episodes, a.seed)
+    result = analysis.fresh_episodes(env, analysis.network_policy(alg.networks, not a.stochastic), a.episodes, a.seed,
+                                     a.transient)
     mode = "stochastic" if a.stochastic else "deterministic"
     name = os.path.splitext(os.path.basename(path))[0]
     out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}.csv")
-    analysis.write_csv(out, ["seed", "return", "steps", "collision", "off_road"],
-                       [[a.seed + k, r["return"], len(r["rew"]), int(r["collision"]), int(r["off_road"])]
+    analysis.write_csv(out, ["seed", "return", "steps", "collision", "off_road", "steady_lateral_error_cm"],
+                       [[a.seed + k, r["return"], len(r["rew"]), int(r["collision"]), int(r["off_road"]),
+                         100.0 * analysis.steady_lateral_error(r, a.transient)]
                         for k, r in enumerate(result["runs"])])
     print(f"{args['algorithm']} ({name}), {a.episodes} fresh {mode} episodes from seed {a.seed}: return "
           f"{result['mean_return']:.1f} +- {result['std_return']:.1f}, collisions {result['collisions']}, "
-          f"off road {result['off_road']}; {out}")
+          f"off road {result['off_road']}, steady-state lateral error {result['steady_lateral_error_cm']:.1f} cm "
+          f"(after {a.transient:g} s); {out}")
     return result
 
 

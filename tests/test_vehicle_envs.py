@@ -3,6 +3,7 @@ behaviour (a swerve passes the obstacle, driving straight hits it; each style re
 should), exact state restore, rendering, both registries, and the analysis tools on scripted policies."""
 from __future__ import annotations
 
+import math
 import os
 import re
 import warnings
@@ -375,3 +376,16 @@ def test_fresh_episodes_count_collisions_of_a_straight_policy_and_none_of_a_swer
     assert swerve["mean_return"] > straight["mean_return"] and straight["returns"].shape == (3,)
     assert [r["x"][0] for r in swerve["runs"]] == [r["x"][0] for r in analysis.fresh_episodes(
         env, analysis.scripted_swerve(env, 1), 3)["runs"]]  # same seeds, same starts
+
+
+def test_fresh_episodes_steady_lateral_error_of_a_lane_keeper_and_of_a_drift():
+    env = create_env(env_id="veh_meeting_crossroad")
+    keeper = analysis.fresh_episodes(env, analysis.scripted_yield(env), 3)
+    assert keeper["collisions"] == 0 and 0.0 <= keeper["steady_lateral_error_cm"] < 10.0
+    run = {"dt": 0.1, "collision": False, "lateral_offset": np.r_[np.full(30, 9.0), np.full(10, -0.2)]}
+    assert analysis.steady_lateral_error(run, 3.0) == pytest.approx(0.2)  # the first 3 s are left out
+    assert math.isnan(analysis.steady_lateral_error({**run, "collision": True}))
+    assert math.isnan(analysis.steady_lateral_error({**run, "lateral_offset": np.zeros(30)}))
+    static = create_env(env_id="veh_meeting_static_obstacle")
+    straight = analysis.fresh_episodes(static, analysis.scripted_swerve(static, 0), 2)
+    assert straight["collisions"] == 2 and math.isnan(straight["steady_lateral_error_cm"])  # every run collided

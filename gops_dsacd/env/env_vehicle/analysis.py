@@ -129,15 +129,32 @@ def write_csv(path: str, header: Sequence[str], rows: Sequence[Sequence[Any]]) -
 FRESH_SEED = 50_000  # episode seeds from here: above every seed training (seed + k) and evaluation use
 
 
-def fresh_episodes(env: Any, policy: Policy, n: int, seed: int = FRESH_SEED) -> dict[str, Any]:
+def steady_lateral_error(run: dict[str, Any], transient_s: float = 3.0) -> float:
+    """Mean |lateral offset| (m) of one rollout after the first transient_s seconds; NaN for a run that collided
+    or ended before then (its offsets say nothing about tracking)."""
+    skip = int(round(transient_s / run["dt"]))
+    if run["collision"] or len(run["lateral_offset"]) <= skip:
+        return math.nan
+    return float(np.mean(np.abs(run["lateral_offset"][skip:])))
+
+
+def _mean_cm(values: Sequence[float]) -> float:
+    finite = [v for v in values if not math.isnan(v)]
+    return 100.0 * float(np.mean(finite)) if finite else math.nan
+
+
+def fresh_episodes(env: Any, policy: Policy, n: int, seed: int = FRESH_SEED,
+                   transient_s: float = 3.0) -> dict[str, Any]:
     """n episodes of either scenario from seeds seed, seed + 1, ... (randomised starts, drawn styles): return
-    (mean, std), collision and off-road counts. torch is seeded so that a stochastic network policy repeats."""
+    (mean, std), collision and off-road counts, and the steady-state lateral error (`steady_lateral_error`, mean
+    over the runs without collision, cm). torch is seeded so that a stochastic network policy repeats."""
     torch.manual_seed(seed)
     runs = [rollout(env, policy, seed + k) for k in range(n)]
     returns = np.asarray([r["return"] for r in runs])
     return {"runs": runs, "returns": returns, "mean_return": float(returns.mean()),
             "std_return": float(returns.std()), "collisions": sum(r["collision"] for r in runs),
-            "off_road": sum(r["off_road"] for r in runs)}
+            "off_road": sum(r["off_road"] for r in runs),
+            "steady_lateral_error_cm": _mean_cm([steady_lateral_error(r, transient_s) for r in runs])}
 
 
 # ---------------------------------------------------------------------- scenario 1: static obstacle
@@ -253,12 +270,9 @@ def crossroad_runs(env: Any, policy: Policy, n_per_style: int, seed: int = 0, tr
     for j, style in enumerate(styles):
         runs = [rollout(env, policy, seed + 1 + j * n_per_style + k, {**start, "style": style}, gamma)
                 for k in range(n_per_style)]
-        skip = int(round(transient_s / env.unwrapped.dt))
-        ok = [r for r in runs if not r["collision"] and len(r["lateral_offset"]) > skip]
-        steady = [float(np.mean(np.abs(r["lateral_offset"][skip:]))) for r in ok]
         per_style[style] = {
             "runs": runs,
-            "steady_lateral_error_cm": 100.0 * float(np.mean(steady)) if steady else math.nan,
+            "steady_lateral_error_cm": _mean_cm([steady_lateral_error(r, transient_s) for r in runs]),
             "collision_rate": float(np.mean([r["collision"] for r in runs])),
             "off_road_rate": float(np.mean([r["off_road"] for r in runs])),
             "mean_return": float(np.mean([r["return"] for r in runs])),
