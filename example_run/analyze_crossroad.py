@@ -1,7 +1,8 @@
 """Scenario 2 analysis: per style of the surrounding vehicle (aggressive, normal, conservative), rollouts of a
 trained policy from one start state: steady-state tracking error (mean |lateral offset| after the transient, cm),
-collision rate and return; trajectory and speed plots per style; the critic's return distribution at the start
-(samples of a DSAC-D diffusion value network, or a DSAC-T Gaussian) beside the Monte-Carlo returns per style.
+collision rate and return; trajectory plots per style, speed and lateral offset over time (speeds.png); the
+critic's return distribution at the start (samples of a DSAC-D diffusion value network, or a DSAC-T Gaussian)
+beside the Monte-Carlo returns per style.
 
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time> --runs 20
     python example_run/analyze_crossroad.py <folder> --stochastic --transient 3.0 --seed 4

@@ -292,7 +292,8 @@ def write_crossroad_csv(result: dict[str, Any], path: str) -> str:
 
 
 def plot_crossroad(result: dict[str, Any], trajectories_png: str, speeds_png: str, title: str = "") -> tuple[str, str]:
-    """Per style (one column each): both vehicles' paths over the crossing, and the ego's speed with the other's."""
+    """Per style (one column each): both vehicles' paths over the crossing (trajectories_png); the ego's speed
+    with the other's, and below it the ego's lateral offset from its lane centre over time (speeds_png)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -323,16 +324,25 @@ def plot_crossroad(result: dict[str, Any], trajectories_png: str, speeds_png: st
     fig.savefig(trajectories_png, dpi=110)
     plt.close(fig)
 
-    fig, axes = plt.subplots(1, len(styles), figsize=(4.2 * len(styles), 3.4), squeeze=False, sharey=True)
-    for ax, style in zip(axes[0], styles):
+    # second row: the ego's lateral offset over time, the quantity of the steady-state error (invisible at the
+    # scale of the paths above)
+    fig, axes = plt.subplots(2, len(styles), figsize=(4.2 * len(styles), 6.4), squeeze=False, sharey="row",
+                             sharex=True)
+    for col, style in enumerate(styles):
+        ax, lat = axes[0][col], axes[1][col]
         for r in result["styles"][style]["runs"]:
             t = np.arange(len(r["u"])) * r["dt"]
             ax.plot(t, r["u"], color="#1f77b4", lw=0.8, alpha=0.6)
             ax.plot(t, r["others"][:, 3], color=STYLE_COLOURS[style], lw=0.8, alpha=0.6)
-        ax.set_title(f"{style}: ego (blue), other ({STYLE_COLOURS[style]})", fontsize=9)
-        ax.set_xlabel("t [s]")
-        ax.grid(alpha=0.3)
+            lat.plot(t[1:], 100.0 * r["lateral_offset"], color="#1f77b4", lw=0.8, alpha=0.6)
+        ax.set_title(f"{style}: ego (blue), the other vehicle (colour)", fontsize=9)
+        lat.axvline(result.get("transient_s", 0.0), color="k", lw=0.8, ls="--")
+        lat.axhline(0.0, color="k", lw=0.5)
+        lat.set_xlabel("t [s]")
+        for a in (ax, lat):
+            a.grid(alpha=0.3)
     axes[0][0].set_ylabel("speed [m/s]")
+    axes[1][0].set_ylabel("ego lateral offset [cm]\n(dashed: end of the transient)")
     fig.tight_layout()
     fig.savefig(speeds_png, dpi=110)
     plt.close(fig)
