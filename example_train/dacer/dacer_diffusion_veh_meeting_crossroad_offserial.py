@@ -2,8 +2,9 @@
 (env_id veh_meeting_crossroad): drive through an intersection while a vehicle of a hidden style crosses.
 
 A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps; the
-learning rates are those that kept DSAC-T stable here (not yet measured with this algorithm on this task). Run
-with OMP_NUM_THREADS=1 on a small CPU. Then
+learning rates are those that kept DSAC-T stable here. Measured (docs/results.md, seed 0, 30 000 iterations,
+18 minutes beside another run): no collision in 90 fresh episodes, 13 cm of steady-state lateral error (44 cm
+with the env's default lateral weight). Run with OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DACER_<time>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dacer/dacer_diffusion_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1
@@ -12,6 +13,10 @@ from gops_dsacd.train import main
 
 KWARGS = {
     "env_id": "veh_meeting_crossroad",
+    # The lateral tracking weight 10 times the env's default (0.1 per m^2): with 0.1 a 30 cm offset costs 0.009 a
+    # step and the policies kept 23 to 130 cm off the lane centre; with 1.0 DSAC-T, DACER and DSAC-D kept 4 to
+    # 33 cm at 30 000 iterations (docs/results.md, "Crossroads: a larger lateral weight")
+    "env_kwargs": {"reward_weights": {"lateral": 1.0}},
     "algorithm": "DACER",
     "enable_cuda": False,
     "seed": 0,

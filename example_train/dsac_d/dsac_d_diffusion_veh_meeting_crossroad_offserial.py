@@ -2,8 +2,9 @@
 (env_id veh_meeting_crossroad): drive through an intersection while a vehicle of a hidden style crosses.
 
 A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps; the
-learning rates are those that kept DSAC-T stable here; results of this script: docs/results.md. Run
-with OMP_NUM_THREADS=1 on a small CPU. Then
+learning rates are those that kept DSAC-T stable here; results of this script: docs/results.md (at 30 000
+iterations, seeds 0 and 1, about 24 minutes each beside another run: no collision in 90 fresh episodes, 17 and
+18 cm of steady-state lateral error). Run with OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsac_d/dsac_d_diffusion_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1
@@ -12,6 +13,10 @@ from gops_dsacd.train import main
 
 KWARGS = {
     "env_id": "veh_meeting_crossroad",
+    # The lateral tracking weight 10 times the env's default (0.1 per m^2): with 0.1 a 30 cm offset costs 0.009 a
+    # step and the policies kept 23 to 130 cm off the lane centre; with 1.0 DSAC-T, DACER and DSAC-D kept 4 to
+    # 33 cm at 30 000 iterations (docs/results.md, "Crossroads: a larger lateral weight")
+    "env_kwargs": {"reward_weights": {"lateral": 1.0}},
     "algorithm": "DSACD",
     "enable_cuda": False,
     "seed": 0,
