@@ -2,8 +2,10 @@
 scenario (env_id veh_meeting_static_obstacle): pass an obstacle on the reference line on the left or the right.
 
 A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps; the
-learning rates are those that kept DSAC-T stable here; results of this script: docs/results.md. Run
-with OMP_NUM_THREADS=1 on a small CPU. Then
+learning rates are those that kept DSAC-T stable here; results of this script: docs/results.md (with the inward
+clip gradient, 20 000 iterations, seeds 0 and 1, about 17 minutes each beside another run: no collision in 100
+fresh episodes, returns -33.3 and -44.2). Adding the mirror keys of that section gave -29.3 and -27.5. Run with
+OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACD_<time>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsac_d/dsac_d_diffusion_veh_meeting_static_obstacle_offserial.py --max_iteration 40000 --seed 1
@@ -45,6 +47,9 @@ KWARGS = {
     "policy_schedule": "vp",
     "policy_beta_min": 0.1,
     "policy_beta_max": 10.0,
+    # a chain at the action bound keeps a gradient: best evaluations -33.1 and -44.2 in seeds 0 and 1 against -59.7
+    # and -54.4 with the hard clip (docs/results.md, "Static obstacle: the paper's actor with the inward clip")
+    "policy_clip_gradient": "inward",
     "value_learning_rate": 3e-4,
     "policy_learning_rate": 3e-4,
     "alpha_learning_rate": 0.03,
