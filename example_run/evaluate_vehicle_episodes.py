@@ -46,8 +46,8 @@ def main(argv: list[str] | None = None) -> dict:
     out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}.csv")
     analysis.write_csv(out, ["seed", "return", "steps", "collision", "off_road", "steady_lateral_error_cm"],
                        [[a.seed + k, r["return"], len(r["rew"]), int(r["collision"]), int(r["off_road"]),
-                         100.0 * analysis.steady_lateral_error(r, a.transient)]
-                        for k, r in enumerate(result["runs"])])
+                         100.0 * lat]
+                        for k, (r, lat) in enumerate(zip(result["runs"], result["steady_lateral_errors"]))])
     print(f"{args['algorithm']} ({name}), {a.episodes} fresh {mode} episodes from seed {a.seed}: return "
           f"{result['mean_return']:.1f} +- {result['std_return']:.1f}, collisions {result['collisions']}, "
           f"off road {result['off_road']}, steady-state lateral error {result['steady_lateral_error_cm']:.1f} cm "

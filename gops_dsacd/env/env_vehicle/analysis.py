@@ -146,15 +146,17 @@ def _mean_cm(values: Sequence[float]) -> float:
 def fresh_episodes(env: Any, policy: Policy, n: int, seed: int = FRESH_SEED,
                    transient_s: float = 3.0) -> dict[str, Any]:
     """n episodes of either scenario from seeds seed, seed + 1, ... (randomised starts, drawn styles): return
-    (mean, std), collision and off-road counts, and the steady-state lateral error (`steady_lateral_error`, mean
-    over the runs without collision, cm). torch is seeded so that a stochastic network policy repeats."""
+    (mean, std), collision and off-road counts, and the steady-state lateral error (`steady_lateral_error`: per
+    run in m, NaN where it collided; their mean over the others in cm). torch is seeded so that a stochastic
+    network policy repeats."""
     torch.manual_seed(seed)
     runs = [rollout(env, policy, seed + k) for k in range(n)]
     returns = np.asarray([r["return"] for r in runs])
+    lateral = [steady_lateral_error(r, transient_s) for r in runs]
     return {"runs": runs, "returns": returns, "mean_return": float(returns.mean()),
             "std_return": float(returns.std()), "collisions": sum(r["collision"] for r in runs),
-            "off_road": sum(r["off_road"] for r in runs),
-            "steady_lateral_error_cm": _mean_cm([steady_lateral_error(r, transient_s) for r in runs])}
+            "off_road": sum(r["off_road"] for r in runs), "steady_lateral_errors": lateral,
+            "steady_lateral_error_cm": _mean_cm(lateral)}
 
 
 # ---------------------------------------------------------------------- scenario 1: static obstacle
@@ -336,7 +338,7 @@ def plot_crossroad(result: dict[str, Any], trajectories_png: str, speeds_png: st
             ax.plot(t, r["others"][:, 3], color=STYLE_COLOURS[style], lw=0.8, alpha=0.6)
             lat.plot(t[1:], 100.0 * r["lateral_offset"], color="#1f77b4", lw=0.8, alpha=0.6)
         ax.set_title(f"{style}: ego (blue), the other vehicle (colour)", fontsize=9)
-        lat.axvline(result.get("transient_s", 0.0), color="k", lw=0.8, ls="--")
+        lat.axvline(result["transient_s"], color="k", lw=0.8, ls="--")
         lat.axhline(0.0, color="k", lw=0.5)
         lat.set_xlabel("t [s]")
         for a in (ax, lat):
