@@ -2,13 +2,14 @@
 scenario (env_id veh_meeting_static_obstacle): pass an obstacle on the reference line on the left or the right.
 
 A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps; the
-learning rates are those that kept DSAC-T stable here; results of this script: docs/results.md (with the inward
-clip gradient, 20 000 iterations, seeds 0 and 1, about 17 minutes each beside another run: no collision in 100
-fresh episodes, returns -33.3 and -44.2). Adding the mirror keys of that section gave -29.3 and -27.5. Run with
+learning rates are those that kept DSAC-T stable here. Results of this script (docs/results.md, "four seeds of the
+DSAC-D script"): 40 000 iterations, about 25 minutes beside another run; seeds 0 to 3 had no collision in 100
+fresh episodes (returns -29.7, -40.0, -40.1, -32.3), against two of four at 20 000 iterations and two of four for
+DSAC-T's script at 40 000. Each network passes on one side; the side changes during training. Run with
 OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACD_<time>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
-    python example_train/dsac_d/dsac_d_diffusion_veh_meeting_static_obstacle_offserial.py --max_iteration 40000 --seed 1
+    python example_train/dsac_d/dsac_d_diffusion_veh_meeting_static_obstacle_offserial.py --max_iteration 60000 --seed 1
 """
 from gops_dsacd.train import main
 
@@ -68,7 +69,7 @@ KWARGS = {
     "bounded_target": False,
     "target_entropy_term": "none",
     "trainer": "off_serial_trainer",
-    "max_iteration": 20000,
+    "max_iteration": 40000,
     "ini_network_dir": None,
     "buffer_name": "replay_buffer",
     "buffer_warm_size": 2000,
