@@ -3,8 +3,8 @@ scenario (env_id veh_meeting_static_obstacle): pass an obstacle on the reference
 
 A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps; the
 learning rates are those that kept DSAC-T stable here. Results of this script (docs/results.md, "four seeds of the
-DSAC-D script"): 40 000 iterations, about 25 minutes beside another run; seeds 0 to 3 had no collision in 100
-fresh episodes (returns -29.7, -40.0, -40.1, -32.3), against two of four at 20 000 iterations and four of six for
+DSAC-D script"): 40 000 iterations, about 25 minutes beside another run; seeds 0 to 4 had no collision in 100
+fresh episodes (returns -29.7, -40.0, -40.1, -32.3, -29.8), against two of four at 20 000 iterations and four of six for
 DSAC-T's script at 40 000. Each network passes on one side; the side changes during training. Run with
 OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACD_<time>
