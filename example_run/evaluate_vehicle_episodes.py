@@ -5,13 +5,21 @@ collision; on the static obstacle it includes the pass itself).
 
     python example_run/evaluate_vehicle_episodes.py results/veh_meeting_crossroad/DSACD_<time> --episodes 90
     python example_run/evaluate_vehicle_episodes.py <folder> --iteration last --stochastic
+    python example_run/evaluate_vehicle_episodes.py <folder> --env_kwargs '{obstacle_offset_range: [-0.6, 0.6]}'
 
-Writes <folder>/fresh_<iteration>_<deterministic|stochastic>.csv (one row per episode) unless --out names a file.
+--env_kwargs (a YAML mapping) changes the scenario's keyword arguments for these episodes only, over those the
+policy was trained with (config.json's env_kwargs): starts, styles or weights the training did not see.
+
+Writes <folder>/fresh_<iteration>_<deterministic|stochastic>.csv (one row per episode; with --env_kwargs,
+fresh_<iteration>_<mode>_env.csv) unless --out names a file.
 """
 from __future__ import annotations
 
 import argparse
 import os
+from typing import Any
+
+import yaml
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
@@ -30,29 +38,51 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed", type=int, default=analysis.FRESH_SEED, help="first episode seed")
     p.add_argument("--transient", type=float, default=3.0, help="seconds left out of the steady-state error")
     p.add_argument("--out", default=None, help="CSV path")
+    p.add_argument("--env_kwargs", default=None,
+                   help="YAML mapping of env keyword arguments over the trained ones, for these episodes only")
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error(f"--episodes {a.episodes}: allowed: an integer >= 1")
     if not a.transient >= 0.0:
         p.error(f"--transient {a.transient}: allowed: a number of seconds >= 0")
+    override = parse_env_kwargs(p, a.env_kwargs)
     args, alg, path = load_policy(a.folder, a.iteration)
     if args["env_id"] not in ENV_IDS:
         raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; allowed: {', '.join(ENV_IDS)}")
-    env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
+    env_kwargs = {**(args.get("env_kwargs") or {}), **override}
+    try:
+        env = create_env(**{**args, "env_kwargs": env_kwargs, "reward_scale": 1.0, "render_mode": None})
+    except (TypeError, ValueError) as e:  # an unknown keyword or a bad value, named by the env
+        raise SystemExit(f"--env_kwargs {a.env_kwargs}: {e}") from None
     result = analysis.fresh_episodes(env, analysis.network_policy(alg.networks, not a.stochastic), a.episodes, a.seed,
                                      a.transient)
     mode = "stochastic" if a.stochastic else "deterministic"
     name = os.path.splitext(os.path.basename(path))[0]
-    out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}.csv")
+    out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}{'_env' if override else ''}.csv")
     analysis.write_csv(out, ["seed", "return", "steps", "collision", "off_road", "steady_lateral_error_cm"],
                        [[a.seed + k, r["return"], len(r["rew"]), int(r["collision"]), int(r["off_road"]),
                          100.0 * lat]
                         for k, (r, lat) in enumerate(zip(result["runs"], result["steady_lateral_errors"]))])
-    print(f"{args['algorithm']} ({name}), {a.episodes} fresh {mode} episodes from seed {a.seed}: return "
+    where = f" with env_kwargs {override}" if override else ""
+    print(f"{args['algorithm']} ({name}), {a.episodes} fresh {mode} episodes from seed {a.seed}{where}: return "
           f"{result['mean_return']:.1f} +- {result['std_return']:.1f}, collisions {result['collisions']}, "
           f"off road {result['off_road']}, steady-state lateral error {result['steady_lateral_error_cm']:.1f} cm "
           f"(after {a.transient:g} s); {out}")
     return result
+
+
+def parse_env_kwargs(p: argparse.ArgumentParser, text: str | None) -> dict[str, Any]:
+    """--env_kwargs as a dict ({} when not given); anything but a YAML mapping with string keys is an error."""
+    if text is None:
+        return {}
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        p.error(f"--env_kwargs {text!r} is not YAML: {e}")
+    if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+        p.error(f"--env_kwargs {text!r}; allowed: a YAML mapping of keyword names to values, e.g. "
+                "'{obstacle_offset_range: [-0.6, 0.6]}'")
+    return value
 
 
 if __name__ == "__main__":

@@ -366,6 +366,16 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
         [folder, "--episodes", "2", "--stochastic", "--out", str(tmp_path / "fresh.csv")])
     assert fresh["returns"].shape == (2,) and 0 <= fresh["collisions"] <= 2
     assert len((tmp_path / "fresh.csv").read_text().splitlines()) == 3
+    if env_id == "veh_meeting_static_obstacle":  # --env_kwargs: other starts than the trained ones
+        evaluate = runpy.run_path(os.path.join(ROOT, "example_run", "evaluate_vehicle_episodes.py"))["main"]
+        assert all(abs(r["others"][0][1]) <= 0.3 for r in fresh["runs"])  # the trained offset range
+        moved = evaluate([folder, "--episodes", "2", "--env_kwargs", "{obstacle_offset_range: [1.5, 1.5]}"])
+        assert [r["others"][0][1] for r in moved["runs"]] == [1.5, 1.5]
+        assert any(f.endswith("_deterministic_env.csv") for f in os.listdir(folder))  # beside, not over, the CSV
+        with pytest.raises(SystemExit, match="obstacle_ofset_range"):  # a misspelt keyword, named
+            evaluate([folder, "--episodes", "1", "--env_kwargs", "{obstacle_ofset_range: [0, 0]}"])
+        with pytest.raises(SystemExit):  # argparse's error: not a mapping
+            evaluate([folder, "--episodes", "1", "--env_kwargs", "[1, 2]"])
 
 
 def test_fresh_episodes_count_collisions_of_a_straight_policy_and_none_of_a_swerve():
