@@ -8,7 +8,9 @@ collision; on the static obstacle it includes the pass itself).
     python example_run/evaluate_vehicle_episodes.py <folder> --env_kwargs '{obstacle_offset_range: [-0.6, 0.6]}'
 
 --env_kwargs (a YAML mapping) changes the scenario's keyword arguments for these episodes only, over those the
-policy was trained with (config.json's env_kwargs): starts, styles or weights the training did not see.
+policy was trained with (config.json's env_kwargs): starts, styles or weights the training did not see. Each
+top-level key replaces the trained one whole: `{reward_weights: {speed: 0.1}}` drops trained reward_weights that
+it does not repeat.
 
 Writes <folder>/fresh_<iteration>_<deterministic|stochastic>.csv (one row per episode; with --env_kwargs,
 fresh_<iteration>_<mode>_env.csv) unless --out names a file.
