@@ -21,11 +21,10 @@ import argparse
 import os
 from typing import Any
 
-import yaml
-
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import run_cli
+from gops_dsacd.utils.cli import parse_value, run_cli
+from gops_dsacd.utils.config import ConfigError, validate_config
 from gops_dsacd.utils.policy_runner import load_policy
 
 ENV_IDS = ("veh_meeting_static_obstacle", "veh_meeting_crossroad")
@@ -74,17 +73,13 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 def parse_env_kwargs(p: argparse.ArgumentParser, text: str | None) -> dict[str, Any]:
-    """--env_kwargs as a dict ({} when not given); anything but a YAML mapping with string keys is an error."""
+    """--env_kwargs as a dict ({} when not given), parsed and checked as training's --env_kwargs is."""
     if text is None:
         return {}
     try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        p.error(f"--env_kwargs {text!r} is not YAML: {e}")
-    if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
-        p.error(f"--env_kwargs {text!r}; allowed: a YAML mapping of keyword names to values, e.g. "
-                "'{obstacle_offset_range: [-0.6, 0.6]}'")
-    return value
+        return validate_config({"env_kwargs": parse_value("env_kwargs", text)})["env_kwargs"]
+    except ConfigError as e:
+        p.error(str(e))
 
 
 if __name__ == "__main__":
