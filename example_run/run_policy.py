@@ -3,7 +3,8 @@
     python example_run/run_policy.py results/gym_pendulum/DSACT_<time>            # best evaluated networks
     python example_run/run_policy.py <folder> --iteration 4000 --episodes 10 --stochastic --video
 
-Writes into <folder>/run_apprfunc_<iteration>/ (or --out): returns.csv/png, episode_<k>_states.csv,
+Writes into <folder>/run_apprfunc_<iteration>/ (with --stochastic run_apprfunc_<iteration>_stochastic/; or
+--out): returns.csv/png, episode_<k>_states.csv,
 episode_<k>_actions.csv, states.png, actions.png and, with --video where the env can render, episode_0.gif.
 """
 from __future__ import annotations

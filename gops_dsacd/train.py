@@ -15,6 +15,7 @@ from gops_dsacd.create_pkg.create_evaluator import EVALUATOR_REGISTRY, create_ev
 from gops_dsacd.create_pkg.create_sampler import SAMPLER_REGISTRY, create_sampler
 from gops_dsacd.create_pkg.create_trainer import TRAINER_REGISTRY, create_trainer
 from gops_dsacd.create_pkg.registry import UnknownNameError
+from gops_dsacd.trainer.off_serial_trainer import NonFiniteError
 from gops_dsacd.utils.cli import parse_args
 from gops_dsacd.utils.config import RAY_DEFAULTS, RAY_TRAINERS, ConfigError, unread_algorithm_keys, validate_config
 from gops_dsacd.utils.init_args import TRAINING_DEFAULTS, init_args, make_results_folder, save_config
@@ -117,3 +118,5 @@ def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[st
         return trainer.train()
     except KeyboardInterrupt:
         raise SystemExit(130) from None  # the trainer has said where the checkpoint is
+    except NonFiniteError as exc:  # its message names the value, the iteration and the checkpoint kept
+        raise SystemExit(f"training stopped: {exc}") from None

@@ -200,8 +200,13 @@ def test_a_failed_resume_leaves_the_run_folder_usable(small_kwargs):
     train(kw)
     folder = kw["save_folder"]
     saved = open(os.path.join(folder, "config.json")).read()
-    with pytest.raises(RuntimeError, match="size mismatch"):  # an override that changes the networks' shapes
-        train(parse_args({}, ["--resume", folder, "--policy_hidden_sizes", "16,16", "--max_iteration", "30"]))
+    with pytest.raises(ConfigError, match=r"--resume cannot change what the checkpoint was built with: "
+                                          r"policy_hidden_sizes=\[16, 16\] \(the run has \[32, 32\]\)"):
+        parse_args({}, ["--resume", folder, "--policy_hidden_sizes", "16,16", "--max_iteration", "30"])
+    cfg = {**json.load(open(os.path.join(folder, "config.json"))), "resume_from": folder}
+    with pytest.raises(ConfigError, match="its checkpoint does not load into what this config builds: "
+                                          "RuntimeError: Error.*size mismatch"):  # the same through the Python API
+        train({**cfg, "policy_hidden_sizes": [16, 16], "max_iteration": 30})
     assert open(os.path.join(folder, "config.json")).read() == saved
     assert train(parse_args({}, ["--resume", folder, "--max_iteration", "30"]))["iteration"] == 30
     assert json.load(open(os.path.join(folder, "config.json")))["max_iteration"] == 30  # written once it loaded
@@ -249,3 +254,65 @@ def test_a_bad_ini_network_dir_is_refused_before_the_run(tmp_path, small_kwargs)
     assert not os.path.exists(kw["save_folder"])
     assert train(small_kwargs("TD3", max_iteration=20, ini_network_dir=pkl,
                               save_folder=str(tmp_path / "td3_again")))["iteration"] == 20
+
+
+def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small_kwargs, tmp_path):
+    kw = small_kwargs("SAC", max_iteration=20)
+    train(kw)
+    folder = kw["save_folder"]
+    saved = open(os.path.join(folder, "config.json")).read()
+    for argv, needle in (
+            (["--save_folder", str(tmp_path / "other")], "a resumed run continues in its own folder"),
+            (["--vector_env_num", "1", "--sample_batch_size", "1"], r"vector_env_num=1 \(the run has 2\)"),
+            (["--env_kwargs", "{g: 9.0}"], r"env_kwargs=\{'g': 9.0\} \(the run has \{\}\)"),
+            (["--algorithm", "TD3"], r"algorithm='TD3' \(the run has 'SAC'\)")):
+        with pytest.raises(ConfigError, match=needle):
+            parse_args({}, ["--resume", folder, *argv])
+    with pytest.raises(ConfigError, match="no such folder"):
+        parse_args({}, ["--resume", str(tmp_path / "missing")])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ConfigError, match="no config.json"):
+        parse_args({}, ["--resume", str(tmp_path / "empty")])
+    os.rename(os.path.join(folder, "checkpoint"), os.path.join(folder, "moved"))
+    with pytest.raises(ConfigError, match="no checkpoint at"):
+        parse_args({}, ["--resume", folder])
+    os.rename(os.path.join(folder, "moved"), os.path.join(folder, "checkpoint"))
+    assert open(os.path.join(folder, "config.json")).read() == saved
+    assert not (tmp_path / "other").exists()
+
+
+def test_resume_with_a_chain_of_another_length_is_refused(small_kwargs):
+    kw = small_kwargs("DACER", max_iteration=10, policy_num_steps=3)
+    train(kw)
+    with pytest.raises(ConfigError, match=r"policy_num_steps=5 \(the run has 3\)"):
+        parse_args({}, ["--resume", kw["save_folder"], "--policy_num_steps", "5"])
+
+
+def test_resume_uses_the_given_learning_rates_and_fixed_alpha(small_kwargs, tmp_path):
+    from gops_dsacd.train import build
+
+    kw = small_kwargs("SAC", max_iteration=20, auto_alpha=False, alpha=0.2)
+    train(kw)
+    trainer = build(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "30",
+                                    "--value_learning_rate", "0.0123", "--alpha", "0.05"]))
+    n = trainer.networks
+    assert [g["lr"] for g in n.optimizers["q1"].param_groups] == [0.0123]
+    assert [g["lr"] for g in n.optimizers["q2"].param_groups] == [0.0123]
+    assert n.optimizers["q1"].state  # the Adam moments came from the checkpoint
+    assert float(n.log_alpha.exp()) == pytest.approx(0.05)
+    trainer.log.close()
+    trainer.sampler.close()
+    # a warm start from saved networks keeps the fixed alpha it is given too
+    pkl = os.path.join(kw["save_folder"], "apprfunc", "apprfunc_20.pkl")
+    warm = build(small_kwargs("SAC", max_iteration=5, auto_alpha=False, alpha=0.01, ini_network_dir=pkl,
+                              save_folder=str(tmp_path / "warm")))
+    assert float(warm.networks.log_alpha.exp()) == pytest.approx(0.01)
+    warm.log.close()
+    warm.sampler.close()
+
+
+def test_misspelt_env_kwargs_name_the_key():
+    from gops_dsacd.create_pkg.create_env import create_env
+
+    with pytest.raises(ValueError, match=r"env_kwargs=\{'horizn': 3\} do not fit env_id='toy_mixture_return'"):
+        create_env(env_id="toy_mixture_return", env_kwargs={"horizn": 3})

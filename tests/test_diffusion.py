@@ -502,3 +502,39 @@ def test_bfloat16_warns_on_a_cpu_without_bfloat16_products(monkeypatch) -> None:
         DiffusionNet(**SMALL)  # float32: nothing to say
         monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
         DiffusionNet(**SMALL, matmul_dtype="bfloat16")
+
+
+def _gaussian_eps_fn(s: DiffusionSchedule, data_std: float):
+    """The exact noise prediction of N(0, data_std^2) data at every step."""
+    def eps_fn(x: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
+        ab = s.alpha_bars[t]
+        return (1.0 - ab).sqrt() * x / (ab * data_std ** 2 + 1.0 - ab)
+    return eps_fn
+
+
+@pytest.mark.parametrize("variance, expected", [("posterior", 0.231), ("beta", 0.315)])
+def test_sampling_variance_sets_the_chain_noise_and_its_spread(variance: str, expected: float) -> None:
+    """With the exact predictor of N(0, 0.3^2) data the 20-step VP chain's output std has a closed form
+    (benchmarks/dvn_sampling_variance.py): 0.231 with the posterior variance, 0.315 with beta_t. Sampled: within 2 %."""
+    import benchmarks.dvn_sampling_variance as bench
+
+    s = DiffusionSchedule(20, sampling_variance=variance)
+    std = s._loop_std.flip(0)[1:]  # the noise scale of the steps that add noise (t = 1 .. T-1)
+    ref = s.betas[1:].sqrt() if variance == "beta" else s.posterior_variance[1:].sqrt()
+    assert torch.allclose(std, ref, rtol=1e-5)
+    assert bench.exact_chain_std(s, 0.3) == pytest.approx(expected, abs=5e-4)
+    x = s.p_sample_loop(_gaussian_eps_fn(s, 0.3), (200_000, 1), clip=None, generator=torch.Generator().manual_seed(0))
+    assert x.std().item() == pytest.approx(bench.exact_chain_std(s, 0.3), rel=0.02)
+    assert abs(x.mean().item()) < 0.005
+
+
+def test_sampling_variance_reaches_both_networks_and_bad_values_are_refused() -> None:
+    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    from gops_dsacd.utils.config import ConfigError, validate_config
+
+    assert DiffusionValueNet(3, 1, (16,), sampling_variance="beta").schedule.sampling_variance == "beta"
+    assert DiffusionNet(**SMALL).schedule.sampling_variance == "posterior"
+    with pytest.raises(ValueError, match=r"sampling_variance='sqrt'; allowed: 'posterior', 'beta'"):
+        DiffusionSchedule(20, sampling_variance="sqrt")
+    with pytest.raises(ConfigError, match="value_sampling_variance"):
+        validate_config({"algorithm": "DSACD", "env_id": "gym_pendulum", "value_sampling_variance": "sqrt"})

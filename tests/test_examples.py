@@ -51,6 +51,14 @@ def test_policy_runner_writes_plots_and_csv(tmp_path, small_kwargs):
         assert len(f.readlines()) == 201  # header + Pendulum's 200 steps
     with pytest.raises(FileNotFoundError, match="saved iterations"):
         run["main"]([folder, "--iteration", "999"])
+    det = run["main"]([folder, "--episodes", "1"])
+    sto = run["main"]([folder, "--episodes", "1", "--stochastic"])
+    assert sto["out_dir"] == det["out_dir"] + "_stochastic" and os.path.isdir(det["out_dir"])
+    for f in os.listdir(os.path.join(folder, "apprfunc")):  # only the best network left
+        if not f.endswith("_opt.pkl"):
+            os.remove(os.path.join(folder, "apprfunc", f))
+    with pytest.raises(FileNotFoundError, match="only the best network.*use iteration 'best'"):
+        run["main"]([folder, "--iteration", "last"])
 
 
 def _fake_run(folder, reward_scale, q_means):

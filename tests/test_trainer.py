@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from gops_dsacd.trainer.checkpoint import checkpoint_path, load_checkpoint
+from gops_dsacd.trainer.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from gops_dsacd.trainer.off_serial_trainer import NonFiniteError
 from gops_dsacd.train import train
 from gops_dsacd.utils.cli import parse_args
@@ -84,6 +84,7 @@ def test_nan_stops_with_named_loss_and_keeps_last_good(small_kwargs, monkeypatch
         train(kw)
     state = load_checkpoint(kw["save_folder"])
     assert state["iteration"] == 25  # the last finite point, newer than the checkpoint of iteration 20
+    assert not any(state["log_window"].values())  # its log window (empty after the log at 25), not 25 and 26's
     assert all(torch.isfinite(v).all() for v in state["alg"]["networks"].values() if v.is_floating_point())
     monkeypatch.setattr(SAC, "local_update", original)
     out = train(parse_args({}, ["--resume", kw["save_folder"]]))
@@ -227,3 +228,29 @@ def test_extending_a_finished_diffusion_run_continues_it_exactly(small_kwargs, t
     keys = ("iteration", "loss_critic", "loss_actor")
     assert [[r[k] for k in keys] for r in _rows(short["save_folder"])] == \
         [[r[k] for k in keys] for r in _rows(full["save_folder"])]
+
+
+def test_tensorboard_keeps_every_point_before_the_checkpoint_after_a_resume(small_kwargs):
+    """A crashed run's points after its checkpoint go; the earlier ones stay in every tag, also in those stepped in
+    collected samples and seconds (TensorBoard's purge_step dropped them)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from gops_dsacd.utils.tensorboard_tags import tb_tag
+
+    kw = small_kwargs("SAC", max_iteration=40, checkpoint_interval=20, eval_interval=10, log_save_interval=10)
+    train(kw)
+    folder = kw["save_folder"]
+    # as if the run had crashed after logging up to 40 with its last checkpoint at 20
+    save_checkpoint(folder, {**load_checkpoint(folder), "iteration": 20})
+    out = train(parse_args({}, ["--resume", folder, "--max_iteration", "30"]))
+    assert out["iteration"] == 30
+    events = [f for f in os.listdir(folder) if f.startswith("events.out.tfevents")]
+    assert len(events) == 1
+    acc = EventAccumulator(folder)
+    acc.Reload()
+    evals = _rows(folder, "evaluation.csv")
+    assert [int(r["iteration"]) for r in evals] == [0, 10, 20, 30]
+    assert [e.step for e in acc.Scalars(tb_tag("TAR"))] == [0, 10, 20, 30]
+    assert [e.step for e in acc.Scalars(tb_tag("TAR_samples"))] == [int(r["collected_samples"]) for r in evals]
+    assert len(acc.Scalars(tb_tag("TAR_time"))) == 4
+    assert [e.step for e in acc.Scalars(tb_tag("loss_critic"))] == [10, 20, 30]

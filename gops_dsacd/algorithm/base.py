@@ -110,6 +110,12 @@ class AlgorithmBase(ABC):
                 "optimizers": {k: opt.state_dict() for k, opt in self.networks.optimizers.items()}}
 
     def load_checkpoint_state(self, state: dict[str, Any]) -> None:
+        """Networks and optimizer moments from a checkpoint. The learning rates stay those this algorithm was built
+        with: a resumed run's config (with its command-line overrides) says which rates it uses, and Adam's
+        load_state_dict would otherwise bring back the checkpoint's."""
         self.networks.load_state_dict(state["networks"])
         for k, opt in self.networks.optimizers.items():
+            rates = [group["lr"] for group in opt.param_groups]
             opt.load_state_dict(state["optimizers"][k])
+            for group, lr in zip(opt.param_groups, rates):
+                group["lr"] = lr

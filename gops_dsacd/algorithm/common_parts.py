@@ -107,10 +107,20 @@ class StochasticActorTwinCritic(ActorTwinCritic):
         alpha0, alpha_lr = (0.2, 3e-4) if self.policy_has_log_prob else (3.0, 3e-2)
         # A parameter even when fixed, so that state_dict has the same keys either way.
         self.log_alpha = nn.Parameter(torch.tensor(math.log(kwargs.get("alpha", alpha0))), requires_grad=auto_alpha)
+        self._fixed_log_alpha = None if auto_alpha else float(self.log_alpha)
         if auto_alpha:
             self.optimizers["alpha"] = torch.optim.Adam([self.log_alpha], lr=kwargs.get("alpha_learning_rate", alpha_lr))
         self.keys_read |= {"auto_alpha", "alpha"} | ({"alpha_learning_rate"} if auto_alpha else set())
         self.keys_read |= {"policy_act_distribution"} if self.policy_has_log_prob else self.regulator.keys_read
+
+    def load_state_dict(self, state_dict: Any, strict: bool = True, assign: bool = False) -> Any:
+        """nn.Module's, except that a fixed alpha (auto_alpha False) stays the configured one: networks saved by a
+        run with another alpha (a resume with --alpha, ini_network_dir) must not bring theirs back."""
+        result = super().load_state_dict(state_dict, strict=strict, assign=assign)
+        if self._fixed_log_alpha is not None:
+            with torch.no_grad():
+                self.log_alpha.fill_(self._fixed_log_alpha)
+        return result
 
     def sample_action(self, obs: torch.Tensor, policy: nn.Module | None = None,
                       noisy: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:

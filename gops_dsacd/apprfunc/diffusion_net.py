@@ -207,7 +207,8 @@ class DiffusionNet(nn.Module):
                  hidden_activation: str = "mish", num_steps: int = 20, schedule: str = "vp", beta_min: float = 0.1,
                  beta_max: float = 10.0, time_dim: int = 16, time_hidden: int = 32, beta_start: float = 1e-4,
                  beta_end: float = 2e-2, cosine_s: float = 0.008, clip_gradient: str = "hard",
-                 compile_chain: bool = False, matmul_dtype: str = "float32") -> None:
+                 compile_chain: bool = False, matmul_dtype: str = "float32",
+                 sampling_variance: str = "posterior") -> None:
         # Schedule options are named, not **kwargs: create_apprfunc hands every policy_* key to a **kwargs class.
         super().__init__()
         if clip_gradient not in CLIP_GRADIENTS:
@@ -215,7 +216,8 @@ class DiffusionNet(nn.Module):
         _check_bool("compile_chain", compile_chain)
         self.obs_dim, self.act_dim, self.clip_gradient = obs_dim, act_dim, clip_gradient
         self.compile_chain = compile_chain
-        self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
+        self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s,
+                                          sampling_variance)
         self.eps_net = ConditionalEpsMLP(obs_dim, act_dim, hidden_sizes, hidden_activation, num_steps, time_dim,
                                          time_hidden, matmul_dtype)
         self.unused_args = unused_schedule_args(schedule)  # taken, but without effect here: see unread keys
@@ -348,7 +350,8 @@ class DiffusionValueNet(nn.Module):
                  norm_min_std: float = 1e-2, mean_estimator: str = "mean_head", mean_samples: int = 8,
                  ddim_steps: int | None = None, sample_clip: float | None = 5.0, mean_head_body: str = "separate",
                  mean_head_weight: float = 1.0, compile_chain: bool = False, matmul_dtype: str = "float32",
-                 compile_loss: bool = False, mean_head_popart: bool = False, chain_target: str = "return") -> None:
+                 compile_loss: bool = False, mean_head_popart: bool = False, chain_target: str = "return",
+                 sampling_variance: str = "posterior") -> None:
         super().__init__()
         _check_bool("compile_chain", compile_chain)
         _check_bool("mean_head_popart", mean_head_popart)
@@ -382,7 +385,8 @@ class DiffusionValueNet(nn.Module):
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.norm_mode, self.norm_rate, self.norm_min_std = norm_mode, norm_rate, norm_min_std
         self.mean_estimator, self.mean_samples, self.ddim_steps = mean_estimator, mean_samples, ddim_steps
-        self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
+        self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s,
+                                          sampling_variance)
         self.eps_net = ConditionalEpsMLP(obs_dim + act_dim, 1, hidden_sizes, hidden_activation, num_steps, time_dim,
                                          time_hidden, matmul_dtype)  # the mean head stays float32
         self.mean_head_body, self.mean_head_weight = mean_head_body, float(mean_head_weight)

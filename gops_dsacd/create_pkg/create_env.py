@@ -32,7 +32,13 @@ def create_env(env_id: str, reward_scale: float = 1.0, max_episode_steps: int | 
                **_other_keys: Any) -> gym.Env:
     """One wrapped env. Takes the whole flat kwargs dict (keys it does not use are ignored)."""
     factory, defaults = ENV_REGISTRY.get(env_id)
-    env = factory(**{**defaults, **(env_kwargs or {})}, max_episode_steps=max_episode_steps, render_mode=render_mode)
+    try:
+        env = factory(**{**defaults, **(env_kwargs or {})}, max_episode_steps=max_episode_steps,
+                      render_mode=render_mode)
+    except TypeError as exc:  # a misspelt or foreign env_kwargs key: say which config key holds it
+        if "keyword argument" not in str(exc) or not env_kwargs:
+            raise
+        raise ValueError(f"env_kwargs={env_kwargs!r} do not fit env_id={env_id!r}: {exc}") from None
     env = Float32ObservationWrapper(ActionScaleWrapper(env))
     return RewardScaleWrapper(env, reward_scale)
 

@@ -27,6 +27,7 @@ from gops_dsacd.trainer.checkpoint import (checkpoint_path, load_checkpoint, rng
                                            set_rng_states)
 from gops_dsacd.trainer.run_log import RunLog
 from gops_dsacd.utils.common import get_device
+from gops_dsacd.utils.config import ConfigError
 from gops_dsacd.utils.plot import plot_learning_curve
 
 
@@ -92,7 +93,12 @@ class OffSerialTrainer:
         if kwargs.get("ini_network_dir"):
             self.networks.load_state_dict(torch.load(kwargs["ini_network_dir"], map_location=self.device))
         if kwargs.get("resume_from"):
-            self.load_state(load_checkpoint(kwargs["resume_from"]))
+            state = load_checkpoint(kwargs["resume_from"])
+            try:
+                self.load_state(state)
+            except (RuntimeError, KeyError, ValueError) as exc:  # shapes, networks or envs that are not the run's
+                raise ConfigError(f"--resume {kwargs['resume_from']!r}: its checkpoint does not load into what "
+                                  f"this config builds: {type(exc).__name__}: {' '.join(str(exc).split())[:300]}") from None
             self._checkpoint_iteration = self.iteration
         self.log = RunLog(self.save_folder, self.iteration)
 
@@ -254,7 +260,8 @@ class OffSerialTrainer:
     # ---------------------------------------------------------------- NaN guard
     def _remember_good_state(self) -> None:
         """A copy of the algorithm state from a finite point, to save if training later diverges."""
-        self._good_state = {"iteration": self.iteration, "alg": copy.deepcopy(self.alg.checkpoint_state())}
+        self._good_state = {"iteration": self.iteration, "alg": copy.deepcopy(self.alg.checkpoint_state()),
+                            "log_window": {k: list(v) for k, v in self._window.items()}}
 
     def _check_finite(self, info: dict[str, float], iteration: int) -> None:
         bad = [k for k, v in info.items() if not math.isfinite(v)]
@@ -293,7 +300,8 @@ class OffSerialTrainer:
             return f"last good checkpoint kept at {path} (iteration {self._checkpoint_iteration})"
         # the networks of the last finite point with the current buffer and env states: resumable
         state = self.state(time.perf_counter())
-        state["alg"], state["iteration"] = good["alg"], good["iteration"]
+        # ... and the log window of that point, not the diverged steps' values
+        state["alg"], state["iteration"], state["log_window"] = good["alg"], good["iteration"], good["log_window"]
         save_checkpoint(self.save_folder, state)
         self._checkpoint_iteration = good["iteration"]
         return f"last good state (iteration {good['iteration']}) saved to {path}"

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import glob
 import os
 from typing import Any
 
@@ -51,20 +52,31 @@ class RunLog:
     def __init__(self, save_folder: str, start_iteration: int = 0):
         from torch.utils.tensorboard import SummaryWriter
 
-        # purge_step drops events a crashed run wrote after its last checkpoint
-        self.writer = SummaryWriter(save_folder, purge_step=start_iteration if start_iteration > 0 else None)
+        resumed = start_iteration > 0
+        earlier = glob.glob(os.path.join(save_folder, "events.out.tfevents.*")) if resumed else []
+        self.writer = SummaryWriter(save_folder, filename_suffix=f".from{start_iteration}" if resumed else "")
         self.train = CsvTable(os.path.join(save_folder, "train_log.csv"))
         self.evaluation = CsvTable(os.path.join(save_folder, "evaluation.csv"))
-        if start_iteration > 0:
+        if resumed:
+            # A crashed run may have logged past its last checkpoint. The CSV tables drop those rows; TensorBoard
+            # gets the kept rows again in a fresh event file and the earlier files go. (purge_step cannot do it:
+            # it purges every tag by one step number, and two tags are stepped in seconds and in samples.)
             self.train.truncate_after(start_iteration)
             self.evaluation.truncate_after(start_iteration)
+            for row in self.train.rows:
+                self._train_scalars(row["iteration"], {k: v for k, v in row.items() if k != "iteration"})
+            for row in self.evaluation.rows:
+                self._evaluation_scalars(row["iteration"], row, row["total_time_s"], row["collected_samples"])
+            self.writer.flush()
+            for path in earlier:
+                os.remove(path)
 
-    def log_train(self, iteration: int, values: dict[str, float]) -> None:
+    def _train_scalars(self, iteration: int, values: dict[str, float]) -> None:
         for k, v in values.items():
             self.writer.add_scalar(tb_tag(k), v, iteration)
-        self.train.append({"iteration": iteration, **values})
 
-    def log_evaluation(self, iteration: int, result: dict[str, float], total_time_s: float, samples: int) -> None:
+    def _evaluation_scalars(self, iteration: int, result: dict[str, float], total_time_s: float,
+                            samples: int) -> None:
         self.writer.add_scalar(tb_tag("TAR"), result["TAR"], iteration)
         self.writer.add_scalar(tb_tag("TAR_std"), result["TAR_std"], iteration)
         self.writer.add_scalar(tb_tag("TAR_time"), result["TAR"], int(total_time_s))
@@ -72,6 +84,13 @@ class RunLog:
         for key in ("value_bias", "value_relative_bias"):  # absent when not recorded or no step was kept
             if key in result:
                 self.writer.add_scalar(tb_tag(key), result[key], iteration)
+
+    def log_train(self, iteration: int, values: dict[str, float]) -> None:
+        self._train_scalars(iteration, values)
+        self.train.append({"iteration": iteration, **values})
+
+    def log_evaluation(self, iteration: int, result: dict[str, float], total_time_s: float, samples: int) -> None:
+        self._evaluation_scalars(iteration, result, total_time_s, samples)
         self.evaluation.append({**result, "iteration": iteration, "total_time_s": total_time_s,
                                 "collected_samples": samples})
 

@@ -106,7 +106,8 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
             print(f"{key:28s} {s.type:9s} {s.allowed or ''} {s.doc}")
         raise SystemExit(0)
     if ns.resume:
-        args = {k: v for k, v in load_config(ns.resume).items() if k not in DERIVED_KEYS}
+        run = _resumable_config(ns.resume)
+        args = {k: v for k, v in run.items() if k not in DERIVED_KEYS}
         for key, (algorithm, earlier) in EARLIER_DEFAULTS.items():
             if args.get("algorithm") == algorithm and key not in args:  # made before config.json recorded the key
                 args[key] = earlier
@@ -123,7 +124,49 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         text = getattr(ns, key)
         if text is not None:
             args[key] = parse_value(key, text)
+    if ns.resume:
+        _check_resume_overrides(run, args)
     return validate_config(args, allow_derived=True)  # derived keys (a config.json as --config) must match the env
+
+
+# What a resumed run cannot change: the checkpoint's networks, chains and envs were built from these. (Shapes that
+# differ would fail to load; a chain length or schedule that differs would load and silently sample another chain.)
+_NETWORK_KEYS = ("func_type", "func_name", "hidden_sizes", "hidden_activation", "output_activation", "num_steps",
+                 "schedule", "beta_min", "beta_max", "beta_start", "beta_end", "cosine_s", "time_dim", "time_hidden",
+                 "mean_estimator", "mean_head_body", "chain_target", "norm_mode", "std_type")
+RESUME_FIXED_KEYS = tuple(k for k in ("algorithm", "env_id", "env_kwargs", "vector_env_num", "reward_scale",
+                                      *(f"{net}_{k}" for net in ("value", "policy") for k in _NETWORK_KEYS))
+                          if k in KEYS)
+
+
+def _resumable_config(folder: str) -> dict[str, Any]:
+    """config.json of a results folder that holds a checkpoint, or a ConfigError saying what is missing."""
+    if not os.path.isdir(folder):
+        raise ConfigError(f"--resume {folder!r}: no such folder; allowed: the results folder of an earlier run")
+    try:
+        run = load_config(folder)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"--resume {folder!r}: {exc}") from None
+    from gops_dsacd.trainer.checkpoint import checkpoint_path  # lazy: the trainer package imports torch
+    if not os.path.isfile(checkpoint_path(folder)):
+        raise ConfigError(f"--resume {folder!r}: no checkpoint at {checkpoint_path(folder)!r} (the run stopped "
+                          "before its first checkpoint_interval); start it again instead")
+    return run
+
+
+def _check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
+    """A resumed run continues in its own folder, with its own networks and envs."""
+    folder = os.path.abspath(args["resume_from"])
+    if os.path.abspath(str(args.get("save_folder"))) != folder:
+        raise ConfigError(f"save_folder={args.get('save_folder')!r} with --resume {folder!r}: a resumed run "
+                          "continues in its own folder; leave save_folder out, or start a new run from this one "
+                          f"with --config {os.path.join(folder, 'config.json')} --save_folder <new folder> "
+                          f"--ini_network_dir <a .pkl of {os.path.join(folder, 'apprfunc')}>")
+    changed = [k for k in RESUME_FIXED_KEYS if k in args and args[k] != run.get(k, args[k])]
+    if changed:
+        pairs = ", ".join(f"{k}={args[k]!r} (the run has {run[k]!r})" for k in changed)
+        raise ConfigError(f"--resume cannot change what the checkpoint was built with: {pairs}; start a new run "
+                          f"with --config {os.path.join(folder, 'config.json')} --save_folder <new folder> instead")
 
 
 def run_cli(main: Callable[[], Any]) -> Any:

@@ -125,6 +125,9 @@ register_keys({
         "beta_start": _spec("float", **POS_FLOAT, doc="linear schedule"),
         "beta_end": _spec("float", **POS_FLOAT, doc="linear schedule"),
         "cosine_s": _spec("float", **POS_FLOAT, doc="cosine schedule offset"),
+        "sampling_variance": _spec("str", *_choice("posterior", "beta"),
+                                   doc="noise variance of each reverse step: DDPM's posterior variance, or beta_t "
+                                       "(the paper's DVN sampling equation)"),
         "time_dim": _spec("int", **POS_INT, doc="sinusoidal time-embedding size"),
         "time_hidden": _spec("int", **POS_INT, doc="hidden size of the time-embedding MLP"),
         "compile_chain": _spec("bool", doc="run each reverse chain of >= 64 rows as one torch.compile graph "

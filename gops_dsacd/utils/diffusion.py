@@ -21,6 +21,10 @@ EpsFn = Callable[[torch.Tensor, "int | torch.Tensor"], torch.Tensor]
 SCHEDULE_ARGS = {"vp": ("beta_min", "beta_max"), "linear": ("beta_start", "beta_end"), "cosine": ("cosine_s",)}
 SCHEDULES = tuple(SCHEDULE_ARGS)
 CLIP_GRADIENTS = ("hard", "inward")
+# The noise variance of each reverse step: DDPM's posterior variance beta_t (1 - ab_{t-1}) / (1 - ab_t) (DACER, the
+# spec's policy), or beta_t itself (DDPM's other choice; the paper's DVN sampling equation). docs/diffusion.md has
+# what each does to the DVN's return spread under bootstrapping.
+SAMPLING_VARIANCES = ("posterior", "beta")
 Box = tuple[float | torch.Tensor, float | torch.Tensor]  # clip bounds: numbers or 0-d tensors (the DVN's window)
 
 
@@ -95,9 +99,13 @@ class DiffusionSchedule(nn.Module):
     """Precomputed DDPM quantities for a T-step chain, plus forward noising, the loss and ancestral sampling."""
 
     def __init__(self, num_steps: int = 20, schedule: str = "vp", beta_min: float = 0.1, beta_max: float = 10.0,
-                 beta_start: float = 1e-4, beta_end: float = 2e-2, cosine_s: float = 0.008) -> None:
+                 beta_start: float = 1e-4, beta_end: float = 2e-2, cosine_s: float = 0.008,
+                 sampling_variance: str = "posterior") -> None:
         super().__init__()
-        self.num_steps, self.schedule = num_steps, schedule
+        if sampling_variance not in SAMPLING_VARIANCES:
+            raise ValueError(f"sampling_variance={sampling_variance!r}; allowed: "
+                             f"{', '.join(map(repr, SAMPLING_VARIANCES))}")
+        self.num_steps, self.schedule, self.sampling_variance = num_steps, schedule, sampling_variance
         b = make_betas(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
         a = 1.0 - b
         ab = torch.cumprod(a, 0)
@@ -121,11 +129,12 @@ class DiffusionSchedule(nn.Module):
             return [float(u) for u in v.flip(0)]
         self._loop = list(zip(rev(table["sqrt_recipm1_alpha_bars"]), rev(table["posterior_mean_coef1"]),
                               rev(table["posterior_mean_coef2"]), rev((1.0 - ab_prev).sqrt())))
-        self._loop_std = torch.exp(0.5 * post_log_var).flip(0).float()  # per-step noise scale, loop order
+        step_std = torch.exp(0.5 * post_log_var) if sampling_variance == "posterior" else b.sqrt()
+        self._loop_std = step_std.flip(0).float()  # per-step noise scale, loop order (the last step adds none)
         self._cache: dict[tuple[torch.device, torch.dtype], tuple] = {}
 
     def extra_repr(self) -> str:
-        return f"num_steps={self.num_steps}, schedule={self.schedule!r}"
+        return f"num_steps={self.num_steps}, schedule={self.schedule!r}, sampling_variance={self.sampling_variance!r}"
 
     @staticmethod
     def _at(buf: torch.Tensor, t: torch.Tensor | int, x: torch.Tensor) -> torch.Tensor:

@@ -39,6 +39,9 @@ def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
         iteration = "last"
     numbered = _numbered(files)
     if iteration == "last":
+        if not numbered:
+            raise FileNotFoundError(f"no numbered apprfunc_<iteration>.pkl in {folder!r} (only the best network, "
+                                    f"{os.path.basename(files[0])}); use iteration 'best'")
         return numbered[max(numbered)]
     if not str(iteration).lstrip("-").isdigit():
         raise ValueError(f"iteration={iteration!r}; allowed: 'best', 'last' or a saved iteration number "
@@ -78,7 +81,9 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
                out_dir: str | None = None, video: bool = False, seed: int | None = None) -> dict[str, Any]:
     """Run `episodes` episodes and write returns, per-episode state and action CSVs and plots (and a GIF)."""
     args, alg, path = load_policy(folder, iteration)
-    out_dir = out_dir or os.path.join(folder, "run_" + os.path.splitext(os.path.basename(path))[0])
+    # stochastic runs get their own folder: they must not overwrite the deterministic run's files
+    out_dir = out_dir or os.path.join(folder, "run_" + os.path.splitext(os.path.basename(path))[0]
+                                      + ("" if deterministic else "_stochastic"))
     os.makedirs(out_dir, exist_ok=True)
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": "rgb_array" if video else None})
     base_seed = (args.get("seed", 0) if seed is None else seed) + EVAL_SEED_OFFSET

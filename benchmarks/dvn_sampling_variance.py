@@ -1,0 +1,135 @@
+"""What the DVN's reverse-step noise variance does to the learned return law, exactly and in training.
+
+Part 1 (exact, no training): the 20-step chain with the exact noise predictor of Gaussian data N(0, sd^2) is linear,
+so its output std can be propagated in closed form. Applied once, it shows how far one chain shrinks or widens a
+law; iterated through the bootstrapped target z0 = r + gamma z' with Gaussian reward noise, it shows where the
+spread of a stationary return settles against the true sd_r / sqrt(1 - gamma^2).
+Part 2 (training): DSAC-D on toy_mixture_return (the settings of its example script) at horizons 2 and 10 with
+each `value_sampling_variance`; the DVN's samples at the start state against the true law: W1, the mass and the
+spread of each mode. The truth is gamma^(horizon - 1) (-1 w.p. 0.7, +2 w.p. 0.3), each mode's std 0.1 times the
+same factor.
+
+Run: python benchmarks/dvn_sampling_variance.py [--horizons 2 10] [--seeds 0 1] [--max_iteration 4000]
+     [--exact_only] [--out docs/data/dvn_sampling_variance.csv]
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import math
+import os
+import sys
+import tempfile
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from gops_dsacd.utils.diffusion import SAMPLING_VARIANCES, DiffusionSchedule  # noqa: E402
+
+
+def exact_chain_std(schedule: DiffusionSchedule, data_std: float) -> float:
+    """Output std of `schedule`'s DDPM chain (its sampling_variance, x0 unclipped) with the exact noise predictor
+    of N(0, data_std^2) data, from x_T ~ N(0, 1)."""
+    s, var = schedule.double(), 1.0
+    for t in range(s.num_steps - 1, -1, -1):
+        ab = float(s.alpha_bars[t])
+        # exact eps(x_t) = sqrt(1 - ab) x_t / (ab sd^2 + 1 - ab), so x0_hat = g x_t
+        g = 1.0 / math.sqrt(ab) - (1.0 - ab) / (math.sqrt(ab) * (ab * data_std ** 2 + 1.0 - ab))
+        if t == 0:
+            return math.sqrt(g * g * var)
+        c = float(s.posterior_mean_coef1[t]) * g + float(s.posterior_mean_coef2[t])
+        step_var = float(s.posterior_variance[t]) if s.sampling_variance == "posterior" else float(s.betas[t])
+        var = c * c * var + step_var
+    raise AssertionError("unreachable")
+
+
+def bootstrap_fixed_point(schedule: DiffusionSchedule, reward_std: float, gamma: float, rounds: int = 3000) -> float:
+    """The return std that repeated targets z0 = r + gamma z' (z' from the exact chain) settle at."""
+    sd = reward_std / math.sqrt(1.0 - gamma ** 2)
+    for _ in range(rounds):
+        sd = exact_chain_std(schedule, math.sqrt(reward_std ** 2 + gamma ** 2 * sd ** 2))
+    return sd
+
+
+def exact_table(num_steps: int, gamma: float) -> list[str]:
+    lines = [f"Exact chains (T = {num_steps}, VP schedule; normalised units), gamma = {gamma}",
+             "| sampling_variance | one chain, data std 0.05 / 0.1 / 0.3 / 1.0 | bootstrap fixed point, reward std "
+             "0.01 / 0.03 / 0.1 (true: " + " / ".join(f"{r / math.sqrt(1 - gamma ** 2):.3f}"
+                                                       for r in (0.01, 0.03, 0.1)) + ") |", "| --- | --- | --- |"]
+    for var in SAMPLING_VARIANCES:
+        s = DiffusionSchedule(num_steps, sampling_variance=var)
+        one = " / ".join(f"{exact_chain_std(s, sd):.3f}" for sd in (0.05, 0.1, 0.3, 1.0))
+        fix = " / ".join(f"{bootstrap_fixed_point(s, r, gamma):.3f}" for r in (0.01, 0.03, 0.1))
+        lines.append(f"| {var} | {one} | {fix} |")
+    return lines
+
+
+def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int, folder: str) -> dict:
+    from gops_dsacd.create_pkg.create_env import create_env
+    from gops_dsacd.train import train
+    from gops_dsacd.utils.policy_runner import load_policy
+    from gops_dsacd.utils.return_distribution import critic_return_samples, wasserstein1
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "example_train",
+                                    "dsac_d"))
+    from dsac_d_diffusion_mixture_return_offserial import KWARGS
+
+    gamma = 0.99
+    kwargs = {**KWARGS, "env_kwargs": {"horizon": horizon}, "seed": seed, "max_iteration": max_iteration,
+              "value_sampling_variance": variance, "save_folder": folder, "progress_bar": False,
+              "eval_interval": max_iteration, "apprfunc_save_interval": max_iteration,
+              "log_save_interval": max_iteration}
+    train(kwargs)
+    env = create_env(env_id="toy_mixture_return", env_kwargs={"horizon": horizon})
+    truth = env.unwrapped.sample_returns(20000, np.random.default_rng(0), gamma)
+    _, alg, _ = load_policy(folder, "last")
+    obs, _ = env.reset(seed=0)
+    z, _ = critic_return_samples(alg.networks, obs, np.zeros(1), 4000, seed=1)
+    f = gamma ** (horizon - 1)
+    split = 0.5 * f  # halfway between the modes -f and 2 f
+    low, t_low = z < split, truth < split
+    return dict(horizon=horizon, sampling_variance=variance, seed=seed, iterations=max_iteration,
+                w1=wasserstein1(z, truth), low_mass=float(low.mean()), true_low_mass=float(t_low.mean()),
+                low_median=float(np.median(z[low])) if low.any() else float("nan"),
+                high_median=float(np.median(z[~low])) if (~low).any() else float("nan"),
+                low_std=float(z[low].std()) if low.sum() > 1 else float("nan"),
+                high_std=float(z[~low].std()) if (~low).sum() > 1 else float("nan"),
+                true_mode_std=0.1 * f)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--horizons", type=int, nargs="+", default=[2, 10])
+    ap.add_argument("--variances", nargs="+", default=list(SAMPLING_VARIANCES), choices=SAMPLING_VARIANCES)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--max_iteration", type=int, default=4000)
+    ap.add_argument("--exact_only", action="store_true", help="part 1 only (a second)")
+    ap.add_argument("--out", default=None, help="CSV of the training rows")
+    a = ap.parse_args(argv)
+    print(f"# {datetime.datetime.now().isoformat(timespec='seconds')}, torch {torch.__version__}, "
+          f"threads {torch.get_num_threads()}")
+    print("\n".join(exact_table(20, 0.99)), flush=True)
+    if a.exact_only:
+        return
+    rows = []
+    print("\n| horizon | sampling_variance | seed | W1 | low-mode mass (true) | mode medians | mode stds (true) |")
+    print("| --- | --- | --- | --- | --- | --- | --- |", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        for h in a.horizons:
+            for seed in a.seeds:
+                for var in a.variances:
+                    r = train_and_compare(h, var, seed, a.max_iteration, os.path.join(tmp, f"h{h}_{var}_s{seed}"))
+                    rows.append(r)
+                    print(f"| {h} | {var} | {seed} | {r['w1']:.3f} | {r['low_mass']:.3f} ({r['true_low_mass']:.3f}) "
+                          f"| {r['low_median']:.3f} / {r['high_median']:.3f} | {r['low_std']:.3f} / "
+                          f"{r['high_std']:.3f} ({r['true_mode_std']:.3f}) |", flush=True)
+    if a.out:
+        with open(a.out, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+
+
+if __name__ == "__main__":
+    main()
