@@ -290,3 +290,18 @@ def test_dsacd_learns_pendulum(tmp_path):
                          value_func_name="DiffusionValueNet", value_num_steps=10, value_hidden_activation="mish")
     evals = _evals(train(kw)["save_folder"])
     assert evals[0] < -900 and max(evals[-3:]) > -450, evals
+
+
+def test_the_target_dvns_clip_window_holds_the_online_one_after_a_target_step():
+    """The target DVN's window bounds the bootstrapped z': it must not lag the online window by 1 / tau steps."""
+    alg = make_dsacd()
+    n = alg.networks
+    with torch.no_grad():
+        n.q1.target_lo.fill_(-9.0)
+        n.q2.target_hi.fill_(8.0)
+    target_step = next(i for i in range(1, 10) if alg.is_target_step(i))
+    alg.local_update(make_batch(0), target_step)
+    for q in ("q1", "q2"):
+        online, target = getattr(n, q), getattr(n, q + "_target")
+        assert target.target_lo.item() <= online.target_lo.item() and target.target_hi.item() >= online.target_hi.item()
+    assert n.q1_target.target_lo.item() < -8.5 and n.q2_target.target_hi.item() > 7.5

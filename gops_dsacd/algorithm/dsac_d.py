@@ -138,9 +138,12 @@ class DSACD(DelayedActorCriticAlgorithm):
 
     def after_step(self, iteration: int) -> None:
         """Polyak targets; a target DVN that has never had statistics (z_count 0: its initial 0 / 1 describe no data)
-        takes the online ones as they are, then averages them from the next target step on."""
-        if self.average_target_statistics and self.is_target_step(iteration):
-            n = self.networks
+        takes the online ones as they are, then averages them from the next target step on. The target DVN's clip
+        window is at least the online one: it bounds the bootstrapped z', and a Polyak-averaged window would reach
+        a new extreme of the targets only some 1 / tau target steps after the online window has."""
+        target_step = self.is_target_step(iteration)
+        n = self.networks
+        if self.average_target_statistics and target_step:
             with torch.no_grad():
                 for target, source in ((n.q1_target, n.q1), (n.q2_target, n.q2)):
                     fresh = target.z_count == 0  # a tensor: no host sync
@@ -148,6 +151,11 @@ class DSACD(DelayedActorCriticAlgorithm):
                         buf = target.get_buffer(name)
                         buf.copy_(torch.where(fresh, source.get_buffer(name), buf))
         super().after_step(iteration)
+        if target_step:
+            with torch.no_grad():
+                for target, source in ((n.q1_target, n.q1), (n.q2_target, n.q2)):
+                    torch.minimum(target.target_lo, source.target_lo, out=target.target_lo)
+                    torch.maximum(target.target_hi, source.target_hi, out=target.target_hi)
 
     def critic_loss(self, obs: torch.Tensor, act: torch.Tensor, z0: torch.Tensor, y_mean: torch.Tensor) -> torch.Tensor:
         """Both DVNs' noise-prediction losses on z0, with their mean heads fitted to y_mean (or to z0)."""
