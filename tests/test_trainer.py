@@ -254,3 +254,12 @@ def test_tensorboard_keeps_every_point_before_the_checkpoint_after_a_resume(smal
     assert [e.step for e in acc.Scalars(tb_tag("TAR_samples"))] == [int(r["collected_samples"]) for r in evals]
     assert len(acc.Scalars(tb_tag("TAR_time"))) == 4
     assert [e.step for e in acc.Scalars(tb_tag("loss_critic"))] == [10, 20, 30]
+
+
+def test_resuming_without_a_saved_buffer_warns(small_kwargs):
+    kw = small_kwargs("SAC", max_iteration=20, save_buffer_in_checkpoint=False)
+    train(kw)
+    assert load_checkpoint(kw["save_folder"])["buffer"] is None
+    with pytest.warns(UserWarning, match="holds no replay buffer"):
+        out = train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "25"]))
+    assert out["iteration"] == 25

@@ -17,6 +17,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from collections import defaultdict
 from typing import Any, Callable
 
@@ -249,6 +250,10 @@ class OffSerialTrainer:
         self.alg.load_checkpoint_state(state["alg"])
         if state["buffer"] is not None:
             self.buffer.load_state_dict(state["buffer"])
+        else:
+            warnings.warn("the checkpoint holds no replay buffer (save_buffer_in_checkpoint was false): the resumed "
+                          f"run refills it with {self.warm_size} random-action transitions before it updates again, "
+                          "so it does not continue the interrupted run exactly", stacklevel=2)
         self.sampler.load_state_dict(state["sampler"])
         set_rng_states(state["rng"])
         self._window = defaultdict(list, {k: list(v) for k, v in state.get("log_window", {}).items()})
