@@ -54,7 +54,8 @@ ALTERNATIVE: dict[str, Any] = {
     "actor_entropy_bandwidth": 0.3, "policy_clip_gradient": "inward", "value_compile_loss": True,
     **{f"{net}_{k}": v for net in ("policy", "value") for k, v in {
         "num_steps": 2, "schedule": "linear", "beta_min": 0.5, "beta_max": 4.0, "beta_start": 2e-3, "beta_end": 0.3,
-        "cosine_s": 0.05, "time_dim": 6, "time_hidden": 6, "compile_chain": True, "matmul_dtype": "bfloat16"}.items()},
+        "cosine_s": 0.05, "time_dim": 6, "time_hidden": 6, "compile_chain": True, "matmul_dtype": "bfloat16",
+        "sampling_variance": "beta"}.items()},
 }
 NEEDS = {"mirror_target_policy": dict(buffer_mirror_obs_signs=[1, -1, 1], buffer_mirror_act_signs=[-1, 1])}
 NOT_TESTED = {"value_func_type", "value_func_name", "policy_func_type", "policy_func_name",  # they choose the class
