@@ -10,7 +10,7 @@ spread of each mode. The truth is gamma^(horizon - 1) (-1 w.p. 0.7, +2 w.p. 0.3)
 same factor.
 
 Run: python benchmarks/dvn_sampling_variance.py [--horizons 2 10] [--seeds 0 1] [--max_iteration 4000]
-     [--exact_only] [--out docs/data/dvn_sampling_variance.csv]
+     [--value_num_steps 20 100] [--exact_only] [--out docs/data/dvn_sampling_variance.csv]
 """
 from __future__ import annotations
 
@@ -66,7 +66,8 @@ def exact_table(num_steps: int, gamma: float) -> list[str]:
     return lines
 
 
-def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int, folder: str) -> dict:
+def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int, folder: str,
+                      value_num_steps: int = 20, fixed_norm: tuple[float, float] | None = None) -> dict:
     from gops_dsacd.create_pkg.create_env import create_env
     from gops_dsacd.train import train
     from gops_dsacd.utils.policy_runner import load_policy
@@ -76,8 +77,17 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
     from dsac_d_diffusion_mixture_return_offserial import KWARGS
 
     gamma = 0.99
-    kwargs = {**KWARGS, "env_kwargs": {"horizon": horizon}, "seed": seed, "max_iteration": max_iteration,
-              "value_sampling_variance": variance, "save_folder": folder, "progress_bar": False,
+    norm = {} if fixed_norm is None else {"value_norm_mode": "fixed", "value_norm_shift": fixed_norm[0],
+                                          "value_norm_scale": fixed_norm[1]}
+    net = {"value_sampling_variance": variance, "value_num_steps": value_num_steps, **norm} if variance != "dsact" else {
+        # DSAC-T's Gaussian return, trained the same way (tests/test_dsac_d.py's comparison)
+        "algorithm": "DSACT", "policy_func_type": "MLP", "policy_func_name": "StochaPolicy",
+        "value_func_type": "MLP", "value_func_name": "ActionValueDistri", "value_hidden_activation": "gelu",
+        "policy_hidden_activation": "gelu"}
+    drop = () if variance != "dsact" else ("value_num_steps", "policy_num_steps")
+    base = {k: v for k, v in KWARGS.items() if k not in drop}
+    kwargs = {**base, **net, "env_kwargs": {"horizon": horizon}, "seed": seed, "max_iteration": max_iteration,
+              "save_folder": folder, "progress_bar": False,
               "eval_interval": max_iteration, "apprfunc_save_interval": max_iteration,
               "log_save_interval": max_iteration}
     train(kwargs)
@@ -89,7 +99,8 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
     f = gamma ** (horizon - 1)
     split = 0.5 * f  # halfway between the modes -f and 2 f
     low, t_low = z < split, truth < split
-    return dict(horizon=horizon, sampling_variance=variance, seed=seed, iterations=max_iteration,
+    return dict(horizon=horizon, sampling_variance=variance, value_num_steps=value_num_steps, seed=seed,
+                iterations=max_iteration,
                 w1=wasserstein1(z, truth), low_mass=float(low.mean()), true_low_mass=float(t_low.mean()),
                 low_median=float(np.median(z[low])) if low.any() else float("nan"),
                 high_median=float(np.median(z[~low])) if (~low).any() else float("nan"),
@@ -101,29 +112,37 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizons", type=int, nargs="+", default=[2, 10])
-    ap.add_argument("--variances", nargs="+", default=list(SAMPLING_VARIANCES), choices=SAMPLING_VARIANCES)
+    ap.add_argument("--variances", nargs="+", default=list(SAMPLING_VARIANCES),
+                    choices=(*SAMPLING_VARIANCES, "dsact"), help="'dsact': DSAC-T's Gaussian critic instead, as a "
+                    "baseline")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--max_iteration", type=int, default=4000)
+    ap.add_argument("--value_num_steps", type=int, nargs="+", default=[20], help="DVN chain lengths T to train")
+    ap.add_argument("--fixed_norm", type=float, nargs=2, default=None, metavar=("SHIFT", "SCALE"),
+                    help="the DVN's fixed normalisation instead of the running reward-fed statistics")
     ap.add_argument("--exact_only", action="store_true", help="part 1 only (a second)")
     ap.add_argument("--out", default=None, help="CSV of the training rows")
     a = ap.parse_args(argv)
     print(f"# {datetime.datetime.now().isoformat(timespec='seconds')}, torch {torch.__version__}, "
           f"threads {torch.get_num_threads()}")
-    print("\n".join(exact_table(20, 0.99)), flush=True)
+    for T in sorted({20, *a.value_num_steps}):
+        print("\n".join(exact_table(T, 0.99)), flush=True)
     if a.exact_only:
         return
     rows = []
-    print("\n| horizon | sampling_variance | seed | W1 | low-mode mass (true) | mode medians | mode stds (true) |")
-    print("| --- | --- | --- | --- | --- | --- | --- |", flush=True)
+    print("\n| horizon | T | sampling_variance | seed | W1 | low-mode mass (true) | mode medians | mode stds (true) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for h in a.horizons:
-            for seed in a.seeds:
-                for var in a.variances:
-                    r = train_and_compare(h, var, seed, a.max_iteration, os.path.join(tmp, f"h{h}_{var}_s{seed}"))
-                    rows.append(r)
-                    print(f"| {h} | {var} | {seed} | {r['w1']:.3f} | {r['low_mass']:.3f} ({r['true_low_mass']:.3f}) "
-                          f"| {r['low_median']:.3f} / {r['high_median']:.3f} | {r['low_std']:.3f} / "
-                          f"{r['high_std']:.3f} ({r['true_mode_std']:.3f}) |", flush=True)
+            for T in a.value_num_steps:
+                for seed in a.seeds:
+                    for var in a.variances:
+                        r = train_and_compare(h, var, seed, a.max_iteration,
+                                              os.path.join(tmp, f"h{h}_T{T}_{var}_s{seed}"), T, a.fixed_norm)
+                        rows.append(r)
+                        print(f"| {h} | {T} | {var} | {seed} | {r['w1']:.3f} | {r['low_mass']:.3f} "
+                              f"({r['true_low_mass']:.3f}) | {r['low_median']:.3f} / {r['high_median']:.3f} | "
+                              f"{r['low_std']:.3f} / {r['high_std']:.3f} ({r['true_mode_std']:.3f}) |", flush=True)
     if a.out:
         with open(a.out, "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(rows[0]))

@@ -144,6 +144,8 @@ def test_resume_of_a_run_made_before_the_statistics_rule_keeps_the_copy_rule(tmp
         folder = tmp_path / str(recorded)
         folder.mkdir()
         (folder / "config.json").write_text(json.dumps(config))
+        (folder / "checkpoint").mkdir()  # parse_args checks that a checkpoint is there; it does not read it
+        (folder / "checkpoint" / "checkpoint.pt").write_bytes(b"")
         assert parse_args({}, ["--resume", str(folder)])["value_target_statistics"] == expected
     assert "value_target_statistics" not in parse_args({"algorithm": "DSACD", "env_id": "gym_pendulum"}, [])
     assert make_dsacd().network_args["value_target_statistics"] == "average"  # what train.py writes to config.json
