@@ -268,6 +268,8 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
             (["--algorithm", "TD3"], r"algorithm='TD3' \(the run has 'SAC'\)")):
         with pytest.raises(ConfigError, match=needle):
             parse_args({}, ["--resume", folder, *argv])
+    with pytest.raises(ConfigError, match=r"max_iteration=10 is below the iteration of the checkpoint \(20\)"):
+        train(parse_args({}, ["--resume", folder, "--max_iteration", "10"]))
     with pytest.raises(ConfigError, match="no such folder"):
         parse_args({}, ["--resume", str(tmp_path / "missing")])
     (tmp_path / "empty").mkdir()
