@@ -328,3 +328,16 @@ def test_registry_snapshot_ships_only_the_entries_the_run_names():
         assert "only_in_this_driver" in registry_snapshot()["env"]
     finally:
         ENV_REGISTRY._entries.pop("only_in_this_driver", None)
+
+
+def test_sync_resume_of_a_diffusion_policy_evaluates_as_the_uninterrupted_run(cluster, tmp_path):
+    """The evaluator actor's RNGs are in the checkpoint: a diffusion policy's chains draw from them even when it
+    acts deterministically, so without them a resumed run's evaluation returns differed."""
+    policy = {k: v for k, v in DIFFUSION.items() if not k.startswith("value_")}
+    common = dict(log_save_interval=5, checkpoint_interval=10, eval_interval=5, apprfunc_save_interval=10, **policy)
+    full = train(ray_kwargs("DACER", str(tmp_path / "full"), "off_sync_trainer", max_iteration=20, **common))
+    half = train(ray_kwargs("DACER", str(tmp_path / "half"), "off_sync_trainer", max_iteration=10, **common))
+    train(parse_args({}, ["--resume", half["save_folder"], "--max_iteration", "20"]))
+    want = [(r["iteration"], r["TAR"]) for r in rows(full["save_folder"], "evaluation.csv")]
+    got = [(r["iteration"], r["TAR"]) for r in rows(half["save_folder"], "evaluation.csv")]
+    assert [w for w in want if int(w[0]) > 10] == [g for g in got if int(g[0]) > 10] and len(want) == 5

@@ -248,6 +248,12 @@ class EvaluatorWorker:
         _load_weights(self.networks, weights)
         return self.evaluator.run_evaluation(self.networks, iteration, "cpu")
 
+    def state_dict(self) -> dict[str, Any]:  # a diffusion policy's evaluation chains draw from these RNGs
+        return {"rng": rng_states()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        set_rng_states(state["rng"])
+
 
 class LearnerWorker:
     def __init__(self, kwargs: dict[str, Any], index: int, registries: dict[str, dict[str, Any]] | None = None,

@@ -279,6 +279,12 @@ class RemoteEvaluator:
             return _get_retrying(lambda: self.actor.evaluate.remote(*job["args"]), "the evaluator actor",
                                  ActorLostError)
 
+    def state_dict(self) -> dict[str, Any]:
+        return ray.get(self.actor.state_dict.remote())
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        ray.get(self.actor.load_state_dict.remote(state))
+
     def close(self) -> None:
         _kill([self.actor])
 

@@ -177,6 +177,7 @@ class RayTrainerBase(OffSerialTrainer):
         state["learners"] = self.learners.state_dict() if self.learners is not None else None
         state["batch_count"] = self._batch_count
         state["sampler_weights"] = None if self._sampler_weights is None else self.ray.get(self._sampler_weights[1])
+        state["evaluator"] = self.remote_evaluator.state_dict()  # its RNGs: a resumed run evaluates the same
         return state
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -185,6 +186,8 @@ class RayTrainerBase(OffSerialTrainer):
         self._resumed_sampler_weights = state.get("sampler_weights")
         if self.learners is not None and state.get("learners") is not None:
             self.learners.load_state_dict(state["learners"])
+        if state.get("evaluator") is not None:  # absent in checkpoints made before 2026-12-20
+            self.remote_evaluator.load_state_dict(state["evaluator"])
 
     def _close_actors(self) -> None:
         for group in (self.samplers, self.learners, self.buffers, self.remote_evaluator):
