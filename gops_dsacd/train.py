@@ -89,11 +89,18 @@ def build(args: dict[str, Any]) -> Any:
     args = {**args, **{k: v for k, v in getattr(alg, "network_args", {}).items() if k not in args}}
     warn_unread_keys(given, alg, args)
     check_initial_networks(alg, args.get("ini_network_dir"))
+    new_run = "resume_from" not in args
+    existed = os.path.isdir(args["save_folder"])
     make_results_folder(args)
-    sampler = create_sampler(**args)
-    buffer = create_buffer(**args)
-    evaluator = create_evaluator(**args)
-    trainer = create_trainer(alg, sampler, buffer, evaluator, **args)
+    try:
+        sampler = create_sampler(**args)
+        buffer = create_buffer(**args)
+        evaluator = create_evaluator(**args)
+        trainer = create_trainer(alg, sampler, buffer, evaluator, **args)
+    except BaseException:  # e.g. Ray actors that cannot start, Ctrl-C while they start
+        if new_run:  # what make_results_folder wrote (a new run's folder was absent or empty) must not block a rerun
+            _remove_contents(args["save_folder"], remove_folder=not existed)
+        raise
     if "resume_from" in args:
         if args["max_iteration"] < trainer.iteration:  # config.json must not record a budget the run is past
             trainer._close()
@@ -101,6 +108,17 @@ def build(args: dict[str, Any]) -> Any:
                               f"({trainer.iteration}); allowed: {trainer.iteration} or more")
         save_config(args)
     return trainer
+
+
+def _remove_contents(folder: str, remove_folder: bool) -> None:
+    import shutil
+
+    if remove_folder:
+        shutil.rmtree(folder, ignore_errors=True)
+        return
+    for name in os.listdir(folder):
+        path = os.path.join(folder, name)
+        shutil.rmtree(path, ignore_errors=True) if os.path.isdir(path) else os.remove(path)
 
 
 def train(args: dict[str, Any]) -> dict[str, Any]:

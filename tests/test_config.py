@@ -318,3 +318,17 @@ def test_misspelt_env_kwargs_name_the_key():
 
     with pytest.raises(ValueError, match=r"env_kwargs=\{'horizn': 3\} do not fit env_id='toy_mixture_return'"):
         create_env(env_id="toy_mixture_return", env_kwargs={"horizn": 3})
+
+
+def test_a_ray_run_that_cannot_start_its_actors_leaves_no_folder(small_kwargs):
+    pytest.importorskip("ray")
+    import ray
+
+    if ray.is_initialized():  # the check applies to a cluster the run starts itself
+        pytest.skip("a Ray cluster is already running in this process")
+    kw = small_kwargs("SAC", trainer="off_async_trainer", num_samplers=1, num_algs=2, learner_num_cpus=2,
+                      ray_num_cpus=2)
+    with pytest.raises(ConfigError, match="= 5 CPUs but the Ray cluster has 2"):
+        train(kw)
+    assert not os.path.exists(kw["save_folder"])
+    assert not ray.is_initialized()

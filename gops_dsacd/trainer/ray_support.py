@@ -51,7 +51,8 @@ def check_cluster_cpus(cfg: dict[str, Any], started_here: bool) -> None:
            f"the Ray cluster has {have:g}; lower sampler_num_cpus / learner_num_cpus (fractions are allowed) or add "
            f"machines")
     if started_here:
-        raise RuntimeError(msg)
+        from gops_dsacd.utils.config import ConfigError
+        raise ConfigError(msg)
     warnings.warn(msg + "; actors wait until the cluster has them")
 
 
