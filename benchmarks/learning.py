@@ -20,6 +20,8 @@ Modes (every number is also a command-line key):
        compiled diffusion chains (--no-compile to switch off; cpu mode: off, --compile to switch on),
        --iterations 30000 by default, meant for one H100 (about 10 minutes per DSAC-D run at an estimated
        20 ms per update; not measured: no GPU was lent to this task); run with --device cuda.
+A second call with the same --out continues the first: finished runs are reused (wall_s blank), interrupted ones
+resume from their checkpoints. The "compiled" column says whether the compiled chains ran compiled or fell back.
 
     python benchmarks/learning.py --mode cpu --algorithms DSACD,DACER,DSACT,SAC \\
         --tasks inverteddoublependulum,hopper --seeds 0,1,2 [--iterations N] [--out DIR] [--set KEY=VALUE ...]
@@ -85,6 +87,37 @@ def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: st
         kw.update(value_num_steps=m["steps"], value_compile_chain=compiled, value_compile_loss=compiled)
     kw.update(getattr(a, "overrides", {}))
     return kw
+
+
+def run_status(folder: str, iterations: int) -> str:
+    """"new" (no run in the folder), "finished" (its evaluations reach `iterations`: reused as it is) or
+    "unfinished" (it has a checkpoint: resumed). A folder with a run but no checkpoint is refused."""
+    from gops_dsacd.trainer.checkpoint import checkpoint_path
+
+    eval_csv = os.path.join(folder, "evaluation.csv")
+    if not os.path.isdir(folder) or not os.listdir(folder):
+        return "new"
+    if os.path.isfile(eval_csv):
+        with open(eval_csv) as f:
+            done = [int(r["iteration"]) for r in csv.DictReader(f)]
+        if done and max(done) >= iterations:
+            return "finished"
+    if os.path.isfile(checkpoint_path(folder)):
+        return "unfinished"
+    raise SystemExit(f"learning.py: {folder} holds a run without a checkpoint; remove it or choose another --out")
+
+
+def compile_status(kwargs: dict[str, Any]) -> str:
+    """Whether the compiled parts this run asked for ran compiled: "off", "yes", or "fell back" with the error
+    (torch.compile failures fall back to eager mode for the rest of the process; say so in the table)."""
+    from gops_dsacd.apprfunc.diffusion_net import COMPILED_CHAIN, COMPILED_DVN_LOSS
+
+    asked = [(k, f) for k, f in (("policy_compile_chain", COMPILED_CHAIN), ("value_compile_chain", COMPILED_CHAIN),
+                                 ("value_compile_loss", COMPILED_DVN_LOSS)) if kwargs.get(k)]
+    if not asked:
+        return "off"
+    errors = sorted({f.error for _, f in asked if f.error})
+    return "yes" if not errors else "fell back: " + "; ".join(e[:120] for e in errors)
 
 
 def _mean_or_blank(values: list[float], digits: int) -> float | str:
@@ -157,7 +190,8 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
                             "mean_value_bias_second_half": _mean_or_blank([r["value_bias_second_half"] for r in mine],
                                                                           1),
                             "paper_1.5M": PAPER.get((alg, task), ""),
-                            "wall_s_per_run": round(statistics.mean(r["wall_s"] for r in mine), 1)})
+                            "wall_s_per_run": _mean_or_blank([r["wall_s"] for r in mine if r["wall_s"] != ""], 1),
+                            "compiled": "; ".join(sorted({r["compiled"] for r in mine}))})
     with open(os.path.join(a.out, "learning_summary.csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(summary[0]))
         writer.writeheader()
@@ -187,7 +221,8 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key in every run, after the mode's (repeatable; an ablation: "
                         "--set value_mean_head_target=sample); parsed and checked like the train scripts' flags")
-    p.add_argument("--out", default=None)
+    p.add_argument("--out", default=None, help="a folder of an earlier call with the same arguments continues it: "
+                   "finished runs are reused, interrupted ones resumed from their checkpoints")
     a = p.parse_args(argv)
     a.overrides = {}
     for item in a.set:
@@ -223,12 +258,19 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
             for alg in algs:
                 folder = os.path.join(a.out, "runs", task, f"{alg}_seed{seed}")
                 t0 = time.time()
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    train(run_kwargs(alg, task, seed, a, folder))
+                kwargs = run_kwargs(alg, task, seed, a, folder)
+                status = run_status(folder, a.iterations)
+                if status == "unfinished":  # an interrupted benchmark (a device's time limit): continue that run
+                    kwargs["resume_from"] = folder
+                if status != "finished":
+                    with warnings.catch_warnings():  # the scripts' keys another mode leaves unread; not the
+                        warnings.simplefilter("ignore", UserWarning)  # compile fallback's RuntimeWarning
+                        train(kwargs)
                 row = {"task": task, "algorithm": alg, "seed": seed, "iterations": a.iterations,
                        **final_metric(os.path.join(folder, "evaluation.csv"), a.iterations),
-                       "wall_s": round(time.time() - t0, 1)}
+                       "wall_s": round(time.time() - t0, 1) if status == "new" else "",
+                       "run": {"new": "trained", "unfinished": "resumed", "finished": "reused"}[status],
+                       "compiled": compile_status(kwargs)}
                 rows.append(row)
                 print(f"{task} {alg} seed {seed}: best final TAR {row['best_final_tar']:.1f}, "
                       f"bias {row['value_bias']:.2f}, {row['wall_s']} s", flush=True)

@@ -70,6 +70,30 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     assert [(r["algorithm"], r["seeds"], r["paper_1.5M"]) for r in summary] == [("SAC", 1, 9360), ("DSACD", 1, 9360)]
     assert (tmp_path / "learning_runs.csv").is_file() and (tmp_path / "curves_inverteddoublependulum.png").is_file()
     assert "not the paper's 1.5 M" in (tmp_path / "learning_summary.md").read_text()
+    assert [r["compiled"] for r in summary] == ["off", "off"]
+    # the same call again continues the benchmark: the finished SAC run is reused, the DSAC-D one (cut back to its
+    # checkpoint at 15 as by a time limit) resumed
+    import csv
+    import shutil
+
+    from gops_dsacd.trainer.checkpoint import load_checkpoint, save_checkpoint
+    dsacd = tmp_path / "runs" / "inverteddoublependulum" / "DSACD_seed0"
+    with open(dsacd / "evaluation.csv") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= 15]
+    with open(dsacd / "evaluation.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    save_checkpoint(str(dsacd), {**load_checkpoint(str(dsacd)), "iteration": 15})
+    again = _load("learning").main(["--algorithms", "SAC,DSACD", "--tasks", "inverteddoublependulum",
+                                    "--seeds", "0", "--iterations", "30", "--out", str(tmp_path)])
+    with open(tmp_path / "learning_runs.csv") as f:
+        runs = {r["algorithm"]: r for r in csv.DictReader(f)}
+    assert runs["SAC"]["run"] == "reused" and runs["DSACD"]["run"] == "resumed" and len(again) == 2
+    shutil.rmtree(dsacd / "checkpoint")
+    with pytest.raises(SystemExit, match="holds a run without a checkpoint"):
+        _load("learning").main(["--algorithms", "DSACD", "--tasks", "inverteddoublependulum", "--seeds", "0",
+                                "--iterations", "60", "--out", str(tmp_path)])
     with pytest.raises(SystemExit):
         _load("learning").main(["--algorithms", "PPO"])
     for bad in ("no_such_key=1", "value_learning_rate=fast", "gamma"):  # refused before any run starts
@@ -124,3 +148,14 @@ def test_probe_critic_actions_reports_the_critic_beside_the_returns(small_kwargs
     scaled = probe.main([folder, "20", "--episodes", "1"])
     assert scaled["monte_carlo"] == pytest.approx(out["monte_carlo"])
     assert scaled["q_policy"] == pytest.approx(out["q_policy"] / 10.0, rel=1e-5)
+
+
+def test_learning_benchmark_says_when_compiled_chains_fell_back(monkeypatch):
+    from gops_dsacd.apprfunc import diffusion_net
+
+    status = _load("learning").compile_status
+    assert status({"policy_compile_chain": False}) == "off"
+    monkeypatch.setattr(diffusion_net.COMPILED_CHAIN, "error", None)
+    assert status({"policy_compile_chain": True}) == "yes"
+    monkeypatch.setattr(diffusion_net.COMPILED_CHAIN, "error", "InductorError: InvalidCxxCompiler")
+    assert status({"policy_compile_chain": True}) == "fell back: InductorError: InvalidCxxCompiler"
