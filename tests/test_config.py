@@ -265,7 +265,8 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
             (["--save_folder", str(tmp_path / "other")], "a resumed run continues in its own folder"),
             (["--vector_env_num", "1", "--sample_batch_size", "1"], r"vector_env_num=1 \(the run has 2\)"),
             (["--env_kwargs", "{g: 9.0}"], r"env_kwargs=\{'g': 9.0\} \(the run has \{\}\)"),
-            (["--algorithm", "TD3"], r"algorithm='TD3' \(the run has 'SAC'\)")):
+            (["--algorithm", "TD3"], r"algorithm='TD3' \(the run has 'SAC'\)"),
+            (["--trainer", "off_sync_trainer"], r"trainer='off_sync_trainer' \(the run has 'off_serial_trainer'\)")):
         with pytest.raises(ConfigError, match=needle):
             parse_args({}, ["--resume", folder, *argv])
     with pytest.raises(ConfigError, match=r"max_iteration=10 is below the iteration of the checkpoint \(20\)"):

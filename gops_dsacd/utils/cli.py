@@ -135,7 +135,7 @@ _NETWORK_KEYS = ("func_type", "func_name", "hidden_sizes", "hidden_activation", 
                  "schedule", "beta_min", "beta_max", "beta_start", "beta_end", "cosine_s", "time_dim", "time_hidden",
                  "mean_estimator", "mean_head_body", "chain_target", "norm_mode", "std_type")
 RESUME_FIXED_KEYS = tuple(k for k in ("algorithm", "env_id", "env_kwargs", "vector_env_num", "reward_scale",
-                                      *(f"{net}_{k}" for net in ("value", "policy") for k in _NETWORK_KEYS))
+                                      "trainer", *(f"{net}_{k}" for net in ("value", "policy") for k in _NETWORK_KEYS))
                           if k in KEYS)
 
 
