@@ -234,6 +234,9 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         except ConfigError as e:
             p.error(f"--set {item!r}: {e}")
     a.iterations = a.iterations or MODES[a.mode]["iterations"]
+    if a.mode == "gpu" and a.device == "cpu":
+        print("learning.py: --mode gpu sizes the runs for a GPU but --device is cpu: add --device cuda to train on "
+              "the GPU", file=sys.stderr)
     for alg in a.algorithms.split(","):
         if alg not in SCRIPTS:
             p.error(f"--algorithms: {alg!r}; allowed: {', '.join(SCRIPTS)}")
