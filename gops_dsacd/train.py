@@ -111,6 +111,7 @@ def build(args: dict[str, Any]) -> Any:
 
 
 def _remove_contents(folder: str, remove_folder: bool) -> None:
+    """Delete what a new run wrote into `folder` (and the folder itself if the run made it)."""
     import shutil
 
     if remove_folder:
@@ -118,7 +119,10 @@ def _remove_contents(folder: str, remove_folder: bool) -> None:
         return
     for name in os.listdir(folder):
         path = os.path.join(folder, name)
-        shutil.rmtree(path, ignore_errors=True) if os.path.isdir(path) else os.remove(path)
+        if os.path.isdir(path):
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            os.remove(path)
 
 
 def train(args: dict[str, Any]) -> dict[str, Any]:
