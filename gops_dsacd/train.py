@@ -102,10 +102,6 @@ def build(args: dict[str, Any]) -> Any:
             _remove_contents(args["save_folder"], remove_folder=not existed)
         raise
     if "resume_from" in args:
-        if args["max_iteration"] < trainer.iteration:  # config.json must not record a budget the run is past
-            trainer._close()
-            raise ConfigError(f"max_iteration={args['max_iteration']} is below the iteration of the checkpoint "
-                              f"({trainer.iteration}); allowed: {trainer.iteration} or more")
         save_config(args)
     return trainer
 

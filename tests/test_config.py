@@ -269,8 +269,10 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
             (["--trainer", "off_sync_trainer"], r"trainer='off_sync_trainer' \(the run has 'off_serial_trainer'\)")):
         with pytest.raises(ConfigError, match=needle):
             parse_args({}, ["--resume", folder, *argv])
+    events = sorted(f for f in os.listdir(folder) if f.startswith("events"))
     with pytest.raises(ConfigError, match=r"max_iteration=10 is below the iteration of the checkpoint \(20\)"):
         train(parse_args({}, ["--resume", folder, "--max_iteration", "10"]))
+    assert sorted(f for f in os.listdir(folder) if f.startswith("events")) == events  # the logs were not opened
     with pytest.raises(ConfigError, match="no such folder"):
         parse_args({}, ["--resume", str(tmp_path / "missing")])
     (tmp_path / "empty").mkdir()

@@ -94,14 +94,23 @@ class OffSerialTrainer:
         if kwargs.get("ini_network_dir"):
             self.networks.load_state_dict(torch.load(kwargs["ini_network_dir"], map_location=self.device))
         if kwargs.get("resume_from"):
-            state = load_checkpoint(kwargs["resume_from"])
-            try:
-                self.load_state(state)
-            except (RuntimeError, KeyError, ValueError) as exc:  # shapes, networks or envs that are not the run's
-                raise ConfigError(f"--resume {kwargs['resume_from']!r}: its checkpoint does not load into what "
-                                  f"this config builds: {type(exc).__name__}: {' '.join(str(exc).split())[:300]}") from None
-            self._checkpoint_iteration = self.iteration
+            self._resume(kwargs["resume_from"])
         self.log = RunLog(self.save_folder, self.iteration)
+
+    def _resume(self, folder: str) -> None:
+        """Load the checkpoint of `folder`; a checkpoint that does not fit this config, or a max_iteration below its
+        iteration, stops with a ConfigError before anything in the folder is touched (the logs are opened later)."""
+        state = load_checkpoint(folder)
+        try:
+            self.load_state(state)
+        except (RuntimeError, KeyError, ValueError) as exc:  # shapes, networks or envs that are not the run's
+            detail = " ".join(str(exc).split())[:300]
+            raise ConfigError(f"--resume {folder!r}: its checkpoint does not load into what this config builds: "
+                              f"{type(exc).__name__}: {detail}") from None
+        if self.max_iteration < self.iteration:  # config.json must not record a budget the run is past
+            raise ConfigError(f"max_iteration={self.max_iteration} is below the iteration of the checkpoint "
+                              f"({self.iteration}); allowed: {self.iteration} or more")
+        self._checkpoint_iteration = self.iteration
 
     # ---------------------------------------------------------------- main loop
     def train(self) -> dict[str, Any]:
