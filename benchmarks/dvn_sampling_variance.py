@@ -79,7 +79,8 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
     gamma = 0.99
     norm = {} if fixed_norm is None else {"value_norm_mode": "fixed", "value_norm_shift": fixed_norm[0],
                                           "value_norm_scale": fixed_norm[1]}
-    net = {"value_sampling_variance": variance, "value_num_steps": value_num_steps, **norm} if variance != "dsact" else {
+    dvn = {"value_sampling_variance": variance, "value_num_steps": value_num_steps, **norm}
+    net = dvn if variance != "dsact" else {
         # DSAC-T's Gaussian return, trained the same way (tests/test_dsac_d.py's comparison)
         "algorithm": "DSACT", "policy_func_type": "MLP", "policy_func_name": "StochaPolicy",
         "value_func_type": "MLP", "value_func_name": "ActionValueDistri", "value_hidden_activation": "gelu",
