@@ -33,6 +33,7 @@ import csv
 import datetime
 import os
 import runpy
+import shutil
 import statistics
 import sys
 import time
@@ -76,6 +77,7 @@ def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: st
               replay_batch_size=m["replay_batch_size"], buffer_warm_size=m["buffer_warm_size"],
               eval_interval=max(1, a.iterations // 20), num_eval_episode=m["num_eval_episode"],
               apprfunc_save_interval=a.iterations, log_save_interval=max(1, a.iterations // 20),
+              checkpoint_interval=max(1, a.iterations // 10),  # an interrupted benchmark resumes from the last one
               enable_cuda=a.device == "cuda")
     if m["hidden"] is not None:
         kw.update(value_hidden_sizes=m["hidden"], policy_hidden_sizes=m["hidden"])
@@ -90,8 +92,8 @@ def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: st
 
 
 def run_status(folder: str, iterations: int) -> str:
-    """"new" (no run in the folder), "finished" (its evaluations reach `iterations`: reused as it is) or
-    "unfinished" (it has a checkpoint: resumed). A folder with a run but no checkpoint is refused."""
+    """"new" (no run in the folder), "finished" (its evaluations reach `iterations`: reused as it is),
+    "unfinished" (it has a checkpoint: resumed) or "stopped before its first checkpoint" (started again)."""
     from gops_dsacd.trainer.checkpoint import checkpoint_path
 
     eval_csv = os.path.join(folder, "evaluation.csv")
@@ -104,7 +106,7 @@ def run_status(folder: str, iterations: int) -> str:
             return "finished"
     if os.path.isfile(checkpoint_path(folder)):
         return "unfinished"
-    raise SystemExit(f"learning.py: {folder} holds a run without a checkpoint; remove it or choose another --out")
+    return "stopped before its first checkpoint"
 
 
 def compile_status(kwargs: dict[str, Any]) -> str:
@@ -117,7 +119,10 @@ def compile_status(kwargs: dict[str, Any]) -> str:
     if not asked:
         return "off"
     errors = sorted({f.error for _, f in asked if f.error})
-    return "yes" if not errors else "fell back: " + "; ".join(e[:120] for e in errors)
+    if errors:
+        return "fell back: " + "; ".join(e[:120] for e in errors)
+    # a chain of fewer than COMPILE_MIN_ROWS rows stays eager, so a run can ask and never compile
+    return "yes" if all(f.compiled is not None for _, f in asked) else "not reached"
 
 
 def _mean_or_blank(values: list[float], digits: int) -> float | str:
@@ -265,6 +270,9 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                 status = run_status(folder, a.iterations)
                 if status == "unfinished":  # an interrupted benchmark (a device's time limit): continue that run
                     kwargs["resume_from"] = folder
+                elif status == "stopped before its first checkpoint":  # nothing to continue from: start again
+                    shutil.rmtree(folder)
+                    status = "new"
                 if status != "finished":
                     with warnings.catch_warnings():  # the scripts' keys another mode leaves unread; not the
                         warnings.simplefilter("ignore", UserWarning)  # compile fallback's RuntimeWarning
@@ -273,7 +281,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                        **final_metric(os.path.join(folder, "evaluation.csv"), a.iterations),
                        "wall_s": round(time.time() - t0, 1) if status == "new" else "",
                        "run": {"new": "trained", "unfinished": "resumed", "finished": "reused"}[status],
-                       "compiled": compile_status(kwargs)}
+                       "compiled": compile_status(kwargs) if status != "finished" else "n/a (reused)"}
                 rows.append(row)
                 print(f"{task} {alg} seed {seed}: best final TAR {row['best_final_tar']:.1f}, "
                       f"bias {row['value_bias']:.2f}, {row['wall_s']} s", flush=True)

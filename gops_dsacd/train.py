@@ -16,9 +16,9 @@ from gops_dsacd.create_pkg.create_sampler import SAMPLER_REGISTRY, create_sample
 from gops_dsacd.create_pkg.create_trainer import TRAINER_REGISTRY, create_trainer
 from gops_dsacd.create_pkg.registry import UnknownNameError
 from gops_dsacd.trainer.off_serial_trainer import NonFiniteError
-from gops_dsacd.utils.cli import parse_args
+from gops_dsacd.utils.cli import check_resume_overrides, parse_args
 from gops_dsacd.utils.config import RAY_DEFAULTS, RAY_TRAINERS, ConfigError, unread_algorithm_keys, validate_config
-from gops_dsacd.utils.init_args import TRAINING_DEFAULTS, init_args, make_results_folder, save_config
+from gops_dsacd.utils.init_args import TRAINING_DEFAULTS, init_args, load_config, make_results_folder, save_config
 
 
 def check_names(args: dict[str, Any]) -> None:
@@ -79,6 +79,10 @@ def build(args: dict[str, Any]) -> Any:
     resumed run rewrites config.json only once its checkpoint has loaded, so a resume that fails (an override that
     changes the networks' shapes, another algorithm) leaves the folder usable."""
     args = validate_config(args, allow_derived=True)
+    if "resume_from" in args:  # also for callers of train() that did not go through parse_args
+        if args.get("save_folder") is None:  # a resumed run continues in its own folder
+            args["save_folder"] = os.path.abspath(args["resume_from"])
+        check_resume_overrides(load_config(args["resume_from"]), args)
     given = list(args)
     check_names(args)
     env = create_env(**args)

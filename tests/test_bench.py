@@ -90,10 +90,16 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     with open(tmp_path / "learning_runs.csv") as f:
         runs = {r["algorithm"]: r for r in csv.DictReader(f)}
     assert runs["SAC"]["run"] == "reused" and runs["DSACD"]["run"] == "resumed" and len(again) == 2
-    shutil.rmtree(dsacd / "checkpoint")
-    with pytest.raises(SystemExit, match="holds a run without a checkpoint"):
-        _load("learning").main(["--algorithms", "DSACD", "--tasks", "inverteddoublependulum", "--seeds", "0",
-                                "--iterations", "60", "--out", str(tmp_path)])
+    assert (dsacd / "checkpoint").is_dir()
+    shutil.rmtree(dsacd / "checkpoint")  # a run stopped before its first checkpoint is started again
+    with open(dsacd / "evaluation.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerow(rows[0])
+    _load("learning").main(["--algorithms", "DSACD", "--tasks", "inverteddoublependulum", "--seeds", "0",
+                            "--iterations", "30", "--out", str(tmp_path)])
+    with open(tmp_path / "learning_runs.csv") as f:
+        assert [r["run"] for r in csv.DictReader(f)] == ["trained"]
     with pytest.raises(SystemExit):
         _load("learning").main(["--algorithms", "PPO"])
     for bad in ("no_such_key=1", "value_learning_rate=fast", "gamma"):  # refused before any run starts
@@ -156,6 +162,9 @@ def test_learning_benchmark_says_when_compiled_chains_fell_back(monkeypatch):
     status = _load("learning").compile_status
     assert status({"policy_compile_chain": False}) == "off"
     monkeypatch.setattr(diffusion_net.COMPILED_CHAIN, "error", None)
+    monkeypatch.setattr(diffusion_net.COMPILED_CHAIN, "compiled", None)
+    assert status({"policy_compile_chain": True}) == "not reached"
+    monkeypatch.setattr(diffusion_net.COMPILED_CHAIN, "compiled", lambda *a: None)
     assert status({"policy_compile_chain": True}) == "yes"
     monkeypatch.setattr(diffusion_net.COMPILED_CHAIN, "error", "InductorError: InvalidCxxCompiler")
     assert status({"policy_compile_chain": True}) == "fell back: InductorError: InvalidCxxCompiler"

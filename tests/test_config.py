@@ -204,9 +204,21 @@ def test_a_failed_resume_leaves_the_run_folder_usable(small_kwargs):
                                           r"policy_hidden_sizes=\[16, 16\] \(the run has \[32, 32\]\)"):
         parse_args({}, ["--resume", folder, "--policy_hidden_sizes", "16,16", "--max_iteration", "30"])
     cfg = {**json.load(open(os.path.join(folder, "config.json"))), "resume_from": folder}
+    with pytest.raises(ConfigError, match=r"policy_hidden_sizes=\[16, 16\] \(the run has \[32, 32\]\)"):
+        train({**cfg, "policy_hidden_sizes": [16, 16], "max_iteration": 30})  # the same through the Python API
+    with pytest.raises(ConfigError, match="a resumed run continues in its own folder"):
+        train({**cfg, "save_folder": folder + "_elsewhere"})
+    # a checkpoint that does not fit what the config builds (here: a checkpoint of other networks) is named too
+    from gops_dsacd.trainer.checkpoint import load_checkpoint, save_checkpoint
+    state = load_checkpoint(folder)
+    net = state["alg"]["networks"]
+    bad = {**state, "alg": {**state["alg"], "networks": {k: v[..., :1] if k.startswith("policy.") and v.dim() else v
+                                                         for k, v in net.items()}}}
+    save_checkpoint(folder, bad)
     with pytest.raises(ConfigError, match="its checkpoint does not load into what this config builds: "
-                                          "RuntimeError: Error.*size mismatch"):  # the same through the Python API
-        train({**cfg, "policy_hidden_sizes": [16, 16], "max_iteration": 30})
+                                          "RuntimeError: Error.*size mismatch"):
+        train({**cfg, "max_iteration": 30})
+    save_checkpoint(folder, state)
     assert open(os.path.join(folder, "config.json")).read() == saved
     assert train(parse_args({}, ["--resume", folder, "--max_iteration", "30"]))["iteration"] == 30
     assert json.load(open(os.path.join(folder, "config.json")))["max_iteration"] == 30  # written once it loaded
@@ -291,6 +303,8 @@ def test_resume_with_a_chain_of_another_length_is_refused(small_kwargs):
     train(kw)
     with pytest.raises(ConfigError, match=r"policy_num_steps=5 \(the run has 3\)"):
         parse_args({}, ["--resume", kw["save_folder"], "--policy_num_steps", "5"])
+    with pytest.raises(ConfigError, match=r"policy_sampling_variance='beta' \(the run has 'posterior'\)"):
+        parse_args({}, ["--resume", kw["save_folder"], "--policy_sampling_variance", "beta"])
 
 
 def test_resume_uses_the_given_learning_rates_and_fixed_alpha(small_kwargs, tmp_path):

@@ -108,15 +108,15 @@ def test_nan_parameter_is_caught(small_kwargs, monkeypatch):
         train(small_kwargs("TD3"))
 
 
-def _sigint_after(monkeypatch, cls, iteration, presses=1):
-    """Ctrl-C (a real SIGINT to this process) `presses` times right after the update of `iteration`."""
+def _sigint_after(monkeypatch, cls, iteration, presses=1, sig=signal.SIGINT):
+    """Ctrl-C (a real SIGINT to this process, or `sig`) `presses` times right after the update of `iteration`."""
     original = cls.local_update
 
     def interrupted(self, data, it):
         info = original(self, data, it)
         if it == iteration:
             for _ in range(presses):
-                os.kill(os.getpid(), signal.SIGINT)
+                os.kill(os.getpid(), sig)
         return info
 
     monkeypatch.setattr(cls, "local_update", interrupted)
@@ -263,3 +263,15 @@ def test_resuming_without_a_saved_buffer_warns(small_kwargs):
     with pytest.warns(UserWarning, match="holds no replay buffer"):
         out = train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "25"]))
     assert out["iteration"] == 25
+
+
+def test_sigterm_stops_with_a_checkpoint_like_ctrl_c(small_kwargs, monkeypatch):
+    """A time limit (SIGTERM from a scheduler or `timeout`) keeps the work: checkpoint at the end of the iteration."""
+    from gops_dsacd.algorithm.sac import SAC
+
+    _sigint_after(monkeypatch, SAC, 12, sig=signal.SIGTERM)
+    kw = small_kwargs("SAC", checkpoint_interval=1000)
+    with pytest.raises(KeyboardInterrupt):
+        train(kw)
+    assert load_checkpoint(kw["save_folder"])["iteration"] == 13
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is gone after the run

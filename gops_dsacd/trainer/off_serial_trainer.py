@@ -33,10 +33,10 @@ from gops_dsacd.utils.plot import plot_learning_curve
 
 
 class StopRequest:
-    """SIGINT during training: the first Ctrl-C asks the loop to stop at the end of the current iteration, where
-    the trainer saves a checkpoint that an uninterrupted run passes through (a checkpoint taken mid-step held the
-    new samples under the old iteration number, and the resumed run diverged); a second Ctrl-C stops at once.
-    Outside the main thread (no signal handlers there) Ctrl-C keeps Python's default."""
+    """SIGINT (or SIGTERM) during training: the first asks the loop to stop at the end of the current iteration,
+    where the trainer saves a checkpoint that an uninterrupted run passes through (a checkpoint taken mid-step held
+    the new samples under the old iteration number, and the resumed run diverged); a second stops at once.
+    Outside the main thread (no signal handlers there) both keep Python's default."""
 
     def __init__(self) -> None:
         self.presses = 0
@@ -50,17 +50,20 @@ class StopRequest:
         self.presses += 1
         if self.presses > 1:
             raise KeyboardInterrupt
-        print("\nCtrl-C: stopping at the end of this iteration, with a checkpoint (Ctrl-C again: at once, without)",
+        name = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
+        print(f"\n{name}: stopping at the end of this iteration, with a checkpoint (again: at once, without)",
               file=sys.stderr, flush=True)
 
     def __enter__(self) -> "StopRequest":
+        # SIGTERM too: what a job scheduler or `timeout` sends when a time limit is up
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
+            self._old = {sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)}
         return self
 
     def __exit__(self, *exc: Any) -> None:
         if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+            for sig, old in self._old.items():
+                signal.signal(sig, old)
 
 
 class NonFiniteError(FloatingPointError):

@@ -280,11 +280,11 @@ class RemoteEvaluator:
             return _get_retrying(lambda: self.actor.evaluate.remote(*job["args"]), "the evaluator actor",
                                  ActorLostError)
 
-    def state_dict(self) -> dict[str, Any]:
-        return ray.get(self.actor.state_dict.remote())
+    def state_dict(self) -> dict[str, Any]:  # a restarting evaluator answers once it is back
+        return _get_retrying(lambda: self.actor.state_dict.remote(), "the evaluator actor", ActorLostError)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        ray.get(self.actor.load_state_dict.remote(state))
+        _get_retrying(lambda: self.actor.load_state_dict.remote(state), "the evaluator actor", ActorLostError)
 
     def close(self) -> None:
         _kill([self.actor])

@@ -125,7 +125,7 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         if text is not None:
             args[key] = parse_value(key, text)
     if ns.resume:
-        _check_resume_overrides(run, args)
+        check_resume_overrides(run, args)
     return validate_config(args, allow_derived=True)  # derived keys (a config.json as --config) must match the env
 
 
@@ -133,7 +133,7 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
 # differ would fail to load; a chain length or schedule that differs would load and silently sample another chain.)
 _NETWORK_KEYS = ("func_type", "func_name", "hidden_sizes", "hidden_activation", "output_activation", "num_steps",
                  "schedule", "beta_min", "beta_max", "beta_start", "beta_end", "cosine_s", "time_dim", "time_hidden",
-                 "mean_estimator", "mean_head_body", "chain_target", "norm_mode", "std_type")
+                 "mean_estimator", "mean_head_body", "chain_target", "norm_mode", "std_type", "sampling_variance")
 RESUME_FIXED_KEYS = tuple(k for k in ("algorithm", "env_id", "env_kwargs", "vector_env_num", "reward_scale",
                                       "trainer", *(f"{net}_{k}" for net in ("value", "policy") for k in _NETWORK_KEYS))
                           if k in KEYS)
@@ -154,8 +154,9 @@ def _resumable_config(folder: str) -> dict[str, Any]:
     return run
 
 
-def _check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
-    """A resumed run continues in its own folder, with its own networks and envs."""
+def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
+    """A resumed run continues in its own folder, with its own networks and envs. run: the run's config.json;
+    args: the resumed run's kwargs (train.build checks them again, for callers of train() without parse_args)."""
     folder = os.path.abspath(args["resume_from"])
     if os.path.abspath(str(args.get("save_folder"))) != folder:
         raise ConfigError(f"save_folder={args.get('save_folder')!r} with --resume {folder!r}: a resumed run "
