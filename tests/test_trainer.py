@@ -271,7 +271,8 @@ def test_sigterm_stops_with_a_checkpoint_like_ctrl_c(small_kwargs, monkeypatch):
 
     _sigint_after(monkeypatch, SAC, 12, sig=signal.SIGTERM)
     kw = small_kwargs("SAC", checkpoint_interval=1000)
+    before = signal.getsignal(signal.SIGTERM)  # Python's default, or Ray's if a test started Ray earlier
     with pytest.raises(KeyboardInterrupt):
         train(kw)
     assert load_checkpoint(kw["save_folder"])["iteration"] == 13
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is gone after the run
+    assert signal.getsignal(signal.SIGTERM) is before  # the earlier handler is back after the run
