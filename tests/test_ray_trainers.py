@@ -336,8 +336,13 @@ def test_sync_resume_of_a_diffusion_policy_evaluates_as_the_uninterrupted_run(cl
     policy = {k: v for k, v in DIFFUSION.items() if not k.startswith("value_")}
     common = dict(log_save_interval=5, checkpoint_interval=10, eval_interval=5, apprfunc_save_interval=10, **policy)
     full = train(ray_kwargs("DACER", str(tmp_path / "full"), "off_sync_trainer", max_iteration=20, **common))
-    half = train(ray_kwargs("DACER", str(tmp_path / "half"), "off_sync_trainer", max_iteration=10, **common))
-    train(parse_args({}, ["--resume", half["save_folder"], "--max_iteration", "20"]))
     want = [(r["iteration"], r["TAR"]) for r in rows(full["save_folder"], "evaluation.csv")]
-    got = [(r["iteration"], r["TAR"]) for r in rows(half["save_folder"], "evaluation.csv")]
-    assert [w for w in want if int(w[0]) > 10] == [g for g in got if int(g[0]) > 10] and len(want) == 5
+    assert len(want) == 5
+    # stopped on the checkpoint schedule (10), and at an iteration off the evaluation schedule (12: its final
+    # evaluation must leave the evaluator's RNGs where the uninterrupted run has them)
+    for stop in (10, 12):
+        half = train(ray_kwargs("DACER", str(tmp_path / f"half{stop}"), "off_sync_trainer", max_iteration=stop,
+                                **common))
+        train(parse_args({}, ["--resume", half["save_folder"], "--max_iteration", "20"]))
+        got = [(r["iteration"], r["TAR"]) for r in rows(half["save_folder"], "evaluation.csv")]
+        assert [w for w in want if int(w[0]) > stop] == [g for g in got if int(g[0]) > stop], stop

@@ -244,9 +244,13 @@ class EvaluatorWorker:
         self.evaluator = create_evaluator(**kwargs)
         self.networks = _build_networks(kwargs)
 
-    def evaluate(self, weights: Packed, iteration: int) -> dict[str, float]:
+    def evaluate(self, weights: Packed, iteration: int, keep_rng: bool = False) -> dict[str, float]:
+        """keep_rng: an evaluation off the schedule leaves the torch RNG as it was (as the serial trainer's does)."""
         _load_weights(self.networks, weights)
-        return self.evaluator.run_evaluation(self.networks, iteration, "cpu")
+        if not keep_rng:
+            return self.evaluator.run_evaluation(self.networks, iteration, "cpu")
+        with torch.random.fork_rng(devices=[]):
+            return self.evaluator.run_evaluation(self.networks, iteration, "cpu")
 
     def state_dict(self) -> dict[str, Any]:  # a diffusion policy's evaluation chains draw from these RNGs
         return {"rng": rng_states()}

@@ -267,8 +267,9 @@ class RemoteEvaluator:
         cls = ray.remote(num_cpus=0, max_restarts=cfg["sampler_max_restarts"], max_task_retries=0)(EvaluatorWorker)
         self.actor = cls.remote(kwargs, registries)
 
-    def submit(self, weights_ref: Any, iteration: int) -> dict[str, Any]:
-        return {"ref": self.actor.evaluate.remote(weights_ref, iteration), "args": (weights_ref, iteration)}
+    def submit(self, weights_ref: Any, iteration: int, keep_rng: bool = False) -> dict[str, Any]:
+        args = (weights_ref, iteration, keep_rng)
+        return {"ref": self.actor.evaluate.remote(*args), "args": args}
 
     def result(self, job: dict[str, Any], block: bool) -> dict[str, float] | None:
         """The evaluation's result, or None while it runs (block=False); a restarted evaluator runs it again."""

@@ -134,7 +134,10 @@ class RayTrainerBase(OffSerialTrainer):
     def _evaluate(self, start: float) -> None:
         self._poll_evaluation(block=True)  # one at a time: rows stay in order
         weights = self.ray.put(pack_state(self.networks))
-        self._pending_eval = {"job": self.remote_evaluator.submit(weights, self.iteration), "weights": weights,
+        # off the schedule (the run's last iteration): leave the evaluator's RNGs where a longer run continues
+        keep_rng = self.iteration % self.eval_interval != 0
+        self._pending_eval = {"job": self.remote_evaluator.submit(weights, self.iteration, keep_rng),
+                              "weights": weights,
                               "elapsed": self._elapsed(start), "samples": self.samplers.total_steps}
 
     def _poll_evaluation(self, block: bool = False) -> None:
