@@ -79,11 +79,14 @@ def build(args: dict[str, Any]) -> Any:
     resumed run rewrites config.json only once its checkpoint has loaded, so a resume that fails (an override that
     changes the networks' shapes, another algorithm) leaves the folder usable."""
     args = validate_config(args, allow_derived=True)
+    given = list(args)
     if "resume_from" in args:  # also for callers of train() that did not go through parse_args
         if args.get("save_folder") is None:  # a resumed run continues in its own folder
             args["save_folder"] = os.path.abspath(args["resume_from"])
-        check_resume_overrides(load_config(args["resume_from"]), args)
-    given = list(args)
+        run = load_config(args["resume_from"])
+        check_resume_overrides(run, args)
+        # the run warned about its own unread keys when it started; a resume warns only about what it changes
+        given = [k for k in args if k not in run or args[k] != run[k]]
     check_names(args)
     env = create_env(**args)
     args = init_args(env, make_folder=False, **args)

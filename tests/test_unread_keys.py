@@ -206,3 +206,20 @@ def test_ray_keys_with_the_serial_trainer_are_named(tmp_path):
     with pytest.warns(UnreadKeyWarning, match=r"trainer 'off_serial_trainer' does not read num_buffers, "
                                                r"num_samplers: only the Ray trainers"):
         build(_script_kwargs(script, tmp_path, num_samplers=3, num_buffers=2))
+
+
+def test_a_resume_warns_only_of_the_unread_keys_it_changes(tmp_path):
+    """A run that started with an unread key (alpha_learning_rate for TD3) warned then; its resume does not again,
+    unless the resume itself sets such a key to a new value."""
+    from gops_dsacd.train import train
+    from gops_dsacd.utils.cli import parse_args
+    from tests.conftest import pendulum_kwargs
+
+    kw = pendulum_kwargs("TD3", str(tmp_path / "td3"), max_iteration=10, alpha_learning_rate=0.01)
+    with pytest.warns(UnreadKeyWarning, match="alpha_learning_rate"):
+        folder = train(kw)["save_folder"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnreadKeyWarning)
+        train(parse_args({}, ["--resume", folder, "--max_iteration", "12"]))
+    with pytest.warns(UnreadKeyWarning, match="alpha_learning_rate"):
+        train(parse_args({}, ["--resume", folder, "--max_iteration", "14", "--alpha_learning_rate", "0.02"]))
