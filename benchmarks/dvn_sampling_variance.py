@@ -19,6 +19,7 @@ import csv
 import datetime
 import math
 import os
+import runpy
 import sys
 import tempfile
 
@@ -27,6 +28,9 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from gops_dsacd.utils.diffusion import SAMPLING_VARIANCES, DiffusionSchedule  # noqa: E402
+
+TOY_SCRIPT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "example_train", "dsac_d",
+                          "dsac_d_diffusion_mixture_return_offserial.py")
 
 
 def exact_chain_std(schedule: DiffusionSchedule, data_std: float) -> float:
@@ -72,9 +76,7 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
     from gops_dsacd.train import train
     from gops_dsacd.utils.policy_runner import load_policy
     from gops_dsacd.utils.return_distribution import critic_return_samples, wasserstein1
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "example_train",
-                                    "dsac_d"))
-    from dsac_d_diffusion_mixture_return_offserial import KWARGS
+    toy = runpy.run_path(TOY_SCRIPT)["KWARGS"]  # the example script's settings, read as learning.py reads them
 
     gamma = 0.99
     norm = {} if fixed_norm is None else {"value_norm_mode": "fixed", "value_norm_shift": fixed_norm[0],
@@ -86,7 +88,7 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
         "value_func_type": "MLP", "value_func_name": "ActionValueDistri", "value_hidden_activation": "gelu",
         "policy_hidden_activation": "gelu"}
     drop = () if variance != "dsact" else ("value_num_steps", "policy_num_steps")
-    base = {k: v for k, v in KWARGS.items() if k not in drop}
+    base = {k: v for k, v in toy.items() if k not in drop}
     kwargs = {**base, **net, "env_kwargs": {"horizon": horizon}, "seed": seed, "max_iteration": max_iteration,
               "save_folder": folder, "progress_bar": False,
               "eval_interval": max_iteration, "apprfunc_save_interval": max_iteration,
