@@ -245,3 +245,16 @@ def test_workspace_reuse_gives_the_fresh_answer():
             assert torch.equal(a, b)
     assert ws.nbytes == 40 * 3 * 3 * 150 * 4  # it kept its largest float32 buffer (B K d N)
     assert torch.equal(gmm_entropy(x, 3, workspace=ws), gmm_entropy(x, 3))
+
+
+@pytest.mark.parametrize("n_init", [1, 3])
+def test_log_det_matches_the_covariances_and_far_offsets_change_nothing(n_init):
+    # GMMParams.log_det comes from the fit's own Cholesky factors; the formula uses it instead of a new slogdet
+    x, _ = make_mixture(8, 150, 4, 2, sep=3, seed=4)
+    h, p = gmm_entropy(x, 2, n_init=n_init, return_params=True)
+    torch.testing.assert_close(p.log_det, torch.linalg.slogdet(p.covariances)[1], rtol=0, atol=1e-4)
+    assert torch.allclose(h, mixture_entropy_formula(p.weights, p.covariances).float(), atol=1e-4)
+    # float64 input far from 0 is centred in float64 before the float32 work: no precision lost to the offset
+    far = gmm_entropy(x.double() + 1e5, 2, n_init=n_init)
+    assert torch.allclose(far, h, atol=2e-3), (far - h).abs().max()
+    assert fit_gmm(x[:0], 2).log_det.shape == (0, 2)

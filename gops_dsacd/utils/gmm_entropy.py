@@ -12,6 +12,7 @@ float64. Converged states leave the working set. docs/benchmarks.md has the timi
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from typing import Iterator, NamedTuple, Optional
 
@@ -30,6 +31,7 @@ class GMMParams(NamedTuple):
     lower_bound: Tensor  # [B] mean log-likelihood at the last E-step (sklearn's lower_bound_)
     n_iter: Tensor  # [B] EM iterations run per state
     converged: Tensor  # [B] bool
+    log_det: Tensor  # [B, K] log |Sigma_k| from the fit's Cholesky factors (the formula needs no new factorisation)
 
 
 def _check(actions: Tensor, n_components: int) -> None:
@@ -114,6 +116,11 @@ def _augment(x: Tensor) -> Tensor:
     return torch.cat([x, x.new_ones(x.shape[:2] + (1,))], -1).mT.contiguous()
 
 
+def _log_det(linv: Tensor) -> Tensor:
+    """log |Sigma| = -2 sum log diag(L^-1) from the inverse Cholesky factor [..., d, d]."""
+    return -2.0 * linv.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+
+
 @contextlib.contextmanager
 def _one_thread(device: torch.device) -> Iterator[None]:
     """Run the enclosed CPU work on one thread. LAPACK's batched calls on small matrices (Cholesky and triangular
@@ -152,8 +159,7 @@ def _log_prob(xat: Tensor, p: _Params, buf: Tensor) -> Tensor:
     w_aug[..., :d].copy_(linv)
     w_aug[..., d:].copy_((linv @ means[..., None]).neg_())
     w_aug = w_aug.view(b, k * d, d + 1)
-    logdet = -2.0 * linv.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-    const = (weights.log() - 0.5 * (d * _LOG_2PI + logdet)).to(xat.dtype)
+    const = (weights.log() - 0.5 * (d * _LOG_2PI + _log_det(linv))).to(xat.dtype)
     y = buf.view(b, k * d, n)
     torch.bmm(w_aug, xat, out=y)
     return y.square_().view(b, k, d, n).sum(2).mul_(-0.5).add_(const[..., None])
@@ -174,7 +180,7 @@ def _m_step(xat: Tensor, resp: Tensor, reg: float, prev: _Params, buf: Tensor) -
     means = s[..., :d] / nk.to(s.dtype)[..., None]
     centred = buf.view(b, k, d, n)
     torch.sub(xat[:, None, :d], means[..., None], out=centred).mul_(resp[:, :, None, :])
-    pt = torch.bmm(xat, centred.view(b, k * d, n).mT).view(b, d + 1, k, d).permute(0, 2, 3, 1)
+    pt = torch.bmm(centred.view(b, k * d, n), xat.mT).view(b, k, d, d + 1)
     means = means.double()
     covs = pt[..., :d].double()  # in place from here: each float64 temporary costs as much as a product
     covs.addcmul_(pt[..., d:].double(), means[..., None, :], value=-1.0).div_(nk[..., None, None])
@@ -219,33 +225,39 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
     _check(actions, n_components)
     if init not in ("kmeans++", "random"):
         raise ValueError(f"init must be 'kmeans++' or 'random', got {init!r}")
-    b0, _, d = actions.shape
-    x = actions.detach().to(torch.float64)
+    b0, n, d = actions.shape
+    dev, f64 = actions.device, torch.float64
     if b0 == 0:  # an empty batch has nothing to fit
-        e = x.new_zeros
+        e = functools.partial(torch.zeros, dtype=f64, device=dev)
         return GMMParams(e(0, n_components), e(0, n_components, d), e(0, n_components, d, d), e(0),
-                         e(0, dtype=torch.long), e(0, dtype=torch.bool))
-    shift = x.mean(1, keepdim=True)
-    x = (x - shift).repeat(n_init, 1, 1)  # the entropy is shift-invariant; centring keeps the moments accurate
-    gen = generator if generator is not None else torch.Generator(device=x.device).manual_seed(0)
-    x32 = x.float()  # the per-sample work is float32 (see above)
+                         e(0, dtype=torch.long), e(0, dtype=torch.bool), e(0, n_components))
+    # The entropy is shift-invariant; centring keeps the moments accurate. Centred in the input's precision (at
+    # least float32), then float32 for the per-sample work (see above): a float64 copy of the samples cost 9 ms of
+    # page faults at 256 x 200 x 17 (docs/benchmarks.md).
+    shift = actions.detach().mean(1, keepdim=True, dtype=f64)
+    wide = torch.promote_types(actions.dtype, torch.float32)
+    x32 = (actions.detach().to(wide) - shift.to(wide)).float()
+    if n_init > 1:
+        x32 = x32.repeat(n_init, 1, 1)
+    gen = generator if generator is not None else torch.Generator(device=dev).manual_seed(0)
+    b, k = x32.shape[0], n_components
     if init == "kmeans++":
-        resp = _kmeans_resp(x32, n_components, gen, kmeans_iter)
+        resp = _kmeans_resp(x32, k, gen, kmeans_iter)
     else:
-        resp = torch.rand((x.shape[0], n_components, x.shape[1]), generator=gen, device=x.device, dtype=x.dtype)
-        resp = resp / resp.sum(1, keepdim=True)
+        resp = torch.rand((b, k, n), generator=gen, device=dev, dtype=f64)
+        resp = (resp / resp.sum(1, keepdim=True)).float()
     xat = _augment(x32)
-    b, n, k = x.shape[0], x.shape[1], n_components
     numel = b * k * d * n
     buf = xat.new_empty(numel) if workspace is None else workspace.buffer(numel, xat)
-    eye = torch.eye(d, dtype=torch.float64, device=x.device).expand(b, k, d, d)
-    start = (x.new_zeros(b, k), x.new_zeros(b, k, d), reg_covar * eye, reg_covar ** -0.5 * eye)  # the fallback:
-    cur = _m_step(xat, resp.float(), reg_covar, start, buf)  # a component empty at the start gets mean 0, reg I
-    out = [t.clone() for t in cur[:3]]
-    lower = torch.full((b,), -math.inf, dtype=torch.float64, device=x.device)
-    n_iter = torch.zeros(b, dtype=torch.long, device=x.device)
-    converged = torch.zeros(b, dtype=torch.bool, device=x.device)
-    act, prev_lb = torch.arange(b, device=x.device), lower.clone()  # act: global index of each working row
+    eye = torch.eye(d, dtype=f64, device=dev).expand(b, k, d, d)
+    start = (torch.zeros(b, k, dtype=f64, device=dev), torch.zeros(b, k, d, dtype=f64, device=dev),
+             reg_covar * eye, reg_covar ** -0.5 * eye)  # the fallback: a component empty at the start gets
+    cur = _m_step(xat, resp, reg_covar, start, buf)  # mean 0 and reg_covar I
+    out = [t.clone() for t in cur[:3]] + [_log_det(cur[3])]
+    lower = torch.full((b,), -math.inf, dtype=f64, device=dev)
+    n_iter = torch.zeros(b, dtype=torch.long, device=dev)
+    converged = torch.zeros(b, dtype=torch.bool, device=dev)
+    act, prev_lb = torch.arange(b, device=dev), lower.clone()  # act: global index of each working row
     for it in range(1, max_iter + 1):
         scratch = buf[:act.numel() * k * d * n]  # the working rows' share of the buffer
         resp, lse = _exp_resp(_log_prob(xat, cur, scratch))
@@ -255,7 +267,7 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
         fin = torch.ones_like(done) if it == max_iter else done
         if bool(fin.any()):  # finished states are written out and leave the working set
             idx = act[fin]
-            for o, t in zip(out, cur):
+            for o, t in zip(out, (*cur[:3], _log_det(cur[3]))):
                 o[idx] = t[fin]
             lower[idx], n_iter[idx], converged[idx] = lb[fin], it, done[fin]
             run = ~fin
@@ -264,21 +276,22 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
             act, lb, xat = act[run], lb[run], xat[run]
             cur = tuple(t[run] for t in cur)  # type: ignore[assignment]
         prev_lb = lb
-    weights, means, covs = out
+    weights, means, covs, log_det = out
     covs = 0.5 * (covs + covs.mT)
     if n_init > 1:  # keep, per state, the run with the highest lower bound (sklearn's rule)
-        pick = lower.view(n_init, b0).argmax(0) * b0 + torch.arange(b0, device=x.device)
-        weights, means, covs, lower, n_iter, converged = (t[pick] for t in
-                                                          (weights, means, covs, lower, n_iter, converged))
-    return GMMParams(weights, means + shift, covs, lower, n_iter, converged)
+        pick = lower.view(n_init, b0).argmax(0) * b0 + torch.arange(b0, device=dev)
+        weights, means, covs, lower, n_iter, converged, log_det = (
+            t[pick] for t in (weights, means, covs, lower, n_iter, converged, log_det))
+    return GMMParams(weights, means + shift, covs, lower, n_iter, converged, log_det)
 
 
-def mixture_entropy_formula(weights: Tensor, covs: Tensor) -> Tensor:
+def mixture_entropy_formula(weights: Tensor, covs: Tensor, log_det: Optional[Tensor] = None) -> Tensor:
     """The paper's H = -sum_k w_k log w_k + sum_k w_k 0.5 log((2 pi e)^d |Sigma_k|), an upper bound of the mixture
-    entropy (exact when the components do not overlap). weights [B, K], covs [B, K, d, d] -> [B] (float64)."""
+    entropy (exact when the components do not overlap). weights [B, K], covs [B, K, d, d] -> [B] (float64).
+    log_det [B, K]: log |Sigma_k| where known (GMMParams.log_det), else computed from covs."""
     w = weights.to(torch.float64)
     d = covs.shape[-1]
-    logdet = torch.linalg.slogdet(covs.to(torch.float64))[1]
+    logdet = torch.linalg.slogdet(covs.to(torch.float64))[1] if log_det is None else log_det.to(torch.float64)
     return -torch.special.xlogy(w, w).sum(-1) + (w * 0.5 * (d * (_LOG_2PI + 1.0) + logdet)).sum(-1)
 
 
@@ -316,6 +329,9 @@ def gmm_entropy(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol
         raise ValueError(f"method must be 'formula' or 'monte_carlo', got {method!r}")
     gen = generator if generator is not None else torch.Generator(device=actions.device).manual_seed(0)
     p = fit_gmm(actions, n_components, max_iter, tol, reg_covar, init, n_init, gen, kmeans_iter, workspace)
-    h = mixture_entropy_formula(p.weights, p.covariances) if method == "formula" else _mc_entropy(p, mc_samples, gen)
+    if method == "formula":
+        h = mixture_entropy_formula(p.weights, p.covariances, p.log_det)
+    else:
+        h = _mc_entropy(p, mc_samples, gen)
     h = h.to(torch.float32)
     return (h, p) if return_params else h
