@@ -11,7 +11,9 @@ batches already on the device, all in one invocation so that rows compare as rat
 (c) floating-point operations of one DSAC-D update (torch.utils.flop_counter: matrix products, forward and
     backward) divided by its time, as a fraction of this machine's matrix-product throughput measured in the same
     run, both for a large square product (the peak) and at the update's own shapes (batch x 256 x 256);
-(d) peak memory: CUDA max_memory_allocated, or on CPU the growth of the process's peak resident set (VmHWM).
+(d) memory of DSAC-D, measured first: its networks and optimizers once built, and the peak one update adds (CUDA
+    memory_allocated / max_memory_allocated, or on CPU growths of the peak resident set, VmHWM); then the whole
+    process's growth over all of it.
 With --compile, DSAC-D and DACER also run with policy_compile_chain = value_compile_chain = value_compile_loss =
 True (each diffusion chain, and the DVN loss, one torch.compile graph) beside the eager ones, interleaved in the
 same repeats; the first calls, which compile, are timed apart: "first 2 updates" (update 0 estimates the entropy;
@@ -37,6 +39,7 @@ from torch.utils.flop_counter import FlopCounterMode
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from gops_dsacd.create_pkg.create_alg import create_alg  # noqa: E402
+from gops_dsacd.utils.cli import positive_int  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name  # noqa: E402
 
 
@@ -161,33 +164,79 @@ def peak_rss_kib() -> int:
         return 0
 
 
+def dsacd_memory_mib(a: argparse.Namespace, batches: list[dict[str, torch.Tensor]]) -> tuple[float, float]:
+    """(networks, update) in MiB: what a DSAC-D instance at these sizes holds once built (networks, targets,
+    optimizers before their first step), and the peak one update adds on top (updates 1 to 4: two policy steps,
+    Adam's state created, no entropy estimate). On a CPU, growths of the peak resident set, which only grows: so this
+    runs first in the process, after a tiny instance has paid the libraries' one-off allocations. On CUDA,
+    memory_allocated and max_memory_allocated over the same steps."""
+    cuda = a.device == "cuda"
+    tiny = argparse.Namespace(**{**vars(a), "hidden": "8,8", "batch": 8, "steps": 2})
+    warm = create_alg(**alg_kwargs("DSACD", tiny))
+    for it, batch in enumerate(random_batches(tiny), 1):
+        warm.local_update(batch, it)
+    del warm
+    sync(a.device)
+    used = torch.cuda.memory_allocated if cuda else lambda: peak_rss_kib() * 1024
+    m0 = used()
+    alg = create_alg(**alg_kwargs("DSACD", a))
+    sync(a.device)
+    m1 = used()
+    if cuda:
+        torch.cuda.reset_peak_memory_stats()
+    for it in range(1, 5):
+        alg.local_update(batches[it % len(batches)], it)
+    sync(a.device)
+    m2 = torch.cuda.max_memory_allocated() if cuda else used()
+    return (m1 - m0) / 2 ** 20, (m2 - m1) / 2 ** 20
+
+
 def table(header: Sequence[str], rows: list[Sequence[Any]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|",
             *["| " + " | ".join(str(c) for c in r) + " |" for r in rows]]
 
 
+QUICK = dict(obs=5, act=2, batch=16, hidden="16,16", steps=4, iterations=1, repeats=1, peak_size=256)
+FULL = dict(obs=17, act=6, batch=256, hidden="256,256,256", steps=20, iterations=20, repeats=3, peak_size=2048)
+
+
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--obs", type=int, default=17)
-    p.add_argument("--act", type=int, default=6)
-    p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--hidden", default="256,256,256")
-    p.add_argument("--steps", type=int, default=20, help="T of both chains")
-    p.add_argument("--alpha-interval", type=int, default=10_000, help="delay_alpha_update")
-    p.add_argument("--iterations", type=int, default=20)
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--threads", type=int, default=None)
+    n = positive_int
+    p.add_argument("--obs", type=n, default=None, help=f"default {FULL['obs']}")
+    p.add_argument("--act", type=n, default=None, help=f"default {FULL['act']}")
+    p.add_argument("--batch", type=n, default=None, help=f"default {FULL['batch']}")
+    p.add_argument("--hidden", default=None, help=f"default {FULL['hidden']}")
+    p.add_argument("--steps", type=n, default=None, help=f"T of both chains (default {FULL['steps']})")
+    p.add_argument("--alpha-interval", type=n, default=10_000,
+                   help="delay_alpha_update; larger than the timed updates, so that no entropy estimate falls in "
+                        "the timed window or the counted FLOPs")
+    p.add_argument("--iterations", type=n, default=None, help=f"default {FULL['iterations']}")
+    p.add_argument("--repeats", type=n, default=None, help=f"default {FULL['repeats']}")
+    p.add_argument("--threads", type=n, default=None)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--compile", action="store_true", help="also time DSAC-D and DACER with compiled chains")
     p.add_argument("--bf16", action="store_true", help="also time DSAC-D and DACER with policy_matmul_dtype "
                    "bfloat16 (compiled chains with --compile); the DVN stays float32")
     p.add_argument("--out", default=None)
-    p.add_argument("--peak_size", type=int, default=2048, help="side of the square product that measures the peak")
-    p.add_argument("--quick", action="store_true", help="tiny sizes and counts (for tests)")
+    p.add_argument("--peak_size", type=n, default=None,
+                   help=f"side of the square product that measures the peak (default {FULL['peak_size']})")
+    p.add_argument("--quick", action="store_true",
+                   help="tiny sizes and counts (for tests); options given explicitly keep their values")
     a = p.parse_args(argv)
-    if a.quick:
-        a.obs, a.act, a.batch, a.hidden, a.steps, a.iterations, a.repeats = 5, 2, 16, "16,16", 4, 1, 1
-        a.peak_size = 256
+    for key, value in (QUICK if a.quick else FULL).items():
+        if getattr(a, key) is None:
+            setattr(a, key, value)
+    try:
+        hidden = [int(h) for h in a.hidden.split(",")]
+    except ValueError:
+        hidden = []
+    if not hidden or min(hidden) < 1:
+        p.error(f"--hidden {a.hidden!r}: allowed: comma-separated layer widths of at least 1, e.g. 256,256,256")
+    last_timed = a.repeats * (a.iterations + 1) + 1  # whole_update runs iterations 1 .. this one
+    if a.alpha_interval <= max(last_timed, 3):
+        p.error(f"--alpha-interval {a.alpha_interval}: allowed: more than {max(last_timed, 3)}, the last update "
+                "iteration that is timed or FLOP-counted here, so that no entropy estimate falls among them")
     return a
 
 
@@ -208,6 +257,7 @@ def main(argv: Sequence[str] | None = None) -> str:
              f"- sizes: obs {a.obs}, act {a.act}, batch {a.batch}, hidden {a.hidden}, T = {a.steps} (policy and "
              f"DVN), delay_alpha_update {a.alpha_interval}", ""]
     batches = random_batches(a)
+    net_mib, update_mib = dsacd_memory_mib(a, batches)  # first: the CPU's measure only grows
     rss0 = peak_rss_kib()
     if a.device == "cuda":
         torch.cuda.reset_peak_memory_stats()
@@ -226,6 +276,7 @@ def main(argv: Sequence[str] | None = None) -> str:
             t0 = time.perf_counter()
             for iteration in (0, 1):
                 alg.local_update(batches[iteration], iteration)
+            sync(a.device)  # the clock reads the GPU's work too
             first_updates[name + suffix] = time.perf_counter() - t0
             if name == "DSACD":
                 fns.update({label + suffix: fn for label, fn in part_fns(alg, batches[0]).items()})
@@ -275,11 +326,15 @@ def main(argv: Sequence[str] | None = None) -> str:
                            [f"{name}: fraction of peak", f"{achieved / peak:.3g}"],
                            [f"{name}: fraction of the at-shape throughput", f"{achieved / at_size:.3g}"]]
     lines += ["### Arithmetic throughput of the DSAC-D update", "", *table(["quantity", "value"], quantities), ""]
+    how = "CUDA memory_allocated" if a.device == "cuda" else "growth of the peak resident set"
     if a.device == "cuda":
         mem = f"{torch.cuda.max_memory_allocated() / 2 ** 20:.0f} MiB (CUDA max_memory_allocated)"
     else:
         mem = f"{(peak_rss_kib() - rss0) / 1024:.0f} MiB (growth of the process's peak resident set)"
-    lines += [f"Peak memory of all the algorithms' updates: {mem}.", "",
+    lines += [f"Memory of DSAC-D at these sizes ({how}): networks, targets and optimizers {net_mib:.0f} MiB; the "
+              f"peak of an update (updates 1 to 4, no entropy estimate) {update_mib:.0f} MiB on top of them.", "",
+              f"The whole benchmark after that (every instance above, the entropy estimates, the reference "
+              f"products): {mem}.", "",
               "Load average (1/5/15 min) at end: " + "/".join(f"{x:.2f}" for x in os.getloadavg())]
     text = "\n".join(lines) + "\n"
     if a.out:

@@ -27,6 +27,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from gops_dsacd.create_pkg.create_alg import ALG_REGISTRY, create_alg  # noqa: E402
 from gops_dsacd.create_pkg.registry import UnknownNameError  # noqa: E402
 from gops_dsacd.trainer.sampler.off_sampler import OffSampler  # noqa: E402
+from gops_dsacd.utils.cli import positive_int  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name  # noqa: E402
 
 BATCH = 256
@@ -115,20 +116,28 @@ def table(header: Sequence[str], rows: list[Sequence[Any]]) -> list[str]:
             *["| " + " | ".join(str(c) for c in r) + " |" for r in rows]]
 
 
+QUICK = dict(iterations=2, warmup=1, repeats=1, sampler_steps=40)
+FULL = dict(iterations=200, warmup=20, repeats=5, sampler_steps=4000)
+
+
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    n = positive_int
     p.add_argument("--algorithms", default="SAC,TD3,DSACT", help="comma-separated names in ALG_REGISTRY")
-    p.add_argument("--iterations", type=int, default=200, help="updates per timed repeat")
-    p.add_argument("--warmup", type=int, default=20, help="untimed updates before the repeats")
-    p.add_argument("--repeats", type=int, default=5, help="timed repeats; the median is reported")
-    p.add_argument("--sampler-steps", type=int, default=4000, help="env steps per sampler repeat")
-    p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's default)")
+    p.add_argument("--iterations", type=n, default=None, help=f"updates per timed repeat ({FULL['iterations']})")
+    p.add_argument("--warmup", type=n, default=None, help=f"untimed updates before the repeats ({FULL['warmup']})")
+    p.add_argument("--repeats", type=n, default=None, help=f"timed repeats; the median is reported ({FULL['repeats']})")
+    p.add_argument("--sampler-steps", type=n, default=None,
+                   help=f"env steps per sampler repeat ({FULL['sampler_steps']})")
+    p.add_argument("--threads", type=n, default=None, help="torch.set_num_threads (default: torch's default)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--out", default=None, help="write the markdown here (default: stdout)")
-    p.add_argument("--quick", action="store_true", help="tiny counts (for tests)")
+    p.add_argument("--quick", action="store_true", help="tiny counts (for tests); options given explicitly keep "
+                   "their values")
     args = p.parse_args(argv)
-    if args.quick:
-        args.iterations, args.warmup, args.repeats, args.sampler_steps = 2, 1, 1, 40
+    for key, value in (QUICK if args.quick else FULL).items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
     return args
 
 

@@ -21,7 +21,10 @@ Modes (every number is also a command-line key):
        --iterations 30000 by default, meant for one H100 (about 10 minutes per DSAC-D run at an estimated
        20 ms per update; not measured: no GPU was lent to this task); run with --device cuda.
 A second call with the same --out continues the first: finished runs are reused (wall_s blank), interrupted ones
-resume from their checkpoints. The "compiled" column says whether the compiled chains ran compiled or fell back.
+resume from their checkpoints, and the tables keep the rows of earlier calls for other runs (calls side by side,
+one per task, merge theirs under a lock; learning_commands.txt lists the commands). A run folder trained with other
+settings (another budget, mode or --set) stops the call before any training, naming the keys: give such a call its
+own --out. The "compiled" column says whether the compiled chains ran compiled or fell back.
 
     python benchmarks/learning.py --mode cpu --algorithms DSACD,DACER,DSACT,SAC \\
         --tasks inverteddoublependulum,hopper --seeds 0,1,2 [--iterations N] [--out DIR] [--set KEY=VALUE ...]
@@ -29,8 +32,11 @@ resume from their checkpoints. The "compiled" column says whether the compiled c
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import datetime
+import fcntl
+import json
 import os
 import runpy
 import shutil
@@ -42,7 +48,7 @@ from typing import Any, Sequence
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from gops_dsacd.utils.cli import parse_value  # noqa: E402
+from gops_dsacd.utils.cli import parse_value, positive_int  # noqa: E402
 from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name  # noqa: E402
 
@@ -64,6 +70,23 @@ MODES: dict[str, dict[str, Any]] = {
                 replay_batch_size=256, buffer_warm_size=10000, delay_alpha_update=2000, num_eval_episode=5,
                 compile=True),
 }  # compile: compiled diffusion chains (docs/benchmarks.md), worth their minutes of compiling only on long runs
+
+
+CONTROLLED = {"seed": "--seeds", "max_iteration": "--iterations", "save_folder": "--out",
+              "resume_from": "--out (a second call continues the runs there)"}  # keys --set may not touch
+
+
+def known_tasks(algs: Sequence[str]) -> list[str]:
+    """Tasks with an example script for every one of the algorithms."""
+    import glob
+
+    found = None
+    for alg in algs:
+        head, tail = SCRIPTS[alg].split("{task}")
+        names = {os.path.basename(f)[len(os.path.basename(head)):-len(tail)]
+                 for f in glob.glob(os.path.join(ROOT, "example_train", head + "*" + tail))}
+        found = names if found is None else found & names
+    return sorted(found or ())
 
 
 def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: str) -> dict[str, Any]:
@@ -91,21 +114,41 @@ def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: st
     return kw
 
 
-def run_status(folder: str, iterations: int) -> str:
-    """"new" (no run in the folder), "finished" (its evaluations reach `iterations`: reused as it is),
-    "unfinished" (it has a checkpoint: resumed) or "stopped before its first checkpoint" (started again)."""
+BOOKKEEPING_KEYS = ("save_folder", "resume_from", "progress_bar")  # may differ between calls; all else may not
+
+
+def run_status(folder: str, kwargs: dict[str, Any]) -> str:
+    """"new" (no run in the folder), "finished" (its evaluations reach max_iteration: reused as it is),
+    "unfinished" (it has a checkpoint: resumed) or "stopped before its first checkpoint" (started again).
+
+    A run in the folder must have been trained with these kwargs (its config.json): a reused or resumed run with
+    other settings would report, or continue with, numbers the table does not describe. SystemExit names the keys.
+    """
     from gops_dsacd.trainer.checkpoint import checkpoint_path
 
-    eval_csv = os.path.join(folder, "evaluation.csv")
     if not os.path.isdir(folder) or not os.listdir(folder):
         return "new"
+    eval_csv, config_json = os.path.join(folder, "evaluation.csv"), os.path.join(folder, "config.json")
+    done: list[int] = []
     if os.path.isfile(eval_csv):
         with open(eval_csv) as f:
             done = [int(r["iteration"]) for r in csv.DictReader(f)]
-        if done and max(done) >= iterations:
-            return "finished"
+    if os.path.isfile(config_json):
+        with open(config_json) as f:
+            run = json.load(f)
+        wanted = json.loads(json.dumps(kwargs))  # as config.json stores them (lists, not tuples)
+        changed = [k for k in wanted if k not in BOOKKEEPING_KEYS and run.get(k) != wanted[k]]
+        if changed:
+            pairs = ", ".join(f"{k}={wanted[k]!r} (the run has {run.get(k)!r})" for k in changed[:6])
+            raise SystemExit(f"learning.py: {folder} holds a run with other settings: {pairs}"
+                             f"{' ...' if len(changed) > 6 else ''}; give this call its own --out")
+    if done and max(done) >= kwargs["max_iteration"]:
+        return "finished"
     if os.path.isfile(checkpoint_path(folder)):
         return "unfinished"
+    if done and max(done) >= kwargs["checkpoint_interval"]:  # trained past a checkpoint that is gone: keep it
+        raise SystemExit(f"learning.py: {folder} has evaluations up to iteration {max(done)} but no checkpoint to "
+                         "resume from; move it away (it is not deleted) or give this call its own --out")
     return "stopped before its first checkpoint"
 
 
@@ -161,9 +204,9 @@ def curves(eval_csvs: list[tuple[str, list[str]]], png: str, title: str) -> None
             with open(path) as f:
                 rows = list(csv.DictReader(f))
             runs.append(([int(r["iteration"]) for r in rows], [float(r["TAR"]) for r in rows]))
-        n = min(len(r[0]) for r in runs)
-        x = np.array(runs[0][0][:n])
-        y = np.array([r[1][:n] for r in runs])
+        common = sorted(set.intersection(*(set(its) for its, _ in runs)))  # the iterations every seed evaluated
+        x = np.array(common)
+        y = np.array([[dict(zip(its, tars))[i] for i in common] for its, tars in runs])
         ax.plot(x, y.mean(0), label=f"{alg} ({len(runs)} seeds)")
         ax.fill_between(x, y.min(0), y.max(0), alpha=0.2)
     ax.set_xlabel("iteration (one update each)")
@@ -175,20 +218,70 @@ def curves(eval_csvs: list[tuple[str, list[str]]], png: str, title: str) -> None
     plt.close(fig)
 
 
+RUN_KEY = ("task", "algorithm", "seed", "iterations")
+
+
+@contextlib.contextmanager
+def out_lock(out: str):
+    """Calls that share --out (one per task, side by side) merge their rows one at a time."""
+    with open(os.path.join(out, ".learning.lock"), "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _write_atomic(path: str, text: str) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w", newline="") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def _csv_text(rows: list[dict[str, Any]]) -> str:
+    import io
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def merged_rows(out: str, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """This call's rows after the rows of earlier calls with the same --out for other runs (learning_runs.csv)."""
+    path = os.path.join(out, "learning_runs.csv")
+    if not os.path.isfile(path):
+        return list(rows)
+    mine = {tuple(str(r[k]) for k in RUN_KEY) for r in rows}
+    with open(path) as f:
+        old = [r for r in csv.DictReader(f) if tuple(r[k] for k in RUN_KEY) not in mine]
+    for r in old:  # back to numbers, as this call's rows
+        for k, v in r.items():
+            if k not in ("task", "algorithm", "run", "compiled") and v not in ("", None):
+                r[k] = float(v) if k not in ("seed", "iterations") else int(v)
+    return old + list(rows)
+
+
 def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Sequence[str]) -> list[dict[str, Any]]:
-    """learning_runs.csv, and learning_summary.csv / .md over the runs finished so far."""
-    with open(os.path.join(a.out, "learning_runs.csv"), "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    summary = []
-    for task in dict.fromkeys(r["task"] for r in rows):
-        for alg in dict.fromkeys(r["algorithm"] for r in rows):
-            mine = [r for r in rows if r["task"] == task and r["algorithm"] == alg]
-            if not mine:
-                continue
+    """learning_runs.csv (this call's runs and those of earlier calls with the same --out), and
+    learning_summary.csv / .md over all of them, per task, algorithm and budget."""
+    with out_lock(a.out):
+        rows = merged_rows(a.out, rows)
+        _write_atomic(os.path.join(a.out, "learning_runs.csv"), _csv_text(rows))
+        commands = os.path.join(a.out, "learning_commands.txt")
+        seen = open(commands).read().splitlines() if os.path.isfile(commands) else []
+        command = f"python benchmarks/learning.py {' '.join(argv)}".rstrip()
+        if command not in seen:
+            seen.append(command)
+            _write_atomic(commands, "\n".join(seen) + "\n")
+        summary = []
+        groups = dict.fromkeys((r["task"], r["algorithm"], r["iterations"]) for r in rows)
+        for task, alg, iterations in groups:
+            mine = [r for r in rows if (r["task"], r["algorithm"], r["iterations"]) == (task, alg, iterations)]
             tars = [r["best_final_tar"] for r in mine]
-            summary.append({"task": task, "algorithm": alg, "seeds": len(mine), "iterations": a.iterations,
+            summary.append({"task": task, "algorithm": alg, "seeds": len(mine), "iterations": iterations,
                             "mean_best_final_tar": round(statistics.mean(tars), 1),
                             "std": round(statistics.pstdev(tars), 1),
                             "mean_relative_value_bias": _mean_or_blank([r["value_relative_bias"] for r in mine], 3),
@@ -197,18 +290,17 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
                             "paper_1.5M": PAPER.get((alg, task), ""),
                             "wall_s_per_run": _mean_or_blank([r["wall_s"] for r in mine if r["wall_s"] != ""], 1),
                             "compiled": "; ".join(sorted({r["compiled"] for r in mine}))})
-    with open(os.path.join(a.out, "learning_summary.csv"), "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(summary[0]))
-        writer.writeheader()
-        writer.writerows(summary)
-    head = list(summary[0])
-    md = [f"Command: `python benchmarks/learning.py {' '.join(argv)}`; {datetime.date.today()}; {cpu_name()}, "
-          f"{os.cpu_count()} cores, device {a.device}, {a.threads} torch thread(s). Budget: {a.iterations} "
-          f"iterations per run ({a.mode} mode), not the paper's 1.5 M.", "",
-          "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|",
-          *["| " + " | ".join(str(r[k]) for k in head) + " |" for r in summary]]
-    with open(os.path.join(a.out, "learning_summary.md"), "w") as f:
-        f.write("\n".join(md) + "\n")
+        _write_atomic(os.path.join(a.out, "learning_summary.csv"), _csv_text(summary))
+        head = list(summary[0])
+        budgets = sorted({r["iterations"] for r in summary})
+        md = ["Commands: " + "; ".join(f"`{c}`" for c in seen) + f". {datetime.date.today()}; {cpu_name()}, "
+              f"{os.cpu_count()} cores, device {a.device}, {a.threads} torch thread(s). Budget: "
+              f"{' / '.join(map(str, budgets))} iterations per run (the iterations column), not the paper's 1.5 M. "
+              "mean_relative_value_bias: each run's last evaluation; mean_value_bias_second_half: the mean over "
+              "the second half's evaluations.", "",
+              "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|",
+              *["| " + " | ".join(str(r[k]) for k in head) + " |" for r in summary]]
+        _write_atomic(os.path.join(a.out, "learning_summary.md"), "\n".join(md) + "\n")
     return summary
 
 
@@ -218,9 +310,10 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--algorithms", default="DSACD,DACER,DSACT,SAC")
     p.add_argument("--tasks", default="inverteddoublependulum,hopper")
     p.add_argument("--seeds", default="0,1,2")
-    p.add_argument("--iterations", type=int, default=None, help="update budget per run (default: the mode's)")
+    p.add_argument("--iterations", type=positive_int, default=None,
+                   help="update budget per run (default: the mode's)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=positive_int, default=1)
     p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
                    help="compiled diffusion chains (default: off in cpu mode, on in gpu mode)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -234,17 +327,31 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         key, sep, text = item.partition("=")
         if not sep or key not in KEYS:
             p.error(f"--set {item!r}: " + ("expected KEY=VALUE" if not sep else unknown_key_message(key)))
+        if key in CONTROLLED:
+            p.error(f"--set {item!r}: {key} is set by the benchmark for every run; use {CONTROLLED[key]}")
         try:
             a.overrides[key] = parse_value(key, text)
         except ConfigError as e:
             p.error(f"--set {item!r}: {e}")
-    a.iterations = a.iterations or MODES[a.mode]["iterations"]
+    if a.iterations is None:
+        a.iterations = MODES[a.mode]["iterations"]
     if a.mode == "gpu" and a.device == "cpu":
         print("learning.py: --mode gpu sizes the runs for a GPU but --device is cpu: add --device cuda to train on "
               "the GPU", file=sys.stderr)
     for alg in a.algorithms.split(","):
         if alg not in SCRIPTS:
             p.error(f"--algorithms: {alg!r}; allowed: {', '.join(SCRIPTS)}")
+    for option in ("algorithms", "tasks", "seeds"):
+        items = getattr(a, option).split(",")
+        if len(set(items)) != len(items) or "" in items:
+            p.error(f"--{option} {getattr(a, option)!r}: allowed: distinct comma-separated names or numbers")
+    if not all(s.isdigit() for s in a.seeds.split(",")):
+        p.error(f"--seeds {a.seeds!r}: allowed: comma-separated non-negative integers, e.g. 0,1,2")
+    missing = [f"{alg} on {task}" for task in a.tasks.split(",") for alg in a.algorithms.split(",")
+               if not os.path.isfile(os.path.join(ROOT, "example_train", SCRIPTS[alg].format(task=task)))]
+    if missing:  # before any run starts, not when the grid reaches it
+        p.error(f"--tasks {a.tasks!r}: no example script for {', '.join(missing)}; allowed tasks: "
+                f"{', '.join(known_tasks(a.algorithms.split(',')))}")
     a.out = a.out or os.path.join(ROOT, "results", "learning_benchmark", a.mode)
     return a
 
@@ -260,36 +367,40 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     algs, tasks = a.algorithms.split(","), a.tasks.split(",")
     seeds = [int(s) for s in a.seeds.split(",")]
     os.makedirs(a.out, exist_ok=True)
-    rows: list[dict[str, Any]] = []
+    plan = []  # every run's kwargs and status first: a folder with other settings stops the call before training
     for seed in seeds:  # seed-major: an interrupted benchmark still holds complete comparisons
         for task in tasks:
             for alg in algs:
                 folder = os.path.join(a.out, "runs", task, f"{alg}_seed{seed}")
-                t0 = time.time()
                 kwargs = run_kwargs(alg, task, seed, a, folder)
-                status = run_status(folder, a.iterations)
-                if status == "unfinished":  # an interrupted benchmark (a device's time limit): continue that run
-                    kwargs["resume_from"] = folder
-                elif status == "stopped before its first checkpoint":  # nothing to continue from: start again
-                    shutil.rmtree(folder)
-                    status = "new"
-                if status != "finished":
-                    with warnings.catch_warnings():  # the scripts' keys another mode leaves unread; not the
-                        warnings.simplefilter("ignore", UserWarning)  # compile fallback's RuntimeWarning
-                        train(kwargs)
-                row = {"task": task, "algorithm": alg, "seed": seed, "iterations": a.iterations,
-                       **final_metric(os.path.join(folder, "evaluation.csv"), a.iterations),
-                       "wall_s": round(time.time() - t0, 1) if status == "new" else "",
-                       "run": {"new": "trained", "unfinished": "resumed", "finished": "reused"}[status],
-                       "compiled": compile_status(kwargs) if status != "finished" else "n/a (reused)"}
-                rows.append(row)
-                print(f"{task} {alg} seed {seed}: best final TAR {row['best_final_tar']:.1f}, "
-                      f"bias {row['value_bias']:.2f}, {row['wall_s']} s", flush=True)
-                write_outputs(rows, a, argv)
-    for task in tasks:
-        curves([(alg, [os.path.join(a.out, "runs", task, f"{alg}_seed{s}", "evaluation.csv") for s in seeds])
-                for alg in algs], os.path.join(a.out, f"curves_{task}.png"),
-               f"{task}, {a.iterations} iterations ({a.mode} mode), {len(seeds)} seeds")
+                plan.append((seed, task, alg, folder, kwargs, run_status(folder, kwargs)))
+    rows: list[dict[str, Any]] = []
+    for seed, task, alg, folder, kwargs, status in plan:
+        t0 = time.time()
+        if status == "unfinished":  # an interrupted benchmark (a device's time limit): continue that run
+            kwargs["resume_from"] = folder
+        elif status == "stopped before its first checkpoint":  # nothing to continue from: start again
+            shutil.rmtree(folder)
+            status = "new"
+        if status != "finished":
+            with warnings.catch_warnings():  # the scripts' keys another mode leaves unread; not the
+                warnings.simplefilter("ignore", UserWarning)  # compile fallback's RuntimeWarning
+                train(kwargs)
+        row = {"task": task, "algorithm": alg, "seed": seed, "iterations": a.iterations,
+               **final_metric(os.path.join(folder, "evaluation.csv"), a.iterations),
+               "wall_s": round(time.time() - t0, 1) if status == "new" else "",
+               "run": {"new": "trained", "unfinished": "resumed", "finished": "reused"}[status],
+               "compiled": compile_status(kwargs) if status != "finished" else "n/a (reused)"}
+        rows.append(row)
+        print(f"{task} {alg} seed {seed}: best final TAR {row['best_final_tar']:.1f}, "
+              f"bias {row['value_bias']:.2f}, {row['wall_s']} s", flush=True)
+        write_outputs(rows, a, argv)
+        # the task's curves so far: a call cut off by a time limit still leaves them
+        done = [(r["algorithm"], r["seed"]) for r in rows if r["task"] == task]
+        files = {name: [os.path.join(a.out, "runs", task, f"{name}_seed{k}", "evaluation.csv")
+                        for name_, k in done if name_ == name] for name, _ in done}
+        curves(list(files.items()), os.path.join(a.out, f"curves_{task}.png"),
+               f"{task}, {a.iterations} iterations ({a.mode} mode), {len({k for _, k in done})} seed(s)")
     summary = write_outputs(rows, a, argv)
     print(open(os.path.join(a.out, "learning_summary.md")).read())
     return summary

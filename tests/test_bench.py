@@ -60,7 +60,7 @@ def test_dsac_d_benchmark_reports_parts_whole_updates_and_throughput(tmp_path):
         assert float(got[part][0]) > 0, part
     assert float(got["matrix-product FLOPs, update with policy step"][0].split()[0]) > \
         float(got["matrix-product FLOPs, critic-only update"][0].split()[0]) > 0
-    assert 0 < float(got["DSACD: fraction of peak"][0]) and "Peak memory" in text
+    assert 0 < float(got["DSACD: fraction of peak"][0]) and "Memory of DSAC-D at these sizes" in text
     assert "DSACD (bf16 policy): fraction of peak" not in got  # no single-dtype peak for a mixed update
 
 
@@ -98,13 +98,38 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
         w.writerow(rows[0])
     _load("learning").main(["--algorithms", "DSACD", "--tasks", "inverteddoublependulum", "--seeds", "0",
                             "--iterations", "30", "--out", str(tmp_path)])
-    with open(tmp_path / "learning_runs.csv") as f:
-        assert [r["run"] for r in csv.DictReader(f)] == ["trained"]
+    with open(tmp_path / "learning_runs.csv") as f:  # the SAC row of the earlier call is kept beside it
+        assert [(r["algorithm"], r["run"]) for r in csv.DictReader(f)] == [("SAC", "reused"), ("DSACD", "trained")]
+    # a folder trained with other settings stops the call before any training, naming the keys
+    for other in (["--iterations", "60"], ["--set", "tau=0.02"]):
+        with pytest.raises(SystemExit, match="other settings.*" + ("max_iteration" if other[0] == "--iterations"
+                                                                     else "tau")):
+            _load("learning").main(["--algorithms", "SAC", "--tasks", "inverteddoublependulum", "--seeds", "0",
+                                    "--out", str(tmp_path), *(["--iterations", "30"] if other[0] != "--iterations"
+                                                              else []), *other])
+    # trained past its first checkpoint, checkpoint removed by hand: refused, not deleted
+    sac = tmp_path / "runs" / "inverteddoublependulum" / "SAC_seed0"
+    shutil.rmtree(sac / "checkpoint")
+    with open(sac / "evaluation.csv") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= 15]
+    with open(sac / "evaluation.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    with pytest.raises(SystemExit, match="no checkpoint"):
+        _load("learning").main(["--algorithms", "SAC", "--tasks", "inverteddoublependulum", "--seeds", "0",
+                                "--iterations", "30", "--out", str(tmp_path)])
+    assert (sac / "config.json").is_file()
     with pytest.raises(SystemExit):
         _load("learning").main(["--algorithms", "PPO"])
-    for bad in ("no_such_key=1", "value_learning_rate=fast", "gamma"):  # refused before any run starts
-        with pytest.raises(SystemExit):
+    for bad in ("no_such_key=1", "value_learning_rate=fast", "gamma", "seed=5", "max_iteration=100"):
+        with pytest.raises(SystemExit):  # refused before any run starts
             _load("learning").main(["--set", bad, "--out", str(tmp_path / "never")])
+        assert not (tmp_path / "never").exists()
+    for bad in (["--iterations", "0"], ["--seeds", "0,0"], ["--seeds", "a"], ["--tasks", "hopper,nosuchtask"],
+                ["--threads", "0"]):
+        with pytest.raises(SystemExit):
+            _load("learning").main([*bad, "--out", str(tmp_path / "never")])
         assert not (tmp_path / "never").exists()
     a = _load("learning").parse(["--set", "value_mean_head_target=sample", "--set", "tau=0.01"])
     kw = _load("learning").run_kwargs("DSACD", "hopper", 0, a, str(tmp_path / "x"))

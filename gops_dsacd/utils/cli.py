@@ -199,6 +199,19 @@ def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
                           f"with --config {os.path.join(folder, 'config.json')} --save_folder <new folder> instead")
 
 
+def positive_int(text: str) -> int:
+    """argparse type of the benchmarks' counts and sizes: an integer of at least 1 (argparse's error names the
+    option)."""
+    import argparse
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: allowed: an integer of at least 1")
+    return value
+
+
 def run_cli(main: Callable[[], Any]) -> Any:
     """Run an example_run script's main: a wrong folder, iteration or value exits with one line naming it (the
     messages say what is allowed), not a traceback."""
