@@ -284,3 +284,25 @@ def test_critic_fits_a_constant_reward_and_policy_finds_the_best_action(algorith
     assert abs(info["q_mean"] - info["target_q_mean"]) < 0.1
     a = alg.networks.act(torch.randn(64, 3), deterministic=True)
     assert (a - 0.5).abs().mean() < 0.15
+
+
+def test_a_stale_update_from_an_unset_statistic_keeps_the_current_estimate():
+    # DSAC-T's b (mean_std1/2) is -1 until the first batch sets it: a second learner that also started unset must
+    # not overwrite the first one's estimate, nor add its change from -1
+    driver = make_alg("DSACT")
+    learners = [copy.deepcopy(driver), copy.deepcopy(driver)]
+    updates = [pickle.loads(pickle.dumps(alg.get_remote_update_info(make_batch(it), it)[1]))
+               for it, alg in zip((0, 1), learners)]
+    driver.remote_update(updates[0])
+    first = float(driver.networks.mean_std1)
+    assert first > 0 and first == float(updates[0]["stats"]["mean_std1"])
+    driver.remote_update(updates[1])
+    assert float(driver.networks.mean_std1) == first
+    # once set, a stale learner's EMA step is added to the current value
+    learner = copy.deepcopy(driver)
+    _, stale = learner.get_remote_update_info(make_batch(2), 2)
+    driver.local_update(make_batch(3), 3)
+    now = float(driver.networks.mean_std1)
+    driver.remote_update(stale)
+    step = float(stale["stats"]["mean_std1"]) - first
+    assert float(driver.networks.mean_std1) == pytest.approx(now + step, abs=1e-6)

@@ -53,6 +53,29 @@ def test_remote_update_equals_local_update(option):
     assert int(b.networks.q1.z_count) == 4
 
 
+def test_stale_remote_updates_add_their_statistics_steps():
+    # the async trainer with two learners applies gradients computed at older weights: each brings its step of the
+    # running statistics (moved onto the current values), not the values it computed from older ones
+    driver = make_dsacd()
+    driver.local_update(make_batch(0), 0)  # the statistics are set
+    learners = [copy.deepcopy(driver), copy.deepcopy(driver)]  # both at the same weights
+    updates = [pickle.loads(pickle.dumps(alg.get_remote_update_info(make_batch(it), it)[1]))
+               for it, alg in zip((1, 2), learners)]
+    sequential = copy.deepcopy(driver)
+    for it in (1, 2):
+        sequential.local_update(make_batch(it), it)
+    for update in updates:
+        driver.remote_update(update)
+    q, ref, second = driver.networks.q1, sequential.networks.q1, learners[1].networks.q1
+    assert int(q.z_count) == int(ref.z_count) == 3  # overwriting kept the second learner's 2
+    for name in ("z_mean", "z_var"):  # the statistics come from rewards: both steps count, as sequentially
+        gap = abs(float(getattr(q, name) - getattr(ref, name)))
+        assert gap < 0.1 * abs(float(getattr(second, name) - getattr(ref, name))), name
+    assert float(q.z_std) == pytest.approx(float(q.z_var) ** 0.5, rel=1e-6)
+    assert float(q.target_lo) <= min(float(a.networks.q1.target_lo) for a in learners)
+    assert float(q.target_hi) >= max(float(a.networks.q1.target_hi) for a in learners)
+
+
 def test_with_the_defaults_the_chain_does_not_steer_the_policy():
     # the actor reads the mean heads, the heads learn from the TD target of means and the statistics from rewards:
     # a different chain (here one centred on the head) changes only the chains. Fitting the heads to the sampled

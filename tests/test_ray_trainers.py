@@ -217,23 +217,50 @@ def test_async_dsact_improves_past_random_and_survives_a_killed_sampler(cluster,
     assert returns[0] < -900 and max(returns[-3:]) > -600, returns
 
 
-def test_lost_buffer_stops_cleanly_and_keeps_the_last_checkpoint(cluster, tmp_path, monkeypatch):
+@pytest.mark.parametrize("kill_at, kept", [(25, 20), (19, 10)])
+def test_lost_buffer_stops_cleanly_and_keeps_the_last_checkpoint(cluster, tmp_path, monkeypatch, kill_at, kept):
+    # kill_at 19: the buffer is lost while the checkpoint of iteration 20 is being gathered; the one of 10 stays
     from gops_dsacd.trainer.off_async_trainer import OffAsyncTrainer
 
     original = OffAsyncTrainer._finish_iteration
 
-    def kill_buffer_at_25(self, info, start):
-        if self.iteration == 25:
+    def kill_buffer(self, info, start):
+        if self.iteration == kill_at:
             ray.kill(self.buffers.actors[0])
         return original(self, info, start)
 
-    monkeypatch.setattr(OffAsyncTrainer, "_finish_iteration", kill_buffer_at_25)
-    kw = ray_kwargs("SAC", str(tmp_path / "lost"), checkpoint_interval=20)
+    monkeypatch.setattr(OffAsyncTrainer, "_finish_iteration", kill_buffer)
+    kw = ray_kwargs("SAC", str(tmp_path / "lost"), checkpoint_interval=10 if kill_at == 19 else 20)
     with pytest.raises(BufferActorLostError, match=r"replay-buffer actor 0 was lost.*last checkpoint is kept at "
-                                                   r".*checkpoint\.pt \(iteration 20\)"):
+                                                   rf".*checkpoint\.pt \(iteration {kept}\)"):
         train(kw)
     state = load_checkpoint(kw["save_folder"])
-    assert state["iteration"] == 20 and state["buffer"]["buffers"][0]["size"] > 0
+    assert state["iteration"] == kept and state["buffer"]["buffers"][0]["size"] > 0
+
+
+def test_nan_stop_leaves_a_checkpoint_that_resumes(cluster, tmp_path, monkeypatch):
+    # the samplers' policy copy is published before the iteration's NaN check: the good state keeps its own
+    from gops_dsacd.algorithm.sac import SAC
+    from gops_dsacd.trainer.off_serial_trainer import NonFiniteError
+
+    original = SAC.local_update
+
+    def diverge_at_9(self, data, iteration):
+        info = original(self, data, iteration)
+        if iteration == 9:
+            with torch.no_grad():
+                next(self.networks.policy.parameters()).fill_(float("nan"))
+        return info
+
+    monkeypatch.setattr(SAC, "local_update", diverge_at_9)
+    kw = ray_kwargs("SAC", str(tmp_path / "nan"), sampler_sync_interval=10, log_save_interval=5, max_iteration=20)
+    with pytest.raises(NonFiniteError, match=r"last good state \(iteration 5\) saved"):
+        train(kw)
+    state = load_checkpoint(kw["save_folder"])
+    assert state["iteration"] == 5
+    assert all(bool(torch.isfinite(torch.as_tensor(v)).all()) for v in state["sampler_weights"].values())
+    monkeypatch.setattr(SAC, "local_update", original)
+    assert train(parse_args({}, ["--resume", kw["save_folder"]]))["iteration"] == 20
 
 
 def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch):
@@ -310,6 +337,39 @@ def test_benchmark_script_writes_its_table(cluster, tmp_path):
     assert len(table) == 2 and "1.00x" in table[0]
 
 
+def test_actors_draw_their_own_random_streams(tmp_path):
+    # the driver seeds its streams with `seed`; sampler 0 and the evaluator used to do the same, so sampler 0's
+    # exploration noise repeated the learner's reparameterisation noise
+    from gops_dsacd.trainer.ray_actors import EvaluatorWorker, SamplerWorker
+
+    kw = ray_kwargs("SAC", str(tmp_path / "seeds"), num_samplers=2)
+    env = create_env(**kw)
+    args = init_args(env, **kw)  # seeds the driver's streams
+    env.close()
+    draws = {"driver": torch.randn(4)}
+    for name, make in (("sampler 0", lambda: SamplerWorker(args, 0)), ("sampler 1", lambda: SamplerWorker(args, 1)),
+                       ("evaluator", lambda: EvaluatorWorker(args))):
+        worker = make()
+        draws[name] = torch.randn(4)
+        if hasattr(worker, "close"):
+            worker.close()
+    names = list(draws)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert not torch.equal(draws[a], draws[b]), (a, b)
+
+
+def test_resume_refuses_another_actor_layout_before_ray_starts(tmp_path):
+    from gops_dsacd.utils.cli import check_resume_overrides
+
+    folder = str(tmp_path / "run")
+    run = {"trainer": "off_async_trainer", "num_buffers": 1}  # num_samplers left at its default, 2
+    for key, value in (("num_samplers", 3), ("num_buffers", 2), ("num_algs", 2)):
+        with pytest.raises(ConfigError, match=rf"{key}={value} \(the run has"):
+            check_resume_overrides(run, {"resume_from": folder, "save_folder": folder, key: value})
+    check_resume_overrides(run, {"resume_from": folder, "save_folder": folder, "num_samplers": 2})
+
+
 def test_registry_snapshot_ships_only_the_entries_the_run_names():
     """An entry registered in the driver by a module the workers cannot import (a test module, a notebook) must not
     travel unless the run uses it: the whole-registry snapshot broke every actor once a test module had registered
@@ -345,3 +405,12 @@ def test_sync_resume_of_a_diffusion_policy_evaluates_as_the_uninterrupted_run(cl
         train(parse_args({}, ["--resume", half["save_folder"], "--max_iteration", "20"]))
         got = [(r["iteration"], r["TAR"]) for r in rows(half["save_folder"], "evaluation.csv")]
         assert [w for w in want if int(w[0]) > stop] == [g for g in got if int(g[0]) > stop], stop
+
+
+def test_averaged_learner_statistics_keep_the_envelope_of_the_concatenated_batch():
+    def update(lo, hi, mean):
+        return {"x": 1.0}, {"iteration": 3, "grads": {}, "stats": {
+            "q1.target_lo": torch.tensor(lo), "q1.target_hi": torch.tensor(hi), "q1.z_mean": torch.tensor(mean)}}
+
+    _, out = average_updates([update(-2.0, 1.0, 0.0), update(-1.0, 3.0, 2.0)], {"target_lo": "min", "target_hi": "max"})
+    assert [float(out["stats"][k]) for k in ("q1.target_lo", "q1.target_hi", "q1.z_mean")] == [-2.0, 3.0, 1.0]

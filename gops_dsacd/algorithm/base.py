@@ -57,6 +57,12 @@ class AlgorithmBase(ABC):
     # effect with the choices made (a network lists its arguments without effect in `unused_args`); train.build warns
     # about the given keys outside it. None: not declared (a plugin), no check.
     keys_read: set[str] | None = None
+    # How each statistic that compute_gradients returns combines when its update was computed in another process
+    # (the Ray trainers' learners), by buffer name (the part after the last dot): "ema" (a running estimate: the
+    # default), "count", "min" / "max" (the two sides of an envelope) or "newest" (a value kept for logging).
+    # STAT_UNSET: the value that means "no estimate yet" (the first batch sets it).
+    STAT_RULES: dict[str, str] = {}
+    STAT_UNSET: dict[str, float] = {}
 
     @abstractmethod
     def compute_gradients(self, data: Batch, iteration: int) -> tuple[dict[str, float], dict[str, torch.Tensor]]:
@@ -88,13 +94,15 @@ class AlgorithmBase(ABC):
         return info
 
     def get_remote_update_info(self, data: Batch, iteration: int) -> tuple[dict[str, float], dict[str, Any]]:
+        before = {k: v.detach().clone() for k, v in self.networks.named_buffers()}  # the step changes them in place
         info, stats = self.compute_gradients(data, iteration)
         grads = {
             name: [None if p.grad is None else p.grad.detach().clone() for p in self.networks.optimized_parameters(name)]
             for name in self.optimizers_to_step(iteration)
         }
         update_info = {"iteration": iteration, "grads": grads,
-                       "stats": {k: v.detach().clone() for k, v in stats.items()}}
+                       "stats": {k: v.detach().clone() for k, v in stats.items()},
+                       "stats_before": {k: before[k] for k in stats}}
         return info, update_info
 
     def remote_update(self, update_info: dict[str, Any]) -> None:
@@ -102,7 +110,43 @@ class AlgorithmBase(ABC):
         for name, grads in update_info["grads"].items():
             for p, g in zip(self.networks.optimized_parameters(name), grads):
                 p.grad = None if g is None else g.to(p.device).clone()
-        self.apply_gradients(update_info["iteration"], update_info["stats"])
+        stats = update_info["stats"]
+        if "stats_before" in update_info:
+            stats = self.merge_stale_stats(update_info["stats_before"], stats)
+        self.apply_gradients(update_info["iteration"], stats)
+
+    def stats_unset(self, values: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Per statistic in `values`, whether it holds no estimate yet (STAT_UNSET), as a bool tensor."""
+        out = {}
+        for k, v in values.items():
+            unset = self.STAT_UNSET.get(k.rsplit(".", 1)[-1])
+            out[k] = torch.zeros((), dtype=torch.bool, device=v.device) if unset is None else v == unset
+        return out
+
+    def merge_stale_stats(self, before: dict[str, torch.Tensor],
+                          new: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The statistics of an update computed elsewhere, moved onto this copy's current ones. A learner changed
+        them from `before` (the values in the weights it was sent) to `new`; the async trainer's other learners may
+        have moved them on since, and storing `new` as it is would undo their steps. So its change is added to the
+        current value ("ema", "count"); an envelope takes a new extreme as it is ("min", "max"); "newest" is kept as
+        sent. A statistic the learner started unset (its first batch set it) keeps the current value where that is
+        set already. Where nothing moved on in between (the serial and sync cases) this returns `new`."""
+        current = {k: self.networks.get_buffer(k).detach() for k in new}
+        was_unset, is_unset = self.stats_unset(before), self.stats_unset(current)
+        out = {}
+        for k, v in new.items():
+            cur = current[k]
+            v, b = v.to(cur.device), before[k].to(cur.device)
+            rule = self.STAT_RULES.get(k.rsplit(".", 1)[-1], "ema")
+            step = torch.where(cur == b, v, cur + (v - b))  # exactly `new` where nothing moved in between
+            if rule == "min":
+                step = torch.where(v < b, torch.minimum(cur, v), step)
+            elif rule == "max":
+                step = torch.where(v > b, torch.maximum(cur, v), step)
+            elif rule == "newest":
+                step = v
+            out[k] = torch.where(was_unset[k].to(cur.device), torch.where(is_unset[k], v, cur), step).to(cur.dtype)
+        return out
 
     # ---- checkpointing: everything needed to resume exactly ----
     def checkpoint_state(self) -> dict[str, Any]:

@@ -55,6 +55,10 @@ class ApproxContainer(StochasticActorTwinCritic):
 
 
 class DSACD(DelayedActorCriticAlgorithm):
+    # how the statistics combine across the Ray trainers' learners (AlgorithmBase.merge_stale_stats)
+    STAT_RULES = {"z_count": "count", "target_lo": "min", "target_hi": "max", "last_entropy": "newest"}
+    STAT_UNSET = {"spread_ema": -1.0}
+
     def __init__(self, **kwargs: Any) -> None:
         kwargs = {**DSACD_DEFAULTS, **kwargs}
         if policy_has_log_prob(kwargs):
@@ -132,6 +136,27 @@ class DSACD(DelayedActorCriticAlgorithm):
             logs["policy_entropy"] = entropy
             stats["last_entropy"] = entropy
         return to_floats(logs), stats
+
+    def stats_unset(self, values: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """As the base; a DVN's return statistics are unset until its first batch (z_count 0), which sets them."""
+        out = super().stats_unset(values)
+        for k in out:
+            q, _, name = k.rpartition(".")
+            if q and name in NORM_BUFFERS:
+                out[k] = values[f"{q}.z_count"] == 0
+        return out
+
+    def merge_stale_stats(self, before: dict[str, torch.Tensor],
+                          new: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """As the base, with each DVN's z_std recomputed from its merged z_var (as update_statistics does)."""
+        out = super().merge_stale_stats(before, new)
+        for q in ("q1", "q2"):
+            net = self.networks.get_submodule(q)
+            if f"{q}.z_var" in out and net.norm_mode == "running":  # fixed statistics never move
+                var = out[f"{q}.z_var"]
+                std = var.clamp(min=0.0).to(torch.float64).sqrt().clamp(min=net.norm_min_std).to(net.z_std.dtype)
+                out[f"{q}.z_std"] = torch.where(var == new[f"{q}.z_var"], out[f"{q}.z_std"], std)
+        return out
 
     def apply_gradients(self, iteration: int, stats: dict[str, torch.Tensor]) -> None:
         """As the base, with the DVN heads' Pop-Art correction (value_mean_head_popart) for the statistics stored:

@@ -36,6 +36,8 @@ class ApproxContainer(StochasticActorTwinCritic):
 
 
 class DSACT(DelayedActorCriticAlgorithm):
+    STAT_UNSET = {"mean_std1": -1.0, "mean_std2": -1.0}  # b's EMA; set by the first batch
+
     def __init__(self, **kwargs: Any) -> None:
         kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValueDistri",
                   "policy_func_type": "MLP", "policy_func_name": "StochaPolicy", **kwargs}

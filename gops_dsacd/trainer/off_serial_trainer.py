@@ -278,14 +278,19 @@ class OffSerialTrainer:
         self._window = defaultdict(list, {k: list(v) for k, v in state.get("log_window", {}).items()})
 
     def _save_checkpoint(self, start: float) -> str:
-        self._checkpoint_iteration = self.iteration
-        return save_checkpoint(self.save_folder, self.state(start))
+        path = save_checkpoint(self.save_folder, self.state(start))
+        self._checkpoint_iteration = self.iteration  # only once it is on disk (state() can fail: a lost actor)
+        return path
 
     # ---------------------------------------------------------------- NaN guard
     def _remember_good_state(self) -> None:
         """A copy of the algorithm state from a finite point, to save if training later diverges."""
         self._good_state = {"iteration": self.iteration, "alg": copy.deepcopy(self.alg.checkpoint_state()),
                             "log_window": {k: list(v) for k, v in self._window.items()}}
+
+    def _good_state_extras(self, good: dict[str, Any]) -> dict[str, Any]:
+        """Hook: more entries of the last good state's checkpoint (the Ray trainers' sampler weights)."""
+        return {}
 
     def _check_finite(self, info: dict[str, float], iteration: int) -> None:
         bad = [k for k, v in info.items() if not math.isfinite(v)]
@@ -326,6 +331,7 @@ class OffSerialTrainer:
         state = self.state(time.perf_counter())
         # ... and the log window of that point, not the diverged steps' values
         state["alg"], state["iteration"], state["log_window"] = good["alg"], good["iteration"], good["log_window"]
+        state.update(self._good_state_extras(good))
         save_checkpoint(self.save_folder, state)
         self._checkpoint_iteration = good["iteration"]
         return f"last good state (iteration {good['iteration']}) saved to {path}"

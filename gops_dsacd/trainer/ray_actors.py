@@ -10,6 +10,7 @@ Every worker first restores the driver's registries, so names registered at run 
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import pickle
@@ -22,6 +23,13 @@ import torch
 
 from gops_dsacd.trainer.checkpoint import rng_states, set_rng_states
 from gops_dsacd.utils.common import set_seed
+
+def stream_seed(role: str, seed: int) -> int:
+    """A 32-bit seed for an actor's random streams (torch, numpy, python), derived from the run seed and the actor's
+    role: the driver seeds its own streams with `seed` itself (init_args), and an actor seeded the same would draw
+    the learner's noise again (the first sampler's exploration noise equal to the learner's reparameterisation)."""
+    return int.from_bytes(hashlib.sha256(f"{role}:{seed}".encode()).digest()[:4], "little")
+
 
 SAMPLER_SEED_STRIDE = 100_000  # sampler i seeds its envs from seed + i * stride: no overlap with other samplers
 LEARNER_SEED_OFFSET = 50_000  # learner j draws its noise from seed + offset + j
@@ -151,7 +159,10 @@ def pack_update(update: dict[str, Any]) -> dict[str, Any]:
         present = [g for g in gs if g is not None]
         flat = torch.cat([g.detach().reshape(-1) for g in present]).cpu().numpy() if present else None
         grads[name] = {"flat": flat, "shapes": [None if g is None else tuple(g.shape) for g in gs]}
-    return {**update, "grads": grads, "stats": {k: v.detach().cpu() for k, v in update["stats"].items()}}
+    packed = {**update, "grads": grads, "stats": {k: v.detach().cpu() for k, v in update["stats"].items()}}
+    if "stats_before" in update:
+        packed["stats_before"] = {k: v.detach().cpu() for k, v in update["stats_before"].items()}
+    return packed
 
 
 def unpack_update(update: dict[str, Any]) -> dict[str, Any]:
@@ -182,7 +193,7 @@ class SamplerWorker:
         seed = kwargs["seed"] + index * SAMPLER_SEED_STRIDE
         if _actor_restarted():  # a restarted sampler must not replay the transitions it gave before
             seed += 1 + os.getpid() % 9973
-        set_seed(seed)  # the policy's exploration noise
+        set_seed(stream_seed("sampler", seed))  # the policy's exploration noise: not the driver's stream
         self.sampler = create_sampler(**{**kwargs, "seed": seed})
         self.networks = _build_networks(kwargs)
 
@@ -240,7 +251,8 @@ class EvaluatorWorker:
         from gops_dsacd.create_pkg.create_evaluator import create_evaluator
 
         _setup_process(registries, num_threads)
-        set_seed(kwargs["seed"])  # a diffusion policy's chain draws noise even when acting deterministically
+        # a diffusion policy's chain draws noise even when acting deterministically; its own stream, not the driver's
+        set_seed(stream_seed("evaluator", kwargs["seed"]))
         self.evaluator = create_evaluator(**kwargs)
         self.networks = _build_networks(kwargs)
 
@@ -296,11 +308,12 @@ def _actor_restarted() -> bool:
         return False
 
 
-def average_updates(results: list[tuple[dict[str, float], dict[str, Any]]]) -> tuple[dict[str, float],
-                                                                                     dict[str, Any]]:
+def average_updates(results: list[tuple[dict[str, float], dict[str, Any]]],
+                    rules: dict[str, str] | None = None) -> tuple[dict[str, float], dict[str, Any]]:
     """One update from the (info, update_info) of learners that computed at the same weights and iteration on
     batches of equal size: gradients and floating statistics averaged, integer statistics (counters) taken from the
-    first, logged floats averaged. For a loss that is a batch mean of per-sample terms this is the update on the
+    first, envelopes (the algorithm's STAT_RULES "min" / "max", passed as `rules`) their extreme, logged floats
+    averaged. For a loss that is a batch mean of per-sample terms this is the update on the
     concatenated batch; a batch statistic inside the loss (DSAC-T's b, DSAC-D's return statistics) makes it close,
     not equal."""
     infos, updates = [r[0] for r in results], [r[1] for r in results]
@@ -314,12 +327,20 @@ def average_updates(results: list[tuple[dict[str, float], dict[str, Any]]]) -> t
                        else torch.stack([torch.zeros_like(_first(col)) if g is None else g for g in col]).mean(0)
                        for col in columns]
     stats = {}
+    rules = rules or {}
     for key, value in updates[0]["stats"].items():
-        stats[key] = (torch.stack([u["stats"][key] for u in updates]).mean(0)
-                      if value.is_floating_point() else value)
+        column = torch.stack([u["stats"][key] for u in updates])
+        rule = rules.get(key.rsplit(".", 1)[-1])
+        if rule in ("min", "max"):  # an envelope of the concatenated batch: the extreme of the shares'
+            stats[key] = column.amin(0) if rule == "min" else column.amax(0)
+        else:
+            stats[key] = column.mean(0) if value.is_floating_point() else value
     keys = {k for i in infos for k in i}
     info = {k: sum(i[k] for i in infos if k in i) / sum(1 for i in infos if k in i) for k in keys}
-    return info, {"iteration": iterations.pop(), "grads": grads, "stats": stats}
+    out = {"iteration": iterations.pop(), "grads": grads, "stats": stats}
+    if "stats_before" in updates[0]:  # the same weights for all: the first's
+        out["stats_before"] = updates[0]["stats_before"]
+    return info, out
 
 
 def _first(column: tuple[torch.Tensor | None, ...]) -> torch.Tensor:

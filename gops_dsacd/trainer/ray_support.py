@@ -342,7 +342,7 @@ class LearnerGroup:
             raise ValueError(f"{len(data)} batches for {len(self.actors)} learners")
         weights_ref = weights_ref if weights_ref is not None else ray.put(pack_state(alg.networks))
         refs = [self.compute(j, weights_ref, d, iteration) for j, d in enumerate(data)]
-        info, update = average_updates([self.get(r) for r in refs])
+        info, update = average_updates([self.get(r) for r in refs], alg.STAT_RULES)
         alg.remote_update(update)
         return info
 

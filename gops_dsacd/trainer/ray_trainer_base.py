@@ -183,6 +183,16 @@ class RayTrainerBase(OffSerialTrainer):
         state["evaluator"] = self.remote_evaluator.state_dict()  # its RNGs: a resumed run evaluates the same
         return state
 
+    def _remember_good_state(self) -> None:
+        super()._remember_good_state()
+        self._good_state["sampler_weights"] = self._sampler_weights  # the samplers' copy at that point
+
+    def _good_state_extras(self, good: dict[str, Any]) -> dict[str, Any]:
+        """The samplers' policy copy of the good point: the current one may already hold the diverged networks
+        (it is published before the iteration's NaN check), and a resume would hand those to the samplers."""
+        ref = good.get("sampler_weights")
+        return {"sampler_weights": None if ref is None else self.ray.get(ref[1])}
+
     def load_state(self, state: dict[str, Any]) -> None:
         super().load_state(state)
         self._batch_count = state.get("batch_count", 0)

@@ -13,7 +13,7 @@ from typing import Any, Callable, Sequence
 
 import yaml
 
-from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message, validate_config
+from gops_dsacd.utils.config import KEYS, RAY_DEFAULTS, RAY_TRAINERS, ConfigError, unknown_key_message, validate_config
 from gops_dsacd.utils.init_args import DERIVED_KEYS, load_config
 
 TRUE_WORDS, FALSE_WORDS = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
@@ -164,7 +164,8 @@ _NETWORK_KEYS = ("func_type", "func_name", "hidden_sizes", "hidden_activation", 
                  "schedule", "beta_min", "beta_max", "beta_start", "beta_end", "cosine_s", "time_dim", "time_hidden",
                  "mean_estimator", "mean_head_body", "chain_target", "norm_mode", "std_type", "sampling_variance")
 RESUME_FIXED_KEYS = tuple(k for k in ("algorithm", "env_id", "env_kwargs", "vector_env_num", "reward_scale",
-                                      "trainer", *(f"{net}_{k}" for net in ("value", "policy") for k in _NETWORK_KEYS))
+                                      "trainer", "num_samplers", "num_buffers", "num_algs",  # the Ray actors' states
+                                      *(f"{net}_{k}" for net in ("value", "policy") for k in _NETWORK_KEYS))
                           if k in KEYS)
 
 
@@ -192,6 +193,8 @@ def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
                           "continues in its own folder; leave save_folder out, or start a new run from this one "
                           f"with --config {os.path.join(folder, 'config.json')} --save_folder <new folder> "
                           f"--ini_network_dir <a .pkl of {os.path.join(folder, 'apprfunc')}>")
+    if run.get("trainer") in RAY_TRAINERS:  # config.json leaves the Ray keys' defaults out
+        run = {**RAY_DEFAULTS, **run}
     changed = [k for k in RESUME_FIXED_KEYS if k in args and args[k] != run.get(k, args[k])]
     if changed:
         pairs = ", ".join(f"{k}={args[k]!r} (the run has {run[k]!r})" for k in changed)
