@@ -75,7 +75,8 @@ def main(argv: list[str] | None = None) -> dict:
     analysis.write_csv(os.path.join(out, "start_returns.csv"), ["style", "kind", "value"], rows)
     for style, v in result["styles"].items():
         print(f"{style:>12}: steady-state lateral error {v['steady_lateral_error_cm']:.2f} cm, collisions "
-              f"{100 * v['collision_rate']:.0f} %, mean return {v['mean_return']:.2f}")
+              f"{100 * v['collision_rate']:.0f} %, off road {100 * v['off_road_rate']:.0f} %, mean return "
+              f"{v['mean_return']:.2f}")
     estimate = f", its mean estimate {critic['estimate']:.2f}" if "estimate" in critic else ""
     print(f"critic at the start ({critic['kind']}): mean {critic['mean']:.2f}{estimate}; plots and CSV in {out}")
     return {**result, "critic": critic, "out_dir": out}

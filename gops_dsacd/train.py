@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import warnings
 from typing import Any, Sequence
 
@@ -147,7 +148,7 @@ def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[st
         raise SystemExit(f"error: {exc}") from None
     try:
         return trainer.train()
-    except KeyboardInterrupt:
-        raise SystemExit(130) from None  # the trainer has said where the checkpoint is
+    except KeyboardInterrupt as exc:  # the trainer has said where the checkpoint is
+        raise SystemExit(128 + getattr(exc, "signum", signal.SIGINT)) from None  # 130 for Ctrl-C, 143 for SIGTERM
     except NonFiniteError as exc:  # its message names the value, the iteration and the checkpoint kept
         raise SystemExit(f"training stopped: {exc}") from None

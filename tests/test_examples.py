@@ -6,6 +6,7 @@ import sys
 import warnings
 
 import pytest
+import torch
 
 from tests.conftest import ROOT
 
@@ -116,3 +117,24 @@ def test_return_distribution_plot_compares_the_same_states_whatever_else_is_aske
                                        "return_distribution.csv"))
     with pytest.raises(SystemExit):
         plot["main"]([folder, "--mc", "0"])
+
+
+def test_a_failed_render_leaves_the_episode_as_without_video(tmp_path, small_kwargs, monkeypatch):
+    # a diffusion policy's chain draws noise even acting deterministically: the retry without a renderer must start
+    # from the RNG state the first try had, or --video on a machine without OpenGL changes the reported return
+    from gops_dsacd.train import train
+    from gops_dsacd.utils import policy_runner
+
+    folder = train(small_kwargs("DACER", max_iteration=10, policy_num_steps=3, entropy_num_samples=20))["save_folder"]
+    plain = policy_runner.run_policy(folder, "last", episodes=1, out_dir=str(tmp_path / "plain"))
+    real = policy_runner.run_episode
+
+    def no_renderer(env, networks, deterministic, seed, record_frames=False):
+        if record_frames:
+            torch.randn(100)  # what the chain drew before the renderer failed
+            raise RuntimeError("no OpenGL context")
+        return real(env, networks, deterministic, seed)
+
+    monkeypatch.setattr(policy_runner, "run_episode", no_renderer)
+    failed = policy_runner.run_policy(folder, "last", episodes=1, out_dir=str(tmp_path / "failed"), video=True)
+    assert "rendering failed" in failed["notes"][0] and failed["returns"] == plain["returns"]

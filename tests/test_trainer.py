@@ -11,6 +11,7 @@ from gops_dsacd.trainer.checkpoint import checkpoint_path, load_checkpoint, save
 from gops_dsacd.trainer.off_serial_trainer import NonFiniteError
 from gops_dsacd.train import train
 from gops_dsacd.utils.cli import parse_args
+from gops_dsacd.utils.config import ConfigError
 
 
 def _rows(folder, name="train_log.csv"):
@@ -265,17 +266,46 @@ def test_resuming_without_a_saved_buffer_warns(small_kwargs):
     assert out["iteration"] == 25
 
 
-def test_sigterm_stops_with_a_checkpoint_like_ctrl_c(small_kwargs, monkeypatch):
+def test_sigterm_stops_with_a_checkpoint_like_ctrl_c(small_kwargs, monkeypatch, capsys):
     """A time limit (SIGTERM from a scheduler or `timeout`) keeps the work: checkpoint at the end of the iteration."""
     from gops_dsacd.algorithm.sac import SAC
 
     _sigint_after(monkeypatch, SAC, 12, sig=signal.SIGTERM)
     kw = small_kwargs("SAC", checkpoint_interval=1000)
     before = signal.getsignal(signal.SIGTERM)  # Python's default, or Ray's if a test started Ray earlier
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt) as stopped:
         train(kw)
     assert load_checkpoint(kw["save_folder"])["iteration"] == 13
     assert signal.getsignal(signal.SIGTERM) is before  # the earlier handler is back after the run
+    assert stopped.value.signum == signal.SIGTERM  # the scripts exit with 128 + 15, not Ctrl-C's 130
+    out = capsys.readouterr()
+    assert f"results in {kw['save_folder']}" in out.out and "stopped by SIGTERM at iteration 13" in out.out + out.err
+
+
+def test_a_folder_without_checkpoint_says_how_to_start_again_and_a_cut_write_leaves_no_stray_file(
+        small_kwargs, tmp_path, monkeypatch):
+    from gops_dsacd.trainer import checkpoint as ckpt
+
+    folder = tmp_path / "young"
+    (folder / "apprfunc").mkdir(parents=True)
+    (folder / "config.json").write_text("{}")
+    with pytest.raises(ConfigError, match=r"stopped before its first checkpoint.*rm -r"):
+        train(small_kwargs("SAC", save_folder=str(folder)))
+    with pytest.raises(ConfigError, match=r"no checkpoint.*rm -r"):
+        parse_args({}, ["--resume", str(folder)])
+    kw = small_kwargs("SAC", max_iteration=10)
+    train(kw)
+    path = ckpt.checkpoint_path(kw["save_folder"])
+    with pytest.raises(ConfigError, match="is the checkpoint file.*--resume " + kw["save_folder"]):
+        parse_args({}, ["--resume", path])
+
+    def cut(*a, **k):
+        raise KeyboardInterrupt  # a second Ctrl-C during the write
+
+    monkeypatch.setattr(ckpt.torch, "save", cut)
+    with pytest.raises(KeyboardInterrupt):
+        ckpt.save_checkpoint(kw["save_folder"], {"iteration": 99})
+    assert os.listdir(os.path.dirname(path)) == ["checkpoint.pt"] and load_checkpoint(kw["save_folder"])["iteration"] == 10
 
 
 def test_evaluation_settings_do_not_change_a_diffusion_policy_run(small_kwargs, tmp_path):

@@ -34,8 +34,13 @@ def save_checkpoint(save_folder: str, state: dict[str, Any]) -> str:
     path = checkpoint_path(save_folder)
     os.makedirs(os.path.dirname(path), exist_ok=True)
     tmp = path + ".tmp"
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    except BaseException:  # a second Ctrl-C or a full disk mid-write: the previous checkpoint stays, no stray file
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
     return path
 
 

@@ -40,7 +40,12 @@ class StopRequest:
 
     def __init__(self) -> None:
         self.presses = 0
+        self.signum = signal.SIGINT  # the first stop request's signal
         self._old: Any = None
+
+    @property
+    def name(self) -> str:
+        return "Ctrl-C" if self.signum == signal.SIGINT else signal.Signals(self.signum).name
 
     @property
     def requested(self) -> bool:
@@ -49,9 +54,9 @@ class StopRequest:
     def _handle(self, signum: int, frame: Any) -> None:
         self.presses += 1
         if self.presses > 1:
-            raise KeyboardInterrupt
-        name = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
-        print(f"\n{name}: stopping at the end of this iteration, with a checkpoint (again: at once, without)",
+            raise TrainingStopped(self.signum)
+        self.signum = signum
+        print(f"\n{self.name}: stopping at the end of this iteration, with a checkpoint (again: at once, without)",
               file=sys.stderr, flush=True)
 
     def __enter__(self) -> "StopRequest":
@@ -64,6 +69,15 @@ class StopRequest:
         if self._old is not None:
             for sig, old in self._old.items():
                 signal.signal(sig, old)
+
+
+class TrainingStopped(KeyboardInterrupt):
+    """Training stopped by a signal (Ctrl-C, or SIGTERM from a scheduler or `timeout`); signum says which, so that
+    the exit status can be 128 + signum as for a process the signal killed."""
+
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
 
 
 class NonFiniteError(FloatingPointError):
@@ -119,6 +133,7 @@ class OffSerialTrainer:
     # ---------------------------------------------------------------- main loop
     def train(self) -> dict[str, Any]:
         start = time.perf_counter()
+        print(f"{self.title}: results in {self.save_folder}", flush=True)  # --resume and example_run take it
         if self.iteration >= self.max_iteration:
             print(f"{self.title}: the run is at iteration {self.iteration} already (max_iteration "
                   f"{self.max_iteration}); pass a larger --max_iteration to continue it", file=sys.stderr)
@@ -142,9 +157,9 @@ class OffSerialTrainer:
                         bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}")
                 if stop.requested:  # between two iterations: the state an uninterrupted run passes through
                     path = self._save_checkpoint(start)
-                    bar.write(f"stopped by Ctrl-C at iteration {self.iteration}; checkpoint saved to {path}; "
+                    bar.write(f"stopped by {stop.name} at iteration {self.iteration}; checkpoint saved to {path}; "
                               f"continue with --resume {self.save_folder}")
-                    raise KeyboardInterrupt
+                    raise TrainingStopped(stop.signum)
                 if self.iteration % self.eval_interval and not self._evaluated_at(self.iteration):
                     self._evaluate(start)  # off the schedule: the run's last networks (once: not on a re-run)
                 self._finish_evaluations()
@@ -162,6 +177,8 @@ class OffSerialTrainer:
             plot_learning_curve(self.log.evaluation.path, os.path.join(self.save_folder, "learning_curve.png"),
                                 self.title)
             self._close()
+        print(f"{self.title}: finished at iteration {self.iteration}, best evaluation return {self.best_tar:.4g}; "
+              f"results in {self.save_folder}", flush=True)
         return {"iteration": self.iteration, "best_TAR": self.best_tar, "last_TAR": self.last_tar,
                 "save_folder": self.save_folder}
 

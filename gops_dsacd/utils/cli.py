@@ -171,6 +171,9 @@ RESUME_FIXED_KEYS = tuple(k for k in ("algorithm", "env_id", "env_kwargs", "vect
 
 def _resumable_config(folder: str) -> dict[str, Any]:
     """config.json of a results folder that holds a checkpoint, or a ConfigError saying what is missing."""
+    if os.path.isfile(folder) and os.path.basename(os.path.dirname(os.path.abspath(folder))) == "checkpoint":
+        raise ConfigError(f"--resume {folder!r} is the checkpoint file; allowed: the results folder that holds it, "
+                          f"--resume {os.path.dirname(os.path.dirname(os.path.abspath(folder)))}")
     if not os.path.isdir(folder):
         raise ConfigError(f"--resume {folder!r}: no such folder; allowed: the results folder of an earlier run")
     try:
@@ -180,7 +183,8 @@ def _resumable_config(folder: str) -> dict[str, Any]:
     from gops_dsacd.trainer.checkpoint import checkpoint_path  # lazy: the trainer package imports torch
     if not os.path.isfile(checkpoint_path(folder)):
         raise ConfigError(f"--resume {folder!r}: no checkpoint at {checkpoint_path(folder)!r} (the run stopped "
-                          "before its first checkpoint_interval); start it again instead")
+                          "before its first checkpoint_interval); start it again: remove the folder first (rm -r "
+                          f"{folder}) or give another --save_folder")
     return run
 
 

@@ -103,8 +103,13 @@ def make_results_folder(args: dict[str, Any]) -> str:
     once its checkpoint has loaded (train.py), so that a failed resume leaves the folder as it was."""
     folder = args["save_folder"]
     if "resume_from" not in args and os.path.isdir(folder) and os.listdir(folder):
-        raise ConfigError(f"save_folder {folder!r} already holds files of an earlier run; continue it with "
-                          "--resume, or choose another save_folder")
+        from gops_dsacd.trainer.checkpoint import checkpoint_path  # lazy: the trainer package imports torch
+        if os.path.isfile(checkpoint_path(folder)):
+            raise ConfigError(f"save_folder {folder!r} already holds an earlier run; continue it with --resume "
+                              f"{folder}, or choose another save_folder")
+        raise ConfigError(f"save_folder {folder!r} already holds files of an earlier run that stopped before its "
+                          "first checkpoint (nothing to resume); to start it again, remove the folder first (rm -r "
+                          f"{folder}; its networks in apprfunc/ go with it), or choose another save_folder")
     os.makedirs(os.path.join(folder, "apprfunc"), exist_ok=True)
     if "resume_from" not in args:
         save_config(args)

@@ -93,6 +93,7 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
     returns, notes = [], []
     torch.manual_seed(base_seed)  # a diffusion policy's chain samples even in deterministic mode: --seed seeds it
     for k in range(episodes):
+        rng = torch.get_rng_state()
         try:
             ep = run_episode(env, alg.networks, deterministic, base_seed + k, record_frames=video and k == 0)
         except Exception as exc:  # noqa: BLE001 - a missing OpenGL renderer must not lose the run
@@ -100,6 +101,7 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
                 raise
             notes.append(f"no video: rendering failed ({type(exc).__name__}: {exc})")
             video = False
+            torch.set_rng_state(rng)  # the failed try drew chain noise: the episode is the one without --video
             ep = run_episode(env, alg.networks, deterministic, base_seed + k)
         returns.append(float(ep["rew"].sum()))
         obs_cols = [f"obs_{i}" for i in range(ep["obs"].shape[1])]
@@ -112,8 +114,9 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
                         f"{args['algorithm']} on {args['env_id']}: states of episode 0")
             plot_series(ep["act"].T, act_cols, os.path.join(out_dir, "actions.png"), "step", "action in [-1, 1]",
                         f"{args['algorithm']} on {args['env_id']}: actions of episode 0")
-            if ep["frames"]:
-                save_gif(ep["frames"], os.path.join(out_dir, "episode_0.gif"))
+            if ep["frames"]:  # at the env's own speed (vehicle envs: 10 frames/s), at most 50 (viewers slow
+                fps = min(50, int(env.metadata.get("render_fps") or 30))  # GIF delays under 20 ms down to 100)
+                save_gif(ep["frames"], os.path.join(out_dir, "episode_0.gif"), fps=fps)
     env.close()
     _write_csv(os.path.join(out_dir, "returns.csv"), ["episode", "return"], [[k, r] for k, r in enumerate(returns)])
     plot_series([returns], ["return"], os.path.join(out_dir, "returns.png"), "episode", "return",

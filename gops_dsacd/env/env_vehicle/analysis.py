@@ -335,7 +335,7 @@ def plot_crossroad(result: dict[str, Any], trajectories_png: str, speeds_png: st
         ax.set_ylim(-45, 45)
         ax.set_aspect("equal")
         ax.set_title(f"{style}: lat. err {v['steady_lateral_error_cm']:.1f} cm, collisions "
-                     f"{100 * v['collision_rate']:.0f} %", fontsize=9)
+                     f"{100 * v['collision_rate']:.0f} %, off road {100 * v['off_road_rate']:.0f} %", fontsize=9)
         ax.set_xlabel("x [m]")
     axes[0][0].set_ylabel("y [m]")
     fig.suptitle(title or "ego (blue) and surrounding vehicle per style")
