@@ -43,7 +43,7 @@ def run(interval: int, iterations: int, folder: str, seed: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--iterations", type=int, default=4000)
     p.add_argument("--intervals", default="10000,500,100")
     p.add_argument("--seed", type=int, default=0)

@@ -53,7 +53,7 @@ def sklearn_loop(x: np.ndarray, k: int) -> tuple[np.ndarray, float]:
 
 
 def main(argv: list[str] | None = None) -> str:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--threads", type=int, default=1, help="torch and BLAS threads for both sides")
     ap.add_argument("--repeats", type=int, default=5, help="repeats of the batched fit (median reported)")
     ap.add_argument("--states", type=int, default=256)

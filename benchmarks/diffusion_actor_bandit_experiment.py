@@ -26,7 +26,7 @@ def reward(a: torch.Tensor) -> torch.Tensor:
 
 
 def main(argv: list[str] | None = None) -> np.ndarray:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--weight", type=float, default=0.0, help="entropy bonus weight (0: DACER's actor loss)")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--steps", type=int, default=1201)

@@ -26,7 +26,7 @@ from tests.test_dacer import PENDULUM  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> list[float]:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("name")
     p.add_argument("overrides", nargs="?", default="{}")
     p.add_argument("--out", default=os.path.join(ROOT, "results", "dsacd_pendulum_ablation"))

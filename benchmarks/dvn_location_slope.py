@@ -65,7 +65,7 @@ def centre_weight(k: float, gamma: float = 0.99) -> float:
 
 
 def main(argv: list[str] | None = None) -> str:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--seeds", default="0")
     p.add_argument("--norms", default="-60:40,-20:10,-17.5:7.5", help="shift:scale pairs (use --norms=...)")

@@ -113,7 +113,7 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--horizons", type=int, nargs="+", default=[2, 10])
     ap.add_argument("--variances", nargs="+", default=list(SAMPLING_VARIANCES),
                     choices=(*SAMPLING_VARIANCES, "dsact"), help="'dsact': DSAC-T's Gaussian critic instead, as a "

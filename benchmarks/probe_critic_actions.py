@@ -30,7 +30,7 @@ def critic_mean(net: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor) -> t
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("folder")
     p.add_argument("iteration", help='a saved iteration, "best" or "last"')
     p.add_argument("--episodes", type=int, default=5)

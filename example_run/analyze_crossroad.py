@@ -26,7 +26,7 @@ ENV_ID = "veh_meeting_crossroad"
 
 
 def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
     p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
     p.add_argument("--runs", type=int, default=20, help="rollouts per style")

@@ -13,12 +13,14 @@ top-level key replaces the trained one whole: `{reward_weights: {speed: 0.1}}` d
 it does not repeat.
 
 Writes <folder>/fresh_<network>_<deterministic|stochastic>.csv (one row per episode; with --env_kwargs,
-fresh_<iteration>_<mode>_env.csv) unless --out names a file.
+fresh_<network>_<mode>_env<8 hex digits of the override>.csv) unless --out names a file.
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import os
 from typing import Any
 
@@ -32,7 +34,7 @@ ENV_IDS = ("veh_meeting_static_obstacle", "veh_meeting_crossroad")
 
 
 def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
     p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
     p.add_argument("--episodes", type=int, default=100)
@@ -60,7 +62,9 @@ def main(argv: list[str] | None = None) -> dict:
                                      a.transient)
     mode = "stochastic" if a.stochastic else "deterministic"
     name = os.path.splitext(os.path.basename(path))[0]
-    out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}{'_env' if override else ''}.csv")
+    # one file per env_kwargs override: a second override must not overwrite the first's rows
+    tag = "_env" + hashlib.sha1(json.dumps(override, sort_keys=True).encode()).hexdigest()[:8] if override else ""
+    out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}{tag}.csv")
     analysis.write_csv(out, ["seed", "return", "steps", "collision", "off_road", "steady_lateral_error_cm"],
                        [[a.seed + k, r["return"], len(r["rew"]), int(r["collision"]), int(r["off_road"]),
                          100.0 * lat]

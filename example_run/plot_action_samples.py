@@ -8,6 +8,7 @@ Prints, per folder, the share of samples near each mode given with --modes (defa
 from __future__ import annotations
 
 import argparse
+import os
 
 import matplotlib
 
@@ -22,7 +23,7 @@ from gops_dsacd.utils.policy_runner import load_policy  # noqa: E402
 from gops_dsacd.utils.return_distribution import policy_acts_own_law  # noqa: E402
 
 
-def action_samples(folder: str, n: int, seed: int = 0, iteration: str = "last") -> tuple[str, np.ndarray]:
+def action_samples(folder: str, n: int, seed: int = 0, iteration: str | int = "last") -> tuple[str, np.ndarray]:
     """n samples of the policy's own action distribution at the start state of the run's env: a Gaussian policy
     samples (act(deterministic=False)); a diffusion policy runs its chain without the added exploration noise
     (act(deterministic=True))."""
@@ -40,13 +41,16 @@ def mode_shares(actions: np.ndarray, modes: list[float], radius: float) -> list[
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("folders", nargs="+")
     p.add_argument("--samples", type=int, default=200)
     p.add_argument("--modes", default="-0.6,0.6")
     p.add_argument("--radius", type=float, default=0.3)
-    p.add_argument("--out", default="action_samples.png")
+    p.add_argument("--iteration", default="last",
+                   help="which saved networks of each folder: 'last', 'best' or an iteration number")
+    p.add_argument("--out", default=None, help="the figure (default: action_samples.png in the first folder)")
     a = p.parse_args(argv)
+    out = a.out or os.path.join(a.folders[0], "action_samples.png")
     try:
         modes = [float(m) for m in a.modes.split(",")]
     except ValueError:
@@ -58,7 +62,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     fig, axes = plt.subplots(len(a.folders), 1, figsize=(6, 2.2 * len(a.folders)), sharex=True, squeeze=False)
     results = []
     for ax, folder in zip(axes[:, 0], a.folders):
-        name, acts = action_samples(folder, a.samples)
+        name, acts = action_samples(folder, a.samples, iteration=a.iteration)
         shares = mode_shares(acts, modes, a.radius)
         results.append({"folder": folder, "name": name, "shares": shares})
         ax.hist(acts[:, 0], bins=40, range=(-1, 1), color="tab:blue", alpha=0.8)
@@ -68,8 +72,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         print(f"{name} {folder}: " + ", ".join(f"{s:.3f} within {a.radius} of {m}" for m, s in zip(modes, shares)))
     axes[-1, 0].set_xlabel("action (dimension 0) at the start state")
     fig.tight_layout()
-    fig.savefig(a.out, dpi=120)
+    fig.savefig(out, dpi=120)
     plt.close(fig)
+    print(f"figure: {out}")
     return results
 
 

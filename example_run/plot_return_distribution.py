@@ -30,7 +30,7 @@ from gops_dsacd.utils.return_distribution import compare_at_state, plot_return_c
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("folder")
     p.add_argument("--iteration", default="best", help='a number, "best" or "last"')
     p.add_argument("--steps", default="0", help="comma-separated steps of the episode to compare at")

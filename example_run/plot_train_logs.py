@@ -24,6 +24,13 @@ def log_column(folder: str, column: str, reward_units: bool = False,
     trailing mean over that many logged rows."""
     path = os.path.join(folder, "train_log.csv")
     if not os.path.isfile(path):
+        config = os.path.join(folder, "config.json")
+        if os.path.isfile(config):  # a training run that has not reached its first row
+            with open(config) as f:
+                every = json.load(f).get("log_save_interval")
+            raise FileNotFoundError(f"{path} does not exist: the run has logged no row yet (one every "
+                                    f"log_save_interval = {every} iterations; the last, partial window is kept in "
+                                    "the checkpoint for the next row)")
         raise FileNotFoundError(f"{path} does not exist: give results folders of training runs")
     rows = read_csv(path)
     names = sorted({k for r in rows for k in r})
@@ -52,7 +59,7 @@ def default_labels(folders: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("folders", nargs="+", help="results folders with train_log.csv")
     p.add_argument("--column", default="q_mean")
     p.add_argument("--label", action="append", default=None,
@@ -61,7 +68,7 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarra
     p.add_argument("--smooth", type=int, default=1, help="trailing mean over this many logged rows")
     p.add_argument("--hline", type=float, default=None, help="a reference level to draw")
     p.add_argument("--title", default="")
-    p.add_argument("--out", default="train_logs.png")
+    p.add_argument("--out", default=None, help="the figure (default: train_log_<column>.png in the first folder)")
     a = p.parse_args(argv)
     paths = [os.path.normpath(os.path.abspath(f)) for f in a.folders]
     if len(set(paths)) < len(paths):
@@ -74,6 +81,7 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarra
         raise ValueError(f"--label {', '.join(map(repr, twice))} given for more than one folder; allowed: one "
                          f"label per folder")
     curves = {label: log_column(folder, a.column, a.reward_units, a.smooth) for label, folder in zip(labels, a.folders)}
+    a.out = a.out or os.path.join(a.folders[0], f"train_log_{a.column}.png")
     plot_curves([(label, xs, ys) for label, (xs, ys) in curves.items()], a.out, "iteration",
                 a.column + (" (reward units)" if a.reward_units else ""), a.title, a.hline)
     for label, (xs, ys) in curves.items():

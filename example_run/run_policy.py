@@ -17,7 +17,7 @@ from gops_dsacd.utils.policy_runner import run_policy
 
 
 def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
     p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
     p.add_argument("--episodes", type=int, default=5)

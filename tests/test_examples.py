@@ -84,13 +84,19 @@ def test_train_log_plot_compares_runs_in_reward_units(tmp_path):
     assert list(out["a"][0]) == [0, 200, 300] and list(out["a"][1]) == [-4.0, -2.0, 0.0]  # the empty cell skipped
     assert list(out["b"][1]) == [-4.0, -2.0, -1.0, 2.0]  # divided by its reward_scale of 10
     smoothed = plot["main"]([str(tmp_path / "b"), "--smooth", "2", "--out", png])["b"][1]
+    plot["main"]([str(tmp_path / "b")])  # without --out: into the (first) run's folder, not the working directory
+    assert (tmp_path / "b" / "train_log_q_mean.png").is_file()
     assert list(smoothed) == [-40.0, -30.0, -15.0, 5.0]  # trailing means over 2 rows, the first over 1
     with pytest.raises(ValueError, match="'q_max' is not in .*its columns: iteration, loss_critic, q_mean"):
         plot["main"]([str(tmp_path / "a"), "--column", "q_max", "--out", png])
     with pytest.raises(ValueError, match="--label given 2 times for 1 folders"):
         plot["main"]([str(tmp_path / "a"), "--label", "x", "--label", "y", "--out", png])
-    with pytest.raises(FileNotFoundError, match="train_log.csv does not exist"):
+    with pytest.raises(FileNotFoundError, match="train_log.csv does not exist: give results folders"):
         plot["main"]([str(tmp_path), "--out", png])
+    (tmp_path / "young").mkdir()
+    (tmp_path / "young" / "config.json").write_text('{"log_save_interval": 1000}')
+    with pytest.raises(FileNotFoundError, match="logged no row yet .one every log_save_interval = 1000"):
+        plot["main"]([str(tmp_path / "young"), "--out", png])
     # two runs of the same name in different folders: each its own curve, told apart by the parent folder
     _fake_run(str(tmp_path / "s1" / "run"), 1.0, [1.0, 2.0])
     _fake_run(str(tmp_path / "s2" / "run"), 1.0, [3.0, 4.0])

@@ -364,3 +364,4 @@ def test_a_run_checkpointed_at_iteration_zero_is_not_evaluated_twice_there(small
     monkeypatch.undo()
     train(small_kwargs("SAC", max_iteration=20, save_folder=folder, resume_from=folder))
     assert [int(r["iteration"]) for r in _rows(folder, "evaluation.csv")] == [0, 20]
+

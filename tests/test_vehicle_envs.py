@@ -446,7 +446,9 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
         assert all(abs(r["others"][0][1]) <= 0.3 for r in fresh["runs"])  # the trained offset range
         moved = evaluate([folder, "--episodes", "2", "--env_kwargs", "{obstacle_offset_range: [1.5, 1.5]}"])
         assert [r["others"][0][1] for r in moved["runs"]] == [1.5, 1.5]
-        assert any(f.endswith("_deterministic_env.csv") for f in os.listdir(folder))  # beside, not over, the CSV
+        evaluate([folder, "--episodes", "1", "--env_kwargs", "{obstacle_offset_range: [-1.5, -1.5]}"])
+        tagged = [f for f in os.listdir(folder) if "_deterministic_env" in f]
+        assert len(tagged) == 2  # beside, not over, the CSV; and one file per override
         with pytest.raises(SystemExit, match="obstacle_ofset_range"):  # a misspelt keyword, named
             evaluate([folder, "--episodes", "1", "--env_kwargs", "{obstacle_ofset_range: [0, 0]}"])
         with pytest.raises(SystemExit):  # argparse's error: not a mapping

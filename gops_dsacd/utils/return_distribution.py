@@ -150,6 +150,8 @@ def plot_return_comparison(results: list[tuple[str, dict[str, Any]]], path: str,
     for ax, (label, r) in zip(axes[:, 0], results):
         both = np.concatenate([r["critic_samples"], r["mc_returns"]])
         lo, hi = np.percentile(both, [0.5, 99.5])
+        for part in (r["critic_samples"], r["mc_returns"]):  # neither outside the bins (a point critic: one value)
+            lo, hi = min(lo, float(np.median(part))), max(hi, float(np.median(part)))
         pad = 0.05 * (hi - lo + 1e-9)
         bins = np.linspace(lo - pad, hi + pad, 60)
         ax.hist(r["mc_returns"], bins=bins, density=True, alpha=0.5, color="k", label="Monte-Carlo returns")
