@@ -64,6 +64,8 @@ def test_missing_ray_names_the_trainer_and_the_extra(monkeypatch, small_kwargs):
 def test_ray_keys_are_validated():
     with pytest.raises(ConfigError, match="num_buffers=2 is larger than num_samplers=1"):
         validate_config({"trainer": "off_async_trainer", "num_samplers": 1, "num_buffers": 2})
+    with pytest.raises(ConfigError, match="num_samplers=3 is not a multiple of num_buffers=2"):
+        validate_config({"trainer": "off_sync_trainer", "num_samplers": 3, "num_buffers": 2})
     with pytest.raises(ConfigError, match="replay_batch_size=30 is not a multiple of num_algs=4"):
         validate_config({"trainer": "off_sync_trainer", "num_algs": 4, "replay_batch_size": 30})
     validate_config({"trainer": "off_async_trainer", "num_algs": 4, "replay_batch_size": 30})  # async: whole batches
@@ -414,3 +416,32 @@ def test_averaged_learner_statistics_keep_the_envelope_of_the_concatenated_batch
 
     _, out = average_updates([update(-2.0, 1.0, 0.0), update(-1.0, 3.0, 2.0)], {"target_lo": "min", "target_hi": "max"})
     assert [float(out["stats"][k]) for k in ("q1.target_lo", "q1.target_hi", "q1.z_mean")] == [-2.0, 3.0, 1.0]
+
+
+def test_a_lost_batch_is_skipped_and_each_sampler_has_its_own_restart_budget(monkeypatch):
+    # several machines: a sampler's node can die after its batch is done and before the buffer fetched it
+    from ray.exceptions import ObjectLostError, RayActorError
+
+    from gops_dsacd.trainer import ray_support as rs
+
+    buffers = object.__new__(rs.RemoteBuffers)
+    buffers.pending, buffers.sizes = {"add 0": 0, "add 1": 0}, [0]
+
+    def get(ref):
+        if ref == "add 0":
+            raise ObjectLostError("00" * 28, "", "")
+        return 7
+
+    monkeypatch.setattr(rs.ray, "get", get)
+    with pytest.warns(UserWarning, match="sampler batch for replay-buffer actor 0 was lost"):
+        buffers.poll(block=True)
+    assert buffers.sizes == [7] and not buffers.pending
+    samplers = object.__new__(rs.RemoteSamplers)
+    samplers.max_restarts, samplers.restarts, samplers.restarts_of = 1, 0, [0, 0]
+    samplers.broken_since, samplers.version, samplers.retry_at = [None, None], [0, 0], [0.0, 0.0]
+    with pytest.warns(UserWarning):
+        for i in (0, 1):  # one restart each: within each sampler's budget of 1
+            samplers._failed(i, RayActorError())
+            samplers.broken_since[i] = None  # it came back
+        with pytest.raises(rs.SamplerActorLostError, match="sampler actor 0 died"):
+            samplers._failed(0, RayActorError())

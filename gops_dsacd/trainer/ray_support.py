@@ -15,7 +15,7 @@ import warnings
 from typing import Any, Callable
 
 import ray
-from ray.exceptions import RayActorError
+from ray.exceptions import ObjectLostError, RayActorError
 
 from gops_dsacd.trainer.ray_actors import (ActorLostError, BufferActorLostError, BufferWorker, EvaluatorWorker,
                                            LearnerActorLostError, LearnerWorker, SamplerActorLostError,
@@ -88,7 +88,8 @@ class RemoteSamplers:
         self.version = [-1] * len(self.actors)  # version of the weights each sampler holds (-1: its own initial)
         self.broken_since: list[float | None] = [None] * len(self.actors)
         self.retry_at = [0.0] * len(self.actors)
-        self.restarts = 0
+        self.restarts = 0  # of all samplers (logged as sampler_restarts)
+        self.restarts_of = [0] * len(self.actors)
         self.total_steps = 0
         self.finished_returns: list[float] = []
 
@@ -145,9 +146,11 @@ class RemoteSamplers:
         if self.broken_since[i] is None:
             self.broken_since[i] = now
             self.restarts += 1
+            self.restarts_of[i] += 1
             warnings.warn(f"sampler actor {i} died ({type(exc).__name__}); Ray restarts it "
-                          f"(restart {self.restarts} of this run)")
-        if self.restarts > self.max_restarts or now - self.broken_since[i] > RESTART_TIMEOUT_S:
+                          f"(its restart {self.restarts_of[i]}, {self.restarts} of this run)")
+        # Ray's max_restarts counts per actor: so does this check
+        if self.restarts_of[i] > self.max_restarts or now - self.broken_since[i] > RESTART_TIMEOUT_S:
             raise SamplerActorLostError(f"sampler actor {i} died and could not be restarted "
                                         f"(sampler_max_restarts={self.max_restarts}): {exc}") from exc
         self.version[i] = -1
@@ -225,6 +228,9 @@ class RemoteBuffers:
                 self.sizes[j] = ray.get(ref)
             except RayActorError as exc:
                 raise self._lost(j, exc) from exc
+            except ObjectLostError as exc:  # the batch died with its sampler's node before the buffer fetched it
+                warnings.warn(f"a sampler batch for replay-buffer actor {j} was lost ({type(exc).__name__}); "
+                              "training goes on without it")
 
     def sample(self, j: int, batch_size: int, count: int | None = None) -> Any:
         """Object ref of one replay batch, or of a list of `count` batches."""

@@ -363,6 +363,10 @@ def _check_ray_relations(kw: dict[str, Any]) -> None:
     if kw["num_buffers"] > kw["num_samplers"]:  # sampler i feeds buffer i % num_buffers: none may stay empty
         raise ConfigError(f"num_buffers={kw['num_buffers']} is larger than num_samplers={kw['num_samplers']}; "
                           f"allowed: num_buffers <= num_samplers (each buffer is fed by its own samplers)")
+    if kw["num_samplers"] % kw["num_buffers"]:  # replay batches take the buffers in turn, whatever their feeds
+        raise ConfigError(f"num_samplers={kw['num_samplers']} is not a multiple of num_buffers={kw['num_buffers']}; "
+                          "allowed: a multiple (sampler i feeds buffer i % num_buffers and replay batches take the "
+                          "buffers in turn: an uneven split would replay some samplers' transitions more often)")
     if kw["trainer"] == "off_sync_trainer" and kw.get("replay_batch_size") is not None \
             and kw["replay_batch_size"] % kw["num_algs"]:
         raise ConfigError(f"replay_batch_size={kw['replay_batch_size']} is not a multiple of num_algs="
