@@ -190,7 +190,7 @@ def test_a_new_run_refuses_a_folder_that_holds_an_earlier_run(small_kwargs):
     kw = small_kwargs("SAC", max_iteration=20)
     train(kw)
     before = sorted(os.listdir(kw["save_folder"]))
-    with pytest.raises(ConfigError, match="already holds files of an earlier run; continue it with --resume"):
+    with pytest.raises(ConfigError, match="already holds an earlier run; continue it with --resume"):
         train({**kw, "seed": 3})
     assert sorted(os.listdir(kw["save_folder"])) == before
 

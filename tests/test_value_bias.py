@@ -87,7 +87,7 @@ def expected(c: float, gamma: float, length: int, kept: int) -> dict[str, float]
     g = closed_form_returns(c, gamma, length)[:kept]
     q = 3.0 * np.arange(kept) + 1.0  # obs t of the step's state is t (the state before step t+1)
     err = q - g
-    return {"value_bias": err.mean(), "value_relative_bias": (err / np.maximum(np.abs(g), RELATIVE_BIAS_EPS)).mean()}
+    return {"value_bias": err.mean(), "value_relative_bias": err.mean() / max(np.abs(g).mean(), RELATIVE_BIAS_EPS)}
 
 
 # ---------------------------------------------------------------- the pieces
@@ -140,9 +140,53 @@ def test_terminated_episode_keeps_all_its_steps():
     assert out["value_relative_bias"] == pytest.approx(want["value_relative_bias"], rel=1e-12)
 
 
+@pytest.mark.parametrize("mode", ["auto", "extend"])
+def test_a_truncated_episode_rolled_on_past_its_cut_keeps_every_step(mode):
+    # 10-step episodes, n = 10: "exclude" would keep none; extended, each step's return runs 10 steps past the cut
+    # (the toy never terminates), which enter the returns only: TAR and the length stay the episode's
+    net = KnownCritic(scale=0.25)
+    out = toy_evaluator(bias_exclude_steps=10, bias_time_limit=mode).run_evaluation(net, 0)
+    g = closed_form_returns(-2.0, 0.5, 20)[:10]
+    err = 3.0 * np.arange(10) + 1.0 - g
+    assert out["value_bias_steps"] == 20 and net.calls == [10, 10]
+    assert out["value_bias"] == pytest.approx(err.mean(), rel=1e-12)
+    assert out["value_relative_bias"] == pytest.approx(err.mean() / np.abs(g).mean(), rel=1e-12)
+    assert out["TAR"] == -20.0 and out["episode_length"] == 10
+    # "auto" extends only where "exclude" keeps nothing; "extend" always
+    assert toy_evaluator(bias_exclude_steps=4)._extends({"rew": np.zeros(10), "truncated": True,
+                                                          "terminated": False}) is False
+    assert toy_evaluator(bias_exclude_steps=4, bias_time_limit="extend")._extends(
+        {"rew": np.zeros(10), "truncated": True, "terminated": False}) is True
+    with pytest.raises(ValueError, match="bias_time_limit='always'"):
+        toy_evaluator(bias_time_limit="always")
+    with pytest.raises(ConfigError, match="bias_time_limit"):
+        validate_config({"bias_time_limit": "always"})
+
+
+def test_the_relative_bias_is_a_ratio_of_means():
+    # rewards +1, -1, ...: returns near 0 at every other step; a critic off by +0.1 everywhere. The mean of per-step
+    # ratios (Q - G) / |G| is dominated by the small returns; the ratio of means is 0.1 / mean |G|
+    from gops_dsacd.trainer.evaluator.evaluator import value_bias
+
+    rew = np.array([1.0, -1.0] * 10 + [1.0])
+    g = discounted_returns(rew, 0.99)
+
+    class OffBy(KnownCritic):
+        def estimate_q(self, obs, act):
+            return torch.as_tensor(g[obs[:, 0].long().numpy()] + 0.1)
+
+    episode = {"obs": np.stack([np.arange(21), np.ones(21)], 1), "act": np.zeros((21, 1)), "rew": rew,
+               "terminated": True, "truncated": False}
+    out = value_bias([episode], OffBy(1.0), 0.99, 1.0, 459.0)
+    assert out["value_bias"] == pytest.approx(0.1)
+    assert out["value_relative_bias"] == pytest.approx(0.1 / np.abs(g).mean())
+    old = (0.1 / np.maximum(np.abs(g), RELATIVE_BIAS_EPS)).mean()  # what the old definition reported: 1.48
+    assert old > 5 * out["value_relative_bias"]
+
+
 def test_no_kept_step_omits_the_keys_and_record_false_skips_the_critic():
     net = KnownCritic(scale=0.25)
-    out = toy_evaluator(bias_exclude_steps=10).run_evaluation(net, 0)
+    out = toy_evaluator(bias_exclude_steps=10, bias_time_limit="exclude").run_evaluation(net, 0)
     assert not any(k.startswith("value_") for k in out) and net.calls == []
     assert all(np.isfinite(v) for v in out.values())
     out = toy_evaluator(bias_exclude_steps=0, record_value_bias=False).run_evaluation(net, 0)
@@ -219,8 +263,13 @@ def test_record_value_bias_false_removes_the_columns(small_kwargs):
     assert len(rows) == 2 and not any(k.startswith("value_") for k in rows[0])
 
 
-def test_default_exclusion_on_pendulum_leaves_no_data(small_kwargs):
-    """gamma 0.99 and 200-step truncated episodes: no step has 459 steps left, so no value_* columns (not NaN)."""
-    out = train(small_kwargs("TD3", max_iteration=20))
+def test_short_time_limits_roll_on_past_the_cut_by_default(small_kwargs):
+    """gamma 0.99 and 200-step truncated episodes: no step has 459 steps left, so "exclude" writes no value_*
+    columns (not NaN); the default "auto" rolls each episode on past its cut and keeps all 200 steps."""
+    out = train(small_kwargs("TD3", max_iteration=20, bias_time_limit="exclude"))
     rows = _eval_rows(out["save_folder"])
     assert len(rows) == 2 and not any(k.startswith("value_") for k in rows[0])
+    out = train(small_kwargs("TD3", max_iteration=20, save_folder=out["save_folder"] + "_auto"))
+    rows = _eval_rows(out["save_folder"])
+    assert [int(float(r["value_bias_steps"])) for r in rows] == [200, 200]
+    assert all(float(r["episode_length"]) == 200 for r in rows)

@@ -219,8 +219,12 @@ register_keys({
     "eval_deterministic": _spec("bool"),
     "record_value_bias": _spec("bool", doc="evaluation records the critic's value-estimation bias"),
     "bias_exclude_steps": _spec("int", optional=True, **NONNEG_INT,
-                                doc="steps before a time-limit cut left out of the value bias; "
-                                    "None means ceil(log 0.01 / log gamma)"),
+                                doc="steps before a time-limit cut left out of the value bias, or rolled on past "
+                                    "it; None means ceil(log 0.01 / log gamma)"),
+    "bias_time_limit": _spec("str", *_choice("auto", "exclude", "extend"),
+                             doc="value bias at a time-limit cut: leave out the steps before it (exclude), roll the "
+                                 "episode on past it for their returns (extend), or extend where exclude would "
+                                 "keep no step (auto)"),
     "save_folder": _spec("str", optional=True, doc="None means results/<env_id>/<ALG>_<time>"),
     "apprfunc_save_interval": _spec("int", **POS_INT),
     "log_save_interval": _spec("int", **POS_INT),

@@ -2,19 +2,27 @@
 evaluation of a run (and of a resumed run) starts from the same states.
 
 Value-estimation bias (the paper's Table II), recorded when `record_value_bias` (default True):
-  at every step t of an evaluation episode with unscaled rewards r_0 .. r_{T-1},
-    G_t   = sum_{k=0}^{T-1-t} gamma^k r_{t+k}                the discounted Monte-Carlo return (no bootstrap)
+  at every step t of an evaluation episode with unscaled rewards r_0 .. r_{T-1} (and r_T .. of its tail, below),
+    G_t   = sum_k gamma^k r_{t+k}                           the discounted Monte-Carlo return (no bootstrap)
     Q_t   = networks.estimate_q(s_t, a_t) / reward_scale      the critic's estimate, back in unscaled units
   (the critic learned from rewards * reward_scale; the evaluation env has reward_scale 1), and over the kept steps
   of all episodes of one evaluation, pooled (each step weighs the same):
     value_bias          = mean(Q_t - G_t)
-    value_relative_bias = mean((Q_t - G_t) / max(|G_t|, RELATIVE_BIAS_EPS))
+    value_relative_bias = mean(Q_t - G_t) / mean(|G_t|)   (a ratio of means: the mean of per-step ratios scored a
+                          perfect critic of a random return +0.32 on the mixture toy, and near-zero returns blew it up;
+                          before 2026-12-23 it was that mean of ratios)
     value_bias_steps    = the number of kept steps.
-  Kept steps: a terminated episode keeps all its steps (its return is complete). A truncated episode (time limit)
-  misses the rewards after the cut, so its last n steps are left out, n = `bias_exclude_steps`, or when that is
-  None the effective horizon ceil(log(0.01) / log(gamma)) (gamma^n < 1 %: 459 for gamma = 0.99; all steps of a
-  truncated episode when gamma = 1). With no kept step (short truncated episodes) the three keys are omitted, never
-  NaN. Cost: one batched `estimate_q` call per episode on its kept steps.
+  A terminated episode keeps all its steps (its return is complete). A truncated one (time limit) misses the
+  rewards after the cut; n = `bias_exclude_steps`, or when that is None the effective horizon
+  ceil(log(0.01) / log(gamma)) (gamma^n < 1 %: 459 for gamma = 0.99), and `bias_time_limit` says what happens:
+    "exclude": its last n steps are left out (all of them when gamma = 1);
+    "extend":  the policy drives on past the cut for up to n more steps (or to termination), whose rewards enter
+               the returns G_t of the episode's steps and nothing else (not TAR, not the episode length); every step
+               is kept, each return missing at most gamma^n < 1 % of its tail;
+    "auto" (default): "extend" for an episode that "exclude" would leave with no step (one no longer than n: the
+               vehicle scenarios, Pendulum, Reacher, Pusher), "exclude" otherwise (the 1000-step MuJoCo tasks).
+  With no kept step the three keys are omitted, never NaN. Cost: one batched `estimate_q` call per episode, and
+  the extended tails' steps.
   The episodes are those of the evaluation policy (deterministic by default) and the estimate is what the critic
   holds for its own training policy: for SAC / DSAC-T a soft value of the stochastic policy, which also counts the
   discounted entropy bonuses that G_t does not.
@@ -53,7 +61,23 @@ def run_episode(env: Any, networks: Any, deterministic: bool, seed: int | None =
             "frames": frames}
 
 
-RELATIVE_BIAS_EPS = 1e-6  # floor of |G_t| in the relative bias
+def episode_tail(env: Any, networks: Any, episode: dict[str, Any], deterministic: bool, max_steps: int,
+                 device: torch.device | str = "cpu") -> np.ndarray:
+    """Unscaled rewards of up to max_steps steps past a truncated episode's cut (the env's time limit keeps stepping
+    the env), the policy acting, until termination: the returns of the episode's last steps without their cut."""
+    obs, rewards = episode["final_obs"], []
+    for _ in range(max_steps):
+        with torch.no_grad():
+            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device).unsqueeze(0)
+            act = networks.act(obs_t, deterministic=deterministic)[0].cpu().numpy()
+        obs, _, terminated, _, info = env.step(act)
+        rewards.append(info["raw_reward"])
+        if terminated:
+            break
+    return np.asarray(rewards, dtype=np.float64)
+
+
+RELATIVE_BIAS_EPS = 1e-6  # floor of mean |G_t| in the relative bias
 
 
 def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
@@ -90,14 +114,16 @@ def kept_steps(length: int, truncated: bool, exclude_steps: float) -> int:
 def value_bias(episodes: list[dict[str, Any]], networks: Any, gamma: float, reward_scale: float,
                exclude_steps: float, device: torch.device | str = "cpu") -> dict[str, float]:
     """value_bias, value_relative_bias and value_bias_steps of the episodes (see the module docstring); {} when no
-    step is kept. An episode with `terminated` keeps all its steps, one with only `truncated` drops its last
-    `exclude_steps`."""
+    step is kept. An episode with `terminated`, or with a `tail` of rewards past its cut, keeps all its steps; one
+    with only `truncated` drops its last `exclude_steps`."""
     errors, returns = [], []
     for ep in episodes:
-        n = kept_steps(len(ep["rew"]), ep["truncated"] and not ep["terminated"], exclude_steps)
+        tail = ep.get("tail")
+        n = kept_steps(len(ep["rew"]), ep["truncated"] and not ep["terminated"] and tail is None, exclude_steps)
         if n == 0:
             continue
-        g = discounted_returns(ep["rew"], gamma)[:n]
+        rewards = ep["rew"] if tail is None else np.concatenate([ep["rew"], tail])
+        g = discounted_returns(rewards, gamma)[:n]
         obs = torch.as_tensor(np.asarray(ep["obs"][:n]), dtype=torch.float32, device=device)
         act = torch.as_tensor(np.asarray(ep["act"][:n]), dtype=torch.float32, device=device)
         with torch.no_grad():
@@ -108,7 +134,7 @@ def value_bias(episodes: list[dict[str, Any]], networks: Any, gamma: float, rewa
         return {}
     err, g = np.concatenate(errors), np.concatenate(returns)
     return {"value_bias": float(err.mean()),
-            "value_relative_bias": float((err / np.maximum(np.abs(g), RELATIVE_BIAS_EPS)).mean()),
+            "value_relative_bias": float(err.mean() / max(float(np.abs(g).mean()), RELATIVE_BIAS_EPS)),
             "value_bias_steps": int(err.size)}
 
 
@@ -123,13 +149,30 @@ class Evaluator:
         self.reward_scale = kwargs.get("reward_scale", 1.0)  # that of the training envs, which the critic learned
         exclude = kwargs.get("bias_exclude_steps")
         self.bias_exclude_steps = effective_horizon(self.gamma) if exclude is None else float(exclude)
+        self.bias_time_limit = kwargs.get("bias_time_limit", "auto")
+        if self.bias_time_limit not in ("auto", "exclude", "extend"):
+            raise ValueError(f"bias_time_limit={self.bias_time_limit!r}; allowed: 'auto', 'exclude', 'extend'")
+
+    def _extends(self, episode: dict[str, Any]) -> bool:
+        """Whether a truncated episode is rolled on past its cut for the value bias (the module docstring)."""
+        if not (self.record_value_bias and episode["truncated"] and not episode["terminated"]):
+            return False
+        if math.isinf(self.bias_exclude_steps):  # gamma = 1: no finite tail would do
+            return False
+        return self.bias_time_limit == "extend" or (
+            self.bias_time_limit == "auto" and kept_steps(len(episode["rew"]), True, self.bias_exclude_steps) == 0)
 
     def run_evaluation(self, networks: Any, iteration: int, device: torch.device | str = "cpu") -> dict[str, float]:
         was_training = networks.training
         networks.eval()
         try:
-            episodes = [run_episode(self.env, networks, self.deterministic, self.seed + EVAL_SEED_OFFSET + k,
-                                    device) for k in range(self.num_eval_episode)]
+            episodes = []
+            for k in range(self.num_eval_episode):
+                ep = run_episode(self.env, networks, self.deterministic, self.seed + EVAL_SEED_OFFSET + k, device)
+                if self._extends(ep):
+                    ep["tail"] = episode_tail(self.env, networks, ep, self.deterministic,
+                                              int(self.bias_exclude_steps), device)
+                episodes.append(ep)
             bias = (value_bias(episodes, networks, self.gamma, self.reward_scale, self.bias_exclude_steps, device)
                     if self.record_value_bias else {})
         finally:
