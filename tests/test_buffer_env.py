@@ -127,10 +127,17 @@ def test_env_state_restore_is_exact(env_id):
         first = [env.step(a)[:2] for a in acts]
         other = create_env(env_id=env_id)
         other.reset(seed=99)
+        data = getattr(other.unwrapped, "data", None)
         set_env_state(other, state)
+        # MuJoCo: restored into the env's own MjData, which a renderer's viewers hold (a new one left them drawing
+        # the old state)
+        assert getattr(other.unwrapped, "data", None) is data
         second = [other.step(a)[:2] for a in acts]
-    for (o1, r1), (o2, r2) in zip(first, second):
-        assert np.array_equal(o1, o2) and r1 == r2
+        fresh = create_env(env_id=env_id)  # never reset: gymnasium's checker wanted a reset before the first step
+        set_env_state(fresh, state)
+        third = [fresh.step(a)[:2] for a in acts]
+    for (o1, r1), (o2, r2), (o3, r3) in zip(first, second, third):
+        assert np.array_equal(o1, o2) and r1 == r2 and np.array_equal(o1, o3) and r1 == r3
 
 
 def test_all_paper_tasks_build():
@@ -173,3 +180,22 @@ def test_a_wrapped_buffer_resumed_into_a_larger_one_keeps_its_rows_and_samples_o
     same = ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=8)
     same.load_state_dict(small.state_dict())  # same capacity: the same slots, so a resumed run samples the same
     assert same.ptr == small.ptr and same.data["rew"].tolist() == small.data["rew"].tolist()
+
+
+def test_a_wrapper_with_state_of_its_own_is_named_when_saving():
+    # only the time-limit counter of the wrappers is saved: NormalizeObservation's statistics would be missed
+    import gymnasium as gym
+
+    from gops_dsacd.env import env_state
+
+    env = gym.wrappers.NormalizeObservation(gym.make("Pendulum-v1"))
+    env.reset(seed=0)
+    env_state._WARNED.discard("NormalizeObservation")
+    with pytest.warns(UserWarning, match="wrapper NormalizeObservation holds .*obs_rms.*not exact"):
+        get_env_state(env)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the package's own envs: nothing to warn about
+        for env_id in ("gym_pendulum", "veh_meeting_static_obstacle", "toy_mixture_return"):
+            plain = create_env(env_id=env_id)
+            plain.reset(seed=0)
+            get_env_state(plain)

@@ -53,6 +53,13 @@ class _ZeroPolicy:
         return torch.zeros(obs.shape[0], 1)
 
 
+def test_monte_carlo_returns_take_gamma_one():
+    env = create_env(env_id="toy_mixture_return", env_kwargs={"horizon": 2})
+    env.reset(seed=0)
+    mc = monte_carlo_returns(env, get_env_state(env), _ZeroPolicy(), np.zeros(1), 20, 1.0, seed=0)
+    assert mc["returns"].shape == (20,) and mc["cut"] == 0  # the toy terminates: no horizon needed
+
+
 @pytest.mark.parametrize("horizon", [1, 3])
 def test_monte_carlo_returns_from_a_restored_state_follow_the_known_law(horizon: int):
     gamma = 0.9

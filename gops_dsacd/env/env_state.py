@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import pickle
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -25,6 +26,26 @@ def _wrapper_chain(env: gym.Env) -> list[gym.Env]:
     return chain
 
 
+# what a wrapper may hold that is not episode state (or is restored here): anything else is a wrapper's own state
+# (NormalizeObservation's running statistics, a frame stack, episode statistics), which a restore would miss
+_WRAPPER_CONFIG = {"env", "_action_space", "_observation_space", "_metadata", "_cached_spec", "_reward_range",
+                   "_saved_kwargs", "_max_episode_steps", "_elapsed_steps", "_has_reset",
+                   "_disable_render_order_enforcing", "_previous_data", "checked_data_reuse", "checked_render",
+                   "checked_reset", "checked_step", "close_called", "reward_scale", "_low", "_high"}
+_WARNED: set[str] = set()
+
+
+def _warn_about_wrapper_state(chain: list[gym.Env]) -> None:
+    for wrapper in chain[:-1]:
+        extra = sorted(set(vars(wrapper)) - _WRAPPER_CONFIG)
+        name = type(wrapper).__name__
+        if extra and name not in _WARNED:
+            _WARNED.add(name)
+            warnings.warn(f"env state: wrapper {name} holds {', '.join(extra)}, which get_env_state does not save: "
+                          "a restore of this env is not exact (give the unwrapped env get_state / set_state, or "
+                          "apply the wrapper outside the saved env)", stacklevel=3)
+
+
 def _picklable(value: Any) -> bool:
     try:
         pickle.dumps(value)
@@ -35,6 +56,7 @@ def _picklable(value: Any) -> bool:
 
 def get_env_state(env: gym.Env) -> dict[str, Any]:
     chain = _wrapper_chain(env)
+    _warn_about_wrapper_state(chain)
     base = env.unwrapped
     state: dict[str, Any] = {"elapsed_steps": [getattr(w, "_elapsed_steps", None) for w in chain]}
     rng = getattr(base, "_np_random", None)
@@ -63,14 +85,17 @@ def set_env_state(env: gym.Env, state: dict[str, Any]) -> None:
     if "custom" in state:
         base.set_state(state["custom"])
     elif "mujoco_data" in state:
-        base.data = pickle.loads(state["mujoco_data"])
-        renderer = getattr(base, "mujoco_renderer", None)
-        if renderer is not None:
-            renderer.data = base.data
-    # OrderEnforcing refuses step() before reset(); a restored env has been reset in its previous life
+        import mujoco
+
+        # copied into the env's own MjData: a renderer's viewers (and data.model) keep pointing at it
+        mujoco.mj_copyData(base.data, base.model, pickle.loads(state["mujoco_data"]))
+    # OrderEnforcing refuses step() before reset(), and PassiveEnvChecker checks the first step against data of a
+    # reset: a restored env has been reset in its previous life
     for wrapper in chain:
         if hasattr(wrapper, "_has_reset"):
             wrapper._has_reset = True
+        if hasattr(wrapper, "checked_step") and getattr(wrapper, "_previous_data", None) is None:
+            wrapper.checked_step = wrapper.checked_data_reuse = True  # no reset data to compare the step with
 
 
 def get_vector_env_state(venv: gym.vector.VectorEnv) -> list[dict[str, Any]] | None:

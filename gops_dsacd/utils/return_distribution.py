@@ -83,7 +83,7 @@ def monte_carlo_returns(env: Any, state: dict[str, Any], networks: Any, first_ac
     max_steps (their returns miss a tail of about gamma^max_steps of the scale). through_time_limit=False stops at
     the limit and counts it in `cut`."""
     if max_steps is None:
-        max_steps = min(int(effective_horizon(gamma, 1e-3)), 100_000)
+        max_steps = int(min(effective_horizon(gamma, 1e-3), 100_000))  # inf for gamma = 1
     returns, cut, past_limit = np.empty(n), 0, 0
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
