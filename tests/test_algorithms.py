@@ -306,3 +306,8 @@ def test_a_stale_update_from_an_unset_statistic_keeps_the_current_estimate():
     driver.remote_update(stale)
     step = float(stale["stats"]["mean_std1"]) - first
     assert float(driver.networks.mean_std1) == pytest.approx(now + step, abs=1e-6)
+
+
+def test_an_unsquashed_gaussian_policy_warns_that_the_critic_sees_actions_outside_the_box():
+    with pytest.warns(UserWarning, match="GaussDistribution.*outside \\[-1, 1\\]"):
+        make_alg("SAC", policy_act_distribution="GaussDistribution")

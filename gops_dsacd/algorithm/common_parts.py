@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from contextlib import contextmanager
 from typing import Any, Callable, Iterable, Iterator
 
@@ -171,6 +172,11 @@ def require_networks(algorithm: str, kwargs: dict[str, Any], value: tuple[str, .
             if dist not in LOG_PROB_DISTRIBUTIONS:
                 raise ValueError(f"{algorithm} with a Gaussian policy needs policy_act_distribution in "
                                  f"{', '.join(LOG_PROB_DISTRIBUTIONS)}; got {dist!r}")
+            if dist == "GaussDistribution":
+                warnings.warn(f"{algorithm} with policy_act_distribution='GaussDistribution': its samples are not "
+                              "squashed, so the TD target and the actor loss evaluate the critic at actions outside "
+                              "[-1, 1] (the env and the buffer get them clipped), where it only extrapolates; "
+                              "'TanhGaussDistribution' (the default) keeps them inside", stacklevel=3)
 
 
 def policy_has_log_prob(kwargs: dict[str, Any]) -> bool:
