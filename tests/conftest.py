@@ -21,7 +21,8 @@ def pendulum_kwargs(algorithm: str = "SAC", folder: str | None = None, **over) -
               value_learning_rate=1e-3, policy_learning_rate=1e-3, alpha_learning_rate=1e-3,
               max_iteration=40, buffer_warm_size=200, buffer_max_size=10_000, replay_batch_size=32,
               sample_batch_size=2, vector_env_num=2, eval_interval=20, num_eval_episode=1,
-              log_save_interval=5, apprfunc_save_interval=20, save_folder=folder, progress_bar=False)
+              log_save_interval=5, apprfunc_save_interval=20, save_folder=folder, progress_bar=False,
+              bias_time_limit="exclude")  # the default "auto" rolls every 200-step evaluation on 459 steps: slow here
     kw.update(over)
     return kw
 

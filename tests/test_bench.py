@@ -64,6 +64,19 @@ def test_dsac_d_benchmark_reports_parts_whole_updates_and_throughput(tmp_path):
     assert "DSACD (bf16 policy): fraction of peak" not in got  # no single-dtype peak for a mixed update
 
 
+def _cut_evaluations(folder, up_to: int) -> list[dict]:
+    """evaluation.csv of a run folder cut back to the rows up to iteration `up_to`, as a time limit leaves it."""
+    import csv
+
+    with open(folder / "evaluation.csv") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= up_to]
+    with open(folder / "evaluation.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return rows
+
+
 def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     summary = _load("learning").main(["--algorithms", "SAC,DSACD", "--tasks", "inverteddoublependulum",
                                       "--seeds", "0", "--iterations", "30", "--out", str(tmp_path)])
@@ -78,12 +91,7 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
 
     from gops_dsacd.trainer.checkpoint import load_checkpoint, save_checkpoint
     dsacd = tmp_path / "runs" / "inverteddoublependulum" / "DSACD_seed0"
-    with open(dsacd / "evaluation.csv") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= 15]
-    with open(dsacd / "evaluation.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    rows = _cut_evaluations(dsacd, 15)
     save_checkpoint(str(dsacd), {**load_checkpoint(str(dsacd)), "iteration": 15})
     again = _load("learning").main(["--algorithms", "SAC,DSACD", "--tasks", "inverteddoublependulum",
                                     "--seeds", "0", "--iterations", "30", "--out", str(tmp_path)])
@@ -92,30 +100,20 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     assert runs["SAC"]["run"] == "reused" and runs["DSACD"]["run"] == "resumed" and len(again) == 2
     assert (dsacd / "checkpoint").is_dir()
     shutil.rmtree(dsacd / "checkpoint")  # a run stopped before its first checkpoint is started again
-    with open(dsacd / "evaluation.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerow(rows[0])
+    _cut_evaluations(dsacd, int(rows[0]["iteration"]))
     _load("learning").main(["--algorithms", "DSACD", "--tasks", "inverteddoublependulum", "--seeds", "0",
                             "--iterations", "30", "--out", str(tmp_path)])
     with open(tmp_path / "learning_runs.csv") as f:  # the SAC row of the earlier call is kept beside it
         assert [(r["algorithm"], r["run"]) for r in csv.DictReader(f)] == [("SAC", "reused"), ("DSACD", "trained")]
     # a folder trained with other settings stops the call before any training, naming the keys
-    for other in (["--iterations", "60"], ["--set", "tau=0.02"]):
-        with pytest.raises(SystemExit, match="other settings.*" + ("max_iteration" if other[0] == "--iterations"
-                                                                     else "tau")):
-            _load("learning").main(["--algorithms", "SAC", "--tasks", "inverteddoublependulum", "--seeds", "0",
-                                    "--out", str(tmp_path), *(["--iterations", "30"] if other[0] != "--iterations"
-                                                              else []), *other])
+    sac_call = ["--algorithms", "SAC", "--tasks", "inverteddoublependulum", "--seeds", "0", "--out", str(tmp_path)]
+    for other, key in ((["--iterations", "60"], "max_iteration"), (["--iterations", "30", "--set", "tau=0.02"], "tau")):
+        with pytest.raises(SystemExit, match=f"other settings.*{key}"):
+            _load("learning").main([*sac_call, *other])
     # trained past its first checkpoint, checkpoint removed by hand: refused, not deleted
     sac = tmp_path / "runs" / "inverteddoublependulum" / "SAC_seed0"
     shutil.rmtree(sac / "checkpoint")
-    with open(sac / "evaluation.csv") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= 15]
-    with open(sac / "evaluation.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    _cut_evaluations(sac, 15)
     with pytest.raises(SystemExit, match="no checkpoint"):
         _load("learning").main(["--algorithms", "SAC", "--tasks", "inverteddoublependulum", "--seeds", "0",
                                 "--iterations", "30", "--out", str(tmp_path)])

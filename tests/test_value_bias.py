@@ -269,7 +269,7 @@ def test_short_time_limits_roll_on_past_the_cut_by_default(small_kwargs):
     out = train(small_kwargs("TD3", max_iteration=20, bias_time_limit="exclude"))
     rows = _eval_rows(out["save_folder"])
     assert len(rows) == 2 and not any(k.startswith("value_") for k in rows[0])
-    out = train(small_kwargs("TD3", max_iteration=20, save_folder=out["save_folder"] + "_auto"))
+    out = train(small_kwargs("TD3", max_iteration=20, save_folder=out["save_folder"] + "_auto", bias_time_limit="auto"))
     rows = _eval_rows(out["save_folder"])
     assert [int(float(r["value_bias_steps"])) for r in rows] == [200, 200]
     assert all(float(r["episode_length"]) == 200 for r in rows)
