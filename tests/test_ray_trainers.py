@@ -391,6 +391,7 @@ def test_registry_snapshot_ships_only_the_entries_the_run_names():
         ENV_REGISTRY._entries.pop("only_in_this_driver", None)
 
 
+@pytest.mark.slow  # 34 s here; test_ctrl_c_saves_and_the_run_resumes keeps a Ray resume in the default suite
 def test_sync_resume_of_a_diffusion_policy_evaluates_as_the_uninterrupted_run(cluster, tmp_path):
     """The evaluator actor's RNGs are in the checkpoint: a diffusion policy's chains draw from them even when it
     acts deterministically, so without them a resumed run's evaluation returns differed."""

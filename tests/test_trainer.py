@@ -187,7 +187,7 @@ def test_an_error_with_finite_parameters_is_not_relabelled(small_kwargs, monkeyp
         train(small_kwargs("SAC"))
 
 
-@pytest.mark.parametrize("algorithm", ["SAC", "DSACT"])
+@pytest.mark.parametrize("algorithm", ["SAC", pytest.param("DSACT", marks=pytest.mark.slow)])  # DSACT: 34 s here
 def test_short_run_improves_past_random(tmp_path, algorithm):
     """Seeded Pendulum runs: random policies score about -1200 to -1500; learning reaches well above -450.
     DSAC-T updates its policy and targets every second update, so it gets more iterations."""
