@@ -117,6 +117,12 @@ def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: st
 BOOKKEEPING_KEYS = ("save_folder", "resume_from", "progress_bar")  # may differ between calls; all else may not
 
 
+def overrides_path(folder: str) -> str:
+    """The --set overrides of the call that started the run in `folder`, beside it (a new run's folder must be
+    empty when training starts)."""
+    return folder.rstrip(os.sep) + ".overrides.json"
+
+
 def run_status(folder: str, kwargs: dict[str, Any]) -> str:
     """"new" (no run in the folder), "finished" (its evaluations reach max_iteration: reused as it is),
     "unfinished" (it has a checkpoint: resumed) or "stopped before its first checkpoint" (started again).
@@ -138,8 +144,16 @@ def run_status(folder: str, kwargs: dict[str, Any]) -> str:
             run = json.load(f)
         wanted = json.loads(json.dumps(kwargs))  # as config.json stores them (lists, not tuples)
         changed = [k for k in wanted if k not in BOOKKEEPING_KEYS and run.get(k) != wanted[k]]
+        # and a --set of the call that trained it, dropped in this call (the keys it left to defaults are not in
+        # kwargs, so the comparison above cannot see it): each call records its overrides in the run folder
+        overrides = overrides_path(folder)
+        if os.path.isfile(overrides):
+            with open(overrides) as f:
+                earlier = json.load(f)
+            changed += [k for k in earlier if k not in wanted and k not in changed]
         if changed:
-            pairs = ", ".join(f"{k}={wanted[k]!r} (the run has {run.get(k)!r})" for k in changed[:6])
+            pairs = ", ".join(f"{k}={wanted.get(k, '<its default>')!r} (the run has {run.get(k)!r})"
+                              for k in changed[:6])
             raise SystemExit(f"learning.py: {folder} holds a run with other settings: {pairs}"
                              f"{' ...' if len(changed) > 6 else ''}; give this call its own --out")
     if done and max(done) >= kwargs["max_iteration"]:
@@ -256,7 +270,12 @@ def merged_rows(out: str, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         return list(rows)
     mine = {tuple(str(r[k]) for k in RUN_KEY) for r in rows}
     with open(path) as f:
-        old = [r for r in csv.DictReader(f) if tuple(r[k] for k in RUN_KEY) not in mine]
+        earlier = list(csv.DictReader(f))
+    wall = {tuple(r[k] for k in RUN_KEY): r["wall_s"] for r in earlier}
+    for r in rows:  # a run this call reused keeps the wall time of the call that trained it
+        if r["wall_s"] == "" and wall.get(tuple(str(r[k]) for k in RUN_KEY), "") != "":
+            r["wall_s"] = float(wall[tuple(str(r[k]) for k in RUN_KEY)])
+    old = [r for r in earlier if tuple(r[k] for k in RUN_KEY) not in mine]
     for r in old:  # back to numbers, as this call's rows
         for k, v in r.items():
             if k not in ("task", "algorithm", "run", "compiled") and v not in ("", None):
@@ -382,6 +401,10 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         elif status == "stopped before its first checkpoint":  # nothing to continue from: start again
             shutil.rmtree(folder)
             status = "new"
+        if status == "new":  # written first: a time limit may stop the training
+            os.makedirs(os.path.dirname(folder), exist_ok=True)
+            with open(overrides_path(folder), "w") as f:
+                json.dump(getattr(a, "overrides", {}), f, sort_keys=True)
         if status != "finished":
             with warnings.catch_warnings():  # the scripts' keys another mode leaves unread; not the
                 warnings.simplefilter("ignore", UserWarning)  # compile fallback's RuntimeWarning

@@ -110,6 +110,12 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     for other, key in ((["--iterations", "60"], "max_iteration"), (["--iterations", "30", "--set", "tau=0.02"], "tau")):
         with pytest.raises(SystemExit, match=f"other settings.*{key}"):
             _load("learning").main([*sac_call, *other])
+    # a --set of the call that trained a run, dropped by a later call: refused too (the run's config keeps it)
+    ablation = ["--algorithms", "SAC", "--tasks", "inverteddoublependulum", "--seeds", "0", "--iterations", "30",
+                "--out", str(tmp_path / "ablation")]
+    _load("learning").main([*ablation, "--set", "bias_time_limit=extend"])  # a key the script leaves out
+    with pytest.raises(SystemExit, match="other settings.*bias_time_limit"):
+        _load("learning").main(ablation)
     # trained past its first checkpoint, checkpoint removed by hand: refused, not deleted
     sac = tmp_path / "runs" / "inverteddoublependulum" / "SAC_seed0"
     shutil.rmtree(sac / "checkpoint")

@@ -76,6 +76,30 @@ def test_stale_remote_updates_add_their_statistics_steps():
     assert float(q.target_hi) >= max(float(a.networks.q1.target_hi) for a in learners)
 
 
+def test_stale_updates_from_unset_statistics_and_fixed_statistics():
+    # running statistics: both learners start before the first batch (z_count 0); the second's first estimate must
+    # not be added on top of the first's (z_mean would be the sum of two batch means)
+    driver = make_dsacd()
+    learners = [copy.deepcopy(driver), copy.deepcopy(driver)]
+    updates = [pickle.loads(pickle.dumps(alg.get_remote_update_info(make_batch(it), it)[1]))
+               for it, alg in zip((0, 1), learners)]
+    driver.remote_update(updates[0])
+    first = float(driver.networks.q1.z_mean)
+    assert first == float(updates[0]["stats"]["q1.z_mean"]) != 0.0
+    driver.remote_update(updates[1])
+    assert float(driver.networks.q1.z_mean) == first and float(driver.networks.q1.z_std) == float(
+        updates[0]["stats"]["q1.z_std"])
+    # fixed statistics (z_count 0 for good): the clip window is still an envelope, not the last learner's
+    driver = make_dsacd(value_norm_mode="fixed", value_norm_shift=-10.0, value_norm_scale=5.0)
+    learners = [copy.deepcopy(driver), copy.deepcopy(driver)]
+    updates = [pickle.loads(pickle.dumps(alg.get_remote_update_info(make_batch(it), it)[1]))
+               for it, alg in zip((0, 1), learners)]
+    for update in updates:
+        driver.remote_update(update)
+    lows = [float(u["stats"]["q1.target_lo"]) for u in updates]
+    assert float(driver.networks.q1.target_lo) == min(lows) and float(driver.networks.q1.z_mean) == -10.0
+
+
 def test_with_the_defaults_the_chain_does_not_steer_the_policy():
     # the actor reads the mean heads, the heads learn from the TD target of means and the statistics from rewards:
     # a different chain (here one centred on the head) changes only the chains. Fitting the heads to the sampled

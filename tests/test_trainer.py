@@ -365,3 +365,18 @@ def test_a_run_checkpointed_at_iteration_zero_is_not_evaluated_twice_there(small
     train(small_kwargs("SAC", max_iteration=20, save_folder=folder, resume_from=folder))
     assert [int(r["iteration"]) for r in _rows(folder, "evaluation.csv")] == [0, 20]
 
+
+
+def test_a_stop_by_signal_is_a_plain_keyboard_interrupt():
+    # uncaught, Python exits 130 for a KeyboardInterrupt and 1 (with a traceback) for a subclass of it: scripts that
+    # call train() directly (the benchmarks) kept the usual status only with a plain one
+    import subprocess
+    import sys
+
+    from gops_dsacd.trainer.off_serial_trainer import training_stopped
+
+    exc = training_stopped(signal.SIGTERM)
+    assert type(exc) is KeyboardInterrupt and exc.signum == signal.SIGTERM
+    code = "from gops_dsacd.trainer.off_serial_trainer import training_stopped; raise training_stopped(15)"
+    # Python ends itself with SIGINT: a shell shows 130, subprocess -2
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode in (130, -signal.SIGINT)

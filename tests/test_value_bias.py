@@ -273,3 +273,19 @@ def test_short_time_limits_roll_on_past_the_cut_by_default(small_kwargs):
     rows = _eval_rows(out["save_folder"])
     assert [int(float(r["value_bias_steps"])) for r in rows] == [200, 200]
     assert all(float(r["episode_length"]) == 200 for r in rows)
+
+
+def test_rolling_on_past_the_cut_leaves_a_noisy_policy_s_episodes_alone():
+    # a diffusion policy draws chain noise even acting deterministically: the tail's draws must not shift the noise
+    # of the later episodes, or TAR (and the best-network choice) would depend on bias_time_limit
+    class Noisy(KnownCritic):
+        def act(self, obs, deterministic):
+            return torch.rand(obs.shape[0], 1) * 2 - 1
+
+    kw = dict(env_id="gym_pendulum", max_episode_steps=None, gamma=0.99, reward_scale=1.0, num_eval_episode=3)
+    results = []
+    for mode in ("exclude", "extend"):
+        torch.manual_seed(0)
+        results.append(toy_evaluator(bias_time_limit=mode, **kw).run_evaluation(Noisy(1.0), 0))
+    assert results[0]["TAR"] == results[1]["TAR"] and results[0]["TAR_min"] == results[1]["TAR_min"]
+    assert "value_bias" not in results[0] and results[1]["value_bias_steps"] == 600

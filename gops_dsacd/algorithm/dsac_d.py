@@ -142,7 +142,10 @@ class DSACD(DelayedActorCriticAlgorithm):
         out = super().stats_unset(values)
         for k in out:
             q, _, name = k.rpartition(".")
-            if q and name in NORM_BUFFERS:
+            # the first batch sets the running statistics; the clip window is an envelope from 0 either way, and
+            # fixed statistics (z_count 0 for good) never move
+            if q and name in ("z_mean", "z_var", "z_std", "z_count") and \
+                    self.networks.get_submodule(q).norm_mode == "running":
                 out[k] = values[f"{q}.z_count"] == 0
         return out
 
@@ -155,7 +158,9 @@ class DSACD(DelayedActorCriticAlgorithm):
             if f"{q}.z_var" in out and net.norm_mode == "running":  # fixed statistics never move
                 var = out[f"{q}.z_var"]
                 std = var.clamp(min=0.0).to(torch.float64).sqrt().clamp(min=net.norm_min_std).to(net.z_std.dtype)
-                out[f"{q}.z_std"] = torch.where(var == new[f"{q}.z_var"], out[f"{q}.z_std"], std)
+                # exact where z_var is the sent or the current one (their z_std came from the float64 variance)
+                kept = torch.where(var == net.z_var, net.z_std, std)
+                out[f"{q}.z_std"] = torch.where(var == new[f"{q}.z_var"], out[f"{q}.z_std"], kept)
         return out
 
     def apply_gradients(self, iteration: int, stats: dict[str, torch.Tensor]) -> None:

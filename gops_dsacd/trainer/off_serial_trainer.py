@@ -54,7 +54,7 @@ class StopRequest:
     def _handle(self, signum: int, frame: Any) -> None:
         self.presses += 1
         if self.presses > 1:
-            raise TrainingStopped(self.signum)
+            raise training_stopped(self.signum)
         self.signum = signum
         print(f"\n{self.name}: stopping at the end of this iteration, with a checkpoint (again: at once, without)",
               file=sys.stderr, flush=True)
@@ -71,13 +71,14 @@ class StopRequest:
                 signal.signal(sig, old)
 
 
-class TrainingStopped(KeyboardInterrupt):
-    """Training stopped by a signal (Ctrl-C, or SIGTERM from a scheduler or `timeout`); signum says which, so that
-    the exit status can be 128 + signum as for a process the signal killed."""
-
-    def __init__(self, signum: int = signal.SIGINT) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = int(signum)
+def training_stopped(signum: int = signal.SIGINT) -> KeyboardInterrupt:
+    """The KeyboardInterrupt of training stopped by a signal (Ctrl-C, or SIGTERM from a scheduler or `timeout`),
+    with `signum` saying which, so that train.main can exit with 128 + signum as for a process the signal killed.
+    A plain KeyboardInterrupt, not a subclass: uncaught, Python exits 130 for it, and 1 with a traceback for a
+    subclass."""
+    exc = KeyboardInterrupt(signal.Signals(signum).name)
+    exc.signum = int(signum)  # type: ignore[attr-defined]
+    return exc
 
 
 class NonFiniteError(FloatingPointError):
@@ -159,7 +160,7 @@ class OffSerialTrainer:
                     path = self._save_checkpoint(start)
                     bar.write(f"stopped by {stop.name} at iteration {self.iteration}; checkpoint saved to {path}; "
                               f"continue with --resume {self.save_folder}")
-                    raise TrainingStopped(stop.signum)
+                    raise training_stopped(stop.signum)
                 if self.iteration % self.eval_interval and not self._evaluated_at(self.iteration):
                     self._evaluate(start)  # off the schedule: the run's last networks (once: not on a re-run)
                 self._finish_evaluations()

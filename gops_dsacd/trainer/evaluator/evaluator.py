@@ -169,9 +169,11 @@ class Evaluator:
             episodes = []
             for k in range(self.num_eval_episode):
                 ep = run_episode(self.env, networks, self.deterministic, self.seed + EVAL_SEED_OFFSET + k, device)
-                if self._extends(ep):
-                    ep["tail"] = episode_tail(self.env, networks, ep, self.deterministic,
-                                              int(self.bias_exclude_steps), device)
+                if self._extends(ep):  # on a forked RNG: a diffusion policy's chain noise of the later
+                    devices = [device] if torch.device(device).type == "cuda" else []  # episodes stays as without
+                    with torch.random.fork_rng(devices=devices):
+                        ep["tail"] = episode_tail(self.env, networks, ep, self.deterministic,
+                                                  int(self.bias_exclude_steps), device)
                 episodes.append(ep)
             bias = (value_bias(episodes, networks, self.gamma, self.reward_scale, self.bias_exclude_steps, device)
                     if self.record_value_bias else {})
