@@ -4,6 +4,7 @@ Each run takes the KWARGS of the algorithm's example_train script for the task (
 mode's overrides (budget, network sizes, chain length, warm-up), and trains with the serial trainer. Written to
 --out (default results/learning_benchmark/<mode>/):
   runs/<task>/<alg>_seed<k>/     every run's own results folder (config.json, evaluation.csv, networks, ...)
+  runs/<task>/<alg>_seed<k>.overrides.json   the --set overrides of the call that started it (checked on reuse)
   learning_runs.csv              one row per run: best evaluation return in the final 10 % of iterations, the last
                                  value bias and relative bias, the mean value bias over the second half's
                                  evaluations (value_bias_second_half), wall time
