@@ -50,6 +50,7 @@ from typing import Any, Sequence
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from gops_dsacd.utils.cli import parse_value, positive_int  # noqa: E402
+from gops_dsacd.utils.common import write_text_atomic  # noqa: E402
 from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name  # noqa: E402
 
@@ -90,8 +91,12 @@ def known_tasks(algs: Sequence[str]) -> list[str]:
     return sorted(found or ())
 
 
+def script_path(alg: str, task: str) -> str:
+    return os.path.join(ROOT, "example_train", SCRIPTS[alg].format(task=task))
+
+
 def run_kwargs(alg: str, task: str, seed: int, a: argparse.Namespace, folder: str) -> dict[str, Any]:
-    script = os.path.join(ROOT, "example_train", SCRIPTS[alg].format(task=task))
+    script = script_path(alg, task)
     if not os.path.isfile(script):
         raise SystemExit(f"learning.py: no example script {os.path.relpath(script, ROOT)} for {alg} on {task}")
     kw = dict(runpy.run_path(script)["KWARGS"])
@@ -247,13 +252,6 @@ def out_lock(out: str):
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _write_atomic(path: str, text: str) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w", newline="") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def _csv_text(rows: list[dict[str, Any]]) -> str:
     import io
 
@@ -274,8 +272,9 @@ def merged_rows(out: str, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         earlier = list(csv.DictReader(f))
     wall = {tuple(r[k] for k in RUN_KEY): r["wall_s"] for r in earlier}
     for r in rows:  # a run this call reused keeps the wall time of the call that trained it
-        if r["wall_s"] == "" and wall.get(tuple(str(r[k]) for k in RUN_KEY), "") != "":
-            r["wall_s"] = float(wall[tuple(str(r[k]) for k in RUN_KEY)])
+        trained = wall.get(tuple(str(r[k]) for k in RUN_KEY), "")
+        if r["wall_s"] == "" and trained != "":
+            r["wall_s"] = float(trained)
     old = [r for r in earlier if tuple(r[k] for k in RUN_KEY) not in mine]
     for r in old:  # back to numbers, as this call's rows
         for k, v in r.items():
@@ -289,13 +288,13 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
     learning_summary.csv / .md over all of them, per task, algorithm and budget."""
     with out_lock(a.out):
         rows = merged_rows(a.out, rows)
-        _write_atomic(os.path.join(a.out, "learning_runs.csv"), _csv_text(rows))
+        write_text_atomic(os.path.join(a.out, "learning_runs.csv"), _csv_text(rows))
         commands = os.path.join(a.out, "learning_commands.txt")
         seen = open(commands).read().splitlines() if os.path.isfile(commands) else []
         command = f"python benchmarks/learning.py {' '.join(argv)}".rstrip()
         if command not in seen:
             seen.append(command)
-            _write_atomic(commands, "\n".join(seen) + "\n")
+            write_text_atomic(commands, "\n".join(seen) + "\n")
         summary = []
         groups = dict.fromkeys((r["task"], r["algorithm"], r["iterations"]) for r in rows)
         for task, alg, iterations in groups:
@@ -310,7 +309,7 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
                             "paper_1.5M": PAPER.get((alg, task), ""),
                             "wall_s_per_run": _mean_or_blank([r["wall_s"] for r in mine if r["wall_s"] != ""], 1),
                             "compiled": "; ".join(sorted({r["compiled"] for r in mine}))})
-        _write_atomic(os.path.join(a.out, "learning_summary.csv"), _csv_text(summary))
+        write_text_atomic(os.path.join(a.out, "learning_summary.csv"), _csv_text(summary))
         head = list(summary[0])
         budgets = sorted({r["iterations"] for r in summary})
         md = ["Commands: " + "; ".join(f"`{c}`" for c in seen) + f". {datetime.date.today()}; {cpu_name()}, "
@@ -320,7 +319,7 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
               "the second half's evaluations.", "",
               "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|",
               *["| " + " | ".join(str(r[k]) for k in head) + " |" for r in summary]]
-        _write_atomic(os.path.join(a.out, "learning_summary.md"), "\n".join(md) + "\n")
+        write_text_atomic(os.path.join(a.out, "learning_summary.md"), "\n".join(md) + "\n")
     return summary
 
 
@@ -368,7 +367,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     if not all(s.isdigit() for s in a.seeds.split(",")):
         p.error(f"--seeds {a.seeds!r}: allowed: comma-separated non-negative integers, e.g. 0,1,2")
     missing = [f"{alg} on {task}" for task in a.tasks.split(",") for alg in a.algorithms.split(",")
-               if not os.path.isfile(os.path.join(ROOT, "example_train", SCRIPTS[alg].format(task=task)))]
+               if not os.path.isfile(script_path(alg, task))]
     if missing:  # before any run starts, not when the grid reaches it
         p.error(f"--tasks {a.tasks!r}: no example script for {', '.join(missing)}; allowed tasks: "
                 f"{', '.join(known_tasks(a.algorithms.split(',')))}")

@@ -24,6 +24,7 @@ import torch
 from gops_dsacd.trainer.checkpoint import rng_states, set_rng_states
 from gops_dsacd.utils.common import set_seed
 
+
 def stream_seed(role: str, seed: int) -> int:
     """A 32-bit seed for an actor's random streams (torch, numpy, python), derived from the run seed and the actor's
     role: the driver seeds its own streams with `seed` itself (init_args), and an actor seeded the same would draw

@@ -3,9 +3,11 @@ from __future__ import annotations
 
 import csv
 import glob
+import io
 import os
 from typing import Any
 
+from gops_dsacd.utils.common import write_text_atomic
 from gops_dsacd.utils.tensorboard_tags import tb_tag
 
 
@@ -40,12 +42,11 @@ class CsvTable:
         columns: list[str] = []
         for r in self.rows:
             columns += [k for k in r if k not in columns]
-        tmp = self.path + ".tmp"
-        with open(tmp, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=columns)
-            writer.writeheader()
-            writer.writerows(self.rows)
-        os.replace(tmp, self.path)
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(self.rows)
+        write_text_atomic(self.path, text.getvalue())
 
 
 class RunLog:

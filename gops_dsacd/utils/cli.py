@@ -209,7 +209,6 @@ def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
 def positive_int(text: str) -> int:
     """argparse type of the benchmarks' counts and sizes: an integer of at least 1 (argparse's error names the
     option)."""
-    import argparse
     try:
         value = int(text)
     except ValueError:

@@ -1,6 +1,8 @@
-"""Small pieces shared by every algorithm and trainer: seeding, Polyak averaging, action scaling, devices."""
+"""Small pieces shared by every algorithm and trainer: seeding, Polyak averaging, action scaling, devices, atomic
+file writes."""
 from __future__ import annotations
 
+import os
 import random
 from typing import Iterable
 
@@ -54,3 +56,13 @@ def get_device(enable_cuda: bool = False) -> torch.device:
     if enable_cuda and not torch.cuda.is_available():
         raise RuntimeError("enable_cuda=True but torch.cuda.is_available() is False on this machine")
     return torch.device("cuda" if enable_cuda else "cpu")
+
+
+def write_text_atomic(path: str, text: str) -> str:
+    """Write a text file whole or not at all: a temporary file (named per process, so that processes writing the same
+    path do not share it), then a rename."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w", newline="") as f:
+        f.write(text)
+    os.replace(tmp, path)
+    return path

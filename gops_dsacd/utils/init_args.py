@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from gops_dsacd.env.wrappers import ActionScaleWrapper
-from gops_dsacd.utils.common import set_seed
+from gops_dsacd.utils.common import set_seed, write_text_atomic
 from gops_dsacd.utils.config import ConfigError, check_mirror_signs, validate_config
 
 # Keys every run has; an example script overrides them. Algorithm-specific keys default inside each algorithm.
@@ -119,11 +119,8 @@ def make_results_folder(args: dict[str, Any]) -> str:
 def save_config(args: dict[str, Any]) -> str:
     """Write config.json whole or not at all (a temporary file, then a rename): a resume rewrites it in place."""
     path = os.path.join(args["save_folder"], "config.json")
-    text = json.dumps({k: v for k, v in args.items() if k != "resume_from"}, indent=2, sort_keys=True)
-    with open(path + ".tmp", "w") as f:
-        f.write(text)
-    os.replace(path + ".tmp", path)
-    return path
+    return write_text_atomic(path, json.dumps({k: v for k, v in args.items() if k != "resume_from"}, indent=2,
+                                              sort_keys=True))
 
 
 def load_config(folder: str) -> dict[str, Any]:

@@ -40,6 +40,13 @@ from gops_dsacd.create_pkg.create_env import create_env
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes never share seeds with the sampler's envs
 
 
+def policy_action(networks: Any, obs: np.ndarray, deterministic: bool, device: torch.device | str) -> np.ndarray:
+    """The networks' action at one observation, as the env takes it."""
+    with torch.no_grad():
+        obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device).unsqueeze(0)
+        return networks.act(obs_t, deterministic=deterministic)[0].cpu().numpy()
+
+
 def run_episode(env: Any, networks: Any, deterministic: bool, seed: int | None = None,
                 device: torch.device | str = "cpu", record_frames: bool = False) -> dict[str, np.ndarray]:
     """One episode; returns the arrays of observations, actions, unscaled rewards and the end flags."""
@@ -47,9 +54,7 @@ def run_episode(env: Any, networks: Any, deterministic: bool, seed: int | None =
     observations, actions, rewards, frames = [], [], [], []
     terminated = truncated = False
     while not (terminated or truncated):
-        with torch.no_grad():
-            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device).unsqueeze(0)
-            act = networks.act(obs_t, deterministic=deterministic)[0].cpu().numpy()
+        act = policy_action(networks, obs, deterministic, device)
         if record_frames:
             frames.append(env.render())
         observations.append(obs)
@@ -67,10 +72,7 @@ def episode_tail(env: Any, networks: Any, episode: dict[str, Any], deterministic
     the env), the policy acting, until termination: the returns of the episode's last steps without their cut."""
     obs, rewards = episode["final_obs"], []
     for _ in range(max_steps):
-        with torch.no_grad():
-            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device).unsqueeze(0)
-            act = networks.act(obs_t, deterministic=deterministic)[0].cpu().numpy()
-        obs, _, terminated, _, info = env.step(act)
+        obs, _, terminated, _, info = env.step(policy_action(networks, obs, deterministic, device))
         rewards.append(info["raw_reward"])
         if terminated:
             break
