@@ -35,6 +35,26 @@ def test_unknown_env_and_register_from_outside():
     assert steps == 7 and trunc and not term
 
 
+def test_async_vector_env_builds_an_env_registered_at_run_time_and_register_refuses_run_keys():
+    """Spawned workers of AsyncVectorEnv hold only the built-in registry: the factory is resolved in this process
+    and shipped to them. Here a built-in name replaced at run time must give the replacement in the workers."""
+    import gymnasium as gym
+
+    def short_pendulum(max_episode_steps=None, render_mode=None, steps=5):
+        return gym.make("Pendulum-v1", max_episode_steps=steps)
+
+    create_env.register("test_async_runtime_env", short_pendulum, overwrite=True, steps=3)
+    envs = create_env.create_vector_env(vector_env_num=2, vector_env_type="async", env_id="test_async_runtime_env")
+    try:
+        envs.reset(seed=0)
+        truncated = [envs.step(envs.action_space.sample())[3] for _ in range(3)]
+        assert not truncated[1].any() and truncated[2].all()  # the registered default steps=3 reached the workers
+    finally:
+        envs.close()
+    with pytest.raises(ValueError, match=r"default kwargs \['max_episode_steps'\] are set per run"):
+        create_env.register("test_bad_defaults", short_pendulum, max_episode_steps=50)
+
+
 def test_import_error_of_registered_module_surfaces():
     reg = Registry("alg", "algorithm")
     reg.register("Broken", "gops_dsacd.no_such_module:Thing")

@@ -12,9 +12,19 @@ from gops_dsacd.env.wrappers import ActionScaleWrapper, Float32ObservationWrappe
 ENV_REGISTRY = Registry("env", "env_id")
 
 
+# create_env passes these to every factory itself (from the run's keys of the same names)
+_CALL_KEYS = ("max_episode_steps", "render_mode")
+
+
 def register(env_id: str, entry: Any, overwrite: bool = False, **default_kwargs: Any) -> None:
     """Add an env: `entry(max_episode_steps=..., render_mode=..., **env_kwargs)` returns a gymnasium.Env with a
-    bounded Box action space (or a 'module:function' string naming such a factory)."""
+    bounded Box action space (or a 'module:function' string naming such a factory). default_kwargs: defaults of
+    env_kwargs for this name (a run's env_kwargs override them); max_episode_steps and render_mode are the run's
+    own keys and are refused here."""
+    taken = sorted(set(default_kwargs) & set(_CALL_KEYS))
+    if taken:
+        raise ValueError(f"env {env_id!r}: default kwargs {taken} are set per run (the run's keys of the same "
+                         f"names); register the env without them")
     ENV_REGISTRY.register(env_id, entry, overwrite=overwrite, **default_kwargs)
 
 
@@ -32,6 +42,11 @@ def create_env(env_id: str, reward_scale: float = 1.0, max_episode_steps: int | 
                **_other_keys: Any) -> gym.Env:
     """One wrapped env. Takes the whole flat kwargs dict (keys it does not use are ignored)."""
     factory, defaults = ENV_REGISTRY.get(env_id)
+    return _build_env(factory, defaults, env_id, reward_scale, max_episode_steps, env_kwargs, render_mode)
+
+
+def _build_env(factory: Any, defaults: dict[str, Any], env_id: str, reward_scale: float,
+               max_episode_steps: int | None, env_kwargs: dict[str, Any] | None, render_mode: str | None) -> gym.Env:
     try:
         env = factory(**{**defaults, **(env_kwargs or {})}, max_episode_steps=max_episode_steps,
                       render_mode=render_mode)
@@ -44,20 +59,24 @@ def create_env(env_id: str, reward_scale: float = 1.0, max_episode_steps: int | 
 
 
 class _EnvMaker:
-    """A picklable env constructor (AsyncVectorEnv sends it to worker processes)."""
+    """A picklable env constructor (AsyncVectorEnv sends it to worker processes, pickled by cloudpickle). It carries
+    the factory resolved here, not the env's name: a spawned worker's registry holds only the built-in entries, so
+    an env registered at run time (or a built-in replaced with overwrite=True) would be unknown or wrong there."""
 
-    def __init__(self, kwargs: dict[str, Any]):
-        self.kwargs = kwargs
+    def __init__(self, factory: Any, defaults: dict[str, Any], kwargs: dict[str, Any]):
+        self.factory, self.defaults, self.kwargs = factory, defaults, kwargs
 
     def __call__(self) -> gym.Env:
-        return create_env(**self.kwargs)
+        k = self.kwargs
+        return _build_env(self.factory, self.defaults, k["env_id"], k.get("reward_scale", 1.0),
+                          k.get("max_episode_steps"), k.get("env_kwargs"), k.get("render_mode"))
 
 
 def create_vector_env(vector_env_num: int = 1, vector_env_type: str = "sync", **kwargs: Any) -> gym.vector.VectorEnv:
     """`vector_env_num` envs stepped together; finished envs reset in the same step (the final observation is in
     info["final_obs"]), so every transition the sampler stores is complete."""
-    ENV_REGISTRY.check(kwargs["env_id"])
-    makers = [_EnvMaker(kwargs) for _ in range(vector_env_num)]
+    factory, defaults = ENV_REGISTRY.get(kwargs["env_id"])
+    makers = [_EnvMaker(factory, defaults, kwargs) for _ in range(vector_env_num)]
     mode = gym.vector.AutoresetMode.SAME_STEP
     if vector_env_type == "async":
         return gym.vector.AsyncVectorEnv(makers, autoreset_mode=mode, context="spawn")
