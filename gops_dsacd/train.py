@@ -8,35 +8,19 @@ from typing import Any, Sequence
 
 import torch
 
-from gops_dsacd.create_pkg.create_alg import ALG_REGISTRY, create_alg
-from gops_dsacd.create_pkg.create_apprfunc import APPRFUNC_REGISTRY
-from gops_dsacd.create_pkg.create_buffer import BUFFER_REGISTRY, create_buffer
-from gops_dsacd.create_pkg.create_env import ENV_REGISTRY, create_env
-from gops_dsacd.create_pkg.create_evaluator import EVALUATOR_REGISTRY, create_evaluator
-from gops_dsacd.create_pkg.create_sampler import SAMPLER_REGISTRY, create_sampler
-from gops_dsacd.create_pkg.create_trainer import TRAINER_REGISTRY, create_trainer
+from gops_dsacd.create_pkg.create_alg import create_alg
+from gops_dsacd.create_pkg.create_buffer import create_buffer
+from gops_dsacd.create_pkg.create_env import create_env
+from gops_dsacd.create_pkg.create_evaluator import create_evaluator
+from gops_dsacd.create_pkg.create_sampler import create_sampler
+from gops_dsacd.create_pkg.create_trainer import create_trainer
+from gops_dsacd.create_pkg.check_names import check_names
 from gops_dsacd.create_pkg.registry import UnknownNameError
 from gops_dsacd.trainer.off_serial_trainer import NonFiniteError
 from gops_dsacd.utils.cli import check_resume_overrides, parse_args
 from gops_dsacd.utils.config import RAY_DEFAULTS, RAY_TRAINERS, ConfigError, unread_algorithm_keys, validate_config
 from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
                                        make_results_folder, save_config)
-
-
-def check_names(args: dict[str, Any]) -> None:
-    """Every registry name in the kwargs exists: unknown names stop the run before anything is built."""
-    for key in ("algorithm", "env_id"):
-        if key not in args:
-            raise ConfigError(f"config key {key!r} is required")
-    ALG_REGISTRY.check(args["algorithm"])
-    ENV_REGISTRY.check(args["env_id"])
-    for registry, key in ((TRAINER_REGISTRY, "trainer"), (BUFFER_REGISTRY, "buffer_name"),
-                          (SAMPLER_REGISTRY, "sampler_name"), (EVALUATOR_REGISTRY, "evaluator_name")):
-        registry.check(args.get(key, TRAINING_DEFAULTS[key]))
-    for net in ("value", "policy"):
-        if f"{net}_func_type" in args or f"{net}_func_name" in args:
-            APPRFUNC_REGISTRY.check(f"{args.get(net + '_func_type')}/{args.get(net + '_func_name')}",
-                                    key_name=f"{net}_func_type/{net}_func_name")
 
 
 def check_initial_networks(alg: Any, path: str | None) -> None:

@@ -395,6 +395,24 @@ def test_the_gops_calling_sequence_records_the_network_arguments_too(tmp_path):
     assert cfg["value_func_name"] == "DiffusionValueNet" and cfg["value_target_statistics"] == "average"
 
 
+@pytest.mark.parametrize("key, value", [("algorithm", "DSAC_T"), ("trainer", "off_serail_trainer"),
+                                        ("policy_func_name", "NoSuchPolicy"), ("algorithm", None)])
+def test_gops_sequence_refuses_a_misspelt_name_before_writing_the_folder(tmp_path, key, value):
+    """init_args writes config.json; an unknown registry name found only later left a folder that refused the rerun."""
+    from gops_dsacd.utils.init_args import init_args
+    from tests.conftest import pendulum_kwargs
+
+    kw = pendulum_kwargs("SAC", str(tmp_path / "run"))
+    env = create_env.create_env(**kw)
+    if value is None:
+        kw.pop(key)
+    else:
+        kw[key] = value
+    with pytest.raises((UnknownNameError, ConfigError), match=key):
+        init_args(env, **kw)
+    assert not (tmp_path / "run").exists()
+
+
 def test_bad_input_found_before_the_env_is_built_and_named(tmp_path, small_kwargs, monkeypatch):
     import numpy as np
 

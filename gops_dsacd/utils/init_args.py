@@ -67,6 +67,8 @@ def init_args(env: gym.Env, make_folder: bool = True, **kwargs: Any) -> dict[str
     """Defaults filled, the env's dimensions and bounds derived, the seed set; with make_folder the results folder
     made and config.json written (`make_results_folder`; `create_trainer` adds the algorithm's network arguments
     to it). Derived keys given (a config.json of an earlier run) must match what this env dictates."""
+    from gops_dsacd.create_pkg.check_names import check_names  # lazy: the factories import this module
+    check_names(kwargs)  # a misspelt name stops here, before the results folder and config.json are written
     given = {k: kwargs[k] for k in DERIVED_KEYS if k in kwargs}
     args = check_training_args(kwargs)
     obs_space, act_space = env.observation_space, env.action_space
