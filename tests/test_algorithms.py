@@ -102,6 +102,15 @@ def test_before_policy_update_start_only_critics_and_their_targets_step(algorith
         validate_config({"algorithm": algorithm, "env_id": "gym_pendulum", "policy_update_start": -1})
 
 
+def test_the_entropy_regulator_schedule_counts_from_policy_update_start() -> None:
+    """Its first alpha step is at policy_update_start; it used to wait for the next multiple of delay_alpha_update
+    (alpha stayed at 3 for 20 000 updates with a start of 15 000)."""
+    kw = {**DIFFUSION_SMALL, "delay_alpha_update": 10_000}
+    late, plain = make_alg("DACER", **kw, policy_update_start=15_000), make_alg("DACER", **kw)
+    assert [i for i in range(40_000) if late.is_alpha_step(i)] == [15_000, 25_000, 35_000]
+    assert [i for i in range(40_000) if plain.is_alpha_step(i)] == [0, 10_000, 20_000, 30_000]
+
+
 @pytest.mark.parametrize("algorithm", ("SAC", "TD3"))
 def test_algorithms_without_another_actor_loss_refuse_one(algorithm: str) -> None:
     with pytest.raises(ValueError, match=f"actor_loss='weighted_denoising': {algorithm} has only its own"):

@@ -68,6 +68,9 @@ def test_stocha_policy_defaults_and_bad_std_type() -> None:
     assert (pi.std_type, pi.min_log_std, pi.max_log_std) == ("mlp_shared", -20.0, 0.5)
     with pytest.raises(ValueError, match="bogus"):
         StochaPolicy(**NET, std_type="bogus")
+    # one bound given alone past the other's default: the std would be a constant exp(0.5) without a gradient
+    with pytest.raises(ValueError, match=r"min_log_std=1.0 must be below max_log_std=0.5"):
+        StochaPolicy(**NET, min_log_std=1.0)
 
 
 def test_value_shapes() -> None:
@@ -91,6 +94,23 @@ def test_create_apprfunc_from_config_keys_ignores_unrelated_ones() -> None:
               policy_min_log_std=-10.0, value_hidden_sizes=[4])
     pi = create_apprfunc(**get_apprfunc_dict("policy", **kw))
     assert isinstance(pi, StochaPolicy) and pi.min_log_std == -10.0 and pi(torch.randn(2, 3)).shape == (2, 4)
+
+
+def test_a_kwargs_network_gets_network_keys_only_and_func_types_without_slash() -> None:
+    """A plugin class taking **kwargs used to receive the algorithm's policy_learning_rate as learning_rate."""
+    from gops_dsacd.create_pkg.create_apprfunc import register
+
+    class KwPolicy(torch.nn.Module):
+        def __init__(self, **kwargs):
+            super().__init__()
+            self.got = sorted(kwargs)
+
+    register("MLP", "TestKwPolicy", KwPolicy, overwrite=True)
+    kw = dict(obsv_dim=3, action_dim=2, policy_func_type="MLP", policy_func_name="TestKwPolicy",
+              policy_learning_rate=1e-3, policy_act_distribution="default", policy_hidden_sizes=[8])
+    assert create_apprfunc(**get_apprfunc_dict("policy", **kw)).got == ["act_dim", "hidden_sizes", "obs_dim"]
+    with pytest.raises(ValueError, match=r"func_type='A/B'; allowed: a name without '/'"):
+        register("A/B", "C", KwPolicy)
 
 
 # ---- action distributions ----

@@ -31,6 +31,19 @@ def test_refuses_gaussian_policy_and_gaussian_critic():
         make_dsacd(value_func_type="MLP", value_func_name="ActionValueDistri")
 
 
+def test_takes_a_registered_subclass_of_the_diffusion_value_network():
+    """DSACD checks its critic by role, as the other algorithms do: a plugin's subclass is accepted by its name."""
+    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    from gops_dsacd.create_pkg.create_apprfunc import register
+
+    class PluginDVN(DiffusionValueNet):
+        pass
+
+    register("DIFFUSION", "TestPluginDVN", PluginDVN, overwrite=True)
+    alg = make_dsacd(value_func_name="TestPluginDVN")
+    assert isinstance(alg.networks.q1, PluginDVN)
+
+
 @pytest.mark.parametrize("option", [{}, {"target_selection": "min_shared_noise"}, {"bounded_target": True},
                                     {"target_entropy_term": "constant"}, {"next_action_policy": "online"},
                                     {"value_mean_head_popart": True}, {"value_target_statistics": "copy"},

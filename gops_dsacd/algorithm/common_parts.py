@@ -179,6 +179,12 @@ def require_networks(algorithm: str, kwargs: dict[str, Any], value: tuple[str, .
                               "'TanhGaussDistribution' (the default) keeps them inside", stacklevel=3)
 
 
+def network_role(kwargs: dict[str, Any], net: str) -> str | None:
+    """The `role` of the class configured as `net` ("value" or "policy"), read off the registry without building it."""
+    cls, _ = APPRFUNC_REGISTRY.get(f"{kwargs[net + '_func_type']}/{kwargs[net + '_func_name']}")
+    return getattr(cls, "role", None)
+
+
 def policy_has_log_prob(kwargs: dict[str, Any]) -> bool:
     """Whether the configured policy class has a log-density, read off the registry without building it."""
     cls, _ = APPRFUNC_REGISTRY.get(f"{kwargs['policy_func_type']}/{kwargs['policy_func_name']}")
@@ -356,11 +362,13 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
 
     def is_alpha_step(self, iteration: int) -> bool:
         """alpha follows the policy, or the entropy regulator's own schedule for a diffusion policy; neither before
-        `policy_update_start`."""
+        `policy_update_start`. The regulator's schedule counts from there: its first step is at policy_update_start
+        (as at update 0 without it), not at the next multiple of delay_alpha_update, up to 10 000 updates later."""
         regulator = getattr(self.networks, "regulator", None)
         if regulator is None:
             return self.is_policy_step(iteration)
-        return iteration >= self.policy_update_start and regulator.is_alpha_step(iteration)
+        start = self.policy_update_start
+        return iteration >= start and regulator.is_alpha_step(iteration - start)
 
     def optimizers_to_step(self, iteration: int) -> list[str]:
         names = ["q1", "q2"]

@@ -33,8 +33,8 @@ from typing import Any
 import torch
 
 from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
-                                               at_bound_fraction, policy_has_log_prob, refuse_actor_entropy_weight,
-                                               to_floats)
+                                               at_bound_fraction, network_role, policy_has_log_prob,
+                                               refuse_actor_entropy_weight, to_floats)
 from gops_dsacd.utils.distributional import ema_of_mean
 
 DSACD_DEFAULTS: dict[str, Any] = {
@@ -64,7 +64,8 @@ class DSACD(DelayedActorCriticAlgorithm):
         if policy_has_log_prob(kwargs):
             raise ValueError(f"DSACD needs a diffusion policy (policy_func_type='DIFFUSION', policy_func_name="
                              f"'DiffusionNet'), got {kwargs['policy_func_type']}/{kwargs['policy_func_name']}")
-        if kwargs["value_func_name"] != "DiffusionValueNet":
+        # by role, as require_networks: a registered subclass of the diffusion value network is one too
+        if network_role(kwargs, "value") != "diffusion_q":
             raise ValueError(f"DSACD's critic is the diffusion value network (value_func_type='DIFFUSION', "
                              f"value_func_name='DiffusionValueNet'), got {kwargs['value_func_type']}/"
                              f"{kwargs['value_func_name']}; for a Gaussian critic use DACER")

@@ -66,6 +66,9 @@ class StochaPolicy(nn.Module):
         super().__init__()
         if std_type not in self.STD_TYPES:
             raise ValueError(f"unknown std_type {std_type!r}; allowed: {', '.join(self.STD_TYPES)}")
+        if not min_log_std < max_log_std:  # else clamp returns max_log_std everywhere: a constant std, no gradient
+            raise ValueError(f"min_log_std={min_log_std} must be below max_log_std={max_log_std} (a run's "
+                             f"policy_min_log_std / policy_max_log_std; the defaults are -20 and 0.5)")
         self.std_type, self.act_dim = std_type, act_dim
         self.min_log_std, self.max_log_std = min_log_std, max_log_std
         sizes = [obs_dim, *hidden_sizes]

@@ -14,6 +14,8 @@ APPRFUNC_REGISTRY = Registry("apprfunc", "func_type/func_name")
 
 def register(func_type: str, func_name: str, entry: Any, overwrite: bool = False, **default_kwargs: Any) -> None:
     """Add a network class: `register("MLP", "StochaPolicy", "gops_dsacd.apprfunc.mlp:StochaPolicy")`."""
+    if "/" in func_type:  # the registry key is "func_type/func_name": a "/" in the type would make keys ambiguous
+        raise ValueError(f"func_type={func_type!r}; allowed: a name without '/'")
     APPRFUNC_REGISTRY.register(f"{func_type}/{func_name}", entry, overwrite=overwrite, **default_kwargs)
 
 
@@ -23,11 +25,17 @@ register("DIFFUSION", "DiffusionNet", "gops_dsacd.apprfunc.diffusion_net:Diffusi
 register("DIFFUSION", "DiffusionValueNet", "gops_dsacd.apprfunc.diffusion_net:DiffusionValueNet")
 
 
+# `<key>_*` config keys that the algorithm reads, not the network: kept from a network class that takes **kwargs
+ALGORITHM_SIDE_SUFFIXES = ("learning_rate", "act_distribution")
+
+
 def get_apprfunc_dict(key: str, **kwargs: Any) -> dict[str, Any]:
-    """Constructor kwargs of the `key` network ("value" or "policy"): every `<key>_*` entry without its prefix, plus
-    the env dimensions. The factory passes on only the arguments the class accepts."""
+    """Constructor kwargs of the `key` network ("value" or "policy"): every `<key>_*` entry without its prefix (but
+    the algorithm's own, ALGORITHM_SIDE_SUFFIXES), plus the env dimensions. The factory passes on only the arguments
+    the class accepts."""
     prefix = key + "_"
-    d = {k[len(prefix):]: v for k, v in kwargs.items() if k.startswith(prefix)}
+    d = {k[len(prefix):]: v for k, v in kwargs.items()
+         if k.startswith(prefix) and k[len(prefix):] not in ALGORITHM_SIDE_SUFFIXES}
     d["apprfunc"] = d.pop("func_type")
     d["name"] = d.pop("func_name")
     d["obs_dim"] = kwargs["obsv_dim"]
