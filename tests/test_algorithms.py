@@ -320,3 +320,14 @@ def test_a_stale_update_from_an_unset_statistic_keeps_the_current_estimate():
 def test_an_unsquashed_gaussian_policy_warns_that_the_critic_sees_actions_outside_the_box():
     with pytest.warns(UserWarning, match="GaussDistribution.*outside \\[-1, 1\\]"):
         make_alg("SAC", policy_act_distribution="GaussDistribution")
+
+
+@pytest.mark.parametrize("algorithm", ("SAC", "TD3", "DSACT"))
+def test_a_batch_with_reward_or_done_columns_is_refused(algorithm: str) -> None:
+    """A [B, 1] reward broadcast with the critics' [B] outputs into a [B, B] target and trained on it silently."""
+    alg = make_alg(algorithm)
+    for key in ("rew", "done"):
+        batch = make_batch(0)
+        batch[key] = batch[key].unsqueeze(1)
+        with pytest.raises(ValueError, match=r"allowed: shape \(64,\) each"):
+            alg.local_update(batch, 0)

@@ -357,8 +357,14 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         return iteration % self.delay_update == 0
 
     def batch(self, data: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
-        """obs, act, rew, obs2, done on the algorithm's device."""
-        return tuple(data[k].to(self.device) for k in BATCH_KEYS)
+        """obs, act, rew, obs2, done on the algorithm's device. rew and done must be [B]: a [B, 1] column would
+        broadcast against the critics' [B] outputs into a [B, B] target without any error."""
+        obs, act, rew, obs2, done = (data[k].to(self.device) for k in BATCH_KEYS)
+        b = obs.shape[0]
+        if rew.shape != (b,) or done.shape != (b,):
+            raise ValueError(f"batch rew {tuple(rew.shape)} and done {tuple(done.shape)} for obs {tuple(obs.shape)}; "
+                             f"allowed: shape ({b},) each (a buffer's sample must give one reward and flag per row)")
+        return obs, act, rew, obs2, done
 
     def is_alpha_step(self, iteration: int) -> bool:
         """alpha follows the policy, or the entropy regulator's own schedule for a diffusion policy; neither before
