@@ -7,6 +7,8 @@ DSAC-T's twin distributional critic with a DiffusionNet policy, so every log pi 
   y  = r + gamma (1 - d) min(mu'_1, mu'_2)(s', a'),   y_s = r + gamma (1 - d) z'   (z' from the lower-mean critic)
   L_k = DSAC-T critic loss with the bounded target (utils/distributional.py)
   L_pi = -mean min(mu_1, mu_2)(s, a_theta(s)), back-propagated through all T denoising steps, critics frozen
+         (the spec's and the paper's a_theta(s); the official JAX code evaluates the critics at the noisy, clipped
+         action of acting instead, a Q smoothed over the exploration noise: not done here)
 Entropy regulator (algorithm/entropy_regulator.py): every `delay_alpha_update` updates (10 000, and at 0) the mixture
 entropy H_hat of 200 noisy actions per state, Adam (3e-2) on log alpha with loss log_alpha (H_hat - H_target),
 H_target = -0.9 dim(A); log alpha starts at log 3; exploration noise lambda alpha (lambda = explore_noise_scale).
