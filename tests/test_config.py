@@ -477,3 +477,32 @@ def test_yaml_merge_keys_still_work_and_a_missing_dependency_is_not_blamed_on_th
     registry.register("x", "tools_extra.envs:make")
     with pytest.raises(ModuleNotFoundError, match="No module named 'tools_missing_dependency'"):
         registry.get("x")  # the module exists: its own import error, not "registered as ... but there is no module"
+
+
+def test_plugins_are_imported_before_the_checks_and_when_a_run_is_rebuilt(tmp_path, monkeypatch):
+    """A run's own register() calls live in a module named by `plugins`: config.json then rebuilds the run in a new
+    process (resume, --config, example_run), where the names were unknown before."""
+    import sys
+
+    from gops_dsacd.create_pkg.create_env import ENV_REGISTRY
+    from gops_dsacd.utils.init_args import load_config
+
+    (tmp_path / "test_plugin_mod_abc.py").write_text(
+        "from gops_dsacd.create_pkg.create_env import register\n"
+        "register('test_plugin_env_abc', 'gops_dsacd.env.env_gym.gym_mujoco:make_gym_env', overwrite=True,\n"
+        "         gym_id='Pendulum-v1')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    kw = {"algorithm": "SAC", "env_id": "test_plugin_env_abc", "plugins": ["test_plugin_mod_abc"]}
+    with pytest.raises(UnknownNameError, match="test_plugin_env_abc"):
+        check_names({k: v for k, v in kw.items() if k != "plugins"})
+    check_names(validate_config(kw))  # validate_config imported the plugin
+    # a new process: neither the module nor its entry is there; config.json names the plugin
+    ENV_REGISTRY._entries.pop("test_plugin_env_abc")
+    sys.modules.pop("test_plugin_mod_abc")
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "config.json").write_text(json.dumps(kw))
+    assert load_config(str(tmp_path / "run"))["env_id"] in ENV_REGISTRY
+    with pytest.raises(ConfigError, match=r"'plugins' names module 'no_such_plugin_xyz', which is not importable"):
+        validate_config({**kw, "plugins": ["no_such_plugin_xyz"]})
+    with pytest.raises(ConfigError, match=r"'plugins' has value 'test_plugin_mod_abc'; allowed: a list"):
+        validate_config({**kw, "plugins": "test_plugin_mod_abc"})

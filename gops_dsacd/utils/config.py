@@ -6,7 +6,9 @@ wrong type or out of range stops the run with a `ConfigError` naming the key, th
 from __future__ import annotations
 
 import difflib
+import importlib
 import math
+import re
 from dataclasses import dataclass, replace
 from typing import Any, Callable, Iterable
 
@@ -70,10 +72,17 @@ UNIT = dict(allowed="a number in (0, 1]", check=lambda v: 0 < v <= 1)
 ACT = dict(zip(("allowed", "check"), _choice(*ACTIVATIONS)))
 HIDDEN = dict(allowed="a non-empty list of integers >= 1", check=lambda v: len(v) > 0 and all(h >= 1 for h in v))
 
+_MODULE_NAME = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
+
 register_keys({
     # run
     "env_id": _spec("str", doc="registered env id, e.g. gym_hopper"),
     "algorithm": _spec("str", doc="registered algorithm name, e.g. DSACT"),
+    "plugins": _spec("any", allowed="a list of importable module names, e.g. ['my_pkg.register']",
+                     check=lambda v: isinstance(v, list) and all(isinstance(m, str) and _MODULE_NAME.fullmatch(m)
+                                                                 for m in v),
+                     doc="modules imported before anything else is checked: where a run's own register() calls "
+                         "live, so that config.json rebuilds it (resume, --config, example_run)"),
     "enable_cuda": _spec("bool"),
     "seed": _spec("int", allowed="an integer in [0, 2**32 - 1]", check=lambda v: 0 <= v < 2 ** 32),
     "reward_scale": _spec("float", **POS_FLOAT),
@@ -125,9 +134,11 @@ register_keys({
         "beta_start": _spec("float", **POS_FLOAT, doc="linear schedule"),
         "beta_end": _spec("float", **POS_FLOAT, doc="linear schedule"),
         "cosine_s": _spec("float", **POS_FLOAT, doc="cosine schedule offset"),
-        "sampling_variance": _spec("str", *_choice("posterior", "beta"),
-                                   doc="noise variance of each reverse step: DDPM's posterior variance, or beta_t "
-                                       "(the paper's DVN sampling equation)"),
+        "sampling_variance": _spec("str", *_choice("posterior", "beta", "tweedie"),
+                                   doc="noise variance of each reverse step: DDPM's posterior variance, beta_t "
+                                       "(the paper's DVN sampling equation), or 'tweedie': the posterior variance "
+                                       "plus the x0 uncertainty read off the noise predictor's slope (scalar "
+                                       "samples: the DVN, or a 1-D action)"),
         "time_dim": _spec("int", **POS_INT, doc="sinusoidal time-embedding size"),
         "time_hidden": _spec("int", **POS_INT, doc="hidden size of the time-embedding MLP"),
         "compile_chain": _spec("bool", doc="run each reverse chain of >= 64 rows as one torch.compile graph "
@@ -288,8 +299,27 @@ def unknown_key_message(key: str) -> str:
     return f"unknown config key {key!r}{hint}; --list_keys (or gops_dsacd.utils.config.KEYS) lists the known keys"
 
 
+def import_plugins(modules: Any) -> None:
+    """Import the `plugins` modules (a run's register() calls) so that their names and config keys are known. A
+    module that is not there is a ConfigError naming the key; an error inside the module surfaces unchanged."""
+    if modules is None:
+        return
+    if not KEYS["plugins"].check(modules):
+        raise ConfigError(f"config key 'plugins' has value {modules!r}; allowed: {KEYS['plugins'].allowed}")
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name is None or not (exc.name == name or name.startswith(exc.name + ".")):
+                raise  # a module the plugin imports is missing: its own error says which
+            raise ConfigError(f"config key 'plugins' names module {name!r}, which is not importable here (no "
+                              f"module {exc.name!r}; is its folder on PYTHONPATH?)") from None
+
+
 def validate_config(kwargs: dict[str, Any], allow_derived: bool = False) -> dict[str, Any]:
-    """Check every key and value; return the dict with floats given as ints turned into floats."""
+    """Check every key and value (the `plugins` modules imported first: they may register keys and names); return
+    the dict with floats given as ints turned into floats."""
+    import_plugins(kwargs.get("plugins"))
     out = dict(kwargs)
     for key, value in kwargs.items():
         spec = KEYS.get(key)

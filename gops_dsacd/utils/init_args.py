@@ -12,7 +12,7 @@ import torch
 
 from gops_dsacd.env.wrappers import ActionScaleWrapper
 from gops_dsacd.utils.common import set_seed, write_text_atomic
-from gops_dsacd.utils.config import ConfigError, check_mirror_signs, validate_config
+from gops_dsacd.utils.config import ConfigError, check_mirror_signs, import_plugins, validate_config
 
 # Keys every run has; an example script overrides them. Algorithm-specific keys default inside each algorithm.
 TRAINING_DEFAULTS: dict[str, Any] = {
@@ -130,4 +130,6 @@ def load_config(folder: str) -> dict[str, Any]:
     if not os.path.isfile(path):
         raise FileNotFoundError(f"no config.json in {folder!r}: not a results folder")
     with open(path) as f:
-        return json.load(f)
+        config = json.load(f)
+    import_plugins(config.get("plugins"))  # the run's own registered names, before anything is rebuilt
+    return config
