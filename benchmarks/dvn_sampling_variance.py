@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from gops_dsacd.utils.diffusion import SAMPLING_VARIANCES, DiffusionSchedule  # noqa: E402
+from gops_dsacd.utils.diffusion import SAMPLING_VARIANCES, TWEEDIE_MAX_FACTOR, DiffusionSchedule  # noqa: E402
 
 TOY_SCRIPT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "example_train", "dsac_d",
                           "dsac_d_diffusion_mixture_return_offserial.py")
@@ -41,10 +41,16 @@ def exact_chain_std(schedule: DiffusionSchedule, data_std: float) -> float:
         ab = float(s.alpha_bars[t])
         # exact eps(x_t) = sqrt(1 - ab) x_t / (ab sd^2 + 1 - ab), so x0_hat = g x_t
         g = 1.0 / math.sqrt(ab) - (1.0 - ab) / (math.sqrt(ab) * (ab * data_std ** 2 + 1.0 - ab))
+        # "tweedie": Var[x0 | x_t] from the exact slope d eps / d x_t = sqrt(1 - ab) / (ab sd^2 + 1 - ab)
+        slope = math.sqrt(1.0 - ab) / (ab * data_std ** 2 + 1.0 - ab)
+        factor = min(max(1.0 - math.sqrt(1.0 - ab) * slope, 0.0), TWEEDIE_MAX_FACTOR)
+        var_x0 = (1.0 - ab) / ab * factor if s.sampling_variance == "tweedie" else 0.0
         if t == 0:
-            return math.sqrt(g * g * var)
-        c = float(s.posterior_mean_coef1[t]) * g + float(s.posterior_mean_coef2[t])
-        step_var = float(s.posterior_variance[t]) if s.sampling_variance == "posterior" else float(s.betas[t])
+            return math.sqrt(g * g * var + var_x0)
+        c1 = float(s.posterior_mean_coef1[t])
+        c = c1 * g + float(s.posterior_mean_coef2[t])
+        step_var = {"posterior": float(s.posterior_variance[t]), "beta": float(s.betas[t]),
+                    "tweedie": float(s.posterior_variance[t]) + c1 * c1 * var_x0}[s.sampling_variance]
         var = c * c * var + step_var
     raise AssertionError("unreachable")
 

@@ -145,12 +145,15 @@ def test_deterministic_mode_and_generator_are_repeatable() -> None:
     assert not torch.equal(net.act(obs), net.act(obs))
 
 
-def _mixture_eps_fn(s: DiffusionSchedule, mus: torch.Tensor, sd: float):
-    """The exact noise prediction for x0 ~ mixture of N(mu_k, sd^2) (equal weights): -sqrt(1 - ab) * score."""
+def _mixture_eps_fn(s: DiffusionSchedule, mus: torch.Tensor, sd: float, weights: torch.Tensor | None = None):
+    """The exact noise prediction for x0 ~ mixture of N(mu_k, sd^2) (equal weights unless given): -sqrt(1 - ab) *
+    score."""
+    log_w = 0.0 if weights is None else weights.log()
+
     def eps_fn(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         ab = s.alpha_bars[t]
         m, v = ab.sqrt() * mus, ab * sd ** 2 + 1 - ab
-        w = torch.softmax(-(x - m) ** 2 / (2 * v), dim=-1)
+        w = torch.softmax(log_w - (x - m) ** 2 / (2 * v), dim=-1)
         return -(1 - ab).sqrt() * (w * (m - x) / v).sum(-1, keepdim=True)
     return eps_fn
 
@@ -513,20 +516,69 @@ def _gaussian_eps_fn(s: DiffusionSchedule, data_std: float):
     return eps_fn
 
 
-@pytest.mark.parametrize("variance, expected", [("posterior", 0.231), ("beta", 0.315)])
+@pytest.mark.parametrize("variance, expected", [("posterior", 0.231), ("beta", 0.315), ("tweedie", 0.300)])
 def test_sampling_variance_sets_the_chain_noise_and_its_spread(variance: str, expected: float) -> None:
     """With the exact predictor of N(0, 0.3^2) data the 20-step VP chain's output std has a closed form
-    (benchmarks/dvn_sampling_variance.py): 0.231 with the posterior variance, 0.315 with beta_t. Sampled: within 2 %."""
+    (benchmarks/dvn_sampling_variance.py): 0.231 with the posterior variance, 0.315 with beta_t, and the data's own
+    0.300 with "tweedie" (its reverse step is then exact). Sampled: within 2 %."""
     import benchmarks.dvn_sampling_variance as bench
 
     s = DiffusionSchedule(20, sampling_variance=variance)
-    std = s._loop_std.flip(0)[1:]  # the noise scale of the steps that add noise (t = 1 .. T-1)
-    ref = s.betas[1:].sqrt() if variance == "beta" else s.posterior_variance[1:].sqrt()
-    assert torch.allclose(std, ref, rtol=1e-5)
+    if variance != "tweedie":  # tweedie's noise scale depends on the sample (the predictor's slope)
+        std = s._loop_std.flip(0)[1:]  # the noise scale of the steps that add noise (t = 1 .. T-1)
+        ref = s.betas[1:].sqrt() if variance == "beta" else s.posterior_variance[1:].sqrt()
+        assert torch.allclose(std, ref, rtol=1e-5)
     assert bench.exact_chain_std(s, 0.3) == pytest.approx(expected, abs=5e-4)
     x = s.p_sample_loop(_gaussian_eps_fn(s, 0.3), (200_000, 1), clip=None, generator=torch.Generator().manual_seed(0))
     assert x.std().item() == pytest.approx(bench.exact_chain_std(s, 0.3), rel=0.02)
     assert abs(x.mean().item()) < 0.005
+
+
+def test_tweedie_variance_recovers_a_bimodal_law_with_the_exact_predictor() -> None:
+    """A 20-step chain with the exact predictor of 0.7 N(-0.5, 0.15^2) + 0.3 N(1, 0.15^2): "tweedie" lands within a
+    W1 of 0.015 of the law (measured 0.009; the posterior variance 0.059, narrowing each mode), and keeps the mass of
+    the low mode within 1.5 points. 40 000 samples each, seeded; the sampling error of W1 is ~0.005."""
+    from gops_dsacd.utils.return_distribution import wasserstein1
+
+    gen = torch.Generator().manual_seed(0)
+    comp = torch.multinomial(torch.tensor([0.7, 0.3]), 40_000, replacement=True, generator=gen)
+    truth = (torch.tensor([-0.5, 1.0])[comp] + 0.15 * torch.randn(40_000, generator=gen)).numpy()
+    w1 = {}
+    for variance in ("posterior", "tweedie"):
+        s = DiffusionSchedule(20, sampling_variance=variance)
+        eps_fn = _mixture_eps_fn(s, torch.tensor([-0.5, 1.0]), 0.15, torch.tensor([0.7, 0.3]))
+        x = s.p_sample_loop(eps_fn, (40_000, 1), clip=None,
+                            generator=torch.Generator().manual_seed(1))[:, 0].numpy()
+        w1[variance] = wasserstein1(x, truth)
+        if variance == "tweedie":
+            assert abs((x < 0.25).mean() - 0.7) < 0.015
+    assert w1["tweedie"] < 0.015 and w1["tweedie"] < w1["posterior"] / 3, w1
+
+
+def test_tweedie_variance_needs_a_scalar_float32_sample_and_keeps_gradients_finite() -> None:
+    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+
+    with pytest.raises(ValueError, match=r"act_dim=2: allowed for this policy: 'posterior', 'beta'"):
+        DiffusionNet(obs_dim=3, act_dim=2, hidden_sizes=[16], num_steps=5, sampling_variance="tweedie")
+    with pytest.raises(ValueError, match=r"matmul_dtype='bfloat16'; allowed with it: 'float32'"):
+        DiffusionValueNet(3, 1, (16,), sampling_variance="tweedie", matmul_dtype="bfloat16")
+    s = DiffusionSchedule(5, sampling_variance="tweedie")
+    with pytest.raises(ValueError, match=r"needs scalar samples"):
+        s.p_sample_loop(lambda x, t: x, (4, 2), clip=None)
+    with pytest.raises(ValueError, match=r"expected \(noise_steps, \*shape\) = \(6, 4, 1\)"):
+        s.p_sample_loop(lambda x, t: x, (4, 1), clip=None, noise=torch.randn(5, 4, 1))
+    assert s.draw_noise((4, 1)).shape == (6, 4, 1)  # x_T, T - 1 steps, and the last step's draw
+    policy = DiffusionNet(obs_dim=3, act_dim=1, hidden_sizes=[16], num_steps=5, sampling_variance="tweedie")
+    assert policy.sample(torch.randn(8, 3)).abs().max() <= 1.0
+    torch.manual_seed(0)
+    net = DiffusionValueNet(3, 1, (16, 16), num_steps=5, sampling_variance="tweedie")
+    obs, act = torch.randn(64, 3), torch.randn(64, 1, requires_grad=True)
+    z = net.sample(obs, act, n=4)
+    z.sum().backward()
+    grads = [p.grad for p in net.eps_net.parameters()] + [act.grad]
+    assert all(g is not None and bool(torch.isfinite(g).all()) for g in grads)
+    # deterministic chains draw nothing and ignore the slope: the same output for the same input
+    assert torch.equal(net.sample(obs, act, deterministic=True), net.sample(obs, act, deterministic=True))
 
 
 def test_sampling_variance_reaches_both_networks_and_bad_values_are_refused() -> None:

@@ -15,7 +15,8 @@ from torch.nn import functional as F
 
 from gops_dsacd.apprfunc.activation import fast_mish, mish_formula  # noqa: F401 (re-exported)
 from gops_dsacd.apprfunc.mlp import get_activation, mlp
-from gops_dsacd.utils.diffusion import CLIP_GRADIENTS, Box, DiffusionSchedule, TimeEmbedding, unused_schedule_args
+from gops_dsacd.utils.diffusion import (CLIP_GRADIENTS, TWEEDIE_STEP, Box, DiffusionSchedule, TimeEmbedding,
+                                       unused_schedule_args)
 
 ACTION_BOX = (-1.0, 1.0)
 MATMUL_DTYPES = {"float32": None, "bfloat16": torch.bfloat16}  # None: the parameters' own dtype, no casts
@@ -205,6 +206,12 @@ def sample_chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: 
                                   generator=generator, noise=noise, clip_gradient=clip_gradient)
 
 
+def _check_tweedie_dtype(sampling_variance: str, matmul_dtype: str) -> None:
+    if sampling_variance == "tweedie" and matmul_dtype != "float32":
+        raise ValueError(f"sampling_variance='tweedie' takes a finite difference of eps (step {TWEEDIE_STEP}), "
+                         f"below the resolution of matmul_dtype={matmul_dtype!r}; allowed with it: 'float32'")
+
+
 def _check_bool(name: str, value: object) -> None:
     if not isinstance(value, bool):
         raise ValueError(f"{name}={value!r}; allowed: True or False")
@@ -232,6 +239,10 @@ class DiffusionNet(nn.Module):
         if clip_gradient not in CLIP_GRADIENTS:
             raise ValueError(f"clip_gradient={clip_gradient!r}; allowed: {', '.join(map(repr, CLIP_GRADIENTS))}")
         _check_bool("compile_chain", compile_chain)
+        if sampling_variance == "tweedie" and act_dim != 1:
+            raise ValueError(f"sampling_variance='tweedie' reads Var[x0 | x_t] off the slope of a scalar sample; "
+                             f"act_dim={act_dim}: allowed for this policy: 'posterior', 'beta'")
+        _check_tweedie_dtype(sampling_variance, matmul_dtype)
         self.obs_dim, self.act_dim, self.clip_gradient = obs_dim, act_dim, clip_gradient
         self.compile_chain = compile_chain
         self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s,
@@ -400,6 +411,7 @@ class DiffusionValueNet(nn.Module):
         # The window widens to the training targets' range (target_lo / target_hi, see track_target_range): with
         # reward-fed statistics a terminal step of an alive-bonus task sits near -10 (docs/diffusion.md)
         self._clip = None if sample_clip is None else float(sample_clip)
+        _check_tweedie_dtype(sampling_variance, matmul_dtype)
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.norm_mode, self.norm_rate, self.norm_min_std = norm_mode, norm_rate, norm_min_std
         self.mean_estimator, self.mean_samples, self.ddim_steps = mean_estimator, mean_samples, ddim_steps
@@ -579,7 +591,7 @@ class DiffusionValueNet(nn.Module):
                generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """Returns in reward units (current statistics): [B] for n = 1, [B, n] for n > 1, from ONE reverse chain
         at batch B*n (row b*n + j is sample j of pair b). Reparameterised: differentiable w.r.t. act and the
-        parameters. deterministic / noise ([T, B*n, 1]) as in DiffusionSchedule.p_sample_loop."""
+        parameters. deterministic / noise ([noise_steps, B*n, 1]) as in DiffusionSchedule.p_sample_loop."""
         B = obs.shape[0]
         cond = torch.cat((obs, act), dim=-1)
         x = sample_chain(self.eps_net, self.schedule, cond, n, (B * n, 1), self.clip_window(), deterministic, generator,

@@ -22,9 +22,17 @@ SCHEDULE_ARGS = {"vp": ("beta_min", "beta_max"), "linear": ("beta_start", "beta_
 SCHEDULES = tuple(SCHEDULE_ARGS)
 CLIP_GRADIENTS = ("hard", "inward")
 # The noise variance of each reverse step: DDPM's posterior variance beta_t (1 - ab_{t-1}) / (1 - ab_t) (DACER, the
-# spec's policy), or beta_t itself (DDPM's other choice; the paper's DVN sampling equation). docs/diffusion.md has
-# what each does to the DVN's return spread under bootstrapping.
-SAMPLING_VARIANCES = ("posterior", "beta")
+# spec's policy), beta_t itself (DDPM's other choice; the paper's DVN sampling equation), or "tweedie" (not the
+# paper's; scalar samples only): the posterior variance plus c1_t^2 Var[x0 | x_t], the x0 uncertainty read off the
+# noise predictor's slope (second-order Tweedie), also added at the last step. With the exact predictor of Gaussian
+# data that reverse step is exact for any T. docs/diffusion.md has what each does to the DVN's return spread.
+SAMPLING_VARIANCES = ("posterior", "beta", "tweedie")
+# "tweedie": the slope d eps / d x_t by a forward difference of this step (chain units, float32: rounding error
+# ~1e-7 / 1e-4 of eps), and the factor 1 - sqrt(1 - ab_t) slope of Var[x0 | x_t] = (1 - ab_t) / ab_t * factor kept
+# in [0, TWEEDIE_MAX_FACTOR]. The factor is 1 with a flat prior and exceeds it only between separated modes; the
+# cap keeps an untrained predictor's slope from blowing the chain's noise up.
+TWEEDIE_STEP = 1e-4
+TWEEDIE_MAX_FACTOR = 2.0
 Box = tuple[float | torch.Tensor, float | torch.Tensor]  # clip bounds: numbers or 0-d tensors (the DVN's window)
 
 
@@ -131,6 +139,11 @@ class DiffusionSchedule(nn.Module):
                               rev(table["posterior_mean_coef2"]), rev((1.0 - ab_prev).sqrt())))
         step_std = torch.exp(0.5 * post_log_var) if sampling_variance == "posterior" else b.sqrt()
         self._loop_std = step_std.flip(0).float()  # per-step noise scale, loop order (the last step adds none)
+        # "tweedie", loop order: ((1 - ab) / ab, sqrt(1 - ab), posterior variance, c1^2) of each step
+        self._tweedie = list(zip(rev((1.0 - ab) / ab), rev((1.0 - ab).sqrt()), rev(post_var),
+                                 rev(table["posterior_mean_coef1"] ** 2)))
+        # noise draws of one chain: x_T and one per step but the last; "tweedie" adds noise at the last step too
+        self.noise_steps = num_steps + (sampling_variance == "tweedie")
         self._cache: dict[tuple[torch.device, torch.dtype], tuple] = {}
 
     def extra_repr(self) -> str:
@@ -171,9 +184,10 @@ class DiffusionSchedule(nn.Module):
 
     def draw_noise(self, shape: tuple[int, ...], generator: torch.Generator | None = None,
                    device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> torch.Tensor:
-        """All the noise of one chain in one call: [T, *shape]; [0] is x_T, [k] the noise added by the k-th step."""
+        """All the noise of one chain in one call: [noise_steps, *shape] (noise_steps = T, or T + 1 for "tweedie");
+        [0] is x_T, [k] the noise added by the k-th step."""
         dev = device if device is not None else self.betas.device
-        return torch.randn((self.num_steps, *shape), generator=generator, device=dev,
+        return torch.randn((self.noise_steps, *shape), generator=generator, device=dev,
                            dtype=dtype or self.betas.dtype)
 
     def p_sample_loop(self, eps_fn: EpsFn, shape: tuple[int, ...], clip: Box | None = (-1.0, 1.0),
@@ -192,25 +206,42 @@ class DiffusionSchedule(nn.Module):
         prior mean 0, and follows the posterior means without per-step noise. This is a deterministic map of the
         conditioning (an evaluation mode), NOT the mode of the model's distribution: for a multimodal model started
         at 0 it can land between modes. Use ddim_sample_loop for a deterministic map that keeps the marginal.
-        noise: optional pre-drawn [T, *shape] noise (see draw_noise), e.g. shared between twin networks.
+        noise: optional pre-drawn [noise_steps, *shape] noise (see draw_noise), e.g. shared between twin networks.
+        sampling_variance "tweedie" (scalar samples, shape[-1] == 1): two eps calls per step (the second at
+        x_t + TWEEDIE_STEP for the slope), and the last step adds sqrt(Var[x0 | x_1]) noise to its x0 before the clip.
         """
         device, dtype, T = self.betas.device, self.betas.dtype, self.num_steps
         ra, c2_t, _, std = self._loop_tensors(device, dtype)
-        if noise is not None and tuple(noise.shape) != (T, *shape):
-            raise ValueError(f"noise has shape {tuple(noise.shape)}; expected (num_steps, *shape) = {(T, *shape)}")
+        if noise is not None and tuple(noise.shape) != (self.noise_steps, *shape):
+            raise ValueError(f"noise has shape {tuple(noise.shape)}; expected (noise_steps, *shape) = "
+                             f"{(self.noise_steps, *shape)}")
+        tweedie = self.sampling_variance == "tweedie" and not deterministic
+        if tweedie and shape[-1] != 1:
+            raise ValueError(f"sampling_variance='tweedie' needs scalar samples (shape[-1] == 1); got shape {shape}")
         if deterministic:
             x = noise[0] if noise is not None else torch.zeros(shape, device=device, dtype=dtype)
         else:
             noise = self.draw_noise(shape, generator) if noise is None else noise
             x = noise[0]
             # std_k * noise_k for every step in one op; the last step adds none.
-            scaled = (noise[1:] * std[:T - 1].view(T - 1, *(1,) * len(shape))).unbind(0)
+            scaled = () if tweedie else (noise[1:T] * std[:T - 1].view(T - 1, *(1,) * len(shape))).unbind(0)
         for k, (rm1, c1, c2, _) in enumerate(self._loop):
-            x0 = torch.add(x * ra[k], eps_fn(x, T - 1 - k), alpha=-rm1)  # predict_x0
+            eps = eps_fn(x, T - 1 - k)
+            x0 = torch.add(x * ra[k], eps, alpha=-rm1)  # predict_x0
+            if tweedie:  # Var[x0 | x_t] = (1 - ab) / ab (1 - sqrt(1 - ab) d eps / d x_t)
+                r, s1, post_var, c1_sq = self._tweedie[k]
+                x_h = x + TWEEDIE_STEP
+                slope = (eps_fn(x_h, T - 1 - k) - eps) / (x_h - x)  # the step actually taken after rounding
+                var_x0 = torch.rsub(slope, 1.0 / s1).mul(s1).clamp(0.0, TWEEDIE_MAX_FACTOR).mul(r)
+                if k == T - 1:
+                    x0 = torch.addcmul(x0, var_x0.clamp_min(1e-12).sqrt(), noise[T])  # a draw of x0, not its mean
             if clip is not None:
                 x0 = clamp_box(x0, *clip, gradient=clip_gradient if k == T - 1 else "hard")
             if k == T - 1:
                 return x0
+            if tweedie:
+                x = torch.addcmul(torch.add(x * c2, x0, alpha=c1), var_x0.mul(c1_sq).add(post_var).sqrt(), noise[k + 1])
+                continue
             # posterior mean c1 x0 + c2 x_t (+ std noise)
             x = torch.add(x * c2_t[k] if deterministic else torch.add(scaled[k], x, alpha=c2), x0, alpha=c1)
         raise AssertionError("unreachable")
