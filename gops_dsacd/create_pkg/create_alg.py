@@ -15,6 +15,6 @@ register("DACER", "gops_dsacd.algorithm.dacer:DACER")
 register("DSACD", "gops_dsacd.algorithm.dsac_d:DSACD")
 
 
-def create_alg(**kwargs: Any):
+def create_alg(**kwargs: Any) -> Any:
     """The algorithm object (with its `networks`) for `kwargs["algorithm"]`; kwargs must have passed init_args."""
     return ALG_REGISTRY.create(kwargs["algorithm"], **kwargs)

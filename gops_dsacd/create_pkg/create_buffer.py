@@ -10,5 +10,6 @@ register = BUFFER_REGISTRY.register
 register("replay_buffer", "gops_dsacd.trainer.buffer.replay_buffer:ReplayBuffer")
 
 
-def create_buffer(**kwargs: Any):
+def create_buffer(**kwargs: Any) -> Any:
+    """The replay buffer named by `buffer_name` ("replay_buffer"), built from the whole flat kwargs dict."""
     return BUFFER_REGISTRY.create(kwargs.get("buffer_name", "replay_buffer"), **kwargs)

@@ -10,5 +10,6 @@ register = EVALUATOR_REGISTRY.register
 register("evaluator", "gops_dsacd.trainer.evaluator.evaluator:Evaluator")
 
 
-def create_evaluator(**kwargs: Any):
+def create_evaluator(**kwargs: Any) -> Any:
+    """The evaluator named by `evaluator_name` ("evaluator"), built from the whole flat kwargs dict."""
     return EVALUATOR_REGISTRY.create(kwargs.get("evaluator_name", "evaluator"), **kwargs)

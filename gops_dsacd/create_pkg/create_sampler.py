@@ -10,5 +10,6 @@ register = SAMPLER_REGISTRY.register
 register("off_sampler", "gops_dsacd.trainer.sampler.off_sampler:OffSampler")
 
 
-def create_sampler(**kwargs: Any):
+def create_sampler(**kwargs: Any) -> Any:
+    """The sampler named by `sampler_name` ("off_sampler"), built from the whole flat kwargs dict."""
     return SAMPLER_REGISTRY.create(kwargs.get("sampler_name", "off_sampler"), **kwargs)

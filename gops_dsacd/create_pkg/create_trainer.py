@@ -15,7 +15,7 @@ register("off_async_trainer", "gops_dsacd.trainer.off_async_trainer:OffAsyncTrai
 register("off_sync_trainer", "gops_dsacd.trainer.off_sync_trainer:OffSyncTrainer")
 
 
-def create_trainer(alg: Any, sampler: Any, buffer: Any, evaluator: Any, **kwargs: Any):
+def create_trainer(alg: Any, sampler: Any, buffer: Any, evaluator: Any, **kwargs: Any) -> Any:
     """The trainer named by `trainer`. In GOPS's calling sequence (init_args, then create_alg, ...) config.json was
     written before the algorithm existed: its network arguments left to defaults are added to it here, so that the
     run rebuilds (and resumes under the rules it started with) even if a default changes."""

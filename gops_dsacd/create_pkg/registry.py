@@ -20,7 +20,7 @@ class UnknownNameError(ValueError):
 
 
 class Registry:
-    def __init__(self, kind: str, key_name: str):
+    def __init__(self, kind: str, key_name: str) -> None:
         self.kind = kind  # "algorithm", "env", ... used in messages
         self.key_name = key_name  # the kwargs key that selects an entry, for messages
         self._entries: dict[str, tuple[Callable | str, dict[str, Any]]] = {}
