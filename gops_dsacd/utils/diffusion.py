@@ -208,7 +208,7 @@ class DiffusionSchedule(nn.Module):
         at 0 it can land between modes. Use ddim_sample_loop for a deterministic map that keeps the marginal.
         noise: optional pre-drawn [noise_steps, *shape] noise (see draw_noise), e.g. shared between twin networks.
         sampling_variance "tweedie" (scalar samples, shape[-1] == 1): two eps calls per step (the second at
-        x_t + TWEEDIE_STEP for the slope), and the last step adds sqrt(Var[x0 | x_1]) noise to its x0 before the clip.
+        x_t + TWEEDIE_STEP (1 + |x_t|) for the slope), and the last step adds sqrt(Var[x0 | x_1]) noise to its x0 before the clip.
         """
         device, dtype, T = self.betas.device, self.betas.dtype, self.num_steps
         ra, c2_t, _, std = self._loop_tensors(device, dtype)
@@ -230,7 +230,7 @@ class DiffusionSchedule(nn.Module):
             x0 = torch.add(x * ra[k], eps, alpha=-rm1)  # predict_x0
             if tweedie:  # Var[x0 | x_t] = (1 - ab) / ab (1 - sqrt(1 - ab) d eps / d x_t)
                 r, s1, post_var, c1_sq = self._tweedie[k]
-                x_h = x + TWEEDIE_STEP
+                x_h = x + TWEEDIE_STEP * (1.0 + x.abs())  # relative past 1: a float32 ulp stays far below it
                 slope = (eps_fn(x_h, T - 1 - k) - eps) / (x_h - x)  # the step actually taken after rounding
                 var_x0 = torch.rsub(slope, 1.0 / s1).mul(s1).clamp(0.0, TWEEDIE_MAX_FACTOR).mul(r)
                 if k == T - 1:
