@@ -121,6 +121,17 @@ def test_unknown_keys_and_bad_values_are_named():
         env.reset(seed=0, options={"speed": 3.0})
     with pytest.raises(ValueError, match="style='wild'"):
         env.reset(seed=0, options={"style": "wild"})
+    # reset options get the constructor's rules: a speed no style can act on, a start off the road or in contact
+    for speed in (20.0, 1.0):  # above the aggressive cap / below the yield speed
+        with pytest.raises(ValueError, match=r"allowed: yield_speed=.* < sur_speed < aggressive_max_speed"):
+            env.reset(seed=0, options={"sur_speed": speed, "style": "normal"})
+    with pytest.raises(ValueError, match="start the ego off the road"):
+        VehMeetingStaticObstacleEnv().reset(seed=0, options={"ego_lateral": 5.0})
+    with pytest.raises(ValueError, match="start the ego in a collision"):
+        VehMeetingCrossroadEnv(collision_margin=1.0).reset(
+            seed=0, options={"ego_distance": 0.1, "arrival_offset": -0.5, "sur_speed": 8.0, "style": "normal"})
+    env.reset(seed=0)  # the env stays usable after a refused reset
+    env.step(np.zeros(2))
 
 
 @pytest.mark.parametrize("kwargs, names", [
@@ -177,6 +188,11 @@ def test_step_and_render_before_reset_raise_and_actions_of_another_shape_raise(e
     env.reset(seed=0)
     assert env.step(np.array([steer_max, 0.0]))[4]["action_clipped"] == 0
     assert env.step(np.array([steer_max + 1e-6, 0.0]))[4]["action_clipped"] == 1
+    # bounds that round UP in float32 (0.3 -> 0.30000001): the wrapper's unit action of 1 lands on that bound
+    wrapped = create_env(env_id=env_id, env_kwargs={"steer_max": 0.3, "accel_max": 2.7})
+    wrapped.reset(seed=0)
+    assert wrapped.step(np.array([1.0, 1.0]))[4]["action_clipped"] == 0
+    assert wrapped.step(np.array([1.5, -2.0]))[4]["action_clipped"] == 2  # counted once, by the wrapper
 
 
 @pytest.mark.parametrize("make", ["make_veh_meeting_static_obstacle", "make_veh_meeting_crossroad"])
@@ -469,9 +485,11 @@ def test_fresh_episodes_steady_lateral_error_of_a_lane_keeper_and_of_a_drift():
     env = create_env(env_id="veh_meeting_crossroad")
     keeper = analysis.fresh_episodes(env, analysis.scripted_yield(env), 3)
     assert keeper["collisions"] == 0 and 0.0 <= keeper["steady_lateral_error_cm"] < 10.0
-    run = {"dt": 0.1, "collision": False, "lateral_offset": np.r_[np.full(30, 9.0), np.full(10, -0.2)]}
+    run = {"dt": 0.1, "collision": False, "off_road": False,
+           "lateral_offset": np.r_[np.full(30, 9.0), np.full(10, -0.2)]}
     assert analysis.steady_lateral_error(run, 3.0) == pytest.approx(0.2)  # the first 3 s are left out
     assert math.isnan(analysis.steady_lateral_error({**run, "collision": True}))
+    assert math.isnan(analysis.steady_lateral_error({**run, "off_road": True}))  # its exit is no tracking error
     assert math.isnan(analysis.steady_lateral_error({**run, "lateral_offset": np.zeros(30)}))
     static = create_env(env_id="veh_meeting_static_obstacle")
     straight = analysis.fresh_episodes(static, analysis.scripted_swerve(static, 0), 2)

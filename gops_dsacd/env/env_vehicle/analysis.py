@@ -143,10 +143,12 @@ FRESH_SEED = 50_000  # episode seeds from here: above every seed training (seed 
 
 
 def steady_lateral_error(run: dict[str, Any], transient_s: float = 3.0) -> float:
-    """Mean |lateral offset| (m) of one rollout after the first transient_s seconds; NaN for a run that collided
-    or ended before then (its offsets say nothing about tracking)."""
+    """Mean |lateral offset| (m) of one rollout after the first transient_s seconds; NaN for a run that collided,
+    left the road or ended before then (its offsets say nothing about tracking: an off-road exit adds metres).
+    On the crossroads the ego reaches the conflict point after about 4.5 s, so a 3 s transient keeps a yield inside
+    the window: pass a longer transient_s for the error after the meeting."""
     skip = int(round(transient_s / run["dt"]))
-    if run["collision"] or len(run["lateral_offset"]) <= skip:
+    if run["collision"] or run["off_road"] or len(run["lateral_offset"]) <= skip:
         return math.nan
     return float(np.mean(np.abs(run["lateral_offset"][skip:])))
 
@@ -160,7 +162,7 @@ def fresh_episodes(env: Any, policy: Policy, n: int, seed: int = FRESH_SEED,
                    transient_s: float = 3.0) -> dict[str, Any]:
     """n episodes of either scenario from seeds seed, seed + 1, ... (randomised starts, drawn styles): return
     (mean, std), collision and off-road counts, and the steady-state lateral error (`steady_lateral_error`: per
-    run in m, NaN where it collided; their mean over the others in cm). torch is seeded so that a stochastic
+    run in m, NaN where it collided or left the road; their mean over the others in cm). torch is seeded so that a stochastic
     network policy repeats."""
     torch.manual_seed(seed)
     runs = [rollout(env, policy, seed + k) for k in range(n)]

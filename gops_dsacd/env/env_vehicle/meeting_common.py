@@ -222,6 +222,11 @@ class VehMeetingEnv(gym.Env):
         super().reset(seed=seed)
         self.conditions = self._draw_conditions(dict(options or {}))
         self._setup(self.conditions)
+        if self._off_road() or self._collides():  # reset options (or draw ranges) that end the episode at once
+            self._was_reset = False
+            where = "off the road" if self._off_road() else "in a collision"
+            raise ValueError(f"reset conditions {self.conditions} start the ego {where}; allowed: a start on the "
+                             f"road and clear of the others (check the reset options and the *_range arguments)")
         self.s_ref = self.path.arc_length(self.ego[:2])  # the reference point starts beside the ego
         self.steps = 0
         self.trail = [(float(self.ego[0]), float(self.ego[1]))]
@@ -270,8 +275,10 @@ class VehMeetingEnv(gym.Env):
                              f"[steer (rad), acceleration (m/s^2)]")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action {a.tolist()} has a NaN or infinite entry ([steer, acceleration])")
-        high = self.action_high  # float64: an action exactly at steer_max is not counted as clipped
-        clipped = int(np.sum((a < -high) | (a > high)))
+        high = self.action_high  # float64: an action exactly at steer_max is not counted as clipped, nor one at
+        # the float32 box bound (0.3 rounds up to 0.30000001): the scaling wrapper sends that for a unit action of 1
+        limit = np.maximum(high, self.action_space.high.astype(np.float64))
+        clipped = int(np.sum((a < -limit) | (a > limit)))
         return np.clip(a, -high, high), clipped
 
     def _obs(self) -> np.ndarray:

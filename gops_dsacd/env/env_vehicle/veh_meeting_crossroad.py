@@ -128,9 +128,12 @@ class VehMeetingCrossroadEnv(VehMeetingEnv):
         c["style"] = options.get("style", style)
         if c["style"] not in STYLES:
             raise ValueError(f"reset option style={c['style']!r}; allowed: {', '.join(STYLES)}")
-        if not (c["sur_speed"] > 0 and c["ego_distance"] > 0 and self.v_ref + c["ego_speed"] >= 0):
+        # as the constructor's range check: each style must be able to act as named at this speed
+        if not (self.yield_speed < c["sur_speed"] < self.aggressive_max_speed and c["ego_distance"] > 0
+                and self.v_ref + c["ego_speed"] >= 0):
             raise ValueError(f"reset options sur_speed={c['sur_speed']}, ego_distance={c['ego_distance']}, "
-                             f"ego_speed={c['ego_speed']}; allowed: sur_speed > 0, ego_distance > 0, ego_speed "
+                             f"ego_speed={c['ego_speed']}; allowed: yield_speed={self.yield_speed} < sur_speed < "
+                             f"aggressive_max_speed={self.aggressive_max_speed}, ego_distance > 0, ego_speed "
                              f"(relative to v_ref={self.v_ref}) >= {-self.v_ref}")
         return c
 
