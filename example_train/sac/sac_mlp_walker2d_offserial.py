@@ -35,7 +35,7 @@ KWARGS = {
     "alpha": 0.2,
     "gamma": 0.99,
     "tau": 0.005,
-    "delay_update": 1,
+    "delay_update": 2,  # the spec's MuJoCo table (DSAC-T and DACER code); SAC's own default is 1
     "trainer": "off_serial_trainer",
     "max_iteration": 1_500_000,
     "ini_network_dir": None,
