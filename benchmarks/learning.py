@@ -17,8 +17,8 @@ Modes (every number is also a command-line key):
   cpu: 64 x 64 networks, T = 10 for both chains, 4 envs x 1 step and one update of batch 128 per iteration,
        --iterations 3000 by default, 1 000 warm-up samples, alpha every 250 updates, evaluation every
        iterations / 20 with 3 episodes. Sized for this 2-core CPU (see docs/results.md for the time it took).
-  gpu: the scripts' own networks (3 x 256, 3 x 512 for Humanoid; T = 20), 4 envs x 5 steps and one update of batch 256 per iteration,
-       compiled diffusion chains (--no-compile to switch off; cpu mode: off, --compile to switch on),
+  gpu: the scripts' own networks (3 x 256, 3 x 512 for Humanoid; T = 20), 4 envs x 5 steps and one update of
+       batch 256 per iteration, compiled diffusion chains (--no-compile to switch off; cpu mode: off, --compile to switch on),
        --iterations 30000 by default, meant for one H100 (about 10 minutes per DSAC-D run at an estimated
        20 ms per update; not measured: no GPU was lent to this task); run with --device cuda.
 A second call with the same --out continues the first: finished runs are reused (wall_s blank), interrupted ones
