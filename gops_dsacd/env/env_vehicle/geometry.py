@@ -6,8 +6,10 @@ one half (L/2 x W) of the L x W rectangle (conservative: the rectangle lies insi
 
 Contact convention (all functions here): a collision needs a *strict* overlap, distance < limit,
 where limit = r_a + r_b + margin (vehicle/vehicle) or r + margin (circle/box).  Touching exactly at
-the limit is NOT a collision; a positive margin enlarges the safety zone.  Squared distances are
-compared so an exactly representable touching case stays exact (no sqrt rounding).
+the limit is NOT a collision; a positive margin enlarges the safety zone.  Vehicle/vehicle compares
+squared distances, so an exactly representable touching case stays exact (no sqrt rounding); circle/box
+compares the distance itself (the box's rotation rounds first), so a touching case there can fall either way
+by one rounding.
 """
 from __future__ import annotations
 
