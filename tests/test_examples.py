@@ -27,10 +27,13 @@ def test_example_runs_two_iterations(script, tmp_path, monkeypatch):
     # the MuJoCo DSAC-D and DACER scripts compile their chains; two iterations would spend minutes compiling
     monkeypatch.setattr("gops_dsacd.apprfunc.diffusion_net.COMPILE_MIN_ROWS", 10 ** 9)
     folder = tmp_path / "run"
+    # bias_time_limit "exclude": with "auto" the evaluator rolls each 15-step episode on for ~690 steps to
+    # bootstrap the value bias, 3 to 6 s of batch-1 diffusion chains per script (tests/test_value_bias.py has it)
     monkeypatch.setattr(sys, "argv", [script, "--max_iteration", "2", "--buffer_warm_size", "40",
                                       "--replay_batch_size", "16", "--buffer_max_size", "1000",
                                       "--max_episode_steps", "15", "--num_eval_episode", "1", "--eval_interval", "1",
-                                      "--progress_bar", "false", "--save_folder", str(folder)])
+                                      "--bias_time_limit", "exclude", "--progress_bar", "false",
+                                      "--save_folder", str(folder)])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         runpy.run_path(script, run_name="__main__")
