@@ -1,11 +1,11 @@
 """DACER (DSAC-T critic, diffusion policy, entropy regulator) with a DiffusionNet policy on the static-obstacle
 scenario (env_id veh_meeting_static_obstacle): pass an obstacle on the reference line on the left or the right.
 
-A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps; the
-learning rates are those that kept DSAC-T stable here. Measured (docs/results.md, "four seeds of the DSAC-D
-script"): at 20 000 iterations seed 0 never passed the obstacle; at 40 000 (about 20 minutes beside another run)
-seeds 0 and 1 had no collision in 100 fresh episodes (returns -32.5 and -25.3), seed 0 from its last network only.
-Run with OMP_NUM_THREADS=1 on a small CPU. Then
+A short CPU budget: one env step and one update per iteration, 100-step episodes, 2 x 128 networks, T = 10 denoising
+steps, alpha every 250 updates; the learning rates are those that kept DSAC-T stable here. Measured
+(docs/results.md, "four seeds of the DSAC-D script"): at 20 000 iterations seed 0 never passed the obstacle; at
+40 000 (about 20 minutes beside another run) seeds 0 and 1 had no collision in 100 fresh episodes (returns -32.5 and
+-25.3), seed 0 from its last network only. Run with OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DACER_<time>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dacer/dacer_diffusion_veh_meeting_static_obstacle_offserial.py --max_iteration 60000 --seed 1

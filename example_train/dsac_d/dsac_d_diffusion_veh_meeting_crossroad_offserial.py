@@ -1,10 +1,10 @@
 """DSAC-D (twin diffusion value networks, DiffusionNet policy, entropy regulator) on the crossroads scenario
 (env_id veh_meeting_crossroad): drive through an intersection while a vehicle of a hidden style crosses.
 
-A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps; the
-learning rates are those that kept DSAC-T stable here; results of this script: docs/results.md (at 30 000
-iterations, seeds 0 and 1, about 24 minutes each beside another run: no collision in 90 fresh episodes, 17 and
-18 cm of steady-state lateral error). Run with OMP_NUM_THREADS=1 on a small CPU. Then
+A short CPU budget: one env step and one update per iteration, 100-step episodes, 2 x 128 networks, T = 10 denoising
+steps, alpha every 250 updates; the learning rates are those that kept DSAC-T stable here; results of this script:
+docs/results.md (at 30 000 iterations, seeds 0 and 1, about 24 minutes each beside another run: no collision in 90
+fresh episodes, 17 and 18 cm of steady-state lateral error). Run with OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsac_d/dsac_d_diffusion_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1

@@ -1,12 +1,12 @@
 """DSAC-D (twin diffusion value networks, DiffusionNet policy, entropy regulator) on the static-obstacle
 scenario (env_id veh_meeting_static_obstacle): pass an obstacle on the reference line on the left or the right.
 
-A short CPU budget: one env step and one update per iteration, 100-step episodes, T = 10 denoising steps; the
-learning rates are those that kept DSAC-T stable here. Results of this script (docs/results.md, "four seeds of the
-DSAC-D script"): 40 000 iterations, about 25 minutes beside another run; seeds 0 to 4 had no collision in 100
-fresh episodes (returns -29.7, -40.0, -40.1, -32.3, -29.8), against two of four at 20 000 iterations and four of six for
-DSAC-T's script at 40 000. Each network passes on one side; the side changes during training. Run with
-OMP_NUM_THREADS=1 on a small CPU. Then
+A short CPU budget: one env step and one update per iteration, 100-step episodes, 2 x 128 networks, T = 10 denoising
+steps, alpha every 250 updates; the learning rates are those that kept DSAC-T stable here. Results of this script
+(docs/results.md, "four seeds of the DSAC-D script"): 40 000 iterations, about 25 minutes beside another run; seeds
+0 to 4 had no collision in 100 fresh episodes (returns -29.7, -40.0, -40.1, -32.3, -29.8), against two of four at
+20 000 iterations and four of six for DSAC-T's script at 40 000. Each network passes on one side; the side changes
+during training. Run with OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACD_<time>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsac_d/dsac_d_diffusion_veh_meeting_static_obstacle_offserial.py --max_iteration 60000 --seed 1

@@ -1,13 +1,13 @@
 """DSAC-T with MLP networks on the static-obstacle scenario (env_id veh_meeting_static_obstacle): pass an obstacle
 standing on the reference line, on the left or on the right (both equally good), and come back to the line.
 
-A short CPU budget: one env step and one update per iteration, 100-step episodes. Measured (docs/results.md): in
-the seed-0 run of 2026-12-12 the policy was collision-free in every evaluation from iteration 8 000 on, and
-returned about -33 (a scripted swerve: -31) from 26 000 (10 minutes on a shared 2-core CPU with OMP_NUM_THREADS=1;
-learning rates of 1e-3 were faster to a first collision-free policy and then unstable). Over seeds 0 to 5 (section
-"four seeds of the DSAC-D script") four of six best networks were collision-free in 100 fresh episodes (seed 4:
--17.4); seed 2 never passed the obstacle. Small networks on a small CPU: run with OMP_NUM_THREADS=1 (two threads
-competing with other jobs were many times slower here). Then
+A short CPU budget: one env step and one update per iteration, 100-step episodes, 2 x 128 networks. Measured
+(docs/results.md): in the seed-0 run of 2026-12-12 the policy was collision-free in every evaluation from iteration
+8 000 on, and returned about -33 (a scripted swerve: -31) from 26 000 (10 minutes on a shared 2-core CPU with
+OMP_NUM_THREADS=1; learning rates of 1e-3 were faster to a first collision-free policy and then unstable). Over
+seeds 0 to 5 (section "four seeds of the DSAC-D script") four of six best networks were collision-free in 100 fresh
+episodes (seed 4: -17.4); seed 2 never passed the obstacle. Small networks on a small CPU: run with
+OMP_NUM_THREADS=1 (two threads competing with other jobs were many times slower here). Then
     python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACT_<time> --runs 50
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsact/dsact_mlp_veh_meeting_static_obstacle_offserial.py --max_iteration 40000 --seed 1
