@@ -4,6 +4,7 @@ update that changes exactly the intended parameters, and learning on Pendulum.""
 from __future__ import annotations
 
 import copy
+import math
 import pickle
 
 import numpy as np
@@ -384,6 +385,22 @@ def test_the_constant_entropy_term_enters_the_target_from_the_first_update(auto_
         logs[term] = alg.local_update(make_batch(0), 0)
         assert (float(alg.networks.last_entropy) != 0.0) == (term == "constant" or auto_alpha)
     assert logs["constant"]["target_q_mean"] != pytest.approx(logs["none"]["target_q_mean"], abs=1e-6)
+
+
+def test_the_constant_entropy_term_is_there_before_policy_update_start_and_feeds_the_statistics():
+    """With policy_update_start > 0 the bonus stayed 0 until alpha's first step, then jumped in; and the reward-fed
+    return statistics left it out, so the normalised targets sat gamma alpha H / spread(r) off centre."""
+    alg = make_dsacd(seed=3, target_entropy_term="constant", policy_update_start=3)
+    torch.manual_seed(5)
+    alg.local_update(make_batch(0), 0)
+    n = alg.networks
+    h = float(n.last_entropy)
+    assert h != 0.0 and float(n.log_alpha) == pytest.approx(math.log(3.0))  # estimated, alpha not stepped
+    batch = make_batch(0)
+    alpha = float(n.log_alpha.exp())
+    bonus = alg.gamma * (1.0 - batch["done"]) * alpha * h
+    expected = alg.reward_scale_targets(batch["rew"] + bonus, batch["done"])
+    assert float(n.q1.z_mean) == pytest.approx(float(expected.mean()), rel=1e-5)  # the first batch sets them
 
 
 def test_the_online_clip_window_reaches_the_target_dvn_in_reward_units():

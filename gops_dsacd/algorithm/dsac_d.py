@@ -103,14 +103,19 @@ class DSACD(DelayedActorCriticAlgorithm):
         n = self.networks
         self.zero_grad()
         alpha = n.log_alpha.detach().exp()
-        # the regulator's entropy estimate: for alpha, and for the "constant" target bonus (also with a fixed alpha)
-        estimate_entropy = self.is_alpha_step(iteration) and (self.auto_alpha or self.target_entropy_term == "constant")
+        # the regulator's entropy estimate: for alpha, and for the "constant" target bonus (also with a fixed alpha).
+        # The bonus needs one from the first update on, also when alpha's schedule starts later (policy_update_start)
+        alpha_step = self.auto_alpha and self.is_alpha_step(iteration)
+        bonus_step = self.target_entropy_term == "constant" and (self.is_alpha_step(iteration) or iteration == 0)
         entropy = None
-        if estimate_entropy and self.target_entropy_term == "constant":  # this update's target takes it already
+        if bonus_step:  # this update's target takes it already
             entropy = n.regulator.estimate_entropy(n.policy, obs, alpha)
         z0, y_mean, spread = self.compute_target(obs, act, rew, obs2, done, alpha, entropy)
         if self.norm_source == "reward":  # statistics from rewards only: no feedback through bootstrapped samples
-            pseudo = self.reward_scale_targets(rew, done)
+            # the "constant" bonus is part of every step's target: the statistics see it as part of the reward
+            h = n.last_entropy if entropy is None else entropy
+            bonus = self.gamma * (1.0 - done) * alpha * h if self.target_entropy_term == "constant" else 0.0
+            pseudo = self.reward_scale_targets(rew + bonus, done)
             n.q1.update_statistics(pseudo)
             n.q2.update_statistics(pseudo)
         loss_q = self.critic_loss(obs, act, z0, y_mean)
@@ -129,10 +134,10 @@ class DSACD(DelayedActorCriticAlgorithm):
                     logs["actor_actions_at_bound"] = at_bound_fraction(new_act)
                 loss_pi.backward()
             logs["loss_actor"] = loss_pi
-        if estimate_entropy:
+        if alpha_step or bonus_step:
             if entropy is None:
                 entropy = n.regulator.estimate_entropy(n.policy, obs, alpha)
-            if self.auto_alpha:
+            if alpha_step:
                 n.regulator.alpha_loss(n.log_alpha, entropy).backward()
             logs["policy_entropy"] = entropy
             stats["last_entropy"] = entropy
