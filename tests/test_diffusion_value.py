@@ -475,3 +475,16 @@ def test_the_clip_window_is_saved_and_older_state_dicts_still_load() -> None:
         fresh.load_state_dict({**sd, "not_a_buffer": torch.zeros(())})
     with pytest.raises(ValueError, match="sample_clip"):
         DiffusionValueNet(**SMALL, sample_clip=0.0)
+
+
+@pytest.mark.parametrize("estimator", ["x0_one_step", "ddim_few_step"])
+def test_deterministic_estimators_stay_inside_the_chain_clip_window(estimator: str) -> None:
+    """sample() clips every x0 prediction to the window; the DDIM estimators did not, so one eps error amplified by
+    sqrt(1 / alpha_bar_T - 1) put their mean outside what the chain can produce."""
+    torch.manual_seed(0)
+    net = DiffusionValueNet(**SMALL, sample_clip=0.05)
+    with torch.no_grad():  # an untrained net pushed to a large noise prediction
+        [m for m in net.eps_net.rest if isinstance(m, torch.nn.Linear)][-1].bias.fill_(3.0)
+    obs, act = torch.randn(64, 3), torch.randn(64, 2)
+    x = net.normalise(net.mean_q(obs, act, estimator))
+    assert float(x.abs().max()) <= 0.05 + 1e-6

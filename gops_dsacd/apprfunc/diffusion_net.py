@@ -663,18 +663,24 @@ class DiffusionValueNet(nn.Module):
         return self._ddim_plans[k]
 
     def _ddim(self, cond: torch.Tensor, x_T: torch.Tensor, k: int, n: int = 1) -> torch.Tensor:
-        """The x0 of a k-step DDIM chain (eta = 0) from x_T [B*n, 1] (n starts per row of cond), model space."""
-        plan = self._ddim_plan(k)
+        """The x0 of a k-step DDIM chain (eta = 0) from x_T [B*n, 1] (n starts per row of cond), model space. Each
+        x0 prediction is clipped to the chain's window as in sample() (with the noise consistent with the clipped
+        x0, as ddim_sample_loop), so these estimates stay in the range the chain itself can produce."""
+        plan, window = self._ddim_plan(k), self.clip_window()
         if k == 1:  # one body call, no T-row time table
             t, ra, rm1, _, _ = plan[0]
             c = cond.repeat_interleave(n, dim=0) if n > 1 else cond
             eps = self.eps_net(x_T, c, torch.tensor(t, device=cond.device))
-            return torch.add(x_T * ra, eps, alpha=-rm1).squeeze(1)
+            x0 = torch.add(x_T * ra, eps, alpha=-rm1)
+            return (x0 if window is None else torch.clamp(x0, *window)).squeeze(1)
         eps_fn = self.eps_net.chain_eps_fn(cond, n)
         x = x_T
         for j, (t, ra, rm1, s_next, s1_next) in enumerate(plan):
             eps = eps_fn(x, torch.tensor(t))
             x0 = torch.add(x * ra, eps, alpha=-rm1)
+            if window is not None:
+                x0 = torch.clamp(x0, *window)
+                eps = (x * ra - x0) / rm1
             if j == len(plan) - 1:
                 return x0.squeeze(1)
             x = torch.add(x0 * s_next, eps, alpha=s1_next)
