@@ -1,6 +1,7 @@
 import warnings
 
 import numpy as np
+import torch
 import pytest
 
 from gops_dsacd.create_pkg.create_env import create_env
@@ -67,6 +68,21 @@ def test_buffer_state_roundtrip():
     b = ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=8, seed=2)
     b.load_state_dict(a.state_dict())
     assert np.array_equal(a.sample_batch(16)["rew"].numpy(), b.sample_batch(16)["rew"].numpy())
+
+
+def test_buffer_state_shares_the_rows_and_survives_torch_save(tmp_path):
+    """The checkpoint's rows are tensors over the buffer's own memory (numpy copies, pickled, cost about 7 times the
+    buffer per checkpoint); torch.save / torch.load round-trips them, and numpy rows of older checkpoints load."""
+    a = ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=8, seed=1)
+    a.add_batch(_batch(0, 5))
+    state = a.state_dict()
+    assert state["data"]["obs"].data_ptr() == a.data["obs"].ctypes.data
+    torch.save(state, tmp_path / "buf.pt")
+    for loaded in (torch.load(tmp_path / "buf.pt", weights_only=False),
+                   {**state, "data": {k: v.numpy().copy() for k, v in state["data"].items()}}):
+        b = ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=8, seed=2)
+        b.load_state_dict(loaded)
+        assert all(np.array_equal(a.data[k][:5], b.data[k][:5]) for k in a.data)
 
 
 def test_buffer_warns_when_too_large(monkeypatch):
