@@ -82,7 +82,8 @@ def build(args: dict[str, Any]) -> Any:
     # config.json also records the network arguments left to defaults, so the run rebuilds even if a default changes
     args = {**args, **{k: v for k, v in getattr(alg, "network_args", {}).items() if k not in args}}
     warn_unread_keys(given, alg, args)
-    check_initial_networks(alg, args.get("ini_network_dir"))
+    if "resume_from" not in args:  # a resumed run loads its checkpoint's networks: the warm start file may be gone
+        check_initial_networks(alg, args.get("ini_network_dir"))
     new_run = "resume_from" not in args
     existed = os.path.isdir(args["save_folder"])
     make_results_folder(args)

@@ -380,3 +380,122 @@ def test_a_stop_by_signal_is_a_plain_keyboard_interrupt():
     code = "from gops_dsacd.trainer.off_serial_trainer import training_stopped; raise training_stopped(15)"
     # Python ends itself with SIGINT: a shell shows 130, subprocess -2
     assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode in (130, -signal.SIGINT)
+
+
+def test_a_non_finite_running_statistic_stops_the_run_and_the_checkpoint_stays_finite(small_kwargs, monkeypatch):
+    """The NaN guard read parameters only: an inf in DSAC-T's mean_std buffer reached the 'last good' checkpoint,
+    which then could not resume. It also keeps this session's training time (it was saved as 0)."""
+    from gops_dsacd.algorithm.dsact import DSACT
+
+    original = DSACT.local_update
+
+    def poisoned(self, data, iteration):
+        info = original(self, data, iteration)
+        if iteration == 24:
+            self.networks.mean_std1.fill_(float("inf"))
+        return info
+
+    monkeypatch.setattr(DSACT, "local_update", poisoned)
+    kw = small_kwargs("DSACT", checkpoint_interval=10, log_save_interval=5)
+    with pytest.raises(NonFiniteError, match=r"non-finite .*mean_std1"):
+        train(kw)
+    state = load_checkpoint(kw["save_folder"])
+    assert state["iteration"] <= 24 and state["elapsed_s"] > 0.01
+    assert all(torch.isfinite(v).all() for v in state["alg"]["networks"].values() if v.is_floating_point())
+    monkeypatch.setattr(DSACT, "local_update", original)
+    assert train(parse_args({}, ["--resume", kw["save_folder"]]))["iteration"] == 40
+
+
+def test_a_resume_from_a_checkpoint_of_iteration_zero_logs_no_row_twice(small_kwargs, monkeypatch):
+    """A NaN before the first checkpoint leaves the good state of iteration 0; its resume used to append every
+    evaluation row after 0 again (RunLog took a start at 0 for a fresh run)."""
+    from gops_dsacd.algorithm.sac import SAC
+
+    original = SAC.local_update
+
+    def poisoned(self, data, iteration):
+        info = original(self, data, iteration)
+        if iteration == 5:
+            info["loss_critic"] = float("nan")
+        return info
+
+    monkeypatch.setattr(SAC, "local_update", poisoned)
+    kw = small_kwargs("SAC", eval_interval=2, log_save_interval=10, checkpoint_interval=20, max_iteration=10)
+    with pytest.raises(NonFiniteError):
+        train(kw)
+    assert load_checkpoint(kw["save_folder"])["iteration"] == 0
+    monkeypatch.setattr(SAC, "local_update", original)
+    train(parse_args({}, ["--resume", kw["save_folder"]]))
+    assert [int(r["iteration"]) for r in _rows(kw["save_folder"], "evaluation.csv")] == [0, 2, 4, 6, 8, 10]
+
+
+def test_sigterm_in_the_warm_up_stops_there_with_a_checkpoint(small_kwargs, monkeypatch):
+    """A long warm-up (300 000 samples for Humanoid) outlasted a scheduler's SIGTERM grace period."""
+    from gops_dsacd.trainer.sampler.off_sampler import OffSampler
+
+    original, calls = OffSampler.sample, []
+
+    def sample(self, *args, **kwargs):
+        calls.append(kwargs.get("random_action", False))
+        if len(calls) == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(OffSampler, "sample", sample)
+    kw = small_kwargs("SAC", buffer_warm_size=2000)
+    with pytest.raises(KeyboardInterrupt):
+        train(kw)
+    assert len(calls) == 3 and load_checkpoint(kw["save_folder"])["iteration"] == 0
+    monkeypatch.undo()
+    assert train(parse_args({}, ["--resume", kw["save_folder"]]))["iteration"] == 40
+
+
+def test_a_failed_write_of_new_best_networks_keeps_the_old_ones(small_kwargs, monkeypatch):
+    import gops_dsacd.trainer.off_serial_trainer as trainer_module
+    from gops_dsacd.trainer.evaluator.evaluator import Evaluator
+
+    real_eval, real_save, returns = Evaluator.run_evaluation, trainer_module.torch_save_atomic, iter([-5.0, -1.0])
+
+    def improving(self, *args, **kwargs):
+        out = real_eval(self, *args, **kwargs)
+        return {**out, "TAR": next(returns)}
+
+    def save(obj, path):
+        if path.endswith("apprfunc_20_opt.pkl"):
+            raise OSError(28, "No space left on device")
+        return real_save(obj, path)
+
+    monkeypatch.setattr(Evaluator, "run_evaluation", improving)
+    monkeypatch.setattr(trainer_module, "torch_save_atomic", save)
+    kw = small_kwargs("SAC", max_iteration=20)
+    with pytest.raises(OSError, match="No space"):
+        train(kw)
+    best = os.path.join(kw["save_folder"], "apprfunc", "apprfunc_0_opt.pkl")
+    assert os.path.isfile(best) and torch.load(best, weights_only=False)  # the previous best is there and loads
+
+
+def test_a_damaged_checkpoint_and_a_gone_warm_start_file(small_kwargs, tmp_path):
+    from gops_dsacd.utils.policy_runner import find_apprfunc
+
+    first = small_kwargs("SAC", max_iteration=20)
+    train(first)
+    warm = str(tmp_path / "warm.pkl")
+    os.replace(find_apprfunc(first["save_folder"], "last"), warm)
+    kw = small_kwargs("SAC", max_iteration=20, ini_network_dir=warm, save_folder=str(tmp_path / "warm_run"))
+    train(kw)
+    os.remove(warm)  # the resume takes its checkpoint's networks: the warm-start file is not needed any more
+    assert train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "30"]))["iteration"] == 30
+    with open(checkpoint_path(kw["save_folder"]), "wb"):
+        pass  # what a power loss could leave before checkpoints were flushed
+    with pytest.raises(ConfigError, match="cannot be read .*the file is damaged"):
+        load_checkpoint(kw["save_folder"])
+
+
+def test_a_non_finite_evaluation_return_warns(small_kwargs, monkeypatch):
+    from gops_dsacd.trainer.evaluator.evaluator import Evaluator
+
+    real = Evaluator.run_evaluation
+    monkeypatch.setattr(Evaluator, "run_evaluation",
+                        lambda self, *a, **k: {**real(self, *a, **k), "TAR": float("nan")})
+    with pytest.warns(RuntimeWarning, match=r"evaluation at iteration 0: the average return is nan"):
+        train(small_kwargs("SAC", max_iteration=20))

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import pickle
 import random
 from typing import Any
 
@@ -30,23 +31,39 @@ def checkpoint_path(save_folder: str) -> str:
     return os.path.join(save_folder, "checkpoint", CHECKPOINT_NAME)
 
 
-def save_checkpoint(save_folder: str, state: dict[str, Any]) -> str:
-    path = checkpoint_path(save_folder)
-    os.makedirs(os.path.dirname(path), exist_ok=True)
+def torch_save_atomic(obj: Any, path: str) -> str:
+    """torch.save whole or not at all: into a temporary file, flushed to disk (fsync: a power loss after the rename
+    cannot leave an empty file), then renamed over `path`. A failure (a full disk, a second Ctrl-C) leaves the
+    previous file at `path` and no stray temporary file."""
     tmp = path + ".tmp"
     try:
-        torch.save(state, tmp)
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:  # a second Ctrl-C or a full disk mid-write: the previous checkpoint stays, no stray file
+    except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
     return path
 
 
+def save_checkpoint(save_folder: str, state: dict[str, Any]) -> str:
+    path = checkpoint_path(save_folder)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    return torch_save_atomic(state, path)
+
+
 def load_checkpoint(save_folder: str) -> dict[str, Any]:
+    from gops_dsacd.utils.config import ConfigError
+
     path = checkpoint_path(save_folder)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"no checkpoint at {path}: nothing to resume (was checkpoint_interval reached?)")
-    # our own files hold numpy arrays and RNG tuples, which the weights-only loader refuses
-    return torch.load(path, map_location="cpu", weights_only=False)
+    try:  # our own files hold numpy arrays and RNG tuples, which the weights-only loader refuses
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except (EOFError, RuntimeError, pickle.UnpicklingError, ValueError) as exc:  # a truncated or damaged file
+        raise ConfigError(f"--resume: the checkpoint {path} cannot be read ({type(exc).__name__}: "
+                          f"{str(exc)[:200]}); the file is damaged (a copy cut short, or a disk that filled up "
+                          f"before 2026-12-23, when checkpoints were not yet flushed before the rename)") from None

@@ -25,7 +25,7 @@ import torch
 from tqdm import tqdm
 
 from gops_dsacd.trainer.checkpoint import (checkpoint_path, load_checkpoint, rng_states, save_checkpoint,
-                                           set_rng_states)
+                                           set_rng_states, torch_save_atomic)
 from gops_dsacd.trainer.run_log import RunLog
 from gops_dsacd.utils.common import get_device
 from gops_dsacd.utils.config import ConfigError
@@ -110,11 +110,11 @@ class OffSerialTrainer:
         self._window: dict[str, list[float]] = defaultdict(list)
         self._good_state: dict[str, Any] | None = None
         self._checkpoint_iteration = -1  # iteration of the checkpoint on disk
-        if kwargs.get("ini_network_dir"):
+        if kwargs.get("ini_network_dir") and not kwargs.get("resume_from"):  # a resume takes the checkpoint's
             self.networks.load_state_dict(torch.load(kwargs["ini_network_dir"], map_location=self.device))
         if kwargs.get("resume_from"):
             self._resume(kwargs["resume_from"])
-        self.log = RunLog(self.save_folder, self.iteration)
+        self.log = RunLog(self.save_folder, self.iteration, resumed=bool(kwargs.get("resume_from")))
 
     def _resume(self, folder: str) -> None:
         """Load the checkpoint of `folder`; a checkpoint that does not fit this config, or a max_iteration below its
@@ -133,20 +133,22 @@ class OffSerialTrainer:
 
     # ---------------------------------------------------------------- main loop
     def train(self) -> dict[str, Any]:
-        start = time.perf_counter()
+        start = self._start = time.perf_counter()
         print(f"{self.title}: results in {self.save_folder}", flush=True)  # --resume and example_run take it
         if self.iteration >= self.max_iteration:
             print(f"{self.title}: the run is at iteration {self.iteration} already (max_iteration "
                   f"{self.max_iteration}); pass a larger --max_iteration to continue it", file=sys.stderr)
-        bar = tqdm(total=self.max_iteration, initial=self.iteration, disable=not self.show_progress,
-                   desc=self.title, dynamic_ncols=True, smoothing=0.05)
+        bar = None
         stop = StopRequest()
         try:
             with stop:
-                self._warm_up()
+                self._warm_up(stop)
                 if self.iteration == 0 and not stop.requested and not self._evaluated_at(0):
                     self._evaluate(start)
                 self._remember_good_state()
+                # made after the warm-up and the first evaluation: its rate and ETA are those of the iterations
+                bar = tqdm(total=self.max_iteration, initial=self.iteration, disable=not self.show_progress,
+                           desc=self.title, dynamic_ncols=True, smoothing=0.05)
                 while self.iteration < self.max_iteration and not stop.requested:
                     try:
                         self._step(start)
@@ -158,7 +160,7 @@ class OffSerialTrainer:
                         bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}")
                 if stop.requested:  # between two iterations: the state an uninterrupted run passes through
                     path = self._save_checkpoint(start)
-                    bar.write(f"stopped by {stop.name} at iteration {self.iteration}; checkpoint saved to {path}; "
+                    tqdm.write(f"stopped by {stop.name} at iteration {self.iteration}; checkpoint saved to {path}; "
                               f"continue with --resume {self.save_folder}")
                     raise training_stopped(stop.signum)
                 if self.iteration % self.eval_interval and not self._evaluated_at(self.iteration):
@@ -168,12 +170,13 @@ class OffSerialTrainer:
                 self._save_checkpoint(start)
         except KeyboardInterrupt:
             if not stop.requested or stop.presses > 1:
-                bar.write(f"stopped at once at iteration {self.iteration}; the checkpoint on disk is from iteration "
+                tqdm.write(f"stopped at once at iteration {self.iteration}; the checkpoint on disk is from iteration "
                           f"{self._checkpoint_iteration}" if self._checkpoint_iteration >= 0 else
                           f"stopped at once at iteration {self.iteration}; no checkpoint was written")
             raise
         finally:
-            bar.close()
+            if bar is not None:
+                bar.close()
             self.log.close()
             plot_learning_curve(self.log.evaluation.path, os.path.join(self.save_folder, "learning_curve.png"),
                                 self.title)
@@ -189,8 +192,10 @@ class OffSerialTrainer:
     def _close(self) -> None:
         self.sampler.close()
 
-    def _warm_up(self) -> None:
-        while len(self.buffer) < self.warm_size:
+    def _warm_up(self, stop: StopRequest | None = None) -> None:
+        """Random-action transitions until the buffer holds warm_size; a stop request ends it between two batches
+        (a 300 000-sample warm-up outlasted the grace period of a SIGTERM), and the run's checkpoint resumes it."""
+        while len(self.buffer) < self.warm_size and not (stop is not None and stop.requested):
             batch, _ = self.sampler.sample(random_action=True)
             self.buffer.add_batch(batch)
 
@@ -259,17 +264,22 @@ class OffSerialTrainer:
         """Log an evaluation of the networks of iteration result["iteration"]; `weights` gives their state dict,
         saved as the best networks when the return is the best so far."""
         iteration = int(result["iteration"])
+        if not math.isfinite(result["TAR"]):  # training's own NaN guard does not see the evaluation episodes
+            warnings.warn(f"evaluation at iteration {iteration}: the average return is {result['TAR']} (a non-finite "
+                          f"reward or a diverged policy in the evaluation episodes)", RuntimeWarning, stacklevel=2)
         self.last_tar = result["TAR"]
         self.log.log_evaluation(iteration, result, elapsed_s, samples)
         if result["TAR"] > self.best_tar:
             self.best_tar = result["TAR"]
+            best = os.path.join(self.save_folder, "apprfunc", f"apprfunc_{iteration}_opt.pkl")
+            torch_save_atomic(weights(), best)  # written first: a failed write keeps the previous best networks
             for old in glob.glob(os.path.join(self.save_folder, "apprfunc", "*_opt.pkl")):
-                os.remove(old)
-            torch.save(weights(), os.path.join(self.save_folder, "apprfunc", f"apprfunc_{iteration}_opt.pkl"))
+                if old != best:
+                    os.remove(old)
 
     def _save_apprfunc(self) -> None:
-        torch.save(self.networks.state_dict(),
-                   os.path.join(self.save_folder, "apprfunc", f"apprfunc_{self.iteration}.pkl"))
+        torch_save_atomic(self.networks.state_dict(),
+                          os.path.join(self.save_folder, "apprfunc", f"apprfunc_{self.iteration}.pkl"))
 
     def _elapsed(self, start: float) -> float:
         return self.elapsed_before + time.perf_counter() - start
@@ -322,12 +332,17 @@ class OffSerialTrainer:
                              f"(value {info.get(bad[0], 'nan')}); {where}")
 
     def _non_finite_parameter(self) -> str | None:
-        params = [p.detach() for p in self.networks.parameters()]
-        norms = torch.stack(torch._foreach_norm(params)) if params else torch.zeros(1)
+        """The name of a non-finite parameter or floating buffer (running statistics such as DSAC-T's mean_std or
+        the DVN's z_std: a checkpoint with an inf there cannot resume), or None."""
+        tensors = [p.detach() for p in self.networks.parameters()]
+        tensors += [b for b in self.networks.buffers() if b.is_floating_point() and b.numel()]
+        norms = torch.stack(torch._foreach_norm(tensors)) if tensors else torch.zeros(1)
         if bool(torch.isfinite(norms).all()):
             return None
-        names = [n for n, p in self.networks.named_parameters() if not torch.isfinite(p).all()]
-        return f"parameter {names[0]}" if names else "parameter"
+        named = [("parameter", n, p) for n, p in self.networks.named_parameters()]
+        named += [("buffer", n, b) for n, b in self.networks.named_buffers() if b.is_floating_point()]
+        bad = [f"{kind} {n}" for kind, n, t in named if not torch.isfinite(t).all()]
+        return bad[0] if bad else "parameter"
 
     def _raise_if_diverged(self, exc: BaseException) -> None:
         """An error inside a step whose cause is divergence (a NaN reached a sampler or a distribution before the
@@ -346,7 +361,7 @@ class OffSerialTrainer:
         if self._checkpoint_iteration >= good["iteration"]:
             return f"last good checkpoint kept at {path} (iteration {self._checkpoint_iteration})"
         # the networks of the last finite point with the current buffer and env states: resumable
-        state = self.state(time.perf_counter())
+        state = self.state(getattr(self, "_start", time.perf_counter()))  # this session's time counts too
         # ... and the log window of that point, not the diverged steps' values
         state["alg"], state["iteration"], state["log_window"] = good["alg"], good["iteration"], good["log_window"]
         state.update(self._good_state_extras(good))

@@ -84,12 +84,13 @@ class RayTrainerBase(OffSerialTrainer):
             self._window["sampler_time_ms"].append(info["sampler_time_ms"])
             self._batches += 1
 
-    def _warm_up(self) -> None:
+    def _warm_up(self, stop: Any = None) -> None:
         """Random actions until each buffer holds its share of buffer_warm_size, in rounds of one batch from every
-        sampler stored in sampler order (so that a seeded sync run is reproducible)."""
+        sampler stored in sampler order (so that a seeded sync run is reproducible); a stop request ends it between
+        two rounds."""
         need = math.ceil(self.warm_size / self.num_buffers)
         self.buffers.poll(block=True)
-        while min(self.buffers.sizes) < need:
+        while min(self.buffers.sizes) < need and not (stop is not None and stop.requested):
             self._sample_round(None, random_action=True)
         self._window.pop("sampler_time_ms", None)  # warm-up batches are not training samples
         self._batches, self._it0 = 0, self.iteration

@@ -50,10 +50,12 @@ class CsvTable:
 
 
 class RunLog:
-    def __init__(self, save_folder: str, start_iteration: int = 0):
+    def __init__(self, save_folder: str, start_iteration: int = 0, resumed: bool | None = None):
+        """resumed: the folder holds an earlier session's logs (None: start_iteration > 0). A run resumed from a
+        checkpoint of iteration 0 (stopped in its warm-up or first evaluation) is resumed too."""
         from torch.utils.tensorboard import SummaryWriter
 
-        resumed = start_iteration > 0
+        resumed = start_iteration > 0 if resumed is None else resumed
         earlier = glob.glob(os.path.join(save_folder, "events.out.tfevents.*")) if resumed else []
         self.writer = SummaryWriter(save_folder, filename_suffix=f".from{start_iteration}" if resumed else "")
         self.train = CsvTable(os.path.join(save_folder, "train_log.csv"))

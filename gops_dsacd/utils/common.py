@@ -62,7 +62,12 @@ def write_text_atomic(path: str, text: str) -> str:
     """Write a text file whole or not at all: a temporary file (named per process, so that processes writing the same
     path do not share it), then a rename."""
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w", newline="") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:  # a full disk: no stray temporary file beside the old one
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
     return path
