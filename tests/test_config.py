@@ -298,7 +298,8 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
             (["--vector_env_num", "1", "--sample_batch_size", "1"], r"vector_env_num=1 \(the run has 2\)"),
             (["--env_kwargs", "{g: 9.0}"], r"env_kwargs=\{'g': 9.0\} \(the run has \{\}\)"),
             (["--algorithm", "TD3"], r"algorithm='TD3' \(the run has 'SAC'\)"),
-            (["--trainer", "off_sync_trainer"], r"trainer='off_sync_trainer' \(the run has 'off_serial_trainer'\)")):
+            (["--trainer", "off_sync_trainer"], r"trainer='off_sync_trainer' \(the run has 'off_serial_trainer'\)"),
+            (["--seed", "7"], r"seed=7 \(the run has 0\)")):
         with pytest.raises(ConfigError, match=needle):
             parse_args({}, ["--resume", folder, *argv])
     events = sorted(f for f in os.listdir(folder) if f.startswith("events"))

@@ -163,7 +163,9 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
 _NETWORK_KEYS = ("func_type", "func_name", "hidden_sizes", "hidden_activation", "output_activation", "num_steps",
                  "schedule", "beta_min", "beta_max", "beta_start", "beta_end", "cosine_s", "time_dim", "time_hidden",
                  "mean_estimator", "mean_head_body", "chain_target", "norm_mode", "std_type", "sampling_variance")
-RESUME_FIXED_KEYS = tuple(k for k in ("algorithm", "env_id", "env_kwargs", "vector_env_num", "reward_scale",
+# seed: the RNG states come from the checkpoint, but the evaluation episodes are seeded from it, so a new seed
+# would make the later evaluation rows incomparable with the earlier ones
+RESUME_FIXED_KEYS = tuple(k for k in ("algorithm", "env_id", "env_kwargs", "vector_env_num", "reward_scale", "seed",
                                       "trainer", "num_samplers", "num_buffers", "num_algs",  # the Ray actors' states
                                       *(f"{net}_{k}" for net in ("value", "policy") for k in _NETWORK_KEYS))
                           if k in KEYS)
