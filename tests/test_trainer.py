@@ -499,3 +499,25 @@ def test_a_non_finite_evaluation_return_warns(small_kwargs, monkeypatch):
                         lambda self, *a, **k: {**real(self, *a, **k), "TAR": float("nan")})
     with pytest.warns(RuntimeWarning, match=r"evaluation at iteration 0: the average return is nan"):
         train(small_kwargs("SAC", max_iteration=20))
+
+
+def test_a_failing_learning_curve_plot_does_not_hide_the_error_that_stopped_training(small_kwargs, monkeypatch):
+    import gops_dsacd.trainer.off_serial_trainer as trainer_module
+    from gops_dsacd.algorithm.sac import SAC
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    original = SAC.local_update
+
+    def poisoned(self, data, iteration):
+        info = original(self, data, iteration)
+        if iteration == 7:
+            info["loss_critic"] = float("nan")
+        return info
+
+    monkeypatch.setattr(trainer_module, "plot_learning_curve", full_disk)
+    monkeypatch.setattr(SAC, "local_update", poisoned)
+    with pytest.warns(RuntimeWarning, match="could not write the logs or learning_curve.png"):
+        with pytest.raises(NonFiniteError, match="loss_critic at iteration 7"):
+            train(small_kwargs("SAC"))

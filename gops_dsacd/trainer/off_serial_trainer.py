@@ -177,10 +177,15 @@ class OffSerialTrainer:
         finally:
             if bar is not None:
                 bar.close()
-            self.log.close()
-            plot_learning_curve(self.log.evaluation.path, os.path.join(self.save_folder, "learning_curve.png"),
-                                self.title)
-            self._close()
+            try:
+                self.log.close()
+                plot_learning_curve(self.log.evaluation.path, os.path.join(self.save_folder, "learning_curve.png"),
+                                    self.title)
+            except OSError as exc:  # a full disk: say so, without hiding the error that ended training
+                warnings.warn(f"could not write the logs or learning_curve.png in {self.save_folder}: {exc}",
+                              RuntimeWarning, stacklevel=2)
+            finally:
+                self._close()
         print(f"{self.title}: finished at iteration {self.iteration}, best evaluation return {self.best_tar:.4g}; "
               f"results in {self.save_folder}", flush=True)
         return {"iteration": self.iteration, "best_TAR": self.best_tar, "last_TAR": self.last_tar,
