@@ -68,18 +68,25 @@ def test_resume_gives_the_same_losses(small_kwargs, tmp_path, algorithm):
     assert [r["iteration"] for r in _rows(half["save_folder"])] == [r["iteration"] for r in _rows(full["save_folder"])]
 
 
-def test_nan_stops_with_named_loss_and_keeps_last_good(small_kwargs, monkeypatch):
-    from gops_dsacd.algorithm.sac import SAC
+def _nan_loss_at(monkeypatch, cls, iteration: int):
+    """cls.local_update reports a NaN critic loss at `iteration` (the trainer's NaN guard must stop there); returns
+    the original method, to put back for a resume."""
+    original = cls.local_update
 
-    original = SAC.local_update
-
-    def poisoned(self, data, iteration):
-        info = original(self, data, iteration)
-        if iteration == 27:
+    def poisoned(self, data, it):
+        info = original(self, data, it)
+        if it == iteration:
             info["loss_critic"] = float("nan")
         return info
 
-    monkeypatch.setattr(SAC, "local_update", poisoned)
+    monkeypatch.setattr(cls, "local_update", poisoned)
+    return original
+
+
+def test_nan_stops_with_named_loss_and_keeps_last_good(small_kwargs, monkeypatch):
+    from gops_dsacd.algorithm.sac import SAC
+
+    original = _nan_loss_at(monkeypatch, SAC, 27)
     kw = small_kwargs("SAC", checkpoint_interval=10, log_save_interval=5)
     with pytest.raises(NonFiniteError, match=r"loss_critic at iteration 27"):
         train(kw)
@@ -411,15 +418,7 @@ def test_a_resume_from_a_checkpoint_of_iteration_zero_logs_no_row_twice(small_kw
     evaluation row after 0 again (RunLog took a start at 0 for a fresh run)."""
     from gops_dsacd.algorithm.sac import SAC
 
-    original = SAC.local_update
-
-    def poisoned(self, data, iteration):
-        info = original(self, data, iteration)
-        if iteration == 5:
-            info["loss_critic"] = float("nan")
-        return info
-
-    monkeypatch.setattr(SAC, "local_update", poisoned)
+    original = _nan_loss_at(monkeypatch, SAC, 5)
     kw = small_kwargs("SAC", eval_interval=2, log_save_interval=10, checkpoint_interval=20, max_iteration=10)
     with pytest.raises(NonFiniteError):
         train(kw)
@@ -508,16 +507,8 @@ def test_a_failing_learning_curve_plot_does_not_hide_the_error_that_stopped_trai
     def full_disk(*args, **kwargs):
         raise OSError(28, "No space left on device")
 
-    original = SAC.local_update
-
-    def poisoned(self, data, iteration):
-        info = original(self, data, iteration)
-        if iteration == 7:
-            info["loss_critic"] = float("nan")
-        return info
-
     monkeypatch.setattr(trainer_module, "plot_learning_curve", full_disk)
-    monkeypatch.setattr(SAC, "local_update", poisoned)
+    _nan_loss_at(monkeypatch, SAC, 7)
     with pytest.warns(RuntimeWarning, match="could not write the logs or learning_curve.png"):
         with pytest.raises(NonFiniteError, match="loss_critic at iteration 7"):
             train(small_kwargs("SAC"))
