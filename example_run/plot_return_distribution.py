@@ -8,9 +8,12 @@ States are those visited at the steps given by one episode from reset(seed=--see
 law (a Gaussian policy samples; a diffusion policy samples its chain without the exploration noise; a deterministic
 one acts deterministically); at each one the policy's action is taken. The comparisons draw from their own seeds,
 so the episode is the same whichever steps and how many rollouts are asked for. The Monte-Carlo rollouts run on
-through the env's time limit (the critics bootstrap there) up to --max-steps. A DiffusionValueNet (DSAC-D) is
-sampled through its reverse chain; a Gaussian critic (DSAC-T, DACER) is drawn from N(mean, std); a Gaussian critic
-of SAC or DSAC-T also holds the entropy bonus of its soft targets, which the returns do not. Writes
+through the env's time limit (the critics bootstrap there) up to --max-steps, acting as the policy of the critic's
+TD target: with the exploration noise where the run's next_action_policy adds it (DACER's "online"). W1 between
+the two halves of the Monte-Carlo returns ("MC halves") is the scale of W1's own sampling noise. A DiffusionValueNet (DSAC-D) is
+sampled through its reverse chain; a Gaussian critic (DSAC-T, DACER) is drawn from N(mean, std); the critics of SAC
+(a point estimate) and DSAC-T also hold the entropy bonus of their soft targets, and DSAC-D's with
+target_entropy_term="constant" its gamma alpha H_hat, which the returns do not. Writes
 return_distribution.png and return_distribution.csv (network, step, critic mean / std, MC mean / std, W1) into
 --out (default: <folder>/return_distribution_<network>_seed<seed>/).
 """
@@ -48,7 +51,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         p.error(f"--steps {a.steps!r}: allowed: comma-separated integers >= 0, e.g. 0,100")
     if steps[0] < 0:
         p.error(f"--steps {a.steps}: allowed: comma-separated integers >= 0")
-    for flag, value in (("--critic-samples", a.critic_samples), ("--mc", a.mc), ("--max-steps", a.max_steps or 1)):
+    for flag, value in (("--critic-samples", a.critic_samples), ("--mc", a.mc),
+                        ("--max-steps", 1 if a.max_steps is None else a.max_steps)):
         if value < 1:  # checked before any rollout: W1 needs samples on both sides
             p.error(f"{flag} {value}: allowed: an integer >= 1")
     args, alg, path = load_policy(a.folder, a.iteration)
@@ -64,11 +68,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     while t <= steps[-1] and not done:
         if t in steps:
             r = compare_at_state(env, alg.networks, obs, None, gamma, scale, a.critic_samples, a.mc, a.max_steps,
-                                 a.seed + t)
+                                 a.seed + t, getattr(alg, "next_action_policy", None))
             results.append((f"step {t}", r))
             rows.append({"network": network, "step": t, "critic": r["critic_kind"], "critic_mean": r["critic_mean"],
                          "critic_std": r["critic_std"], "mc_mean": r["mc_mean"], "mc_std": r["mc_std"],
-                         "w1": r["w1"], "mc_cut": r["mc_cut"], "mc_past_time_limit": r["mc_past_time_limit"]})
+                         "w1": r["w1"], "mc_w1_halves": r["mc_w1_halves"], "mc_cut": r["mc_cut"],
+                         "mc_past_time_limit": r["mc_past_time_limit"]})
             print(f"step {t}: W1 {r['w1']:.4g}  critic {r['critic_mean']:.4g} +/- {r['critic_std']:.3g}  "
                   f"MC {r['mc_mean']:.4g} +/- {r['mc_std']:.3g}  ({r['critic_kind']})")
         with torch.no_grad():

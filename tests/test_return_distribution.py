@@ -2,6 +2,8 @@
 returns from a restored env state, and the toy env with a known multi-step return law."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -11,6 +13,7 @@ from gops_dsacd.apprfunc.mlp import ActionValueDistri
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_state import get_env_state, set_env_state
 from gops_dsacd.utils.return_distribution import critic_return_samples, monte_carlo_returns, wasserstein1
+from tests.conftest import ROOT
 
 
 def test_wasserstein1_of_shifted_laws_is_the_shift_and_bad_input_raises():
@@ -156,3 +159,30 @@ def test_critic_samples_leave_the_global_rng_alone_when_the_twin_choice_samples(
     before = torch.get_rng_state()
     critic_return_samples(networks, np.zeros(2), np.zeros(1), 10, seed=0)
     assert torch.equal(torch.get_rng_state(), before)
+
+
+def test_rollouts_act_as_the_policy_of_the_critics_target_and_report_the_w1_noise():
+    """DACER's critic learns the return of the noisy online policy (next_action_policy="online"): its Monte-Carlo
+    rollouts must add that noise; with "target" (DSAC-D's default) they sample the chain without it."""
+    from gops_dsacd.create_pkg.create_alg import create_alg
+    from gops_dsacd.utils.return_distribution import compare_at_state, critic_policy_acts
+    from tests.test_algorithms import make_kwargs
+
+    alg = create_alg(**make_kwargs("DACER", policy_num_steps=3, value_hidden_sizes=[8], policy_hidden_sizes=[8],
+                                   entropy_num_samples=10))
+    assert alg.next_action_policy == "online"
+    assert critic_policy_acts(alg.networks, "online") is False and critic_policy_acts(alg.networks, "target") is True
+    assert critic_policy_acts(alg.networks, None) is True  # unknown: the policy's own law
+    assert critic_policy_acts(_ZeroAct(), "online") is True and critic_policy_acts(_NoisyTwin(), "online") is False
+    env = create_env(env_id="toy_mixture_return", env_kwargs={"horizon": 2})
+    obs, _ = env.reset(seed=0)
+    r = compare_at_state(env, _NoisyTwin(), obs, None, 0.9, n_critic=50, n_mc=40, seed=4)
+    assert 0.0 < r["mc_w1_halves"] < 2.0  # two halves of one law are not at W1 0
+
+
+def test_plot_return_distribution_refuses_max_steps_zero():
+    import runpy
+
+    run = runpy.run_path(os.path.join(ROOT, "example_run", "plot_return_distribution.py"))
+    with pytest.raises(SystemExit):
+        run["main"](["/nonexistent", "--max-steps", "0"])

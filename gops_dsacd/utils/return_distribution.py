@@ -118,25 +118,42 @@ def policy_acts_own_law(networks: Any) -> bool:
     return not getattr(networks, "policy_has_log_prob", False)
 
 
+def critic_policy_acts(networks: Any, next_action_policy: str | None) -> bool:
+    """The `deterministic` flag of act() for the policy whose return the critic learns, the one that draws a' in its
+    TD target. A diffusion policy's target adds the exploration noise with next_action_policy "online" (DACER's
+    default) or "target_noisy", so its rollouts act noisily (False); with "target" (DSAC-D's and DSAC-T's default)
+    or None (not known) they follow policy_acts_own_law. Gaussian and deterministic policies: policy_acts_own_law."""
+    own_law = policy_acts_own_law(networks)
+    if getattr(networks, "policy_has_log_prob", False) or getattr(networks, "regulator", None) is None:
+        return own_law
+    return own_law if next_action_policy in (None, "target") else False
+
+
 def compare_at_state(env: Any, networks: Any, obs: np.ndarray, act: np.ndarray | None, gamma: float,
                      reward_scale: float = 1.0, n_critic: int = 1000, n_mc: int = 200, max_steps: int | None = None,
-                     seed: int = 0) -> dict[str, Any]:
+                     seed: int = 0, next_action_policy: str | None = None) -> dict[str, Any]:
     """Critic samples and Monte-Carlo returns at the env's CURRENT state (whose observation is obs); act None takes
-    one action of the policy. Returns samples, W1, means and stds, in raw reward units."""
-    own_law = policy_acts_own_law(networks)
+    one action of the policy. The rollouts act as the policy of the critic's TD target (critic_policy_acts: pass
+    the run's next_action_policy, e.g. alg.next_action_policy). Returns samples, W1, means and stds, in raw reward
+    units, and mc_w1_halves: W1 between the two halves of the Monte-Carlo returns, the scale of W1's own sampling
+    noise at this n_mc (two draws of one law are not at W1 0)."""
     if act is None:
         with torch.random.fork_rng(devices=[]), torch.no_grad():  # the caller's RNG stays as it was
             torch.manual_seed(seed)
-            act = networks.act(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0), own_law)[0].numpy()
+            act = networks.act(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0),
+                               policy_acts_own_law(networks))[0].numpy()
     state = get_env_state(env)
     z, kind = critic_return_samples(networks, obs, act, n_critic, reward_scale, seed)
-    mc = monte_carlo_returns(env, state, networks, act, n_mc, gamma, max_steps, own_law, seed)
+    mc = monte_carlo_returns(env, state, networks, act, n_mc, gamma, max_steps,
+                             critic_policy_acts(networks, next_action_policy), seed)
     set_env_state(env, state)
     g = mc["returns"]
+    half = len(g) // 2
     return {"critic_samples": z, "critic_kind": kind, "mc_returns": g, "mc_cut": mc["cut"],
             "mc_past_time_limit": mc["past_time_limit"], "action": act,
             "w1": wasserstein1(z, g), "critic_mean": float(z.mean()), "critic_std": float(z.std()),
-            "mc_mean": float(g.mean()), "mc_std": float(g.std())}
+            "mc_mean": float(g.mean()), "mc_std": float(g.std()),
+            "mc_w1_halves": wasserstein1(g[:half], g[half:]) if half else float("nan")}
 
 
 def plot_return_comparison(results: list[tuple[str, dict[str, Any]]], path: str, title: str = "") -> str:
@@ -156,8 +173,9 @@ def plot_return_comparison(results: list[tuple[str, dict[str, Any]]], path: str,
         bins = np.linspace(lo - pad, hi + pad, 60)
         ax.hist(r["mc_returns"], bins=bins, density=True, alpha=0.5, color="k", label="Monte-Carlo returns")
         ax.hist(r["critic_samples"], bins=bins, density=True, alpha=0.5, color="tab:orange", label=r["critic_kind"])
-        ax.set_title(f"{label}: W1 = {r['w1']:.3g} (MC mean {r['mc_mean']:.3g}, critic mean {r['critic_mean']:.3g})",
-                     fontsize=9)
+        noise = f", MC halves {r['mc_w1_halves']:.2g}" if "mc_w1_halves" in r else ""
+        ax.set_title(f"{label}: W1 = {r['w1']:.3g}{noise} (MC mean {r['mc_mean']:.3g}, critic mean "
+                     f"{r['critic_mean']:.3g})", fontsize=9)
         ax.legend(fontsize=8)
     axes[-1, 0].set_xlabel("discounted return (raw reward units)")
     if title:
