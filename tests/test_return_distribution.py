@@ -89,6 +89,10 @@ def test_toy_env_horizon_gives_zero_rewards_then_the_mixture_and_validates():
     assert seen[0] == (0.0, False) and seen[1] == (0.0, False) and seen[2][1] and not trunc
     with pytest.raises(ValueError, match="horizon=0"):
         create_env(env_id="toy_mixture_return", env_kwargs={"horizon": 0})
+    with pytest.raises(ValueError, match="allowed: one mean per weight"):
+        create_env(env_id="toy_mixture_return", env_kwargs={"weights": [0.5, 0.3, 0.2]})
+    with pytest.raises(ValueError, match="mode_width=0: allowed: a number > 0"):
+        create_env(env_id="toy_bimodal_bandit", env_kwargs={"mode_width": 0})
 
 
 def test_monte_carlo_returns_run_on_through_the_time_limit_as_the_critics_bootstrap():

@@ -494,3 +494,29 @@ def test_fresh_episodes_steady_lateral_error_of_a_lane_keeper_and_of_a_drift():
     static = create_env(env_id="veh_meeting_static_obstacle")
     straight = analysis.fresh_episodes(static, analysis.scripted_swerve(static, 0), 2)
     assert straight["collisions"] == 2 and math.isnan(straight["steady_lateral_error_cm"])  # every run collided
+
+
+def test_the_crossroad_critic_law_is_the_lower_twins_and_repeats_for_a_seed():
+    """It read q1 only and sampled from the global RNG, unlike plot_return_distribution at the same state."""
+    import torch
+
+    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+
+    class Gaussian(torch.nn.Module):
+        def __init__(self, mean):
+            super().__init__()
+            self.mean = mean
+
+        def forward(self, obs, act):
+            return torch.tensor([[self.mean, 1.0]])
+
+    twins = type("N", (), {"q1": Gaussian(-2.0), "q2": Gaussian(-5.0)})()
+    obs, act = np.zeros(len(OBS_NAMES), dtype=np.float32), np.zeros(2, dtype=np.float32)
+    assert analysis.critic_return_distribution(twins, "ActionValueDistri", obs, act, 1.0)["mean"] == -5.0
+    torch.manual_seed(0)
+    dvns = type("N", (), {"q1": DiffusionValueNet(len(OBS_NAMES), 2, hidden_sizes=(8,), num_steps=3),
+                          "q2": DiffusionValueNet(len(OBS_NAMES), 2, hidden_sizes=(8,), num_steps=3)})()
+    before = torch.get_rng_state()
+    one, two = (analysis.critic_return_distribution(dvns, "DiffusionValueNet", obs, act, 1.0, n=20, seed=3)
+                for _ in range(2))
+    assert np.array_equal(one["samples"], two["samples"]) and torch.equal(torch.get_rng_state(), before)

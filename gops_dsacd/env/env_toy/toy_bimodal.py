@@ -20,6 +20,8 @@ class BimodalBanditEnv(gym.Env):
                  render_mode: str | None = None):
         if not 0 < mode_distance < 1:
             raise ValueError(f"mode_distance={mode_distance}: allowed: a number in (0, 1), inside the action box")
+        if not mode_width > 0:  # the reward divides by it: 0 gives NaN at a mode
+            raise ValueError(f"mode_width={mode_width}: allowed: a number > 0")
         self.modes = np.array([-mode_distance, mode_distance])
         self.width = mode_width
         self.action_space = gym.spaces.Box(-1.0, 1.0, (action_dim,), np.float32)
@@ -64,6 +66,8 @@ class MixtureReturnEnv(gym.Env):
             raise ValueError(f"weights={weights}: allowed: non-negative numbers summing to 1")
         if int(horizon) != horizon or horizon < 1:
             raise ValueError(f"horizon={horizon}: allowed: an integer >= 1")
+        if len(means) != len(weights) or not std >= 0:  # else an IndexError only at the last step
+            raise ValueError(f"weights={weights}, means={means}, std={std}: allowed: one mean per weight and std >= 0")
         self.weights, self.means, self.std = np.asarray(weights, float), np.asarray(means, float), float(std)
         self.horizon, self.t = int(horizon), 0
         self.action_space = gym.spaces.Box(-1.0, 1.0, (action_dim,), np.float32)

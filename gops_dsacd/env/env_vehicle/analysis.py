@@ -371,20 +371,26 @@ def plot_crossroad(result: dict[str, Any], trajectories_png: str, speeds_png: st
 
 
 def critic_return_distribution(networks: Any, value_func_name: str, obs: np.ndarray, act: np.ndarray,
-                               reward_scale: float, n: int = 2000) -> dict[str, Any]:
-    """The first critic's return law at (obs, act), in unscaled reward units: samples of a DiffusionValueNet
-    ({"kind": "samples", "samples": [n], "estimate": its default mean estimate, the Q the actor follows}) or the
-    (mean, std) of a Gaussian ActionValueDistri ({"kind": "gaussian"}); any other critic gives {"kind": "point",
-    "value"} (a scalar Q)."""
+                               reward_scale: float, n: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """The return law at (obs, act) of the twin critic the targets take (the lower mean, as
+    return_distribution.critic_return_samples), in unscaled reward units: samples of a DiffusionValueNet ({"kind":
+    "samples", "samples": [n], "estimate": the lower of the twins' default mean estimates, the Q the actor
+    follows}), drawn from `seed` on a forked RNG, or the (mean, std) of a Gaussian ActionValueDistri ({"kind":
+    "gaussian"}); any other critic gives {"kind": "point", "value"} (a scalar Q)."""
+    from gops_dsacd.utils.return_distribution import _pick_twin
+
     o = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
     a = torch.as_tensor(act, dtype=torch.float32).unsqueeze(0)
-    q1 = networks.q1
-    with torch.no_grad():
+    with torch.no_grad(), torch.random.fork_rng(devices=[]):  # a sampled mean estimate draws from the global RNG
+        torch.manual_seed(seed)
+        net = _pick_twin(networks, o, a)
         if value_func_name == "DiffusionValueNet":
-            z = q1.sample(o, a, n=n).reshape(-1).double().numpy() / reward_scale
-            return {"kind": "samples", "samples": z, "mean": float(z.mean()),
-                    "estimate": float(q1(o, a).reshape(-1)[0]) / reward_scale}
-        out = q1(o, a)
+            z = net.sample(o, a, n=n, generator=torch.Generator().manual_seed(seed))
+            z = z.reshape(-1).double().numpy() / reward_scale
+            twins = [networks.q1] + ([networks.q2] if hasattr(networks, "q2") else [])
+            estimate = min(float(q(o, a).reshape(-1)[0]) for q in twins) / reward_scale
+            return {"kind": "samples", "samples": z, "mean": float(z.mean()), "estimate": estimate}
+        out = net(o, a)
     if out.shape[-1] == 2 and out.dim() == 2:
         mean, std = (float(v) / reward_scale for v in out[0])
         return {"kind": "gaussian", "mean": mean, "std": std}
