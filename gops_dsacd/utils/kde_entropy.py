@@ -3,6 +3,11 @@
 H_s ~ -1/M sum_i log( 1/(M-1) sum_{j != i} N(a_i; a_j, h^2 I) ). Its gradient pushes samples of the same state
 apart; added to a diffusion actor's loss it gives the policy a reason to keep several modes (the paper's
 -alpha log pi term, which a diffusion policy cannot evaluate). Cost: O(M^2 d) per state.
+
+Not an accurate entropy at the actor's sizes: with few samples for the bandwidth (the default M = 16, h = 0.1) the
+nearest neighbour dominates and H ~ mean(d_nn^2) / (2 h^2) + const, a repulsion whose push grows with distance.
+Measured (a review, ad hoc): 4.97 for N(0, 1) in 1-D (true 1.42), 58.6 for the uniform cube [-1, 1]^6 (true 4.16);
+with M = 2000 at std 0.3 it converges (0.2148 against 0.2150). It is a spreading term, not an estimate to report.
 """
 from __future__ import annotations
 
