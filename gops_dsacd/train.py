@@ -137,3 +137,8 @@ def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[st
         raise SystemExit(128 + getattr(exc, "signum", signal.SIGINT)) from None  # 130 for Ctrl-C, 143 for SIGTERM
     except NonFiniteError as exc:  # its message names the value, the iteration and the checkpoint kept
         raise SystemExit(f"training stopped: {exc}") from None
+    except OSError as exc:  # a full disk or a folder gone: which file, and what is safe on disk
+        at = getattr(trainer, "_checkpoint_iteration", -1)
+        kept = f"the checkpoint on disk is from iteration {at}" if at >= 0 else "no checkpoint was written"
+        raise SystemExit(f"training stopped: cannot write {exc.filename or 'a results file'} "
+                         f"({exc.strerror or exc}); {kept}") from None

@@ -512,3 +512,21 @@ def test_a_failing_learning_curve_plot_does_not_hide_the_error_that_stopped_trai
     with pytest.warns(RuntimeWarning, match="could not write the logs or learning_curve.png"):
         with pytest.raises(NonFiniteError, match="loss_critic at iteration 7"):
             train(small_kwargs("SAC"))
+
+
+def test_a_full_disk_ends_the_script_with_one_line_naming_the_file(small_kwargs, monkeypatch, capsys):
+    import gops_dsacd.trainer.off_serial_trainer as trainer_module
+    from gops_dsacd.train import main
+
+    real = trainer_module.torch_save_atomic
+
+    def save(obj, path):
+        if os.path.basename(path) == "apprfunc_20.pkl":
+            raise OSError(28, "No space left on device", path)
+        return real(obj, path)
+
+    monkeypatch.setattr(trainer_module, "torch_save_atomic", save)
+    kw = small_kwargs("SAC", max_iteration=40, checkpoint_interval=10)
+    with pytest.raises(SystemExit, match=r"cannot write .*apprfunc_20.pkl \(No space left on device\); the "
+                                         r"checkpoint on disk is from iteration 10"):
+        main(kw, [])
