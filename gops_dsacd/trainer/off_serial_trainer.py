@@ -161,7 +161,7 @@ class OffSerialTrainer:
                 if stop.requested:  # between two iterations: the state an uninterrupted run passes through
                     path = self._save_checkpoint(start)
                     tqdm.write(f"stopped by {stop.name} at iteration {self.iteration}; checkpoint saved to {path}; "
-                              f"continue with --resume {self.save_folder}")
+                               f"continue with --resume {self.save_folder}")
                     raise training_stopped(stop.signum)
                 if self.iteration % self.eval_interval and not self._evaluated_at(self.iteration):
                     self._evaluate(start)  # off the schedule: the run's last networks (once: not on a re-run)
@@ -171,8 +171,8 @@ class OffSerialTrainer:
         except KeyboardInterrupt:
             if not stop.requested or stop.presses > 1:
                 tqdm.write(f"stopped at once at iteration {self.iteration}; the checkpoint on disk is from iteration "
-                          f"{self._checkpoint_iteration}" if self._checkpoint_iteration >= 0 else
-                          f"stopped at once at iteration {self.iteration}; no checkpoint was written")
+                           f"{self._checkpoint_iteration}" if self._checkpoint_iteration >= 0 else
+                           f"stopped at once at iteration {self.iteration}; no checkpoint was written")
             raise
         finally:
             if bar is not None:
