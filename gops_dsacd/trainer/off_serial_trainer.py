@@ -311,6 +311,7 @@ class OffSerialTrainer:
         self._window = defaultdict(list, {k: list(v) for k, v in state.get("log_window", {}).items()})
 
     def _save_checkpoint(self, start: float) -> str:
+        self._check_finite_buffers()
         path = save_checkpoint(self.save_folder, self.state(start))
         self._checkpoint_iteration = self.iteration  # only once it is on disk (state() can fail: a lost actor)
         return path
@@ -318,6 +319,7 @@ class OffSerialTrainer:
     # ---------------------------------------------------------------- NaN guard
     def _remember_good_state(self) -> None:
         """A copy of the algorithm state from a finite point, to save if training later diverges."""
+        self._check_finite_buffers()
         self._good_state = {"iteration": self.iteration, "alg": copy.deepcopy(self.alg.checkpoint_state()),
                             "log_window": {k: list(v) for k, v in self._window.items()}}
 
@@ -337,17 +339,21 @@ class OffSerialTrainer:
                              f"(value {info.get(bad[0], 'nan')}); {where}")
 
     def _non_finite_parameter(self) -> str | None:
-        """The name of a non-finite parameter or floating buffer (running statistics such as DSAC-T's mean_std or
-        the DVN's z_std: a checkpoint with an inf there cannot resume), or None."""
-        tensors = [p.detach() for p in self.networks.parameters()]
-        tensors += [b for b in self.networks.buffers() if b.is_floating_point() and b.numel()]
-        norms = torch.stack(torch._foreach_norm(tensors)) if tensors else torch.zeros(1)
+        params = [p.detach() for p in self.networks.parameters()]
+        norms = torch.stack(torch._foreach_norm(params)) if params else torch.zeros(1)
         if bool(torch.isfinite(norms).all()):
             return None
-        named = [("parameter", n, p) for n, p in self.networks.named_parameters()]
-        named += [("buffer", n, b) for n, b in self.networks.named_buffers() if b.is_floating_point()]
-        bad = [f"{kind} {n}" for kind, n, t in named if not torch.isfinite(t).all()]
-        return bad[0] if bad else "parameter"
+        names = [n for n, p in self.networks.named_parameters() if not torch.isfinite(p).all()]
+        return f"parameter {names[0]}" if names else "parameter"
+
+    def _check_finite_buffers(self) -> None:
+        """Before a state is kept (the good state, a checkpoint): its floating buffers, running statistics such as
+        DSAC-T's mean_std or the DVN's z_std, must be finite, else the kept state could not resume. Checked here,
+        where a state is kept, not after every update: it doubled the per-step cost of the parameter check."""
+        bad = [n for n, b in self.networks.named_buffers() if b.is_floating_point() and not torch.isfinite(b).all()]
+        if bad:
+            where = self._save_last_good_state()
+            raise NonFiniteError(f"non-finite buffer {bad[0]} at iteration {self.iteration}; {where}")
 
     def _raise_if_diverged(self, exc: BaseException) -> None:
         """An error inside a step whose cause is divergence (a NaN reached a sampler or a distribution before the
