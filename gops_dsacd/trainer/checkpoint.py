@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from gops_dsacd.utils.common import write_atomic
+
 CHECKPOINT_NAME = "checkpoint.pt"
 
 
@@ -32,21 +34,8 @@ def checkpoint_path(save_folder: str) -> str:
 
 
 def torch_save_atomic(obj: Any, path: str) -> str:
-    """torch.save whole or not at all: into a temporary file, flushed to disk (fsync: a power loss after the rename
-    cannot leave an empty file), then renamed over `path`. A failure (a full disk, a second Ctrl-C) leaves the
-    previous file at `path` and no stray temporary file."""
-    tmp = path + ".tmp"
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
+    """torch.save whole or not at all, flushed to disk before the rename (utils.common.write_atomic)."""
+    return write_atomic(path, lambda f: torch.save(obj, f), binary=True, fsync=True)
 
 
 def save_checkpoint(save_folder: str, state: dict[str, Any]) -> str:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import random
-from typing import Iterable
+from typing import IO, Any, Callable, Iterable
 
 import numpy as np
 import torch
@@ -58,16 +58,26 @@ def get_device(enable_cuda: bool = False) -> torch.device:
     return torch.device("cuda" if enable_cuda else "cpu")
 
 
-def write_text_atomic(path: str, text: str) -> str:
-    """Write a text file whole or not at all: a temporary file (named per process, so that processes writing the same
-    path do not share it), then a rename."""
+def write_atomic(path: str, write: Callable[[IO], Any], binary: bool = False, fsync: bool = False) -> str:
+    """Write a file whole or not at all: `write(f)` into a temporary file (named per process, so that processes
+    writing the same path do not share it), optionally flushed to disk (fsync: a power loss after the rename cannot
+    leave an empty file), then renamed over `path`. A failure (a full disk, a second Ctrl-C) leaves the previous
+    file and no stray temporary one."""
     tmp = f"{path}.tmp{os.getpid()}"
     try:
-        with open(tmp, "w", newline="") as f:
-            f.write(text)
+        with open(tmp, "wb") if binary else open(tmp, "w", newline="") as f:
+            write(f)
+            if fsync:
+                f.flush()
+                os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:  # a full disk: no stray temporary file beside the old one
+    except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
     return path
+
+
+def write_text_atomic(path: str, text: str) -> str:
+    """write_atomic of a text file."""
+    return write_atomic(path, lambda f: f.write(text))
