@@ -34,7 +34,7 @@ def wasserstein1(a: np.ndarray, b: np.ndarray) -> float:
     return float(wasserstein_distance(a, b))
 
 
-def _pick_twin(networks: Any, obs: torch.Tensor, act: torch.Tensor) -> torch.nn.Module:
+def pick_twin(networks: Any, obs: torch.Tensor, act: torch.Tensor) -> torch.nn.Module:
     """The critic the targets take: the one with the lower mean at (obs, act) (a single critic is returned as is)."""
     if not hasattr(networks, "q2"):
         return networks.q1
@@ -52,7 +52,7 @@ def critic_return_samples(networks: Any, obs: np.ndarray, act: np.ndarray, n: in
     act_t = torch.as_tensor(np.asarray(act, dtype=np.float32)).reshape(1, -1)
     with torch.random.fork_rng(devices=[]):  # a DVN's sampled mean estimate draws from the global RNG
         torch.manual_seed(seed)
-        net = _pick_twin(networks, obs_t, act_t)
+        net = pick_twin(networks, obs_t, act_t)
         generator = torch.Generator().manual_seed(seed)
         if hasattr(net, "sample") and hasattr(net, "schedule"):  # DiffusionValueNet
             z = net.sample(obs_t, act_t, n=n, generator=generator).reshape(-1)

@@ -162,8 +162,8 @@ def fresh_episodes(env: Any, policy: Policy, n: int, seed: int = FRESH_SEED,
                    transient_s: float = 3.0) -> dict[str, Any]:
     """n episodes of either scenario from seeds seed, seed + 1, ... (randomised starts, drawn styles): return
     (mean, std), collision and off-road counts, and the steady-state lateral error (`steady_lateral_error`: per
-    run in m, NaN where it collided or left the road; their mean over the others in cm). torch is seeded so that a stochastic
-    network policy repeats."""
+    run in m, NaN where it collided or left the road; their mean over the others in cm). torch is seeded so that a
+    stochastic network policy repeats."""
     torch.manual_seed(seed)
     runs = [rollout(env, policy, seed + k) for k in range(n)]
     returns = np.asarray([r["return"] for r in runs])
@@ -377,20 +377,18 @@ def critic_return_distribution(networks: Any, value_func_name: str, obs: np.ndar
     "samples", "samples": [n], "estimate": the lower of the twins' default mean estimates, the Q the actor
     follows}), drawn from `seed` on a forked RNG, or the (mean, std) of a Gaussian ActionValueDistri ({"kind":
     "gaussian"}); any other critic gives {"kind": "point", "value"} (a scalar Q)."""
-    from gops_dsacd.utils.return_distribution import _pick_twin
+    from gops_dsacd.utils.return_distribution import critic_return_samples, pick_twin
 
     o = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
     a = torch.as_tensor(act, dtype=torch.float32).unsqueeze(0)
     with torch.no_grad(), torch.random.fork_rng(devices=[]):  # a sampled mean estimate draws from the global RNG
         torch.manual_seed(seed)
-        net = _pick_twin(networks, o, a)
         if value_func_name == "DiffusionValueNet":
-            z = net.sample(o, a, n=n, generator=torch.Generator().manual_seed(seed))
-            z = z.reshape(-1).double().numpy() / reward_scale
+            z, _ = critic_return_samples(networks, obs, act, n, reward_scale, seed)
             twins = [networks.q1] + ([networks.q2] if hasattr(networks, "q2") else [])
             estimate = min(float(q(o, a).reshape(-1)[0]) for q in twins) / reward_scale
             return {"kind": "samples", "samples": z, "mean": float(z.mean()), "estimate": estimate}
-        out = net(o, a)
+        out = pick_twin(networks, o, a)(o, a)
     if out.shape[-1] == 2 and out.dim() == 2:
         mean, std = (float(v) / reward_scale for v in out[0])
         return {"kind": "gaussian", "mean": mean, "std": std}
