@@ -161,8 +161,7 @@ def require_networks(algorithm: str, kwargs: dict[str, Any], value: tuple[str, .
     A Gaussian policy also needs a distribution with a log-density."""
     for key, allowed in (("value", value), ("policy", policy)):
         name = f"{kwargs[key + '_func_type']}/{kwargs[key + '_func_name']}"
-        cls, _ = APPRFUNC_REGISTRY.get(name)
-        role = getattr(cls, "role", None)
+        role = network_role(kwargs, key)
         if role is not None and role not in allowed:
             wanted = " or ".join(f"{ROLES[r][0]} ({ROLES[r][1]})" for r in allowed)
             raise ValueError(f"{algorithm} takes as {key}_func_type/{key}_func_name {wanted}; got {name!r}, "
@@ -179,16 +178,20 @@ def require_networks(algorithm: str, kwargs: dict[str, Any], value: tuple[str, .
                               "'TanhGaussDistribution' (the default) keeps them inside", stacklevel=3)
 
 
-def network_role(kwargs: dict[str, Any], net: str) -> str | None:
-    """The `role` of the class configured as `net` ("value" or "policy"), read off the registry without building it."""
+def network_class(kwargs: dict[str, Any], net: str) -> type:
+    """The class configured as `net` ("value" or "policy"), read off the registry without building it."""
     cls, _ = APPRFUNC_REGISTRY.get(f"{kwargs[net + '_func_type']}/{kwargs[net + '_func_name']}")
-    return getattr(cls, "role", None)
+    return cls
+
+
+def network_role(kwargs: dict[str, Any], net: str) -> str | None:
+    """The `role` of the class configured as `net` (None for a class without one, a plugin)."""
+    return getattr(network_class(kwargs, net), "role", None)
 
 
 def policy_has_log_prob(kwargs: dict[str, Any]) -> bool:
-    """Whether the configured policy class has a log-density, read off the registry without building it."""
-    cls, _ = APPRFUNC_REGISTRY.get(f"{kwargs['policy_func_type']}/{kwargs['policy_func_name']}")
-    return getattr(cls, "has_log_prob", True)
+    """Whether the configured policy class has a log-density."""
+    return getattr(network_class(kwargs, "policy"), "has_log_prob", True)
 
 
 ACTOR_WEIGHT_SCALES = ("state", "batch")
