@@ -18,7 +18,8 @@ Modes (every number is also a command-line key):
        --iterations 3000 by default, 1 000 warm-up samples, alpha every 250 updates, evaluation every
        iterations / 20 with 3 episodes. Sized for this 2-core CPU (see docs/results.md for the time it took).
   gpu: the scripts' own networks (3 x 256, 3 x 512 for Humanoid; T = 20), 4 envs x 5 steps and one update of
-       batch 256 per iteration, compiled diffusion chains (--no-compile to switch off; cpu mode: off, --compile to switch on),
+       batch 256 per iteration, compiled diffusion chains (--no-compile to switch off; cpu mode: off, --compile to
+       switch on),
        --iterations 30000 by default, meant for one H100 (about 10 minutes per DSAC-D run at an estimated
        20 ms per update; not measured: no GPU was lent to this task); run with --device cuda.
 A second call with the same --out continues the first: finished runs are reused (wall_s blank), interrupted ones
@@ -403,8 +404,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
             status = "new"
         if status == "new":  # written first: a time limit may stop the training
             os.makedirs(os.path.dirname(folder), exist_ok=True)
-            with open(overrides_path(folder), "w") as f:
-                json.dump(getattr(a, "overrides", {}), f, sort_keys=True)
+            write_text_atomic(overrides_path(folder), json.dumps(getattr(a, "overrides", {}), sort_keys=True))
         if status != "finished":
             with warnings.catch_warnings():  # the scripts' keys another mode leaves unread; not the
                 warnings.simplefilter("ignore", UserWarning)  # compile fallback's RuntimeWarning

@@ -4,13 +4,13 @@ from those exact states (env state saved and restored, not re-simulated from a r
     python example_run/plot_return_distribution.py results/toy_mixture_return/DSACD_<t> --steps 0
     python example_run/plot_return_distribution.py results/gym_hopper/DSACD_<t> --steps 0,100,300 --mc 100
 
-States are those visited at the steps given by one episode from reset(seed=--seed), the policy acting by its own
-law (a Gaussian policy samples; a diffusion policy samples its chain without the exploration noise; a deterministic
-one acts deterministically); at each one the policy's action is taken. The comparisons draw from their own seeds,
-so the episode is the same whichever steps and how many rollouts are asked for. The Monte-Carlo rollouts run on
-through the env's time limit (the critics bootstrap there) up to --max-steps, acting as the policy of the critic's
-TD target: with the exploration noise where the run's next_action_policy adds it (DACER's "online"). W1 between
-the two halves of the Monte-Carlo returns ("MC halves") is the scale of W1's own sampling noise. A DiffusionValueNet (DSAC-D) is
+States are those visited at the steps given by one episode from reset(seed=--seed), the policy acting by its own law
+(a Gaussian policy samples; a diffusion policy samples its chain without the exploration noise; a deterministic one
+acts deterministically); at each one the policy's action is taken. The comparisons draw from their own seeds, so the
+episode is the same whichever steps and how many rollouts are asked for. The Monte-Carlo rollouts run on through the
+env's time limit (the critics bootstrap there) up to --max-steps, acting as the policy of the critic's TD target:
+with the exploration noise where the run's next_action_policy adds it (DACER's "online"). W1 between the two halves
+of the Monte-Carlo returns ("MC halves") is the scale of W1's own sampling noise. A DiffusionValueNet (DSAC-D) is
 sampled through its reverse chain; a Gaussian critic (DSAC-T, DACER) is drawn from N(mean, std); the critics of SAC
 (a point estimate) and DSAC-T also hold the entropy bonus of their soft targets, and DSAC-D's with
 target_entropy_term="constant" its gamma alpha H_hat, which the returns do not. Writes

@@ -208,7 +208,8 @@ class DiffusionSchedule(nn.Module):
         at 0 it can land between modes. Use ddim_sample_loop for a deterministic map that keeps the marginal.
         noise: optional pre-drawn [noise_steps, *shape] noise (see draw_noise), e.g. shared between twin networks.
         sampling_variance "tweedie" (scalar samples, shape[-1] == 1): two eps calls per step (the second at
-        x_t + TWEEDIE_STEP (1 + |x_t|) for the slope), and the last step adds sqrt(Var[x0 | x_1]) noise to its x0 before the clip.
+        x_t + TWEEDIE_STEP (1 + |x_t|) for the slope), and the last step adds sqrt(Var[x0 | x_1]) noise to its x0
+        before the clip.
         """
         device, dtype, T = self.betas.device, self.betas.dtype, self.num_steps
         ra, c2_t, _, std = self._loop_tensors(device, dtype)
