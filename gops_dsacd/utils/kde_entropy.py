@@ -6,7 +6,7 @@ apart; added to a diffusion actor's loss it gives the policy a reason to keep se
 
 Not an accurate entropy at the actor's sizes: with few samples for the bandwidth (the default M = 16, h = 0.1) the
 nearest neighbour dominates and H ~ mean(d_nn^2) / (2 h^2) + const, a repulsion whose push grows with distance.
-Measured (a review, ad hoc): 4.97 for N(0, 1) in 1-D (true 1.42), 58.6 for the uniform cube [-1, 1]^6 (true 4.16);
+Measured (a review's ad-hoc script, 2026-12-23, 2-core AVX2 VM): 4.97 for N(0, 1) in 1-D (true 1.42), 58.6 for the uniform cube [-1, 1]^6 (true 4.16);
 with M = 2000 at std 0.3 it converges (0.2148 against 0.2150). It is a spreading term, not an estimate to report.
 """
 from __future__ import annotations
