@@ -112,6 +112,33 @@ def test_truncation_is_not_done_and_final_obs_is_stored():
         assert abs(theta_dot) <= 8.0
 
 
+class _ZeroPolicy:
+    def act(self, obs, deterministic=False):
+        import torch
+        return torch.zeros(obs.shape[0], 1)
+
+
+def test_an_episode_begun_under_warm_up_actions_is_not_a_training_return():
+    """train_return averages the policy's episodes only: one that began in the warm-up and ended under the policy
+    was logged with its random-action rewards in it."""
+    sampler = OffSampler(env_id="gym_pendulum", sample_batch_size=1, vector_env_num=1, max_episode_steps=5, seed=0)
+    for _ in range(2):
+        sampler.sample(random_action=True)
+    for _ in range(3):  # the policy ends the episode that began under random actions
+        sampler.sample(_ZeroPolicy())
+    assert sampler.pop_finished_returns() == []
+    for _ in range(2):  # half of the next, policy-only episode, then a resume in another sampler
+        sampler.sample(_ZeroPolicy())
+    state = sampler.state_dict()
+    resumed = OffSampler(env_id="gym_pendulum", sample_batch_size=1, vector_env_num=1, max_episode_steps=5, seed=1)
+    resumed.load_state_dict(state)
+    for s in (sampler, resumed):
+        for _ in range(3):
+            s.sample(_ZeroPolicy())
+    returns = sampler.pop_finished_returns()
+    assert len(returns) == 1 and returns == resumed.pop_finished_returns()
+
+
 def test_action_scaling_and_bad_actions():
     env = create_env(env_id="gym_pusher")  # action box [-2, 2]
     assert np.allclose(env.action_space.low, -1) and np.allclose(env.action_space.high, 1)

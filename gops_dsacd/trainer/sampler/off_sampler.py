@@ -29,12 +29,14 @@ class OffSampler:
         self.total_steps = 0
         self.episode_return = np.zeros(self.num_envs)  # unscaled, for the training-return log
         self.episode_length = np.zeros(self.num_envs, dtype=np.int64)
+        # an episode with any random (warm-up) action in it is not the policy's: left out of the training return
+        self.episode_random = np.zeros(self.num_envs, dtype=bool)
         self.finished_returns: list[float] = []
 
     def sample(self, networks: Any = None, random_action: bool = False,
                device: torch.device | str = "cpu") -> tuple[dict[str, np.ndarray], dict[str, float]]:
         """Step every env `steps_per_env` times; `random_action` draws uniform actions in [-1, 1] (warm-up). Only
-        episodes that end under the policy's actions are kept for the training-return log."""
+        episodes played by the policy's actions from their first step are kept for the training-return log."""
         t0 = time.perf_counter()
         policy_acts = not (random_action or networks is None)
         out: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "act", "rew", "obs2", "done", "trunc")}
@@ -51,6 +53,8 @@ class OffSampler:
             if ended.any():  # SAME_STEP autoreset: obs2 is already the next episode's first observation
                 for i in np.flatnonzero(ended):
                     real_obs2[i] = info["final_obs"][i]
+            if not policy_acts:
+                self.episode_random[:] = True
             out["obs"].append(np.asarray(self.obs, dtype=np.float32))
             out["act"].append(act)
             out["rew"].append(np.asarray(rew, dtype=np.float32))
@@ -60,9 +64,10 @@ class OffSampler:
             self.episode_return += np.asarray(rew, dtype=np.float64) / self.reward_scale
             self.episode_length += 1
             for i in np.flatnonzero(ended):
-                if policy_acts:  # a random-action (warm-up) episode is not the policy's training return
+                if not self.episode_random[i]:  # a (partly) random-action episode is not the policy's return
                     self.finished_returns.append(float(self.episode_return[i]))
                 self.episode_return[i] = 0.0
+                self.episode_random[i] = False
                 self.episode_length[i] = 0
             self.obs = obs2
         self.total_steps += self.steps_per_env * self.num_envs
@@ -77,6 +82,7 @@ class OffSampler:
         return {"obs": np.array(self.obs, copy=True), "rng": self.rng.bit_generator.state,
                 "envs": get_vector_env_state(self.env), "total_steps": self.total_steps,
                 "episode_return": self.episode_return.copy(), "episode_length": self.episode_length.copy(),
+                "episode_random": self.episode_random.copy(),
                 "finished_returns": list(self.finished_returns)}  # ended since the last log row: the next one's
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -85,6 +91,8 @@ class OffSampler:
         self.total_steps = state["total_steps"]
         self.episode_return = state["episode_return"].copy()
         self.episode_length = state["episode_length"].copy()
+        # absent from checkpoints written before 2026-12-23: their open episodes count as the policy's, as then
+        self.episode_random = np.array(state.get("episode_random", np.zeros(self.num_envs, dtype=bool)), dtype=bool)
         self.finished_returns = list(state.get("finished_returns", []))  # absent from checkpoints before 2026-12-20
         if state["envs"] is not None:
             set_vector_env_state(self.env, state["envs"])
@@ -96,6 +104,7 @@ class OffSampler:
         self.obs, _ = self.env.reset(seed=int(self.rng.integers(2 ** 31)))
         self.episode_return = np.zeros_like(self.episode_return)
         self.episode_length = np.zeros_like(self.episode_length)
+        self.episode_random = np.zeros_like(self.episode_random)
 
     def close(self) -> None:
         self.env.close()
