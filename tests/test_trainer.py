@@ -1,4 +1,5 @@
 import csv
+import glob
 import json
 import os
 import signal
@@ -97,6 +98,31 @@ def test_nan_stops_with_named_loss_and_keeps_last_good(small_kwargs, monkeypatch
     monkeypatch.setattr(SAC, "local_update", original)
     out = train(parse_args({}, ["--resume", kw["save_folder"]]))
     assert out["iteration"] == 40
+
+
+def test_a_nan_stop_checkpoint_keeps_the_best_return_of_the_evaluations_it_keeps(small_kwargs, monkeypatch):
+    """Evaluations after the last good state are cut from evaluation.csv on resume; their returns must not stay
+    in the checkpoint's best_tar (it held back the resumed run's new best files)."""
+    from gops_dsacd.algorithm.sac import SAC
+    from gops_dsacd.trainer.evaluator.evaluator import Evaluator
+
+    real = Evaluator.run_evaluation
+
+    def rising(self, networks, iteration, device="cpu"):
+        return {**real(self, networks, iteration, device), "TAR": float(iteration)}  # later is better
+
+    monkeypatch.setattr(Evaluator, "run_evaluation", rising)
+    original = _nan_loss_at(monkeypatch, SAC, 9)
+    kw = small_kwargs("SAC", eval_interval=2, log_save_interval=5, checkpoint_interval=100, max_iteration=14)
+    with pytest.raises(NonFiniteError):
+        train(kw)
+    state = load_checkpoint(kw["save_folder"])
+    assert state["iteration"] == 5 and state["best_tar"] == 4.0 and state["last_tar"] == 4.0
+    monkeypatch.setattr(SAC, "local_update", original)
+    train(parse_args({}, ["--resume", kw["save_folder"]]))
+    opt = glob.glob(os.path.join(kw["save_folder"], "apprfunc", "*_opt.pkl"))
+    assert [os.path.basename(p) for p in opt] == ["apprfunc_14_opt.pkl"]
+    assert [int(r["iteration"]) for r in _rows(kw["save_folder"], "evaluation.csv")] == [0, 2, 4, 6, 8, 10, 12, 14]
 
 
 def test_nan_parameter_is_caught(small_kwargs, monkeypatch):

@@ -375,6 +375,11 @@ class OffSerialTrainer:
         state = self.state(getattr(self, "_start", time.perf_counter()))  # this session's time counts too
         # ... and the log window of that point, not the diverged steps' values
         state["alg"], state["iteration"], state["log_window"] = good["alg"], good["iteration"], good["log_window"]
+        # ... and the best and last returns of the evaluations a resume keeps (evaluation.csv is cut back to that
+        # point): a later, discarded evaluation's best held back every new best file of the resumed run
+        kept = [r["TAR"] for r in self.log.evaluation.rows if r["iteration"] <= good["iteration"]]
+        state["best_tar"] = max(kept, default=-math.inf)
+        state["last_tar"] = kept[-1] if kept else None
         state.update(self._good_state_extras(good))
         save_checkpoint(self.save_folder, state)
         self._checkpoint_iteration = good["iteration"]
