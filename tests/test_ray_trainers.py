@@ -342,23 +342,49 @@ def test_benchmark_script_writes_its_table(cluster, tmp_path):
 def test_actors_draw_their_own_random_streams(tmp_path):
     # the driver seeds its streams with `seed`; sampler 0 and the evaluator used to do the same, so sampler 0's
     # exploration noise repeated the learner's reparameterisation noise
-    from gops_dsacd.trainer.ray_actors import EvaluatorWorker, SamplerWorker
+    # (the learners drew from seed + 50 000 + j: another run's driver stream, and past 2**32 - 1 an error)
+    from gops_dsacd.trainer.ray_actors import EvaluatorWorker, LearnerWorker, SamplerWorker
 
-    kw = ray_kwargs("SAC", str(tmp_path / "seeds"), num_samplers=2)
-    env = create_env(**kw)
-    args = init_args(env, **kw)  # seeds the driver's streams
-    env.close()
-    draws = {"driver": torch.randn(4)}
-    for name, make in (("sampler 0", lambda: SamplerWorker(args, 0)), ("sampler 1", lambda: SamplerWorker(args, 1)),
-                       ("evaluator", lambda: EvaluatorWorker(args))):
-        worker = make()
-        draws[name] = torch.randn(4)
-        if hasattr(worker, "close"):
-            worker.close()
-    names = list(draws)
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            assert not torch.equal(draws[a], draws[b]), (a, b)
+    threads = torch.get_num_threads()  # the workers set their process's thread count
+    try:
+        for seed in (0, 2 ** 32 - 1):
+            kw = ray_kwargs("SAC", str(tmp_path / f"seeds{seed}"), num_samplers=2, num_algs=2, seed=seed)
+            env = create_env(**kw)
+            args = init_args(env, **kw)  # seeds the driver's streams
+            env.close()
+            draws = {"driver": torch.randn(4)}
+            for name, make in (("sampler 0", lambda: SamplerWorker(args, 0)),
+                               ("sampler 1", lambda: SamplerWorker(args, 1)),
+                               ("evaluator", lambda: EvaluatorWorker(args)),
+                               ("learner 0", lambda: LearnerWorker(args, 0)),
+                               ("learner 1", lambda: LearnerWorker(args, 1))):
+                worker = make()
+                draws[name] = torch.randn(4)
+                if hasattr(worker, "close"):
+                    worker.close()
+            names = list(draws)
+            for i, a in enumerate(names):
+                for b in names[i + 1:]:
+                    assert not torch.equal(draws[a], draws[b]), (seed, a, b)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_a_joined_cluster_short_of_cpus_warns_and_a_local_one_stops(monkeypatch):
+    """A joined cluster may grow (autoscaling, machines still joining): the run must wait for it, not stop. It
+    stopped, because the check asked whether this call had run ray.init, which joining does too."""
+    from gops_dsacd.trainer import ray_support as rs
+
+    monkeypatch.setattr(rs.ray, "cluster_resources", lambda: {"CPU": 2.0})
+    cfg = {**RAY_DEFAULTS, "num_samplers": 16}
+    with pytest.warns(UserWarning, match="16 CPUs but the Ray cluster has 2; .*actors wait"):
+        rs.check_cluster_cpus({**cfg, "address": "auto"})
+    for local in (None, "local"):
+        with pytest.raises(ConfigError, match="16 CPUs but the Ray cluster has 2"):
+            rs.check_cluster_cpus({**cfg, "address": local})
+    with pytest.raises(ConfigError, match=r"ray_num_cpus=4 with address='auto'.*allowed: address None"):
+        validate_config({"trainer": "off_async_trainer", "address": "auto", "ray_num_cpus": 4})
+    validate_config({"trainer": "off_async_trainer", "address": "local", "ray_num_cpus": 4})
 
 
 def test_resume_refuses_another_actor_layout_before_ray_starts(tmp_path):

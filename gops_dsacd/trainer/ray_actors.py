@@ -33,7 +33,6 @@ def stream_seed(role: str, seed: int) -> int:
 
 
 SAMPLER_SEED_STRIDE = 100_000  # sampler i seeds its envs from seed + i * stride: no overlap with other samplers
-LEARNER_SEED_OFFSET = 50_000  # learner j draws its noise from seed + offset + j
 
 
 class ActorLostError(RuntimeError):
@@ -279,7 +278,7 @@ class LearnerWorker:
         from gops_dsacd.create_pkg.create_alg import create_alg
 
         _setup_process(registries, num_threads)
-        set_seed(kwargs["seed"] + LEARNER_SEED_OFFSET + index)
+        set_seed(stream_seed(f"learner{index}", kwargs["seed"]))
         self.alg = create_alg(**kwargs)
 
     def compute(self, weights: Packed, data: dict[str, torch.Tensor],

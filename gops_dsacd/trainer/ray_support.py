@@ -31,16 +31,21 @@ def init_ray(cfg: dict[str, Any]) -> bool:
     should shut it down). An already initialised Ray (a test's or the user's) is used as it is."""
     if ray.is_initialized():
         return False
-    if cfg["address"] is None:  # "local": never pick up a RAY_ADDRESS or a running `ray start` by accident
+    if starts_local_cluster(cfg):  # "local": never pick up a RAY_ADDRESS or a running `ray start` by accident
         ray.init(address="local", num_cpus=cfg["ray_num_cpus"], include_dashboard=False)
     else:
         ray.init(address=cfg["address"])
     return True
 
 
-def check_cluster_cpus(cfg: dict[str, Any], started_here: bool) -> None:
-    """Actors reserving more CPUs than the cluster has would wait forever: stop (local cluster) or warn (a joined
-    cluster may grow)."""
+def starts_local_cluster(cfg: dict[str, Any]) -> bool:
+    return cfg["address"] in (None, "local")
+
+
+def check_cluster_cpus(cfg: dict[str, Any]) -> None:
+    """Actors reserving more CPUs than the cluster has would wait forever: stop (a local cluster, the run's own or
+    one already started in this process) or warn (a joined cluster may grow: autoscaling, machines still joining;
+    wait_ready stops the run if its actors are not placed in ACTOR_START_TIMEOUT_S)."""
     need = cfg["num_samplers"] * cfg["sampler_num_cpus"]
     if cfg["num_algs"] > 1:
         need += cfg["num_algs"] * cfg["learner_num_cpus"]
@@ -50,7 +55,7 @@ def check_cluster_cpus(cfg: dict[str, Any], started_here: bool) -> None:
     msg = (f"the actors reserve num_samplers * sampler_num_cpus + num_algs * learner_num_cpus = {need:g} CPUs but "
            f"the Ray cluster has {have:g}; lower sampler_num_cpus / learner_num_cpus (fractions are allowed) or add "
            f"machines")
-    if started_here:
+    if starts_local_cluster(cfg):
         from gops_dsacd.utils.config import ConfigError
         raise ConfigError(msg)
     warnings.warn(msg + "; actors wait until the cluster has them")

@@ -46,7 +46,7 @@ class RayTrainerBase(OffSerialTrainer):
         sampler.close()  # the driver's own envs are not used: every sampler actor has its own
         self._started_ray = rs.init_ray(self.cfg)
         try:
-            rs.check_cluster_cpus(self.cfg, self._started_ray)
+            rs.check_cluster_cpus(self.cfg)
             worker_kwargs = {k: v for k, v in kwargs.items() if k != "resume_from"}
             registries = registry_snapshot(worker_kwargs)
             self.buffers = rs.RemoteBuffers(worker_kwargs, self.cfg, registries)

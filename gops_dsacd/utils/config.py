@@ -248,7 +248,7 @@ register_keys({
     "num_algs": _spec("int", **POS_INT, doc="Ray trainers: learners computing gradients (1: the driver alone)"),
     "sampler_sync_interval": _spec("int", **POS_INT,
                                    doc="Ray trainers: iterations between refreshes of the samplers' policy copies"),
-    "address": _spec("str", optional=True, doc="Ray cluster to join ('auto' or 'host:port'); None starts a local one"),
+    "address": _spec("str", optional=True, doc="Ray cluster to join ('auto' or 'host:port'); None (or 'local') starts a local one"),
     "ray_num_cpus": _spec("int", optional=True, **POS_INT, doc="CPUs of a local Ray cluster; None means all cores"),
     "sampler_num_cpus": _spec("float", allowed="a number >= 0", check=_nonneg,
                               doc="Ray trainers: CPUs each sampler actor reserves (fractions allowed)"),
@@ -394,6 +394,10 @@ def _check_relations(kw: dict[str, Any]) -> None:
 
 
 def _check_ray_relations(kw: dict[str, Any]) -> None:
+    if kw["address"] not in (None, "local") and kw["ray_num_cpus"] is not None:  # ray.init: no num_cpus to join
+        raise ConfigError(f"ray_num_cpus={kw['ray_num_cpus']} with address={kw['address']!r}: ray_num_cpus sizes a "
+                          f"local cluster that the run starts itself; allowed: address None (a local cluster) or "
+                          f"ray_num_cpus None (the joined cluster has the CPUs its `ray start` gave it)")
     if kw["num_buffers"] > kw["num_samplers"]:  # sampler i feeds buffer i % num_buffers: none may stay empty
         raise ConfigError(f"num_buffers={kw['num_buffers']} is larger than num_samplers={kw['num_samplers']}; "
                           f"allowed: num_buffers <= num_samplers (each buffer is fed by its own samplers)")
