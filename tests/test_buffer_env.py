@@ -93,6 +93,19 @@ def test_buffer_warns_when_too_large(monkeypatch):
         rb.ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=1000)
 
 
+def test_add_batch_refuses_fields_of_the_wrong_shape():
+    buf = ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=10)
+    good = {"obs": np.zeros((4, 3)), "act": np.zeros((4, 1)), "rew": np.zeros(4), "obs2": np.zeros((4, 3)),
+            "done": np.zeros(4), "trunc": np.zeros(4)}
+    buf.add_batch(good)
+    for key, bad in (("obs", np.zeros((4, 1))), ("done", np.zeros(1)), ("rew", np.zeros((4, 1)))):
+        with pytest.raises(ValueError, match=rf"field '{key}' has shape .*allowed: \({4}"):
+            buf.add_batch({**good, key: bad})  # [4, 1] obs and length-1 done were broadcast silently
+    with pytest.raises(KeyError, match="no 'trunc'"):
+        buf.add_batch({k: v for k, v in good.items() if k != "trunc"})
+    assert len(buf) == 4
+
+
 def test_humanoid_million_fits_memory():
     buf = ReplayBuffer(obsv_dim=348, action_dim=17, buffer_max_size=1_000_000)
     assert buf.nbytes < 3.2 * 2**30  # about 2.9 GiB; np.empty commits pages only when written

@@ -282,6 +282,7 @@ def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch):
         train(kw)
     state = load_checkpoint(kw["save_folder"])
     assert state["iteration"] == 13 and state["buffer"]["buffers"][0]["size"] >= 200
+    assert state["sampler"]["restarts"] == 0  # the run's sampler_restarts count goes on after a resume
     monkeypatch.setattr(SAC, "local_update", original)
     out = train(parse_args({}, ["--resume", kw["save_folder"]]))
     assert out["iteration"] == 30
@@ -368,6 +369,18 @@ def test_actors_draw_their_own_random_streams(tmp_path):
                     assert not torch.equal(draws[a], draws[b]), (seed, a, b)
     finally:
         torch.set_num_threads(threads)
+
+
+def test_a_resume_into_smaller_buffers_names_the_key_in_the_driver():
+    """The buffer actor's own refusal reached the user as 300 characters of Ray's traceback preamble, naming the
+    per-actor share instead of the key that was set."""
+    from gops_dsacd.trainer.ray_support import RemoteBuffers
+
+    buffers = RemoteBuffers.__new__(RemoteBuffers)  # the check runs before any actor is called
+    buffers.actors, buffers.capacity, buffers.buffer_max_size = [None, None], 100, 200
+    with pytest.raises(ValueError, match=r"hold 160 transitions \(150 in one of its 2\), more than "
+                                         r"buffer_max_size=200 .*num_buffers=2.*allowed: buffer_max_size >= 300"):
+        buffers.load_state_dict({"buffers": [{"size": 150}, {"size": 10}]})
 
 
 def test_a_joined_cluster_short_of_cpus_warns_and_a_local_one_stops(monkeypatch):

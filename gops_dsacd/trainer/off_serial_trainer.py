@@ -123,6 +123,8 @@ class OffSerialTrainer:
         try:
             self.load_state(state)
         except (RuntimeError, KeyError, ValueError) as exc:  # shapes, networks or envs that are not the run's
+            cause = getattr(exc, "cause", None)  # a Ray actor's error: its own, not Ray's traceback preamble
+            exc = cause if isinstance(cause, Exception) else exc
             detail = " ".join(str(exc).split())[:300]
             raise ConfigError(f"--resume {folder!r}: its checkpoint does not load into what this config builds: "
                               f"{type(exc).__name__}: {detail}") from None

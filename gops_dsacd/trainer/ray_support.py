@@ -175,7 +175,7 @@ class RemoteSamplers:
         self.wait_until_idle()  # the caller routes nothing here: it drained the samplers before
         states = [_get_retrying(lambda a=a: a.state_dict.remote(), f"sampler actor {i}", SamplerActorLostError)
                   for i, a in enumerate(self.actors)]
-        return {"samplers": states, "total_steps": self.total_steps,
+        return {"samplers": states, "total_steps": self.total_steps, "restarts": self.restarts,
                 "finished_returns": list(self.finished_returns)}  # ended since the last log row: the next one's
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -187,6 +187,8 @@ class RemoteSamplers:
                              f"{len(self.actors)}; resume with the num_samplers of that run")
         ray.get([a.load_state_dict.remote(s) for a, s in zip(self.actors, state["samplers"])])
         self.total_steps = state["total_steps"]
+        # the run's count goes on (logged as sampler_restarts); each new actor has Ray's full restart budget again
+        self.restarts = state.get("restarts", 0)  # absent before 2026-12-23
         self.finished_returns = list(state.get("finished_returns", []))  # absent before 2026-12-20
 
     def close(self) -> None:
@@ -208,7 +210,9 @@ class RemoteBuffers:
     def __init__(self, kwargs: dict[str, Any], cfg: dict[str, Any], registries: dict[str, Any]):
         n = cfg["num_buffers"]
         # the buffers share buffer_max_size: more buffers hold the same number of transitions in all
-        per_buffer = {**kwargs, "buffer_max_size": math.ceil(kwargs["buffer_max_size"] / n)}
+        self.capacity = math.ceil(kwargs["buffer_max_size"] / n)
+        self.buffer_max_size = kwargs["buffer_max_size"]
+        per_buffer = {**kwargs, "buffer_max_size": self.capacity}
         cls = ray.remote(num_cpus=0, max_restarts=0)(BufferWorker)
         self.actors = [cls.remote(per_buffer, j, registries) for j in range(n)]
         self.sizes = [0] * n
@@ -268,6 +272,12 @@ class RemoteBuffers:
         if len(state["buffers"]) != len(self.actors):
             raise ValueError(f"the checkpoint holds {len(state['buffers'])} buffer states but num_buffers="
                              f"{len(self.actors)}; resume with the num_buffers of that run")
+        sizes = [s["size"] for s in state["buffers"]]
+        if max(sizes) > self.capacity:  # checked here: an actor's own error reaches the driver inside Ray's traceback
+            raise ValueError(f"the checkpoint's replay buffers hold {sum(sizes)} transitions ({max(sizes)} in one of "
+                             f"its {len(sizes)}), more than buffer_max_size={self.buffer_max_size} gives each of "
+                             f"num_buffers={len(sizes)} (ceil(buffer_max_size / num_buffers) = {self.capacity}); "
+                             f"allowed: buffer_max_size >= {max(sizes) * len(sizes)}")
         ray.get([a.load_state_dict.remote(s) for a, s in zip(self.actors, state["buffers"])])
         self.sizes = [s["size"] for s in state["buffers"]]
 

@@ -90,9 +90,12 @@ class RayTrainerBase(OffSerialTrainer):
         two rounds."""
         need = math.ceil(self.warm_size / self.num_buffers)
         self.buffers.poll(block=True)
+        warmed = False
         while min(self.buffers.sizes) < need and not (stop is not None and stop.requested):
             self._sample_round(None, random_action=True)
-        self._window.pop("sampler_time_ms", None)  # warm-up batches are not training samples
+            warmed = True
+        if warmed:  # warm-up batches are not training samples (a resume past the warm-up keeps its restored window)
+            self._window.pop("sampler_time_ms", None)
         self._batches, self._it0 = 0, self.iteration
         # a resumed run acts with the policy copy its samplers had, not with the newer networks
         self._publish_sampler_weights(self._resumed_sampler_weights)

@@ -55,7 +55,16 @@ class ReplayBuffer:
         return self.size
 
     def add_batch(self, batch: dict[str, np.ndarray]) -> None:
+        missing = [k for k in FIELDS if k not in batch]
+        if missing:
+            raise KeyError(f"add_batch: the batch has no {', '.join(map(repr, missing))}; a batch holds "
+                           f"{', '.join(FIELDS)}")
         n = len(batch["obs"])
+        for k in FIELDS:  # numpy would broadcast a [n, 1] or length-1 field into every row or column silently
+            want = (n,) + self.data[k].shape[1:]
+            if np.shape(batch[k]) != want:
+                raise ValueError(f"add_batch: field {k!r} has shape {np.shape(batch[k])}; allowed: {want} "
+                                 f"(n = {n} rows, as 'obs' has)")
         if n > self.max_size:  # keep only the newest ones
             batch = {k: v[-self.max_size:] for k, v in batch.items()}
             n = self.max_size
