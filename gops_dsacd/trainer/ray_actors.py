@@ -239,7 +239,11 @@ class BufferWorker:
         return len(self.buffer)
 
     def state_dict(self) -> dict[str, Any]:
-        return self.buffer.state_dict()
+        """The filled rows as numpy views: Ray puts them in its object store as they are and the driver maps them
+        from there without a copy (a torch tensor is pickled: a copy in the store and another in the driver)."""
+        state = self.buffer.state_dict()
+        state["data"] = {k: v.numpy() for k, v in state["data"].items()}
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.buffer.load_state_dict(state)

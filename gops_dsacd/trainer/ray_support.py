@@ -15,6 +15,7 @@ import warnings
 from typing import Any, Callable
 
 import ray
+import torch
 from ray.exceptions import ObjectLostError, RayActorError
 
 from gops_dsacd.trainer.ray_actors import (ActorLostError, BufferActorLostError, BufferWorker, EvaluatorWorker,
@@ -262,8 +263,15 @@ class RemoteBuffers:
         return sum(self.sizes)
 
     def state_dict(self) -> dict[str, Any]:
+        """Every buffer's rows as tensors over the read-only arrays that ray.get maps from the object store: the
+        checkpoint writes them without a copy in the driver (one copy of each buffer sits in the store meanwhile)."""
         self.poll(block=True)
-        return {"buffers": [self.get(a.state_dict.remote(), j) for j, a in enumerate(self.actors)]}
+        states = [self.get(a.state_dict.remote(), j) for j, a in enumerate(self.actors)]
+        with warnings.catch_warnings():  # torch warns that the arrays are not writable: they are only read
+            warnings.simplefilter("ignore", UserWarning)
+            for state in states:
+                state["data"] = {k: torch.from_numpy(v) for k, v in state["data"].items()}
+        return {"buffers": states}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if "buffers" not in state:
