@@ -16,7 +16,7 @@ from torch import nn
 from gops_dsacd.algorithm.base import ApproxContainerBase
 from gops_dsacd.create_pkg.create_env import register
 from gops_dsacd.train import train
-from gops_dsacd.trainer.evaluator.evaluator import (RELATIVE_BIAS_EPS, Evaluator, discounted_returns,
+from gops_dsacd.trainer.evaluator.evaluator import (Evaluator, discounted_returns,
                                                    effective_horizon, kept_steps)
 from gops_dsacd.utils.config import ConfigError, validate_config
 from tests.test_algorithms import make_alg
@@ -87,7 +87,7 @@ def expected(c: float, gamma: float, length: int, kept: int) -> dict[str, float]
     g = closed_form_returns(c, gamma, length)[:kept]
     q = 3.0 * np.arange(kept) + 1.0  # obs t of the step's state is t (the state before step t+1)
     err = q - g
-    return {"value_bias": err.mean(), "value_relative_bias": err.mean() / max(np.abs(g).mean(), RELATIVE_BIAS_EPS)}
+    return {"value_bias": err.mean(), "value_relative_bias": err.mean() / np.abs(g).mean()}
 
 
 # ---------------------------------------------------------------- the pieces
@@ -180,8 +180,41 @@ def test_the_relative_bias_is_a_ratio_of_means():
     out = value_bias([episode], OffBy(1.0), 0.99, 1.0, 459.0)
     assert out["value_bias"] == pytest.approx(0.1)
     assert out["value_relative_bias"] == pytest.approx(0.1 / np.abs(g).mean())
-    old = (0.1 / np.maximum(np.abs(g), RELATIVE_BIAS_EPS)).mean()  # what the old definition reported: 1.48
+    old = (0.1 / np.maximum(np.abs(g), 1e-6)).mean()  # what the old definition reported: 1.48
     assert old > 5 * out["value_relative_bias"]
+
+
+def test_returns_near_zero_omit_the_relative_bias():
+    """A sparse reward not yet reached: all-zero returns and a critic at 0.01 gave a relative bias of 9999.99."""
+    from gops_dsacd.trainer.evaluator.evaluator import value_bias
+
+    class Constant(KnownCritic):
+        def estimate_q(self, obs, act):
+            return torch.full((obs.shape[0],), self.scale)
+
+    for rew in (np.zeros(5), np.full(5, 1e-7)):
+        episode = {"obs": np.stack([np.arange(5), np.ones(5)], 1), "act": np.zeros((5, 1)), "rew": rew,
+                   "terminated": True, "truncated": False}
+        out = value_bias([episode], Constant(0.01), 0.99, 1.0, 459.0)
+        assert out["value_bias"] == pytest.approx(0.01, abs=1e-5) and out["value_bias_steps"] == 5
+        assert "value_relative_bias" not in out
+    out = value_bias([{**episode, "rew": np.full(5, 1e-4)}], Constant(0.01), 0.99, 1.0, 459.0)
+    assert 0 < out["value_relative_bias"] < 1e3  # mean |G| = 3e-4 >= 1e-3 * 0.01: kept
+
+
+def test_recording_the_value_bias_leaves_the_rng_stream_as_without():
+    """The Ray evaluator actor draws every evaluation from one stream; a sampling critic (DSAC-D's "sample_mean")
+    inside the value bias moved it, so record_value_bias changed later evaluations' returns."""
+    class Sampling(KnownCritic):
+        def estimate_q(self, obs, act):
+            return torch.randn(obs.shape[0])
+
+    states = []
+    for record in (True, False):
+        torch.manual_seed(0)
+        toy_evaluator(record_value_bias=record).run_evaluation(Sampling(1.0), 0)
+        states.append(torch.get_rng_state())
+    assert torch.equal(states[0], states[1])
 
 
 def test_no_kept_step_omits_the_keys_and_record_false_skips_the_critic():

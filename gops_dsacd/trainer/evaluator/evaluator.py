@@ -11,6 +11,9 @@ Value-estimation bias (the paper's Table II), recorded when `record_value_bias` 
     value_relative_bias = mean(Q_t - G_t) / mean(|G_t|)   (a ratio of means: the mean of per-step ratios scored a
                           perfect critic of a random return +0.32 on the mixture toy, and near-zero returns blew it up;
                           before 2026-12-23 it was that mean of ratios)
+                          It is omitted where mean(|G_t|) is below RELATIVE_BIAS_MIN_RETURN times mean(|Q_t|) (or
+                          zero): returns that near zero (a sparse reward not yet reached) make the ratio a number
+                          of thousands that says nothing.
     value_bias_steps    = the number of kept steps.
   A terminated episode keeps all its steps (its return is complete). A truncated one (time limit) misses the
   rewards after the cut; n = `bias_exclude_steps`, or when that is None the effective horizon
@@ -79,7 +82,7 @@ def episode_tail(env: Any, networks: Any, episode: dict[str, Any], deterministic
     return np.asarray(rewards, dtype=np.float64)
 
 
-RELATIVE_BIAS_EPS = 1e-6  # floor of mean |G_t| in the relative bias
+RELATIVE_BIAS_MIN_RETURN = 1e-3  # the relative bias is omitted where mean |G_t| < this * mean |Q_t| (or is 0)
 
 
 def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
@@ -135,9 +138,11 @@ def value_bias(episodes: list[dict[str, Any]], networks: Any, gamma: float, rewa
     if not errors:
         return {}
     err, g = np.concatenate(errors), np.concatenate(returns)
-    return {"value_bias": float(err.mean()),
-            "value_relative_bias": float(err.mean() / max(float(np.abs(g).mean()), RELATIVE_BIAS_EPS)),
-            "value_bias_steps": int(err.size)}
+    out = {"value_bias": float(err.mean()), "value_bias_steps": int(err.size)}
+    mean_abs_g, mean_abs_q = float(np.abs(g).mean()), float(np.abs(err + g).mean())
+    if mean_abs_g > 0.0 and mean_abs_g >= RELATIVE_BIAS_MIN_RETURN * mean_abs_q:
+        out["value_relative_bias"] = float(err.mean()) / mean_abs_g
+    return out
 
 
 class Evaluator:
@@ -177,8 +182,12 @@ class Evaluator:
                         ep["tail"] = episode_tail(self.env, networks, ep, self.deterministic,
                                                   int(self.bias_exclude_steps), device)
                 episodes.append(ep)
-            bias = (value_bias(episodes, networks, self.gamma, self.reward_scale, self.bias_exclude_steps, device)
-                    if self.record_value_bias else {})
+            bias = {}
+            if self.record_value_bias:  # on a forked RNG: a sampling critic (DSAC-D's "sample_mean") must not move
+                devices = [device] if torch.device(device).type == "cuda" else []  # the Ray evaluator's stream
+                with torch.random.fork_rng(devices=devices):
+                    bias = value_bias(episodes, networks, self.gamma, self.reward_scale, self.bias_exclude_steps,
+                                      device)
         finally:
             networks.train(was_training)
         returns = np.array([ep["rew"].sum() for ep in episodes])
