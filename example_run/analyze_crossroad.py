@@ -19,7 +19,7 @@ import os
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import run_cli
+from gops_dsacd.utils.cli import env_seed, run_cli
 from gops_dsacd.utils.policy_runner import load_policy
 
 ENV_ID = "veh_meeting_crossroad"
@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--runs", type=int, default=20, help="rollouts per style")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the policy's mode")
     p.add_argument("--transient", type=float, default=3.0, help="seconds left out of the steady-state error")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=env_seed, default=0,
                    help="run k of style j (in the order aggressive, normal, conservative) resets with seed + 1 + "
                         "j * runs + k")
     p.add_argument("--critic_samples", type=int, default=2000, help="samples of a diffusion critic")

@@ -25,7 +25,7 @@ import torch
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import run_cli
+from gops_dsacd.utils.cli import env_seed, run_cli
 from gops_dsacd.utils.policy_runner import find_apprfunc, load_policy, saved_iterations
 
 ENV_ID = "veh_meeting_static_obstacle"
@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--deterministic", action="store_true",
                    help="act(deterministic=True): a Gaussian policy's mean; a diffusion policy's chain without the "
                         "exploration noise (its chain still samples)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=env_seed, default=0)
     p.add_argument("--out", default=None, help="output folder")
     a = p.parse_args(argv)
     if a.runs < 1:

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from gops_dsacd.create_pkg.create_env import create_env
-from gops_dsacd.utils.cli import run_cli
+from gops_dsacd.utils.cli import env_seed, run_cli
 from gops_dsacd.utils.policy_runner import load_policy
 from gops_dsacd.utils.return_distribution import compare_at_state, plot_return_comparison, policy_acts_own_law
 
@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--max-steps", type=int, default=None,
                    help="rollout length cap (default: the n with gamma^n < 1e-3, 688 at gamma 0.99; the rollouts "
                         "run on through the env's time limit)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=env_seed, default=0)
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     try:

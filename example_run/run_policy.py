@@ -24,12 +24,15 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic mode")
     p.add_argument("--video", action="store_true", help="render episode 0 to a GIF (needs a renderer)")
     p.add_argument("--seed", type=int, default=None,
-                   help="episode k resets with seed + 10000 + k, as the evaluator's episodes do (default: the run's "
-                        "seed)")
+                   help="episode k resets with seed + 10000 + k, as the evaluator's episodes do, and seed + 10000 "
+                        "seeds a diffusion policy's chain noise (default: the run's seed, and the chain seeded as "
+                        "the serial trainer's evaluation of that network: its evaluation.csv returns come out again)")
     p.add_argument("--out", default=None, help="output folder")
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error(f"--episodes {a.episodes}: allowed: an integer >= 1")
+    if a.seed is not None and not 0 <= a.seed + 10_000 + a.episodes - 1 < 2 ** 32:  # env seeds seed + 10000 + k
+        p.error(f"--seed {a.seed}: allowed: an integer from -10000 to {2 ** 32 - 10_000 - a.episodes}")
     result = run_policy(a.folder, a.iteration, a.episodes, not a.stochastic, a.out, a.video, a.seed)
     print(f"{len(result['returns'])} episodes of {result['apprfunc']}: mean return {result['mean_return']:.2f}")
     for note in result["notes"]:

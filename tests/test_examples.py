@@ -66,6 +66,25 @@ def test_policy_runner_writes_plots_and_csv(tmp_path, small_kwargs):
         run["main"]([folder, "--iteration", "last"])
 
 
+def test_policy_runner_gives_the_evaluation_returns_of_a_diffusion_policy_again(small_kwargs):
+    """A diffusion policy's chain samples when it acts deterministically: the runner seeded it otherwise than the
+    trainer's evaluation, so run_policy printed -370.1 for a network evaluation.csv logs at -350.1."""
+    import csv
+
+    from gops_dsacd.train import train
+    from gops_dsacd.utils.policy_runner import run_policy
+
+    kw = small_kwargs("DACER", max_iteration=20, eval_interval=10, num_eval_episode=2, max_episode_steps=30,
+                      policy_num_steps=3, entropy_num_samples=20, apprfunc_save_interval=10)
+    folder = train(kw)["save_folder"]
+    with open(os.path.join(folder, "evaluation.csv")) as f:
+        logged = {int(r["iteration"]): float(r["TAR"]) for r in csv.DictReader(f)}
+    for iteration in (10, 20):
+        out = run_policy(folder, iteration, episodes=2)
+        assert out["mean_return"] == pytest.approx(logged[iteration], rel=1e-6), iteration
+    assert run_policy(folder, 20, episodes=2, seed=5)["mean_return"] != pytest.approx(logged[20], rel=1e-6)
+
+
 def _fake_run(folder, reward_scale, q_means):
     os.makedirs(folder)
     with open(os.path.join(folder, "config.json"), "w") as f:

@@ -220,6 +220,18 @@ def positive_int(text: str) -> int:
     return value
 
 
+def env_seed(text: str) -> int:
+    """argparse type of the example_run scripts' --seed: an integer gymnasium takes as a reset seed, 0 to
+    2**32 - 1 (a negative one failed deep in gymnasium with an error that named no option)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= value < 2 ** 32:
+        raise argparse.ArgumentTypeError(f"{value}: allowed: an integer from 0 to 2**32 - 1")
+    return value
+
+
 def run_cli(main: Callable[[], Any]) -> Any:
     """Run an example_run script's main: a wrong folder, iteration or value exits with one line naming it (the
     messages say what is allowed), not a traceback."""

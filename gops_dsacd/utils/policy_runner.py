@@ -91,7 +91,11 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": "rgb_array" if video else None})
     base_seed = (args.get("seed", 0) if seed is None else seed) + EVAL_SEED_OFFSET
     returns, notes = [], []
-    torch.manual_seed(base_seed)  # a diffusion policy's chain samples even in deterministic mode: --seed seeds it
+    # A diffusion policy's chain samples even in deterministic mode. Without `seed` the chain is seeded as the serial
+    # trainer seeds the evaluation of this network's iteration, so its evaluation.csv episodes come out again.
+    trained = re.search(r"apprfunc_(\d+)(?:_opt)?\.pkl$", path)
+    torch.manual_seed(base_seed if seed is not None or trained is None
+                      else int(args.get("seed", 0)) * 2 ** 32 + int(trained.group(1)))
     for k in range(episodes):
         rng = torch.get_rng_state()
         try:
