@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> dict:
                                 + ("_stochastic" if a.stochastic else ""))  # the two modes must not overwrite
     os.makedirs(out, exist_ok=True)
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
+    analysis.check_transient(env, a.transient)
     policy = analysis.network_policy(alg.networks, not a.stochastic)
     result = analysis.crossroad_runs(env, policy, a.runs, a.seed, a.transient, float(args.get("gamma", 0.99)))
     style_probs = env.unwrapped.style_probs

@@ -1,7 +1,7 @@
 """Fresh episodes of a policy trained on either vehicle scenario: randomised starts (and, on the crossroads, drawn
-styles) from seeds that no training or evaluation used (50 000 onwards by default); return, collisions, off road,
-and the steady-state lateral error (mean |lateral offset| after --transient seconds, over the runs without
-collision; on the static obstacle it includes the pass itself).
+styles) from seeds 50 000 onwards by default (above those training and evaluation reset with: analysis.FRESH_SEED);
+return, collisions, off road, and the steady-state lateral error (mean |lateral offset| after --transient seconds,
+over the runs without collision; on the static obstacle it includes the pass itself).
 
     python example_run/evaluate_vehicle_episodes.py results/veh_meeting_crossroad/DSACD_<time> --episodes 90
     python example_run/evaluate_vehicle_episodes.py <folder> --iteration last --stochastic
@@ -58,6 +58,7 @@ def main(argv: list[str] | None = None) -> dict:
         env = create_env(**{**args, "env_kwargs": env_kwargs, "reward_scale": 1.0, "render_mode": None})
     except (TypeError, ValueError) as e:  # an unknown keyword or a bad value, named by the env
         raise SystemExit(f"--env_kwargs {a.env_kwargs}: {e}") from None
+    analysis.check_transient(env, a.transient)
     result = analysis.fresh_episodes(env, analysis.network_policy(alg.networks, not a.stochastic), a.episodes, a.seed,
                                      a.transient)
     mode = "stochastic" if a.stochastic else "deterministic"

@@ -4,7 +4,9 @@
         --reward_units --smooth 5 --hline 0 --out q_mean.png
 
 --reward_units divides each run's values by its reward_scale (config.json): TD3's, SAC's and DSAC-T's critics learn
-scaled returns; a DVN's q_mean is in the env's (scaled) reward units too. Prints the last value of each run.
+scaled returns; a DVN's q_mean is in the env's (scaled) reward units too. It applies to the critic-value columns
+only (REWARD_UNIT_COLUMNS: q_mean, q_std, target_q_mean, target_q_std, z_mean, z_std, mean_std1, mean_std2);
+train_return is in reward units already and the others are no returns. Prints the last value of each run.
 """
 from __future__ import annotations
 
@@ -16,6 +18,11 @@ import numpy as np
 
 from gops_dsacd.utils.cli import run_cli
 from gops_dsacd.utils.plot import plot_curves, read_csv
+
+
+# the train_log.csv columns that hold critic values in the training envs' scaled reward units
+REWARD_UNIT_COLUMNS = ("q_mean", "q_std", "target_q_mean", "target_q_std", "z_mean", "z_std", "mean_std1",
+                       "mean_std2")
 
 
 def log_column(folder: str, column: str, reward_units: bool = False,
@@ -38,6 +45,9 @@ def log_column(folder: str, column: str, reward_units: bool = False,
         raise ValueError(f"column {column!r} is not in {path}; its columns: {', '.join(names)}")
     if smooth < 1:
         raise ValueError(f"smooth={smooth}; allowed: an integer >= 1")
+    if reward_units and column not in REWARD_UNIT_COLUMNS:  # train_return is unscaled already: it was divided again
+        raise ValueError(f"--reward_units with column {column!r}: it holds no critic value in scaled reward units; "
+                         f"allowed: {', '.join(REWARD_UNIT_COLUMNS)}")
     xs = np.array([r["iteration"] for r in rows if column in r])
     ys = np.array([r[column] for r in rows if column in r])
     if reward_units:

@@ -5,7 +5,8 @@
 
 Writes into <folder>/run_<network>/ (with --stochastic run_<network>_stochastic/; or
 --out): returns.csv/png, episode_<k>_states.csv,
-episode_<k>_actions.csv, states.png, actions.png and, with --video where the env can render, episode_0.gif.
+episode_<k>_actions.csv (act_<i>: the networks' action in [-1, 1]; env_act_<i>: what the env received, in its own
+units), states.png, actions.png and, with --video where the env can render, episode_0.gif.
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.
 """
 from __future__ import annotations

@@ -1,4 +1,5 @@
 """Every example_train script runs two iterations with command-line overrides; example_run runs a trained folder."""
+import csv
 import glob
 import os
 import runpy
@@ -53,6 +54,9 @@ def test_policy_runner_writes_plots_and_csv(tmp_path, small_kwargs):
         assert (tmp_path / "out" / name).is_file(), name
     with open(tmp_path / "out" / "episode_0_states.csv") as f:
         assert len(f.readlines()) == 201  # header + Pendulum's 200 steps
+    with open(tmp_path / "out" / "episode_0_actions.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert all(float(r["env_act_0"]) == pytest.approx(2.0 * float(r["act_0"]), abs=1e-5) for r in rows)  # [-2, 2]
     with pytest.raises(FileNotFoundError, match="saved iterations"):
         run["main"]([folder, "--iteration", "999"])
     assert (tmp_path / "out" / "returns.csv").read_text().splitlines()[1].startswith("0,")  # an integer episode
@@ -85,6 +89,15 @@ def test_policy_runner_gives_the_evaluation_returns_of_a_diffusion_policy_again(
     assert run_policy(folder, 20, episodes=2, seed=5)["mean_return"] != pytest.approx(logged[20], rel=1e-6)
 
 
+def test_best_network_of_the_highest_iteration_when_a_crash_left_two(tmp_path):
+    from gops_dsacd.utils.policy_runner import find_apprfunc
+
+    (tmp_path / "apprfunc").mkdir()
+    for name in ("apprfunc_12_opt.pkl", "apprfunc_3_opt.pkl", "apprfunc_20.pkl"):
+        (tmp_path / "apprfunc" / name).write_bytes(b"")
+    assert find_apprfunc(str(tmp_path), "best").endswith("apprfunc_12_opt.pkl")
+
+
 def _fake_run(folder, reward_scale, q_means):
     os.makedirs(folder)
     with open(os.path.join(folder, "config.json"), "w") as f:
@@ -111,6 +124,9 @@ def test_train_log_plot_compares_runs_in_reward_units(tmp_path):
     assert list(smoothed) == [-40.0, -30.0, -15.0, 5.0]  # trailing means over 2 rows, the first over 1
     with pytest.raises(ValueError, match="'q_max' is not in .*its columns: iteration, loss_critic, q_mean"):
         plot["main"]([str(tmp_path / "a"), "--column", "q_max", "--out", png])
+    with pytest.raises(ValueError, match="--reward_units with column 'loss_critic'.*allowed: q_mean"):
+        plot["main"]([str(tmp_path / "b"), "--column", "loss_critic", "--reward_units", "--out", png])  # (and
+    # train_return, in reward units already, was divided again)
     with pytest.raises(ValueError, match="--label given 2 times for 1 folders"):
         plot["main"]([str(tmp_path / "a"), "--label", "x", "--label", "y", "--out", png])
     with pytest.raises(FileNotFoundError, match="train_log.csv does not exist: give results folders"):

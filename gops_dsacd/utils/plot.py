@@ -9,6 +9,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 
 def read_csv(path: str) -> list[dict[str, float]]:
@@ -43,6 +45,23 @@ def plot_series(series: Sequence[Sequence[float]], labels: Sequence[str], png: s
                 title: str = "") -> str:
     """One line per series against its index (e.g. each state or action dimension over an episode)."""
     return plot_curves([(label, range(len(ys)), ys) for ys, label in zip(series, labels)], png, xlabel, ylabel, title)
+
+
+def plot_episode_returns(returns: Sequence[float], png: str, title: str = "") -> str:
+    """One bar per episode (episodes are not a continuum: no line between them), integer ticks."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.bar(range(len(returns)), returns, color="tab:blue")
+    ax.axhline(float(np.mean(returns)), color="k", lw=0.8, ls="--", label=f"mean {np.mean(returns):.2f}")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("episode")
+    ax.set_ylabel("return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png
 
 
 def plot_curves(curves: Sequence[tuple[str, Sequence[float], Sequence[float]]], png: str, xlabel: str, ylabel: str,

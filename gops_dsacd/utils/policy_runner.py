@@ -13,8 +13,9 @@ import torch
 from gops_dsacd.create_pkg.create_alg import create_alg
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.trainer.evaluator.evaluator import EVAL_SEED_OFFSET, run_episode
+from gops_dsacd.utils.common import scale_action
 from gops_dsacd.utils.init_args import load_config
-from gops_dsacd.utils.plot import plot_series
+from gops_dsacd.utils.plot import plot_episode_returns, plot_series
 
 
 def _numbered(files: list[str]) -> dict[int, str]:
@@ -28,14 +29,15 @@ def saved_iterations(folder: str) -> list[int]:
 
 
 def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
-    """The .pkl of `iteration`: a number, "best" (the *_opt.pkl) or "last"."""
+    """The .pkl of `iteration`: a number, "best" (the *_opt.pkl; of the highest iteration if a crash between
+    writing a new best file and deleting the old left two) or "last"."""
     files = glob.glob(os.path.join(folder, "apprfunc", "apprfunc_*.pkl"))
     if not files:
         raise FileNotFoundError(f"no apprfunc/apprfunc_*.pkl in {folder!r}")
     if iteration == "best":
-        best = [f for f in files if f.endswith("_opt.pkl")]
+        best = {int(m.group(1)): f for f in files if (m := re.search(r"apprfunc_(\d+)_opt\.pkl$", f))}
         if best:
-            return best[0]
+            return best[max(best)]
         iteration = "last"
     numbered = _numbered(files)
     if iteration == "last":
@@ -109,10 +111,13 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
             ep = run_episode(env, alg.networks, deterministic, base_seed + k)
         returns.append(float(ep["rew"].sum()))
         obs_cols = [f"obs_{i}" for i in range(ep["obs"].shape[1])]
-        act_cols = [f"act_{i}" for i in range(ep["act"].shape[1])]
+        act_cols = [f"act_{i}" for i in range(ep["act"].shape[1])]  # the networks' actions, in [-1, 1]
+        env_act = scale_action(np.clip(ep["act"], -1.0, 1.0), np.asarray(args["action_low_limit"]),
+                               np.asarray(args["action_high_limit"]))  # what the env received (its units)
         _write_csv(os.path.join(out_dir, f"episode_{k}_states.csv"), obs_cols, ep["obs"])
-        _write_csv(os.path.join(out_dir, f"episode_{k}_actions.csv"), act_cols + ["reward"],
-                   np.column_stack([ep["act"], ep["rew"]]))
+        _write_csv(os.path.join(out_dir, f"episode_{k}_actions.csv"),
+                   act_cols + [f"env_act_{i}" for i in range(env_act.shape[1])] + ["reward"],
+                   np.column_stack([ep["act"], env_act, ep["rew"]]))
         if k == 0:
             plot_series(ep["obs"].T, obs_cols, os.path.join(out_dir, "states.png"), "step", "observation",
                         f"{args['algorithm']} on {args['env_id']}: states of episode 0")
@@ -123,7 +128,8 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
                 save_gif(ep["frames"], os.path.join(out_dir, "episode_0.gif"), fps=fps)
     env.close()
     _write_csv(os.path.join(out_dir, "returns.csv"), ["episode", "return"], [[k, r] for k, r in enumerate(returns)])
-    plot_series([returns], ["return"], os.path.join(out_dir, "returns.png"), "episode", "return",
-                f"{args['algorithm']} on {args['env_id']} ({'deterministic' if deterministic else 'stochastic'})")
+    mode = "deterministic" if deterministic else "stochastic"
+    plot_episode_returns(returns, os.path.join(out_dir, "returns.png"),
+                         f"{args['algorithm']} on {args['env_id']} ({mode})")
     return {"returns": returns, "mean_return": float(np.mean(returns)), "apprfunc": path, "out_dir": out_dir,
             "notes": notes}

@@ -139,7 +139,24 @@ def write_csv(path: str, header: Sequence[str], rows: Sequence[Sequence[Any]]) -
     return path
 
 
-FRESH_SEED = 50_000  # episode seeds from here: above every seed training (seed + k) and evaluation use
+# episode seeds from here: above the reset seeds of training (run seed + k) and evaluation (run seed + 10 000 + k)
+# for run seeds below 40 000; the samplers' later resets draw seeds at random, so an overlap is unlikely, not excluded
+FRESH_SEED = 50_000
+
+
+def check_transient(env: Any, transient_s: float) -> None:
+    """A transient as long as the episodes leaves no step for the steady-state error: every run's would be NaN."""
+    steps, wrapper = None, env
+    while steps is None and wrapper is not None:  # the factory-built env has no spec: its TimeLimit says it
+        steps = getattr(wrapper, "_max_episode_steps", None)
+        wrapper = getattr(wrapper, "env", None)
+    if steps is None:
+        return
+    duration = steps * float(env.unwrapped.dt)
+    if transient_s >= duration:
+        raise ValueError(f"--transient {transient_s:g}: the episodes last {duration:g} s ({steps} steps of "
+                         f"{float(env.unwrapped.dt):g} s), so no step would be left for the steady-state error; "
+                         f"allowed: seconds from 0 to below {duration:g}")
 
 
 def steady_lateral_error(run: dict[str, Any], transient_s: float = 3.0) -> float:
