@@ -219,7 +219,9 @@ def test_async_dsact_improves_past_random_and_survives_a_killed_sampler(cluster,
     assert returns[0] < -900 and max(returns[-3:]) > -600, returns
 
 
-@pytest.mark.parametrize("kill_at, kept", [(25, 20), (19, 10)])
+# (25, 20), a loss between checkpoints, is marked slow (13 s here): (19, 10), a loss while a checkpoint is gathered,
+# is the harder case and stays in the default suite
+@pytest.mark.parametrize("kill_at, kept", [pytest.param(25, 20, marks=pytest.mark.slow), (19, 10)])
 def test_lost_buffer_stops_cleanly_and_keeps_the_last_checkpoint(cluster, tmp_path, monkeypatch, kill_at, kept):
     # kill_at 19: the buffer is lost while the checkpoint of iteration 20 is being gathered; the one of 10 stays
     from gops_dsacd.trainer.off_async_trainer import OffAsyncTrainer
