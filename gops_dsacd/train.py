@@ -81,6 +81,8 @@ def build(args: dict[str, Any]) -> Any:
     alg = create_alg(**args)
     # config.json also records the network arguments left to defaults, so the run rebuilds even if a default changes
     args = {**args, **{k: v for k, v in getattr(alg, "network_args", {}).items() if k not in args}}
+    if "gamma" not in args and isinstance(getattr(alg, "gamma", None), float):  # the evaluator's value bias and
+        args["gamma"] = alg.gamma  # the analysis tools discount with it: a plugin's own default, not 0.99
     warn_unread_keys(given, alg, args)
     if "resume_from" not in args:  # a resumed run loads its checkpoint's networks: the warm start file may be gone
         check_initial_networks(alg, args.get("ini_network_dir"))

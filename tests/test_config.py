@@ -480,6 +480,31 @@ def test_yaml_merge_keys_still_work_and_a_missing_dependency_is_not_blamed_on_th
         registry.get("x")  # the module exists: its own import error, not "registered as ... but there is no module"
 
 
+def test_an_algorithm_s_own_default_gamma_reaches_the_evaluator_and_config_json(tmp_path):
+    """The value bias (and the analysis tools) read gamma from the config, 0.99 where it is absent: a plugin
+    algorithm with another default discount had its bias computed with 0.99."""
+    from gops_dsacd.algorithm.sac import SAC
+    from gops_dsacd.create_pkg import create_alg
+    from gops_dsacd.train import build
+    from tests.conftest import pendulum_kwargs
+
+    class FarSightedSAC(SAC):
+        def __init__(self, **kwargs):
+            super().__init__(**{"gamma": 0.9, **kwargs})
+
+    create_alg.register("TEST_FAR_SAC", FarSightedSAC, overwrite=True)
+    kw = pendulum_kwargs("TEST_FAR_SAC", str(tmp_path / "run"), value_func_name="ActionValue")
+    assert "gamma" not in kw
+    trainer = build(kw)
+    try:
+        assert trainer.evaluator.gamma == 0.9
+        with open(os.path.join(kw["save_folder"], "config.json")) as f:
+            assert json.load(f)["gamma"] == 0.9
+    finally:
+        trainer.log.close()
+        trainer._close()
+
+
 def test_plugins_are_imported_before_the_checks_and_when_a_run_is_rebuilt(tmp_path, monkeypatch):
     """A run's own register() calls live in a module named by `plugins`: config.json then rebuilds the run in a new
     process (resume, --config, example_run), where the names were unknown before."""
