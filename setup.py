@@ -8,7 +8,7 @@ setup(
     python_requires=">=3.10",
     # torch is left open on purpose: install torch==2.13.0 (CPU) first on a CPU machine, see README
     install_requires=[
-        "torch>=2.1",
+        "torch>=2.4",  # fused Adam on CPU parameters (the optimizers are built before .to(device))
         "gymnasium[mujoco]>=1.0",
         "numpy>=1.24",
         "scikit-learn>=1.3",

@@ -331,3 +331,18 @@ def test_a_batch_with_reward_or_done_columns_is_refused(algorithm: str) -> None:
         batch[key] = batch[key].unsqueeze(1)
         with pytest.raises(ValueError, match=r"allowed: shape \(64,\) each"):
             alg.local_update(batch, 0)
+
+
+def test_a_checkpoint_of_another_auto_alpha_is_named_and_default_distribution_is_the_tanh_gaussian():
+    """Resuming with auto_alpha turned on failed with a bare KeyError: 'alpha'; turned off it loaded silently and
+    dropped the learned alpha. policy_act_distribution="default", which the config allows, was refused by SAC."""
+    fixed, tuned = make_alg("SAC", auto_alpha=False), make_alg("SAC")
+    for src, dst in ((fixed, tuned), (tuned, fixed)):
+        with pytest.raises(ValueError, match=r"the checkpoint holds the optimizers .* but this config builds .*"
+                                             r"was auto_alpha changed"):
+            dst.load_checkpoint_state(src.checkpoint_state())
+    for algorithm in ("SAC", "DSACT"):
+        alg = make_alg(algorithm, policy_act_distribution="default")
+        assert alg.networks.action_distribution_cls.__name__ == "TanhGaussDistribution"
+    from gops_dsacd.utils.cli import RESUME_FIXED_KEYS
+    assert {"auto_alpha", "policy_act_distribution"} <= set(RESUME_FIXED_KEYS)

@@ -29,6 +29,11 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "DSACT": ("DSACT", {}),
     "DSACT, DiffusionNet": ("DSACT", DIFFUSION_POLICY),
     "DACER": ("DACER", DIFFUSION_POLICY),
+    # a fixed alpha: the regulator's estimate and target keys counted as read and changed nothing
+    "DACER, fixed alpha": ("DACER", {**DIFFUSION_POLICY, "auto_alpha": False}),
+    "DSACD, fixed alpha, constant bonus": ("DSACD", {**DIFFUSION_POLICY, "value_num_steps": 3,
+                                                      "value_hidden_activation": "mish", "auto_alpha": False,
+                                                      "alpha": 0.05, "target_entropy_term": "constant"}),
     "DSACD": ("DSACD", {**DIFFUSION_POLICY, "value_num_steps": 3, "value_hidden_activation": "mish"}),
 }
 # A valid value, away from the default, for every algorithm key (extra keys it needs in the second entry)
@@ -38,7 +43,7 @@ ALTERNATIVE: dict[str, Any] = {
     "policy_hidden_sizes": [5], "policy_hidden_activation": "tanh", "policy_output_activation": "tanh",
     "policy_min_log_std": 0.2, "policy_max_log_std": -0.5, "policy_std_type": "parameter",
     "value_learning_rate": 0.02, "policy_learning_rate": 0.02, "alpha_learning_rate": 0.3, "gamma": 0.5, "tau": 0.3,
-    "tau_b": 0.4, "auto_alpha": False, "alpha": 0.7, "target_entropy": 3.0, "delay_update": 3,
+    "tau_b": 0.4, "auto_alpha": (False, True), "alpha": 0.7, "target_entropy": 3.0, "delay_update": 3,
     "policy_update_start": 1, "next_action_policy": ("online", "target", "target_noisy"), "explore_noise_std": 0.5,
     "target_noise_std": 0.6,
     "target_noise_clip": 0.05, "delay_alpha_update": 2, "entropy_num_samples": 7, "entropy_num_components": 2,
@@ -48,7 +53,7 @@ ALTERNATIVE: dict[str, Any] = {
     "value_mean_head_popart": True, "value_chain_target": "residual", "value_mean_samples": 3, "value_ddim_steps": 2,
     "value_sample_clip": 0.5, "value_norm_source": "target", "value_target_statistics": "copy",
     "value_mean_head_target": "sample", "target_selection": "min_shared_noise", "bounded_target": True,
-    "target_entropy_term": "constant", "actor_loss": "weighted_denoising", "actor_candidates": 3,
+    "target_entropy_term": ("constant", "none"), "actor_loss": "weighted_denoising", "actor_candidates": 3,
     "actor_uniform_candidates": 5, "actor_weight_temperature": 3.0, "mirror_target_policy": True,
     "actor_weight_scale": "batch", "actor_entropy_weight": 0.5, "actor_entropy_samples": 3,
     "actor_entropy_bandwidth": 0.3, "policy_clip_gradient": "inward", "value_compile_loss": True,

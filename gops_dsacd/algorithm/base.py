@@ -51,6 +51,9 @@ class ApproxContainerBase(nn.Module):
         return [p for group in self.optimizers[name].param_groups for p in group["params"]]
 
 
+STAT_RULE_NAMES = ("ema", "count", "min", "max", "newest")
+
+
 class AlgorithmBase(ABC):
     networks: ApproxContainerBase
     # The algorithm keys (config.KEYS with algorithm_key) that this instance and its networks read and that have an
@@ -63,6 +66,12 @@ class AlgorithmBase(ABC):
     # STAT_UNSET: the value that means "no estimate yet" (the first batch sets it).
     STAT_RULES: dict[str, str] = {}
     STAT_UNSET: dict[str, float] = {}
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        bad = {k: v for k, v in cls.STAT_RULES.items() if v not in STAT_RULE_NAMES}
+        if bad:  # an unknown rule fell back to "ema" silently
+            raise TypeError(f"{cls.__name__}.STAT_RULES {bad}; allowed rules: {', '.join(STAT_RULE_NAMES)}")
 
     @abstractmethod
     def compute_gradients(self, data: Batch, iteration: int) -> tuple[dict[str, float], dict[str, torch.Tensor]]:
@@ -108,7 +117,7 @@ class AlgorithmBase(ABC):
     def remote_update(self, update_info: dict[str, Any]) -> None:
         self.zero_grad()
         for name, grads in update_info["grads"].items():
-            for p, g in zip(self.networks.optimized_parameters(name), grads):
+            for p, g in zip(self.networks.optimized_parameters(name), grads, strict=True):
                 p.grad = None if g is None else g.to(p.device).clone()
         stats = update_info["stats"]
         if "stats_before" in update_info:
@@ -157,6 +166,10 @@ class AlgorithmBase(ABC):
         """Networks and optimizer moments from a checkpoint. The learning rates stay those this algorithm was built
         with: a resumed run's config (with its command-line overrides) says which rates it uses, and Adam's
         load_state_dict would otherwise bring back the checkpoint's."""
+        saved, built = sorted(state["optimizers"]), sorted(self.networks.optimizers)
+        if saved != built:  # e.g. auto_alpha changed: alpha's optimizer (and its learned log alpha) in one, not both
+            raise ValueError(f"the checkpoint holds the optimizers {saved} but this config builds {built} (was "
+                             f"auto_alpha changed? a resume keeps the run's auto_alpha)")
         self.networks.load_state_dict(state["networks"])
         for k, opt in self.networks.optimizers.items():
             rates = [group["lr"] for group in opt.param_groups]

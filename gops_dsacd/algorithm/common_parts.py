@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from gops_dsacd.algorithm.base import AlgorithmBase, ApproxContainerBase
-from gops_dsacd.algorithm.entropy_regulator import EntropyRegulator
+from gops_dsacd.algorithm.entropy_regulator import NOISE_KEYS, EntropyRegulator
 from gops_dsacd.create_pkg.create_apprfunc import (APPRFUNC_REGISTRY, create_apprfunc, get_apprfunc_dict,
                                                   network_config_keys)
 from gops_dsacd.utils.act_distribution import get_distribution_cls
@@ -112,7 +112,10 @@ class StochasticActorTwinCritic(ActorTwinCritic):
         if auto_alpha:
             self.optimizers["alpha"] = torch.optim.Adam([self.log_alpha], lr=kwargs.get("alpha_learning_rate", alpha_lr))
         self.keys_read |= {"auto_alpha", "alpha"} | ({"alpha_learning_rate"} if auto_alpha else set())
-        self.keys_read |= {"policy_act_distribution"} if self.policy_has_log_prob else self.regulator.keys_read
+        if self.policy_has_log_prob:
+            self.keys_read |= {"policy_act_distribution"}
+        else:  # a fixed alpha reads only the noise scale of the regulator's keys (no estimate, no target)
+            self.keys_read |= self.regulator.keys_read if auto_alpha else NOISE_KEYS
 
     def load_state_dict(self, state_dict: Any, strict: bool = True, assign: bool = False) -> Any:
         """nn.Module's, except that a fixed alpha (auto_alpha False) stays the configured one: networks saved by a
@@ -167,9 +170,10 @@ def require_networks(algorithm: str, kwargs: dict[str, Any], value: tuple[str, .
             raise ValueError(f"{algorithm} takes as {key}_func_type/{key}_func_name {wanted}; got {name!r}, "
                              f"{ROLES[role][0] if role in ROLES else role}")
         if role == "stochastic_policy":
-            dist = kwargs.get("policy_act_distribution", "TanhGaussDistribution")
+            dist = kwargs.get("policy_act_distribution", "default")
+            dist = "TanhGaussDistribution" if dist == "default" else dist  # the stochastic actors' own default
             if dist not in LOG_PROB_DISTRIBUTIONS:
-                raise ValueError(f"{algorithm} with a Gaussian policy needs policy_act_distribution in "
+                raise ValueError(f"{algorithm} with a Gaussian policy needs policy_act_distribution in default, "
                                  f"{', '.join(LOG_PROB_DISTRIBUTIONS)}; got {dist!r}")
             if dist == "GaussDistribution":
                 warnings.warn(f"{algorithm} with policy_act_distribution='GaussDistribution': its samples are not "

@@ -35,6 +35,7 @@ import torch
 from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
                                                at_bound_fraction, network_role, policy_has_log_prob,
                                                refuse_actor_entropy_weight, to_floats)
+from gops_dsacd.algorithm.entropy_regulator import ESTIMATE_KEYS
 from gops_dsacd.utils.distributional import ema_of_mean
 
 DSACD_DEFAULTS: dict[str, Any] = {
@@ -89,6 +90,8 @@ class DSACD(DelayedActorCriticAlgorithm):
         self.setup_actor_loss(kwargs)
         self.keys_read |= {"tau_b", "target_selection", "bounded_target", "target_entropy_term", "value_norm_source",
                            "value_mean_head_target", "value_target_statistics"}
+        if self.target_entropy_term == "constant":  # estimated on the regulator's schedule, also with a fixed alpha
+            self.keys_read |= ESTIMATE_KEYS
         for key, value, allowed in (("target_selection", self.target_selection, ("lower_mean", "min_shared_noise")),
                                     ("target_entropy_term", self.target_entropy_term, ("none", "constant")),
                                     ("value_norm_source", self.norm_source, ("reward", "target")),

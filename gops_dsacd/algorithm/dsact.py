@@ -10,7 +10,8 @@ A policy without a log-density (DiffusionNet, by kwargs) drops every log pi term
 (algorithm/entropy_regulator.py): that combination is DACER (algorithm/dacer.py).
 Critics step every update; policy, alpha and the Polyak targets (q1, q2, policy) every `delay_update` updates (2).
 b_1, b_2 are buffers `mean_std1`, `mean_std2` (-1 = not set yet); they are returned as stats, so that an update
-computed in another process stores exactly the value its loss used.
+computed in another process stores the value its loss used (serial and sync trainers), or its step added to the
+driver's current value where other learners moved it on in between (the async trainer: merge_stale_stats).
 """
 from __future__ import annotations
 

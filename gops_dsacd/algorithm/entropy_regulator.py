@@ -17,6 +17,10 @@ import torch
 from gops_dsacd.utils.gmm_entropy import GMMWorkspace, gmm_entropy
 
 
+NOISE_KEYS = {"explore_noise_scale"}  # what a fixed alpha still reads: the exploration noise's scale
+ESTIMATE_KEYS = {"delay_alpha_update", "entropy_num_samples", "entropy_num_components"}  # the estimate and its schedule
+
+
 class EntropyRegulator:
     def __init__(self, kwargs: dict[str, Any]) -> None:
         self.delay_alpha_update = kwargs.get("delay_alpha_update", 10_000)
@@ -27,7 +31,8 @@ class EntropyRegulator:
         scale = kwargs.get("target_entropy_scale", 0.9)
         self.target_entropy = -scale * kwargs["action_dim"] if given is None else float(given)
         self.keys_read = {"delay_alpha_update", "entropy_num_samples", "entropy_num_components", "explore_noise_scale",
-                          "target_entropy", "target_entropy_scale"}
+                          "target_entropy", "target_entropy_scale"}  # with auto_alpha; a fixed alpha: NOISE_KEYS
+        # only (and ESTIMATE_KEYS where the entropy is still estimated: DSAC-D's "constant" target term)
         self.gmm_workspace = GMMWorkspace()  # the fit's scratch memory, reused from one estimate to the next
         if self.num_samples < self.num_components:
             raise ValueError(f"entropy_num_samples={self.num_samples} must be at least "

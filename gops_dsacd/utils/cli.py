@@ -165,7 +165,11 @@ _NETWORK_KEYS = ("func_type", "func_name", "hidden_sizes", "hidden_activation", 
                  "mean_estimator", "mean_head_body", "chain_target", "norm_mode", "std_type", "sampling_variance")
 # seed: the RNG states come from the checkpoint, but the evaluation episodes are seeded from it, so a new seed
 # would make the later evaluation rows incomparable with the earlier ones
+# auto_alpha: the checkpoint holds alpha's optimizer or not (turned on, the resume failed with a bare KeyError;
+# turned off, alpha went back to its initial value silently); policy_act_distribution: the policy's outputs were
+# learned as pre-tanh means or as actions
 RESUME_FIXED_KEYS = tuple(k for k in ("algorithm", "env_id", "env_kwargs", "vector_env_num", "reward_scale", "seed",
+                                      "auto_alpha", "policy_act_distribution",
                                       "trainer", "num_samplers", "num_buffers", "num_algs",  # the Ray actors' states
                                       *(f"{net}_{k}" for net in ("value", "policy") for k in _NETWORK_KEYS))
                           if k in KEYS)

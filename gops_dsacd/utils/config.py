@@ -115,7 +115,8 @@ register_keys({
     "tau_b": _spec("float", optional=True, **UNIT, doc="EMA rate of DSAC-T's std bound b; None means tau"),
     "auto_alpha": _spec("bool"),
     "alpha": _spec("float", **POS_FLOAT, doc="entropy coefficient (initial value when auto_alpha)"),
-    "target_entropy": _spec("float", optional=True, doc="None means -dim(A)"),
+    "target_entropy": _spec("float", optional=True, doc="None means -dim(A) for a Gaussian policy, "
+                                                        "-target_entropy_scale dim(A) (0.9) for a diffusion one"),
     "delay_update": _spec("int", **POS_INT, doc="policy, alpha and target updates every this many updates"),
     "policy_update_start": _spec("int", **NONNEG_INT,
                                  doc="updates of the critics alone (no policy or alpha step) first"),
