@@ -173,8 +173,8 @@ def require_networks(algorithm: str, kwargs: dict[str, Any], value: tuple[str, .
             dist = kwargs.get("policy_act_distribution", "default")
             dist = "TanhGaussDistribution" if dist == "default" else dist  # the stochastic actors' own default
             if dist not in LOG_PROB_DISTRIBUTIONS:
-                raise ValueError(f"{algorithm} with a Gaussian policy needs policy_act_distribution in default, "
-                                 f"{', '.join(LOG_PROB_DISTRIBUTIONS)}; got {dist!r}")
+                raise ValueError(f"{algorithm} with a Gaussian policy needs policy_act_distribution in "
+                                 f"{', '.join(LOG_PROB_DISTRIBUTIONS)} (or default, the first); got {dist!r}")
             if dist == "GaussDistribution":
                 warnings.warn(f"{algorithm} with policy_act_distribution='GaussDistribution': its samples are not "
                               "squashed, so the TD target and the actor loss evaluate the critic at actions outside "
