@@ -215,3 +215,10 @@ def test_device_check_script_runs_every_step_on_the_cpu_and_leaves_eight_files(t
     smoke = (tmp_path / "out" / "train_smoke.log").read_text()
     assert "== train on cpu: rc 0" in smoke and "== resume on cpu: rc 0" in smoke
     assert "| 17 |" in (tmp_path / "out" / "bench_gmm_entropy.md").read_text()
+
+
+def test_the_entropy_of_clipped_noise_at_the_bound_never_reaches_the_1d_target():
+    """docs/results.md's claim: with the policy at the bound the estimate peaks and falls again, below -0.9."""
+    rows = _load("clipped_noise_entropy").main(["--dims", "1", "--means", "1.0", "--stds", "0.1", "1", "3"])
+    h = [rows[0][f"H_{s}"] for s in ("0.1", "1", "3")]
+    assert max(h) < -0.9 - 0.3 and h[1] > h[0] + 0.5 and h[1] > h[2] + 0.5, h
