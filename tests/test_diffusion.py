@@ -28,7 +28,13 @@ def test_vp_schedule_matches_the_spec(T: int) -> None:
 @pytest.mark.parametrize("schedule", SCHEDULES)
 @pytest.mark.parametrize("T", [5, 20, 100])
 def test_every_schedule_is_monotone_and_has_positive_posterior_variance(schedule: str, T: int) -> None:
-    s = DiffusionSchedule(T, schedule)
+    if schedule == "linear" and T == 5:  # 4 of its 5 betas capped at 0.999: built, with a warning that says so
+        with pytest.warns(RuntimeWarning, match="'linear' at num_steps=5: 4 of 5 betas exceed 0.999"):
+            s = DiffusionSchedule(T, schedule)
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            s = DiffusionSchedule(T, schedule)
     assert ((s.betas > 0) & (s.betas < 1)).all()
     assert (s.alpha_bars[1:] < s.alpha_bars[:-1]).all() and s.alpha_bars[-1] < 0.01
     assert s.posterior_variance[0] == 0 and (s.posterior_variance[1:] > 0).all()
@@ -620,3 +626,18 @@ def test_chain_without_precomputed_bases_gives_the_same_samples_and_gradients(mo
 def test_sinusoidal_embedding_stays_on_the_device_of_its_steps():
     from gops_dsacd.utils.diffusion import SinusoidalTimeEmbedding
     assert SinusoidalTimeEmbedding(16)(torch.arange(3, device="meta")).device.type == "meta"
+
+
+def test_the_loss_and_ddim_refuse_mismatched_shapes_and_an_unknown_reduction() -> None:
+    """A [B, 1] prediction against [B] data broadcast into a [B, B] error; reduction="sum" returned the per-sample
+    vector; x_T alone passed as DDIM's noise used its first row only."""
+    s = DiffusionSchedule(5)
+    x0 = torch.randn(8)
+    with pytest.raises(ValueError, match=r"eps_fn returned shape \(8, 1\) for data of shape \(8,\)"):
+        s.diffusion_loss(lambda x, t: x.unsqueeze(1), x0)
+    with pytest.raises(ValueError, match="reduction='sum'; allowed: 'mean', 'none'"):
+        s.diffusion_loss(lambda x, t: x, x0, reduction="sum")
+    assert s.diffusion_loss(lambda x, t: x, x0, reduction="none").shape == (8,)
+    with pytest.raises(ValueError, match=r"noise of shape \(8, 2\); allowed: \[k, \*\(8, 2\)\]"):
+        s.ddim_sample_loop(lambda x, t: torch.zeros_like(x), (8, 2), noise=torch.randn(8, 2))
+    assert s.ddim_sample_loop(lambda x, t: torch.zeros_like(x), (8, 2), noise=torch.randn(1, 8, 2)).shape == (8, 2)

@@ -11,6 +11,7 @@ Conventions (generic over the sample shape and the conditioning):
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Callable
 
 import torch
@@ -90,7 +91,13 @@ def make_betas(num_steps: int, schedule: str = "vp", beta_min: float = 0.1, beta
         # DDPM's 1e-4..2e-2 are for T = 1000; scale by 1000/T (improved DDPM) so that a short chain still ends near
         # N(0, I), and cap at 0.999 as the cosine schedule does.
         scale = 1000.0 / T
-        betas = torch.linspace(beta_start * scale, beta_end * scale, T, dtype=torch.float64).clamp(max=0.999)
+        betas = torch.linspace(beta_start * scale, beta_end * scale, T, dtype=torch.float64)
+        capped = int((betas > 0.999).sum())
+        if capped > 1:  # T < 20 at the defaults (T = 20 caps its last step only): those steps are pure noise
+            warnings.warn(f"schedule 'linear' at num_steps={T}: {capped} of {T} betas exceed 0.999 and are capped "
+                          f"(beta_end * 1000 / T = {beta_end * scale:.3g}); lower beta_end, use more steps, or the "
+                          f"'vp' or 'cosine' schedule", RuntimeWarning, stacklevel=3)
+        betas = betas.clamp(max=0.999)
     elif schedule == "cosine":
         steps = torch.arange(T + 1, dtype=torch.float64) / T
         f = torch.cos((steps + cosine_s) / (1 + cosine_s) * math.pi / 2) ** 2
@@ -257,6 +264,9 @@ class DiffusionSchedule(nn.Module):
         """
         device, dtype = self.betas.device, self.betas.dtype
         ra, _, sab_prev, _ = self._loop_tensors(device, dtype)
+        if noise is not None and tuple(noise.shape[1:]) != tuple(shape):  # x_T alone passed as noise: row 0 used
+            raise ValueError(f"ddim_sample_loop: noise of shape {tuple(noise.shape)}; allowed: [k, *{tuple(shape)}] "
+                             f"(noise[0] is x_T)")
         x = noise[0] if noise is not None else torch.randn(shape, generator=generator, device=device, dtype=dtype)
         for k, (rm1, _, _, s1ab_prev) in enumerate(self._loop):
             eps = eps_fn(x, self.num_steps - 1 - k)
@@ -284,8 +294,14 @@ class DiffusionSchedule(nn.Module):
         B = x0.shape[0]
         if (t is None) != (noise is None):
             raise ValueError("diffusion_loss: give both t and noise, or neither")
+        if reduction not in ("mean", "none"):  # "sum" returned the per-sample vector silently
+            raise ValueError(f"diffusion_loss: reduction={reduction!r}; allowed: 'mean', 'none'")
         t, eps = self.draw_loss_inputs(x0, generator) if t is None else (t, noise)
-        err = F.mse_loss(eps_fn(self.q_sample(x0, t, eps), t), eps, reduction="none")
+        pred = eps_fn(self.q_sample(x0, t, eps), t)
+        if pred.shape != eps.shape:  # a [B, 1] prediction against [B] data broadcast into a [B, B] error
+            raise ValueError(f"diffusion_loss: eps_fn returned shape {tuple(pred.shape)} for data of shape "
+                             f"{tuple(eps.shape)}; allowed: the data's shape")
+        err = F.mse_loss(pred, eps, reduction="none")
         per_sample = err.reshape(B, -1).mean(1)
         return per_sample.mean() if reduction == "mean" else per_sample
 
