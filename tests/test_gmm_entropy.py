@@ -258,3 +258,18 @@ def test_log_det_matches_the_covariances_and_far_offsets_change_nothing(n_init):
     far = gmm_entropy(x.double() + 1e5, 2, n_init=n_init)
     assert torch.allclose(far, h, atol=2e-3), (far - h).abs().max()
     assert fit_gmm(x[:0], 2).log_det.shape == (0, 2)
+
+
+def test_bad_fit_arguments_are_named():
+    """reg_covar 0 failed with "0.0 cannot be raised to a negative power", max_iter 0 gave a lower bound of -inf,
+    mc_samples 0 a NaN entropy, and 0-dimensional actions an entropy of about 0."""
+    x = torch.randn(2, 30, 2)
+    for kwargs, match in (({"reg_covar": 0.0}, "reg_covar=0.0; allowed: a number > 0"),
+                          ({"max_iter": 0}, "max_iter=0; allowed: an integer >= 1"),
+                          ({"n_init": 0}, "n_init=0"), ({"kmeans_iter": -1}, "kmeans_iter=-1"),
+                          ({"method": "monte_carlo", "mc_samples": 0}, "mc_samples=0; allowed"),
+                          ({"n_components": 0}, "n_components=0")):
+        with pytest.raises(ValueError, match=match):
+            gmm_entropy(x, **{"n_components": 2, **kwargs})
+    with pytest.raises(ValueError, match="actions of dimension 0"):
+        gmm_entropy(torch.randn(2, 30, 0), 2)

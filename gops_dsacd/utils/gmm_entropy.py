@@ -34,10 +34,21 @@ class GMMParams(NamedTuple):
     log_det: Tensor  # [B, K] log |Sigma_k| from the fit's Cholesky factors (the formula needs no new factorisation)
 
 
-def _check(actions: Tensor, n_components: int) -> None:
+def _check(actions: Tensor, n_components: int, max_iter: int = 1, reg_covar: float = 1.0,
+           n_init: int = 1, kmeans_iter: int = 0) -> None:
     if actions.dim() != 3:
         raise ValueError(f"actions must be [batch, n_samples, dim], got shape {tuple(actions.shape)}")
-    b, n, _ = actions.shape
+    b, n, d = actions.shape
+    if d < 1:
+        raise ValueError(f"actions of dimension {d}; allowed: at least 1")
+    # reg_covar 0 failed with '0.0 cannot be raised to a negative power'; max_iter 0 returned a lower bound of -inf
+    for name, value, ok, allowed in (("n_components", n_components, n_components >= 1, "an integer >= 1"),
+                                     ("max_iter", max_iter, max_iter >= 1, "an integer >= 1"),
+                                     ("reg_covar", reg_covar, reg_covar > 0, "a number > 0"),
+                                     ("n_init", n_init, n_init >= 1, "an integer >= 1"),
+                                     ("kmeans_iter", kmeans_iter, kmeans_iter >= 0, "an integer >= 0")):
+        if not ok:
+            raise ValueError(f"{name}={value!r}; allowed: {allowed}")
     if n < n_components:
         raise ValueError(f"n_samples={n} < n_components={n_components}: a mixture needs at least one sample "
                          "per component")
@@ -214,7 +225,8 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
             workspace: Optional[GMMWorkspace] = None) -> GMMParams:
     """Fit a K-component full-covariance GMM to each state's samples [B, N, d] by batched EM.
 
-    init: "kmeans++" (seeding + up to `kmeans_iter` Lloyd steps, like sklearn's "kmeans") or "random" (random
+    init: "kmeans++" (sklearn's greedy seeding + up to `kmeans_iter` Lloyd steps, where sklearn's "kmeans" runs
+    KMeans to convergence: no systematic difference in the fitted lower bound was measured) or "random" (random
     soft responsibilities). n_init runs are stacked along the batch; the best lower bound per state is kept.
     workspace: a GMMWorkspace whose scratch memory the fit reuses (see there); None allocates afresh.
     generator None means a fixed seed 0, so that the estimate is deterministic and leaves the global RNG alone.
@@ -222,7 +234,7 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
     moment features, x_i x_j, were tried and moved entropies by nats on clipped actions); the parameters are
     float64. Returns float64 parameters.
     """
-    _check(actions, n_components)
+    _check(actions, n_components, max_iter, reg_covar, n_init, kmeans_iter)
     if init not in ("kmeans++", "random"):
         raise ValueError(f"init must be 'kmeans++' or 'random', got {init!r}")
     b0, n, d = actions.shape
@@ -327,6 +339,8 @@ def gmm_entropy(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol
     """
     if method not in ("formula", "monte_carlo"):
         raise ValueError(f"method must be 'formula' or 'monte_carlo', got {method!r}")
+    if method == "monte_carlo" and mc_samples < 1:  # returned NaN silently
+        raise ValueError(f"mc_samples={mc_samples!r}; allowed: an integer >= 1")
     gen = generator if generator is not None else torch.Generator(device=actions.device).manual_seed(0)
     p = fit_gmm(actions, n_components, max_iter, tol, reg_covar, init, n_init, gen, kmeans_iter, workspace)
     if method == "formula":
