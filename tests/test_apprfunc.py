@@ -209,6 +209,8 @@ def test_dsact_critic_loss_formula_and_gradient_directions() -> None:
     grows = (m - y_b) ** 2 > s ** 2
     assert grows.tolist() == [True, False, False]
     assert (sigma.grad[grows] < 0).all() and (sigma.grad[~grows] > 0).all()  # descent grows sigma iff error > sigma
+    with pytest.raises(ValueError, match=r"y \(3, 1\).*allowed: one shape \[B\]"):
+        dsact_critic_loss(mu, sigma, y[:, None], y_b, b)  # broadcast into [3, 3] terms before
 
 
 def test_bounded_target_and_clipped_sample() -> None:

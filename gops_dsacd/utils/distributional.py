@@ -39,6 +39,9 @@ def ema_of_mean(old: torch.Tensor, batch_value: torch.Tensor, rate: float) -> to
 def dsact_critic_loss(mu: torch.Tensor, sigma: torch.Tensor, y: torch.Tensor, y_b: torch.Tensor,
                       b: torch.Tensor | float, eps: float = 0.1) -> torch.Tensor:
     """The DSAC-T critic loss above for one critic; mu, sigma, y, y_b of shape [B], b a scalar (EMA of sigma)."""
+    if not mu.shape == sigma.shape == y.shape == y_b.shape:  # a [B, 1] target would broadcast into [B, B] terms
+        raise ValueError(f"dsact_critic_loss: mu {tuple(mu.shape)}, sigma {tuple(sigma.shape)}, y {tuple(y.shape)}, "
+                         f"y_b {tuple(y_b.shape)}; allowed: one shape [B] for all four")
     sigma_d = torch.clamp(sigma, min=0.0).detach()
     mu_d = mu.detach()
     b = b.detach() if isinstance(b, torch.Tensor) else b
