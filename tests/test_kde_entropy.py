@@ -44,3 +44,13 @@ def test_dacer_actor_entropy_option_runs_and_refuses_gaussian_policies():
             value_func_name="DiffusionValueNet"))):  # those without the bonus refuse it instead of ignoring it
         with pytest.raises(ValueError, match=f"actor_entropy_weight=0.3: {algorithm} does not read it"):
             create_alg(**make_kwargs(algorithm, actor_entropy_weight=0.3, **extra))
+
+
+def test_many_close_samples_far_from_zero_keep_exact_distances():
+    """Past 25 samples cdist's default matrix-product form lost the squared distances of close samples far from the
+    origin (float32 cancellation of 6e-5 against h^2 = 1e-6 here); the estimate must follow the float64 one."""
+    torch.manual_seed(0)
+    x = torch.randn(8, 64, 6) * 0.01 + 5.0
+    h = 0.001
+    ref = kde_entropy(x.double(), h)
+    assert torch.allclose(kde_entropy(x, h).double(), ref, rtol=1e-4)

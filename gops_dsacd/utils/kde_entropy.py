@@ -6,8 +6,9 @@ apart; added to a diffusion actor's loss it gives the policy a reason to keep se
 
 Not an accurate entropy at the actor's sizes: with few samples for the bandwidth (the default M = 16, h = 0.1) the
 nearest neighbour dominates and H ~ mean(d_nn^2) / (2 h^2) + const, a repulsion whose push grows with distance.
-Measured (a review's ad-hoc script, 2026-12-23, 2-core AVX2 VM): 4.97 for N(0, 1) in 1-D (true 1.42), 58.6 for the uniform cube [-1, 1]^6 (true 4.16);
-with M = 2000 at std 0.3 it converges (0.2148 against 0.2150). It is a spreading term, not an estimate to report.
+Measured (ad-hoc scripts, 2026-12-23, 2-core AVX2 VM; means over 4000 states of 16 samples): 4.53 for N(0, 1) in
+1-D (true 1.42), 59.6 for the uniform cube [-1, 1]^6 (true 4.16); with M = 2000 at std 0.3 it converges (0.2148
+against 0.2150). It is a spreading term, not an estimate to report.
 """
 from __future__ import annotations
 
@@ -23,7 +24,9 @@ def kde_entropy(samples: torch.Tensor, bandwidth: float = 0.1) -> torch.Tensor:
         raise ValueError(f"kde_entropy needs at least 2 samples per state, got {M}")
     if not bandwidth > 0:
         raise ValueError(f"bandwidth={bandwidth}; allowed: a number > 0")
-    d2 = torch.cdist(samples, samples).pow(2)  # [B, M, M]
+    # exact distances: past 25 samples cdist's default takes a matrix-product form whose float32 cancellation is
+    # of the order of h^2 for near-duplicate samples at small bandwidths
+    d2 = torch.cdist(samples, samples, compute_mode="donot_use_mm_for_euclid_dist").pow(2)  # [B, M, M]
     log_kernel = -0.5 * d2 / bandwidth**2 - d * math.log(bandwidth * math.sqrt(2.0 * math.pi))
     eye = torch.eye(M, dtype=torch.bool, device=samples.device)
     log_kernel = log_kernel.masked_fill(eye, float("-inf"))  # leave one out
