@@ -176,6 +176,41 @@ def test_ctrl_c_stops_after_the_iteration_and_the_resumed_run_is_identical(small
         [[r[k] for k in same] for r in _rows(full["save_folder"], "evaluation.csv")]
 
 
+def test_a_stop_during_an_evaluation_drops_it_checkpoints_and_the_resume_runs_it(small_kwargs, tmp_path,
+                                                                                  monkeypatch):
+    """A stop request used to wait for every evaluation episode (minutes for a slow policy: past a scheduler's
+    grace period). Now the evaluation stops after its current episode, the checkpoint follows, and the resumed run
+    evaluates that iteration first: the logs end as the uninterrupted run's."""
+    from gops_dsacd.trainer.evaluator import evaluator as ev
+
+    common = dict(max_iteration=30, log_save_interval=5, eval_interval=10, num_eval_episode=3)
+    full = train(small_kwargs("SAC", save_folder=str(tmp_path / "full"), **common))
+    real, episodes = ev.run_episode, []
+
+    def interrupted(env, networks, deterministic, seed=None, device="cpu", record_frames=False):
+        episodes.append(seed)
+        if len(episodes) == 5:  # the 2nd episode of the evaluation at iteration 10 (3 at iteration 0 before it)
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(env, networks, deterministic, seed, device, record_frames)
+
+    monkeypatch.setattr(ev, "run_episode", interrupted)
+    cut = small_kwargs("SAC", save_folder=str(tmp_path / "cut"), **common)
+    with pytest.raises(KeyboardInterrupt):
+        train(cut)
+    assert len(episodes) == 5  # the third episode never ran
+    assert load_checkpoint(cut["save_folder"])["iteration"] == 10
+    assert [int(r["iteration"]) for r in _rows(cut["save_folder"], "evaluation.csv")] == [0]
+    assert os.path.isfile(os.path.join(cut["save_folder"], "apprfunc", "apprfunc_10.pkl"))  # the stop's networks
+    monkeypatch.undo()
+    train(parse_args({}, ["--resume", cut["save_folder"]]))
+    same = ("iteration", "TAR", "collected_samples")
+    assert [[r[k] for k in same] for r in _rows(cut["save_folder"], "evaluation.csv")] == \
+        [[r[k] for k in same] for r in _rows(full["save_folder"], "evaluation.csv")]
+    keys = ("iteration", "loss_critic", "alpha")
+    assert [[r[k] for k in keys] for r in _rows(cut["save_folder"])] == \
+        [[r[k] for k in keys] for r in _rows(full["save_folder"])]
+
+
 def test_a_second_ctrl_c_stops_at_once_without_a_checkpoint(small_kwargs, monkeypatch):
     from gops_dsacd.algorithm.sac import SAC
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import glob
+import inspect
 import math
 import os
 import signal
@@ -26,6 +27,7 @@ from tqdm import tqdm
 
 from gops_dsacd.trainer.checkpoint import (checkpoint_path, load_checkpoint, rng_states, save_checkpoint,
                                            set_rng_states, torch_save_atomic)
+from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
 from gops_dsacd.trainer.run_log import RunLog
 from gops_dsacd.utils.common import get_device
 from gops_dsacd.utils.config import ConfigError
@@ -137,20 +139,30 @@ class OffSerialTrainer:
     def train(self) -> dict[str, Any]:
         start = self._start = time.perf_counter()
         print(f"{self.title}: results in {self.save_folder}", flush=True)  # --resume and example_run take it
+        if self._checkpoint_iteration >= 0:
+            print(f"{self.title}: resumed at iteration {self.iteration} from {checkpoint_path(self.save_folder)}",
+                  flush=True)
         if self.iteration >= self.max_iteration:
             print(f"{self.title}: the run is at iteration {self.iteration} already (max_iteration "
                   f"{self.max_iteration}); pass a larger --max_iteration to continue it", file=sys.stderr)
         bar = None
-        stop = StopRequest()
+        stop = self._stop = StopRequest()
         try:
             with stop:
+                if len(self.buffer) < self.warm_size:  # silent for up to minutes otherwise (the bar comes after)
+                    print(f"{self.title}: warm-up, {self.warm_size - len(self.buffer)} random-action transitions",
+                          flush=True)
                 self._warm_up(stop)
-                if self.iteration == 0 and not stop.requested and not self._evaluated_at(0):
+                # iteration 0, or an iteration whose evaluation a stop request cut short before its checkpoint
+                if self.iteration % self.eval_interval == 0 and not stop.requested \
+                        and not self._evaluated_at(self.iteration):
+                    print(f"{self.title}: evaluating the networks of iteration {self.iteration}", flush=True)
                     self._evaluate(start)
                 self._remember_good_state()
                 # made after the warm-up and the first evaluation: its rate and ETA are those of the iterations
                 bar = tqdm(total=self.max_iteration, initial=self.iteration, disable=not self.show_progress,
-                           desc=self.title, dynamic_ncols=True, smoothing=0.05)
+                           desc=self.title, dynamic_ncols=True, smoothing=0.05,
+                           mininterval=0.1 if sys.stderr.isatty() else 30.0)  # a log file: a line per 30 s
                 while self.iteration < self.max_iteration and not stop.requested:
                     try:
                         self._step(start)
@@ -161,6 +173,7 @@ class OffSerialTrainer:
                     if self.last_tar is not None and self.iteration % self.log_interval == 0:
                         bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}")
                 if stop.requested:  # between two iterations: the state an uninterrupted run passes through
+                    self._save_apprfunc()  # the networks of the stop too: example_run's "last" finds them
                     path = self._save_checkpoint(start)
                     tqdm.write(f"stopped by {stop.name} at iteration {self.iteration}; checkpoint saved to {path}; "
                                f"continue with --resume {self.save_folder}")
@@ -257,9 +270,17 @@ class OffSerialTrainer:
         # A diffusion policy's chain draws noise even when it acts deterministically. Those draws come from a forked
         # RNG seeded by the run's seed and the iteration: evaluation settings (episodes, interval, value bias)
         # never change the training run, and a resumed run evaluates as an uninterrupted one.
+        stop = getattr(self, "_stop", None)
+        # a plugin's evaluator without the `stop` argument runs its evaluation to the end, as before
+        extra = {"stop": lambda: stop.requested} if stop is not None and \
+            "stop" in inspect.signature(self.evaluator.run_evaluation).parameters else {}
         with torch.random.fork_rng(devices=[self.device] if self.device.type == "cuda" else []):
             torch.manual_seed(self.seed * 2 ** 32 + self.iteration)  # seed < 2^32: no two (seed, iteration) alike
-            result = self.evaluator.run_evaluation(self.networks, self.iteration, self.device)
+            try:
+                result = self.evaluator.run_evaluation(self.networks, self.iteration, self.device, **extra)
+            except EvaluationStopped as exc:  # the checkpoint follows; a resume evaluates this iteration first
+                tqdm.write(f"{exc}; it is run again when the run resumes")
+                return
         self._record_evaluation(result, self._elapsed(start), self.sampler.total_steps, self.networks.state_dict)
 
     def _evaluated_at(self, iteration: int) -> bool:

@@ -33,7 +33,7 @@ Value-estimation bias (the paper's Table II), recorded when `record_value_bias` 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -41,6 +41,10 @@ import torch
 from gops_dsacd.create_pkg.create_env import create_env
 
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes never share seeds with the sampler's envs
+
+
+class EvaluationStopped(Exception):
+    """A stop request (Ctrl-C, SIGTERM) arrived during an evaluation: it is dropped, not logged half done."""
 
 
 def policy_action(networks: Any, obs: np.ndarray, deterministic: bool, device: torch.device | str) -> np.ndarray:
@@ -169,13 +173,20 @@ class Evaluator:
         return self.bias_time_limit == "extend" or (
             self.bias_time_limit == "auto" and kept_steps(len(episode["rew"]), True, self.bias_exclude_steps) == 0)
 
-    def run_evaluation(self, networks: Any, iteration: int, device: torch.device | str = "cpu") -> dict[str, float]:
+    def run_evaluation(self, networks: Any, iteration: int, device: torch.device | str = "cpu",
+                       stop: Callable[[], bool] | None = None) -> dict[str, float]:
+        """stop: asked before every episode and tail; when it says True, EvaluationStopped is raised (a scheduler's
+        SIGTERM must not wait for minutes of evaluation episodes before the trainer checkpoints)."""
         was_training = networks.training
         networks.eval()
         try:
             episodes = []
             for k in range(self.num_eval_episode):
+                if stop is not None and stop():
+                    raise EvaluationStopped(f"evaluation at iteration {iteration} stopped after {k} episodes")
                 ep = run_episode(self.env, networks, self.deterministic, self.seed + EVAL_SEED_OFFSET + k, device)
+                if stop is not None and stop():
+                    raise EvaluationStopped(f"evaluation at iteration {iteration} stopped after {k + 1} episodes")
                 if self._extends(ep):  # on a forked RNG: a diffusion policy's chain noise of the later
                     devices = [device] if torch.device(device).type == "cuda" else []  # episodes stays as without
                     with torch.random.fork_rng(devices=devices):
