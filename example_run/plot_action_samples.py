@@ -1,9 +1,10 @@
 """Histogram of a trained policy's stochastic actions at the env's start state, for one or more results folders.
 
     python example_run/plot_action_samples.py results/toy_bimodal_bandit/DACER_<t> results/toy_bimodal_bandit/DSACT_<t>
-        --samples 200 --out docs/figures/bimodal_actions.png
+        --samples 200 --modes=-0.6,0.6 --out docs/figures/bimodal_actions.png
 
-Prints, per folder, the share of samples near each mode given with --modes (default -0.6,0.6 on action 0).
+With --modes (the bimodal bandit's are -0.6,0.6), prints and draws, per folder, the share of samples within
+--radius of each mode on action 0; without, only the histograms.
 """
 from __future__ import annotations
 
@@ -42,35 +43,45 @@ def mode_shares(actions: np.ndarray, modes: list[float], radius: float) -> list[
 
 def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("folders", nargs="+")
-    p.add_argument("--samples", type=int, default=200)
-    p.add_argument("--modes", default="-0.6,0.6")
-    p.add_argument("--radius", type=float, default=0.3)
+    p.add_argument("folders", nargs="+", help="results folders of training runs")
+    p.add_argument("--samples", type=int, default=200, help="action samples per folder at the start state")
+    p.add_argument("--modes", default=None,
+                   help="comma-separated action-0 values to count samples near, e.g. -0.6,0.6 for the bimodal "
+                        "bandit (default: none)")
+    p.add_argument("--radius", type=float, default=0.3, help="how near a mode a sample counts, in action units")
+    p.add_argument("--label", action="append", default=None,
+                   help="one per folder, in order (repeat the option; default: algorithm and folder name)")
     p.add_argument("--iteration", default="last",
                    help="which saved networks of each folder: 'last', 'best' or an iteration number")
     p.add_argument("--out", default=None, help="the figure (default: action_samples.png in the first folder)")
     a = p.parse_args(argv)
     out = a.out or os.path.join(a.folders[0], "action_samples.png")
     try:
-        modes = [float(m) for m in a.modes.split(",")]
+        modes = [] if a.modes is None else [float(m) for m in a.modes.split(",")]
     except ValueError:
         p.error(f"--modes {a.modes!r}: allowed: comma-separated numbers, e.g. -0.6,0.6")
+    if a.label is not None and len(a.label) != len(a.folders):
+        p.error(f"--label given {len(a.label)} times for {len(a.folders)} folders")
     if a.samples < 1:
         p.error(f"--samples {a.samples}: allowed: an integer >= 1")
     if not a.radius > 0:
         p.error(f"--radius {a.radius}: allowed: a number > 0")
     fig, axes = plt.subplots(len(a.folders), 1, figsize=(6, 2.2 * len(a.folders)), sharex=True, squeeze=False)
     results = []
-    for ax, folder in zip(axes[:, 0], a.folders):
+    for i, (ax, folder) in enumerate(zip(axes[:, 0], a.folders)):
         name, acts = action_samples(folder, a.samples, iteration=a.iteration)
+        name = a.label[i] if a.label else f"{name}, {os.path.basename(os.path.normpath(folder))}"
         shares = mode_shares(acts, modes, a.radius)
         results.append({"folder": folder, "name": name, "shares": shares})
         ax.hist(acts[:, 0], bins=40, range=(-1, 1), color="tab:blue", alpha=0.8)
         for m in modes:
             ax.axvline(m, color="k", ls=":", lw=1)
-        ax.set_title(f"{name}: " + ", ".join(f"{s:.0%} near {m:+.1f}" for m, s in zip(modes, shares)), fontsize=9)
-        print(f"{name} {folder}: " + ", ".join(f"{s:.3f} within {a.radius} of {m}" for m, s in zip(modes, shares)))
-    axes[-1, 0].set_xlabel("action (dimension 0) at the start state")
+        ax.set_title(name + "".join(f"{', ' if k else ': '}{s:.0%} near {m:+.1f}"
+                                    for k, (m, s) in enumerate(zip(modes, shares))), fontsize=9)
+        ax.set_ylabel("samples")
+        print(f"{name} {folder}: " + (", ".join(f"{s:.3f} within {a.radius} of {m}" for m, s in zip(modes, shares))
+                                      or f"{a.samples} samples"))
+    axes[-1, 0].set_xlabel("normalised action (dimension 0, in [-1, 1]) at the start state")
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
