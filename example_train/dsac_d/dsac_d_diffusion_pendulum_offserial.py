@@ -3,8 +3,10 @@
 One env step and one update of batch 128 per iteration, T = 10 for both chains, 64 x 64 networks: the settings of
 tests/test_dsac_d.py::test_dsacd_learns_pendulum. This script as it is (seed 0, 2026-12-23, 5 min on one core beside
 other jobs; docs/results.md, "DSAC-D on Pendulum"): evaluations -1 205 at 0, -219 at 5 000, -208 to -204 from 5 500
-to 7 000, -101 at 7 500 and 8 000 (the best network is kept as apprfunc_<it>_opt.pkl). On 2026-12-20, before later
-changes to the trainer, the same seed fell from -102 at 6 500 to -662 at 8 000. Random: about -1 200. The earlier settings of this script
+to 7 000, -101 at 7 500 and 8 000 (the best network is kept as apprfunc_<it>_opt.pkl), with OMP_NUM_THREADS=1.
+With torch's 2 threads the same seed gave -107 at 6 500, -827 at 7 500 and -102 at 8 000 (the float sums run in
+another order, so the run takes another path). On 2026-12-20, before later changes to the trainer, the same seed
+fell from -102 at 6 500 to -662 at 8 000. Random: about -1 200. The earlier settings of this script
 (T = 20, batch 256, alpha learning rate 3e-2) stayed at the action bound at -1 438 for 6 000 iterations.
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsac_d/dsac_d_diffusion_pendulum_offserial.py --max_iteration 20000 --seed 1

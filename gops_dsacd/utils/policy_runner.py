@@ -93,6 +93,9 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": "rgb_array" if video else None})
     base_seed = (args.get("seed", 0) if seed is None else seed) + EVAL_SEED_OFFSET
     returns, notes = [], []
+    if os.path.basename(path) == "apprfunc_0_opt.pkl" and saved_iterations(folder) != [0]:
+        notes.append("the best evaluation was at iteration 0: these are the untrained networks (--iteration last "
+                     "runs the newest saved ones)")
     # A diffusion policy's chain samples even in deterministic mode. Without `seed` the chain is seeded as the serial
     # trainer seeds the evaluation of this network's iteration, so its evaluation.csv episodes come out again.
     trained = re.search(r"apprfunc_(\d+)(?:_opt)?\.pkl$", path)
