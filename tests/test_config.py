@@ -532,3 +532,21 @@ def test_plugins_are_imported_before_the_checks_and_when_a_run_is_rebuilt(tmp_pa
         validate_config({**kw, "plugins": ["no_such_plugin_xyz"]})
     with pytest.raises(ConfigError, match=r"'plugins' has value 'test_plugin_mod_abc'; allowed: a list"):
         validate_config({**kw, "plugins": "test_plugin_mod_abc"})
+
+
+def test_help_and_list_keys_say_what_each_key_means_and_what_the_script_sets(capsys):
+    """--help listed 279 lines of bare `--key TYPE`; --list_keys ran the allowed values into the meaning and did not
+    show the script's value."""
+    from gops_dsacd.utils.cli import parse_args
+
+    defaults = {"algorithm": "SAC", "env_id": "gym_pendulum", "eval_interval": 500}
+    with pytest.raises(SystemExit):
+        parse_args(defaults, ["--list_keys"])
+    lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
+    assert lines["eval_interval"].endswith("an integer >= 1 | iterations between evaluations | 500")
+    assert lines["gamma"].endswith("| discount factor | (not set: the default)")
+    assert " true or false | " in lines["record_value_bias"]
+    with pytest.raises(SystemExit):
+        parse_args(defaults, ["--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--eval_interval INT iterations between evaluations; allowed: an integer >= 1; this script: 500" in out

@@ -13,7 +13,8 @@ from typing import Any, Callable, Sequence
 
 import yaml
 
-from gops_dsacd.utils.config import KEYS, RAY_DEFAULTS, RAY_TRAINERS, ConfigError, unknown_key_message, validate_config
+from gops_dsacd.utils.config import (KEYS, RAY_DEFAULTS, RAY_TRAINERS, TYPE_WORDS, ConfigError, unknown_key_message,
+                                     validate_config)
 from gops_dsacd.utils.init_args import DERIVED_KEYS, load_config
 
 TRUE_WORDS, FALSE_WORDS = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
@@ -114,25 +115,38 @@ def load_yaml(path: str) -> Any:
         raise ConfigError(f"--config {path!r} is not valid YAML: {' '.join(str(exc).split())[:300]}") from None
 
 
+def _key_help(key: str, defaults: dict[str, Any]) -> str:
+    """--help's line for a key: its meaning, what it allows, and the value the script sets."""
+    s = KEYS[key]
+    parts = [p for p in (s.doc, f"allowed: {s.allowed}" if s.allowed else "") if p]
+    parts.append(f"this script: {defaults[key]!r}" if key in defaults else "not set by this script")
+    return "; ".join(parts)
+
+
 def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description="Train with the kwargs of this script; any key can be overridden.",
                                      epilog="Example: --max_iteration 2000 --seed 3 --policy_hidden_sizes 64,64",
                                      allow_abbrev=False)  # --max_iter must not silently mean --max_iteration
     parser.add_argument("--config", help="YAML file of key: value overrides")
     parser.add_argument("--resume", help="results folder of an earlier run to continue from its checkpoint")
-    parser.add_argument("--list_keys", action="store_true", help="print every known key with its type and exit")
+    parser.add_argument("--list_keys", action="store_true",
+                        help="print every known key (type, allowed values, meaning, this script's value) and exit")
     user_keys = sorted(k for k, s in KEYS.items() if not s.derived)
     for key in user_keys:
-        parser.add_argument(f"--{key}", dest=key, default=None, metavar=KEYS[key].type.upper())
+        parser.add_argument(f"--{key}", dest=key, default=None, metavar=KEYS[key].type.upper(),
+                            help=_key_help(key, defaults).replace("%", "%%"))
     ns, unknown = parser.parse_known_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     if unknown:
         flag = next((u for u in unknown if u.startswith("--")), unknown[0])
         raise ConfigError(unknown_key_message(flag.lstrip("-").split("=")[0]) if flag.startswith("--")
                           else f"unexpected command-line argument {flag!r}")
     if ns.list_keys:
+        print(f"{'key':28s} {'type':9s} allowed | meaning | this script's value")
         for key in user_keys:
             s = KEYS[key]
-            print(f"{key:28s} {s.type:9s} {s.allowed or ''} {s.doc}")
+            value = repr(defaults[key]) if key in defaults else "(not set: the default)"
+            allowed = s.allowed or TYPE_WORDS.get(s.type, "any value")
+            print(f"{key:28s} {s.type:9s} {allowed} | {s.doc or '-'} | {value}")
         raise SystemExit(0)
     if ns.resume:
         run = _resumable_config(ns.resume)

@@ -229,7 +229,9 @@ register_keys({
     "num_eval_episode": _spec("int", **POS_INT),
     "eval_interval": _spec("int", **POS_INT),
     "eval_deterministic": _spec("bool"),
-    "record_value_bias": _spec("bool", doc="evaluation records the critic's value-estimation bias"),
+    "record_value_bias": _spec("bool", doc="evaluation records the critic's value-estimation bias (cost: one "
+                                           "critic call per episode, and with auto/extend up to 459 more env steps "
+                                           "per time-limited episode at gamma 0.99: 3.3x a Pendulum evaluation)"),
     "bias_exclude_steps": _spec("int", optional=True, **NONNEG_INT,
                                 doc="steps before a time-limit cut left out of the value bias, or rolled on past "
                                     "it; None means ceil(log 0.01 / log gamma)"),
@@ -261,6 +263,45 @@ register_keys({
     "action_high_limit": _spec("any", derived=True), "action_low_limit": _spec("any", derived=True),
     "action_type": _spec("str", derived=True), "resume_from": _spec("str", optional=True, derived=True),
 })
+
+# --help and --list_keys text of the keys declared above without one
+_DOCS = {
+    "enable_cuda": "train on the GPU (acting and evaluation stay on the CPU)",
+    "seed": "seeds torch, numpy, python, the envs and the evaluation episodes",
+    "reward_scale": "training rewards are multiplied by this (evaluation reports unscaled returns)",
+    "vector_env_num": "envs stepped together by the sampler",
+    "vector_env_type": "'sync' (one process) or 'async' (a subprocess per env)",
+    "value_func_type": "critic family: MLP or DIFFUSION", "value_func_name": "critic class in that family",
+    "value_hidden_sizes": "critic hidden layer widths", "value_hidden_activation": "critic hidden activation",
+    "value_output_activation": "critic output activation", "value_min_log_std": "critic log-std floor",
+    "value_max_log_std": "critic log-std ceiling",
+    "policy_func_type": "policy family: MLP or DIFFUSION", "policy_func_name": "policy class in that family",
+    "policy_act_distribution": "action distribution of an MLP policy ('default': the algorithm's)",
+    "policy_hidden_sizes": "policy hidden layer widths", "policy_hidden_activation": "policy hidden activation",
+    "policy_output_activation": "policy output activation", "policy_min_log_std": "policy log-std floor",
+    "policy_max_log_std": "policy log-std ceiling", "policy_std_type": "policy std: network output or parameter",
+    "value_learning_rate": "critic Adam learning rate", "policy_learning_rate": "policy Adam learning rate",
+    "alpha_learning_rate": "Adam learning rate of log alpha (auto_alpha)", "gamma": "discount factor",
+    "tau": "Polyak rate of the target networks", "auto_alpha": "tune alpha toward the target entropy",
+    "explore_noise_std": "TD3: std of the acting noise", "target_noise_std": "TD3: std of the target smoothing noise",
+    "target_noise_clip": "TD3: clip of the target smoothing noise",
+    "policy_schedule": "diffusion policy noise schedule", "value_schedule": "diffusion value network noise schedule",
+    "trainer": "off_serial_trainer, or a Ray trainer (off_async_trainer, off_sync_trainer)",
+    "max_iteration": "updates to train for (one iteration: one update and a share of sampling)",
+    "buffer_name": "replay buffer class", "buffer_warm_size": "random-action transitions before the first update",
+    "buffer_max_size": "replay buffer capacity (the oldest transitions are overwritten)",
+    "replay_batch_size": "transitions per update", "sample_interval": "iterations between two sampler calls",
+    "sampler_name": "sampler class", "evaluator_name": "evaluator class",
+    "num_eval_episode": "episodes per evaluation", "eval_interval": "iterations between evaluations",
+    "eval_deterministic": "evaluate the policy's deterministic action",
+    "apprfunc_save_interval": "iterations between saved network files",
+    "log_save_interval": "iterations per train_log.csv row",
+    "save_buffer_in_checkpoint": "checkpoint the replay buffer (exact resume; its size on disk)",
+    "progress_bar": "show the tqdm progress bar",
+}
+for _key, _doc in _DOCS.items():
+    if _key in KEYS and not KEYS[_key].doc:
+        KEYS[_key] = replace(KEYS[_key], doc=_doc)
 
 
 RAY_TRAINERS = ("off_async_trainer", "off_sync_trainer")
