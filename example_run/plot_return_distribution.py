@@ -8,7 +8,7 @@ States are those visited at the steps given by one episode from reset(seed=--see
 (a Gaussian policy samples; a diffusion policy samples its chain without the exploration noise; a deterministic one
 acts deterministically); at each one the policy's action is taken. The comparisons draw from their own seeds, so the
 episode is the same whichever steps and how many rollouts are asked for. The Monte-Carlo rollouts run on through the
-env's time limit (the critics bootstrap there) up to --max-steps, acting as the policy of the critic's TD target:
+env's time limit (the critics bootstrap there) up to --max_steps, acting as the policy of the critic's TD target:
 with the exploration noise where the run's next_action_policy adds it (DACER's "online"). W1 between the two halves
 of the Monte-Carlo returns ("MC halves") is the scale of W1's own sampling noise. A DiffusionValueNet (DSAC-D) is
 sampled through its reverse chain; a Gaussian critic (DSAC-T, DACER) is drawn from N(mean, std); the critics of SAC
@@ -37,9 +37,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("folder")
     p.add_argument("--iteration", default="best", help='a number, "best" or "last"')
     p.add_argument("--steps", default="0", help="comma-separated steps of the episode to compare at")
-    p.add_argument("--critic-samples", type=int, default=1000)
+    # underscores as in every other example_run script; the hyphenated spellings of before still work
+    p.add_argument("--critic_samples", "--critic-samples", dest="critic_samples", type=int, default=1000,
+                   help="samples of the critic's return distribution per state")
     p.add_argument("--mc", type=int, default=200, help="Monte-Carlo rollouts per state")
-    p.add_argument("--max-steps", type=int, default=None,
+    p.add_argument("--max_steps", "--max-steps", dest="max_steps", type=int, default=None,
                    help="rollout length cap (default: the n with gamma^n < 1e-3, 688 at gamma 0.99; the rollouts "
                         "run on through the env's time limit)")
     p.add_argument("--seed", type=env_seed, default=0)
@@ -51,8 +53,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         p.error(f"--steps {a.steps!r}: allowed: comma-separated integers >= 0, e.g. 0,100")
     if steps[0] < 0:
         p.error(f"--steps {a.steps}: allowed: comma-separated integers >= 0")
-    for flag, value in (("--critic-samples", a.critic_samples), ("--mc", a.mc),
-                        ("--max-steps", 1 if a.max_steps is None else a.max_steps)):
+    for flag, value in (("--critic_samples", a.critic_samples), ("--mc", a.mc),
+                        ("--max_steps", 1 if a.max_steps is None else a.max_steps)):
         if value < 1:  # checked before any rollout: W1 needs samples on both sides
             p.error(f"{flag} {value}: allowed: an integer >= 1")
     args, alg, path = load_policy(a.folder, a.iteration)

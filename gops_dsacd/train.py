@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import warnings
 from typing import Any, Sequence
 
@@ -122,10 +123,28 @@ def train(args: dict[str, Any]) -> dict[str, Any]:
     return build(args).train()
 
 
+def _one_line_unread_key_warnings() -> None:
+    """On the command line an UnreadKeyWarning is one line, without Python's file:line and source line (they point
+    into this package, not at the script's key)."""
+    show = warnings.showwarning
+    if getattr(show, "one_line_unread_keys", False):
+        return
+
+    def showwarning(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001 - warnings' API
+        if issubclass(category, UnreadKeyWarning):
+            print(f"warning: {message}", file=sys.stderr if file is None else file)
+        else:
+            show(message, category, filename, lineno, file, line)
+
+    showwarning.one_line_unread_keys = True  # type: ignore[attr-defined]
+    warnings.showwarning = showwarning
+
+
 def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Entry point of an example_train script: command-line overrides of `defaults`, then train. A bad key or value,
     or a combination the algorithm refuses, exits with one line naming it (no traceback) before anything is
     written; Ctrl-C stops at the end of the current iteration, after saving a checkpoint."""
+    _one_line_unread_key_warnings()
     try:
         args = parse_args(defaults, argv)
         trainer = build(args)

@@ -184,9 +184,11 @@ def test_rollouts_act_as_the_policy_of_the_critics_target_and_report_the_w1_nois
     assert 0.0 < r["mc_w1_halves"] < 2.0  # two halves of one law are not at W1 0
 
 
-def test_plot_return_distribution_refuses_max_steps_zero():
+def test_plot_return_distribution_refuses_max_steps_zero(capsys):
     import runpy
 
     run = runpy.run_path(os.path.join(ROOT, "example_run", "plot_return_distribution.py"))
-    with pytest.raises(SystemExit):
-        run["main"](["/nonexistent", "--max-steps", "0"])
+    for flag in ("--max-steps", "--max_steps"):  # underscores as in the other scripts; the old spelling still works
+        with pytest.raises(SystemExit):
+            run["main"](["/nonexistent", flag, "0"])
+        assert "--max_steps 0" in capsys.readouterr().err

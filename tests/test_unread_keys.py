@@ -228,3 +228,17 @@ def test_a_resume_warns_only_of_the_unread_keys_it_changes(tmp_path):
         train(parse_args({}, ["--resume", folder, "--max_iteration", "12"]))
     with pytest.warns(UnreadKeyWarning, match="alpha_learning_rate"):
         train(parse_args({}, ["--resume", folder, "--max_iteration", "14", "--alpha_learning_rate", "0.02"]))
+
+
+def test_on_the_command_line_an_unread_key_warning_is_one_line(tmp_path):
+    """Python's format added the package's file:line and a source line (`trainer = build(args)`) to every warning."""
+    import subprocess
+    import sys
+
+    script = os.path.join(ROOT, "example_train", "td3", "td3_mlp_pendulum_offserial.py")
+    out = subprocess.run([sys.executable, script, "--max_iteration", "1", "--buffer_warm_size", "256",
+                          "--progress_bar", "false", "--tau_b", "0.5", "--save_folder", str(tmp_path / "run")],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = [line for line in out.stderr.splitlines() if "does not read tau_b" in line]
+    assert len(lines) == 1 and lines[0].startswith("warning: TD3 ") and "train.py" not in out.stderr
