@@ -114,7 +114,12 @@ def test_every_algorithm_key_has_an_alternative_value():
     assert keys - set(ALTERNATIVE) == set(), "add the new keys to ALTERNATIVE"
 
 
-@pytest.mark.parametrize("name", list(CONFIGS))
+# the DSAC-D variant with a fixed alpha costs 10 s more here: slow (the DACER one keeps the rule in the default suite)
+CONFIG_PARAMS = [pytest.param(name, marks=pytest.mark.slow) if name.startswith("DSACD, fixed") else name
+                 for name in CONFIGS]
+
+
+@pytest.mark.parametrize("name", CONFIG_PARAMS)
 def test_a_key_declared_unread_changes_nothing(name):
     """Or is refused with an error: either way it is never ignored silently while the declaration says read."""
     base = fingerprint(name)
@@ -135,7 +140,7 @@ READ_WITHOUT_VISIBLE_EFFECT = {
 }
 
 
-@pytest.mark.parametrize("name", list(CONFIGS))
+@pytest.mark.parametrize("name", CONFIG_PARAMS)
 def test_a_key_declared_read_changes_something(name):
     base = fingerprint(name)
     read, _ = declared(name)
@@ -230,6 +235,7 @@ def test_a_resume_warns_only_of_the_unread_keys_it_changes(tmp_path):
         train(parse_args({}, ["--resume", folder, "--max_iteration", "14", "--alpha_learning_rate", "0.02"]))
 
 
+@pytest.mark.slow  # a subprocess: 7 s here
 def test_on_the_command_line_an_unread_key_warning_is_one_line(tmp_path):
     """Python's format added the package's file:line and a source line (`trainer = build(args)`) to every warning."""
     import subprocess

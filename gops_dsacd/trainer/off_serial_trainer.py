@@ -58,8 +58,8 @@ class StopRequest:
         if self.presses > 1:
             raise training_stopped(self.signum)
         self.signum = signum
-        print(f"\n{self.name}: stopping at the end of this iteration, with a checkpoint (again: at once, without)",
-              file=sys.stderr, flush=True)
+        print(f"\n{self.name}: stopping after the current iteration, warm-up batch or evaluation episode, with a "
+              f"checkpoint (again: at once, without)", file=sys.stderr, flush=True)
 
     def __enter__(self) -> "StopRequest":
         # SIGTERM too: what a job scheduler or `timeout` sends when a time limit is up
