@@ -15,7 +15,8 @@ H_target = -0.9 dim(A); log alpha starts at log 3; exploration noise lambda alph
 Critics every update; policy and Polyak targets every `delay_update` (2).
 
 The update itself is DSACT.compute_gradients: with a policy that has no log-density it is exactly the above, which is
-also what `algorithm="DSACT"` with `policy_func_type="DIFFUSION"` gives. This class fixes DACER's defaults.
+also what `algorithm="DSACT"` with `policy_func_type="DIFFUSION"` and `next_action_policy="online"` gives (DSACT's
+own default is "target"). This class fixes DACER's defaults.
 """
 from __future__ import annotations
 
