@@ -25,6 +25,9 @@ def make_dacer(algorithm: str = "DACER", seed: int = 0, **over):
 def test_sac_refuses_a_policy_without_log_density():
     with pytest.raises(ValueError, match="SAC needs log pi.*DIFFUSION/DiffusionNet has no log-density"):
         create_alg(**make_kwargs("SAC", **DIFFUSION))
+    # first, also where a DSAC-T script's other keys are refused too (they came first, one at a time)
+    with pytest.raises(ValueError, match="SAC needs log pi"):
+        create_alg(**make_kwargs("SAC", **DIFFUSION, next_action_policy="target", value_func_name="ActionValueDistri"))
 
 
 def test_dacer_refuses_a_gaussian_policy():

@@ -26,16 +26,18 @@ class ApproxContainer(StochasticActorTwinCritic):
 
 class SAC(DelayedActorCriticAlgorithm):
     def __init__(self, **kwargs: Any) -> None:
-        if kwargs.get("next_action_policy", "online") != "online":
-            raise ValueError(f"SAC has no target policy: next_action_policy must be 'online', "
-                             f"got {kwargs['next_action_policy']!r}")
         kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValue",
                   "policy_func_type": "MLP", "policy_func_name": "StochaPolicy", **kwargs}
-        require_networks("SAC", kwargs, value=("scalar_q",), policy=("stochastic_policy", "diffusion_policy"))
+        # the most basic refusal first: a script swapped to SAC with a diffusion policy met the next-action and the
+        # critic refusals before the one that says SAC cannot take that policy at all
         if not policy_has_log_prob(kwargs):
             raise ValueError(f"SAC needs log pi(a|s) in its target and actor loss, and policy "
                              f"{kwargs['policy_func_type']}/{kwargs['policy_func_name']} has no log-density; "
                              f"use DACER or DSACT (entropy from a Gaussian mixture) or TD3 with this policy")
+        require_networks("SAC", kwargs, value=("scalar_q",), policy=("stochastic_policy", "diffusion_policy"))
+        if kwargs.get("next_action_policy", "online") != "online":
+            raise ValueError(f"SAC has no target policy: next_action_policy must be 'online', "
+                             f"got {kwargs['next_action_policy']!r}")
         self.refuse_actor_loss(kwargs)  # before the networks are built: a refused key costs nothing
         self.setup(ApproxContainer, kwargs, delay_update=1)
         self.auto_alpha = kwargs.get("auto_alpha", True)
