@@ -172,10 +172,14 @@ def plot_return_comparison(results: list[tuple[str, dict[str, Any]]], path: str,
         pad = 0.05 * (hi - lo + 1e-9)
         bins = np.linspace(lo - pad, hi + pad, 60)
         ax.hist(r["mc_returns"], bins=bins, density=True, alpha=0.5, color="k", label="Monte-Carlo returns")
-        ax.hist(r["critic_samples"], bins=bins, density=True, alpha=0.5, color="tab:orange", label=r["critic_kind"])
-        noise = f", MC halves {r['mc_w1_halves']:.2g}" if "mc_w1_halves" in r else ""
+        # the critic drawn as an outline over the filled MC histogram: a wide critic stays visible
+        ax.hist(r["critic_samples"], bins=bins, density=True, histtype="step", lw=1.6, color="tab:orange",
+                label=r["critic_kind"])
+        # W1 between the two halves of the MC returns: how large W1 is from MC sampling alone
+        noise = f", W1 of MC half vs half {r['mc_w1_halves']:.2g}" if "mc_w1_halves" in r else ""
         ax.set_title(f"{label}: W1 = {r['w1']:.3g}{noise} (MC mean {r['mc_mean']:.3g}, critic mean "
                      f"{r['critic_mean']:.3g})", fontsize=9)
+        ax.set_ylabel("density")
         ax.legend(fontsize=8)
     axes[-1, 0].set_xlabel("discounted return (raw reward units)")
     if title:
