@@ -291,6 +291,7 @@ def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch):
     assert [int(float(r["iteration"])) for r in rows(kw["save_folder"], "evaluation.csv")] == [0, 20, 30]
 
 
+@pytest.mark.slow  # 15 s here; the sync loop stays in the default suite with SAC (two learners equal one)
 def test_sync_trainer_runs_dsacd_with_two_learners(cluster, tmp_path):
     """DSAC-D (diffusion policy and diffusion value networks) through the whole sync loop with gradient averaging."""
     kw = ray_kwargs("DSACD", str(tmp_path / "dsacd"), trainer="off_sync_trainer", num_algs=2, max_iteration=20,
