@@ -112,6 +112,9 @@ class OffSerialTrainer:
         self._window: dict[str, list[float]] = defaultdict(list)
         self._good_state: dict[str, Any] | None = None
         self._checkpoint_iteration = -1  # iteration of the checkpoint on disk
+        # a plugin's evaluator without the `stop` argument runs each evaluation to the end, as before
+        run = getattr(evaluator, "run_evaluation", None)  # the Ray trainers' evaluator actor handle has none
+        self._evaluator_takes_stop = run is not None and "stop" in inspect.signature(run).parameters
         if kwargs.get("ini_network_dir") and not kwargs.get("resume_from"):  # a resume takes the checkpoint's
             self.networks.load_state_dict(torch.load(kwargs["ini_network_dir"], map_location=self.device))
         if kwargs.get("resume_from"):
@@ -271,9 +274,7 @@ class OffSerialTrainer:
         # RNG seeded by the run's seed and the iteration: evaluation settings (episodes, interval, value bias)
         # never change the training run, and a resumed run evaluates as an uninterrupted one.
         stop = getattr(self, "_stop", None)
-        # a plugin's evaluator without the `stop` argument runs its evaluation to the end, as before
-        extra = {"stop": lambda: stop.requested} if stop is not None and \
-            "stop" in inspect.signature(self.evaluator.run_evaluation).parameters else {}
+        extra = {"stop": lambda: stop.requested} if stop is not None and self._evaluator_takes_stop else {}
         with torch.random.fork_rng(devices=[self.device] if self.device.type == "cuda" else []):
             torch.manual_seed(self.seed * 2 ** 32 + self.iteration)  # seed < 2^32: no two (seed, iteration) alike
             try:

@@ -226,28 +226,26 @@ def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
                           f"with --config {os.path.join(folder, 'config.json')} --save_folder <new folder> instead")
 
 
-def positive_int(text: str) -> int:
-    """argparse type of the benchmarks' counts and sizes: an integer of at least 1 (argparse's error names the
-    option)."""
+def _int_in(text: str, low: int, high: int | None, allowed: str) -> int:
+    """The integer of `text` in [low, high) for argparse (argparse's error names the option)."""
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value}: allowed: an integer of at least 1")
+    if value < low or (high is not None and value >= high):
+        raise argparse.ArgumentTypeError(f"{value}: allowed: {allowed}")
     return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type of the benchmarks' counts and sizes: an integer of at least 1."""
+    return _int_in(text, 1, None, "an integer of at least 1")
 
 
 def env_seed(text: str) -> int:
     """argparse type of the example_run scripts' --seed: an integer gymnasium takes as a reset seed, 0 to
     2**32 - 1 (a negative one failed deep in gymnasium with an error that named no option)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 0 <= value < 2 ** 32:
-        raise argparse.ArgumentTypeError(f"{value}: allowed: an integer from 0 to 2**32 - 1")
-    return value
+    return _int_in(text, 0, 2 ** 32, "an integer from 0 to 2**32 - 1")
 
 
 def run_cli(main: Callable[[], Any]) -> Any:

@@ -179,23 +179,22 @@ class Evaluator:
         SIGTERM must not wait for minutes of evaluation episodes before the trainer checkpoints)."""
         was_training = networks.training
         networks.eval()
+        # the tails and the value bias draw on a forked RNG: a diffusion policy's chain noise of the later episodes,
+        # and a sampling critic's draws, leave the evaluation's own stream as without them
+        devices = [device] if torch.device(device).type == "cuda" else []
         try:
             episodes = []
             for k in range(self.num_eval_episode):
                 if stop is not None and stop():
                     raise EvaluationStopped(f"evaluation at iteration {iteration} stopped after {k} episodes")
                 ep = run_episode(self.env, networks, self.deterministic, self.seed + EVAL_SEED_OFFSET + k, device)
-                if stop is not None and stop():
-                    raise EvaluationStopped(f"evaluation at iteration {iteration} stopped after {k + 1} episodes")
-                if self._extends(ep):  # on a forked RNG: a diffusion policy's chain noise of the later
-                    devices = [device] if torch.device(device).type == "cuda" else []  # episodes stays as without
+                if self._extends(ep):
                     with torch.random.fork_rng(devices=devices):
                         ep["tail"] = episode_tail(self.env, networks, ep, self.deterministic,
                                                   int(self.bias_exclude_steps), device)
                 episodes.append(ep)
             bias = {}
-            if self.record_value_bias:  # on a forked RNG: a sampling critic (DSAC-D's "sample_mean") must not move
-                devices = [device] if torch.device(device).type == "cuda" else []  # the Ray evaluator's stream
+            if self.record_value_bias:  # a sampling critic (DSAC-D's "sample_mean") must not move the stream
                 with torch.random.fork_rng(devices=devices):
                     bias = value_bias(episodes, networks, self.gamma, self.reward_scale, self.bias_exclude_steps,
                                       device)
