@@ -4,7 +4,8 @@
     python example_run/run_policy.py <folder> --iteration 4000 --episodes 10 --stochastic --video
 
 Writes into <folder>/run_<network>/ (with --stochastic run_<network>_stochastic/; or
---out): returns.csv/png, episode_<k>_states.csv,
+--out): returns.csv/png, episode_<k>_states.csv (columns named by the env's `observation_names` where it has
+one name per entry, as the vehicle envs do; else obs_<i>),
 episode_<k>_actions.csv (act_<i>: the networks' action in [-1, 1]; env_act_<i>: what the env received, in its own
 units), states.png, actions.png and, with --video where the env can render, episode_0.gif.
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.

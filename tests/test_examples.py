@@ -182,3 +182,15 @@ def test_a_failed_render_leaves_the_episode_as_without_video(tmp_path, small_kwa
     monkeypatch.setattr(policy_runner, "run_episode", no_renderer)
     failed = policy_runner.run_policy(folder, "last", episodes=1, out_dir=str(tmp_path / "failed"), video=True)
     assert "rendering failed" in failed["notes"][0] and failed["returns"] == plain["returns"]
+
+
+def test_policy_runner_names_state_columns_by_the_envs_observation_names():
+    from gops_dsacd.create_pkg.create_env import create_env
+    from gops_dsacd.env.env_vehicle.meeting_common import OBS_NAMES
+    from gops_dsacd.utils.policy_runner import observation_columns
+
+    env = create_env(env_id="veh_meeting_static_obstacle")  # wrapped: the names are read off env.unwrapped
+    assert observation_columns(env, env.observation_space.shape[0]) == list(OBS_NAMES)
+    assert observation_columns(env, 3) == ["obs_0", "obs_1", "obs_2"]  # names that do not fit are not used
+    pendulum = create_env(env_id="gym_pendulum")
+    assert observation_columns(pendulum, 3) == ["obs_0", "obs_1", "obs_2"]

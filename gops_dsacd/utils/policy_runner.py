@@ -82,6 +82,15 @@ def save_gif(frames: list[np.ndarray], path: str, fps: int = 30) -> str:
     return path
 
 
+def observation_columns(env: Any, width: int) -> list[str]:
+    """The env's own names for its observation entries (an `observation_names` attribute of the unwrapped env, as
+    the vehicle envs have) where it has one name per entry, else obs_0, obs_1, ..."""
+    names = getattr(getattr(env, "unwrapped", env), "observation_names", None)
+    if names is not None and len(names) == width and len(set(map(str, names))) == width:
+        return [str(n) for n in names]
+    return [f"obs_{i}" for i in range(width)]
+
+
 def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, deterministic: bool = True,
                out_dir: str | None = None, video: bool = False, seed: int | None = None) -> dict[str, Any]:
     """Run `episodes` episodes and write returns, per-episode state and action CSVs and plots (and a GIF)."""
@@ -113,7 +122,7 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
             torch.set_rng_state(rng)  # the failed try drew chain noise: the episode is the one without --video
             ep = run_episode(env, alg.networks, deterministic, base_seed + k)
         returns.append(float(ep["rew"].sum()))
-        obs_cols = [f"obs_{i}" for i in range(ep["obs"].shape[1])]
+        obs_cols = observation_columns(env, ep["obs"].shape[1])
         act_cols = [f"act_{i}" for i in range(ep["act"].shape[1])]  # the networks' actions, in [-1, 1]
         env_act = scale_action(np.clip(ep["act"], -1.0, 1.0), np.asarray(args["action_low_limit"]),
                                np.asarray(args["action_high_limit"]))  # what the env received (its units)

@@ -179,6 +179,7 @@ class VehMeetingEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     OBS_SCALES = np.ones(len(OBS_NAMES))  # set by each scenario (documented there)
     FLAG_OPTIONS: tuple[str, ...] = ()  # reset options that are not drawn conditions (e.g. "symmetric")
+    observation_names = OBS_NAMES  # read by the policy runner to name its CSV columns and plot legends
 
     def __init__(self, *, v_ref: float, dt: float, steer_max: float, accel_max: float,
                  reward_weights: Mapping[str, float] | None, error_clips: Mapping[str, float] | None,
