@@ -9,7 +9,7 @@ setup(
     # torch is left open on purpose: install torch==2.13.0 (CPU) first on a CPU machine, see README
     install_requires=[
         "torch>=2.4",  # fused Adam on CPU parameters (the optimizers are built before .to(device))
-        "gymnasium[mujoco]>=1.0",
+        "gymnasium[mujoco]>=1.1",  # 1.1: the vector envs' autoreset_mode
         "numpy>=1.24",
         "scikit-learn>=1.3",
         "pyyaml>=6",

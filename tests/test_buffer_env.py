@@ -255,3 +255,32 @@ def test_a_wrapper_with_state_of_its_own_is_named_when_saving():
             plain = create_env(env_id=env_id)
             plain.reset(seed=0)
             get_env_state(plain)
+
+
+def test_a_mujoco_warning_under_w_error_does_not_abort_the_process():
+    """MuJoCo's C warning callback raised under -W error, and an exception crossing it aborted the process
+    (HalfCheetah-v5 warns at every construction): rc 134, no Python traceback."""
+    import subprocess
+    import sys
+
+    code = ("from gops_dsacd.create_pkg.create_env import create_env\n"
+            "env = create_env(env_id='gym_halfcheetah'); env.reset(seed=0); env.step(env.action_space.sample())\n"
+            "print('built')")
+    out = subprocess.run([sys.executable, "-W", "error", "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "built" in out.stdout, out.stderr[-2000:]
+    assert "MuJoCo warning" in out.stderr and "settotalmass" in out.stderr
+
+
+@pytest.mark.parametrize("env_id", ["toy_bimodal_bandit", "toy_mixture_return"])
+def test_toy_envs_refuse_what_they_cannot_do_before_the_first_step(env_id):
+    from gymnasium.error import ResetNeeded
+
+    with pytest.raises(ValueError, match=r"action_dim=0: allowed: an integer >= 1"):
+        create_env(env_id=env_id, env_kwargs={"action_dim": 0})
+    with pytest.raises(ValueError, match=r"render_mode='rgb_array': allowed: None"):
+        create_env(env_id=env_id, render_mode="rgb_array")
+    env = create_env(env_id=env_id)
+    with pytest.raises(ResetNeeded):  # was a TypeError from the time limit's counter
+        env.step(np.zeros(1, dtype=np.float32))
+    env.reset(seed=0)
+    env.step(np.zeros(1, dtype=np.float32))

@@ -1,6 +1,7 @@
 import json
 import os
 
+import numpy as np
 import pytest
 
 from gops_dsacd.create_pkg import create_alg, create_env
@@ -356,6 +357,26 @@ def test_misspelt_env_kwargs_name_the_key():
 
     with pytest.raises(ValueError, match=r"env_kwargs=\{'horizn': 3\} do not fit env_id='toy_mixture_return'"):
         create_env(env_id="toy_mixture_return", env_kwargs={"horizn": 3})
+
+
+
+def test_env_kwargs_cannot_swap_a_gym_task_and_an_envs_own_type_error_is_not_blamed_on_them():
+    """env_kwargs={"gym_id": "Walker2d-v5"} built Walker2d under env_id gym_hopper (and its results folder); a
+    TypeError from inside an env was reported as "env_kwargs do not fit", with its traceback hidden."""
+    from gops_dsacd.create_pkg.create_env import create_env, register
+
+    with pytest.raises(ValueError, match=r"env_kwargs sets gym_id='Walker2d-v5', but env_id='gym_hopper' is the "
+                                         r"Gymnasium task 'Hopper-v5'"):
+        create_env(env_id="gym_hopper", env_kwargs={"gym_id": "Walker2d-v5"})
+
+    def broken_env(scale=1.0, max_episode_steps=None, render_mode=None):
+        return np.zeros(3, bogus_key=scale)  # a bug inside the env, not a bad key
+
+    register("test_broken_env_kwargs", broken_env, overwrite=True)
+    with pytest.raises(TypeError, match="bogus_key"):
+        create_env(env_id="test_broken_env_kwargs", env_kwargs={"scale": 2.0})
+    with pytest.raises(ValueError, match=r"env_kwargs=\{'scal': 2.0\} do not fit env_id='test_broken_env_kwargs'"):
+        create_env(env_id="test_broken_env_kwargs", env_kwargs={"scal": 2.0})
 
 
 def test_a_ray_run_that_cannot_start_its_actors_leaves_no_folder(small_kwargs):

@@ -184,6 +184,19 @@ def test_a_failed_render_leaves_the_episode_as_without_video(tmp_path, small_kwa
     assert "rendering failed" in failed["notes"][0] and failed["returns"] == plain["returns"]
 
 
+def test_video_of_an_env_that_cannot_draw_is_a_note_not_a_crash(tmp_path, small_kwargs):
+    """The toy envs refuse render_mode="rgb_array" when built; run_policy --video then runs without the video."""
+    from gops_dsacd.train import train
+    from gops_dsacd.utils import policy_runner
+
+    kw = small_kwargs("DSACT", env_id="toy_bimodal_bandit", max_iteration=4, buffer_warm_size=40, eval_interval=2,
+                      apprfunc_save_interval=2, action_high_limit=None, action_low_limit=None)
+    folder = train({k: v for k, v in kw.items() if v is not None})["save_folder"]
+    out = policy_runner.run_policy(folder, "last", episodes=1, out_dir=str(tmp_path / "out"), video=True)
+    assert out["notes"] and "no video: render_mode='rgb_array'" in out["notes"][0] and len(out["returns"]) == 1
+    assert not (tmp_path / "out" / "episode_0.gif").exists()
+
+
 def test_policy_runner_names_state_columns_by_the_envs_observation_names():
     from gops_dsacd.create_pkg.create_env import create_env
     from gops_dsacd.env.env_vehicle.meeting_common import OBS_NAMES

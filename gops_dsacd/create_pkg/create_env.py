@@ -47,11 +47,16 @@ def create_env(env_id: str, reward_scale: float = 1.0, max_episode_steps: int | 
 
 def _build_env(factory: Any, defaults: dict[str, Any], env_id: str, reward_scale: float,
                max_episode_steps: int | None, env_kwargs: dict[str, Any] | None, render_mode: str | None) -> gym.Env:
+    if env_kwargs and "gym_id" in env_kwargs and "gym_id" in defaults:  # env_id would then name another task
+        raise ValueError(f"env_kwargs sets gym_id={env_kwargs['gym_id']!r}, but env_id={env_id!r} is the Gymnasium "
+                         f"task {defaults['gym_id']!r}: choose the task by env_id, or register an env_id of your own "
+                         f"for another Gymnasium task (create_env.register)")
     try:
         env = factory(**{**defaults, **(env_kwargs or {})}, max_episode_steps=max_episode_steps,
                       render_mode=render_mode)
     except TypeError as exc:  # a misspelt or foreign env_kwargs key: say which config key holds it
-        if "keyword argument" not in str(exc) or not env_kwargs:
+        # only where the message names one of those keys: a TypeError from inside the env keeps its traceback
+        if not env_kwargs or "keyword argument" not in str(exc) or not any(f"'{k}'" in str(exc) for k in env_kwargs):
             raise
         raise ValueError(f"env_kwargs={env_kwargs!r} do not fit env_id={env_id!r}: {exc}") from None
     env = Float32ObservationWrapper(ActionScaleWrapper(env))

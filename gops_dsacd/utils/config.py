@@ -271,7 +271,8 @@ _DOCS = {
     "seed": "seeds torch, numpy, python, the envs and the evaluation episodes",
     "reward_scale": "training rewards are multiplied by this (evaluation reports unscaled returns)",
     "vector_env_num": "envs stepped together by the sampler",
-    "vector_env_type": "'sync' (one process) or 'async' (a subprocess per env)",
+    "vector_env_type": "'sync' (one process) or 'async' (a spawned subprocess per env: a script of your own must "
+                       "start the run under if __name__ == '__main__')",
     **{f"{net}_{key}": f"{word} {what}" for net, word in (("value", "critic"), ("policy", "policy"))
        for key, what in (("func_type", "family: MLP or DIFFUSION"), ("func_name", "class in that family"),
                          ("hidden_sizes", "hidden layer widths"), ("hidden_activation", "hidden activation"),

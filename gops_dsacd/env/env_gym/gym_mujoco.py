@@ -6,6 +6,7 @@ Ant 105-d observations with contact forces, healthy reward only while healthy, .
 """
 from __future__ import annotations
 
+import sys
 import warnings
 from typing import Any
 
@@ -33,7 +34,17 @@ def _route_mujoco_warnings() -> None:
     except ImportError:  # Pendulum needs no MuJoCo
         return
     if mujoco.get_mju_user_warning() is None:
-        mujoco.set_mju_user_warning(lambda message: warnings.warn(f"MuJoCo: {message}", RuntimeWarning))
+        mujoco.set_mju_user_warning(_warn_from_mujoco)
+
+
+def _warn_from_mujoco(message: str) -> None:
+    """MuJoCo's C warning callback. An exception must not leave it: under `-W error` (or a filter that turns
+    RuntimeWarning into an error) warnings.warn raises, and an exception crossing the C callback aborts the whole
+    process (HalfCheetah-v5 warns on every construction). The message then goes to stderr instead."""
+    try:
+        warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+    except Exception:  # noqa: BLE001 - whatever a warnings filter raises
+        sys.stderr.write(f"MuJoCo warning (not raised: it cannot pass MuJoCo's C callback): {message}\n")
 
 
 def make_gym_env(gym_id: str, max_episode_steps: int | None = None, render_mode: str | None = None,

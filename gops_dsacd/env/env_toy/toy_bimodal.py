@@ -13,6 +13,20 @@ import gymnasium as gym
 import numpy as np
 
 
+def _check_common(action_dim: int, render_mode: str | None) -> None:
+    """What both toys refuse: no action coordinates (the reward reads the first) and any render mode (they draw
+    nothing)."""
+    if isinstance(action_dim, bool) or int(action_dim) != action_dim or action_dim < 1:
+        raise ValueError(f"action_dim={action_dim!r}: allowed: an integer >= 1")
+    if render_mode is not None:
+        raise ValueError(f"render_mode={render_mode!r}: allowed: None (this toy env draws nothing)")
+
+
+def _wrap(env: gym.Env, max_episode_steps: int) -> gym.Env:
+    """TimeLimit, and OrderEnforcing (which gym.make would add): a step before reset raises a clear error."""
+    return gym.wrappers.TimeLimit(gym.wrappers.OrderEnforcing(env), max_episode_steps)
+
+
 class BimodalBanditEnv(gym.Env):
     metadata = {"render_modes": []}
 
@@ -22,9 +36,10 @@ class BimodalBanditEnv(gym.Env):
             raise ValueError(f"mode_distance={mode_distance}: allowed: a number in (0, 1), inside the action box")
         if not mode_width > 0:  # the reward divides by it: 0 gives NaN at a mode
             raise ValueError(f"mode_width={mode_width}: allowed: a number > 0")
+        _check_common(action_dim, render_mode)
         self.modes = np.array([-mode_distance, mode_distance])
         self.width = mode_width
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (action_dim,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (int(action_dim),), np.float32)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.render_mode = render_mode
 
@@ -48,7 +63,7 @@ class BimodalBanditEnv(gym.Env):
 def make_bimodal_bandit(max_episode_steps: int | None = None, render_mode: str | None = None,
                         **env_kwargs: Any) -> gym.Env:
     env = BimodalBanditEnv(render_mode=render_mode, **env_kwargs)
-    return gym.wrappers.TimeLimit(env, max_episode_steps or 10)  # terminates after one step; never cut
+    return _wrap(env, max_episode_steps or 10)  # terminates after one step; never cut
 
 
 class MixtureReturnEnv(gym.Env):
@@ -68,9 +83,10 @@ class MixtureReturnEnv(gym.Env):
             raise ValueError(f"horizon={horizon}: allowed: an integer >= 1")
         if len(means) != len(weights) or not std >= 0:  # else an IndexError only at the last step
             raise ValueError(f"weights={weights}, means={means}, std={std}: allowed: one mean per weight and std >= 0")
+        _check_common(action_dim, render_mode)
         self.weights, self.means, self.std = np.asarray(weights, float), np.asarray(means, float), float(std)
         self.horizon, self.t = int(horizon), 0
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (action_dim,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (int(action_dim),), np.float32)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.render_mode = render_mode
 
@@ -99,4 +115,4 @@ class MixtureReturnEnv(gym.Env):
 def make_mixture_return(max_episode_steps: int | None = None, render_mode: str | None = None,
                         **env_kwargs: Any) -> gym.Env:
     env = MixtureReturnEnv(render_mode=render_mode, **env_kwargs)
-    return gym.wrappers.TimeLimit(env, max_episode_steps or env.horizon + 10)  # terminates at the horizon; never cut
+    return _wrap(env, max_episode_steps or env.horizon + 10)  # terminates at the horizon; never cut
