@@ -191,6 +191,19 @@ def dsacd_memory_mib(a: argparse.Namespace, batches: list[dict[str, torch.Tensor
     return (m1 - m0) / 2 ** 20, (m2 - m1) / 2 ** 20
 
 
+def compile_report() -> list[str]:
+    """Whether each compiled part ran compiled, or fell back to eager mode (with the error)."""
+    from gops_dsacd.apprfunc.diffusion_net import COMPILED_CHAIN, COMPILED_DVN_LOSS
+
+    out = []
+    for name, part in (("reverse chains", COMPILED_CHAIN), ("DVN loss", COMPILED_DVN_LOSS)):
+        if part.error is not None:
+            out.append(f"{name}: FELL BACK to eager ({part.error[:200]})")
+        else:
+            out.append(f"{name}: {'compiled' if part.compiled is not None else 'never reached'}")
+    return out
+
+
 def table(header: Sequence[str], rows: list[Sequence[Any]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|",
             *["| " + " | ".join(str(c) for c in r) + " |" for r in rows]]
@@ -336,6 +349,8 @@ def main(argv: Sequence[str] | None = None) -> str:
               f"The whole benchmark after that (every instance above, the entropy estimates, the reference "
               f"products): {mem}.", "",
               "Load average (1/5/15 min) at end: " + "/".join(f"{x:.2f}" for x in os.getloadavg())]
+    if a.compile:  # a failed torch.compile falls back to eager: the "compiled" rows would then be eager ones
+        lines += ["", "Compiled parts: " + "; ".join(compile_report())]
     text = "\n".join(lines) + "\n"
     if a.out:
         with open(a.out, "w") as f:

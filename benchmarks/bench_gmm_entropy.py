@@ -22,6 +22,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from gops_dsacd.utils.gmm_entropy import GMMWorkspace, gmm_entropy, mixture_entropy_formula  # noqa: E402
+from gops_dsacd.utils.cli import positive_int  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name as cpu_model  # noqa: E402
 
 
@@ -54,14 +55,15 @@ def sklearn_loop(x: np.ndarray, k: int) -> tuple[np.ndarray, float]:
 
 def main(argv: list[str] | None = None) -> str:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--threads", type=int, default=1, help="torch and BLAS threads for both sides")
-    ap.add_argument("--repeats", type=int, default=5, help="repeats of the batched fit (median reported)")
-    ap.add_argument("--states", type=int, default=256)
-    ap.add_argument("--samples", type=int, default=200)
-    ap.add_argument("--dims", type=int, nargs="+", default=[6, 17])
+    ap.add_argument("--threads", type=positive_int, default=1, help="torch and BLAS threads for both sides")
+    ap.add_argument("--repeats", type=positive_int, default=None,
+                    help="repeats of the batched fit (median reported; 5, or 2 with --quick)")
+    ap.add_argument("--states", type=positive_int, default=None, help="256, or 64 with --quick")
+    ap.add_argument("--samples", type=positive_int, default=200)
+    ap.add_argument("--dims", type=positive_int, nargs="+", default=[6, 17])
     ap.add_argument("--quick", action="store_true", help="64 states, 2 repeats (a smoke run, not for the table)")
     ap.add_argument("--max-load", type=float, default=None, help="wait until the 1-min load average is below this")
-    ap.add_argument("--max-wait", type=int, default=10, help="minutes to wait at most for --max-load")
+    ap.add_argument("--max-wait", type=positive_int, default=10, help="minutes to wait at most for --max-load")
     ap.add_argument("--out", default=None, help="also write the report (markdown) to this file")
     ap.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
                     help="where the batched fit runs (the sklearn loop runs on the CPU either way)")
@@ -73,8 +75,9 @@ def main(argv: list[str] | None = None) -> str:
             break
         print(f"# load {os.getloadavg()[0]:.2f} > {a.max_load}: waiting a minute", flush=True)
         time.sleep(60)
-    if a.quick:
-        a.states, a.repeats = 64, 2
+    # --quick sets only what is not given explicitly, as the other benchmark scripts do
+    a.states = a.states or (64 if a.quick else 256)
+    a.repeats = a.repeats or (2 if a.quick else 5)
     old_threads, limiter = torch.get_num_threads(), None
     torch.set_num_threads(a.threads)
     try:  # the same thread budget for numpy's BLAS and sklearn's OpenMP in the sklearn loop

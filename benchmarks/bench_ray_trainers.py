@@ -39,6 +39,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from gops_dsacd.train import train  # noqa: E402
 from gops_dsacd.trainer.off_serial_trainer import OffSerialTrainer  # noqa: E402
+from gops_dsacd.utils.cli import positive_int  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name, wait_for_quiet  # noqa: E402
 
 TOTAL_ENVS, STEPS_PER_ITERATION = 4, 20  # the paper's sampling: 20 env steps per iteration from 4 envs
@@ -157,15 +158,15 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--env", default="gym_hopper")
     p.add_argument("--configs", default="serial:1,serial:2,async:1,async2:1",
                    help=f"comma-separated NAME:THREADS, NAME of {', '.join(CONFIGS)}")
-    p.add_argument("--iterations", type=int, default=60, help="timed iterations per run")
-    p.add_argument("--skip", type=int, default=20, help="untimed iterations first")
-    p.add_argument("--repeats", type=int, default=1, help="runs of every configuration, interleaved; median")
-    p.add_argument("--num-samplers", type=int, default=1,
+    p.add_argument("--iterations", type=positive_int, default=60, help="timed iterations per run")
+    p.add_argument("--skip", type=positive_int, default=20, help="untimed iterations first")
+    p.add_argument("--repeats", type=positive_int, default=1, help="runs of every configuration, interleaved; median")
+    p.add_argument("--num-samplers", type=positive_int, default=1,
                    help="samplers sharing the 4 envs: 1 does the serial sampler's work on its own core; more split it "
                         "into more, smaller policy calls (more work in all)")
-    p.add_argument("--sync-interval", type=int, default=10, help="sampler_sync_interval")
+    p.add_argument("--sync-interval", type=positive_int, default=10, help="sampler_sync_interval")
     p.add_argument("--hidden", default="256,256,256")
-    p.add_argument("--steps", type=int, default=20, help="diffusion steps T of both chains")
+    p.add_argument("--steps", type=positive_int, default=20, help="diffusion steps T of both chains")
     p.add_argument("--max-load", type=float, default=None, help="wait (up to 10 min) for a 1-min load below this")
     p.add_argument("--out", default=None, help="write the markdown here (default: stdout)")
     args = p.parse_args(argv)

@@ -4,17 +4,19 @@
 # torch, numpy, scikit-learn, matplotlib, tensorboard, tqdm, pyyaml, pytest) lacks gymnasium and MuJoCo, so they
 # travel as wheels.
 #
-#   here, once:   bash benchmarks/device_check.sh prepare       wheels into .whl/ (git-ignored through
-#                                                                .git/info/exclude), about 14 MB
+#   here, once:   bash benchmarks/device_check.sh prepare       wheels into a fresh .whl/ (git-ignored through
+#                                                                the repository's info/exclude), about 14 MB
 #   there:        device run, command "bash benchmarks/device_check.sh run", carry [".whl"], timeout_s 570
 #   dry run here: bash benchmarks/device_check.sh dry            the same steps on the CPU at tiny sizes, with the
 #                                                                 local .venv or $PYTHON, into $OUT and $WORK
-#                                                                 (checks the script, measures nothing; 2 minutes)
+#                                                                 (checks the script, measures nothing; ~4 minutes)
 #
-# "run" writes at most 8 files to $OUT (the device tool brings back no more): the environment, the three
-# benchmarks' markdown, the CUDA training smoke test's log and the learning benchmark's summary, log and curves.
-# Each step has its own time limit, so a slow step cannot eat the others' time; the learning benchmark goes last
-# and, with the same --out, a second call resumes it where the first stopped (benchmarks/learning.py).
+# "run" writes 8 files to $OUT (the device tool brings back no more): the environment, the CUDA training smoke
+# test's log, the DSAC-D benchmark eager and with compiled chains (two calls, so that a slow compilation cannot
+# lose the eager rows), the other two benchmarks' markdown, and the learning benchmark's log (its summary table is
+# printed at the end) and curves. Each step has its own time limit, so a slow step cannot eat the others' time;
+# the learning benchmark goes last, DSAC-T before DSAC-D, so that a DSAC-D run cut off by its limit leaves the
+# DSAC-T row. A call writes its files only when it ends: a step cut off by its limit leaves none.
 set -u
 here=$(cd "$(dirname "$0")/.." && pwd)
 cd "$here"
@@ -23,7 +25,10 @@ WHEELS="gymnasium==1.4.0 farama-notifications==0.0.6 mujoco==4.2.0 mujoco-core==
 
 case "$mode" in
 prepare)
-    grep -qx '/.whl/' .git/info/exclude 2>/dev/null || echo '/.whl/' >> .git/info/exclude
+    exclude=$(git rev-parse --git-path info/exclude) || exit 1  # info/ is missing in some clones
+    mkdir -p "$(dirname "$exclude")"
+    grep -qx '/.whl/' "$exclude" 2>/dev/null || echo '/.whl/' >> "$exclude"
+    rm -rf .whl  # two versions of one package would break the install there
     py=${PYTHON:-.venv/bin/python}
     # shellcheck disable=SC2086
     "$py" -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
@@ -37,16 +42,18 @@ run)
         .whl/*.whl || { echo "device_check: wheel install failed (run 'prepare' here first)"; exit 1; }
     export PYTHONPATH="$here:/tmp/site"
     py=python3 device=cuda work=/tmp/device_check
-    iters=20 repeats=3 learn_iters=2000 quick="" learn_mode=gpu
-    t_bench=130 t_small=50 t_gmm=60 t_learn=170 ;;  # 510 s of steps (+10 s each to stop): timeout_s 570
+    iters=20 repeats=3 learn_iters=1000 quick="" learn_extra=""
+    counts="--iterations 50 --warmup 10 --repeats 3 --sampler-steps 1000"
+    t_eager=40 t_bench=130 t_small=45 t_gmm=45 t_learn=170 ;;  # 520 s of steps (+10 s each to stop): timeout_s 580
 dry)
     OUT=${OUT:-/tmp/device_check_out}
     export PYTHONPATH="$here"
     py=${PYTHON:-.venv/bin/python} device=cpu work=${WORK:-/tmp/device_check_dry}
-    iters=2 repeats=1 learn_iters=200 quick="--quick" learn_mode=cpu
-    t_bench=300 t_small=120 t_gmm=120 t_learn=300 ;;
+    iters=2 repeats=1 learn_iters=20 quick="--quick" counts=""
+    learn_extra="--no-compile --set num_eval_episode=1 --set eval_interval=10"  # eager, 2 evaluations
+    t_eager=300 t_bench=300 t_small=120 t_gmm=120 t_learn=400 ;;
 *)
-    sed -n '2,18p' "$0"; exit 2 ;;
+    sed -n '2,20p' "$0"; exit 2 ;;
 esac
 
 export PYTHONUNBUFFERED=1 MUJOCO_GL=egl
@@ -85,18 +92,25 @@ tail -4 "$OUT/train_smoke.log"
 
 # 2. update timings: DSAC-D broken down (eager and compiled), DACER and DSAC-T beside it, peak memory, the
 #    fraction of the matrix-product peak; then the Gaussian baselines; then the batched mixture entropy
-step "bench_dsac_d" "$t_bench" "$py" benchmarks/bench_dsac_d.py --device "$device" --compile --iterations "$iters" \
+step "bench_dsac_d eager" "$t_eager" "$py" benchmarks/bench_dsac_d.py --device "$device" --iterations "$iters" \
     --repeats "$repeats" $quick --out "$OUT/bench_dsac_d.md"
-step "bench_update" "$t_small" "$py" benchmarks/bench_update.py --device "$device" $quick --out "$OUT/bench_update.md"
+step "bench_dsac_d compiled" "$t_bench" "$py" benchmarks/bench_dsac_d.py --device "$device" --compile \
+    --iterations "$iters" --repeats "$repeats" $quick --out "$OUT/bench_dsac_d_compiled.md"
+# shellcheck disable=SC2086
+step "bench_update" "$t_small" "$py" benchmarks/bench_update.py --device "$device" $quick $counts \
+    --out "$OUT/bench_update.md"
 step "bench_gmm_entropy" "$t_gmm" "$py" benchmarks/bench_gmm_entropy.py --device "$device" --repeats 5 $quick \
     --out "$OUT/bench_gmm_entropy.md"
 
-# 3. the learning benchmark's GPU mode (the scripts' networks, compiled chains), sized to its time limit
+# 3. the learning benchmark's GPU mode (the scripts' networks, compiled chains on the device; the dry run keeps them
+#    eager), sized to its time limit
 learn_out="$work/learning"
-step "learning" "$t_learn" "$py" benchmarks/learning.py --mode "$learn_mode" --device "$device" \
-    --algorithms DSACD,DSACT --tasks hopper --seeds 0 --iterations "$learn_iters" --out "$learn_out" \
+rm -rf "$learn_out"
+# shellcheck disable=SC2086
+step "learning" "$t_learn" "$py" benchmarks/learning.py --mode gpu --device "$device" $learn_extra \
+    --algorithms DSACT,DSACD --tasks hopper --seeds 0 --iterations "$learn_iters" --out "$learn_out" \
     > "$OUT/learning.log" 2>&1
 tail -5 "$OUT/learning.log"
-for f in learning_summary.md curves_hopper.png; do [ -f "$learn_out/$f" ] && cp "$learn_out/$f" "$OUT/"; done
+[ -f "$learn_out/curves_hopper.png" ] && cp "$learn_out/curves_hopper.png" "$OUT/"
 ls -la "$OUT"
 exit $status

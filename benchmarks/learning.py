@@ -7,11 +7,13 @@ mode's overrides (budget, network sizes, chain length, warm-up), and trains with
   runs/<task>/<alg>_seed<k>.overrides.json   the --set overrides of the call that started it (checked on reuse)
   learning_runs.csv              one row per run: best evaluation return in the final 10 % of iterations, the last
                                  value bias and relative bias, the mean value bias over the second half's
-                                 evaluations (value_bias_second_half), wall time
-  learning_summary.csv / .md     per algorithm and task: mean and std over seeds of that metric (the paper's Table:
-                                 "the mean of the highest return values observed in the final 10 % of iteration
-                                 steps per run"), mean value bias, and the paper's number for comparison
-  curves_<task>.png              evaluation return against iterations, mean over seeds with min-max band
+                                 evaluations (value_bias_second_half), wall time, and its settings (the mode and
+                                 the --set overrides)
+  learning_summary.csv / .md     per task, algorithm, budget and settings: mean and std over seeds of that metric
+                                 (the paper's Table: "the mean of the highest return values observed in the final
+                                 10 % of iteration steps per run"), mean value bias, and the paper's number
+  curves_<task>.png              evaluation return against iterations, mean over seeds with min-max band: every run
+                                 of the tables at this call's budget, earlier calls' included
 
 Modes (every number is also a command-line key):
   cpu: 64 x 64 networks, T = 10 for both chains, 4 envs x 1 step and one update of batch 128 per iteration,
@@ -20,9 +22,12 @@ Modes (every number is also a command-line key):
   gpu: the scripts' own networks (3 x 256, 3 x 512 for Humanoid; T = 20), 4 envs x 5 steps and one update of
        batch 256 per iteration, compiled diffusion chains (--no-compile to switch off; cpu mode: off, --compile to
        switch on),
-       --iterations 30000 by default, meant for one H100 (about 10 minutes per DSAC-D run at an estimated
-       20 ms per update; not measured: no GPU was lent to this task); run with --device cuda.
-A second call with the same --out continues the first: finished runs are reused (wall_s blank), interrupted ones
+       --iterations 30000 by default, meant for one H100; run with --device cuda. Not measured (no GPU was lent to
+       this task): 30 000 updates at an estimated 20 ms are 10 minutes per DSAC-D run, and acting (eager batch-4
+       chains, 5 per iteration), evaluations and the first compilation come on top, so a run likely takes longer,
+       and the default grid is 24 runs.
+A second call with the same --out continues the first: finished runs are reused (with the wall time of the call
+that trained them), interrupted ones
 resume from their checkpoints, and the tables keep the rows of earlier calls for other runs (calls side by side,
 one per task, merge theirs under a lock; learning_commands.txt lists the commands). A run folder trained with other
 settings (another budget, mode or --set) stops the call before any training, naming the keys: give such a call its
@@ -240,6 +245,14 @@ def curves(eval_csvs: list[tuple[str, list[str]]], png: str, title: str) -> None
 
 
 RUN_KEY = ("task", "algorithm", "seed", "iterations")
+GROUP_KEY = ("task", "algorithm", "iterations", "settings")  # runs averaged together in the summary
+
+
+def settings_label(a: argparse.Namespace) -> str:
+    """What, besides the budget, sets a run's numbers: the mode and the --set overrides. Runs of one algorithm and
+    task with other settings (earlier calls into the same --out) form their own rows in the summary."""
+    overrides = getattr(a, "overrides", {})
+    return "; ".join([f"{a.mode} mode"] + [f"{k}={overrides[k]!r}" for k in sorted(overrides)])
 
 
 @contextlib.contextmanager
@@ -257,7 +270,8 @@ def _csv_text(rows: list[dict[str, Any]]) -> str:
     import io
 
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    fields = list(dict.fromkeys(k for r in rows for k in r))  # rows of earlier versions may lack a column
+    writer = csv.DictWriter(buf, fieldnames=fields, restval="")
     writer.writeheader()
     writer.writerows(rows)
     return buf.getvalue()
@@ -278,15 +292,18 @@ def merged_rows(out: str, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             r["wall_s"] = float(trained)
     old = [r for r in earlier if tuple(r[k] for k in RUN_KEY) not in mine]
     for r in old:  # back to numbers, as this call's rows
+        r["settings"] = r.get("settings") or ""  # "": a row written before the column existed
         for k, v in r.items():
-            if k not in ("task", "algorithm", "run", "compiled") and v not in ("", None):
+            if k not in ("task", "algorithm", "run", "compiled", "settings") and v not in ("", None):
                 r[k] = float(v) if k not in ("seed", "iterations") else int(v)
     return old + list(rows)
 
 
-def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Sequence[str]) -> list[dict[str, Any]]:
+def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Sequence[str],
+                  curve_tasks: Sequence[str] = ()) -> list[dict[str, Any]]:
     """learning_runs.csv (this call's runs and those of earlier calls with the same --out), and
-    learning_summary.csv / .md over all of them, per task, algorithm and budget."""
+    learning_summary.csv / .md over all of them, per task, algorithm, budget and settings; curves_<task>.png for
+    each of curve_tasks, from the same rows at this call's budget."""
     with out_lock(a.out):
         rows = merged_rows(a.out, rows)
         write_text_atomic(os.path.join(a.out, "learning_runs.csv"), _csv_text(rows))
@@ -297,11 +314,12 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
             seen.append(command)
             write_text_atomic(commands, "\n".join(seen) + "\n")
         summary = []
-        groups = dict.fromkeys((r["task"], r["algorithm"], r["iterations"]) for r in rows)
-        for task, alg, iterations in groups:
-            mine = [r for r in rows if (r["task"], r["algorithm"], r["iterations"]) == (task, alg, iterations)]
+        groups = dict.fromkeys(tuple(r[k] for k in GROUP_KEY) for r in rows)
+        for task, alg, iterations, settings in groups:
+            mine = [r for r in rows if tuple(r[k] for k in GROUP_KEY) == (task, alg, iterations, settings)]
             tars = [r["best_final_tar"] for r in mine]
             summary.append({"task": task, "algorithm": alg, "seeds": len(mine), "iterations": iterations,
+                            "settings": settings,
                             "mean_best_final_tar": round(statistics.mean(tars), 1),
                             "std": round(statistics.pstdev(tars), 1),
                             "mean_relative_value_bias": _mean_or_blank([r["value_relative_bias"] for r in mine], 3),
@@ -314,13 +332,23 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
         head = list(summary[0])
         budgets = sorted({r["iterations"] for r in summary})
         md = ["Commands: " + "; ".join(f"`{c}`" for c in seen) + f". {datetime.date.today()}; {cpu_name()}, "
-              f"{os.cpu_count()} cores, device {a.device}, {a.threads} torch thread(s). Budget: "
+              f"{os.cpu_count()} cores; the last call: device {a.device}, {a.threads} torch thread(s). Budget: "
               f"{' / '.join(map(str, budgets))} iterations per run (the iterations column), not the paper's 1.5 M. "
               "mean_relative_value_bias: each run's last evaluation; mean_value_bias_second_half: the mean over "
               "the second half's evaluations.", "",
               "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|",
               *["| " + " | ".join(str(r[k]) for k in head) + " |" for r in summary]]
         write_text_atomic(os.path.join(a.out, "learning_summary.md"), "\n".join(md) + "\n")
+        for task in curve_tasks:
+            runs = [r for r in rows if r["task"] == task and r["iterations"] == a.iterations]
+            several = len({r["settings"] for r in runs}) > 1
+            files: dict[str, list[str]] = {}
+            for r in runs:
+                label = r["algorithm"] + (f" ({r['settings'] or 'settings not recorded'})" if several else "")
+                files.setdefault(label, []).append(
+                    os.path.join(a.out, "runs", task, f"{r['algorithm']}_seed{r['seed']}", "evaluation.csv"))
+            curves(list(files.items()), os.path.join(a.out, f"curves_{task}.png"),
+                   f"{task}, {a.iterations} iterations, {len({r['seed'] for r in runs})} seed(s)")
     return summary
 
 
@@ -367,6 +395,14 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
             p.error(f"--{option} {getattr(a, option)!r}: allowed: distinct comma-separated names or numbers")
     if not all(s.isdigit() for s in a.seeds.split(",")):
         p.error(f"--seeds {a.seeds!r}: allowed: comma-separated non-negative integers, e.g. 0,1,2")
+    seeds = [int(s) for s in a.seeds.split(",")]
+    if len(set(seeds)) != len(seeds):  # 0 and 00 name one run folder
+        p.error(f"--seeds {a.seeds!r}: allowed: distinct integers (a seed is given twice)")
+    if a.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():  # before any folder is made
+            p.error("--device cuda: this torch sees no CUDA device (torch.cuda.is_available() is False)")
     missing = [f"{alg} on {task}" for task in a.tasks.split(",") for alg in a.algorithms.split(",")
                if not os.path.isfile(script_path(alg, task))]
     if missing:  # before any run starts, not when the grid reaches it
@@ -413,17 +449,12 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                **final_metric(os.path.join(folder, "evaluation.csv"), a.iterations),
                "wall_s": round(time.time() - t0, 1) if status == "new" else "",
                "run": {"new": "trained", "unfinished": "resumed", "finished": "reused"}[status],
-               "compiled": compile_status(kwargs) if status != "finished" else "n/a (reused)"}
+               "compiled": compile_status(kwargs) if status != "finished" else "n/a (reused)",
+               "settings": settings_label(a)}
         rows.append(row)
         print(f"{task} {alg} seed {seed}: best final TAR {row['best_final_tar']:.1f}, "
               f"bias {row['value_bias']:.2f}, {row['wall_s']} s", flush=True)
-        write_outputs(rows, a, argv)
-        # the task's curves so far: a call cut off by a time limit still leaves them
-        done = [(r["algorithm"], r["seed"]) for r in rows if r["task"] == task]
-        files = {name: [os.path.join(a.out, "runs", task, f"{name}_seed{k}", "evaluation.csv")
-                        for name_, k in done if name_ == name] for name, _ in done}
-        curves(list(files.items()), os.path.join(a.out, f"curves_{task}.png"),
-               f"{task}, {a.iterations} iterations ({a.mode} mode), {len({k for _, k in done})} seed(s)")
+        write_outputs(rows, a, argv, curve_tasks=[task])  # a call cut off by a time limit still leaves them
     summary = write_outputs(rows, a, argv)
     print(open(os.path.join(a.out, "learning_summary.md")).read())
     return summary

@@ -116,6 +116,13 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     _load("learning").main([*ablation, "--set", "bias_time_limit=extend"])  # a key the script leaves out
     with pytest.raises(SystemExit, match="other settings.*bias_time_limit"):
         _load("learning").main(ablation)
+    # another seed without that --set, into the same --out: its own row, not averaged with the ablation; the
+    # curves are drawn from the same rows as the tables (they held only the last call's runs)
+    learning, drawn = _load("learning"), {}
+    learning.curves = lambda files, png, title: drawn.update(files)
+    other = learning.main([*ablation[:5], "1", *ablation[6:]])
+    assert [(r["seeds"], r["settings"]) for r in other] == [(1, "cpu mode; bias_time_limit='extend'"), (1, "cpu mode")]
+    assert sorted(drawn) == ["SAC (cpu mode)", "SAC (cpu mode; bias_time_limit='extend')"]
     # trained past its first checkpoint, checkpoint removed by hand: refused, not deleted
     sac = tmp_path / "runs" / "inverteddoublependulum" / "SAC_seed0"
     shutil.rmtree(sac / "checkpoint")
@@ -130,8 +137,11 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
         with pytest.raises(SystemExit):  # refused before any run starts
             _load("learning").main(["--set", bad, "--out", str(tmp_path / "never")])
         assert not (tmp_path / "never").exists()
-    for bad in (["--iterations", "0"], ["--seeds", "0,0"], ["--seeds", "a"], ["--tasks", "hopper,nosuchtask"],
-                ["--threads", "0"]):
+    import torch
+
+    for bad in (["--iterations", "0"], ["--seeds", "0,0"], ["--seeds", "0,00"], ["--seeds", "a"],
+                ["--tasks", "hopper,nosuchtask"], ["--threads", "0"],
+                *([["--device", "cuda"]] if not torch.cuda.is_available() else [])):
         with pytest.raises(SystemExit):
             _load("learning").main([*bad, "--out", str(tmp_path / "never")])
         assert not (tmp_path / "never").exists()
@@ -185,6 +195,17 @@ def test_probe_critic_actions_reports_the_critic_beside_the_returns(small_kwargs
     assert scaled["q_policy"] == pytest.approx(out["q_policy"] / 10.0, rel=1e-5)
 
 
+def test_dsac_d_benchmark_says_when_compiled_chains_fell_back(monkeypatch):
+    """Its "(compiled chains)" rows would be eager ones after a torch.compile failure, with nothing in the file."""
+    from gops_dsacd.apprfunc import diffusion_net
+
+    report = _load("bench_dsac_d").compile_report
+    monkeypatch.setattr(diffusion_net.COMPILED_CHAIN, "compiled", lambda *a: None)
+    monkeypatch.setattr(diffusion_net.COMPILED_CHAIN, "error", None)
+    monkeypatch.setattr(diffusion_net.COMPILED_DVN_LOSS, "error", "InductorError: InvalidCxxCompiler")
+    assert report() == ["reverse chains: compiled", "DVN loss: FELL BACK to eager (InductorError: InvalidCxxCompiler)"]
+
+
 def test_learning_benchmark_says_when_compiled_chains_fell_back(monkeypatch):
     from gops_dsacd.apprfunc import diffusion_net
 
@@ -202,7 +223,8 @@ def test_learning_benchmark_says_when_compiled_chains_fell_back(monkeypatch):
 @pytest.mark.slow
 def test_device_check_script_runs_every_step_on_the_cpu_and_leaves_eight_files(tmp_path):
     """benchmarks/device_check.sh is what a session with a GPU runs in its few minutes: its dry mode runs the same
-    steps at tiny sizes, so a broken step shows here and not on the device (about 2 minutes)."""
+    steps at tiny sizes (the learning benchmark in its GPU mode, eager), so a broken step shows here and not on the
+    device (about 4 minutes)."""
     import subprocess
     import sys
     env = dict(os.environ, OUT=str(tmp_path / "out"), WORK=str(tmp_path / "work"), PYTHON=sys.executable)
@@ -210,8 +232,10 @@ def test_device_check_script_runs_every_step_on_the_cpu_and_leaves_eight_files(t
                           capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
     files = sorted(os.listdir(tmp_path / "out"))
-    assert files == sorted(["environment.txt", "train_smoke.log", "bench_dsac_d.md", "bench_update.md",
-                            "bench_gmm_entropy.md", "learning.log", "learning_summary.md", "curves_hopper.png"])
+    assert files == sorted(["environment.txt", "train_smoke.log", "bench_dsac_d.md", "bench_dsac_d_compiled.md",
+                            "bench_update.md", "bench_gmm_entropy.md", "learning.log", "curves_hopper.png"])
+    learning = (tmp_path / "out" / "learning.log").read_text()
+    assert "| hopper | DSACT |" in learning and "| hopper | DSACD |" in learning  # the summary, printed at the end
     smoke = (tmp_path / "out" / "train_smoke.log").read_text()
     assert "== train on cpu: rc 0" in smoke and "== resume on cpu: rc 0" in smoke
     assert "| 17 |" in (tmp_path / "out" / "bench_gmm_entropy.md").read_text()

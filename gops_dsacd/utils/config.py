@@ -267,7 +267,8 @@ register_keys({
 
 # --help and --list_keys text of the keys declared above without one
 _DOCS = {
-    "enable_cuda": "train on the GPU (acting and evaluation stay on the CPU)",
+    "enable_cuda": "train on the GPU; the serial trainer also acts and evaluates there (the Ray trainers' sampler "
+                   "and evaluator actors run on the CPU)",
     "seed": "seeds torch, numpy, python, the envs and the evaluation episodes",
     "reward_scale": "training rewards are multiplied by this (evaluation reports unscaled returns)",
     "vector_env_num": "envs stepped together by the sampler",
