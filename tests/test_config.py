@@ -216,6 +216,14 @@ def test_a_new_run_refuses_a_folder_that_holds_an_earlier_run(small_kwargs):
     assert sorted(os.listdir(kw["save_folder"])) == before
 
 
+def test_a_save_folder_that_cannot_be_made_is_a_config_error_naming_it(small_kwargs, tmp_path):
+    """It was a FileNotFoundError traceback from os.makedirs."""
+    (tmp_path / "a_file").write_text("")
+    folder = str(tmp_path / "a_file" / "run")
+    with pytest.raises(ConfigError, match=f"save_folder '{folder}' cannot be written: Not a directory"):
+        train(small_kwargs("SAC", max_iteration=2, save_folder=folder))
+
+
 def test_a_failed_resume_leaves_the_run_folder_usable(small_kwargs):
     kw = small_kwargs("SAC", max_iteration=20)
     train(kw)

@@ -112,9 +112,13 @@ def make_results_folder(args: dict[str, Any]) -> str:
         raise ConfigError(f"save_folder {folder!r} already holds files of an earlier run that stopped before its "
                           "first checkpoint (nothing to resume); to start it again, remove the folder first (rm -r "
                           f"{folder}; its networks in apprfunc/ go with it), or choose another save_folder")
-    os.makedirs(os.path.join(folder, "apprfunc"), exist_ok=True)
-    if "resume_from" not in args:
-        save_config(args)
+    try:
+        os.makedirs(os.path.join(folder, "apprfunc"), exist_ok=True)
+        if "resume_from" not in args:
+            save_config(args)
+    except OSError as exc:  # a path that cannot be made or written (read-only, a file in the way, /proc)
+        raise ConfigError(f"save_folder {folder!r} cannot be written: {exc.strerror or exc} "
+                          f"({exc.filename or folder}); choose a folder you can write") from None
     return folder
 
 
