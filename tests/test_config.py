@@ -498,6 +498,10 @@ def test_yaml_merge_keys_still_work_and_a_missing_dependency_is_not_blamed_on_th
         parse_value("env_kwargs", "{a: 1, a: 2}")
     with pytest.raises(ConfigError, match="cannot be a mapping key"):
         parse_value("env_kwargs", "{[1]: 2}")
+    with pytest.raises(ConfigError, match=r"'g:1' reads as a key without a value; write a space after the colon, "
+                                          r"e.g. \{g: 1\}"):  # was: "is not a YAML mapping", or a key 'g:1'
+        parse_value("env_kwargs", "{g:1}")
+    assert parse_value("env_kwargs", "{url: 'http://x'}") == {"url": "http://x"}  # a colon inside a value is fine
     package = tmp_path / "tools_extra"
     package.mkdir()
     (package / "__init__.py").write_text("")

@@ -44,12 +44,20 @@ def parse_value(key: str, text: str) -> Any:
                 raise ValueError
             return parsed
         if spec.type in ("dict", "any"):
-            return yaml.load(text, Loader=_YamlLoader)  # 1e-3 a number, as in a --config file
+            parsed = yaml.load(text, Loader=_YamlLoader)  # 1e-3 a number, as in a --config file
+            glued = [k for k, v in parsed.items() if isinstance(k, str) and ":" in k and v is None] \
+                if isinstance(parsed, dict) else []
+            if glued:  # YAML reads {a:1} as the key "a:1" with no value: the space after the colon is missing
+                raise ConfigError(f"--{key} {text!r}: {glued[0]!r} reads as a key without a value; write a space "
+                                  f"after the colon, e.g. {{{glued[0].replace(':', ': ', 1)}}}")
+            return parsed
         return text
     except yaml.YAMLError as exc:
         problem = getattr(exc, "problem", None)
         raise ConfigError(f"--{key} {text!r} is not {_words(spec.type)}" + (f": {problem}" if problem else "")) \
             from None
+    except ConfigError:
+        raise
     except ValueError:
         raise ConfigError(f"--{key} {text!r} is not {_words(spec.type)}") from None
 
