@@ -49,9 +49,9 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; this analysis needs {ENV_ID!r}")
     out = a.out or os.path.join(a.folder, "crossroad_" + os.path.splitext(os.path.basename(path))[0]
                                 + ("_stochastic" if a.stochastic else ""))  # the two modes must not overwrite
-    os.makedirs(out, exist_ok=True)
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
-    analysis.check_transient(env, a.transient)
+    analysis.check_transient(env, a.transient)  # before the folder: a refused call leaves nothing behind
+    os.makedirs(out, exist_ok=True)
     policy = analysis.network_policy(alg.networks, not a.stochastic)
     result = analysis.crossroad_runs(env, policy, a.runs, a.seed, a.transient, float(args.get("gamma", 0.99)))
     style_probs = env.unwrapped.style_probs

@@ -1,7 +1,7 @@
 """Fresh episodes of a policy trained on either vehicle scenario: randomised starts (and, on the crossroads, drawn
 styles) from seeds 50 000 onwards by default (above those training and evaluation reset with: analysis.FRESH_SEED);
 return, collisions, off road, and the steady-state lateral error (mean |lateral offset| after --transient seconds,
-over the runs without collision; on the static obstacle it includes the pass itself).
+over the runs without a collision or an off-road exit; on the static obstacle it includes the pass itself).
 
     python example_run/evaluate_vehicle_episodes.py results/veh_meeting_crossroad/DSACD_<time> --episodes 90
     python example_run/evaluate_vehicle_episodes.py <folder> --iteration last --stochastic

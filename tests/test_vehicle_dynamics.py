@@ -141,6 +141,10 @@ def test_vehicles_touching_overlapping_separated():
     # Nose to tail: centres 3 + 5 = 8 apart along x touch, 7.9 overlap.
     assert not vehicles_collide(a, np.array([[8.0, 0, 0]]), **kw)[0]
     assert vehicles_collide(a, np.array([[7.9, 0, 0]]), **kw)[0]
+    # a margin below -(r_a + r_b) flipped the squared test: vehicles 100 m apart "collided"
+    assert not vehicles_collide(a, side(100.0), margin=-4.9, **kw)[0]
+    with pytest.raises(ValueError, match=r"margin=-6.0: allowed: a number >= -\(r_a \+ r_b\) = -5"):
+        vehicles_collide(a, side(100.0), margin=-6.0, **kw)
 
 
 def test_vehicles_rotated_90_degrees_and_batch():

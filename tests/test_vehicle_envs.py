@@ -495,6 +495,14 @@ def test_fresh_episodes_steady_lateral_error_of_a_lane_keeper_and_of_a_drift():
     assert math.isnan(analysis.steady_lateral_error({**run, "collision": True}))
     assert math.isnan(analysis.steady_lateral_error({**run, "off_road": True}))  # its exit is no tracking error
     assert math.isnan(analysis.steady_lateral_error({**run, "lateral_offset": np.zeros(30)}))
+    # the check and the window count steps alike: 3.96 s of 40 steps leaves the last step (rounding skipped all
+    # 40 and gave NaN after the check had passed it), and 0.26 s starts the window at the step at 0.3 s
+    run40 = {**run, "lateral_offset": np.r_[np.zeros(39), 0.5]}
+    analysis.check_transient(create_env(env_id="veh_meeting_crossroad", max_episode_steps=40), 3.96)
+    assert analysis.steady_lateral_error(run40, 3.96) == pytest.approx(0.5)
+    assert analysis.transient_steps(0.26, 0.1) == 2 and analysis.transient_steps(0.3, 0.1) == 3
+    with pytest.raises(ValueError, match="no step would be left"):
+        analysis.check_transient(create_env(env_id="veh_meeting_crossroad", max_episode_steps=40), 4.0)
     static = create_env(env_id="veh_meeting_static_obstacle")
     straight = analysis.fresh_episodes(static, analysis.scripted_swerve(static, 0), 2)
     assert straight["collisions"] == 2 and math.isnan(straight["steady_lateral_error_cm"])  # every run collided

@@ -9,7 +9,8 @@ centre line), each classified by `classify_pass`: "left" / "right" (the side of 
 on when it passed the obstacle's centre, without a collision or leaving the road) or "failure".
 Crossroads: `crossroad_runs` rolls out N episodes per style from one start state (the other conditions fixed to
 those a seed draws) and reports per style the steady-state tracking error (mean |lateral offset| to the lane centre
-over the steps after `transient_s`, in cm, averaged over the runs that did not collide), the collision rate, the
+over the steps after `transient_s`, in cm, averaged over the runs without a collision or an off-road exit), the
+collision rate, the
 mean return and the discounted start returns (Monte-Carlo, for comparison with a critic's return distribution).
 """
 from __future__ import annotations
@@ -144,6 +145,13 @@ def write_csv(path: str, header: Sequence[str], rows: Sequence[Sequence[Any]]) -
 FRESH_SEED = 50_000
 
 
+def transient_steps(transient_s: float, dt: float) -> int:
+    """The steps a transient of transient_s seconds covers (a rollout's k-th offset is at (k + 1) dt): the window
+    starts at the first step after it (1e-9: 0.3 s of 0.1 s steps is 3 steps, not 2). One rule for the check and
+    the error."""
+    return int(math.floor(transient_s / dt + 1e-9))
+
+
 def check_transient(env: Any, transient_s: float) -> None:
     """A transient as long as the episodes leaves no step for the steady-state error: every run's would be NaN."""
     steps, wrapper = None, env
@@ -153,7 +161,7 @@ def check_transient(env: Any, transient_s: float) -> None:
     if steps is None:
         return
     duration = steps * float(env.unwrapped.dt)
-    if transient_s >= duration:
+    if not transient_s < duration or transient_steps(transient_s, float(env.unwrapped.dt)) >= steps:
         raise ValueError(f"--transient {transient_s:g}: the episodes last {duration:g} s ({steps} steps of "
                          f"{float(env.unwrapped.dt):g} s), so no step would be left for the steady-state error; "
                          f"allowed: seconds from 0 to below {duration:g}")
@@ -164,7 +172,7 @@ def steady_lateral_error(run: dict[str, Any], transient_s: float = 3.0) -> float
     left the road or ended before then (its offsets say nothing about tracking: an off-road exit adds metres).
     On the crossroads the ego reaches the conflict point after about 4.5 s, so a 3 s transient keeps a yield inside
     the window: pass a longer transient_s for the error after the meeting."""
-    skip = int(round(transient_s / run["dt"]))
+    skip = transient_steps(transient_s, run["dt"])
     if run["collision"] or run["off_road"] or len(run["lateral_offset"]) <= skip:
         return math.nan
     return float(np.mean(np.abs(run["lateral_offset"][skip:])))
@@ -200,7 +208,7 @@ def classify_pass(run: dict[str, Any], obstacle: Sequence[float]) -> str:
     beyond = np.flatnonzero(run["x"] >= obstacle[0])
     if beyond.size == 0:
         return "failure"
-    return "left" if run["y"][beyond[0]] > obstacle[1] else "right"
+    return "left" if run["y"][beyond[0]] > obstacle[1] else "right"  # a tie would be a collision, so never seen
 
 
 def static_obstacle_runs(env: Any, policy: Policy, n: int, seed: int = 0) -> dict[str, Any]:

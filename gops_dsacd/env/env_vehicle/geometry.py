@@ -50,17 +50,10 @@ def vehicles_collide(a: np.ndarray, b: np.ndarray, margin: float = 0.0, length: 
     ca = circle_centres(a, length, width)[..., :, None, :]  # [N, 2, 1, 2]
     cb = circle_centres(b, lb, wb)[..., None, :, :]  # [N, 1, 2, 2]
     limit = circle_params(length, width)[1] + circle_params(lb, wb)[1] + margin
+    if limit < 0:  # the squared test below would flip: far vehicles would collide
+        raise ValueError(f"margin={margin!r}: allowed: a number >= -(r_a + r_b) = {margin - limit:g}")
     d2 = np.sum((ca - cb) ** 2, axis=-1)  # [N, 2, 2]
     return np.any(d2 < limit * limit, axis=(-2, -1))
-
-
-def vehicle_distance(a: np.ndarray, b: np.ndarray, length: float = DEFAULT_LENGTH,
-                     width: float = DEFAULT_WIDTH) -> np.ndarray:
-    """Smallest circle-centre distance minus 2r (negative = overlap) [N]: a smooth-ish constraint value."""
-    ca = circle_centres(a, length, width)[..., :, None, :]
-    cb = circle_centres(b, length, width)[..., None, :, :]
-    d = np.sqrt(np.sum((ca - cb) ** 2, axis=-1))
-    return d.min(axis=(-2, -1)) - 2.0 * circle_params(length, width)[1]
 
 
 def circle_box_distance(centres: np.ndarray, box: Sequence[float]) -> np.ndarray:
