@@ -61,6 +61,8 @@ def test_stocha_policy_logits_are_mean_and_clamped_std(std_type: str) -> None:
         assert torch.equal(std, std[:1].expand_as(std))
     logits.sum().backward()
     assert all(p.grad is not None for p in pi.parameters())
+    single = torch.randn(3)  # one unbatched observation ("parameter" failed to expand its [1, d] log std)
+    assert torch.allclose(pi(single), pi(single[None])[0])
 
 
 def test_stocha_policy_defaults_and_bad_std_type() -> None:

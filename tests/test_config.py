@@ -216,6 +216,12 @@ def test_a_new_run_refuses_a_folder_that_holds_an_earlier_run(small_kwargs):
     assert sorted(os.listdir(kw["save_folder"])) == before
 
 
+def test_a_log_std_bound_past_float32_exp_is_refused():
+    """exp(-120) is 0 in float32: log pi came out +inf with policy_min_log_std=-120."""
+    with pytest.raises(ConfigError, match=r"'policy_min_log_std' has value -120.0; allowed: a number >= -80"):
+        validate_config({"algorithm": "SAC", "env_id": "gym_pendulum", "policy_min_log_std": -120.0})
+
+
 def test_a_save_folder_that_cannot_be_made_is_a_config_error_naming_it(small_kwargs, tmp_path):
     """It was a FileNotFoundError traceback from os.makedirs."""
     (tmp_path / "a_file").write_text("")

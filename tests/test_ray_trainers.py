@@ -10,6 +10,7 @@ import json
 import math
 import os
 import signal
+import threading
 import sys
 
 import pytest
@@ -267,24 +268,32 @@ def test_nan_stop_leaves_a_checkpoint_that_resumes(cluster, tmp_path, monkeypatc
     assert train(parse_args({}, ["--resume", kw["save_folder"]]))["iteration"] == 20
 
 
-def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch):
+def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch, capsys):
+    """Also during an evaluation in the evaluator actor: it stops before its next episode (it ran to the end, past a
+    scheduler's grace period for a long one), and the resumed run evaluates those networks first."""
     from gops_dsacd.algorithm.sac import SAC
 
     original = SAC.local_update
 
     def interrupted(self, data, iteration):
         info = original(self, data, iteration)
-        if iteration == 12:
+        if iteration == 5:  # the evaluation of iteration 0 is still running in the evaluator actor
             os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C: the trainer stops once this iteration is done
         return info
 
     monkeypatch.setattr(SAC, "local_update", interrupted)
-    kw = ray_kwargs("SAC", str(tmp_path / "ctrl_c"), max_iteration=30)
+    episodes = 25  # over a second per evaluation: far longer than 5 iterations and the stop's way to the actor
+    kw = ray_kwargs("SAC", str(tmp_path / "ctrl_c"), max_iteration=30, num_eval_episode=episodes)
     with pytest.raises(KeyboardInterrupt):
         train(kw)
     state = load_checkpoint(kw["save_folder"])
-    assert state["iteration"] == 13 and state["buffer"]["buffers"][0]["size"] >= 200
+    assert state["iteration"] == 6 and state["buffer"]["buffers"][0]["size"] >= 200
     assert state["sampler"]["restarts"] == 0  # the run's sampler_restarts count goes on after a resume
+    assert state["stopped_evaluation"]["iteration"] == 0
+    stopped = capsys.readouterr()
+    assert "evaluation at iteration 0 stopped after" in stopped.out + stopped.err
+    log = os.path.join(kw["save_folder"], "evaluation.csv")
+    assert not os.path.isfile(log) or rows(kw["save_folder"], "evaluation.csv") == []
     monkeypatch.setattr(SAC, "local_update", original)
     out = train(parse_args({}, ["--resume", kw["save_folder"]]))
     assert out["iteration"] == 30
@@ -370,6 +379,43 @@ def test_actors_draw_their_own_random_streams(tmp_path):
             for i, a in enumerate(names):
                 for b in names[i + 1:]:
                     assert not torch.equal(draws[a], draws[b]), (seed, a, b)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_a_stopped_evaluation_leaves_the_evaluator_rngs_as_before_it(tmp_path):
+    """The evaluator actor's stop: EvaluationStopped, with its RNGs rewound, so that the resumed run's evaluation of
+    the same networks (a diffusion policy's chains draw noise) comes out as the uninterrupted run's."""
+    from gops_dsacd.trainer.checkpoint import rng_states
+    from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
+    from gops_dsacd.trainer.ray_actors import EvaluatorWorker, pack_state
+
+    policy = {k: v for k, v in DIFFUSION.items() if not k.startswith("value_")}
+    threads = torch.get_num_threads()
+    try:
+        kw = ray_kwargs("DACER", str(tmp_path / "eval"), num_eval_episode=2, max_episode_steps=20, **policy)
+        env = create_env(**kw)
+        args = init_args(env, make_folder=False, **kw)
+        env.close()
+        from gops_dsacd.create_pkg.create_alg import create_alg
+        weights = pack_state(create_alg(**args).networks)
+        uninterrupted = EvaluatorWorker(args).evaluate(weights, 20)
+        worker = EvaluatorWorker(args)
+        before = rng_states()["torch"]
+
+        class StopAfterTheFirstCheck:  # request_stop arriving while the first episode runs
+            calls = 0
+
+            def is_set(self):
+                self.calls += 1
+                return self.calls > 1
+
+        worker._stop = StopAfterTheFirstCheck()
+        with pytest.raises(EvaluationStopped, match="evaluation at iteration 20 stopped after"):
+            worker.evaluate(weights, 20)
+        assert worker._stop.calls == 2 and torch.equal(rng_states()["torch"], before)  # drew chain noise, rewound
+        worker._stop = threading.Event()  # the resumed run's actor: no stop requested
+        assert worker.evaluate(weights, 20)["TAR"] == uninterrupted["TAR"]
     finally:
         torch.set_num_threads(threads)
 

@@ -39,7 +39,6 @@ KWARGS = {
     "value_norm_mode": "fixed",
     "value_norm_shift": -60.0,
     "value_norm_scale": 10.0,
-    "value_norm_source": "reward",
     "value_target_statistics": "average",  # target DVNs average the statistics like their parameters
     "value_mean_estimator": "mean_head",
     "value_mean_head_body": "separate",

@@ -88,8 +88,13 @@ class DSACD(DelayedActorCriticAlgorithm):
             raise ValueError("value_mean_head_popart=True with value_target_statistics='copy': the copied statistics "
                              "would meet target heads that were never rescaled; allowed with 'average'")
         self.setup_actor_loss(kwargs)
-        self.keys_read |= {"tau_b", "target_selection", "bounded_target", "target_entropy_term", "value_norm_source",
-                           "value_mean_head_target", "value_target_statistics"}
+        self.keys_read |= {"tau_b", "target_selection", "bounded_target", "target_entropy_term",
+                           "value_target_statistics"}
+        q1 = self.networks.q1  # two keys act only where their part exists: an UnreadKeyWarning otherwise
+        if q1.norm_mode == "running":  # fixed statistics never move
+            self.keys_read.add("value_norm_source")
+        if q1.mean_head is not None:  # the head's own TD target
+            self.keys_read.add("value_mean_head_target")
         if self.target_entropy_term == "constant":  # estimated on the regulator's schedule, also with a fixed alpha
             self.keys_read |= ESTIMATE_KEYS
         for key, value, allowed in (("target_selection", self.target_selection, ("lower_mean", "min_shared_noise")),

@@ -362,7 +362,9 @@ class DiffusionValueNet(nn.Module):
       Cost: one MLP call. Not a sample of the diffusion model.
     For the deterministic estimators (x0_one_step, ddim_few_step) n > 1 averages n starts at the prior's quantile
     midpoints z_T = Phi^-1((i + 1/2) / n), i < n (n = 1: z_T = 0): deterministic quadrature over z_T ~ N(0, 1),
-    folded into the batch.
+    folded into the batch. Untrained, their first x0 prediction is about z_T / sqrt(alpha_bar_T) (12.5 z_T), clipped
+    to the target window: a start with |z_T| beyond about 0.4 is clipped and carries no action gradient until the
+    net has learned to cancel it (with n = 8 only the +/-0.16 pair passes at initialisation; a review probe).
     """
 
     role = "diffusion_q"  # what algorithms check it against (common_parts.require_networks)

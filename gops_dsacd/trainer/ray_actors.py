@@ -11,9 +11,11 @@ Every worker first restores the driver's registries, so names registered at run 
 from __future__ import annotations
 
 import hashlib
+import inspect
 import math
 import os
 import pickle
+import threading
 import time
 import warnings
 from typing import Any
@@ -259,15 +261,33 @@ class EvaluatorWorker:
         set_seed(stream_seed("evaluator", kwargs["seed"]))
         self.evaluator = create_evaluator(**kwargs)
         self.networks = _build_networks(kwargs)
+        self._stop = threading.Event()
+        run = getattr(self.evaluator, "run_evaluation", None)  # a plugin's evaluator may not take `stop`
+        self._takes_stop = run is not None and "stop" in inspect.signature(run).parameters
+
+    def request_stop(self) -> None:
+        """The run is stopping (Ctrl-C, SIGTERM): the evaluation in progress ends before its next episode. The actor
+        has two threads (RemoteEvaluator), so this runs while `evaluate` does."""
+        self._stop.set()
 
     def evaluate(self, weights: Packed, iteration: int, keep_rng: bool = False) -> dict[str, float]:
         """keep_rng: an evaluation off the schedule leaves this actor's torch RNG stream as it was, so a longer run
-        evaluates on from the same point (the serial trainer seeds each evaluation from seed and iteration)."""
+        evaluates on from the same point (the serial trainer seeds each evaluation from seed and iteration).
+        A stop request raises EvaluationStopped with the RNGs as they were before this evaluation: the resumed run
+        evaluates these networks again from there, as the uninterrupted run did."""
+        from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
+
         _load_weights(self.networks, weights)
-        if not keep_rng:
-            return self.evaluator.run_evaluation(self.networks, iteration, "cpu")
-        with torch.random.fork_rng(devices=[]):
-            return self.evaluator.run_evaluation(self.networks, iteration, "cpu")
+        extra = {"stop": self._stop.is_set} if self._takes_stop else {}
+        before = rng_states()
+        try:
+            if not keep_rng:
+                return self.evaluator.run_evaluation(self.networks, iteration, "cpu", **extra)
+            with torch.random.fork_rng(devices=[]):
+                return self.evaluator.run_evaluation(self.networks, iteration, "cpu", **extra)
+        except EvaluationStopped:
+            set_rng_states(before)
+            raise
 
     def state_dict(self) -> dict[str, Any]:  # a diffusion policy's evaluation chains draw from these RNGs
         return {"rng": rng_states()}

@@ -16,15 +16,17 @@ from typing import Any, Callable
 
 import ray
 import torch
-from ray.exceptions import ObjectLostError, RayActorError
+from ray.exceptions import ObjectLostError, RayActorError, RayTaskError
 
 from gops_dsacd.trainer.ray_actors import (ActorLostError, BufferActorLostError, BufferWorker, EvaluatorWorker,
                                            LearnerActorLostError, LearnerWorker, SamplerActorLostError,
                                            SamplerWorker, average_updates, unpack_update)
+from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
 
 RESTART_BACKOFF_S = 0.2  # wait before calling a restarting actor again
 RESTART_TIMEOUT_S = 120.0  # an actor unreachable this long counts as lost
 ACTOR_START_TIMEOUT_S = 300.0  # actors not placed by then wait for resources the cluster lacks
+STOP_POLL_S = 0.2  # a blocking wait for the evaluation checks for a stop request this often
 
 
 def init_ray(cfg: dict[str, Any]) -> bool:
@@ -295,19 +297,32 @@ class RemoteBuffers:
 
 class RemoteEvaluator:
     def __init__(self, kwargs: dict[str, Any], cfg: dict[str, Any], registries: dict[str, Any]):
-        cls = ray.remote(num_cpus=0, max_restarts=cfg["sampler_max_restarts"], max_task_retries=0)(EvaluatorWorker)
+        # two threads: request_stop reaches the actor while an evaluation runs (they are never two evaluations)
+        cls = ray.remote(num_cpus=0, max_restarts=cfg["sampler_max_restarts"], max_task_retries=0,
+                         max_concurrency=2)(EvaluatorWorker)
         self.actor = cls.remote(kwargs, registries)
 
     def submit(self, weights_ref: Any, iteration: int, keep_rng: bool = False) -> dict[str, Any]:
         args = (weights_ref, iteration, keep_rng)
         return {"ref": self.actor.evaluate.remote(*args), "args": args}
 
-    def result(self, job: dict[str, Any], block: bool) -> dict[str, float] | None:
-        """The evaluation's result, or None while it runs (block=False); a restarted evaluator runs it again."""
+    def result(self, job: dict[str, Any], block: bool,
+               stop: Callable[[], bool] | None = None) -> dict[str, float] | None:
+        """The evaluation's result, or None while it runs (block=False); a restarted evaluator runs it again.
+        Blocking, it waits in short steps and, once `stop()` says so, asks the actor to stop: the evaluation then
+        ends before its next episode and EvaluationStopped is raised here."""
         if not block and not ray.wait([job["ref"]], timeout=0)[0]:
             return None
+        while block and not ray.wait([job["ref"]], timeout=STOP_POLL_S)[0]:
+            if stop is not None and not job.get("stop_sent") and stop():
+                self.actor.request_stop.remote()
+                job["stop_sent"] = True
         try:
             return ray.get(job["ref"])
+        except RayTaskError as exc:
+            if isinstance(getattr(exc, "cause", None), EvaluationStopped):
+                raise exc.cause from None
+            raise
         except RayActorError:
             return _get_retrying(lambda: self.actor.evaluate.remote(*job["args"]), "the evaluator actor",
                                  ActorLostError)

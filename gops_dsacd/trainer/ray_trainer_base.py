@@ -10,7 +10,10 @@ import math
 import time
 from typing import Any
 
+from tqdm import tqdm
+
 from gops_dsacd.trainer.checkpoint import checkpoint_path
+from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
 from gops_dsacd.trainer.off_serial_trainer import OffSerialTrainer
 from gops_dsacd.trainer.ray_actors import ActorLostError, pack_state, registry_snapshot, unpack_state
 from gops_dsacd.utils.config import RAY_DEFAULTS
@@ -37,6 +40,7 @@ class RayTrainerBase(OffSerialTrainer):
         self.num_samplers, self.num_buffers = self.cfg["num_samplers"], self.cfg["num_buffers"]
         self.samplers = self.buffers = self.remote_evaluator = self.learners = None
         self._pending_eval: dict[str, Any] | None = None
+        self._stopped_eval: dict[str, Any] | None = None  # an evaluation a stop request cut short: in the checkpoint
         self._sampler_weights: tuple[int, Any] | None = None  # (version, object ref) of the samplers' policy copy
         self._resumed_sampler_weights: Any = None
         self._batches = 0  # batches delivered to the buffers since the warm-up
@@ -137,6 +141,11 @@ class RayTrainerBase(OffSerialTrainer):
     # ---------------------------------------------------------------- evaluation in its own actor
     def _evaluate(self, start: float) -> None:
         self._poll_evaluation(block=True)  # one at a time: rows stay in order
+        stop = getattr(self, "_stop", None)
+        if stop is not None and stop.requested:  # as the serial trainer's evaluator would stop before its first
+            tqdm.write(f"evaluation at iteration {self.iteration} not started (the run is stopping); it is run "
+                       "when the run resumes")  # episode; a resume at this iteration evaluates it first
+            return
         weights = self.ray.put(pack_state(self.networks))
         # off the schedule (the run's last iteration): leave the evaluator's RNGs where a longer run continues
         keep_rng = self.iteration % self.eval_interval != 0
@@ -148,7 +157,14 @@ class RayTrainerBase(OffSerialTrainer):
         pending = self._pending_eval
         if pending is None:
             return
-        result = self.remote_evaluator.result(pending["job"], block)
+        stop = getattr(self, "_stop", None)
+        try:
+            result = self.remote_evaluator.result(pending["job"], block,
+                                                  None if stop is None else (lambda: stop.requested))
+        except EvaluationStopped as exc:  # the checkpoint keeps its networks; a resume runs it again first
+            self._pending_eval, self._stopped_eval = None, pending
+            tqdm.write(f"{exc}; it is run again when the run resumes")
+            return
         if result is None:
             return
         self._pending_eval = None
@@ -157,6 +173,11 @@ class RayTrainerBase(OffSerialTrainer):
 
     def _finish_evaluations(self) -> None:
         self._poll_evaluation(block=True)
+
+    def _evaluated_at(self, iteration: int) -> bool:
+        """Logged, or in flight: a resumed run's re-run of the evaluation a stop cut short at this iteration."""
+        pending = self._pending_eval
+        return super()._evaluated_at(iteration) or (pending is not None and pending["job"]["args"][1] == iteration)
 
     # ---------------------------------------------------------------- logs, checkpoints, shutdown
     def _speed_values(self, values: dict[str, float]) -> dict[str, float]:
@@ -185,6 +206,10 @@ class RayTrainerBase(OffSerialTrainer):
         state["batch_count"] = self._batch_count
         state["sampler_weights"] = None if self._sampler_weights is None else self.ray.get(self._sampler_weights[1])
         state["evaluator"] = self.remote_evaluator.state_dict()  # its RNGs: a resumed run evaluates the same
+        cut = self._stopped_eval
+        state["stopped_evaluation"] = None if cut is None else {
+            "iteration": cut["job"]["args"][1], "keep_rng": cut["job"]["args"][2], "weights": self.ray.get(
+                cut["weights"]), "elapsed": cut["elapsed"], "samples": cut["samples"]}
         return state
 
     def _remember_good_state(self) -> None:
@@ -205,6 +230,11 @@ class RayTrainerBase(OffSerialTrainer):
             self.learners.load_state_dict(state["learners"])
         if state.get("evaluator") is not None:  # absent in checkpoints made before 2026-12-20
             self.remote_evaluator.load_state_dict(state["evaluator"])
+        cut = state.get("stopped_evaluation")  # absent before 2026-12-23
+        if cut is not None:  # first, from the evaluator RNGs it started from: its row comes out as uninterrupted
+            weights = self.ray.put(cut["weights"])
+            self._pending_eval = {"job": self.remote_evaluator.submit(weights, cut["iteration"], cut["keep_rng"]),
+                                  "weights": weights, "elapsed": cut["elapsed"], "samples": cut["samples"]}
 
     def _close_actors(self) -> None:
         for group in (self.samplers, self.learners, self.buffers, self.remote_evaluator):

@@ -74,7 +74,10 @@ class TanhGaussDistribution:
         return torch.tanh(u), (log_n - _tanh_log_det(u)).sum(-1)
 
     def log_prob(self, action: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
-        """log pi(a) of given actions; a is clamped just inside (-1, 1) so that atanh stays finite."""
+        """log pi(a) of given actions; a is clamped just inside (-1, 1) so that atanh stays finite. Approximate near
+        the bounds: a float32 action that rounded to +/-1 (u beyond about 9) comes back at the clamp, far from its
+        own u, so do not score saturated replayed actions with it. Training takes log pi from `from_noise`, which
+        computes it from u."""
         u = torch.atanh(action.clamp(-1.0 + eps, 1.0 - eps))
         return (self.gauss.log_prob(u) - _tanh_log_det(u)).sum(-1)
 

@@ -104,7 +104,9 @@ register_keys({
                                                       "DiracDistribution")),
     "policy_hidden_sizes": _spec("int_list", **HIDDEN),
     "policy_hidden_activation": _spec("str", **ACT), "policy_output_activation": _spec("str", **ACT),
-    "policy_min_log_std": _spec("float"), "policy_max_log_std": _spec("float"),
+    # exp(log std) underflows to 0 in float32 below about -87, and log pi becomes +inf
+    "policy_min_log_std": _spec("float", allowed="a number >= -80", check=lambda v: v >= -80),
+    "policy_max_log_std": _spec("float", allowed="a number <= 80", check=lambda v: v <= 80),
     "policy_std_type": _spec("str", *_choice("mlp_shared", "mlp_separated", "parameter")),
     # optimisation
     "value_learning_rate": _spec("float", **POS_FLOAT),
