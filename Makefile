@@ -24,8 +24,11 @@ demo: setup
 	$(PY) example_train/dsact/dsact_mlp_pendulum_offserial.py --save_folder $(DEMO)
 	$(PY) example_run/run_policy.py $(DEMO) --episodes 3
 
+# Two workers (pytest-xdist): every test runs on one torch thread (tests/conftest.py), so the two cores halve the time
+TEST_WORKERS ?= 2
+
 test: setup
-	$(PY) -m pytest -q -m "not slow" --durations=15 tests
+	$(PY) -m pytest -q -m "not slow" -n $(TEST_WORKERS) --durations=15 tests
 
 test-slow: setup
 	$(PY) -m pytest -q -m slow tests

@@ -18,7 +18,7 @@ setup(
         "matplotlib>=3.7",
     ],
     extras_require={
-        "test": ["pytest>=7"],
+        "test": ["pytest>=7", "pytest-xdist>=3"],  # make test runs the suite on two workers
         "ray": ["ray[default]>=2.9"],
         "render": ["pillow>=9", "pygame>=2.1"],
     },

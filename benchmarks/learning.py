@@ -27,11 +27,11 @@ Modes (every number is also a command-line key):
        chains, 5 per iteration), evaluations and the first compilation come on top, so a run likely takes longer,
        and the default grid is 24 runs.
 A second call with the same --out continues the first: finished runs are reused (with the wall time of the call
-that trained them), interrupted ones
-resume from their checkpoints, and the tables keep the rows of earlier calls for other runs (calls side by side,
-one per task, merge theirs under a lock; learning_commands.txt lists the commands). A run folder trained with other
-settings (another budget, mode or --set) stops the call before any training, naming the keys: give such a call its
-own --out. The "compiled" column says whether the compiled chains ran compiled or fell back.
+that trained them), interrupted ones resume from their checkpoints, and the tables keep the rows of earlier calls
+for other runs (calls side by side, one per task, merge theirs under a lock; learning_commands.txt lists the
+commands; a call that would train a run another call is training stops before any training). A run folder trained
+with other settings (another budget, mode or --set) stops the call before any training, naming the keys: give such
+a call its own --out. The "compiled" column says whether the compiled chains ran compiled or fell back.
 
     python benchmarks/learning.py --mode cpu --algorithms DSACD,DACER,DSACT,SAC \\
         --tasks inverteddoublependulum,hopper --seeds 0,1,2 [--iterations N] [--out DIR] [--set KEY=VALUE ...]
@@ -266,6 +266,20 @@ def out_lock(out: str):
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
+def run_lock(folder: str) -> Any:
+    """An exclusive lock on a run this call will train, held until the call ends (the returned open file): a second
+    call that would train the same run at the same time stops before any training, naming it."""
+    os.makedirs(os.path.dirname(folder), exist_ok=True)
+    f = open(folder.rstrip(os.sep) + ".lock", "w")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise SystemExit(f"learning.py: another call is training {folder} now; give this call other seeds, tasks "
+                         "or algorithms, or its own --out") from None
+    return f
+
+
 def _csv_text(rows: list[dict[str, Any]]) -> str:
     import io
 
@@ -430,6 +444,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                 folder = os.path.join(a.out, "runs", task, f"{alg}_seed{seed}")
                 kwargs = run_kwargs(alg, task, seed, a, folder)
                 plan.append((seed, task, alg, folder, kwargs, run_status(folder, kwargs)))
+    held = [run_lock(folder) for _, _, _, folder, _, status in plan if status != "finished"]  # noqa: F841 - held
     rows: list[dict[str, Any]] = []
     for seed, task, alg, folder, kwargs, status in plan:
         t0 = time.time()

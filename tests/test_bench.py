@@ -123,6 +123,14 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     other = learning.main([*ablation[:5], "1", *ablation[6:]])
     assert [(r["seeds"], r["settings"]) for r in other] == [(1, "cpu mode; bias_time_limit='extend'"), (1, "cpu mode")]
     assert sorted(drawn) == ["SAC (cpu mode)", "SAC (cpu mode; bias_time_limit='extend')"]
+    # a run another call is training now: refused before any training (nothing stopped two calls on one run)
+    import fcntl
+
+    with open(str(tmp_path / "runs" / "inverteddoublependulum" / "SAC_seed1") + ".lock", "w") as busy:
+        fcntl.flock(busy, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(SystemExit, match="another call is training .*SAC_seed1 now"):
+            _load("learning").main(["--algorithms", "SAC", "--tasks", "inverteddoublependulum", "--seeds", "1",
+                                    "--iterations", "60", "--out", str(tmp_path)])
     # trained past its first checkpoint, checkpoint removed by hand: refused, not deleted
     sac = tmp_path / "runs" / "inverteddoublependulum" / "SAC_seed0"
     shutil.rmtree(sac / "checkpoint")

@@ -282,7 +282,7 @@ def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch, capsys
         return info
 
     monkeypatch.setattr(SAC, "local_update", interrupted)
-    episodes = 25  # over a second per evaluation: far longer than 5 iterations and the stop's way to the actor
+    episodes = 12  # about 0.5 s per evaluation: several times 5 iterations and the stop's way to the actor
     kw = ray_kwargs("SAC", str(tmp_path / "ctrl_c"), max_iteration=30, num_eval_episode=episodes)
     with pytest.raises(KeyboardInterrupt):
         train(kw)
