@@ -86,7 +86,9 @@ class StochaPolicy(nn.Module):
             mean, log_std = torch.chunk(self.policy(obs), 2, dim=-1)
         else:
             mean = self.mean(obs)
-            log_std = self.log_std(obs) if self.std_type == "mlp_separated" else self.log_std_param.view(-1).expand_as(mean)
+            # view(-1): the [1, d] parameter expands to one unbatched observation's [d] too
+            log_std = self.log_std(obs) if self.std_type == "mlp_separated" else \
+                self.log_std_param.view(-1).expand_as(mean)
         std = torch.clamp(log_std, self.min_log_std, self.max_log_std).exp()
         return torch.cat((mean, std), dim=-1)
 

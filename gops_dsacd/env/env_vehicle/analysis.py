@@ -10,8 +10,8 @@ on when it passed the obstacle's centre, without a collision or leaving the road
 Crossroads: `crossroad_runs` rolls out N episodes per style from one start state (the other conditions fixed to
 those a seed draws) and reports per style the steady-state tracking error (mean |lateral offset| to the lane centre
 over the steps after `transient_s`, in cm, averaged over the runs without a collision or an off-road exit), the
-collision rate, the
-mean return and the discounted start returns (Monte-Carlo, for comparison with a critic's return distribution).
+collision rate, the mean return and the discounted start returns (Monte-Carlo, for comparison with a critic's
+return distribution).
 """
 from __future__ import annotations
 
