@@ -359,8 +359,7 @@ def _dvn_loss_and_grads(net, generator_seed: int = 4):
     return loss.detach(), [p.grad.clone() for p in net.parameters()]
 
 
-# "separate" compiles more graphs (7 to 26 s here): slow; "shared" keeps the compiled loss in the default suite
-@pytest.mark.parametrize("body", [pytest.param("separate", marks=pytest.mark.slow), "shared"])
+@pytest.mark.parametrize("body", ["separate", "shared"])  # "separate" compiles more graphs: 7 to 26 s here
 def test_compiled_dvn_loss_gives_the_eager_loss_and_gradients(body: str) -> None:
     from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
     torch.manual_seed(0)
@@ -457,8 +456,7 @@ def test_fast_mish_in_bfloat16_is_computed_in_float32() -> None:
     assert float(fast_mish(torch.tensor([-8.0], dtype=torch.bfloat16))) < 0  # mish(-8) = -0.0027, not 0
 
 
-@pytest.mark.slow  # 4 to 10 s here: bfloat16 is emulated on CPUs without AVX512-BF16 (off by default everywhere)
-def test_compiled_bfloat16_chain_gives_the_eager_bfloat16_samples() -> None:
+def test_compiled_bfloat16_chain_gives_the_eager_bfloat16_samples() -> None:  # 4 to 10 s: bfloat16 emulated here
     from gops_dsacd.apprfunc.diffusion_net import COMPILE_MIN_ROWS
     torch.manual_seed(0)
     eager = DiffusionNet(**COMPILE_SMALL, matmul_dtype="bfloat16")

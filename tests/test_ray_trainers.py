@@ -220,9 +220,8 @@ def test_async_dsact_improves_past_random_and_survives_a_killed_sampler(cluster,
     assert returns[0] < -900 and max(returns[-3:]) > -600, returns
 
 
-# (25, 20), a loss between checkpoints, is marked slow (13 s here): (19, 10), a loss while a checkpoint is gathered,
-# is the harder case and stays in the default suite
-@pytest.mark.parametrize("kill_at, kept", [pytest.param(25, 20, marks=pytest.mark.slow), (19, 10)])
+# (25, 20): a loss between checkpoints; (19, 10): a loss while a checkpoint is gathered, the harder case
+@pytest.mark.parametrize("kill_at, kept", [(25, 20), (19, 10)])
 def test_lost_buffer_stops_cleanly_and_keeps_the_last_checkpoint(cluster, tmp_path, monkeypatch, kill_at, kept):
     # kill_at 19: the buffer is lost while the checkpoint of iteration 20 is being gathered; the one of 10 stays
     from gops_dsacd.trainer.off_async_trainer import OffAsyncTrainer
@@ -300,8 +299,7 @@ def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch, capsys
     assert [int(float(r["iteration"])) for r in rows(kw["save_folder"], "evaluation.csv")] == [0, 20, 30]
 
 
-@pytest.mark.slow  # 15 s here; the sync loop stays in the default suite with SAC (two learners equal one)
-def test_sync_trainer_runs_dsacd_with_two_learners(cluster, tmp_path):
+def test_sync_trainer_runs_dsacd_with_two_learners(cluster, tmp_path):  # 15 s here
     """DSAC-D (diffusion policy and diffusion value networks) through the whole sync loop with gradient averaging."""
     kw = ray_kwargs("DSACD", str(tmp_path / "dsacd"), trainer="off_sync_trainer", num_algs=2, max_iteration=20,
                     eval_interval=10, apprfunc_save_interval=10, **DIFFUSION)

@@ -114,9 +114,7 @@ def test_every_algorithm_key_has_an_alternative_value():
     assert keys - set(ALTERNATIVE) == set(), "add the new keys to ALTERNATIVE"
 
 
-# the DSAC-D variant with a fixed alpha costs 10 s more here: slow (the DACER one keeps the rule in the default suite)
-CONFIG_PARAMS = [pytest.param(name, marks=pytest.mark.slow) if name.startswith("DSACD, fixed") else name
-                 for name in CONFIGS]
+CONFIG_PARAMS = list(CONFIGS)
 
 
 @pytest.mark.parametrize("name", CONFIG_PARAMS)
@@ -235,8 +233,7 @@ def test_a_resume_warns_only_of_the_unread_keys_it_changes(tmp_path):
         train(parse_args({}, ["--resume", folder, "--max_iteration", "14", "--alpha_learning_rate", "0.02"]))
 
 
-@pytest.mark.slow  # a subprocess: 7 s here
-def test_on_the_command_line_an_unread_key_warning_is_one_line(tmp_path):
+def test_on_the_command_line_an_unread_key_warning_is_one_line(tmp_path):  # a subprocess: 7 s here
     """Python's format added the package's file:line and a source line (`trainer = build(args)`) to every warning."""
     import subprocess
     import sys
