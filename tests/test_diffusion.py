@@ -57,6 +57,13 @@ def test_q_sample_and_predict_x0_are_inverse() -> None:
     t = torch.randint(0, 20, (64,), generator=g)
     assert torch.allclose(s.predict_x0(s.q_sample(x0, t, noise), t, noise), x0, atol=1e-4)
     assert torch.allclose(s.q_sample(x0, 0, noise), s.sqrt_alpha_bars[0] * x0 + s.sqrt_one_minus_alpha_bars[0] * noise)
+    # a negative step read the chain from its end (t = -1 was t = 19) without a word
+    with pytest.raises(IndexError, match=r"diffusion step t=-1; allowed: 0 to 19"):
+        s.q_sample(x0, -1, noise)
+    with pytest.raises(IndexError, match=r"negative entries \(min -2\); allowed: 0 to 19"):
+        s.predict_x0(x0, torch.full((64,), -2), noise)
+    with pytest.raises(IndexError):
+        s.posterior(x0, x0, 20)
 
 
 def test_posterior_is_the_gaussian_conditional() -> None:

@@ -158,7 +158,15 @@ class DiffusionSchedule(nn.Module):
 
     @staticmethod
     def _at(buf: torch.Tensor, t: torch.Tensor | int, x: torch.Tensor) -> torch.Tensor:
-        """buf[t] shaped to broadcast against x ([B] -> [B, 1, ...]; a scalar step stays a scalar)."""
+        """buf[t] shaped to broadcast against x ([B] -> [B, 1, ...]; a scalar step stays a scalar). A negative t is
+        refused (indexing would read it from the end of the chain): as an int always, as a CPU tensor outside
+        compiled code (a check of a CUDA tensor would wait for the device on every call)."""
+        steps = buf.shape[0]
+        if isinstance(t, int):
+            if not 0 <= t < steps:
+                raise IndexError(f"diffusion step t={t}; allowed: 0 to {steps - 1}")
+        elif t.device.type == "cpu" and not torch.compiler.is_compiling() and t.numel() and bool((t < 0).any()):
+            raise IndexError(f"diffusion step t has negative entries (min {int(t.min())}); allowed: 0 to {steps - 1}")
         v = buf[t]
         return v.reshape(v.shape + (1,) * (x.dim() - v.dim())) if v.dim() else v
 
