@@ -66,6 +66,27 @@ def test_q_sample_and_predict_x0_are_inverse() -> None:
         s.posterior(x0, x0, 20)
 
 
+def test_a_float64_schedule_holds_the_exact_values_and_float32_is_unchanged() -> None:
+    """.double() widened the float32 buffers (2e-6 off the float64 values); float64 chains read them too."""
+    from gops_dsacd.utils.diffusion import make_betas
+
+    betas = make_betas(20)
+    alpha_bars = torch.cumprod(1.0 - betas, 0)
+    s32 = DiffusionSchedule(20)
+    s64 = DiffusionSchedule(20).double()
+    assert s64.sqrt_alpha_bars.dtype == torch.float64 and torch.equal(s64.sqrt_alpha_bars, alpha_bars.sqrt())
+    assert not torch.equal(s32.sqrt_alpha_bars.double(), alpha_bars.sqrt())  # what .double() used to give
+    cpu = torch.device("cpu")
+    for s in (s32, s64):  # a float64 chain is exact whatever the module's own dtype
+        assert torch.equal(torch.stack(s._loop_tensors(cpu, torch.float64)[0]), alpha_bars.rsqrt().flip(0))
+    # float32 chains: the float32 values as before, also after a round trip through float64
+    assert torch.equal(torch.stack(s32._loop_tensors(cpu, torch.float32)[0]), s32.sqrt_recip_alpha_bars.flip(0))
+    back = DiffusionSchedule(20).double().float()
+    assert torch.equal(back.sqrt_alpha_bars, s32.sqrt_alpha_bars)
+    assert all(torch.equal(torch.stack(a), torch.stack(b)) for a, b in zip(back._loop_tensors(cpu, torch.float32)[:3],
+                                                                       s32._loop_tensors(cpu, torch.float32)[:3]))
+
+
 def test_posterior_is_the_gaussian_conditional() -> None:
     s, t = DiffusionSchedule(20), 7
     x0, x_t = torch.tensor([[0.3]]), torch.tensor([[-0.5]])

@@ -138,6 +138,9 @@ class DiffusionSchedule(nn.Module):
         )
         for name, value in table.items():
             self.register_buffer(name, value.float(), persistent=False)
+        # the same quantities in float64: a float64 module (.double()) and float64 chains take them from here, so
+        # that they are exact there, not float32 values widened (2e-6 off); other dtypes keep the float32 path
+        self._exact = {name: value.double() for name, value in table.items()}
         # The sampling loop runs t = T-1 .. 0. Its per-step scalars: Python floats where an op takes a Scalar argument
         # (alpha=), 0-d tensors where a tensor is scaled (tensor * Python float costs a wrapped-number copy, ~2x).
         def rev(v: torch.Tensor) -> list[float]:
@@ -146,12 +149,24 @@ class DiffusionSchedule(nn.Module):
                               rev(table["posterior_mean_coef2"]), rev((1.0 - ab_prev).sqrt())))
         step_std = torch.exp(0.5 * post_log_var) if sampling_variance == "posterior" else b.sqrt()
         self._loop_std = step_std.flip(0).float()  # per-step noise scale, loop order (the last step adds none)
+        self._loop_std64 = step_std.flip(0).double()
         # "tweedie", loop order: ((1 - ab) / ab, sqrt(1 - ab), posterior variance, c1^2) of each step
         self._tweedie = list(zip(rev((1.0 - ab) / ab), rev((1.0 - ab).sqrt()), rev(post_var),
                                  rev(table["posterior_mean_coef1"] ** 2)))
         # noise draws of one chain: x_T and one per step but the last; "tweedie" adds noise at the last step too
         self.noise_steps = num_steps + (sampling_variance == "tweedie")
         self._cache: dict[tuple[torch.device, torch.dtype], tuple] = {}
+
+    def _apply(self, fn, recurse: bool = True):  # noqa: ANN001 - nn.Module's signature
+        """After a cast or a move (.double(), .to(device)): float64 buffers get the exact values, not widened float32
+        ones, and the per-device loop tensors are made again."""
+        super()._apply(fn, recurse)
+        for name, exact in self._exact.items():
+            buf = getattr(self, name)
+            if buf.dtype == torch.float64:
+                setattr(self, name, exact.to(buf.device))
+        self._cache.clear()
+        return self
 
     def extra_repr(self) -> str:
         return f"num_steps={self.num_steps}, schedule={self.schedule!r}, sampling_variance={self.sampling_variance!r}"
@@ -193,8 +208,13 @@ class DiffusionSchedule(nn.Module):
             with torch.inference_mode(False), torch.no_grad():
                 def rev(v: torch.Tensor) -> tuple[torch.Tensor, ...]:
                     return v.flip(0).to(device, dtype).unbind(0)
-                self._cache[key] = (rev(self.sqrt_recip_alpha_bars), rev(self.posterior_mean_coef2),
-                                    rev(self.alpha_bars_prev.sqrt()), self._loop_std.to(device, dtype))
+                if dtype == torch.float64:  # exact, whatever the module's own dtype
+                    ex = self._exact
+                    self._cache[key] = (rev(ex["sqrt_recip_alpha_bars"]), rev(ex["posterior_mean_coef2"]),
+                                        rev(ex["alpha_bars_prev"].sqrt()), self._loop_std64.to(device))
+                else:  # from the float32 buffers, as always (the same chains bit for bit)
+                    self._cache[key] = (rev(self.sqrt_recip_alpha_bars.float()), rev(self.posterior_mean_coef2.float()),
+                                        rev(self.alpha_bars_prev.float().sqrt()), self._loop_std.to(device, dtype))
         return self._cache[key]
 
     def draw_noise(self, shape: tuple[int, ...], generator: torch.Generator | None = None,
