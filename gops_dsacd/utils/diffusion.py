@@ -171,31 +171,36 @@ class DiffusionSchedule(nn.Module):
     def extra_repr(self) -> str:
         return f"num_steps={self.num_steps}, schedule={self.schedule!r}, sampling_variance={self.sampling_variance!r}"
 
+    def _check_step(self, t: torch.Tensor | int) -> None:
+        """Refuse a negative t (indexing would read it from the end of the chain), once per call: as an int always,
+        as a CPU tensor outside compiled code (a check of a CUDA tensor would wait for the device on every call)."""
+        if isinstance(t, int):
+            if not 0 <= t < self.num_steps:
+                raise IndexError(f"diffusion step t={t}; allowed: 0 to {self.num_steps - 1}")
+        elif t.device.type == "cpu" and not torch.compiler.is_compiling() and t.numel() and bool((t < 0).any()):
+            raise IndexError(f"diffusion step t has negative entries (min {int(t.min())}); allowed: 0 to "
+                             f"{self.num_steps - 1}")
+
     @staticmethod
     def _at(buf: torch.Tensor, t: torch.Tensor | int, x: torch.Tensor) -> torch.Tensor:
-        """buf[t] shaped to broadcast against x ([B] -> [B, 1, ...]; a scalar step stays a scalar). A negative t is
-        refused (indexing would read it from the end of the chain): as an int always, as a CPU tensor outside
-        compiled code (a check of a CUDA tensor would wait for the device on every call)."""
-        steps = buf.shape[0]
-        if isinstance(t, int):
-            if not 0 <= t < steps:
-                raise IndexError(f"diffusion step t={t}; allowed: 0 to {steps - 1}")
-        elif t.device.type == "cpu" and not torch.compiler.is_compiling() and t.numel() and bool((t < 0).any()):
-            raise IndexError(f"diffusion step t has negative entries (min {int(t.min())}); allowed: 0 to {steps - 1}")
+        """buf[t] shaped to broadcast against x ([B] -> [B, 1, ...]; a scalar step stays a scalar)."""
         v = buf[t]
         return v.reshape(v.shape + (1,) * (x.dim() - v.dim())) if v.dim() else v
 
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor | int, noise: torch.Tensor) -> torch.Tensor:
         """x_t = sqrt(alpha_bar_t) x0 + sqrt(1 - alpha_bar_t) noise."""
+        self._check_step(t)
         return self._at(self.sqrt_alpha_bars, t, x0) * x0 + self._at(self.sqrt_one_minus_alpha_bars, t, x0) * noise
 
     def predict_x0(self, x_t: torch.Tensor, t: torch.Tensor | int, eps: torch.Tensor) -> torch.Tensor:
         """The inverse of q_sample given the noise: x0 = x_t / sqrt(alpha_bar_t) - sqrt(1/alpha_bar_t - 1) eps."""
+        self._check_step(t)
         return self._at(self.sqrt_recip_alpha_bars, t, x_t) * x_t - self._at(self.sqrt_recipm1_alpha_bars, t, x_t) * eps
 
     def posterior(self, x0: torch.Tensor, x_t: torch.Tensor, t: torch.Tensor | int
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Mean, variance and clipped log-variance of q(x_{t-1} | x_t, x0)."""
+        self._check_step(t)
         mean = self._at(self.posterior_mean_coef1, t, x0) * x0 + self._at(self.posterior_mean_coef2, t, x_t) * x_t
         var = self._at(self.posterior_variance, t, x_t).expand_as(x_t)
         return mean, var, self._at(self.posterior_log_variance, t, x_t).expand_as(x_t)
