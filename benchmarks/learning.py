@@ -444,7 +444,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                 folder = os.path.join(a.out, "runs", task, f"{alg}_seed{seed}")
                 kwargs = run_kwargs(alg, task, seed, a, folder)
                 plan.append((seed, task, alg, folder, kwargs, run_status(folder, kwargs)))
-    held = [run_lock(folder) for _, _, _, folder, _, status in plan if status != "finished"]  # noqa: F841 - held
+    # locks on the runs this call trains, held while their open files live: until this call ends
+    locks = [run_lock(folder) for _, _, _, folder, _, status in plan if status != "finished"]
     rows: list[dict[str, Any]] = []
     for seed, task, alg, folder, kwargs, status in plan:
         t0 = time.time()
@@ -471,6 +472,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
               f"bias {row['value_bias']:.2f}, {row['wall_s']} s", flush=True)
         write_outputs(rows, a, argv, curve_tasks=[task])  # a call cut off by a time limit still leaves them
     summary = write_outputs(rows, a, argv)
+    for lock in locks:
+        lock.close()
     print(open(os.path.join(a.out, "learning_summary.md")).read())
     return summary
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import copy
 import glob
-import inspect
 import math
 import os
 import signal
@@ -27,7 +26,7 @@ from tqdm import tqdm
 
 from gops_dsacd.trainer.checkpoint import (checkpoint_path, load_checkpoint, rng_states, save_checkpoint,
                                            set_rng_states, torch_save_atomic)
-from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
+from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped, takes_stop
 from gops_dsacd.trainer.run_log import RunLog
 from gops_dsacd.utils.common import get_device
 from gops_dsacd.utils.config import ConfigError
@@ -112,9 +111,7 @@ class OffSerialTrainer:
         self._window: dict[str, list[float]] = defaultdict(list)
         self._good_state: dict[str, Any] | None = None
         self._checkpoint_iteration = -1  # iteration of the checkpoint on disk
-        # a plugin's evaluator without the `stop` argument runs each evaluation to the end, as before
-        run = getattr(evaluator, "run_evaluation", None)  # the Ray trainers' evaluator actor handle has none
-        self._evaluator_takes_stop = run is not None and "stop" in inspect.signature(run).parameters
+        self._evaluator_takes_stop = takes_stop(evaluator)
         if kwargs.get("ini_network_dir") and not kwargs.get("resume_from"):  # a resume takes the checkpoint's
             self.networks.load_state_dict(torch.load(kwargs["ini_network_dir"], map_location=self.device))
         if kwargs.get("resume_from"):
@@ -273,8 +270,7 @@ class OffSerialTrainer:
         # A diffusion policy's chain draws noise even when it acts deterministically. Those draws come from a forked
         # RNG seeded by the run's seed and the iteration: evaluation settings (episodes, interval, value bias)
         # never change the training run, and a resumed run evaluates as an uninterrupted one.
-        stop = getattr(self, "_stop", None)
-        extra = {"stop": lambda: stop.requested} if stop is not None and self._evaluator_takes_stop else {}
+        extra = {"stop": self._stop_requested} if self._evaluator_takes_stop else {}
         with torch.random.fork_rng(devices=[self.device] if self.device.type == "cuda" else []):
             torch.manual_seed(self.seed * 2 ** 32 + self.iteration)  # seed < 2^32: no two (seed, iteration) alike
             try:
@@ -283,6 +279,11 @@ class OffSerialTrainer:
                 tqdm.write(f"{exc}; it is run again when the run resumes")
                 return
         self._record_evaluation(result, self._elapsed(start), self.sampler.total_steps, self.networks.state_dict)
+
+    def _stop_requested(self) -> bool:
+        """A stop request (Ctrl-C, SIGTERM) has arrived in train() (False outside it)."""
+        stop = getattr(self, "_stop", None)
+        return stop is not None and stop.requested
 
     def _evaluated_at(self, iteration: int) -> bool:
         """An evaluation row at `iteration` is in the log already (a finished run started again)."""

@@ -11,7 +11,6 @@ Every worker first restores the driver's registries, so names registered at run 
 from __future__ import annotations
 
 import hashlib
-import inspect
 import math
 import os
 import pickle
@@ -255,6 +254,7 @@ class EvaluatorWorker:
     def __init__(self, kwargs: dict[str, Any], registries: dict[str, dict[str, Any]] | None = None,
                  num_threads: int = 1):
         from gops_dsacd.create_pkg.create_evaluator import create_evaluator
+        from gops_dsacd.trainer.evaluator.evaluator import takes_stop
 
         _setup_process(registries, num_threads)
         # a diffusion policy's chain draws noise even when acting deterministically; its own stream, not the driver's
@@ -262,8 +262,7 @@ class EvaluatorWorker:
         self.evaluator = create_evaluator(**kwargs)
         self.networks = _build_networks(kwargs)
         self._stop = threading.Event()
-        run = getattr(self.evaluator, "run_evaluation", None)  # a plugin's evaluator may not take `stop`
-        self._takes_stop = run is not None and "stop" in inspect.signature(run).parameters
+        self._takes_stop = takes_stop(self.evaluator)
 
     def request_stop(self) -> None:
         """The run is stopping (Ctrl-C, SIGTERM): the evaluation in progress ends before its next episode. The actor

@@ -141,8 +141,7 @@ class RayTrainerBase(OffSerialTrainer):
     # ---------------------------------------------------------------- evaluation in its own actor
     def _evaluate(self, start: float) -> None:
         self._poll_evaluation(block=True)  # one at a time: rows stay in order
-        stop = getattr(self, "_stop", None)
-        if stop is not None and stop.requested:  # as the serial trainer's evaluator would stop before its first
+        if self._stop_requested():  # as the serial trainer's evaluator would stop before its first
             tqdm.write(f"evaluation at iteration {self.iteration} not started (the run is stopping); it is run "
                        "when the run resumes")  # episode; a resume at this iteration evaluates it first
             return
@@ -157,10 +156,8 @@ class RayTrainerBase(OffSerialTrainer):
         pending = self._pending_eval
         if pending is None:
             return
-        stop = getattr(self, "_stop", None)
         try:
-            result = self.remote_evaluator.result(pending["job"], block,
-                                                  None if stop is None else (lambda: stop.requested))
+            result = self.remote_evaluator.result(pending["job"], block, self._stop_requested)
         except EvaluationStopped as exc:  # the checkpoint keeps its networks; a resume runs it again first
             self._pending_eval, self._stopped_eval = None, pending
             tqdm.write(f"{exc}; it is run again when the run resumes")

@@ -100,14 +100,15 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
                                       + ("" if deterministic else "_stochastic"))
     os.makedirs(out_dir, exist_ok=True)
     returns, notes = [], []
+    env_args = {**args, "reward_scale": 1.0}
     try:
-        env = create_env(**{**args, "reward_scale": 1.0, "render_mode": "rgb_array" if video else None})
+        env = create_env(**{**env_args, "render_mode": "rgb_array" if video else None})
     except ValueError as exc:  # an env that cannot draw refuses the render mode: run it without the video
         if not video or "render_mode" not in str(exc):
             raise
         notes.append(f"no video: {exc}")
         video = False
-        env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
+        env = create_env(**{**env_args, "render_mode": None})
     base_seed = (args.get("seed", 0) if seed is None else seed) + EVAL_SEED_OFFSET
     if os.path.basename(path) == "apprfunc_0_opt.pkl" and saved_iterations(folder) != [0]:
         notes.append("the best evaluation was at iteration 0: these are the untrained networks (--iteration last "

@@ -32,6 +32,7 @@ Value-estimation bias (the paper's Table II), recorded when `record_value_bias` 
 """
 from __future__ import annotations
 
+import inspect
 import math
 from typing import Any, Callable
 
@@ -45,6 +46,13 @@ EVAL_SEED_OFFSET = 10_000  # evaluation episodes never share seeds with the samp
 
 class EvaluationStopped(Exception):
     """A stop request (Ctrl-C, SIGTERM) arrived during an evaluation: it is dropped, not logged half done."""
+
+
+def takes_stop(evaluator: Any) -> bool:
+    """Whether evaluator.run_evaluation has the `stop` argument: a plugin's evaluator without it runs each evaluation
+    to the end, as before (the Ray trainers' evaluator actor handle has no run_evaluation at all)."""
+    run = getattr(evaluator, "run_evaluation", None)
+    return run is not None and "stop" in inspect.signature(run).parameters
 
 
 def policy_action(networks: Any, obs: np.ndarray, deterministic: bool, device: torch.device | str) -> np.ndarray:
