@@ -10,7 +10,7 @@ spread of each mode. The truth is gamma^(horizon - 1) (-1 w.p. 0.7, +2 w.p. 0.3)
 same factor.
 
 Run: python benchmarks/dvn_sampling_variance.py [--horizons 2 10] [--seeds 0 1] [--max_iteration 4000]
-     [--value_num_steps 20 100] [--exact_only] [--out docs/data/dvn_sampling_variance.csv]
+     [--value_num_steps 20 100] [--exact_only] [--out docs/data/dvn_sampling_variance.csv] [--set KEY=VALUE]
 """
 from __future__ import annotations
 
@@ -27,6 +27,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from gops_dsacd.utils.cli import parse_value  # noqa: E402
+from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message  # noqa: E402
 from gops_dsacd.utils.diffusion import SAMPLING_VARIANCES, TWEEDIE_MAX_FACTOR, DiffusionSchedule  # noqa: E402
 
 TOY_SCRIPT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "example_train", "dsac_d",
@@ -77,7 +79,8 @@ def exact_table(num_steps: int, gamma: float) -> list[str]:
 
 
 def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int, folder: str,
-                      value_num_steps: int = 20, fixed_norm: tuple[float, float] | None = None) -> dict:
+                      value_num_steps: int = 20, fixed_norm: tuple[float, float] | None = None,
+                      overrides: dict | None = None) -> dict:
     from gops_dsacd.create_pkg.create_env import create_env
     from gops_dsacd.train import train
     from gops_dsacd.utils.policy_runner import load_policy
@@ -95,7 +98,8 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
         "policy_hidden_activation": "gelu"}
     drop = () if variance != "dsact" else ("value_num_steps", "policy_num_steps")
     base = {k: v for k, v in toy.items() if k not in drop}
-    kwargs = {**base, **net, "env_kwargs": {"horizon": horizon}, "seed": seed, "max_iteration": max_iteration,
+    extra = {} if variance == "dsact" else dict(overrides or {})  # DVN options: not for DSAC-T's Gaussian
+    kwargs = {**base, **net, **extra, "env_kwargs": {"horizon": horizon}, "seed": seed, "max_iteration": max_iteration,
               "save_folder": folder, "progress_bar": False,
               "eval_interval": max_iteration, "apprfunc_save_interval": max_iteration,
               "log_save_interval": max_iteration}
@@ -109,13 +113,14 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
     split = 0.5 * f  # halfway between the modes -f and 2 f
     low, t_low = z < split, truth < split
     return dict(horizon=horizon, sampling_variance=variance, value_num_steps=value_num_steps, seed=seed,
-                iterations=max_iteration,
+                iterations=max_iteration, settings=" ".join(f"{k}={v}" for k, v in sorted(extra.items())),
                 w1=wasserstein1(z, truth), low_mass=float(low.mean()), true_low_mass=float(t_low.mean()),
                 low_median=float(np.median(z[low])) if low.any() else float("nan"),
                 high_median=float(np.median(z[~low])) if (~low).any() else float("nan"),
                 low_std=float(z[low].std()) if low.sum() > 1 else float("nan"),
                 high_std=float(z[~low].std()) if (~low).sum() > 1 else float("nan"),
-                true_mode_std=0.1 * f)
+                true_mode_std=0.1 * f,
+                spread_gain=alg.networks.q1.statistics().get("spread_gain", float("nan")))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -131,7 +136,18 @@ def main(argv: list[str] | None = None) -> None:
                     help="the DVN's fixed normalisation instead of the running reward-fed statistics")
     ap.add_argument("--exact_only", action="store_true", help="part 1 only (a second)")
     ap.add_argument("--out", default=None, help="CSV of the training rows")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a further key for every DVN run (repeatable), e.g. --set value_spread_calibration=True")
     a = ap.parse_args(argv)
+    overrides = {}
+    for item in a.set:
+        key, sep, text = item.partition("=")
+        if not sep or key not in KEYS:
+            ap.error(f"--set {item!r}: " + ("expected KEY=VALUE" if not sep else unknown_key_message(key)))
+        try:
+            overrides[key] = parse_value(key, text)
+        except ConfigError as e:
+            ap.error(f"--set {item!r}: {e}")
     print(f"# {datetime.datetime.now().isoformat(timespec='seconds')}, torch {torch.__version__}, "
           f"threads {torch.get_num_threads()}")
     for T in sorted({20, *a.value_num_steps}):
@@ -139,19 +155,22 @@ def main(argv: list[str] | None = None) -> None:
     if a.exact_only:
         return
     rows = []
-    print("\n| horizon | T | sampling_variance | seed | W1 | low-mode mass (true) | mode medians | mode stds (true) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |", flush=True)
+    print("\n| horizon | T | sampling_variance | seed | W1 | low-mode mass (true) | mode medians | mode stds (true) | "
+          "spread gain (value_spread_calibration) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for h in a.horizons:
             for T in a.value_num_steps:
                 for seed in a.seeds:
                     for var in a.variances:
                         r = train_and_compare(h, var, seed, a.max_iteration,
-                                              os.path.join(tmp, f"h{h}_T{T}_{var}_s{seed}"), T, a.fixed_norm)
+                                              os.path.join(tmp, f"h{h}_T{T}_{var}_s{seed}"), T, a.fixed_norm,
+                                              overrides)
                         rows.append(r)
                         print(f"| {h} | {T} | {var} | {seed} | {r['w1']:.3f} | {r['low_mass']:.3f} "
                               f"({r['true_low_mass']:.3f}) | {r['low_median']:.3f} / {r['high_median']:.3f} | "
-                              f"{r['low_std']:.3f} / {r['high_std']:.3f} ({r['true_mode_std']:.3f}) |", flush=True)
+                              f"{r['low_std']:.3f} / {r['high_std']:.3f} ({r['true_mode_std']:.3f}) | "
+                              f"{r['spread_gain']:.3f} |", flush=True)
     if a.out:
         with open(a.out, "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(rows[0]))

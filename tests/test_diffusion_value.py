@@ -488,3 +488,99 @@ def test_deterministic_estimators_stay_inside_the_chain_clip_window(estimator: s
     obs, act = torch.randn(64, 3), torch.randn(64, 2)
     x = net.normalise(net.mean_q(obs, act, estimator))
     assert float(x.abs().max()) <= 0.05 + 1e-6
+
+
+# ------------------------------------------------------------------------------------------------ spread calibration
+def test_spread_calibration_is_validated() -> None:
+    with pytest.raises(ValueError, match="spread_calibration=True .* mean_estimator='mean_head'"):
+        DiffusionValueNet(**PLAIN, spread_calibration=True)
+    with pytest.raises(ValueError, match="spread_calibration_rows=0"):
+        DiffusionValueNet(**SMALL, spread_calibration=True, spread_calibration_rows=0)
+    with pytest.raises(ValueError, match="spread_calibration"):
+        DiffusionValueNet(**SMALL, spread_calibration="yes")
+    assert "spread_calibration_rows" in DiffusionValueNet(**SMALL).unused_args
+    assert "spread_calibration_rows" not in DiffusionValueNet(**SMALL, spread_calibration=True).unused_args
+
+
+def test_calibrated_samples_are_the_chains_scaled_about_the_head() -> None:
+    torch.manual_seed(0)
+    net = DiffusionValueNet(**SMALL, spread_calibration=True)
+    obs, act = _pairs(4)
+    noise = torch.randn(5, 4 * 3, 1)
+    with torch.no_grad():
+        centre = net.mean_q(obs, act).repeat_interleave(3).view(4, 3)
+        assert net.spread_gain().item() == 1.0  # equal EMAs at the start: the chain's own samples
+        raw = net.sample(obs, act, n=3, noise=noise)
+        net.spread_target_var.fill_(0.36)
+        net.spread_chain_var.fill_(0.04)  # the chain's spread a third of the targets': gain 3
+        assert net.spread_gain().item() == pytest.approx(3.0)
+        assert torch.allclose(net.sample(obs, act, n=3, noise=noise), centre + 3.0 * (raw - centre), atol=1e-5)
+        net.spread_target_var.fill_(100.0)
+        assert net.spread_gain().item() == pytest.approx(4.0)  # bounded: SPREAD_GAIN_MAX
+        net.spread_target_var.fill_(1e-6)
+        assert net.spread_gain().item() == pytest.approx(0.25)
+    assert net.statistics()["spread_gain"] == pytest.approx(0.25)
+
+
+def test_track_spread_reads_the_first_rows_targets_against_the_head() -> None:
+    torch.manual_seed(0)
+    net = DiffusionValueNet(**SMALL, norm_mode="fixed", norm_scale=2.0, norm_rate=1.0, spread_calibration=True,
+                            spread_calibration_rows=4)
+    obs, act = _pairs(8)
+    z = torch.tensor([1.0, -2.0, 3.0, 0.5, 100.0, -100.0, 50.0, 7.0])
+    net.loss(obs, act, z)
+    with torch.no_grad():
+        centre = net.mean_q(obs[:4], act[:4])
+    assert net.spread_target_var.item() == pytest.approx(((z[:4] - centre) / 2.0).square().mean().item(), rel=1e-5)
+    chain_var = net.spread_chain_var.item()
+    z[4:] = 0.0  # rows past spread_calibration_rows are not read
+    torch.manual_seed(0)
+    net.spread_target_var.fill_(1.0)
+    net.loss(obs, act, z)
+    assert net.spread_target_var.item() == pytest.approx(((z[:4] - centre) / 2.0).square().mean().item(), rel=1e-5)
+    assert 0.0 < chain_var and net.spread_chain_var.item() > 0.0
+
+
+def test_spread_buffers_are_saved_and_older_state_dicts_load_with_gain_one() -> None:
+    net = DiffusionValueNet(**SMALL, spread_calibration=True)
+    net.spread_target_var.fill_(0.5)
+    sd = net.state_dict()
+    fresh = DiffusionValueNet(**SMALL, spread_calibration=True)
+    fresh.load_state_dict(sd)
+    assert fresh.spread_target_var.item() == 0.5
+    fresh.load_state_dict({k: v for k, v in sd.items() if not k.startswith("spread_")})  # saved before the option
+    assert fresh.spread_gain().item() == 1.0
+
+
+def test_calibration_restores_the_spread_a_trained_chain_narrows() -> None:
+    """A narrow law, Z | s = s + N(0, 0.05^2) in a fixed 0 / 1 normalisation: a 20-step chain with the posterior
+    variance narrows it (the exact predictor's chain to 0.017; docs/results.md). Calibrated, the samples' mean
+    squared deviation from the head, pooled over states, is the targets' again. Per state the chain's spread varies
+    (the gain is one number): that is not what this checks. Measured (seeds 0-2): the chain's pooled RMS deviation
+    0.017-0.019, the calibrated one 0.045-0.048, gains 2.6-2.8."""
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    net = DiffusionValueNet(1, 1, (64, 64, 64), num_steps=20, norm_mode="fixed", norm_rate=0.02,
+                            spread_calibration=True)
+    opt = torch.optim.Adam(net.parameters(), lr=2e-3)
+    # the rate falls for the last third: at a constant rate the chain's spread swings from one update to the next
+    # (0.007 to 0.023 at one state), and the gain, an EMA over updates, fits their average, not the last one
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, [1000], 0.1)
+    for _ in range(1500):
+        s = torch.rand(256, 1, generator=g) * 2 - 1
+        loss = net.loss(s, torch.zeros(256, 1), s[:, 0] + 0.05 * torch.randn(256, generator=g), generator=g)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+    obs = torch.rand(4000, 1, generator=g) * 2 - 1
+    act = torch.zeros(4000, 1)
+    with torch.no_grad():
+        head = net.mean_q(obs, act)
+        calibrated = net.sample(obs, act, generator=torch.Generator().manual_seed(1))
+        raw = net._chain_sample(torch.cat((obs, act), -1), generator=torch.Generator().manual_seed(1))
+    rms = lambda z: (z - head).square().mean().sqrt().item()  # noqa: E731
+    assert rms(raw) < 0.8 * 0.05
+    assert abs(rms(calibrated) - 0.05) < 0.2 * 0.05
+    assert (head - obs[:, 0]).abs().mean().item() < 0.02  # the centre is the law's mean
+

@@ -49,6 +49,7 @@ def test_takes_a_registered_subclass_of_the_diffusion_value_network():
                                     {"target_entropy_term": "constant"}, {"next_action_policy": "online"},
                                     {"value_mean_head_popart": True}, {"value_target_statistics": "copy"},
                                     {"next_action_policy": "target_noisy"}, {"value_chain_target": "residual"},
+                                    {"value_spread_calibration": True},
                                     {"mirror_target_policy": True, "buffer_mirror_obs_signs": [1, -1, 1],
                                      "buffer_mirror_act_signs": [-1, 1]}])
 def test_remote_update_equals_local_update(option):
@@ -418,3 +419,27 @@ def test_the_online_clip_window_reaches_the_target_dvn_in_reward_units():
     alg.after_step(next(i for i in range(1, 10) if alg.is_target_step(i)))
     reward_units = n.q1_target.denormalise(n.q1_target.target_lo)
     assert reward_units.item() <= n.q1.denormalise(n.q1.target_lo).item() + 1e-4
+
+
+def test_spread_calibration_moves_the_gain_and_scales_the_bootstrapped_samples():
+    """value_spread_calibration: each update measures both DVNs' spread against z0; the target DVNs' gain (their
+    averaged buffers) scales the z' that enters the next targets."""
+    a = make_dsacd(value_spread_calibration=True, value_spread_calibration_rows=8)
+    q1 = a.networks.q1
+    for it in range(3):
+        info = a.local_update(make_batch(it), it)
+    assert q1.spread_target_var.item() != 1.0 and q1.spread_chain_var.item() != 1.0
+    assert info["value_spread_gain"] == pytest.approx(q1.spread_gain().item())
+    target = a.networks.q1_target
+    assert target.spread_target_var.item() != 1.0  # averaged toward the online buffers at the target steps
+    obs, act = torch.randn(5, 3), torch.rand(5, 2) * 2 - 1
+    noise = torch.randn(4, 5, 1)
+    with torch.no_grad():
+        target.spread_target_var.fill_(4.0)
+        target.spread_chain_var.fill_(1.0)
+        centre = target.mean_q(obs, act)
+        raw = target._chain_sample(torch.cat((obs, act), -1), noise=noise)
+        assert torch.allclose(target.sample(obs, act, noise=noise), centre + 2.0 * (raw - centre), atol=1e-5)
+    plain = make_dsacd()
+    plain.local_update(make_batch(0), 0)
+    assert plain.networks.q1.spread_target_var.item() == 1.0  # off by default: nothing measured

@@ -42,7 +42,8 @@ DSACD_DEFAULTS: dict[str, Any] = {
     "value_func_type": "DIFFUSION", "value_func_name": "DiffusionValueNet", "value_hidden_activation": "mish",
     "policy_func_type": "DIFFUSION", "policy_func_name": "DiffusionNet", "policy_hidden_activation": "mish",
 }
-NORM_BUFFERS = ("z_mean", "z_var", "z_std", "z_count", "target_lo", "target_hi")  # the first 3: the statistics
+NORM_BUFFERS = ("z_mean", "z_var", "z_std", "z_count", "target_lo", "target_hi",  # the first 3: the statistics
+                "spread_target_var", "spread_chain_var")
 
 
 class ApproxContainer(StochasticActorTwinCritic):
@@ -132,6 +133,8 @@ class DSACD(DelayedActorCriticAlgorithm):
         stats["spread_ema"] = spread
         logs = {"loss_critic": loss_q, "alpha": alpha, "target_q_mean": z0.mean(), "target_q_std": z0.std(),
                 "z_mean": n.q1.z_mean, "z_std": n.q1.z_std}
+        if n.q1.spread_calibration:
+            logs["value_spread_gain"] = n.q1.spread_gain()
         if self.is_policy_step(iteration):
             with n.critics_frozen():
                 if self.actor_loss_kind == "weighted_denoising":  # not the paper's (docs/diffusion.md)

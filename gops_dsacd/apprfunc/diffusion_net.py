@@ -303,6 +303,9 @@ def _dvn_loss_terms(net: "DiffusionValueNet", x0: torch.Tensor, cond: torch.Tens
 COMPILED_DVN_LOSS = CompiledFunction(_dvn_loss_terms, "compile_loss")
 
 
+SPREAD_GAIN_MAX = 4.0  # bound of DiffusionValueNet.spread_gain: an untrained chain's spread is no guide
+
+
 class DiffusionValueNet(nn.Module):
     """The diffusion value network (DVN) of DSAC-D: a conditional diffusion model of the return Z(s, a)
     (algorithm_spec.md section 4; registry: DIFFUSION/DiffusionValueNet).
@@ -334,6 +337,13 @@ class DiffusionValueNet(nn.Module):
     scale the chain shrinks its sample means toward its data-space centre (benchmarks/dvn_location_slope.py), and
     bootstrapping z0 = r + gamma z' multiplies that shrinkage (docs/diffusion.md). A residual centred at 0 has
     nothing to shrink toward except its own mean. Default "return": the paper's model of z itself.
+
+    spread_calibration (not the paper's; needs the mean head; off by default): sample() scales the chain's
+    deviations from the mean head by spread_gain(), the square root of two EMAs (rate norm_rate), measured in
+    loss() on its first spread_calibration_rows rows: the targets' mean squared deviation from the head over that
+    of one uncalibrated chain sample at the same (s, a). Pooled over states: a state whose chain is narrower than
+    the average stays narrower. What it did through bootstrapped targets: docs/results.md, "Calibrating the
+    chain's spread". Cost: one more chain of spread_calibration_rows rows per loss.
 
     API: loss(obs, act, z_target) (noise-prediction loss on normalised targets; updates the statistics first);
     sample(obs, act, n) (reward units, [B] or [B, n]); mean_q(obs, act, estimator) ([B], differentiable w.r.t. act
@@ -382,9 +392,11 @@ class DiffusionValueNet(nn.Module):
                  ddim_steps: int | None = None, sample_clip: float | None = 5.0, mean_head_body: str = "separate",
                  mean_head_weight: float = 1.0, compile_chain: bool = False, matmul_dtype: str = "float32",
                  compile_loss: bool = False, mean_head_popart: bool = False, chain_target: str = "return",
-                 sampling_variance: str = "posterior") -> None:
+                 sampling_variance: str = "posterior", spread_calibration: bool = False,
+                 spread_calibration_rows: int = 64) -> None:
         super().__init__()
         _check_bool("compile_chain", compile_chain)
+        _check_bool("spread_calibration", spread_calibration)
         _check_bool("mean_head_popart", mean_head_popart)
         _check_bool("compile_loss", compile_loss)
         self.compile_chain, self.compile_loss = compile_chain, compile_loss
@@ -432,6 +444,12 @@ class DiffusionValueNet(nn.Module):
             raise ValueError(f"chain_target='residual' centres the chain on the mean head, which needs "
                              f"mean_estimator='mean_head'; got mean_estimator={mean_estimator!r}")
         self.chain_target = chain_target
+        if spread_calibration and mean_estimator != "mean_head":
+            raise ValueError(f"spread_calibration=True scales the chain's samples about the mean head, which needs "
+                             f"mean_estimator='mean_head'; got mean_estimator={mean_estimator!r}")
+        if not (isinstance(spread_calibration_rows, int) and spread_calibration_rows >= 1):
+            raise ValueError(f"spread_calibration_rows={spread_calibration_rows!r}; allowed: an integer >= 1")
+        self.spread_calibration, self.spread_calibration_rows = spread_calibration, spread_calibration_rows
         self.mean_head: nn.Module | None = None
         if mean_estimator == "mean_head":
             # "separate": its own MLP on (s, a) of the same sizes (no feature sharing with the denoiser)
@@ -444,6 +462,10 @@ class DiffusionValueNet(nn.Module):
         self.register_buffer("z_count", torch.tensor(0, dtype=torch.long))
         self.register_buffer("target_lo", torch.tensor(0.0))  # envelope of the normalised training targets
         self.register_buffer("target_hi", torch.tensor(0.0))
+        # spread_calibration: EMAs of the squared deviation from the mean head of the training targets and of the
+        # chain's own samples at the same (s, a), normalised units; their ratio is the samples' gain (1 while equal)
+        self.register_buffer("spread_target_var", torch.tensor(1.0))
+        self.register_buffer("spread_chain_var", torch.tensor(1.0))
         self._last_samples: tuple[torch.Tensor, int] | None = None  # (detached [B*n] reward-unit samples, n)
         self._ddim_plans: dict[int, list[tuple[int, float, float, float, float]]] = {}
         self._starts: dict[tuple[int, torch.device, torch.dtype], torch.Tensor] = {}
@@ -456,6 +478,8 @@ class DiffusionValueNet(nn.Module):
             self.unused_args.add("mean_samples")
         if mean_estimator != "mean_head":
             self.unused_args |= {"mean_head_body", "mean_head_weight"}
+        if not spread_calibration:
+            self.unused_args.add("spread_calibration_rows")
 
     @property
     def num_steps(self) -> int:
@@ -540,6 +564,8 @@ class DiffusionValueNet(nn.Module):
         # networks saved before the clip window existed load with an empty envelope (the plain +/- sample_clip)
         for name in ("target_lo", "target_hi"):
             state_dict.setdefault(prefix + name, torch.zeros_like(getattr(self, name)))
+        for name in ("spread_target_var", "spread_chain_var"):  # and before spread_calibration: gain 1
+            state_dict.setdefault(prefix + name, torch.ones_like(getattr(self, name)))
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                                       error_msgs)
 
@@ -582,6 +608,8 @@ class DiffusionValueNet(nn.Module):
         head_target = None
         if self.mean_head is not None:  # mean_target: a lower-variance target for the head (e.g. a TD target of means)
             head_target = self.normalise(z if mean_target is None else mean_target.detach().reshape(B))
+        if self.spread_calibration:
+            self.track_spread(cond, z)
         if self.compile_loss and B >= COMPILE_MIN_ROWS:
             loss = COMPILED_DVN_LOSS(self, x0, cond, t, noise, head_target)
             if loss is not None:
@@ -596,11 +624,62 @@ class DiffusionValueNet(nn.Module):
         parameters. deterministic / noise ([noise_steps, B*n, 1]) as in DiffusionSchedule.p_sample_loop."""
         B = obs.shape[0]
         cond = torch.cat((obs, act), dim=-1)
-        x = sample_chain(self.eps_net, self.schedule, cond, n, (B * n, 1), self.clip_window(), deterministic, generator,
-                         noise, compile_chain=self.compile_chain)
-        z = self.chain_to_reward(x.squeeze(1), cond, n)
+        x = self._chain_x(cond, n, deterministic, generator, noise)
+        if self.spread_calibration:  # x scaled about the head's place in chain space
+            centre = self._head_in_chain_space(cond)
+            if centre is None:
+                x = self.spread_gain() * x
+            else:
+                centre = centre.repeat_interleave(n) if n > 1 else centre
+                x = centre + self.spread_gain() * (x - centre)
+        z = self.chain_to_reward(x, cond, n)
         self._last_samples = (z.detach(), n)
         return z.view(B, n) if n > 1 else z
+
+    def _chain_x(self, cond: torch.Tensor, n: int = 1, deterministic: bool = False,
+                 generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """The chain's own outputs [B*n] in its data space (chain_space), without the spread calibration."""
+        x = sample_chain(self.eps_net, self.schedule, cond, n, (cond.shape[0] * n, 1), self.clip_window(),
+                         deterministic, generator, noise, compile_chain=self.compile_chain)
+        return x.squeeze(1)
+
+    def _chain_sample(self, cond: torch.Tensor, n: int = 1, deterministic: bool = False,
+                      generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """The chain's own samples [B*n] in reward units, without the spread calibration."""
+        return self.chain_to_reward(self._chain_x(cond, n, deterministic, generator, noise), cond, n)
+
+    def _head_in_chain_space(self, cond: torch.Tensor) -> torch.Tensor | None:
+        """Where the mean head lies in chain space: the normalised head for the "return" chain; None (at 0) for the
+        chains centred on it."""
+        return self._head(cond) if self.chain_target == "return" else None
+
+    # ---------------------------------------------------------------- spread calibration
+    def spread_gain(self) -> torch.Tensor:
+        """The factor (0-d) by which sample() scales the chain's deviations from the mean head (in chain space):
+        sqrt of the training targets' mean squared deviation over the chain's own, clamped to
+        [1 / SPREAD_GAIN_MAX, SPREAD_GAIN_MAX]."""
+        ratio = self.spread_target_var / self.spread_chain_var.clamp(min=1e-12)
+        return ratio.sqrt().clamp(1.0 / SPREAD_GAIN_MAX, SPREAD_GAIN_MAX)
+
+    @torch.no_grad()
+    def track_spread(self, cond: torch.Tensor, z_target: torch.Tensor) -> None:
+        """One EMA step (rate norm_rate) of spread_target_var and spread_chain_var from the first
+        spread_calibration_rows rows: the targets' and one uncalibrated chain sample's squared deviation from the
+        mean head at the same (s, a), in chain space (normalised units).
+
+        Why: a trained chain returns a law narrower (or wider) than the targets it learned from, and the target
+        z0 = r + gamma z' takes its samples back in, so the error compounds through every bootstrapped step
+        (docs/results.md: a 20-step chain narrows by about a quarter per pass and the law collapses to a lump nine
+        steps from the reward that draws it). Scaled by the gain, the samples' mean squared deviation matches the
+        targets' (pooled over states), so the bootstrapped law keeps its spread; the shape stays the chain's."""
+        rows = min(self.spread_calibration_rows, cond.shape[0])
+        c = cond[:rows]
+        centre = self._head_in_chain_space(c)
+        centre = 0.0 if centre is None else centre
+        target_var = (self.chain_space(z_target[:rows], c) - centre).square().mean()
+        chain_var = (self._chain_x(c) - centre).square().mean()
+        self.spread_target_var.lerp_(target_var.to(self.spread_target_var.dtype), self.norm_rate)
+        self.spread_chain_var.lerp_(chain_var.to(self.spread_chain_var.dtype), self.norm_rate)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """Mean Q [B] with the default estimator (mean_estimator)."""
@@ -707,6 +786,8 @@ class DiffusionValueNet(nn.Module):
         and std of the last samples drawn (all of them) and, for n > 1, the mean over pairs of the within-pair std
         (the model's aleatoric spread). One host sync per value; call at logging intervals."""
         out = {"z_mean": float(self.z_mean), "z_std": float(self.z_std), "z_count": float(self.z_count)}
+        if self.spread_calibration:
+            out["spread_gain"] = float(self.spread_gain())
         if self._last_samples is not None:
             z, n = self._last_samples
             out["sample_mean"] = float(z.mean())

@@ -175,6 +175,11 @@ register_keys({
     "value_chain_target": _spec("str", *_choice("return", "residual"),
                                 doc="what the DVN chain models: the return (the paper), or its deviation from the "
                                     "mean head (needs value_mean_estimator='mean_head')"),
+    "value_spread_calibration": _spec("bool", doc="scale the DVN's samples about its mean head so that their mean "
+                                                  "squared deviation matches the training targets' (not the paper's; "
+                                                  "needs value_mean_estimator='mean_head')"),
+    "value_spread_calibration_rows": _spec("int", **POS_INT, doc="rows per update whose chain sample measures "
+                                                                 "the DVN's spread for value_spread_calibration"),
     "value_mean_samples": _spec("int", **POS_INT, doc="chains averaged by the sample_mean estimator"),
     "value_ddim_steps": _spec("int", optional=True, **POS_INT,
                               doc="steps of the ddim_few_step estimator (None: min(4, value_num_steps))"),
