@@ -179,6 +179,15 @@ def test_dvn_location_slope_weights_the_centre_and_reports_every_row():
     assert all(float(line.split("|")[4]) == float(line.split("|")[4]) for line in body)  # no NaN
 
 
+def test_dvn_sampling_variance_checks_its_set_keys_before_training(capsys):
+    m = _load("dvn_sampling_variance")
+    for item, says in (("nope=1", "nope"), ("value_spread_calibration=maybe", "value_spread_calibration"),
+                       ("value_spread_calibration", "expected KEY=VALUE")):
+        with pytest.raises(SystemExit):
+            m.main(["--horizons", "2", "--seeds", "0", "--set", item])
+        assert says in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("algorithm", ["DSACT", "TD3"])
 def test_probe_critic_actions_reports_the_critic_beside_the_returns(small_kwargs, algorithm):
     from gops_dsacd.train import train
