@@ -494,8 +494,9 @@ def test_deterministic_estimators_stay_inside_the_chain_clip_window(estimator: s
 def test_spread_calibration_is_validated() -> None:
     with pytest.raises(ValueError, match="spread_calibration=True .* mean_estimator='mean_head'"):
         DiffusionValueNet(**PLAIN, spread_calibration=True)
-    with pytest.raises(ValueError, match="spread_calibration_rows=0"):
-        DiffusionValueNet(**SMALL, spread_calibration=True, spread_calibration_rows=0)
+    for rows in (0, True, 2.0):
+        with pytest.raises(ValueError, match=f"spread_calibration_rows={rows!r}; allowed: an integer >= 1"):
+            DiffusionValueNet(**SMALL, spread_calibration=True, spread_calibration_rows=rows)
     with pytest.raises(ValueError, match="spread_calibration"):
         DiffusionValueNet(**SMALL, spread_calibration="yes")
     assert "spread_calibration_rows" in DiffusionValueNet(**SMALL).unused_args

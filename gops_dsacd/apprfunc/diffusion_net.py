@@ -447,7 +447,8 @@ class DiffusionValueNet(nn.Module):
         if spread_calibration and mean_estimator != "mean_head":
             raise ValueError(f"spread_calibration=True scales the chain's samples about the mean head, which needs "
                              f"mean_estimator='mean_head'; got mean_estimator={mean_estimator!r}")
-        if not (isinstance(spread_calibration_rows, int) and spread_calibration_rows >= 1):
+        if isinstance(spread_calibration_rows, bool) or not isinstance(spread_calibration_rows, int) or \
+                spread_calibration_rows < 1:
             raise ValueError(f"spread_calibration_rows={spread_calibration_rows!r}; allowed: an integer >= 1")
         self.spread_calibration, self.spread_calibration_rows = spread_calibration, spread_calibration_rows
         self.mean_head: nn.Module | None = None
