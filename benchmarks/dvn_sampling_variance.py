@@ -28,11 +28,19 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from gops_dsacd.utils.cli import parse_value  # noqa: E402
-from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message  # noqa: E402
+from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message, validate_config  # noqa: E402
 from gops_dsacd.utils.diffusion import SAMPLING_VARIANCES, TWEEDIE_MAX_FACTOR, DiffusionSchedule  # noqa: E402
 
 TOY_SCRIPT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "example_train", "dsac_d",
                           "dsac_d_diffusion_mixture_return_offserial.py")
+
+
+# keys each run sets itself (a --set of one would run other settings than its row says)
+CONTROLLED = {"value_num_steps": "--value_num_steps",
+              "value_sampling_variance": "--variances",
+              **{k: "--fixed_norm" for k in ("value_norm_mode", "value_norm_shift", "value_norm_scale")},
+              "env_kwargs": "--horizons", "seed": "--seeds", "max_iteration": "--max_iteration",
+              "algorithm": "--variances dsact (DSAC-T's Gaussian)"}
 
 
 def exact_chain_std(schedule: DiffusionSchedule, data_std: float) -> float:
@@ -120,7 +128,8 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
                 low_std=float(z[low].std()) if low.sum() > 1 else float("nan"),
                 high_std=float(z[~low].std()) if (~low).sum() > 1 else float("nan"),
                 true_mode_std=0.1 * f,
-                spread_gain=alg.networks.q1.statistics().get("spread_gain", float("nan")))
+                # q1's gain (DSAC-T's Gaussian has none)
+                spread_gain=getattr(alg.networks.q1, "statistics", dict)().get("spread_gain", float("nan")))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -144,8 +153,10 @@ def main(argv: list[str] | None = None) -> None:
         key, sep, text = item.partition("=")
         if not sep or key not in KEYS:
             ap.error(f"--set {item!r}: " + ("expected KEY=VALUE" if not sep else unknown_key_message(key)))
+        if key in CONTROLLED:
+            ap.error(f"--set {item!r}: {key} is set by the benchmark for every run; use {CONTROLLED[key]}")
         try:
-            overrides[key] = parse_value(key, text)
+            overrides[key] = validate_config({key: parse_value(key, text)})[key]
         except ConfigError as e:
             ap.error(f"--set {item!r}: {e}")
     print(f"# {datetime.datetime.now().isoformat(timespec='seconds')}, torch {torch.__version__}, "

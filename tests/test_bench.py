@@ -182,7 +182,9 @@ def test_dvn_location_slope_weights_the_centre_and_reports_every_row():
 def test_dvn_sampling_variance_checks_its_set_keys_before_training(capsys):
     m = _load("dvn_sampling_variance")
     for item, says in (("nope=1", "nope"), ("value_spread_calibration=maybe", "value_spread_calibration"),
-                       ("value_spread_calibration", "expected KEY=VALUE")):
+                       ("value_spread_calibration", "expected KEY=VALUE"),
+                       ("value_spread_calibration_rows=0", "allowed: an integer >= 1"),
+                       ("value_num_steps=5", "use --value_num_steps"), ("seed=3", "use --seeds")):
         with pytest.raises(SystemExit):
             m.main(["--horizons", "2", "--seeds", "0", "--set", item])
         assert says in capsys.readouterr().err

@@ -520,6 +520,8 @@ def test_calibrated_samples_are_the_chains_scaled_about_the_head() -> None:
         assert net.spread_gain().item() == pytest.approx(4.0)  # bounded: SPREAD_GAIN_MAX
         net.spread_target_var.fill_(1e-6)
         assert net.spread_gain().item() == pytest.approx(0.25)
+        net.spread_target_var.fill_(-0.1)  # a merged stale step can cross 0: still the bound, not NaN
+        assert net.spread_gain().item() == pytest.approx(0.25)
     assert net.statistics()["spread_gain"] == pytest.approx(0.25)
 
 
@@ -540,6 +542,11 @@ def test_track_spread_reads_the_first_rows_targets_against_the_head() -> None:
     net.loss(obs, act, z)
     assert net.spread_target_var.item() == pytest.approx(((z[:4] - centre) / 2.0).square().mean().item(), rel=1e-5)
     assert 0.0 < chain_var and net.spread_chain_var.item() > 0.0
+    twin = copy.deepcopy(net)
+    for module, seed in ((net, 1), (twin, 2)):  # the loss's generator draws the calibration chain too
+        torch.manual_seed(seed)
+        module.loss(obs, act, z, generator=torch.Generator().manual_seed(7))
+    assert torch.equal(net.spread_chain_var, twin.spread_chain_var)
 
 
 def test_spread_buffers_are_saved_and_older_state_dicts_load_with_gain_one() -> None:

@@ -342,7 +342,7 @@ class DiffusionValueNet(nn.Module):
     deviations from the mean head by spread_gain(), the square root of two EMAs (rate norm_rate), measured in
     loss() on its first spread_calibration_rows rows: the targets' mean squared deviation from the head over that
     of one uncalibrated chain sample at the same (s, a). Pooled over states: a state whose chain is narrower than
-    the average stays narrower. What it did through bootstrapped targets: docs/results.md, "Calibrating the
+    the average stays narrower; a sample's offset from the head is scaled too, its location error included. What it did through bootstrapped targets: docs/results.md, "Calibrating the
     chain's spread". Cost: one more chain of spread_calibration_rows rows per loss.
 
     API: loss(obs, act, z_target) (noise-prediction loss on normalised targets; updates the statistics first);
@@ -609,8 +609,8 @@ class DiffusionValueNet(nn.Module):
         head_target = None
         if self.mean_head is not None:  # mean_target: a lower-variance target for the head (e.g. a TD target of means)
             head_target = self.normalise(z if mean_target is None else mean_target.detach().reshape(B))
-        if self.spread_calibration:
-            self.track_spread(cond, z)
+        if self.spread_calibration:  # after the loss's own draws: they stay what they were without the option
+            self.track_spread(cond, z, generator)
         if self.compile_loss and B >= COMPILE_MIN_ROWS:
             loss = COMPILED_DVN_LOSS(self, x0, cond, t, noise, head_target)
             if loss is not None:
@@ -659,11 +659,14 @@ class DiffusionValueNet(nn.Module):
         """The factor (0-d) by which sample() scales the chain's deviations from the mean head (in chain space):
         sqrt of the training targets' mean squared deviation over the chain's own, clamped to
         [1 / SPREAD_GAIN_MAX, SPREAD_GAIN_MAX]."""
-        ratio = self.spread_target_var / self.spread_chain_var.clamp(min=1e-12)
+        # clamped: a stale remote update's merged step ("ema": current + its change) can cross 0, and a NaN gain
+        # would reach every bootstrapped target
+        ratio = self.spread_target_var.clamp(min=0.0) / self.spread_chain_var.clamp(min=1e-12)
         return ratio.sqrt().clamp(1.0 / SPREAD_GAIN_MAX, SPREAD_GAIN_MAX)
 
     @torch.no_grad()
-    def track_spread(self, cond: torch.Tensor, z_target: torch.Tensor) -> None:
+    def track_spread(self, cond: torch.Tensor, z_target: torch.Tensor,
+                     generator: torch.Generator | None = None) -> None:
         """One EMA step (rate norm_rate) of spread_target_var and spread_chain_var from the first
         spread_calibration_rows rows: the targets' and one uncalibrated chain sample's squared deviation from the
         mean head at the same (s, a), in chain space (normalised units).
@@ -672,13 +675,14 @@ class DiffusionValueNet(nn.Module):
         z0 = r + gamma z' takes its samples back in, so the error compounds through every bootstrapped step
         (docs/results.md: a 20-step chain narrows by about a quarter per pass and the law collapses to a lump nine
         steps from the reward that draws it). Scaled by the gain, the samples' mean squared deviation matches the
-        targets' (pooled over states), so the bootstrapped law keeps its spread; the shape stays the chain's."""
+        targets' (pooled over states), so the bootstrapped law keeps its spread. The chain's location offset from
+        the head is scaled with it (so "sample_mean" estimates move; the head and the ddim estimators do not)."""
         rows = min(self.spread_calibration_rows, cond.shape[0])
         c = cond[:rows]
         centre = self._head_in_chain_space(c)
         centre = 0.0 if centre is None else centre
         target_var = (self.chain_space(z_target[:rows], c) - centre).square().mean()
-        chain_var = (self._chain_x(c) - centre).square().mean()
+        chain_var = (self._chain_x(c, generator=generator) - centre).square().mean()
         self.spread_target_var.lerp_(target_var.to(self.spread_target_var.dtype), self.norm_rate)
         self.spread_chain_var.lerp_(chain_var.to(self.spread_chain_var.dtype), self.norm_rate)
 
