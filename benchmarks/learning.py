@@ -57,7 +57,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from gops_dsacd.utils.cli import parse_value, positive_int  # noqa: E402
 from gops_dsacd.utils.common import write_text_atomic  # noqa: E402
-from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message  # noqa: E402
+from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message, validate_config  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -392,7 +392,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         if key in CONTROLLED:
             p.error(f"--set {item!r}: {key} is set by the benchmark for every run; use {CONTROLLED[key]}")
         try:
-            a.overrides[key] = parse_value(key, text)
+            a.overrides[key] = validate_config({key: parse_value(key, text)})[key]  # value checks too
         except ConfigError as e:
             p.error(f"--set {item!r}: {e}")
     if a.iterations is None:

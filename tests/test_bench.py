@@ -141,7 +141,8 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     assert (sac / "config.json").is_file()
     with pytest.raises(SystemExit):
         _load("learning").main(["--algorithms", "PPO"])
-    for bad in ("no_such_key=1", "value_learning_rate=fast", "gamma", "seed=5", "max_iteration=100"):
+    for bad in ("no_such_key=1", "value_learning_rate=fast", "gamma", "seed=5", "max_iteration=100",
+                "tau=-0.1", "value_chain_target=bogus"):  # the last two: the type is right, the value is not
         with pytest.raises(SystemExit):  # refused before any run starts
             _load("learning").main(["--set", bad, "--out", str(tmp_path / "never")])
         assert not (tmp_path / "never").exists()
