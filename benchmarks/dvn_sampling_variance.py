@@ -27,8 +27,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from gops_dsacd.utils.cli import parse_value  # noqa: E402
-from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message, validate_config  # noqa: E402
+from gops_dsacd.utils.cli import parse_set_overrides  # noqa: E402
+from gops_dsacd.utils.config import ConfigError  # noqa: E402
 from gops_dsacd.utils.diffusion import SAMPLING_VARIANCES, TWEEDIE_MAX_FACTOR, DiffusionSchedule  # noqa: E402
 
 TOY_SCRIPT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "example_train", "dsac_d",
@@ -148,17 +148,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a further key for every DVN run (repeatable), e.g. --set value_spread_calibration=True")
     a = ap.parse_args(argv)
-    overrides = {}
-    for item in a.set:
-        key, sep, text = item.partition("=")
-        if not sep or key not in KEYS:
-            ap.error(f"--set {item!r}: " + ("expected KEY=VALUE" if not sep else unknown_key_message(key)))
-        if key in CONTROLLED:
-            ap.error(f"--set {item!r}: {key} is set by the benchmark for every run; use {CONTROLLED[key]}")
-        try:
-            overrides[key] = validate_config({key: parse_value(key, text)})[key]
-        except ConfigError as e:
-            ap.error(f"--set {item!r}: {e}")
+    try:
+        overrides = parse_set_overrides(a.set, CONTROLLED)
+    except ConfigError as e:
+        ap.error(str(e))
     print(f"# {datetime.datetime.now().isoformat(timespec='seconds')}, torch {torch.__version__}, "
           f"threads {torch.get_num_threads()}")
     for T in sorted({20, *a.value_num_steps}):

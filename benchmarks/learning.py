@@ -55,9 +55,9 @@ from typing import Any, Sequence
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from gops_dsacd.utils.cli import parse_value, positive_int  # noqa: E402
+from gops_dsacd.utils.cli import parse_set_overrides, positive_int  # noqa: E402
 from gops_dsacd.utils.common import write_text_atomic  # noqa: E402
-from gops_dsacd.utils.config import KEYS, ConfigError, unknown_key_message, validate_config  # noqa: E402
+from gops_dsacd.utils.config import ConfigError  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -384,17 +384,10 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--out", default=None, help="a folder of an earlier call with the same arguments continues it: "
                    "finished runs are reused, interrupted ones resumed from their checkpoints")
     a = p.parse_args(argv)
-    a.overrides = {}
-    for item in a.set:
-        key, sep, text = item.partition("=")
-        if not sep or key not in KEYS:
-            p.error(f"--set {item!r}: " + ("expected KEY=VALUE" if not sep else unknown_key_message(key)))
-        if key in CONTROLLED:
-            p.error(f"--set {item!r}: {key} is set by the benchmark for every run; use {CONTROLLED[key]}")
-        try:
-            a.overrides[key] = validate_config({key: parse_value(key, text)})[key]  # value checks too
-        except ConfigError as e:
-            p.error(f"--set {item!r}: {e}")
+    try:
+        a.overrides = parse_set_overrides(a.set, CONTROLLED)
+    except ConfigError as e:
+        p.error(str(e))
     if a.iterations is None:
         a.iterations = MODES[a.mode]["iterations"]
     if a.mode == "gpu" and a.device == "cpu":

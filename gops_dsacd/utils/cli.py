@@ -234,6 +234,24 @@ def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
                           f"with --config {os.path.join(folder, 'config.json')} --save_folder <new folder> instead")
 
 
+def parse_set_overrides(items: Sequence[str], controlled: dict[str, str]) -> dict[str, Any]:
+    """The benchmarks' repeatable `--set KEY=VALUE`: {key: value}, each parsed as a train flag and checked against
+    its key's rule. Raises ConfigError naming the item: not KEY=VALUE, an unknown key, a key in `controlled` (key ->
+    the option that sets it instead), or a value its key does not allow."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in KEYS:
+            raise ConfigError(f"--set {item!r}: " + ("expected KEY=VALUE" if not sep else unknown_key_message(key)))
+        if key in controlled:
+            raise ConfigError(f"--set {item!r}: {key} is set by the benchmark for every run; use {controlled[key]}")
+        try:
+            out[key] = validate_config({key: parse_value(key, text)})[key]
+        except ConfigError as e:
+            raise ConfigError(f"--set {item!r}: {e}") from None
+    return out
+
+
 def _int_in(text: str, low: int, high: int | None, allowed: str) -> int:
     """The integer of `text` in [low, high) for argparse (argparse's error names the option)."""
     try:
