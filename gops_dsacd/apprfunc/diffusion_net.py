@@ -342,8 +342,9 @@ class DiffusionValueNet(nn.Module):
     deviations from the mean head by spread_gain(), the square root of two EMAs (rate norm_rate), measured in
     loss() on its first spread_calibration_rows rows: the targets' mean squared deviation from the head over that
     of one uncalibrated chain sample at the same (s, a). Pooled over states: a state whose chain is narrower than
-    the average stays narrower; a sample's offset from the head is scaled too, its location error included. What it did through bootstrapped targets: docs/results.md, "Calibrating the
-    chain's spread". Cost: one more chain of spread_calibration_rows rows per loss.
+    the average stays narrower; a sample's offset from the head is scaled too, its location error included. What
+    it did through bootstrapped targets: docs/results.md, "Calibrating the chain's spread". Cost: one more chain
+    of spread_calibration_rows rows per loss.
 
     API: loss(obs, act, z_target) (noise-prediction loss on normalised targets; updates the statistics first);
     sample(obs, act, n) (reward units, [B] or [B, n]); mean_q(obs, act, estimator) ([B], differentiable w.r.t. act
@@ -464,7 +465,7 @@ class DiffusionValueNet(nn.Module):
         self.register_buffer("target_lo", torch.tensor(0.0))  # envelope of the normalised training targets
         self.register_buffer("target_hi", torch.tensor(0.0))
         # spread_calibration: EMAs of the squared deviation from the mean head of the training targets and of the
-        # chain's own samples at the same (s, a), normalised units; their ratio is the samples' gain (1 while equal)
+        # chain's own samples at the same (s, a), in chain space; their ratio is the samples' gain (1 while equal)
         self.register_buffer("spread_target_var", torch.tensor(1.0))
         self.register_buffer("spread_chain_var", torch.tensor(1.0))
         self._last_samples: tuple[torch.Tensor, int] | None = None  # (detached [B*n] reward-unit samples, n)
