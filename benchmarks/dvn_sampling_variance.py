@@ -92,7 +92,7 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
     from gops_dsacd.create_pkg.create_env import create_env
     from gops_dsacd.train import train
     from gops_dsacd.utils.policy_runner import load_policy
-    from gops_dsacd.utils.return_distribution import critic_return_samples, wasserstein1
+    from gops_dsacd.utils.return_distribution import critic_return_samples, pick_twin, wasserstein1
     toy = runpy.run_path(TOY_SCRIPT)["KWARGS"]  # the example script's settings, read as learning.py reads them
 
     gamma = 0.99
@@ -116,6 +116,9 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
     truth = env.unwrapped.sample_returns(20000, np.random.default_rng(0), gamma)
     _, alg, _ = load_policy(folder, "last")
     obs, _ = env.reset(seed=0)
+    with torch.no_grad():  # the gain of the twin critic_return_samples draws from (DSAC-T's Gaussian has none)
+        sampled = pick_twin(alg.networks, torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1), torch.zeros(1, 1))
+    gain = getattr(sampled, "statistics", dict)().get("spread_gain", float("nan"))
     z, _ = critic_return_samples(alg.networks, obs, np.zeros(1), 4000, seed=1)
     f = gamma ** (horizon - 1)
     split = 0.5 * f  # halfway between the modes -f and 2 f
@@ -128,8 +131,7 @@ def train_and_compare(horizon: int, variance: str, seed: int, max_iteration: int
                 low_std=float(z[low].std()) if low.sum() > 1 else float("nan"),
                 high_std=float(z[~low].std()) if (~low).sum() > 1 else float("nan"),
                 true_mode_std=0.1 * f,
-                # q1's gain (DSAC-T's Gaussian has none)
-                spread_gain=getattr(alg.networks.q1, "statistics", dict)().get("spread_gain", float("nan")))
+                spread_gain=gain)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -191,6 +191,20 @@ def test_dvn_sampling_variance_checks_its_set_keys_before_training(capsys):
         assert says in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("variance", ["posterior", "dsact"])
+def test_dvn_sampling_variance_rows_for_the_dvn_and_the_dsact_baseline(tmp_path, variance):
+    """A few iterations end to end: the row's fields, the gain of a calibrated DVN, none for DSAC-T's Gaussian
+    (whose critic has no statistics(): the row once failed there, after the training)."""
+    m = _load("dvn_sampling_variance")
+    row = m.train_and_compare(2, variance, 0, 300, str(tmp_path / variance),
+                              overrides={"value_spread_calibration": True})
+    assert 0.0 <= row["low_mass"] <= 1.0 and math.isfinite(row["w1"])
+    if variance == "dsact":
+        assert math.isnan(row["spread_gain"]) and row["settings"] == ""
+    else:
+        assert 0.25 <= row["spread_gain"] <= 4.0 and row["settings"] == "value_spread_calibration=True"
+
+
 @pytest.mark.parametrize("algorithm", ["DSACT", "TD3"])
 def test_probe_critic_actions_reports_the_critic_beside_the_returns(small_kwargs, algorithm):
     from gops_dsacd.train import train
