@@ -586,7 +586,8 @@ def test_calibration_restores_the_spread_a_trained_chain_narrows() -> None:
     with torch.no_grad():
         head = net.mean_q(obs, act)
         calibrated = net.sample(obs, act, generator=torch.Generator().manual_seed(1))
-        raw = net._chain_sample(torch.cat((obs, act), -1), generator=torch.Generator().manual_seed(1))
+        cond = torch.cat((obs, act), -1)
+        raw = net.chain_to_reward(net._chain_x(cond, generator=torch.Generator().manual_seed(1)), cond)
     rms = lambda z: (z - head).square().mean().sqrt().item()  # noqa: E731
     assert rms(raw) < 0.8 * 0.05
     assert abs(rms(calibrated) - 0.05) < 0.2 * 0.05

@@ -611,7 +611,7 @@ class DiffusionValueNet(nn.Module):
         if self.mean_head is not None:  # mean_target: a lower-variance target for the head (e.g. a TD target of means)
             head_target = self.normalise(z if mean_target is None else mean_target.detach().reshape(B))
         if self.spread_calibration:  # after the loss's own draws: they stay what they were without the option
-            self.track_spread(cond, z, generator)
+            self.track_spread(cond, x0.squeeze(1), generator)
         if self.compile_loss and B >= COMPILE_MIN_ROWS:
             loss = COMPILED_DVN_LOSS(self, x0, cond, t, noise, head_target)
             if loss is not None:
@@ -645,11 +645,6 @@ class DiffusionValueNet(nn.Module):
                          deterministic, generator, noise, compile_chain=self.compile_chain)
         return x.squeeze(1)
 
-    def _chain_sample(self, cond: torch.Tensor, n: int = 1, deterministic: bool = False,
-                      generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
-        """The chain's own samples [B*n] in reward units, without the spread calibration."""
-        return self.chain_to_reward(self._chain_x(cond, n, deterministic, generator, noise), cond, n)
-
     def _head_in_chain_space(self, cond: torch.Tensor) -> torch.Tensor | None:
         """Where the mean head lies in chain space: the normalised head for the "return" chain; None (at 0) for the
         chains centred on it."""
@@ -666,11 +661,10 @@ class DiffusionValueNet(nn.Module):
         return ratio.sqrt().clamp(1.0 / SPREAD_GAIN_MAX, SPREAD_GAIN_MAX)
 
     @torch.no_grad()
-    def track_spread(self, cond: torch.Tensor, z_target: torch.Tensor,
-                     generator: torch.Generator | None = None) -> None:
+    def track_spread(self, cond: torch.Tensor, x0: torch.Tensor, generator: torch.Generator | None = None) -> None:
         """One EMA step (rate norm_rate) of spread_target_var and spread_chain_var from the first
-        spread_calibration_rows rows: the targets' and one uncalibrated chain sample's squared deviation from the
-        mean head at the same (s, a), in chain space (normalised units).
+        spread_calibration_rows rows: the targets' (x0 [B], already in chain space) and one uncalibrated chain
+        sample's squared deviation from the mean head at the same (s, a), in chain space (normalised units).
 
         Why: a trained chain returns a law narrower (or wider) than the targets it learned from, and the target
         z0 = r + gamma z' takes its samples back in, so the error compounds through every bootstrapped step
@@ -682,7 +676,7 @@ class DiffusionValueNet(nn.Module):
         c = cond[:rows]
         centre = self._head_in_chain_space(c)
         centre = 0.0 if centre is None else centre
-        target_var = (self.chain_space(z_target[:rows], c) - centre).square().mean()
+        target_var = (x0[:rows] - centre).square().mean()
         chain_var = (self._chain_x(c, generator=generator) - centre).square().mean()
         self.spread_target_var.lerp_(target_var.to(self.spread_target_var.dtype), self.norm_rate)
         self.spread_chain_var.lerp_(chain_var.to(self.spread_chain_var.dtype), self.norm_rate)
