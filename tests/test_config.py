@@ -93,6 +93,30 @@ def test_unknown_key_suggests():
         validate_config({"replay_batch_sise": 3})
 
 
+def test_every_bad_key_is_reported_in_one_error_a_line_each():
+    with pytest.raises(ConfigError) as e:
+        validate_config({"gamma": 1.5, "replay_batch_sise": 3, "max_iteration": 100, "auto_alpha": "no"})
+    lines = str(e.value).splitlines()
+    assert lines[0] == "3 config errors:"
+    assert "gamma" in lines[1] and "(0, 1]" in lines[1]
+    assert "did you mean 'replay_batch_size'" in lines[2]
+    assert "auto_alpha" in lines[3] and "true or false" in lines[3]
+    assert len(lines) == 4  # the good key is not named
+    assert validate_config({"gamma": 1, "max_iteration": 5}) == {"gamma": 1.0, "max_iteration": 5}
+
+
+def test_the_command_line_reports_unknown_flags_unparsable_and_bad_values_together():
+    with pytest.raises(ConfigError) as e:
+        parse_args({"gamma": 0.99}, ["--gama", "0.9", "--auto_alpha", "maybe", "--tau", "-1", "--seed", "3"])
+    lines = str(e.value).splitlines()
+    assert lines[0] == "3 config errors:" and len(lines) == 4
+    assert "did you mean 'gamma'" in lines[1]
+    assert "--auto_alpha 'maybe' is not true or false" in lines[2]
+    assert "'tau'" in lines[3] and "(0, 1]" in lines[3]
+    with pytest.raises(ConfigError, match="^unexpected command-line argument 'stray'$"):
+        parse_args({}, ["stray"])
+
+
 def test_relations():
     with pytest.raises(ConfigError, match="replay_batch_size=512 is larger than buffer_warm_size=100"):
         validate_config({"replay_batch_size": 512, "buffer_warm_size": 100})

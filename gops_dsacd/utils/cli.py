@@ -13,8 +13,8 @@ from typing import Any, Callable, Sequence
 
 import yaml
 
-from gops_dsacd.utils.config import (KEYS, RAY_DEFAULTS, RAY_TRAINERS, TYPE_WORDS, ConfigError, unknown_key_message,
-                                     validate_config)
+from gops_dsacd.utils.config import (KEYS, RAY_DEFAULTS, RAY_TRAINERS, TYPE_WORDS, ConfigError, config_errors,
+                                     raise_config_errors, unknown_key_message, validate_config)
 from gops_dsacd.utils.init_args import DERIVED_KEYS, load_config
 
 TRUE_WORDS, FALSE_WORDS = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
@@ -144,10 +144,9 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         parser.add_argument(f"--{key}", dest=key, default=None, metavar=KEYS[key].type.upper(),
                             help=_key_help(key, defaults).replace("%", "%%"))
     ns, unknown = parser.parse_known_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
-    if unknown:
-        flag = next((u for u in unknown if u.startswith("--")), unknown[0])
-        raise ConfigError(unknown_key_message(flag.lstrip("-").split("=")[0]) if flag.startswith("--")
-                          else f"unexpected command-line argument {flag!r}")
+    flags = [u for u in unknown if u.startswith("--")]
+    if unknown and not flags:
+        raise ConfigError(f"unexpected command-line argument {unknown[0]!r}")
     if ns.list_keys:
         print(f"{'key':28s} {'type':9s} allowed | meaning | this script's value")
         for key in user_keys:
@@ -171,10 +170,17 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         if not isinstance(from_file, dict):
             raise ConfigError(f"--config {ns.config!r} must hold a mapping of key: value, got {type(from_file).__name__}")
         args.update(from_file)
+    parse_errors = [unknown_key_message(flag.lstrip("-").split("=")[0]) for flag in flags]
     for key in user_keys:
         text = getattr(ns, key)
         if text is not None:
-            args[key] = parse_value(key, text)
+            try:
+                args[key] = parse_value(key, text)
+            except ConfigError as exc:  # reported with the other keys' errors below, all in one go
+                parse_errors.append(str(exc))
+                args.pop(key, None)
+    if parse_errors:
+        raise_config_errors(parse_errors + config_errors(args, allow_derived=True))
     if ns.resume:
         check_resume_overrides(run, args)
     return validate_config(args, allow_derived=True)  # derived keys (a config.json as --config) must match the env

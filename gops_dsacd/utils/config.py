@@ -368,30 +368,50 @@ def import_plugins(modules: Any) -> None:
 
 def validate_config(kwargs: dict[str, Any], allow_derived: bool = False) -> dict[str, Any]:
     """Check every key and value (the `plugins` modules imported first: they may register keys and names); return
-    the dict with floats given as ints turned into floats."""
-    import_plugins(kwargs.get("plugins"))
+    the dict with floats given as ints turned into floats. All bad keys and values are reported in one ConfigError,
+    one line each, so that an edited script is fixed in one pass."""
+    raise_config_errors(config_errors(kwargs, allow_derived))
     out = dict(kwargs)
     for key, value in kwargs.items():
-        spec = KEYS.get(key)
-        if spec is None:
-            raise ConfigError(unknown_key_message(key))
-        if spec.derived and not allow_derived:
-            raise ConfigError(f"config key {key!r} is derived by init_args from the env; do not set it")
-        if value is None:
-            if spec.optional or spec.type == "any":
-                continue
-            raise ConfigError(f"config key {key!r} is None; allowed: {TYPE_WORDS.get(spec.type, spec.type)}")
-        if not _type_ok(spec, value):
-            raise ConfigError(f"config key {key!r} has value {value!r} of type {type(value).__name__}; "
-                              f"allowed: {TYPE_WORDS.get(spec.type, spec.type)}")
-        if spec.check is not None and not spec.check(value):
-            raise ConfigError(f"config key {key!r} has value {value!r}; allowed: {spec.allowed}")
-        if spec.type == "float":
+        spec = KEYS[key]
+        if value is not None and spec.type == "float":
             out[key] = float(value)
-        if spec.type == "int_list":
+        if value is not None and spec.type == "int_list":
             out[key] = list(value)
     _check_relations(out)
     return out
+
+
+def config_errors(kwargs: dict[str, Any], allow_derived: bool = False) -> list[str]:
+    """A message for each bad key or value (the `plugins` modules imported first), without the relations."""
+    import_plugins(kwargs.get("plugins"))
+    return [e for e in (_key_error(key, value, allow_derived) for key, value in kwargs.items()) if e]
+
+
+def raise_config_errors(errors: list[str]) -> None:
+    """One ConfigError for all the messages (none: nothing to raise): one of them as it is, several a line each."""
+    if errors:
+        raise ConfigError(errors[0] if len(errors) == 1 else
+                          f"{len(errors)} config errors:\n" + "\n".join(f"- {e}" for e in errors))
+
+
+def _key_error(key: str, value: Any, allow_derived: bool) -> str:
+    """What is wrong with one key and its value ("" if nothing)."""
+    spec = KEYS.get(key)
+    if spec is None:
+        return unknown_key_message(key)
+    if spec.derived and not allow_derived:
+        return f"config key {key!r} is derived by init_args from the env; do not set it"
+    if value is None:
+        if spec.optional or spec.type == "any":
+            return ""
+        return f"config key {key!r} is None; allowed: {TYPE_WORDS.get(spec.type, spec.type)}"
+    if not _type_ok(spec, value):
+        return (f"config key {key!r} has value {value!r} of type {type(value).__name__}; "
+                f"allowed: {TYPE_WORDS.get(spec.type, spec.type)}")
+    if spec.check is not None and not spec.check(value):
+        return f"config key {key!r} has value {value!r}; allowed: {spec.allowed}"
+    return ""
 
 
 def unread_algorithm_keys(given: Iterable[str], keys_read: Iterable[str] | None) -> list[str]:
