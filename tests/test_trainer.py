@@ -125,6 +125,66 @@ def test_a_nan_stop_checkpoint_keeps_the_best_return_of_the_evaluations_it_keeps
     assert [int(r["iteration"]) for r in _rows(kw["save_folder"], "evaluation.csv")] == [0, 2, 4, 6, 8, 10, 12, 14]
 
 
+def test_after_a_nan_stop_the_best_file_is_that_of_the_evaluations_kept(small_kwargs, monkeypatch):
+    """A new best after the last good state (iteration 8 here; the good state is 5) used to delete the best file of
+    the evaluations a resume keeps (iteration 2), leaving one of a dropped evaluation as "best"."""
+    from gops_dsacd.algorithm.sac import SAC
+    from gops_dsacd.trainer.evaluator.evaluator import Evaluator
+    from gops_dsacd.utils.policy_runner import find_apprfunc
+
+    real, returns = Evaluator.run_evaluation, {0: -10.0, 2: -5.0, 4: -8.0, 6: -9.0, 8: 0.0}
+
+    def scripted(self, networks, iteration, device="cpu"):
+        return {**real(self, networks, iteration, device), "TAR": returns.get(iteration, -20.0)}
+
+    monkeypatch.setattr(Evaluator, "run_evaluation", scripted)
+    original = _nan_loss_at(monkeypatch, SAC, 9)
+    kw = small_kwargs("SAC", eval_interval=2, log_save_interval=5, checkpoint_interval=100, max_iteration=14)
+    with pytest.raises(NonFiniteError):
+        train(kw)
+    opt = sorted(os.path.basename(p) for p in glob.glob(os.path.join(kw["save_folder"], "apprfunc", "*_opt.pkl")))
+    assert opt == ["apprfunc_2_opt.pkl"]  # the best of the evaluations up to 5; 8's was dropped with its row
+    assert find_apprfunc(kw["save_folder"], "best").endswith("apprfunc_2_opt.pkl")
+    monkeypatch.setattr(SAC, "local_update", original)
+    returns.clear()  # every later evaluation returns -20: the best stays at 2
+    train(parse_args({}, ["--resume", kw["save_folder"]]))
+    opt = [os.path.basename(p) for p in glob.glob(os.path.join(kw["save_folder"], "apprfunc", "*_opt.pkl"))]
+    assert opt == ["apprfunc_2_opt.pkl"]
+
+
+def test_a_crash_keeps_the_best_file_of_the_evaluations_up_to_the_checkpoint(small_kwargs, monkeypatch):
+    """Best files after the checkpoint stay beside the checkpoint's best until the next checkpoint; a resume
+    drops those of the evaluations it drops."""
+    import gops_dsacd.trainer.off_serial_trainer as trainer_module
+    from gops_dsacd.trainer.evaluator.evaluator import Evaluator
+
+    real = Evaluator.run_evaluation
+    monkeypatch.setattr(Evaluator, "run_evaluation",
+                        lambda self, networks, iteration, device="cpu":
+                        {**real(self, networks, iteration, device), "TAR": float(iteration)})
+    crash_at, real_save_apprfunc = 14, trainer_module.OffSerialTrainer._save_apprfunc
+
+    def crashing(self):
+        if self.iteration == crash_at:
+            raise RuntimeError("simulated crash")
+        return real_save_apprfunc(self)
+
+    monkeypatch.setattr(trainer_module.OffSerialTrainer, "_save_apprfunc", crashing)
+    kw = small_kwargs("SAC", eval_interval=2, checkpoint_interval=10, apprfunc_save_interval=2, max_iteration=20)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        train(kw)
+    folder = os.path.join(kw["save_folder"], "apprfunc")
+    names = sorted(os.path.basename(p) for p in glob.glob(os.path.join(folder, "*_opt.pkl")))
+    assert names == ["apprfunc_10_opt.pkl", "apprfunc_12_opt.pkl", "apprfunc_14_opt.pkl"]
+    monkeypatch.setattr(trainer_module.OffSerialTrainer, "_save_apprfunc", real_save_apprfunc)
+    monkeypatch.setattr(Evaluator, "run_evaluation",
+                        lambda self, networks, iteration, device="cpu":
+                        {**real(self, networks, iteration, device), "TAR": -1.0})
+    train(parse_args({}, ["--resume", kw["save_folder"]]))
+    names = [os.path.basename(p) for p in glob.glob(os.path.join(folder, "*_opt.pkl"))]
+    assert names == ["apprfunc_10_opt.pkl"]  # 12 and 14 went with their rows; nothing later beat 10
+
+
 def test_nan_parameter_is_caught(small_kwargs, monkeypatch):
     from gops_dsacd.algorithm.td3 import TD3
 

@@ -117,6 +117,8 @@ class OffSerialTrainer:
         if kwargs.get("resume_from"):
             self._resume(kwargs["resume_from"])
         self.log = RunLog(self.save_folder, self.iteration, resumed=bool(kwargs.get("resume_from")))
+        if kwargs.get("resume_from"):  # the log dropped the evaluations after the checkpoint: their best files go too
+            self._prune_best_files(discard_after=self.iteration)
 
     def _resume(self, folder: str) -> None:
         """Load the checkpoint of `folder`; a checkpoint that does not fit this config, or a max_iteration below its
@@ -303,9 +305,25 @@ class OffSerialTrainer:
             self.best_tar = result["TAR"]
             best = os.path.join(self.save_folder, "apprfunc", f"apprfunc_{iteration}_opt.pkl")
             torch_save_atomic(weights(), best)  # written first: a failed write keeps the previous best networks
-            for old in glob.glob(os.path.join(self.save_folder, "apprfunc", "*_opt.pkl")):
-                if old != best:
-                    os.remove(old)
+            self._prune_best_files()
+
+    def _prune_best_files(self, discard_after: int | None = None) -> None:
+        """Keep the best-network files a resume can need: the last one up to the checkpoint on disk (the best of the
+        evaluations a resume keeps) and every later one (a NaN stop saves a good state between the checkpoint and
+        now, and keeps the evaluations up to it). Bests only rise, so the newest file is the run's best.
+        discard_after: delete the files of later iterations (their evaluations were dropped)."""
+        files = {}
+        for path in glob.glob(os.path.join(self.save_folder, "apprfunc", "apprfunc_*_opt.pkl")):
+            stem = os.path.basename(path)[len("apprfunc_"):-len("_opt.pkl")]
+            if stem.isdigit():
+                files[int(stem)] = path
+        if discard_after is not None:
+            for it in [i for i in files if i > discard_after]:
+                os.remove(files.pop(it))
+        committed = [i for i in files if i <= self._checkpoint_iteration]
+        for it in committed:
+            if it != max(committed):
+                os.remove(files[it])
 
     def _save_apprfunc(self) -> None:
         torch_save_atomic(self.networks.state_dict(),
@@ -339,6 +357,7 @@ class OffSerialTrainer:
         self._check_finite_buffers()
         path = save_checkpoint(self.save_folder, self.state(start))
         self._checkpoint_iteration = self.iteration  # only once it is on disk (state() can fail: a lost actor)
+        self._prune_best_files()
         return path
 
     # ---------------------------------------------------------------- NaN guard
@@ -408,4 +427,5 @@ class OffSerialTrainer:
         state.update(self._good_state_extras(good))
         save_checkpoint(self.save_folder, state)
         self._checkpoint_iteration = good["iteration"]
+        self._prune_best_files(discard_after=good["iteration"])  # the best file of the evaluations kept stays
         return f"last good state (iteration {good['iteration']}) saved to {path}"
