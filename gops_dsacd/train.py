@@ -18,7 +18,7 @@ from gops_dsacd.create_pkg.create_trainer import create_trainer
 from gops_dsacd.create_pkg.check_names import check_names
 from gops_dsacd.create_pkg.registry import UnknownNameError
 from gops_dsacd.trainer.off_serial_trainer import NonFiniteError
-from gops_dsacd.utils.cli import check_resume_overrides, parse_args
+from gops_dsacd.utils.cli import check_resume_overrides, parse_args, run_args
 from gops_dsacd.utils.config import RAY_DEFAULTS, RAY_TRAINERS, ConfigError, unread_algorithm_keys, validate_config
 from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
                                        make_results_folder, save_config)
@@ -31,11 +31,21 @@ def check_initial_networks(alg: Any, path: str | None) -> None:
     if not os.path.isfile(path):
         raise ConfigError(f"ini_network_dir={path!r} is not a file; allowed: a saved networks file such as "
                           "<run>/apprfunc/apprfunc_<iteration>.pkl")
+    # a fixed return scale of the value networks is a buffer: the file's would win over this run's keys unseen
+    fixed = {name: (float(m.z_mean), float(m.z_std)) for name, m in alg.networks.named_modules()
+             if getattr(m, "norm_mode", None) == "fixed"}
     try:  # the trainer loads it again, the same way
         alg.networks.load_state_dict(torch.load(path, map_location="cpu"))
     except Exception as exc:  # noqa: BLE001 - any unreadable or mismatched file is the user's key to fix
         raise ConfigError(f"ini_network_dir={path!r} does not load into the {type(alg).__name__} networks: "
                           f"{type(exc).__name__}: {str(exc)[:300]}") from None
+    for name, (shift, scale) in fixed.items():
+        m = alg.networks.get_submodule(name)
+        if (float(m.z_mean), float(m.z_std)) != (shift, scale):
+            raise ConfigError(f"ini_network_dir={path!r} holds value networks trained with the fixed return scale "
+                              f"value_norm_shift={float(m.z_mean)!r}, value_norm_scale={float(m.z_std)!r}; this run "
+                              f"sets {shift!r}, {scale!r}: set the file's values (the networks' outputs are in "
+                              "that scale)")
 
 
 class UnreadKeyWarning(UserWarning):
@@ -71,6 +81,8 @@ def build(args: dict[str, Any]) -> Any:
         if args.get("save_folder") is None:  # a resumed run continues in its own folder
             args["save_folder"] = os.path.abspath(args["resume_from"])
         run = load_config(args["resume_from"])
+        # as --resume: the keys the caller leaves out are the run's own, not the defaults
+        args = validate_config({**run_args(run), **args}, allow_derived=True)
         check_resume_overrides(run, args)
         # the run warned about its own unread keys when it started; a resume warns only about what it changes
         given = [k for k in args if k not in run or args[k] != run[k]]

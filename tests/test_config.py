@@ -358,6 +358,45 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
     assert not (tmp_path / "other").exists()
 
 
+def test_train_with_resume_from_takes_the_run_s_own_keys_for_those_left_out(small_kwargs):
+    """train(resume_from=...) without some of the run's keys used to build them from the defaults and write those
+    into config.json (reward scale, activation, tau)."""
+    from gops_dsacd.train import build
+
+    kw = small_kwargs("DSACT", max_iteration=10, reward_scale=0.1, seed=3, tau=0.5, value_hidden_activation="tanh")
+    train(kw)
+    partial = {k: v for k, v in kw.items() if k not in ("reward_scale", "seed", "tau", "value_hidden_activation")}
+    trainer = build({**partial, "resume_from": kw["save_folder"], "max_iteration": 20})
+    assert trainer.alg.tau == 0.5
+    trainer._close()
+    trainer.log.close()
+    with open(os.path.join(kw["save_folder"], "config.json")) as f:
+        saved = json.load(f)
+    assert (saved["reward_scale"], saved["seed"], saved["tau"], saved["value_hidden_activation"]) == \
+        (0.1, 3, 0.5, "tanh")
+    assert saved["checkpoint_interval"] is None  # the default follows apprfunc_save_interval, also on resume
+    with pytest.raises(ConfigError, match=r"value_hidden_activation='gelu' \(the run has 'tanh'\)"):
+        build({**partial, "resume_from": kw["save_folder"], "value_hidden_activation": "gelu"})
+
+
+def test_a_fixed_return_scale_cannot_be_changed_under_a_loaded_value_network(small_kwargs, tmp_path):
+    """The fixed scale is a buffer of the DVN: a checkpoint or an ini_network_dir file would overwrite the new
+    value silently while config.json recorded it."""
+    kw = small_kwargs("DSACD", max_iteration=10, policy_func_type="DIFFUSION", policy_func_name="DiffusionNet",
+                      value_func_type="DIFFUSION", value_func_name="DiffusionValueNet",
+                      policy_num_steps=3, value_num_steps=3, policy_hidden_sizes=[16],
+                      value_hidden_sizes=[16], value_norm_mode="fixed", value_norm_scale=40.0, entropy_num_samples=8)
+    train(kw)
+    with pytest.raises(ConfigError, match=r"value_norm_scale=10.0 \(the run has 40.0\)"):
+        parse_args({}, ["--resume", kw["save_folder"], "--value_norm_scale", "10"])
+    pkl = os.path.join(kw["save_folder"], "apprfunc", "apprfunc_10.pkl")
+    new = dict(kw, save_folder=str(tmp_path / "warm"), ini_network_dir=pkl, value_norm_scale=10.0)
+    with pytest.raises(ConfigError, match=r"value_norm_scale=40.0; this run sets 0.0, 10.0"):
+        train(new)
+    assert not os.path.exists(new["save_folder"])
+    assert train(dict(new, value_norm_scale=40.0))["iteration"] == 10
+
+
 def test_resume_with_a_chain_of_another_length_is_refused(small_kwargs):
     kw = small_kwargs("DACER", max_iteration=10, policy_num_steps=3)
     train(kw)

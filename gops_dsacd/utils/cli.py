@@ -157,10 +157,7 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         raise SystemExit(0)
     if ns.resume:
         run = _resumable_config(ns.resume)
-        args = {k: v for k, v in run.items() if k not in DERIVED_KEYS}
-        for key, (algorithm, earlier) in EARLIER_DEFAULTS.items():
-            if args.get("algorithm") == algorithm and key not in args:  # made before config.json recorded the key
-                args[key] = earlier
+        args = run_args(run)
         args["resume_from"] = os.path.abspath(ns.resume)
         args["save_folder"] = os.path.abspath(ns.resume)
     else:
@@ -190,7 +187,8 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
 # differ would fail to load; a chain length or schedule that differs would load and silently sample another chain.)
 _NETWORK_KEYS = ("func_type", "func_name", "hidden_sizes", "hidden_activation", "output_activation", "num_steps",
                  "schedule", "beta_min", "beta_max", "beta_start", "beta_end", "cosine_s", "time_dim", "time_hidden",
-                 "mean_estimator", "mean_head_body", "chain_target", "norm_mode", "std_type", "sampling_variance")
+                 "mean_estimator", "mean_head_body", "chain_target", "norm_mode", "std_type", "sampling_variance",
+                 "norm_scale", "norm_shift")  # a fixed scale lives in the checkpoint's buffers, which win on load
 # seed: the RNG states come from the checkpoint, but the evaluation episodes are seeded from it, so a new seed
 # would make the later evaluation rows incomparable with the earlier ones
 # auto_alpha: the checkpoint holds alpha's optimizer or not (turned on, the resume failed with a bare KeyError;
@@ -220,6 +218,16 @@ def _resumable_config(folder: str) -> dict[str, Any]:
                           "before its first checkpoint_interval); start it again: remove the folder first (rm -r "
                           f"{folder}) or give another --save_folder")
     return run
+
+
+def run_args(run: dict[str, Any]) -> dict[str, Any]:
+    """A run's config.json as the kwargs that continue it: the derived keys left out (init_args sets them again)
+    and the defaults of keys that config.json did not record yet (EARLIER_DEFAULTS) filled in."""
+    args = {k: v for k, v in run.items() if k not in DERIVED_KEYS}
+    for key, (algorithm, earlier) in EARLIER_DEFAULTS.items():
+        if args.get("algorithm") == algorithm and key not in args:  # made before config.json recorded the key
+            args[key] = earlier
+    return args
 
 
 def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:

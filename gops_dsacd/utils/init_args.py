@@ -87,8 +87,6 @@ def init_args(env: gym.Env, make_folder: bool = True, **kwargs: Any) -> dict[str
         if value != args[key]:
             raise ConfigError(f"config key {key!r}={value!r} is derived from the env, which gives {args[key]!r}; "
                               "leave it out")
-    if args["checkpoint_interval"] is None:
-        args["checkpoint_interval"] = args["apprfunc_save_interval"]
     if args["save_folder"] is None:  # the stamp to the microsecond and the seed: runs started together differ
         stamp = datetime.datetime.now().strftime("%y%m%d-%H%M%S-%f")
         args["save_folder"] = os.path.join("results", args["env_id"], f"{args['algorithm']}_{stamp}_s{args['seed']}")
