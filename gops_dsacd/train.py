@@ -7,6 +7,7 @@ import sys
 import warnings
 from typing import Any, Sequence
 
+import numpy as np
 import torch
 
 from gops_dsacd.create_pkg.create_alg import create_alg
@@ -46,6 +47,30 @@ def check_initial_networks(alg: Any, path: str | None) -> None:
                               f"value_norm_shift={float(m.z_mean)!r}, value_norm_scale={float(m.z_std)!r}; this run "
                               f"sets {shift!r}, {scale!r}: set the file's values (the networks' outputs are in "
                               "that scale)")
+
+
+def try_first_step(env: Any, seed: int) -> None:
+    """One reset and one step with the middle action, on the throwaway env of the checks: an env that fails there
+    (a bad env_kwargs value that only its step reads, a bug) fails before the results folder exists, so it does
+    not block a rerun. Its own error surfaces unchanged. The global RNGs are put back (init_args seeded them)."""
+    from gops_dsacd.trainer.checkpoint import rng_states, set_rng_states
+
+    states = rng_states()
+    try:
+        _first_step(env, seed)
+    finally:
+        set_rng_states(states)
+
+
+def _first_step(env: Any, seed: int) -> None:
+    env.reset(seed=seed)
+    space = env.action_space
+    if hasattr(space, "low"):
+        mid = (space.low.astype(np.float64) + space.high) / 2
+        action = np.where(np.isfinite(mid), mid, 0.0).astype(space.dtype)
+    else:
+        action = space.sample()
+    env.step(action)
 
 
 class UnreadKeyWarning(UserWarning):
@@ -90,6 +115,7 @@ def build(args: dict[str, Any]) -> Any:
     check_training_args(args)  # every key, relation and value before the env is built
     env = create_env(**args)
     args = init_args(env, make_folder=False, **args)
+    try_first_step(env, args["seed"])
     env.close()
     alg = create_alg(**args)
     # config.json also records the network arguments left to defaults, so the run rebuilds even if a default changes

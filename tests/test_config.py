@@ -456,6 +456,13 @@ def test_env_kwargs_cannot_swap_a_gym_task_and_an_envs_own_type_error_is_not_bla
         create_env(env_id="test_broken_env_kwargs", env_kwargs={"scal": 2.0})
 
 
+def test_an_env_that_fails_on_its_first_step_fails_before_the_results_folder_exists(small_kwargs):
+    kw = small_kwargs("SAC", env_kwargs={"g": "x"})  # Pendulum reads g only in step()
+    with pytest.raises(TypeError):
+        train(kw)
+    assert not os.path.exists(kw["save_folder"])  # a corrected rerun is not blocked by a half-made folder
+
+
 def test_a_ray_run_that_cannot_start_its_actors_leaves_no_folder(small_kwargs):
     pytest.importorskip("ray")
     import ray
