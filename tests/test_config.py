@@ -311,7 +311,7 @@ def test_networks_an_algorithm_cannot_read_are_refused_before_the_run(small_kwar
     assert not os.path.exists(kw["save_folder"])
 
 
-def test_a_bad_ini_network_dir_is_refused_before_the_run(tmp_path, small_kwargs):
+def test_a_bad_ini_network_dir_is_refused_before_the_run(tmp_path, small_kwargs, monkeypatch):
     for path, needle in ((str(tmp_path), "is not a file"), (str(tmp_path / "none.pkl"), "is not a file")):
         kw = small_kwargs("SAC", ini_network_dir=path)
         with pytest.raises(ConfigError, match=needle):
@@ -325,6 +325,10 @@ def test_a_bad_ini_network_dir_is_refused_before_the_run(tmp_path, small_kwargs)
     assert not os.path.exists(kw["save_folder"])
     assert train(small_kwargs("TD3", max_iteration=20, ini_network_dir=pkl,
                               save_folder=str(tmp_path / "td3_again")))["iteration"] == 20
+    monkeypatch.chdir(tmp_path)  # a relative warm-start path is recorded absolute: config.json rebuilds from anywhere
+    train(small_kwargs("TD3", max_iteration=20, ini_network_dir=os.path.relpath(pkl), save_folder="td3_rel"))
+    with open(tmp_path / "td3_rel" / "config.json") as f:
+        assert json.load(f)["ini_network_dir"] == pkl
 
 
 def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small_kwargs, tmp_path):

@@ -91,6 +91,8 @@ def init_args(env: gym.Env, make_folder: bool = True, **kwargs: Any) -> dict[str
         stamp = datetime.datetime.now().strftime("%y%m%d-%H%M%S-%f")
         args["save_folder"] = os.path.join("results", args["env_id"], f"{args['algorithm']}_{stamp}_s{args['seed']}")
     args["save_folder"] = os.path.abspath(args["save_folder"])
+    if args.get("ini_network_dir"):  # config.json must rebuild the run from any working directory
+        args["ini_network_dir"] = os.path.abspath(os.path.expanduser(args["ini_network_dir"]))
     set_seed(args["seed"])
     if make_folder:
         make_results_folder(args)
