@@ -117,6 +117,23 @@ def test_the_command_line_reports_unknown_flags_unparsable_and_bad_values_togeth
         parse_args({}, ["stray"])
 
 
+@pytest.mark.parametrize("over,needle", [
+    ({"value_beta_min": 20.0, "value_beta_max": 0.1}, "value_beta_min=20.0 > value_beta_max=0.1"),
+    ({"policy_beta_max": 1e5}, "allowed: policy_beta_min > 0, and policy_beta_max small enough"),
+    ({"value_ddim_steps": 50, "value_num_steps": 5}, "value_ddim_steps=50; allowed: an integer from 1 to "
+                                                     "value_num_steps=5"),
+])
+def test_a_network_s_own_errors_name_the_config_keys_of_its_side(over, needle):
+    kw = dict(algorithm="DSACD", obsv_dim=3, action_dim=1, action_type="continu", action_high_limit=[1.0],
+              action_low_limit=[-1.0], policy_num_steps=5, value_num_steps=5, policy_hidden_sizes=[8],
+              value_hidden_sizes=[8])
+    from gops_dsacd.create_pkg.create_alg import create_alg as build_alg
+
+    with pytest.raises(ValueError) as e:
+        build_alg(**{**kw, **over})
+    assert needle in str(e.value)
+
+
 def test_relations():
     with pytest.raises(ConfigError, match="replay_batch_size=512 is larger than buffer_warm_size=100"):
         validate_config({"replay_batch_size": 512, "buffer_warm_size": 100})

@@ -162,6 +162,21 @@ def test_equal_rewards_keep_the_spread_floor_of_the_statistics():
     assert abs(q1.z_mean.item() - 500.0) < 1.0 and abs(q1.z_std.item() - 50.0) < 1.0
 
 
+def test_gamma_one_without_terminations_caps_the_statistics_horizon():
+    """gamma = 1 (allowed) and a batch without a termination made the horizon infinite: NaN statistics at once."""
+    from gops_dsacd.algorithm.dsac_d import HORIZON_CAP
+
+    alg = make_dsacd(gamma=1.0)
+    batch = make_batch(0)
+    batch["rew"] = torch.full_like(batch["rew"], -2.0) + 0.1 * torch.randn_like(batch["rew"])
+    batch["done"] = torch.zeros_like(batch["done"])
+    pseudo = alg.reward_scale_targets(batch["rew"], batch["done"])
+    assert torch.isfinite(pseudo).all() and abs(pseudo.mean().item() / batch["rew"].mean().item() - HORIZON_CAP) < 1
+    info = alg.local_update(batch, 1)
+    assert all(math.isfinite(v) for v in info.values() if isinstance(v, float))
+    assert math.isfinite(alg.networks.q1.z_mean.item()) and math.isfinite(alg.networks.q1.z_std.item())
+
+
 def test_target_dvns_average_their_statistics_like_their_parameters():
     """A target DVN's output is z_mean + z_std * h(params): its statistics follow the online ones at tau, as its
     parameters do, so it stays the running average of the online function ("copy", the earlier rule, copies them)."""

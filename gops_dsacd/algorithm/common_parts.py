@@ -14,8 +14,7 @@ from torch import nn
 
 from gops_dsacd.algorithm.base import AlgorithmBase, ApproxContainerBase
 from gops_dsacd.algorithm.entropy_regulator import NOISE_KEYS, EntropyRegulator
-from gops_dsacd.create_pkg.create_apprfunc import (APPRFUNC_REGISTRY, create_apprfunc, get_apprfunc_dict,
-                                                  network_config_keys)
+from gops_dsacd.create_pkg.create_apprfunc import (APPRFUNC_REGISTRY, create_network, network_config_keys)
 from gops_dsacd.utils.act_distribution import get_distribution_cls
 from gops_dsacd.utils.common import get_device, polyak_update, set_requires_grad
 from gops_dsacd.utils.config import check_mirror_signs
@@ -46,10 +45,10 @@ class ActorTwinCritic(ApproxContainerBase):
     def __init__(self, kwargs: dict[str, Any], *, policy_target: bool, default_lr: float,
                  default_distribution: str) -> None:
         super().__init__()
-        self.q1 = create_apprfunc(**get_apprfunc_dict("value", **kwargs))
-        self.q2 = create_apprfunc(**get_apprfunc_dict("value", **kwargs))
+        self.q1 = create_network("value", kwargs)
+        self.q2 = create_network("value", kwargs)
         self.q1_target, self.q2_target = target_copy(self.q1), target_copy(self.q2)
-        self.policy = create_apprfunc(**get_apprfunc_dict("policy", **kwargs))
+        self.policy = create_network("policy", kwargs)
         self.policy_target = target_copy(self.policy) if policy_target else None
         self.action_distribution_cls = get_distribution_cls(kwargs.get("policy_act_distribution", "default"),
                                                             default_distribution)

@@ -490,7 +490,7 @@ class DiffusionValueNet(nn.Module):
     @staticmethod
     def _check_ddim_steps(k: int, num_steps: int) -> None:
         if not 1 <= k <= num_steps:
-            raise ValueError(f"ddim_steps={k}; allowed: an integer in 1..num_steps={num_steps}")
+            raise ValueError(f"ddim_steps={k}; allowed: an integer from 1 to num_steps={num_steps}")
 
     # ---------------------------------------------------------------- normalisation
     def normalise(self, z: torch.Tensor) -> torch.Tensor:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import inspect
+import re
 from typing import Any
 
 from torch import nn
@@ -82,3 +83,18 @@ def create_apprfunc(**kwargs: Any) -> nn.Module:
     key = f"{kwargs['apprfunc']}/{kwargs['name']}"
     cls, _ = APPRFUNC_REGISTRY.get(key)
     return cls(**apprfunc_call_args(**kwargs))
+
+
+def create_network(key: str, kwargs: dict[str, Any]) -> nn.Module:
+    """The `key` network ("value" or "policy") of a run's kwargs. A constructor's ValueError names its own
+    arguments (beta_min=...); re-raised with the config keys they come from (value_beta_min=...), since DSAC-D has a
+    diffusion chain on both sides."""
+    d = get_apprfunc_dict(key, **kwargs)
+    try:
+        return create_apprfunc(**d)
+    except ValueError as exc:
+        names = sorted((k for k in apprfunc_call_args(**d) if k not in ("obs_dim", "act_dim")), key=len, reverse=True)
+        if not names:
+            raise
+        pattern = re.compile(r"(?<![\w.])(" + "|".join(map(re.escape, names)) + r")(?=\W|$)")
+        raise ValueError(pattern.sub(lambda m: f"{key}_{m.group(1)}", str(exc))) from exc

@@ -105,8 +105,10 @@ def make_betas(num_steps: int, schedule: str = "vp", beta_min: float = 0.1, beta
     else:
         raise ValueError(f"unknown schedule {schedule!r}; allowed: {', '.join(SCHEDULES)}")
     if not bool(((betas > 0) & (betas < 1)).all()):  # a zero beta divides by zero in the posterior
+        need = {"vp": "beta_min > 0, and beta_max small enough that no step's beta rounds to 1",
+                "linear": "beta_start > 0", "cosine": "cosine_s > 0"}[schedule]
         raise ValueError(f"schedule {schedule!r} with these parameters gives betas outside (0, 1): "
-                         f"{betas.min().item():.3g}..{betas.max().item():.3g}; check beta_min < beta_max etc.")
+                         f"{betas.min().item():.3g} to {betas.max().item():.3g}; allowed: {need}")
     return betas
 
 
