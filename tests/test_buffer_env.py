@@ -284,3 +284,24 @@ def test_toy_envs_refuse_what_they_cannot_do_before_the_first_step(env_id):
         env.step(np.zeros(1, dtype=np.float32))
     env.reset(seed=0)
     env.step(np.zeros(1, dtype=np.float32))
+
+
+def test_created_envs_pass_gymnasium_s_checker_and_odd_action_spaces_are_refused():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    from gops_dsacd.create_pkg.create_env import create_env, register
+
+    for env_id in ("gym_pendulum", "toy_mixture_return"):  # the wrappers record their arguments, as gymnasium's do
+        check_env(create_env(env_id=env_id), skip_render_check=True)
+
+    class OddActions(gym.Env):
+        def __init__(self, action_space, max_episode_steps=None, render_mode=None):
+            self.observation_space = gym.spaces.Box(-1.0, 1.0, (2,))
+            self.action_space = action_space
+
+    for space in (gym.spaces.Box(-1.0, 1.0, (2, 2)), gym.spaces.Discrete(3)):
+        register("test_odd_actions", OddActions, overwrite=True, action_space=space)
+        with pytest.raises(ValueError, match=r"allowed: a bounded 1-D Box"):
+            create_env(env_id="test_odd_actions")
+

@@ -134,6 +134,18 @@ def test_a_network_s_own_errors_name_the_config_keys_of_its_side(over, needle):
     assert needle in str(e.value)
 
 
+def test_half_a_network_pair_is_completed_by_the_algorithm_s_defaults(small_kwargs):
+    kw = small_kwargs("DACER", max_iteration=2, policy_func_type="DIFFUSION", policy_num_steps=3)
+    for key in ("policy_func_name", "value_func_type", "value_func_name"):
+        kw.pop(key, None)
+    assert train(kw)["iteration"] == 2  # DACER's default policy name, DiffusionNet, fills the pair
+    kw = small_kwargs("DSACT", policy_func_type="DIFFUSION")
+    kw.pop("policy_func_name")
+    with pytest.raises(UnknownNameError, match="'DIFFUSION/StochaPolicy'"):  # DSACT's default name does not fit
+        train(kw)
+    assert not os.path.exists(kw["save_folder"])
+
+
 def test_relations():
     with pytest.raises(ConfigError, match="replay_batch_size=512 is larger than buffer_warm_size=100"):
         validate_config({"replay_batch_size": 512, "buffer_warm_size": 100})
@@ -244,7 +256,7 @@ def test_a_bad_algorithm_network_combination_leaves_no_folder(tmp_path, small_kw
     with pytest.raises(SystemExit) as e:  # one line from an example script
         main(kw, ["--save_folder", kw["save_folder"]])
     assert str(e.value).startswith("error: ") and "SAC needs log pi" in str(e.value)
-    with pytest.raises(ValueError, match="beta_min=20.0 > beta_max=1.0"):
+    with pytest.raises(ValueError, match="policy_beta_min=20.0 > policy_beta_max=1.0"):
         train(small_kwargs("DACER", policy_beta_min=20.0, policy_beta_max=1.0))
 
 

@@ -25,6 +25,7 @@ def check_names(args: dict[str, Any]) -> None:
                           (SAMPLER_REGISTRY, "sampler_name"), (EVALUATOR_REGISTRY, "evaluator_name")):
         registry.check(args.get(key, TRAINING_DEFAULTS[key]))
     for net in ("value", "policy"):
-        if f"{net}_func_type" in args or f"{net}_func_name" in args:
+        # a pair given whole; half of one is completed by the algorithm's defaults and checked when it is built
+        if args.get(f"{net}_func_type") is not None and args.get(f"{net}_func_name") is not None:
             APPRFUNC_REGISTRY.check(f"{args.get(net + '_func_type')}/{args.get(net + '_func_name')}",
                                     key_name=f"{net}_func_type/{net}_func_name")

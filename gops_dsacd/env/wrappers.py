@@ -14,15 +14,17 @@ from gops_dsacd.env.env_state import get_env_state, set_env_state
 from gops_dsacd.utils.common import scale_action
 
 
-class ActionScaleWrapper(gym.ActionWrapper):
+class ActionScaleWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     """The agent acts in [-1, 1]^d; the env receives [low, high]. Actions of the wrong shape and NaN or inf actions
     raise, others are clipped (and counted in info["action_clipped"])."""
 
     def __init__(self, env: gym.Env):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self)  # gymnasium's check_env and spec rebuild read these
+        gym.ActionWrapper.__init__(self, env)
         space = env.action_space
-        if not isinstance(space, gym.spaces.Box):
-            raise TypeError(f"ActionScaleWrapper needs a Box action space, got {space}")
+        if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+            raise ValueError(f"the env's action space is {space}; allowed: a bounded 1-D Box (a flat vector of "
+                             "continuous actions)")
         if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
             raise ValueError(f"action space must be bounded to be scaled to [-1, 1], got {space}")
         self._low, self._high = space.low.astype(np.float64), space.high.astype(np.float64)
@@ -50,9 +52,10 @@ class ActionScaleWrapper(gym.ActionWrapper):
         return scale_action(unit, self._low, self._high).astype(self.env.action_space.dtype)
 
 
-class Float32ObservationWrapper(gym.ObservationWrapper):
+class Float32ObservationWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     def __init__(self, env: gym.Env):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.ObservationWrapper.__init__(self, env)
         space = env.observation_space
         self.observation_space = gym.spaces.Box(space.low.astype(np.float32), space.high.astype(np.float32),
                                                 space.shape, np.float32)
@@ -61,11 +64,12 @@ class Float32ObservationWrapper(gym.ObservationWrapper):
         return np.asarray(observation, dtype=np.float32)
 
 
-class RewardScaleWrapper(gym.Wrapper):
+class RewardScaleWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """reward * scale; the unscaled reward stays in info["raw_reward"] for evaluation and value-bias checks."""
 
     def __init__(self, env: gym.Env, reward_scale: float):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, reward_scale=reward_scale)
+        gym.Wrapper.__init__(self, env)
         self.reward_scale = float(reward_scale)
 
     @property
