@@ -676,6 +676,28 @@ def test_plugins_are_imported_before_the_checks_and_when_a_run_is_rebuilt(tmp_pa
         validate_config({**kw, "plugins": "test_plugin_mod_abc"})
 
 
+def test_a_key_that_a_plugin_registers_can_be_set_on_the_command_line(tmp_path, monkeypatch):
+    """The parser was built from KEYS before the plugins were imported: --key of a plugin was 'unknown'."""
+    (tmp_path / "test_plugin_keys_qrs.py").write_text(
+        "from gops_dsacd.utils.config import KeySpec, register_keys\n"
+        "register_keys({'test_plugin_scale_qrs': KeySpec('float', 'a number > 0', lambda v: v > 0)}, "
+        "overwrite=True)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    args = parse_args({"plugins": ["test_plugin_keys_qrs"]}, ["--test_plugin_scale_qrs", "3"])
+    assert args["test_plugin_scale_qrs"] == 3.0
+    import sys
+
+    from gops_dsacd.utils.config import KEYS
+
+    KEYS.pop("test_plugin_scale_qrs")  # a new process: named only in the --config file
+    sys.modules.pop("test_plugin_keys_qrs")
+    (tmp_path / "over.yaml").write_text("plugins: [test_plugin_keys_qrs]\n")
+    assert parse_args({}, ["--config", str(tmp_path / "over.yaml"), "--test_plugin_scale_qrs=2"])[
+        "test_plugin_scale_qrs"] == 2.0
+    with pytest.raises(ConfigError, match="'test_plugin_scale_qrs' has value -1.0"):
+        parse_args({"plugins": ["test_plugin_keys_qrs"]}, ["--test_plugin_scale_qrs", "-1"])
+
+
 def test_help_and_list_keys_say_what_each_key_means_and_what_the_script_sets(capsys):
     """--help listed 279 lines of bare `--key TYPE`; --list_keys ran the allowed values into the meaning and did not
     show the script's value."""

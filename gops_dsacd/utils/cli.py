@@ -14,7 +14,7 @@ from typing import Any, Callable, Sequence
 import yaml
 
 from gops_dsacd.utils.config import (KEYS, RAY_DEFAULTS, RAY_TRAINERS, TYPE_WORDS, ConfigError, config_errors,
-                                     raise_config_errors, unknown_key_message, validate_config)
+                                     import_plugins, raise_config_errors, unknown_key_message, validate_config)
 from gops_dsacd.utils.init_args import DERIVED_KEYS, load_config
 
 TRUE_WORDS, FALSE_WORDS = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
@@ -131,7 +131,28 @@ def _key_help(key: str, defaults: dict[str, Any]) -> str:
     return "; ".join(parts)
 
 
+def _import_named_plugins(defaults: dict[str, Any], argv: list[str]) -> None:
+    """Import the `plugins` that the script, --plugins, the --config file or the --resume run name, before the
+    parser is built from KEYS: their register_keys() calls add command-line flags."""
+    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    for flag in ("--config", "--resume", "--plugins"):
+        pre.add_argument(flag)
+    ns, _ = pre.parse_known_args(argv)
+    named = [defaults.get("plugins")]
+    if ns.plugins is not None:
+        named.append(parse_value("plugins", ns.plugins))
+    if ns.config:
+        from_file = load_yaml(ns.config)
+        named.append(from_file.get("plugins") if isinstance(from_file, dict) else None)
+    if ns.resume and os.path.isfile(os.path.join(ns.resume, "config.json")):
+        named.append(load_config(ns.resume).get("plugins"))
+    for modules in named:
+        import_plugins(modules)
+
+
 def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
+    argv = _join_negative_values(sys.argv[1:] if argv is None else argv)
+    _import_named_plugins(defaults, argv)
     parser = argparse.ArgumentParser(description="Train with the kwargs of this script; any key can be overridden.",
                                      epilog="Example: --max_iteration 2000 --seed 3 --policy_hidden_sizes 64,64",
                                      allow_abbrev=False)  # --max_iter must not silently mean --max_iteration
@@ -143,7 +164,7 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
     for key in user_keys:
         parser.add_argument(f"--{key}", dest=key, default=None, metavar=KEYS[key].type.upper(),
                             help=_key_help(key, defaults).replace("%", "%%"))
-    ns, unknown = parser.parse_known_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
+    ns, unknown = parser.parse_known_args(argv)
     flags = [u for u in unknown if u.startswith("--")]
     if unknown and not flags:
         raise ConfigError(f"unexpected command-line argument {unknown[0]!r}")
