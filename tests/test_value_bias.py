@@ -163,6 +163,21 @@ def test_a_truncated_episode_rolled_on_past_its_cut_keeps_every_step(mode):
         validate_config({"bias_time_limit": "always"})
 
 
+def test_a_stop_asked_for_between_an_episode_and_its_tail_stops_before_the_tail():
+    from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
+
+    asked = []
+
+    def stop() -> bool:  # False before the first episode, True before its tail
+        asked.append(len(asked))
+        return len(asked) > 1
+
+    net = KnownCritic(scale=0.25)
+    with pytest.raises(EvaluationStopped, match="before the value bias's tail"):
+        toy_evaluator(bias_exclude_steps=10, bias_time_limit="extend").run_evaluation(net, 0, stop=stop)
+    assert asked == [0, 1] and net.calls == []
+
+
 def test_the_relative_bias_is_a_ratio_of_means():
     # rewards +1, -1, ...: returns near 0 at every other step; a critic off by +0.1 everywhere. The mean of per-step
     # ratios (Q - G) / |G| is dominated by the small returns; the ratio of means is 0.1 / mean |G|

@@ -324,7 +324,7 @@ def crossroad_runs(env: Any, policy: Policy, n_per_style: int, seed: int = 0, tr
             "discounted_returns_episode": np.array([r["discounted_return_episode"] for r in runs]),
         }
     return {"start": start, "seed": seed, "gamma": gamma, "transient_s": transient_s, "styles": per_style,
-            "start_obs": runs[0]["obs"][0], "start_act": runs[0]["act"][0],
+            "start_obs": runs[0]["obs"][0], "start_act": runs[0]["act"][0],  # the last style's first run
             "lane_width": env.unwrapped.lane_width, "conflict": tuple(env.unwrapped.conflict)}
 
 

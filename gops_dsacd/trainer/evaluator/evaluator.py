@@ -197,6 +197,9 @@ class Evaluator:
                     raise EvaluationStopped(f"evaluation at iteration {iteration} stopped after {k} episodes")
                 ep = run_episode(self.env, networks, self.deterministic, self.seed + EVAL_SEED_OFFSET + k, device)
                 if self._extends(ep):
+                    if stop is not None and stop():  # a tail can be hundreds of steps
+                        raise EvaluationStopped(f"evaluation at iteration {iteration} stopped after {k} episodes "
+                                                "and before the value bias's tail of the next")
                     with torch.random.fork_rng(devices=devices):
                         ep["tail"] = episode_tail(self.env, networks, ep, self.deterministic,
                                                   int(self.bias_exclude_steps), device)
