@@ -331,7 +331,9 @@ def test_a_saved_config_json_starts_a_new_run(tmp_path, small_kwargs):
     ("SAC", dict(value_func_name="ActionValueDistri"), "got 'MLP/ActionValueDistri', a Gaussian return"),
     ("SAC", dict(policy_func_name="ActionValue"), "got 'MLP/ActionValue', a scalar Q network"),
     ("SAC", dict(value_func_type="DIFFUSION", value_func_name="DiffusionValueNet"), "a diffusion value network"),
-    ("DACER", dict(value_func_name="ActionValue"), "DACER takes as value_func_type/value_func_name a Gaussian")])
+    ("DACER", dict(value_func_name="ActionValue"), "DACER takes as value_func_type/value_func_name a Gaussian"),
+    ("TD3", dict(value_func_name="ActionValueDistri", policy_func_name="StochaPolicy"),  # both, a line each
+     r"TD3 takes as value_func_type/value_func_name .*\nTD3 takes as policy_func_type/policy_func_name")])
 def test_networks_an_algorithm_cannot_read_are_refused_before_the_run(small_kwargs, algorithm, over, needle):
     # these used to crash after the first evaluation with a shape error, or (a DVN in SAC) train silently
     kw = small_kwargs(algorithm, **over)

@@ -30,6 +30,11 @@ def test_refuses_gaussian_policy_and_gaussian_critic():
         make_dsacd(policy_func_type="MLP", policy_func_name="StochaPolicy")
     with pytest.raises(ValueError, match="diffusion value network"):
         make_dsacd(value_func_type="MLP", value_func_name="ActionValueDistri")
+    with pytest.raises(ValueError) as both:  # named together, a line each
+        make_dsacd(policy_func_type="MLP", policy_func_name="StochaPolicy", value_func_type="MLP",
+                   value_func_name="ActionValueDistri")
+    lines = str(both.value).splitlines()
+    assert len(lines) == 2 and "diffusion policy" in lines[0] and "diffusion value network" in lines[1]
 
 
 def test_takes_a_registered_subclass_of_the_diffusion_value_network():

@@ -160,25 +160,29 @@ def require_networks(algorithm: str, kwargs: dict[str, Any], value: tuple[str, .
     """ValueError, before anything is built, when the value or policy network configured is not of a role (the
     class attribute `role`) the algorithm's math reads; such a run used to crash after its first evaluation with a
     shape error, or to train something else silently. A network class without a `role` (a plugin) is let through.
-    A Gaussian policy also needs a distribution with a log-density."""
+    A Gaussian policy also needs a distribution with a log-density. A wrong value and policy network are named
+    together, a line each."""
+    wrong = []
     for key, allowed in (("value", value), ("policy", policy)):
         name = f"{kwargs[key + '_func_type']}/{kwargs[key + '_func_name']}"
         role = network_role(kwargs, key)
         if role is not None and role not in allowed:
             wanted = " or ".join(f"{ROLES[r][0]} ({ROLES[r][1]})" for r in allowed)
-            raise ValueError(f"{algorithm} takes as {key}_func_type/{key}_func_name {wanted}; got {name!r}, "
-                             f"{ROLES[role][0] if role in ROLES else role}")
-        if role == "stochastic_policy":
-            dist = kwargs.get("policy_act_distribution", "default")
-            dist = "TanhGaussDistribution" if dist == "default" else dist  # the stochastic actors' own default
-            if dist not in LOG_PROB_DISTRIBUTIONS:
-                raise ValueError(f"{algorithm} with a Gaussian policy needs policy_act_distribution in "
-                                 f"{', '.join(LOG_PROB_DISTRIBUTIONS)} (or default, the first); got {dist!r}")
-            if dist == "GaussDistribution":
-                warnings.warn(f"{algorithm} with policy_act_distribution='GaussDistribution': its samples are not "
-                              "squashed, so the TD target and the actor loss evaluate the critic at actions outside "
-                              "[-1, 1] (the env and the buffer get them clipped), where it only extrapolates; "
-                              "'TanhGaussDistribution' (the default) keeps them inside", stacklevel=3)
+            wrong.append(f"{algorithm} takes as {key}_func_type/{key}_func_name {wanted}; got {name!r}, "
+                         f"{ROLES[role][0] if role in ROLES else role}")
+    if wrong:
+        raise ValueError("\n".join(wrong))
+    if network_role(kwargs, "policy") == "stochastic_policy":
+        dist = kwargs.get("policy_act_distribution", "default")
+        dist = "TanhGaussDistribution" if dist == "default" else dist  # the stochastic actors' own default
+        if dist not in LOG_PROB_DISTRIBUTIONS:
+            raise ValueError(f"{algorithm} with a Gaussian policy needs policy_act_distribution in "
+                             f"{', '.join(LOG_PROB_DISTRIBUTIONS)} (or default, the first); got {dist!r}")
+        if dist == "GaussDistribution":
+            warnings.warn(f"{algorithm} with policy_act_distribution='GaussDistribution': its samples are not "
+                          "squashed, so the TD target and the actor loss evaluate the critic at actions outside "
+                          "[-1, 1] (the env and the buffer get them clipped), where it only extrapolates; "
+                          "'TanhGaussDistribution' (the default) keeps them inside", stacklevel=3)
 
 
 def network_class(kwargs: dict[str, Any], net: str) -> type:

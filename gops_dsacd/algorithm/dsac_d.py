@@ -64,14 +64,17 @@ class DSACD(DelayedActorCriticAlgorithm):
 
     def __init__(self, **kwargs: Any) -> None:
         kwargs = {**DSACD_DEFAULTS, **kwargs}
+        wrong = []  # both named at once
         if policy_has_log_prob(kwargs):
-            raise ValueError(f"DSACD needs a diffusion policy (policy_func_type='DIFFUSION', policy_func_name="
-                             f"'DiffusionNet'), got {kwargs['policy_func_type']}/{kwargs['policy_func_name']}")
+            wrong.append(f"DSACD needs a diffusion policy (policy_func_type='DIFFUSION', policy_func_name="
+                         f"'DiffusionNet'), got {kwargs['policy_func_type']}/{kwargs['policy_func_name']}")
         # by role, as require_networks: a registered subclass of the diffusion value network is one too
         if network_role(kwargs, "value") != "diffusion_q":
-            raise ValueError(f"DSACD's critic is the diffusion value network (value_func_type='DIFFUSION', "
-                             f"value_func_name='DiffusionValueNet'), got {kwargs['value_func_type']}/"
-                             f"{kwargs['value_func_name']}; for a Gaussian critic use DACER")
+            wrong.append(f"DSACD's critic is the diffusion value network (value_func_type='DIFFUSION', "
+                         f"value_func_name='DiffusionValueNet'), got {kwargs['value_func_type']}/"
+                         f"{kwargs['value_func_name']}; for a Gaussian critic use DACER")
+        if wrong:
+            raise ValueError("\n".join(wrong))
         refuse_actor_entropy_weight("DSACD", kwargs)
         self.setup(ApproxContainer, kwargs, delay_update=2)
         tau_b = kwargs.get("tau_b")
