@@ -23,6 +23,20 @@ def test_there_is_a_script_per_algorithm_and_task():
             assert f"{alg}_{net}_{task}_offserial.py" in names
 
 
+def test_every_script_writes_out_the_algorithm_keys_that_config_json_does_not_record_from_defaults():
+    """config.json records algorithm keys only where given (README, "Results folder"): the scripts give these."""
+    for script in SCRIPTS:
+        kwargs = runpy.run_path(script)["KWARGS"]
+        need = ["gamma", "tau", "delay_update"]
+        if kwargs["algorithm"] in ("SAC", "DSACT", "DACER", "DSACD"):
+            need += ["alpha", "auto_alpha"]
+        if kwargs["algorithm"] in ("DSACT", "DACER", "DSACD"):
+            need += ["next_action_policy"]
+        if kwargs["algorithm"] in ("DACER", "DSACD") or kwargs.get("policy_func_type") == "DIFFUSION":
+            need += ["explore_noise_scale", "target_entropy_scale", "delay_alpha_update"]
+        assert [k for k in need if k not in kwargs] == [], os.path.relpath(script, ROOT)
+
+
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: os.path.relpath(p, ROOT))
 def test_example_runs_two_iterations(script, tmp_path, monkeypatch):
     # the MuJoCo DSAC-D and DACER scripts compile their chains; two iterations would spend minutes compiling

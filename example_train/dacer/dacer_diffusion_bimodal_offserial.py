@@ -33,6 +33,15 @@ KWARGS = {
     "num_eval_episode": 5,
     "log_save_interval": 100,
     "apprfunc_save_interval": 500,
+    # the algorithm's defaults, written out so that config.json records them
+    "gamma": 0.99,
+    "tau": 0.005,
+    "delay_update": 2,
+    "auto_alpha": True,
+    "alpha": 3.0,
+    "next_action_policy": "online",
+    "explore_noise_scale": 0.1,
+    "target_entropy_scale": 0.9,
 }
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ The paper's settings: 1.5 M iterations, each 20 env steps (the paper's "20 paral
 interactions"; here 4 envs x 5 steps) and one update of batch 256.
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dacer/dacer_diffusion_reacher_offserial.py --max_iteration 20000 --seed 1
-Results go to results/gym_reacher/DACER_<time>/; continue a run with --resume <that folder>.
+Results go to results/gym_reacher/DACER_<time>_s<seed>/; continue a run with --resume <that folder>.
 """
 from gops_dsacd.train import main
 

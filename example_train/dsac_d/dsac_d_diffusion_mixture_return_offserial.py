@@ -41,6 +41,15 @@ KWARGS = {
     "log_save_interval": 500,
     "apprfunc_save_interval": 1000,
     "record_value_bias": False,
+    # the algorithm's defaults, written out so that config.json records them
+    "gamma": 0.99,
+    "delay_update": 2,
+    "auto_alpha": True,
+    "alpha": 3.0,
+    "next_action_policy": "target",
+    "explore_noise_scale": 0.1,
+    "target_entropy_scale": 0.9,
+    "delay_alpha_update": 10_000,
 }
 
 if __name__ == "__main__":

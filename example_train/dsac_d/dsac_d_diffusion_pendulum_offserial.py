@@ -10,7 +10,7 @@ fell from -102 at 6 500 to -662 at 8 000. Random: about -1 200. The earlier sett
 (T = 20, batch 256, alpha learning rate 3e-2) stayed at the action bound at -1 438 for 6 000 iterations.
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsac_d/dsac_d_diffusion_pendulum_offserial.py --max_iteration 20000 --seed 1
-Results go to results/gym_pendulum/DSACD_<time>/; continue a run with --resume <that folder>.
+Results go to results/gym_pendulum/DSACD_<time>_s<seed>/; continue a run with --resume <that folder>.
 """
 from gops_dsacd.train import main
 

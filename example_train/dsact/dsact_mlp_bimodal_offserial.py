@@ -31,6 +31,13 @@ KWARGS = {
     "num_eval_episode": 5,
     "log_save_interval": 100,
     "apprfunc_save_interval": 500,
+    # the algorithm's defaults, written out so that config.json records them
+    "gamma": 0.99,
+    "tau": 0.005,
+    "delay_update": 2,
+    "auto_alpha": True,
+    "alpha": 0.2,
+    "next_action_policy": "target",
 }
 
 if __name__ == "__main__":

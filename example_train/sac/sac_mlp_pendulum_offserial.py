@@ -3,7 +3,7 @@
 One env step and one update per iteration; 6 000 iterations reach a return above -300 (random: about -1 200).
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/sac/sac_mlp_pendulum_offserial.py --max_iteration 20000 --seed 1
-Results go to results/gym_pendulum/SAC_<time>/; continue a run with --resume <that folder>.
+Results go to results/gym_pendulum/SAC_<time>_s<seed>/; continue a run with --resume <that folder>.
 """
 from gops_dsacd.train import main
 

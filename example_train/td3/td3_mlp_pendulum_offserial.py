@@ -4,7 +4,7 @@ One env step and one update per iteration; within 6 000 iterations the best eval
 5 500 in a 2026-12-20 run, which ended at -389 at 6 000; random: about -1 200).
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/td3/td3_mlp_pendulum_offserial.py --max_iteration 20000 --seed 1
-Results go to results/gym_pendulum/TD3_<time>/; continue a run with --resume <that folder>.
+Results go to results/gym_pendulum/TD3_<time>_s<seed>/; continue a run with --resume <that folder>.
 """
 from gops_dsacd.train import main
 
