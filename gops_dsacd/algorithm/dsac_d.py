@@ -237,9 +237,10 @@ class DSACD(DelayedActorCriticAlgorithm):
     @torch.no_grad()
     def reward_scale_targets(self, rew: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
         """Pseudo-returns whose mean and spread set the DVN's running statistics: rewards scaled by the effective
-        horizon H = 1 / (1 - gamma (1 - P(done))) of the batch (at most HORIZON_CAP), H E[r] + H (r - E[r]) with a floor of 10 % of |H E[r]|
-        on the spread. Measured on Pendulum: statistics fed from the bootstrapped targets themselves blew up (an
-        untrained chain's wide samples widen the targets, which widen the statistics, ...); rewards cannot."""
+        horizon H = 1 / (1 - gamma (1 - P(done))) of the batch (at most HORIZON_CAP), H E[r] + H (r - E[r]) with a
+        floor of 10 % of |H E[r]| on the spread. Measured on Pendulum: statistics fed from the bootstrapped targets
+        themselves blew up (an untrained chain's wide samples widen the targets, which widen the statistics, ...);
+        rewards cannot."""
         # capped: with gamma = 1 and no termination in the batch the horizon is infinite (the scale is a guess anyway)
         horizon = 1.0 / (1.0 - self.gamma * (1.0 - done.mean())).clamp(min=1.0 / HORIZON_CAP)
         mean = rew.mean()
