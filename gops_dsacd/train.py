@@ -43,10 +43,10 @@ def check_initial_networks(alg: Any, path: str | None) -> None:
     for name, (shift, scale) in fixed.items():
         m = alg.networks.get_submodule(name)
         if (float(m.z_mean), float(m.z_std)) != (shift, scale):
-            raise ConfigError(f"ini_network_dir={path!r} holds value networks trained with the fixed return scale "
-                              f"value_norm_shift={float(m.z_mean)!r}, value_norm_scale={float(m.z_std)!r}; this run "
-                              f"sets {shift!r}, {scale!r}: set the file's values (the networks' outputs are in "
-                              "that scale)")
+            raise ConfigError(f"ini_network_dir={path!r} holds value networks whose return statistics are "
+                              f"z_mean={float(m.z_mean)!r}, z_std={float(m.z_std)!r}; this run fixes "
+                              f"value_norm_shift={shift!r}, value_norm_scale={scale!r}: set the file's values (the "
+                              "networks' outputs are in that scale)")
 
 
 def try_first_step(env: Any, seed: int) -> None:

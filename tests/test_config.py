@@ -146,6 +146,27 @@ def test_half_a_network_pair_is_completed_by_the_algorithm_s_defaults(small_kwar
     assert not os.path.exists(kw["save_folder"])
 
 
+def test_network_errors_rewrite_only_argument_names_and_keep_their_type():
+    from torch import nn
+
+    from gops_dsacd.create_pkg.create_apprfunc import create_network, register
+
+    class Picky(nn.Module):
+        def __init__(self, obs_dim, act_dim, size=0, a=1, kind="x"):
+            super().__init__()
+            if kind == "config":
+                raise ConfigError("kind='config' is refused")
+            raise ValueError(f"size={size}; allowed: a size of at least 1")
+
+    register("MLP", "TestPicky", Picky, overwrite=True)
+    kw = {"value_func_type": "MLP", "value_func_name": "TestPicky", "obsv_dim": 2, "action_dim": 1}
+    with pytest.raises(ValueError) as e:
+        create_network("value", kw)
+    assert str(e.value) == "value_size=0; allowed: a size of at least 1"
+    with pytest.raises(ConfigError, match=r"^kind='config' is refused$"):
+        create_network("value", {**kw, "value_kind": "config"})
+
+
 def test_relations():
     with pytest.raises(ConfigError, match="replay_batch_size=512 is larger than buffer_warm_size=100"):
         validate_config({"replay_batch_size": 512, "buffer_warm_size": 100})
@@ -426,10 +447,14 @@ def test_a_fixed_return_scale_cannot_be_changed_under_a_loaded_value_network(sma
         parse_args({}, ["--resume", kw["save_folder"], "--value_norm_scale", "10"])
     pkl = os.path.join(kw["save_folder"], "apprfunc", "apprfunc_10.pkl")
     new = dict(kw, save_folder=str(tmp_path / "warm"), ini_network_dir=pkl, value_norm_scale=10.0)
-    with pytest.raises(ConfigError, match=r"value_norm_scale=40.0; this run sets 0.0, 10.0"):
+    with pytest.raises(ConfigError, match=r"z_std=40.0; this run fixes value_norm_shift=0.0, value_norm_scale=10.0"):
         train(new)
     assert not os.path.exists(new["save_folder"])
     assert train(dict(new, value_norm_scale=40.0))["iteration"] == 10
+    from gops_dsacd.utils.cli import check_resume_overrides  # running statistics do not read the fixed scale
+
+    check_resume_overrides({"value_norm_mode": "running", "value_norm_scale": 1.0},
+                           {"resume_from": str(tmp_path), "save_folder": str(tmp_path), "value_norm_scale": 10.0})
 
 
 def test_resume_with_a_chain_of_another_length_is_refused(small_kwargs):

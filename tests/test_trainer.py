@@ -185,6 +185,36 @@ def test_a_crash_keeps_the_best_file_of_the_evaluations_up_to_the_checkpoint(sma
     assert names == ["apprfunc_10_opt.pkl"]  # 12 and 14 went with their rows; nothing later beat 10
 
 
+def test_a_nan_stop_after_a_checkpoint_newer_than_the_good_state_drops_the_later_best_files(small_kwargs,
+                                                                                              monkeypatch):
+    """The checkpoint (10) is at the good state, the NaN comes at 13: the best file of 12 belongs to an evaluation
+    the resume drops, and must not stay as "best"."""
+    from gops_dsacd.algorithm.sac import SAC
+    from gops_dsacd.trainer.evaluator.evaluator import Evaluator
+    from gops_dsacd.utils.policy_runner import find_apprfunc
+
+    real = Evaluator.run_evaluation
+    monkeypatch.setattr(Evaluator, "run_evaluation", lambda self, networks, iteration, device="cpu":
+                        {**real(self, networks, iteration, device), "TAR": float(iteration)})
+    _nan_loss_at(monkeypatch, SAC, 13)
+    kw = small_kwargs("SAC", eval_interval=2, log_save_interval=10, checkpoint_interval=10, max_iteration=20)
+    with pytest.raises(NonFiniteError, match="last good checkpoint kept"):
+        train(kw)
+    assert find_apprfunc(kw["save_folder"], "best").endswith("apprfunc_10_opt.pkl")
+
+
+def test_a_folder_with_only_a_best_file_newer_than_its_checkpoint_keeps_it_on_resume(small_kwargs):
+    """Folders written before best files were kept across checkpoints hold the newest best only; it may postdate
+    the checkpoint. The resume must not delete the run's only best networks."""
+    kw = small_kwargs("SAC", eval_interval=2, checkpoint_interval=10, max_iteration=10)
+    train(kw)
+    folder = os.path.join(kw["save_folder"], "apprfunc")
+    for path in glob.glob(os.path.join(folder, "*_opt.pkl")):
+        os.replace(path, os.path.join(folder, "apprfunc_14_opt.pkl"))  # as an interrupted older run left it
+    train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "10"]))
+    assert os.path.isfile(os.path.join(folder, "apprfunc_14_opt.pkl"))
+
+
 def test_nan_parameter_is_caught(small_kwargs, monkeypatch):
     from gops_dsacd.algorithm.td3 import TD3
 

@@ -44,7 +44,7 @@ DSACD_DEFAULTS: dict[str, Any] = {
 }
 NORM_BUFFERS = ("z_mean", "z_var", "z_std", "z_count", "target_lo", "target_hi",  # the first 3: the statistics
                 "spread_target_var", "spread_chain_var")
-HORIZON_CAP = 1000.0  # effective horizon of the reward-based statistics where gamma (1 - P(done)) reaches 1
+HORIZON_CAP = 1000.0  # effective horizon of the reward-based statistics at gamma = 1 without terminations
 
 
 class ApproxContainer(StochasticActorTwinCritic):
@@ -237,12 +237,14 @@ class DSACD(DelayedActorCriticAlgorithm):
     @torch.no_grad()
     def reward_scale_targets(self, rew: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
         """Pseudo-returns whose mean and spread set the DVN's running statistics: rewards scaled by the effective
-        horizon H = 1 / (1 - gamma (1 - P(done))) of the batch (at most HORIZON_CAP), H E[r] + H (r - E[r]) with a
+        horizon H = 1 / (1 - gamma (1 - P(done))) of the batch (HORIZON_CAP at gamma = 1), H E[r] + H (r - E[r]) with a
         floor of 10 % of |H E[r]| on the spread. Measured on Pendulum: statistics fed from the bootstrapped targets
         themselves blew up (an untrained chain's wide samples widen the targets, which widen the statistics, ...);
         rewards cannot."""
-        # capped: with gamma = 1 and no termination in the batch the horizon is infinite (the scale is a guess anyway)
-        horizon = 1.0 / (1.0 - self.gamma * (1.0 - done.mean())).clamp(min=1.0 / HORIZON_CAP)
+        # with gamma = 1 and no termination in the batch the horizon is infinite: capped there (a scale guess anyway);
+        # for gamma < 1 the floor 1 - gamma is the value without terminations, so nothing changes
+        floor = 1.0 - self.gamma if self.gamma < 1.0 else 1.0 / HORIZON_CAP
+        horizon = 1.0 / (1.0 - self.gamma * (1.0 - done.mean())).clamp(min=floor)
         mean = rew.mean()
         spread = torch.sqrt(rew.var(unbiased=False) + (0.1 * mean) ** 2)
         centred = rew - mean

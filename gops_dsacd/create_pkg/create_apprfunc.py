@@ -93,8 +93,13 @@ def create_network(key: str, kwargs: dict[str, Any]) -> nn.Module:
     try:
         return create_apprfunc(**d)
     except ValueError as exc:
+        if type(exc) is not ValueError:  # a ConfigError or a registry's error keeps its type and text
+            raise
         names = sorted((k for k in apprfunc_call_args(**d) if k not in ("obs_dim", "act_dim")), key=len, reverse=True)
         if not names:
             raise
+        # an argument as "name=" or an underscored name; a plain word ("size", "a") is left alone
         pattern = re.compile(r"(?<![\w.])(" + "|".join(map(re.escape, names)) + r")(?=\W|$)")
-        raise ValueError(pattern.sub(lambda m: f"{key}_{m.group(1)}", str(exc))) from exc
+        rewrite = (lambda m: f"{key}_{m.group(1)}"
+                   if "_" in m.group(1) or m.string[m.end():m.end() + 1] == "=" else m.group(1))
+        raise ValueError(pattern.sub(rewrite, str(exc))) from exc

@@ -317,7 +317,9 @@ class OffSerialTrainer:
             stem = os.path.basename(path)[len("apprfunc_"):-len("_opt.pkl")]
             if stem.isdigit():
                 files[int(stem)] = path
-        if discard_after is not None:
+        # the dropped evaluations' files go only where a kept one remains (a folder written before files were kept
+        # across checkpoints may hold one newer file only: it stays, the run's only best networks)
+        if discard_after is not None and any(i <= discard_after for i in files):
             for it in [i for i in files if i > discard_after]:
                 os.remove(files.pop(it))
         committed = [i for i in files if i <= self._checkpoint_iteration]
@@ -414,6 +416,7 @@ class OffSerialTrainer:
         if good is None:
             return f"no finite state was recorded; {path} left as it was"
         if self._checkpoint_iteration >= good["iteration"]:
+            self._prune_best_files(discard_after=self._checkpoint_iteration)  # a resume drops the later evaluations
             return f"last good checkpoint kept at {path} (iteration {self._checkpoint_iteration})"
         # the networks of the last finite point with the current buffer and env states: resumable
         state = self.state(getattr(self, "_start", time.perf_counter()))  # this session's time counts too

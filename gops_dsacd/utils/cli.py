@@ -262,7 +262,9 @@ def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
                           f"--ini_network_dir <a .pkl of {os.path.join(folder, 'apprfunc')}>")
     if run.get("trainer") in RAY_TRAINERS:  # config.json leaves the Ray keys' defaults out
         run = {**RAY_DEFAULTS, **run}
-    changed = [k for k in RESUME_FIXED_KEYS if k in args and args[k] != run.get(k, args[k])]
+    # the fixed scale is read only by a fixed normalisation (running statistics come from the checkpoint anyway)
+    unread = {"value_norm_scale", "value_norm_shift"} if run.get("value_norm_mode") != "fixed" else set()
+    changed = [k for k in RESUME_FIXED_KEYS if k in args and k not in unread and args[k] != run.get(k, args[k])]
     if changed:
         pairs = ", ".join(f"{k}={args[k]!r} (the run has {run[k]!r})" for k in changed)
         raise ConfigError(f"--resume cannot change what the checkpoint was built with: {pairs}; start a new run "
