@@ -57,20 +57,11 @@ def try_first_step(env: Any, seed: int) -> None:
 
     states = rng_states()
     try:
-        _first_step(env, seed)
+        env.reset(seed=seed)
+        space = env.action_space  # a bounded 1-D Box: the action wrapper refused anything else
+        env.step(((space.low.astype(np.float64) + space.high) / 2).astype(space.dtype))
     finally:
         set_rng_states(states)
-
-
-def _first_step(env: Any, seed: int) -> None:
-    env.reset(seed=seed)
-    space = env.action_space
-    if hasattr(space, "low"):
-        mid = (space.low.astype(np.float64) + space.high) / 2
-        action = np.where(np.isfinite(mid), mid, 0.0).astype(space.dtype)
-    else:
-        action = space.sample()
-    env.step(action)
 
 
 class UnreadKeyWarning(UserWarning):
