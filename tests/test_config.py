@@ -117,6 +117,18 @@ def test_the_command_line_reports_unknown_flags_unparsable_and_bad_values_togeth
         parse_args({}, ["stray"])
 
 
+def test_keys_after_a_double_dash_are_refused_with_where_to_put_them_and_help_beats_a_missing_config(capsys):
+    """`-- --seed 3` was reported as an unknown key '' and 'seed' as derived from the env; `--config missing.yaml
+    --help` stopped on the missing file before printing the help."""
+    with pytest.raises(ConfigError, match="^'--' ends the options.*put --seed 3 before it"):
+        parse_args({}, ["--", "--seed", "3"])
+    with pytest.raises(SystemExit) as e:
+        parse_args({}, ["--config", "/nonexistent/run.yaml", "--help"])
+    assert e.value.code == 0 and "--list_keys" in capsys.readouterr().out
+    with pytest.raises(ConfigError, match="--config '/nonexistent/run.yaml': No such file"):
+        parse_args({}, ["--config", "/nonexistent/run.yaml"])
+
+
 @pytest.mark.parametrize("over,needle", [
     ({"value_beta_min": 20.0, "value_beta_max": 0.1}, "value_beta_min=20.0 > value_beta_max=0.1"),
     ({"policy_beta_max": 1e5}, "allowed: policy_beta_min > 0, and policy_beta_max small enough"),

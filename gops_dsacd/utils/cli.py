@@ -141,17 +141,24 @@ def _import_named_plugins(defaults: dict[str, Any], argv: list[str]) -> None:
     named = [defaults.get("plugins")]
     if ns.plugins is not None:
         named.append(parse_value("plugins", ns.plugins))
-    if ns.config:
-        from_file = load_yaml(ns.config)
-        named.append(from_file.get("plugins") if isinstance(from_file, dict) else None)
-    if ns.resume and os.path.isfile(os.path.join(ns.resume, "config.json")):
-        named.append(load_config(ns.resume).get("plugins"))
+    try:
+        if ns.config:
+            from_file = load_yaml(ns.config)
+            named.append(from_file.get("plugins") if isinstance(from_file, dict) else None)
+        if ns.resume and os.path.isfile(os.path.join(ns.resume, "config.json")):
+            named.append(load_config(ns.resume).get("plugins"))
+    except ConfigError:  # an unreadable file is reported by the parse proper, after --help has had its say
+        pass
     for modules in named:
         import_plugins(modules)
 
 
 def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
     argv = _join_negative_values(sys.argv[1:] if argv is None else argv)
+    if "--" in argv:  # argparse reads what follows as positionals, and there are none: "--seed" was reported unknown
+        rest = argv[argv.index("--") + 1:]
+        raise ConfigError(f"'--' ends the options, and this script takes no other arguments: put "
+                          f"{' '.join(rest) or 'the keys'} before it (or drop the '--')")
     _import_named_plugins(defaults, argv)
     parser = argparse.ArgumentParser(description="Train with the kwargs of this script; any key can be overridden.",
                                      epilog="Example: --max_iteration 2000 --seed 3 --policy_hidden_sizes 64,64",
