@@ -1,5 +1,6 @@
 import warnings
 
+import gymnasium as gym
 import numpy as np
 import torch
 import pytest
@@ -104,6 +105,32 @@ def test_add_batch_refuses_fields_of_the_wrong_shape():
     with pytest.raises(KeyError, match="no 'trunc'"):
         buf.add_batch({k: v for k, v in good.items() if k != "trunc"})
     assert len(buf) == 4
+
+
+def test_a_checkpointed_buffer_of_other_field_shapes_or_missing_fields_is_refused_before_loading():
+    """numpy broadcast 1-wide rows into every column of a wider buffer; a missing field was a bare KeyError."""
+    small = ReplayBuffer(obsv_dim=1, action_dim=1, buffer_max_size=8)
+    small.add_batch({"obs": np.full((3, 1), 7.0), "act": np.zeros((3, 1)), "rew": np.zeros(3),
+                     "obs2": np.zeros((3, 1)), "done": np.zeros(3), "trunc": np.zeros(3)})
+    wide = ReplayBuffer(obsv_dim=3, action_dim=1, buffer_max_size=8)
+    with pytest.raises(ValueError, match=r"field 'obs' has shape \(3, 1\), this buffer takes \(3, 3\)"):
+        wide.load_state_dict(small.state_dict())
+    state = small.state_dict()
+    del state["data"]["trunc"]
+    with pytest.raises(ValueError, match=r"lacks the fields \['trunc'\]"):
+        ReplayBuffer(obsv_dim=1, action_dim=1, buffer_max_size=8).load_state_dict(state)
+    assert len(wide) == 0
+
+
+def test_the_memory_check_counts_reclaimable_cache_as_available(monkeypatch):
+    """SC_AVPHYS_PAGES is MemFree: with a warm page cache a buffer that fits was warned about."""
+    import io
+
+    import gops_dsacd.trainer.buffer.replay_buffer as rb
+
+    meminfo = "MemTotal:       24000000 kB\nMemFree:          100000 kB\nMemAvailable:   20000000 kB\n"
+    monkeypatch.setattr(rb, "open", lambda *a, **k: io.StringIO(meminfo), raising=False)
+    assert rb.available_memory_bytes() == 20_000_000 * 1024
 
 
 def test_humanoid_million_fits_memory():
@@ -255,6 +282,58 @@ def test_a_wrapper_with_state_of_its_own_is_named_when_saving():
             plain = create_env(env_id=env_id)
             plain.reset(seed=0)
             get_env_state(plain)
+
+
+class _CounterInData(gym.Env):
+    """A user env whose step counter lives in `self.data` (skipped as MuJoCo's MjData before) and which holds an
+    unpicklable attribute (dropped without a word before)."""
+
+    observation_space = gym.spaces.Box(-1e9, 1e9, (1,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self):
+        self.data = 0
+        self.callback = lambda: None  # a lambda cannot be pickled
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.data = 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.data += 1
+        return np.full(1, self.data, np.float32), 0.0, False, False, {}
+
+
+def test_a_user_env_s_attribute_named_data_is_saved_and_an_unpicklable_one_is_named():
+    from gops_dsacd.env import env_state
+
+    env = _CounterInData()
+    env.reset(seed=0)
+    for _ in range(4):
+        env.step(np.zeros(1))
+    env_state._WARNED.discard("_CounterInData")
+    with pytest.warns(UserWarning, match="_CounterInData holds callback, which cannot be pickled"):
+        state = get_env_state(env)
+    other = _CounterInData()
+    other.reset(seed=0)
+    set_env_state(other, state)
+    assert other.step(np.zeros(1))[0].tolist() == [5.0]  # was [1.0]: the counter was not saved
+
+
+def test_env_states_for_another_number_of_envs_are_refused():
+    from gops_dsacd.create_pkg.create_env import create_vector_env
+    from gops_dsacd.env.env_state import get_vector_env_state, set_vector_env_state
+
+    one = create_vector_env(vector_env_num=1, env_id="gym_pendulum")
+    two = create_vector_env(vector_env_num=2, env_id="gym_pendulum")
+    one.reset(seed=0)
+    two.reset(seed=0)
+    with pytest.raises(ValueError, match="1 saved env states for a vector env of 2 envs"):
+        set_vector_env_state(two, get_vector_env_state(one))  # zip restored env 0 only
+    with pytest.raises(ValueError, match="vector_env_type='asynch'; allowed: 'sync' or 'async'"):
+        create_vector_env(vector_env_num=1, vector_env_type="asynch", env_id="gym_pendulum")
+    assert isinstance(two, gym.vector.SyncVectorEnv)
 
 
 def test_a_mujoco_warning_under_w_error_does_not_abort_the_process():

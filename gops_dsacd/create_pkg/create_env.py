@@ -80,6 +80,8 @@ class _EnvMaker:
 def create_vector_env(vector_env_num: int = 1, vector_env_type: str = "sync", **kwargs: Any) -> gym.vector.VectorEnv:
     """`vector_env_num` envs stepped together; finished envs reset in the same step (the final observation is in
     info["final_obs"]), so every transition the sampler stores is complete."""
+    if vector_env_type not in ("sync", "async"):
+        raise ValueError(f"vector_env_type={vector_env_type!r}; allowed: 'sync' or 'async'")
     factory, defaults = ENV_REGISTRY.get(kwargs["env_id"])
     makers = [_EnvMaker(factory, defaults, kwargs) for _ in range(vector_env_num)]
     mode = gym.vector.AutoresetMode.SAME_STEP

@@ -2,7 +2,8 @@
 
 Pickling a MuJoCo env does not keep its physics state, so the state is read explicitly: the whole MjData
 for MujocoEnv, the time-limit counter, the env's random generator, and for any other env the picklable
-attributes of the unwrapped env (classic control keeps all of its state there). An env of ours may define
+attributes of the unwrapped env (classic control keeps all of its state there; the ones that cannot be pickled are
+named in a warning, once per env class). An env of ours may define
 `get_state()` / `set_state(state)` on its unwrapped class to take over.
 """
 from __future__ import annotations
@@ -16,7 +17,8 @@ import gymnasium as gym
 import numpy as np
 
 _SKIP = {"action_space", "observation_space", "spec", "metadata", "render_mode", "screen", "clock",
-         "mujoco_renderer", "model", "data", "_np_random"}
+         "mujoco_renderer", "_np_random"}
+_MUJOCO_SKIP = {"model", "data"}  # saved as MjData (or not state): only for an env that has taken the MuJoCo branch
 
 
 def _wrapper_chain(env: gym.Env) -> list[gym.Env]:
@@ -66,7 +68,21 @@ def get_env_state(env: gym.Env) -> dict[str, Any]:
     elif hasattr(base, "model") and hasattr(base, "data"):  # gymnasium MujocoEnv
         # the whole MjData, derived quantities included: the v5 rewards read positions computed in the last step
         state["mujoco_data"] = pickle.dumps(base.data)
-    state["attrs"] = {k: copy.deepcopy(v) for k, v in vars(base).items() if k not in _SKIP and _picklable(v)}
+    skip = _SKIP | (_MUJOCO_SKIP if "mujoco_data" in state else set())
+    state["attrs"], dropped = {}, []
+    for k, v in vars(base).items():
+        if k in skip:
+            continue
+        if _picklable(v):
+            state["attrs"][k] = copy.deepcopy(v)
+        else:
+            dropped.append(k)
+    name = type(base).__name__
+    if dropped and "custom" not in state and name not in _WARNED:
+        _WARNED.add(name)
+        warnings.warn(f"env state: {name} holds {', '.join(dropped)}, which cannot be pickled and are not saved: a "
+                      "restore of this env is not exact if they change in an episode (give the env get_state / "
+                      "set_state)", stacklevel=2)
     return state
 
 
@@ -114,7 +130,13 @@ def get_vector_env_state(venv: gym.vector.VectorEnv) -> list[dict[str, Any]] | N
 def set_vector_env_state(venv: gym.vector.VectorEnv, states: list[dict[str, Any]]) -> None:
     envs = getattr(venv, "envs", None)
     if envs is None:
+        if len(states) != venv.num_envs:
+            raise ValueError(f"{len(states)} saved env states for a vector env of {venv.num_envs} envs: "
+                             "vector_env_num must be the one the states were saved with")
         venv.set_attr("env_state", list(states))
         return
+    if len(states) != len(envs):
+        raise ValueError(f"{len(states)} saved env states for a vector env of {len(envs)} envs: vector_env_num must "
+                         "be the one the states were saved with")
     for e, s in zip(envs, states):
         set_env_state(e, s)

@@ -14,6 +14,14 @@ FIELDS = ("obs", "act", "rew", "obs2", "done", "trunc")
 
 
 def available_memory_bytes() -> int | None:
+    """MemAvailable (free memory plus the page cache the kernel can reclaim); free pages where it is not known."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
     try:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
@@ -99,7 +107,16 @@ class ReplayBuffer:
         of another capacity (buffer_max_size changed on resume) the rows go oldest first and writing goes on after
         them: a full, wrapped buffer's oldest row sits at its ptr, and keeping that ptr in a larger buffer would
         overwrite kept rows while sampling slots never written."""
+        missing = [k for k in FIELDS if k not in state["data"]]
+        if missing:
+            raise ValueError(f"checkpointed buffer lacks the fields {missing}; a buffer holds {list(FIELDS)}")
         size, ptr = state["size"], state["ptr"]
+        for k in FIELDS:  # numpy would broadcast 1-wide rows into every column of a wider buffer without a word
+            expected = (size, *self.data[k].shape[1:])
+            if tuple(state["data"][k].shape) != expected:
+                raise ValueError(f"checkpointed buffer field {k!r} has shape {tuple(state['data'][k].shape)}, this "
+                                 f"buffer takes {expected}: the env's observation or action size differs from the "
+                                 "run's")
         if size > self.max_size:
             raise ValueError(f"checkpointed buffer holds {size} transitions, more than buffer_max_size={self.max_size}")
         order = np.arange(size)
