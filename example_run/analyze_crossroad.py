@@ -20,7 +20,7 @@ import os
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
 from gops_dsacd.utils.cli import env_seed, run_cli
-from gops_dsacd.utils.policy_runner import load_policy
+from gops_dsacd.utils.policy_runner import load_policy, network_notes
 
 ENV_ID = "veh_meeting_crossroad"
 
@@ -47,6 +47,8 @@ def main(argv: list[str] | None = None) -> dict:
     args, alg, path = load_policy(a.folder, a.iteration)
     if args["env_id"] != ENV_ID:
         raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; this analysis needs {ENV_ID!r}")
+    for note in network_notes(a.folder, a.iteration, path):
+        print(note)
     out = a.out or os.path.join(a.folder, "crossroad_" + os.path.splitext(os.path.basename(path))[0]
                                 + ("_stochastic" if a.stochastic else ""))  # the two modes must not overwrite
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})

@@ -21,12 +21,10 @@ import csv
 import os
 from typing import Any
 
-import torch
-
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
 from gops_dsacd.utils.cli import env_seed, run_cli
-from gops_dsacd.utils.policy_runner import find_apprfunc, load_policy, saved_iterations
+from gops_dsacd.utils.policy_runner import find_apprfunc, load_networks, load_policy, network_notes, saved_iterations
 
 ENV_ID = "veh_meeting_static_obstacle"
 
@@ -52,6 +50,8 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; this analysis needs {ENV_ID!r}")
     if a.iteration == "all":
         return _all_networks(a, args, alg)
+    for note in network_notes(a.folder, a.iteration, path):
+        print(note)
     out = a.out or os.path.join(a.folder, "static_obstacle_" + os.path.splitext(os.path.basename(path))[0]
                                 + ("_deterministic" if a.deterministic else ""))  # the two modes must not overwrite
     os.makedirs(out, exist_ok=True)
@@ -90,7 +90,7 @@ def _all_networks(a: argparse.Namespace, args: dict[str, Any], alg: Any) -> dict
     tar = _evaluation_returns(a.folder)
     rows = []
     for it in saved_iterations(a.folder):
-        alg.networks.load_state_dict(torch.load(find_apprfunc(a.folder, it), map_location="cpu"))
+        load_networks(alg.networks, find_apprfunc(a.folder, it))
         alg.networks.eval()
         result = analysis.static_obstacle_runs(env, policy, a.runs, a.seed)
         rows.append({"iteration": it, **result["counts"], "mean_return": round(result["mean_return"], 4),

@@ -28,7 +28,7 @@ from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
 from gops_dsacd.utils.cli import env_seed, parse_value, run_cli
 from gops_dsacd.utils.config import ConfigError, validate_config
-from gops_dsacd.utils.policy_runner import load_policy
+from gops_dsacd.utils.policy_runner import load_policy, network_notes
 
 ENV_IDS = ("veh_meeting_static_obstacle", "veh_meeting_crossroad")
 
@@ -50,9 +50,13 @@ def main(argv: list[str] | None = None) -> dict:
     if not a.transient >= 0.0:
         p.error(f"--transient {a.transient}: allowed: a number of seconds >= 0")
     override = parse_env_kwargs(p, a.env_kwargs)
+    if a.out is not None and not os.path.isdir(os.path.dirname(os.path.abspath(a.out))):  # before the episodes
+        p.error(f"--out {a.out}: its folder {os.path.dirname(os.path.abspath(a.out))!r} does not exist")
     args, alg, path = load_policy(a.folder, a.iteration)
     if args["env_id"] not in ENV_IDS:
         raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; allowed: {', '.join(ENV_IDS)}")
+    for note in network_notes(a.folder, a.iteration, path):
+        print(note)
     env_kwargs = {**(args.get("env_kwargs") or {}), **override}
     try:
         env = create_env(**{**args, "env_kwargs": env_kwargs, "reward_scale": 1.0, "render_mode": None})

@@ -28,7 +28,7 @@ import torch
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.utils.cli import env_seed, run_cli
-from gops_dsacd.utils.policy_runner import load_policy
+from gops_dsacd.utils.policy_runner import load_policy, network_notes
 from gops_dsacd.utils.return_distribution import compare_at_state, plot_return_comparison, policy_acts_own_law
 
 
@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args, alg, path = load_policy(a.folder, a.iteration)
     network = os.path.splitext(os.path.basename(path))[0]
     out = a.out or os.path.join(a.folder, f"return_distribution_{network}_seed{a.seed}")
-    os.makedirs(out, exist_ok=True)
+    for note in network_notes(a.folder, a.iteration, path):
+        print(note)
     env = create_env(**{**args, "reward_scale": 1.0})
     gamma, scale = float(args.get("gamma", 0.99)), float(args.get("reward_scale", 1.0))
     obs, _ = env.reset(seed=a.seed)
@@ -87,6 +88,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         print(f"the episode ended at step {t}: no state at steps {missing}")
     if not rows:
         raise SystemExit("no state to compare at")
+    os.makedirs(out, exist_ok=True)  # only now: a run with nothing to compare leaves no empty folder
     with open(os.path.join(out, "return_distribution.csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()

@@ -3,9 +3,12 @@
     python example_run/run_policy.py results/gym_pendulum/DSACT_<time>            # best evaluated networks
     python example_run/run_policy.py <folder> --iteration 4000 --episodes 10 --stochastic --video
 
-Writes into <folder>/run_<network>/ (with --stochastic run_<network>_stochastic/; or
---out): returns.csv/png, episode_<k>_states.csv (columns named by the env's `observation_names` where it has
-one name per entry, as the vehicle envs do; else obs_<i>),
+Actions come from the mode the run evaluated in (its eval_deterministic, deterministic by default) unless
+--stochastic or --deterministic says otherwise. Writes into <folder>/run_<network>/ (a stochastic run into
+run_<network>_stochastic/, --seed N adds _seedN; or --out), replacing the episode files of an earlier run there:
+returns.csv/png, episode_<k>_states.csv (the observations as the networks see them: the vehicle envs' are divided by
+the scales in docs/environments.md; columns named by the env's `observation_names` where it has one name per entry,
+as the vehicle envs do; else obs_<i>),
 episode_<k>_actions.csv (act_<i>: the networks' action in [-1, 1]; env_act_<i>: what the env received, in its own
 units), states.png, actions.png and, with --video where the env can render, episode_0.gif.
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.
@@ -23,7 +26,11 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
     p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
     p.add_argument("--episodes", type=int, default=5)
-    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic mode")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--stochastic", dest="deterministic", action="store_false", default=None,
+                      help="sample actions (default: the mode the run evaluated in, its eval_deterministic)")
+    mode.add_argument("--deterministic", dest="deterministic", action="store_true",
+                      help="the deterministic mode, whatever the run evaluated in")
     p.add_argument("--video", action="store_true", help="render episode 0 to a GIF (needs a renderer)")
     p.add_argument("--seed", type=int, default=None,
                    help="episode k resets with seed + 10000 + k, as the evaluator's episodes do, and seed + 10000 "
@@ -35,7 +42,7 @@ def main(argv: list[str] | None = None) -> dict:
         p.error(f"--episodes {a.episodes}: allowed: an integer >= 1")
     if a.seed is not None and not 0 <= a.seed + 10_000 + a.episodes - 1 < 2 ** 32:  # env seeds seed + 10000 + k
         p.error(f"--seed {a.seed}: allowed: an integer from -10000 to {2 ** 32 - 10_000 - a.episodes}")
-    result = run_policy(a.folder, a.iteration, a.episodes, not a.stochastic, a.out, a.video, a.seed)
+    result = run_policy(a.folder, a.iteration, a.episodes, a.deterministic, a.out, a.video, a.seed)
     print(f"{len(result['returns'])} episodes of {result['apprfunc']}: mean return {result['mean_return']:.2f}")
     for note in result["notes"]:
         print(note)

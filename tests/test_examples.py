@@ -1,11 +1,14 @@
 """Every example_train script runs two iterations with command-line overrides; example_run runs a trained folder."""
 import csv
 import glob
+import json
 import os
+import re
 import runpy
 import sys
 import warnings
 
+import numpy as np
 import pytest
 import torch
 
@@ -77,11 +80,74 @@ def test_policy_runner_writes_plots_and_csv(tmp_path, small_kwargs):
     det = run["main"]([folder, "--episodes", "1"])
     sto = run["main"]([folder, "--episodes", "1", "--stochastic"])
     assert sto["out_dir"] == det["out_dir"] + "_stochastic" and os.path.isdir(det["out_dir"])
+    # a rerun with fewer episodes left episode_1_* beside a one-row returns.csv; --seed wrote over the default run
+    run["main"]([folder, "--episodes", "1", "--iteration", "last", "--out", str(tmp_path / "out")])
+    assert not (tmp_path / "out" / "episode_1_states.csv").exists()
+    assert (tmp_path / "out" / "episode_0_states.csv").exists()
+    assert run["main"]([folder, "--episodes", "1", "--seed", "4"])["out_dir"] == det["out_dir"] + "_seed4"
+    # the run's own evaluation mode is the default (run_policy always ran the deterministic one)
+    with open(os.path.join(folder, "config.json")) as f:
+        config = json.load(f)
+    with open(os.path.join(folder, "config.json"), "w") as f:
+        json.dump({**config, "eval_deterministic": False}, f)
+    assert run["main"]([folder, "--episodes", "1"])["out_dir"] == sto["out_dir"]
+    assert run["main"]([folder, "--episodes", "1", "--deterministic"])["out_dir"] == det["out_dir"]
+    from gops_dsacd.utils.policy_runner import find_apprfunc
+
+    damaged = find_apprfunc(folder, "last")
+    with open(damaged, "r+b") as f:  # cut in half: a bare OSError traceback that did not name the file
+        f.truncate(os.path.getsize(damaged) // 2)
+    with pytest.raises(ValueError, match=re.escape(damaged) + " cannot be read as saved networks"):
+        run["main"]([folder, "--iteration", "last"])
     for f in os.listdir(os.path.join(folder, "apprfunc")):  # only the best network left
         if not f.endswith("_opt.pkl"):
             os.remove(os.path.join(folder, "apprfunc", f))
     with pytest.raises(FileNotFoundError, match="only the best network.*use iteration 'best'"):
         run["main"]([folder, "--iteration", "last"])
+
+
+def test_the_runner_says_when_best_is_not_a_best_file_or_is_the_untrained_networks(tmp_path):
+    from gops_dsacd.utils.policy_runner import find_apprfunc, network_notes
+
+    def notes(*files):
+        folder = tmp_path / str(len(list(tmp_path.iterdir())))
+        (folder / "apprfunc").mkdir(parents=True)
+        for name in files:
+            (folder / "apprfunc" / name).write_bytes(b"")
+        return network_notes(str(folder), "best", find_apprfunc(str(folder), "best"))
+
+    assert notes("apprfunc_10_opt.pkl", "apprfunc_20.pkl") == []
+    assert "no best-network file" in notes("apprfunc_10.pkl", "apprfunc_20.pkl")[0]  # fell back to 20 silently
+    assert notes("apprfunc_0_opt.pkl", "apprfunc_20.pkl") == [
+        "the best evaluation was at iteration 0: these are the untrained networks (--iteration last runs the newest "
+        "saved ones)"]
+    assert notes("apprfunc_0_opt.pkl") == ["the best evaluation was at iteration 0: these are the untrained networks"]
+
+
+def test_a_recorded_episode_ends_on_the_frame_of_its_final_state():
+    """The GIF stopped one frame before a collision: frames were drawn before each step only."""
+    from gops_dsacd.trainer.evaluator.evaluator import run_episode
+
+    class Env:
+        t = 0
+
+        def reset(self, seed=None):
+            self.t = 0
+            return np.zeros(1, np.float32), {}
+
+        def step(self, action):
+            self.t += 1
+            return np.zeros(1, np.float32), 0.0, self.t == 3, False, {"raw_reward": 0.0}
+
+        def render(self):
+            return np.full((2, 2, 3), self.t, np.uint8)
+
+    class Networks:
+        def act(self, obs, deterministic=True):
+            return torch.zeros(len(obs), 1)
+
+    ep = run_episode(Env(), Networks(), True, record_frames=True)
+    assert [int(f[0, 0, 0]) for f in ep["frames"]] == [0, 1, 2, 3] and len(ep["rew"]) == 3
 
 
 def test_policy_runner_gives_the_evaluation_returns_of_a_diffusion_policy_again(small_kwargs):
@@ -175,6 +241,9 @@ def test_return_distribution_plot_compares_the_same_states_whatever_else_is_aske
                                        "return_distribution.csv"))
     with pytest.raises(SystemExit):
         plot["main"]([folder, "--mc", "0"])
+    with pytest.raises(SystemExit, match="no state to compare at"):  # past the episode's end: no empty folder
+        plot["main"]([folder, "--steps", "5000", "--mc", "1", *common, "--out", str(tmp_path / "none")])
+    assert not (tmp_path / "none").exists()
 
 
 def test_a_failed_render_leaves_the_episode_as_without_video(tmp_path, small_kwargs, monkeypatch):

@@ -457,6 +457,9 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
         [folder, "--episodes", "2", "--stochastic", "--out", str(tmp_path / "fresh.csv")])
     assert fresh["returns"].shape == (2,) and 0 <= fresh["collisions"] <= 2
     assert len((tmp_path / "fresh.csv").read_text().splitlines()) == 3
+    with pytest.raises(SystemExit):  # a missing --out folder, before the episodes (it failed after all of them)
+        runpy.run_path(os.path.join(ROOT, "example_run", "evaluate_vehicle_episodes.py"))["main"](
+            [folder, "--episodes", "1", "--out", str(tmp_path / "nodir" / "x.csv")])
     with pytest.raises(ValueError, match=r"--transient 10: the episodes last 4 s \(40 steps.*allowed: seconds from 0 "
                                          r"to below 4"):
         runpy.run_path(os.path.join(ROOT, "example_run", "evaluate_vehicle_episodes.py"))["main"](

@@ -62,9 +62,33 @@ def load_policy(folder: str, iteration: str | int = "best") -> tuple[dict[str, A
     args.update({k: False for k in args if k.endswith("_compile_chain") or k == "value_compile_loss"})
     alg = create_alg(**args)
     path = find_apprfunc(folder, iteration)
-    alg.networks.load_state_dict(torch.load(path, map_location="cpu"))
+    load_networks(alg.networks, path)
     alg.networks.eval()
     return args, alg, path
+
+
+def load_networks(networks: torch.nn.Module, path: str) -> None:
+    """Fill `networks` from an apprfunc .pkl; a damaged or foreign file stops with a message that names it."""
+    try:
+        state = torch.load(path, map_location="cpu")
+    except Exception as exc:  # noqa: BLE001 - torch.load raises OSError, RuntimeError, EOFError or pickle errors
+        raise ValueError(f"{path} cannot be read as saved networks ({type(exc).__name__}: {exc}); it is damaged "
+                         "or not an apprfunc file: pick another --iteration") from None
+    networks.load_state_dict(state)
+
+
+def network_notes(folder: str, iteration: str | int, path: str) -> list[str]:
+    """What a user should know about the networks `iteration` resolved to: "best" without a best file, or a best
+    evaluation at iteration 0 (the untrained networks)."""
+    notes, name = [], os.path.basename(path)
+    if iteration == "best" and not name.endswith("_opt.pkl"):
+        notes.append(f"no best-network file (apprfunc_*_opt.pkl) in {folder}: {name}, the newest saved networks, "
+                     "are used")
+    if name == "apprfunc_0_opt.pkl":
+        later = [it for it in saved_iterations(folder) if it > 0]
+        notes.append("the best evaluation was at iteration 0: these are the untrained networks"
+                     + (" (--iteration last runs the newest saved ones)" if later else ""))
+    return notes
 
 
 def _write_csv(path: str, header: list[str], rows: np.ndarray | list[list[Any]]) -> None:
@@ -91,15 +115,23 @@ def observation_columns(env: Any, width: int) -> list[str]:
     return [f"obs_{i}" for i in range(width)]
 
 
-def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, deterministic: bool = True,
+def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, deterministic: bool | None = None,
                out_dir: str | None = None, video: bool = False, seed: int | None = None) -> dict[str, Any]:
-    """Run `episodes` episodes and write returns, per-episode state and action CSVs and plots (and a GIF)."""
+    """Run `episodes` episodes and write returns, per-episode state and action CSVs and plots (and a GIF).
+    `deterministic` None: the run's own eval_deterministic, as its evaluations ran."""
     args, alg, path = load_policy(folder, iteration)
-    # stochastic runs get their own folder: they must not overwrite the deterministic run's files
+    if deterministic is None:
+        deterministic = bool(args.get("eval_deterministic", True))
+    # stochastic runs and other seeds get their own folder: they must not overwrite the default run's files
     out_dir = out_dir or os.path.join(folder, "run_" + os.path.splitext(os.path.basename(path))[0]
-                                      + ("" if deterministic else "_stochastic"))
+                                      + ("" if deterministic else "_stochastic")
+                                      + ("" if seed is None else f"_seed{seed}"))
     os.makedirs(out_dir, exist_ok=True)
-    returns, notes = [], []
+    # a rerun with fewer episodes or without --video must not leave the earlier run's files beside its returns
+    for stale in glob.glob(os.path.join(out_dir, "episode_*")):
+        if re.fullmatch(r"episode_\d+(_states\.csv|_actions\.csv|\.gif)", os.path.basename(stale)):
+            os.remove(stale)
+    returns, notes = [], network_notes(folder, iteration, path)
     env_args = {**args, "reward_scale": 1.0}
     try:
         env = create_env(**{**env_args, "render_mode": "rgb_array" if video else None})
@@ -110,9 +142,6 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
         video = False
         env = create_env(**{**env_args, "render_mode": None})
     base_seed = (args.get("seed", 0) if seed is None else seed) + EVAL_SEED_OFFSET
-    if os.path.basename(path) == "apprfunc_0_opt.pkl" and saved_iterations(folder) != [0]:
-        notes.append("the best evaluation was at iteration 0: these are the untrained networks (--iteration last "
-                     "runs the newest saved ones)")
     # A diffusion policy's chain samples even in deterministic mode. Without `seed` the chain is seeded as the serial
     # trainer seeds the evaluation of this network's iteration, so its evaluation.csv episodes come out again.
     trained = re.search(r"apprfunc_(\d+)(?:_opt)?\.pkl$", path)
@@ -139,7 +168,8 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
                    act_cols + [f"env_act_{i}" for i in range(env_act.shape[1])] + ["reward"],
                    np.column_stack([ep["act"], env_act, ep["rew"]]))
         if k == 0:
-            plot_series(ep["obs"].T, obs_cols, os.path.join(out_dir, "states.png"), "step", "observation",
+            plot_series(ep["obs"].T, obs_cols, os.path.join(out_dir, "states.png"), "step",
+                        "observation (as the networks see it)",
                         f"{args['algorithm']} on {args['env_id']}: states of episode 0")
             plot_series(ep["act"].T, act_cols, os.path.join(out_dir, "actions.png"), "step", "action in [-1, 1]",
                         f"{args['algorithm']} on {args['env_id']}: actions of episode 0")

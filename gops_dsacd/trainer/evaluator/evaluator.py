@@ -76,6 +76,8 @@ def run_episode(env: Any, networks: Any, deterministic: bool, seed: int | None =
         actions.append(act)
         obs, _, terminated, truncated, info = env.step(act)
         rewards.append(info["raw_reward"])
+    if record_frames:  # the state the episode ended in: a collision, the goal
+        frames.append(env.render())
     return {"obs": np.asarray(observations), "act": np.asarray(actions), "rew": np.asarray(rewards),
             "final_obs": np.asarray(obs), "terminated": bool(terminated), "truncated": bool(truncated),
             "frames": frames}
