@@ -1,3 +1,4 @@
+import os
 import warnings
 
 import gymnasium as gym
@@ -384,3 +385,26 @@ def test_created_envs_pass_gymnasium_s_checker_and_odd_action_spaces_are_refused
         with pytest.raises(ValueError, match=r"allowed: a bounded 1-D Box"):
             create_env(env_id="test_odd_actions")
 
+
+
+def test_async_env_workers_outlive_a_job_wide_sigterm_and_a_forced_close_still_ends_them():
+    """Slurm or systemd send SIGTERM to every process of the job: the async workers died of it before the trainer
+    could finish its iteration and checkpoint (ConnectionResetError, no checkpoint)."""
+    import signal
+    import time
+
+    from gops_dsacd.create_pkg.create_env import create_vector_env
+
+    venv = create_vector_env(vector_env_num=1, vector_env_type="async", env_id="gym_pendulum")
+    try:
+        venv.reset(seed=0)
+        assert signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN  # the dummy env built here left ours alone
+        worker = venv.processes[0]
+        os.kill(worker.pid, signal.SIGTERM)
+        time.sleep(0.5)
+        assert worker.is_alive()
+        venv.step(np.zeros((1, 1), np.float32))  # the envs still answer
+    finally:
+        start = time.monotonic()
+        venv.close(terminate=True)  # gymnasium's terminate() is a SIGTERM, which the worker now ignores
+    assert not worker.is_alive() and time.monotonic() - start < 10

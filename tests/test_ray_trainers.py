@@ -532,3 +532,29 @@ def test_a_lost_batch_is_skipped_and_each_sampler_has_its_own_restart_budget(mon
             samplers.broken_since[i] = None  # it came back
         with pytest.raises(rs.SamplerActorLostError, match="sampler actor 0 died"):
             samplers._failed(0, RayActorError())
+
+
+def test_an_actor_outlives_a_sigterm_that_the_driver_handles(cluster):
+    """A job-wide SIGTERM killed the replay-buffer actor while the driver finished its iteration to checkpoint
+    (BufferActorLostError, no checkpoint): the actors now leave SIGTERM to the driver, which ends them itself."""
+    import signal
+    import time
+
+    from gops_dsacd.trainer.ray_actors import BufferWorker
+
+    actor = ray.remote(num_cpus=0)(BufferWorker).remote(
+        {"obsv_dim": 3, "action_dim": 1, "buffer_max_size": 10, "seed": 0}, 0)
+    pid = ray.get(actor.__ray_call__.remote(lambda self: os.getpid()))
+    os.kill(pid, signal.SIGTERM)
+    time.sleep(1.0)
+    assert ray.get(actor.__ray_call__.remote(lambda self: os.getpid()), timeout=30) == pid
+    ray.kill(actor)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:  # ray.kill still ends it
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        pytest.fail(f"actor process {pid} still runs 30 s after ray.kill")

@@ -1,6 +1,8 @@
 """Environments by `env_id`: one env (create_env) or a vector of them (create_vector_env), always wrapped alike."""
 from __future__ import annotations
 
+import os
+import signal
 from typing import Any
 
 import gymnasium as gym
@@ -68,13 +70,29 @@ class _EnvMaker:
     the factory resolved here, not the env's name: a spawned worker's registry holds only the built-in entries, so
     an env registered at run time (or a built-in replaced with overwrite=True) would be unknown or wrong there."""
 
-    def __init__(self, factory: Any, defaults: dict[str, Any], kwargs: dict[str, Any]):
+    def __init__(self, factory: Any, defaults: dict[str, Any], kwargs: dict[str, Any], worker: bool = False):
         self.factory, self.defaults, self.kwargs = factory, defaults, kwargs
+        self.creator_pid = os.getpid() if worker else None
 
     def __call__(self) -> gym.Env:
+        if self.creator_pid is not None and os.getpid() != self.creator_pid:
+            # an AsyncVectorEnv worker: a scheduler's SIGTERM reaches every process of the job, and a worker that
+            # died of it took the trainer's envs before the trainer could finish its iteration and checkpoint.
+            # The trainer stops the workers itself (a forced close kills them: _AsyncVectorEnv)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
         k = self.kwargs
         return _build_env(self.factory, self.defaults, k["env_id"], k.get("reward_scale", 1.0),
                           k.get("max_episode_steps"), k.get("env_kwargs"), k.get("render_mode"))
+
+
+class _AsyncVectorEnv(gym.vector.AsyncVectorEnv):
+    """Its workers ignore SIGTERM (_EnvMaker), so a forced close (close(terminate=True), __del__, a close that timed
+    out) kills them instead: gymnasium's SIGTERM would leave its join() waiting for ever."""
+
+    def close_extras(self, timeout: float | None = None, terminate: bool = False) -> None:
+        for process in self.processes:
+            process.terminate = process.kill
+        super().close_extras(timeout, terminate)
 
 
 def create_vector_env(vector_env_num: int = 1, vector_env_type: str = "sync", **kwargs: Any) -> gym.vector.VectorEnv:
@@ -83,8 +101,8 @@ def create_vector_env(vector_env_num: int = 1, vector_env_type: str = "sync", **
     if vector_env_type not in ("sync", "async"):
         raise ValueError(f"vector_env_type={vector_env_type!r}; allowed: 'sync' or 'async'")
     factory, defaults = ENV_REGISTRY.get(kwargs["env_id"])
-    makers = [_EnvMaker(factory, defaults, kwargs) for _ in range(vector_env_num)]
+    makers = [_EnvMaker(factory, defaults, kwargs, worker=vector_env_type == "async") for _ in range(vector_env_num)]
     mode = gym.vector.AutoresetMode.SAME_STEP
     if vector_env_type == "async":
-        return gym.vector.AsyncVectorEnv(makers, autoreset_mode=mode, context="spawn")
+        return _AsyncVectorEnv(makers, autoreset_mode=mode, context="spawn")
     return gym.vector.SyncVectorEnv(makers, autoreset_mode=mode)

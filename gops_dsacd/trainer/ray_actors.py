@@ -14,6 +14,7 @@ import hashlib
 import math
 import os
 import pickle
+import signal
 import threading
 import time
 import warnings
@@ -101,6 +102,13 @@ def restore_registries(snapshot: dict[str, dict[str, Any]] | None) -> None:
 def _setup_process(registries: dict[str, dict[str, Any]] | None, num_threads: int) -> None:
     restore_registries(registries)
     torch.set_num_threads(max(1, num_threads))  # small networks: more threads than reserved CPUs only contend
+    # A SIGTERM sent to every process of the job (`pkill`, a scheduler that signals each process) ended the actors
+    # while the driver, which got it too, was finishing its iteration to checkpoint: the driver ends them itself
+    # (ray.kill). Ray's own raylet and GCS still stop on it; README.md says how to signal the driver only.
+    try:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    except ValueError:  # not the actor's main thread (a threaded actor): Ray's handler stays
+        pass
 
 
 def _build_networks(kwargs: dict[str, Any]) -> Any:
