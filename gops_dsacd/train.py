@@ -84,6 +84,9 @@ def warn_unread_keys(given: list[str], alg: Any, args: dict[str, Any]) -> None:
         warnings.warn(f"trainer {trainer!r} does not read {', '.join(ray_keys)}: only the Ray trainers "
                       f"({', '.join(RAY_TRAINERS)}) do; {'it changes' if len(ray_keys) == 1 else 'they change'} "
                       "nothing in this run", UnreadKeyWarning, stacklevel=3)
+    if trainer in RAY_TRAINERS and "learner_num_cpus" in given and int(args.get("num_algs", 1)) == 1:
+        warnings.warn("learner_num_cpus is read with num_algs > 1 only (one learner runs in the driver): it changes "
+                      "nothing in this run", UnreadKeyWarning, stacklevel=3)
 
 
 def build(args: dict[str, Any]) -> Any:
@@ -113,6 +116,8 @@ def build(args: dict[str, Any]) -> Any:
     args = {**args, **{k: v for k, v in getattr(alg, "network_args", {}).items() if k not in args}}
     if "gamma" not in args and isinstance(getattr(alg, "gamma", None), float):  # the evaluator's value bias and
         args["gamma"] = alg.gamma  # the analysis tools discount with it: a plugin's own default, not 0.99
+    if args.get("trainer") in RAY_TRAINERS:  # recorded as the network defaults are: a later default must not
+        args = {**RAY_DEFAULTS, **args}  # change how a resumed or --config-rebuilt run is distributed
     warn_unread_keys(given, alg, args)
     if "resume_from" not in args:  # a resumed run loads its checkpoint's networks: the warm start file may be gone
         check_initial_networks(alg, args.get("ini_network_dir"))

@@ -12,7 +12,10 @@ import os
 import signal
 import threading
 import sys
+import time
+import warnings
 
+import numpy as np
 import pytest
 import torch
 
@@ -39,7 +42,9 @@ def cluster():
 
 def ray_kwargs(algorithm: str, folder: str, trainer: str = "off_async_trainer", **over) -> dict:
     """pendulum_kwargs with actors that fit two CPUs."""
-    kw = dict(trainer=trainer, num_samplers=1, sampler_num_cpus=0.5, learner_num_cpus=0.5)
+    kw = dict(trainer=trainer, num_samplers=1, sampler_num_cpus=0.5)
+    if over.get("num_algs", 1) > 1:  # read only then (a warning names it otherwise)
+        kw["learner_num_cpus"] = 0.5
     kw.update(over)
     return pendulum_kwargs(algorithm, folder, **kw)
 
@@ -60,6 +65,22 @@ def test_missing_ray_names_the_trainer_and_the_extra(monkeypatch, small_kwargs):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
     with pytest.raises(ImportError, match=r"off_async_trainer.*pip install -e \"\.\[ray\]\""):
         train(small_kwargs("SAC", trainer="off_async_trainer"))
+
+
+def test_ray_keys_that_change_nothing_are_named(monkeypatch):
+    """learner_num_cpus with one learner, and address / ray_num_cpus with Ray already running, were taken silently."""
+    from gops_dsacd.train import UnreadKeyWarning, warn_unread_keys
+    from gops_dsacd.trainer import ray_support
+
+    args = {"algorithm": "SAC", "trainer": "off_sync_trainer", "num_algs": 1}
+    with pytest.warns(UnreadKeyWarning, match="learner_num_cpus is read with num_algs > 1 only"):
+        warn_unread_keys(["learner_num_cpus"], object(), args)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warn_unread_keys(["learner_num_cpus"], object(), {**args, "num_algs": 2})
+    monkeypatch.setattr(ray_support.ray, "is_initialized", lambda: True)
+    with pytest.warns(UserWarning, match="already initialised in this process: ray_num_cpus=4 not used"):
+        assert ray_support.init_ray({**RAY_DEFAULTS, "ray_num_cpus": 4}) is False
 
 
 def test_ray_keys_are_validated():
@@ -308,6 +329,10 @@ def test_sync_trainer_runs_dsacd_with_two_learners(cluster, tmp_path):  # 15 s h
     log = rows(out["save_folder"])
     assert len(log) == 4 and all(math.isfinite(float(r["loss_critic"])) for r in log)
     assert load_checkpoint(out["save_folder"])["learners"] is not None
+    with open(os.path.join(out["save_folder"], "config.json")) as f:  # the Ray defaults are written out too
+        config = json.load(f)
+    assert {k: config.get(k, "absent") for k in RAY_DEFAULTS} == {**RAY_DEFAULTS, **{
+        k: kw[k] for k in RAY_DEFAULTS if k in kw}}
 
 
 @pytest.mark.slow
@@ -537,7 +562,6 @@ def test_a_lost_batch_is_skipped_and_each_sampler_has_its_own_restart_budget(mon
 def test_an_actor_outlives_a_sigterm_that_the_driver_handles(cluster):
     """A job-wide SIGTERM killed the replay-buffer actor while the driver finished its iteration to checkpoint
     (BufferActorLostError, no checkpoint): the actors now leave SIGTERM to the driver, which ends them itself."""
-    import signal
     import time
 
     from gops_dsacd.trainer.ray_actors import BufferWorker
@@ -558,3 +582,75 @@ def test_an_actor_outlives_a_sigterm_that_the_driver_handles(cluster):
         time.sleep(0.2)
     else:
         pytest.fail(f"actor process {pid} still runs 30 s after ray.kill")
+
+
+def test_a_sampler_restarted_between_batches_is_counted_and_gets_the_weights_again(cluster):
+    """Ray restarted a sampler that died while idle; the driver, which thought it held the current weights, sent
+    none, and it sampled with its random initial networks until the next publish, its restart not counted."""
+    from gops_dsacd.trainer import ray_support
+    from gops_dsacd.trainer.ray_actors import registry_snapshot
+
+    kw = pendulum_kwargs("SAC", "/nonexistent")
+    env = create_env(**kw)
+    args = init_args(env, make_folder=False, **kw)
+    env.close()
+    samplers = ray_support.RemoteSamplers(args, {**RAY_DEFAULTS, "num_samplers": 1, "sampler_num_cpus": 0.5},
+                                          registry_snapshot(args))
+    try:
+        packed = pack_state(create_alg(**args).networks)
+        weights = (0, ray.put(packed))
+
+        def holds_learner_weights() -> bool:
+            held = ray.get(samplers.actors[0].__ray_call__.remote(lambda self: pack_state(self.networks)))
+            return all(np.array_equal(held[k], packed[k]) for k in packed)
+
+        samplers.launch(0, weights)
+        assert len(samplers.wait_until_idle()) == 1 and holds_learner_weights()
+
+        def pid() -> int | None:
+            try:
+                return ray.get(samplers.actors[0].__ray_call__.remote(lambda self: os.getpid()), timeout=30)
+            except ray.exceptions.RayActorError:  # unavailable until Ray has it back
+                return None
+
+        before = pid()
+        ray.kill(samplers.actors[0], no_restart=False)  # dies between two batches; Ray restarts it
+        for _ in range(240):
+            if pid() not in (None, before):  # the restarted process answers: the next batch goes to it
+                break
+            time.sleep(0.5)
+        delivered = []
+        with pytest.warns(UserWarning, match="sampler actor 0 died"):
+            for _ in range(200):  # the relaunch waits out the restart back-off
+                for i in samplers.idle():
+                    samplers.launch(i, weights)
+                delivered += samplers.collect(timeout=1.0)
+                if delivered:
+                    break
+                if not samplers.num_in_flight:
+                    time.sleep(0.1)
+        assert len(delivered) == 1 and samplers.restarts == 1 and holds_learner_weights()
+    finally:
+        samplers.close()
+
+
+def test_an_evaluator_that_cannot_restart_is_reported_lost_at_once(cluster):
+    """With sampler_max_restarts=0 a dead evaluator was called again for RESTART_TIMEOUT_S (2 minutes)."""
+    from gops_dsacd.trainer import ray_support
+    from gops_dsacd.trainer.ray_actors import ActorLostError, registry_snapshot
+
+    kw = pendulum_kwargs("SAC", "/nonexistent")
+    env = create_env(**kw)
+    args = init_args(env, make_folder=False, **kw)
+    env.close()
+    evaluator = ray_support.RemoteEvaluator(args, {**RAY_DEFAULTS, "sampler_max_restarts": 0},
+                                            registry_snapshot(args))
+    try:
+        evaluator.state_dict()
+        ray.kill(evaluator.actor, no_restart=True)
+        start = time.monotonic()
+        with pytest.raises(ActorLostError, match="the evaluator actor is unreachable"):
+            evaluator.state_dict()
+        assert time.monotonic() - start < 30
+    finally:
+        evaluator.close()

@@ -41,6 +41,11 @@ class ActorLostError(RuntimeError):
     """An actor the run cannot do without died; training stopped."""
 
 
+class SamplerWithoutWeightsError(RuntimeError):
+    """A sampler asked to act with the weights it holds has none: Ray restarted it between two batches (its own
+    initial networks are random). The driver counts the restart and sends the weights again."""
+
+
 class BufferActorLostError(ActorLostError):
     """A replay-buffer actor died: its transitions are gone, so training stops with the last checkpoint kept."""
 
@@ -205,11 +210,15 @@ class SamplerWorker:
         set_seed(stream_seed("sampler", seed))  # the policy's exploration noise: not the driver's stream
         self.sampler = create_sampler(**{**kwargs, "seed": seed})
         self.networks = _build_networks(kwargs)
+        self.holds_weights = False
 
     def sample(self, weights: Packed | None = None,
                random_action: bool = False) -> tuple[dict[str, Any], dict[str, Any]]:
         """One batch of sample_batch_size env steps, acting with `weights` when given (else the last ones)."""
+        if weights is None and not random_action and not self.holds_weights:
+            raise SamplerWithoutWeightsError(f"sampler actor {self.index} holds no learner weights (restarted)")
         _load_weights(self.networks, weights)
+        self.holds_weights = self.holds_weights or weights is not None
         batch, info = self.sampler.sample(None if random_action else self.networks, random_action=random_action)
         info = {**info, "index": self.index, "steps": len(batch["obs"]),
                 "finished_returns": self.sampler.pop_finished_returns()}

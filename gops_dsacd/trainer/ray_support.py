@@ -20,7 +20,8 @@ from ray.exceptions import ObjectLostError, RayActorError, RayTaskError
 
 from gops_dsacd.trainer.ray_actors import (ActorLostError, BufferActorLostError, BufferWorker, EvaluatorWorker,
                                            LearnerActorLostError, LearnerWorker, SamplerActorLostError,
-                                           SamplerWorker, average_updates, unpack_update)
+                                           SamplerWithoutWeightsError, SamplerWorker, average_updates,
+                                           unpack_update)
 from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
 
 RESTART_BACKOFF_S = 0.2  # wait before calling a restarting actor again
@@ -33,6 +34,10 @@ def init_ray(cfg: dict[str, Any]) -> bool:
     """Join the cluster at cfg["address"], or start a local one; True when this call started Ray (and the trainer
     should shut it down). An already initialised Ray (a test's or the user's) is used as it is."""
     if ray.is_initialized():
+        ignored = [f"{k}={cfg[k]!r}" for k in ("address", "ray_num_cpus") if cfg.get(k) not in (None, "local")]
+        if ignored:
+            warnings.warn(f"Ray is already initialised in this process: {', '.join(ignored)} not used (the running "
+                          "Ray is)")
         return False
     if starts_local_cluster(cfg):  # "local": never pick up a RAY_ADDRESS or a running `ray start` by accident
         ray.init(address="local", num_cpus=cfg["ray_num_cpus"], include_dashboard=False)
@@ -139,7 +144,7 @@ class RemoteSamplers:
             i, batch_ref = self.in_flight.pop(ref)
             try:
                 info = ray.get(ref)
-            except RayActorError as exc:
+            except (RayActorError, SamplerWithoutWeightsError) as exc:  # died in the task, or between two tasks
                 self._failed(i, exc)
                 continue
             self.broken_since[i] = None
@@ -176,8 +181,8 @@ class RemoteSamplers:
 
     def state_dict(self) -> dict[str, Any]:
         self.wait_until_idle()  # the caller routes nothing here: it drained the samplers before
-        states = [_get_retrying(lambda a=a: a.state_dict.remote(), f"sampler actor {i}", SamplerActorLostError)
-                  for i, a in enumerate(self.actors)]
+        states = [_get_retrying(lambda a=a: a.state_dict.remote(), f"sampler actor {i}", SamplerActorLostError,
+                                self.max_restarts > 0) for i, a in enumerate(self.actors)]
         return {"samplers": states, "total_steps": self.total_steps, "restarts": self.restarts,
                 "finished_returns": list(self.finished_returns)}  # ended since the last log row: the next one's
 
@@ -301,6 +306,7 @@ class RemoteEvaluator:
         cls = ray.remote(num_cpus=0, max_restarts=cfg["sampler_max_restarts"], max_task_retries=0,
                          max_concurrency=2)(EvaluatorWorker)
         self.actor = cls.remote(kwargs, registries)
+        self.restarts = cfg["sampler_max_restarts"] > 0
 
     def submit(self, weights_ref: Any, iteration: int, keep_rng: bool = False) -> dict[str, Any]:
         args = (weights_ref, iteration, keep_rng)
@@ -325,13 +331,15 @@ class RemoteEvaluator:
             raise
         except RayActorError:
             return _get_retrying(lambda: self.actor.evaluate.remote(*job["args"]), "the evaluator actor",
-                                 ActorLostError)
+                                 ActorLostError, self.restarts)
 
     def state_dict(self) -> dict[str, Any]:  # a restarting evaluator answers once it is back
-        return _get_retrying(lambda: self.actor.state_dict.remote(), "the evaluator actor", ActorLostError)
+        return _get_retrying(lambda: self.actor.state_dict.remote(), "the evaluator actor", ActorLostError,
+                             self.restarts)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        _get_retrying(lambda: self.actor.load_state_dict.remote(state), "the evaluator actor", ActorLostError)
+        _get_retrying(lambda: self.actor.load_state_dict.remote(state), "the evaluator actor", ActorLostError,
+                      self.restarts)
 
     def close(self) -> None:
         _kill([self.actor])
@@ -402,13 +410,14 @@ class LearnerGroup:
         _kill(self.actors)
 
 
-def _get_retrying(call: Callable[[], Any], what: str, error: type[Exception]) -> Any:
-    """ray.get(call()), calling again while the actor restarts, up to RESTART_TIMEOUT_S."""
+def _get_retrying(call: Callable[[], Any], what: str, error: type[Exception], restarts: bool = True) -> Any:
+    """ray.get(call()), calling again while the actor restarts, up to RESTART_TIMEOUT_S (not at all for an actor
+    that Ray does not restart, `restarts` False: waiting would only delay the error)."""
     deadline = time.monotonic() + RESTART_TIMEOUT_S
     while True:
         try:
             return ray.get(call())
         except RayActorError as exc:
-            if time.monotonic() > deadline:
+            if not restarts or time.monotonic() > deadline:
                 raise error(f"{what} is unreachable: {exc}") from exc
             time.sleep(RESTART_BACKOFF_S)
