@@ -16,6 +16,7 @@ import gops_dsacd.env.env_vehicle  # noqa: F401 - registers the gymnasium ids
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_state import get_env_state, set_env_state
 from gops_dsacd.env.env_vehicle import analysis
+from gops_dsacd.env.env_vehicle.geometry import wrap_angle
 from gops_dsacd.env.env_vehicle.meeting_common import OBS_NAMES, REWARD_TERMS
 from gops_dsacd.env.env_vehicle.veh_meeting_crossroad import STYLES, VehMeetingCrossroadEnv
 from gops_dsacd.env.env_vehicle.veh_meeting_static_obstacle import VehMeetingStaticObstacleEnv
@@ -272,6 +273,20 @@ def test_styles_reach_the_conflict_point_in_order():
     assert arrival["normal"] == pytest.approx(nominal, abs=0.3)
     assert arrival["aggressive"] < arrival["normal"] - 0.8
     assert arrival["conservative"] > arrival["normal"] + 3.0
+
+
+def test_a_conservative_car_brakes_to_yield_speed_and_no_lower_and_wrap_angle_keeps_angles_in_range():
+    """A full step of braking went below yield_speed (1.45 instead of 1.5 m/s without noise)."""
+    env = VehMeetingCrossroadEnv(accel_noise_std=0.0)
+    env.reset(seed=2, options={"style": "conservative", "arrival_offset": 0.0})
+    speeds = []
+    for _ in range(60):  # the ego brakes to a stop far before the crossing: the car stays yielding
+        *_, info = env.step(np.array([0.0, -3.0]))
+        speeds.append(info["sur_speed"])
+    assert min(speeds) == pytest.approx(env.yield_speed, abs=1e-12) and speeds[-1] == pytest.approx(env.yield_speed)
+    a = np.random.default_rng(0).uniform(-3.0, 3.0, 1000)
+    assert np.array_equal(wrap_angle(a), a) and wrap_angle(np.pi) == np.pi and wrap_angle(-np.pi) == np.pi
+    assert wrap_angle(3 * np.pi / 2) == pytest.approx(-np.pi / 2)
 
 
 def test_crossroad_keeping_speed_meets_normal_and_yielding_avoids_it():

@@ -83,8 +83,10 @@ def vehicle_hits_box(pose: np.ndarray, box: Sequence[float], margin: float = 0.0
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     """Wrap to (-pi, pi] (pi stays pi, -pi maps to pi)."""
-    out = np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
-    return np.where(out <= -np.pi, np.pi, out)  # np.mod can round up to 2 pi just above pi
+    a = np.asarray(a, dtype=np.float64)
+    out = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    out = np.where(out <= -np.pi, np.pi, out)  # np.mod can round up to 2 pi just above pi
+    return np.where((a > -np.pi) & (a <= np.pi), a, out)  # in range: unchanged (the formula moved it by 4e-16)
 
 
 def lateral_error_to_line(xy: np.ndarray, point: Sequence[float] = (0.0, 0.0), heading: float = 0.0) -> np.ndarray:

@@ -166,7 +166,8 @@ class VehMeetingCrossroadEnv(VehMeetingEnv):
             return self.aggressive_accel if approaching and v < self.aggressive_max_speed else 0.0
         if self.style == "conservative":
             if approaching and not self.ego_cleared():
-                return -self.conservative_decel if v > self.yield_speed else 0.0
+                # no lower than yield_speed: a full step of braking went up to decel * dt below it
+                return max(-self.conservative_decel, (self.yield_speed - v) / self.dt) if v > self.yield_speed else 0.0
             return self.resume_accel if v < self.sur_speed0 else 0.0
         return 0.0
 
