@@ -63,6 +63,8 @@ def main() -> None:
     ap.add_argument("--max-wait", type=int, default=10, help="minutes to wait for load <= 1.5")
     ap.add_argument("--repeats", type=int, default=500)
     args = ap.parse_args()
+    if args.repeats < 2:  # the quantiles need two
+        ap.error(f"--repeats {args.repeats}: allowed: an integer >= 2")
     torch.set_num_threads(args.threads)
     print(f"# {datetime.datetime.now().isoformat(timespec='seconds')}  {platform.node()}  {cpu_name()}  "
           f"{os.cpu_count()} cores  python {platform.python_version()}  torch {torch.__version__}  "

@@ -140,8 +140,8 @@ def matmul_throughput(m: int, k: int, n: int, a: argparse.Namespace, seconds: fl
     w = torch.randn(k, n, device=a.device, dtype=dtype)
     torch.mm(x, w)
     per_check = 10 if a.device == "cuda" else 1  # a GPU syncs per check: amortise that over 10 products
+    sync(a.device)  # before the clock: the untimed first product must not count
     count, t0 = 0, time.perf_counter()
-    sync(a.device)
     while time.perf_counter() - t0 < seconds:
         for _ in range(per_check):
             torch.mm(x, w)
@@ -286,6 +286,7 @@ def main(argv: Sequence[str] | None = None) -> str:
                 continue  # no diffusion chain to compile or to run in bfloat16
             torch.manual_seed(0)
             alg = algs[name + suffix] = create_alg(**alg_kwargs(name, a, compiled, policy_dtype))
+            sync(a.device)  # create_alg's queued GPU work is not an update's
             t0 = time.perf_counter()
             for iteration in (0, 1):
                 alg.local_update(batches[iteration], iteration)

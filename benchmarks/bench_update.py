@@ -45,6 +45,9 @@ def alg_kwargs(name: str, obs_dim: int, act_dim: int, device: str) -> dict[str, 
     if name in DIFFUSION_POLICY_ALGS:  # their policy is a DiffusionNet: the spec's mish body, T = 20
         net["policy_hidden_activation"] = "mish"
         del net["policy_output_activation"]
+        # the mixture entropy at update 0 only (in the warm-up): at its default 10 000 it fell silently inside a
+        # timed repeat of a long enough call; it is timed on its own (bench_gmm_entropy.py)
+        net["delay_alpha_update"] = 10 ** 9
     return dict(algorithm=name, obsv_dim=obs_dim, action_dim=act_dim, action_type="continu",
                 action_high_limit=[1.0] * act_dim, action_low_limit=[-1.0] * act_dim, enable_cuda=device == "cuda",
                 value_learning_rate=1e-4, policy_learning_rate=1e-4, alpha_learning_rate=3e-4, **net)

@@ -6,7 +6,7 @@
 #
 #   here, once:   bash benchmarks/device_check.sh prepare       wheels into a fresh .whl/ (git-ignored through
 #                                                                the repository's info/exclude), about 14 MB
-#   there:        device run, command "bash benchmarks/device_check.sh run", carry [".whl"], timeout_s 570
+#   there:        device run, command "bash benchmarks/device_check.sh run", carry [".whl"], timeout_s 590
 #   dry run here: bash benchmarks/device_check.sh dry            the same steps on the CPU at tiny sizes, with the
 #                                                                 local .venv or $PYTHON, into $OUT and $WORK
 #                                                                 (checks the script, measures nothing; ~4 minutes)
@@ -42,9 +42,10 @@ run)
         .whl/*.whl || { echo "device_check: wheel install failed (run 'prepare' here first)"; exit 1; }
     export PYTHONPATH="$here:/tmp/site"
     py=python3 device=cuda work=/tmp/device_check
-    iters=20 repeats=3 learn_iters=1000 quick="" learn_extra=""
+    iters=20 repeats=3 learn_iters=1000 quick="" learn_extra="--compile"
     counts="--iterations 50 --warmup 10 --repeats 3 --sampler-steps 1000"
-    t_eager=40 t_bench=130 t_small=45 t_gmm=45 t_learn=170 ;;  # 520 s of steps (+10 s each to stop): timeout_s 580
+    # 7 steps (train and resume take t_small each): 490 s, + 10 s each to stop, + the install: timeout_s 590
+    t_eager=40 t_bench=120 t_small=45 t_gmm=45 t_learn=150 ;;
 dry)
     OUT=${OUT:-/tmp/device_check_out}
     export PYTHONPATH="$here"
@@ -111,6 +112,7 @@ step "learning" "$t_learn" "$py" benchmarks/learning.py --mode gpu --device "$de
     --algorithms DSACT,DSACD --tasks hopper --seeds 0 --iterations "$learn_iters" --out "$learn_out" \
     > "$OUT/learning.log" 2>&1
 tail -5 "$OUT/learning.log"
-[ -f "$learn_out/curves_hopper.png" ] && cp "$learn_out/curves_hopper.png" "$OUT/"
+curve="$learn_out/curves_hopper_${learn_iters}it.png"
+[ -f "$curve" ] && cp "$curve" "$OUT/curves_hopper.png"
 ls -la "$OUT"
 exit $status

@@ -12,20 +12,20 @@ mode's overrides (budget, network sizes, chain length, warm-up), and trains with
   learning_summary.csv / .md     per task, algorithm, budget and settings: mean and std over seeds of that metric
                                  (the paper's Table: "the mean of the highest return values observed in the final
                                  10 % of iteration steps per run"), mean value bias, and the paper's number
-  curves_<task>.png              evaluation return against iterations, mean over seeds with min-max band: every run
-                                 of the tables at this call's budget, earlier calls' included
+  curves_<task>_<N>it.png        evaluation return against iterations, mean over seeds with min-max band: every run
+                                 of the tables at this call's budget N, earlier calls' included
 
 Modes (every number is also a command-line key):
   cpu: 64 x 64 networks, T = 10 for both chains, 4 envs x 1 step and one update of batch 128 per iteration,
        --iterations 3000 by default, 1 000 warm-up samples, alpha every 250 updates, evaluation every
        iterations / 20 with 3 episodes. Sized for this 2-core CPU (see docs/results.md for the time it took).
   gpu: the scripts' own networks (3 x 256, 3 x 512 for Humanoid; T = 20), 4 envs x 5 steps and one update of
-       batch 256 per iteration, compiled diffusion chains (--no-compile to switch off; cpu mode: off, --compile to
-       switch on),
-       --iterations 30000 by default, meant for one H100; run with --device cuda. Not measured (no GPU was lent to
-       this task): 30 000 updates at an estimated 20 ms are 10 minutes per DSAC-D run, and acting (eager batch-4
-       chains, 5 per iteration), evaluations and the first compilation come on top, so a run likely takes longer,
-       and the default grid is 24 runs.
+       batch 256 per iteration, eager chains (--compile for compiled ones: minutes of compiling per algorithm),
+       --iterations 5000 and a grid of Hopper x DSACD, DACER, DSACT, SAC x seed 0 by default, sized for about 10
+       minutes on one H100; run with --device cuda. The size is an estimate, not a measurement (no GPU was lent to
+       this project's sessions): 5 000 updates at an estimated 20 ms are under 2 minutes per DSAC-D run, with
+       acting (batch-4 chains, 5 per iteration) and 20 evaluations of 5 episodes on top. Give --tasks, --seeds,
+       --algorithms and --iterations for a larger grid.
 A second call with the same --out continues the first: finished runs are reused (with the wall time of the call
 that trained them), interrupted ones resume from their checkpoints, and the tables keep the rows of earlier calls
 for other runs (calls side by side, one per task, merge theirs under a lock; learning_commands.txt lists the
@@ -74,9 +74,9 @@ MODES: dict[str, dict[str, Any]] = {
     "cpu": dict(iterations=3000, hidden=[64, 64], steps=10, vector_env_num=4, sample_batch_size=4,
                 replay_batch_size=128, buffer_warm_size=1000, delay_alpha_update=250, num_eval_episode=3,
                 compile=False),
-    "gpu": dict(iterations=30000, hidden=None, steps=20, vector_env_num=4, sample_batch_size=20,
+    "gpu": dict(iterations=5000, hidden=None, steps=20, vector_env_num=4, sample_batch_size=20,
                 replay_batch_size=256, buffer_warm_size=10000, delay_alpha_update=2000, num_eval_episode=5,
-                compile=True),
+                compile=False),
 }  # compile: compiled diffusion chains (docs/benchmarks.md), worth their minutes of compiling only on long runs
 
 
@@ -249,10 +249,13 @@ GROUP_KEY = ("task", "algorithm", "iterations", "settings")  # runs averaged tog
 
 
 def settings_label(a: argparse.Namespace) -> str:
-    """What, besides the budget, sets a run's numbers: the mode and the --set overrides. Runs of one algorithm and
-    task with other settings (earlier calls into the same --out) form their own rows in the summary."""
+    """What, besides the budget, sets a run's numbers: the mode, the device, compiled chains and the --set
+    overrides. Runs of one algorithm and task with other settings (earlier calls into the same --out) form their own
+    rows in the summary."""
     overrides = getattr(a, "overrides", {})
-    return "; ".join([f"{a.mode} mode"] + [f"{k}={overrides[k]!r}" for k in sorted(overrides)])
+    compiled = MODES[a.mode]["compile"] if a.compile is None else a.compile
+    return "; ".join([f"{a.mode} mode"] + ([f"device {a.device}"] if a.device != "cpu" else [])
+                     + (["compiled chains"] if compiled else []) + [f"{k}={overrides[k]!r}" for k in sorted(overrides)])
 
 
 @contextlib.contextmanager
@@ -300,10 +303,14 @@ def merged_rows(out: str, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     with open(path) as f:
         earlier = list(csv.DictReader(f))
     wall = {tuple(r[k] for k in RUN_KEY): r["wall_s"] for r in earlier}
-    for r in rows:  # a run this call reused keeps the wall time of the call that trained it
-        trained = wall.get(tuple(str(r[k]) for k in RUN_KEY), "")
+    compiled = {tuple(r[k] for k in RUN_KEY): r.get("compiled", "") for r in earlier}
+    for r in rows:  # a run this call reused keeps the wall time and compile status of the call that trained it
+        key = tuple(str(r[k]) for k in RUN_KEY)
+        trained = wall.get(key, "")
         if r["wall_s"] == "" and trained != "":
             r["wall_s"] = float(trained)
+        if r["compiled"] == "n/a (reused)" and compiled.get(key, "") not in ("", "n/a (reused)"):
+            r["compiled"] = compiled[key]
     old = [r for r in earlier if tuple(r[k] for k in RUN_KEY) not in mine]
     for r in old:  # back to numbers, as this call's rows
         r["settings"] = r.get("settings") or ""  # "": a row written before the column existed
@@ -361,7 +368,7 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
                 label = r["algorithm"] + (f" ({r['settings'] or 'settings not recorded'})" if several else "")
                 files.setdefault(label, []).append(
                     os.path.join(a.out, "runs", task, f"{r['algorithm']}_seed{r['seed']}", "evaluation.csv"))
-            curves(list(files.items()), os.path.join(a.out, f"curves_{task}.png"),
+            curves(list(files.items()), os.path.join(a.out, f"curves_{task}_{a.iterations}it.png"),
                    f"{task}, {a.iterations} iterations, {len({r['seed'] for r in runs})} seed(s)")
     return summary
 
@@ -370,14 +377,14 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--mode", choices=tuple(MODES), default="cpu")
     p.add_argument("--algorithms", default="DSACD,DACER,DSACT,SAC")
-    p.add_argument("--tasks", default="inverteddoublependulum,hopper")
-    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--tasks", default=None, help="default: inverteddoublependulum,hopper (gpu mode: hopper)")
+    p.add_argument("--seeds", default=None, help="default: 0,1,2 (gpu mode: 0)")
     p.add_argument("--iterations", type=positive_int, default=None,
                    help="update budget per run (default: the mode's)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--threads", type=positive_int, default=1)
     p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
-                   help="compiled diffusion chains (default: off in cpu mode, on in gpu mode)")
+                   help="compiled diffusion chains (default: off)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key in every run, after the mode's (repeatable; an ablation: "
                         "--set value_mean_head_target=sample); parsed and checked like the train scripts' flags")
@@ -390,6 +397,10 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         p.error(str(e))
     if a.iterations is None:
         a.iterations = MODES[a.mode]["iterations"]
+    if a.tasks is None:  # the gpu mode's grid fits about 10 minutes on one H100 (an estimate)
+        a.tasks = "hopper" if a.mode == "gpu" else "inverteddoublependulum,hopper"
+    if a.seeds is None:
+        a.seeds = "0" if a.mode == "gpu" else "0,1,2"
     if a.mode == "gpu" and a.device == "cpu":
         print("learning.py: --mode gpu sizes the runs for a GPU but --device is cpu: add --device cuda to train on "
               "the GPU", file=sys.stderr)

@@ -81,7 +81,8 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     summary = _load("learning").main(["--algorithms", "SAC,DSACD", "--tasks", "inverteddoublependulum",
                                       "--seeds", "0", "--iterations", "30", "--out", str(tmp_path)])
     assert [(r["algorithm"], r["seeds"], r["paper_1.5M"]) for r in summary] == [("SAC", 1, 9360), ("DSACD", 1, 9360)]
-    assert (tmp_path / "learning_runs.csv").is_file() and (tmp_path / "curves_inverteddoublependulum.png").is_file()
+    assert (tmp_path / "learning_runs.csv").is_file()
+    assert (tmp_path / "curves_inverteddoublependulum_30it.png").is_file()  # the budget in the name: not overwritten
     assert "not the paper's 1.5 M" in (tmp_path / "learning_summary.md").read_text()
     assert [r["compiled"] for r in summary] == ["off", "off"]
     # the same call again continues the benchmark: the finished SAC run is reused, the DSAC-D one (cut back to its
@@ -98,6 +99,7 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     with open(tmp_path / "learning_runs.csv") as f:
         runs = {r["algorithm"]: r for r in csv.DictReader(f)}
     assert runs["SAC"]["run"] == "reused" and runs["DSACD"]["run"] == "resumed" and len(again) == 2
+    assert runs["SAC"]["compiled"] == "off"  # the call that trained it said so; "n/a (reused)" lost that
     assert (dsacd / "checkpoint").is_dir()
     shutil.rmtree(dsacd / "checkpoint")  # a run stopped before its first checkpoint is started again
     _cut_evaluations(dsacd, int(rows[0]["iteration"]))
@@ -280,3 +282,15 @@ def test_the_entropy_of_clipped_noise_at_the_bound_never_reaches_the_1d_target()
     rows = _load("clipped_noise_entropy").main(["--dims", "1", "--means", "1.0", "--stds", "0.1", "1", "3"])
     h = [rows[0][f"H_{s}"] for s in ("0.1", "1", "3")]
     assert max(h) < -0.9 - 0.3 and h[1] > h[0] + 0.5 and h[1] > h[2] + 0.5, h
+
+
+def test_the_learning_benchmark_s_gpu_mode_defaults_to_a_grid_sized_for_ten_minutes_and_labels_its_settings():
+    """The gpu mode's defaults were 30 000 iterations on a 24-run grid (hours, against a 10-minute requirement), and
+    rows of a CUDA or compiled call were averaged with eager CPU rows of the same --out."""
+    learning = _load("learning")
+    a = learning.parse(["--mode", "gpu", "--out", "/nonexistent"])
+    assert (a.tasks, a.seeds, a.iterations, a.algorithms) == ("hopper", "0", 5000, "DSACD,DACER,DSACT,SAC")
+    assert learning.MODES["gpu"]["compile"] is False and learning.settings_label(a) == "gpu mode"
+    b = learning.parse(["--out", "/nonexistent", "--compile"])
+    assert (b.tasks, b.seeds, b.iterations) == ("inverteddoublependulum,hopper", "0,1,2", 3000)
+    assert learning.settings_label(b) == "cpu mode; compiled chains"
