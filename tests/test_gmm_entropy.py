@@ -264,7 +264,7 @@ def test_bad_fit_arguments_are_named():
     """reg_covar 0 failed with "0.0 cannot be raised to a negative power", max_iter 0 gave a lower bound of -inf,
     mc_samples 0 a NaN entropy, and 0-dimensional actions an entropy of about 0."""
     x = torch.randn(2, 30, 2)
-    for kwargs, match in (({"reg_covar": 0.0}, "reg_covar=0.0; allowed: a number > 0"),
+    for kwargs, match in (({"reg_covar": 0.0}, "reg_covar=0.0; allowed: a finite number > 0"),
                           ({"max_iter": 0}, "max_iter=0; allowed: an integer >= 1"),
                           ({"n_init": 0}, "n_init=0"), ({"kmeans_iter": -1}, "kmeans_iter=-1"),
                           ({"method": "monte_carlo", "mc_samples": 0}, "mc_samples=0; allowed"),
@@ -273,3 +273,25 @@ def test_bad_fit_arguments_are_named():
             gmm_entropy(x, **{"n_components": 2, **kwargs})
     with pytest.raises(ValueError, match="actions of dimension 0"):
         gmm_entropy(torch.randn(2, 30, 0), 2)
+
+
+def test_huge_values_bad_argument_types_and_an_empty_regulator_batch_are_named():
+    """1e19 failed in torch.multinomial (k-means++) or returned NaN (random start); reg_covar=inf returned NaN;
+    n_components=3.0 and a numpy array failed deep inside; the regulator's mean over no states made log alpha NaN."""
+    x = torch.randn(4, 50, 3, generator=torch.Generator().manual_seed(0))
+    for kwargs in ({}, {"init": "random"}):
+        with pytest.raises(ValueError, match="actions lie up to 3.*e\\+19 from their state's mean; allowed: below"):
+            gmm_entropy(x * 1e19, **kwargs)
+    with pytest.raises(ValueError, match="reg_covar=inf; allowed: a finite number > 0"):
+        gmm_entropy(x, reg_covar=math.inf)
+    for key in ("n_components", "max_iter"):
+        with pytest.raises(TypeError, match=f"{key}=3.0; allowed: an integer"):
+            gmm_entropy(x, **{key: 3.0})
+    with pytest.raises(TypeError, match="actions must be a torch.Tensor.*got ndarray"):
+        gmm_entropy(x.numpy())
+    assert torch.equal(gmm_entropy(x, n_components=np.int64(2)), gmm_entropy(x, n_components=2))
+    from gops_dsacd.algorithm.entropy_regulator import EntropyRegulator
+
+    regulator = EntropyRegulator({"action_dim": 3})
+    with pytest.raises(ValueError, match="obs holds no states"):
+        regulator.estimate_entropy(None, torch.zeros(0, 5), torch.tensor(1.0))

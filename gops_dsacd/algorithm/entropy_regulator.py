@@ -47,6 +47,8 @@ class EntropyRegulator:
     @torch.no_grad()
     def estimate_entropy(self, policy: torch.nn.Module, obs: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
         """H_hat: the mean over states of the mixture entropy of the policy's noisy actions."""
+        if obs.shape[0] == 0:  # the mean over no states is NaN, and one Adam step makes log alpha NaN
+            raise ValueError("estimate_entropy: obs holds no states; allowed: a batch of at least one")
         actions = policy.sample(obs, n=self.num_samples)  # [B, N, d], one chain at batch B * N
         if actions.dim() == 2:  # num_samples == 1 returns [B, d]
             actions = actions.unsqueeze(1)

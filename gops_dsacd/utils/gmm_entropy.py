@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
+import numbers
 from typing import Iterator, NamedTuple, Optional
 
 import torch
@@ -36,6 +37,12 @@ class GMMParams(NamedTuple):
 
 def _check(actions: Tensor, n_components: int, max_iter: int = 1, reg_covar: float = 1.0,
            n_init: int = 1, kmeans_iter: int = 0) -> None:
+    if not isinstance(actions, torch.Tensor):
+        raise TypeError(f"actions must be a torch.Tensor [batch, n_samples, dim], got {type(actions).__name__}")
+    for name, value in (("n_components", n_components), ("max_iter", max_iter), ("n_init", n_init),
+                        ("kmeans_iter", kmeans_iter)):  # 3.0 failed deep inside ('cannot be interpreted as an int')
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise TypeError(f"{name}={value!r}; allowed: an integer")
     if actions.dim() != 3:
         raise ValueError(f"actions must be [batch, n_samples, dim], got shape {tuple(actions.shape)}")
     b, n, d = actions.shape
@@ -44,7 +51,7 @@ def _check(actions: Tensor, n_components: int, max_iter: int = 1, reg_covar: flo
     # reg_covar 0 failed with '0.0 cannot be raised to a negative power'; max_iter 0 returned a lower bound of -inf
     for name, value, ok, allowed in (("n_components", n_components, n_components >= 1, "an integer >= 1"),
                                      ("max_iter", max_iter, max_iter >= 1, "an integer >= 1"),
-                                     ("reg_covar", reg_covar, reg_covar > 0, "a number > 0"),
+                                     ("reg_covar", reg_covar, 0 < reg_covar < math.inf, "a finite number > 0"),
                                      ("n_init", n_init, n_init >= 1, "an integer >= 1"),
                                      ("kmeans_iter", kmeans_iter, kmeans_iter >= 0, "an integer >= 0")):
         if not ok:
@@ -55,6 +62,7 @@ def _check(actions: Tensor, n_components: int, max_iter: int = 1, reg_covar: flo
     bad = int((~torch.isfinite(actions)).flatten(1).any(1).sum())
     if bad:
         raise ValueError(f"actions contain NaN or inf values in {bad} of {b} states")
+
 
 
 def _nearest(dist: Tensor) -> Tensor:
@@ -249,6 +257,10 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
     shift = actions.detach().mean(1, keepdim=True, dtype=f64)
     wide = torch.promote_types(actions.dtype, torch.float32)
     x32 = (actions.detach().to(wide) - shift.to(wide)).float()
+    spread = float(x32.abs().amax()) if x32.numel() else 0.0
+    if not spread < 1e15:  # squared distances overflow float32: k-means++ failed in torch.multinomial, random: NaN
+        raise ValueError(f"actions lie up to {spread:.3g} from their state's mean; allowed: below 1e15 (their "
+                         "squared distances overflow float32)")
     if n_init > 1:
         x32 = x32.repeat(n_init, 1, 1)
     gen = generator if generator is not None else torch.Generator(device=dev).manual_seed(0)
