@@ -357,6 +357,16 @@ def test_a_saved_config_json_starts_a_new_run(tmp_path, small_kwargs):
     assert not (tmp_path / "wrong").exists()
 
 
+def test_half_a_network_pair_that_names_no_network_names_its_keys():
+    """DSACD with value_func_type='MLP' alone completes to MLP/DiffusionValueNet, which does not exist: the error
+    named no config key."""
+    from gops_dsacd.create_pkg.create_alg import create_alg as build_alg
+
+    with pytest.raises(UnknownNameError, match="unknown apprfunc value_func_type/value_func_name='MLP/DiffusionVal"):
+        build_alg(algorithm="DSACD", obsv_dim=3, action_dim=1, action_type="continu", action_high_limit=[1.0],
+                  action_low_limit=[-1.0], value_func_type="MLP")
+
+
 @pytest.mark.parametrize("algorithm,over,needle", [
     ("TD3", dict(policy_func_name="StochaPolicy"), "TD3 takes as policy_func_type/policy_func_name a deterministic"),
     ("SAC", dict(policy_act_distribution="DiracDistribution"), "needs policy_act_distribution in TanhGauss"),
@@ -366,7 +376,11 @@ def test_a_saved_config_json_starts_a_new_run(tmp_path, small_kwargs):
     ("SAC", dict(value_func_type="DIFFUSION", value_func_name="DiffusionValueNet"), "a diffusion value network"),
     ("DACER", dict(value_func_name="ActionValue"), "DACER takes as value_func_type/value_func_name a Gaussian"),
     ("TD3", dict(value_func_name="ActionValueDistri", policy_func_name="StochaPolicy"),  # both, a line each
-     r"TD3 takes as value_func_type/value_func_name .*\nTD3 takes as policy_func_type/policy_func_name")])
+     r"TD3 takes as value_func_type/value_func_name .*\nTD3 takes as policy_func_type/policy_func_name"),
+    # the alternatives offered must be ones that work: SAC offered the diffusion policy it had just refused, DACER
+    # offered DSACT for a deterministic policy
+    ("SAC", dict(policy_func_name="DetermPolicy"), r"a Gaussian policy \(MLP/StochaPolicy\); got 'MLP/DetermPolicy'"),
+    ("DACER", dict(policy_func_type="MLP", policy_func_name="DetermPolicy"), "for a deterministic policy use TD3$")])
 def test_networks_an_algorithm_cannot_read_are_refused_before_the_run(small_kwargs, algorithm, over, needle):
     # these used to crash after the first evaluation with a shape error, or (a DVN in SAC) train silently
     kw = small_kwargs(algorithm, **over)
@@ -713,6 +727,45 @@ def test_plugins_are_imported_before_the_checks_and_when_a_run_is_rebuilt(tmp_pa
         validate_config({**kw, "plugins": ["no_such_plugin_xyz"]})
     with pytest.raises(ConfigError, match=r"'plugins' has value 'test_plugin_mod_abc'; allowed: a list"):
         validate_config({**kw, "plugins": "test_plugin_mod_abc"})
+
+
+def test_a_plugin_s_own_error_keeps_its_traceback_and_a_one_line_error_says_where_in_user_code(tmp_path, monkeypatch,
+                                                                                                 capsys):
+    """A ValueError raised by a plugin at import (or by its env's step) was shrunk to one line by the scripts, with
+    no file or line of the plugin."""
+    from gops_dsacd.create_pkg.registry import ModuleImportError, Registry
+    from gops_dsacd.train import main
+
+    (tmp_path / "plugin_that_raises_xyz.py").write_text("SETTING = int('not-a-number')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(ModuleImportError, match="plugin module 'plugin_that_raises_xyz' failed to import "
+                                                r"\(ValueError: invalid literal") as e:
+        parse_args({"algorithm": "SAC", "env_id": "gym_pendulum"}, ["--plugins", "[plugin_that_raises_xyz]"])
+    assert isinstance(e.value.__cause__, ValueError)  # the traceback reaches the plugin's line
+    registry = Registry("thing", "thing_name")
+    registry.register("lazy", "plugin_that_raises_xyz:SETTING")
+    with pytest.raises(ModuleImportError, match="thing 'lazy': its module 'plugin_that_raises_xyz' failed"):
+        registry.get("lazy")
+    (tmp_path / "plugin_env_that_raises_xyz.py").write_text(
+        "import gymnasium as gym, numpy as np\n"
+        "from gops_dsacd.create_pkg.create_env import register\n"
+        "class Env(gym.Env):\n"
+        "    observation_space = gym.spaces.Box(-1, 1, (3,), np.float32)\n"
+        "    action_space = gym.spaces.Box(-1, 1, (1,), np.float32)\n"
+        "    def reset(self, *, seed=None, options=None):\n"
+        "        return np.zeros(3, np.float32), {}\n"
+        "    def step(self, action):\n"
+        "        return np.zeros(1).reshape(7, 3), 0.0, False, False, {}\n"
+        "register('plugin_env_that_raises_xyz', lambda max_episode_steps=None, render_mode=None: Env(),\n"
+        "         overwrite=True)\n")
+    with pytest.raises(SystemExit) as stop:
+        main({"algorithm": "SAC", "env_id": "plugin_env_that_raises_xyz", "plugins": ["plugin_env_that_raises_xyz"],
+              "save_folder": str(tmp_path / "run")}, [])
+    assert str(stop.value).startswith("error: cannot reshape array of size 1 into shape (7,3) (raised in ")
+    assert str(stop.value).endswith(f"plugin_env_that_raises_xyz.py:9)") and not (tmp_path / "run").exists()
+    with pytest.raises(SystemExit, match=r"^config error: config key 'gamma' has value 3; allowed: a number in "
+                                         r"\(0, 1\]$"):  # the package's own checks: no location
+        main({"algorithm": "SAC", "env_id": "gym_pendulum", "gamma": 3}, [])
 
 
 def test_a_key_that_a_plugin_registers_can_be_set_on_the_command_line(tmp_path, monkeypatch):

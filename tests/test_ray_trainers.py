@@ -654,3 +654,23 @@ def test_an_evaluator_that_cannot_restart_is_reported_lost_at_once(cluster):
         assert time.monotonic() - start < 30
     finally:
         evaluator.close()
+
+
+def test_an_actor_process_imports_the_run_s_plugins(tmp_path, monkeypatch):
+    """The registry snapshot ships only the names the kwargs hold: a plugin algorithm's own default network was
+    unknown in the actors (UnknownNameError 'MLP/...'), whose processes did not import the run's plugins."""
+    from gops_dsacd.create_pkg.create_apprfunc import APPRFUNC_REGISTRY
+    from gops_dsacd.trainer.ray_actors import _setup_process
+
+    (tmp_path / "plugin_net_for_actors_xyz.py").write_text(
+        "from gops_dsacd.create_pkg.create_apprfunc import register\n"
+        "register('MLP', 'PluginNetForActorsXyz', 'gops_dsacd.apprfunc.mlp:ActionValue', overwrite=True)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    threads, sigterm = torch.get_num_threads(), signal.getsignal(signal.SIGTERM)
+    try:
+        _setup_process(None, threads, ["plugin_net_for_actors_xyz"])  # as a fresh actor process does
+        assert "MLP/PluginNetForActorsXyz" in APPRFUNC_REGISTRY
+    finally:
+        APPRFUNC_REGISTRY._entries.pop("MLP/PluginNetForActorsXyz", None)
+        sys.modules.pop("plugin_net_for_actors_xyz", None)
+        signal.signal(signal.SIGTERM, sigterm)  # _setup_process leaves SIGTERM to an actor's driver

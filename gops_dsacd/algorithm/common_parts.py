@@ -187,7 +187,9 @@ def require_networks(algorithm: str, kwargs: dict[str, Any], value: tuple[str, .
 
 def network_class(kwargs: dict[str, Any], net: str) -> type:
     """The class configured as `net` ("value" or "policy"), read off the registry without building it."""
-    cls, _ = APPRFUNC_REGISTRY.get(f"{kwargs[net + '_func_type']}/{kwargs[net + '_func_name']}")
+    name = f"{kwargs[net + '_func_type']}/{kwargs[net + '_func_name']}"
+    APPRFUNC_REGISTRY.check(name, key_name=f"{net}_func_type/{net}_func_name")  # half a pair given: name the keys
+    cls, _ = APPRFUNC_REGISTRY.get(name)
     return cls
 
 

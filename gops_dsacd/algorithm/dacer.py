@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from gops_dsacd.algorithm.common_parts import policy_has_log_prob
+from gops_dsacd.algorithm.common_parts import network_role, policy_has_log_prob
 from gops_dsacd.algorithm.dsact import DSACT
 
 DACER_DEFAULTS: dict[str, Any] = {
@@ -36,7 +36,9 @@ class DACER(DSACT):
     def __init__(self, **kwargs: Any) -> None:
         kwargs = {**DACER_DEFAULTS, **kwargs}
         if policy_has_log_prob(kwargs):
+            deterministic = network_role(kwargs, "policy") == "deterministic_policy"
             raise ValueError(f"DACER needs a policy without a log-density (policy_func_type='DIFFUSION', "
                              f"policy_func_name='DiffusionNet'), got {kwargs['policy_func_type']}/"
-                             f"{kwargs['policy_func_name']}; for a Gaussian policy use DSACT")
+                             f"{kwargs['policy_func_name']}; for "
+                             + ("a deterministic policy use TD3" if deterministic else "a Gaussian policy use DSACT"))
         super().__init__(**kwargs)

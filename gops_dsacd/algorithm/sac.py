@@ -34,7 +34,8 @@ class SAC(DelayedActorCriticAlgorithm):
             raise ValueError(f"SAC needs log pi(a|s) in its target and actor loss, and policy "
                              f"{kwargs['policy_func_type']}/{kwargs['policy_func_name']} has no log-density; "
                              f"use DACER or DSACT (entropy from a Gaussian mixture) or TD3 with this policy")
-        require_networks("SAC", kwargs, value=("scalar_q",), policy=("stochastic_policy", "diffusion_policy"))
+        # a diffusion policy was refused just above (no log pi): the message must not offer it
+        require_networks("SAC", kwargs, value=("scalar_q",), policy=("stochastic_policy",))
         if kwargs.get("next_action_policy", "online") != "online":
             raise ValueError(f"SAC has no target policy: next_action_policy must be 'online', "
                              f"got {kwargs['next_action_policy']!r}")

@@ -19,6 +19,11 @@ class UnknownNameError(ValueError):
     """A name that is not in a registry; the message lists the known names."""
 
 
+class ModuleImportError(ImportError):
+    """A registered or plugin module raised while it was imported: its own error is the cause. An ImportError, so
+    that the scripts show its traceback (they shrink ValueErrors, the config checks' errors, to one line)."""
+
+
 class Registry:
     def __init__(self, kind: str, key_name: str) -> None:
         self.kind = kind  # "algorithm", "env", ... used in messages
@@ -77,6 +82,9 @@ class Registry:
                     raise  # a module the registered one imports is missing: its own error says which
                 raise ModuleNotFoundError(f"{self.kind} {name!r} is registered as {entry!r}, but there is no module "
                                           f"{exc.name!r}", name=exc.name) from exc
+            except Exception as exc:  # noqa: BLE001 - a bug in the module: an ImportError keeps its traceback
+                raise ModuleImportError(f"{self.kind} {name!r}: its module {module_name!r} failed to import "
+                                        f"({type(exc).__name__}: {exc})") from exc  # (a ValueError was shrunk to a line)
             try:
                 entry = getattr(module, attr)
             except AttributeError as exc:

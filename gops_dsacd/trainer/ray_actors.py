@@ -104,7 +104,12 @@ def restore_registries(snapshot: dict[str, dict[str, Any]] | None) -> None:
         registries[kind].restore(entries)
 
 
-def _setup_process(registries: dict[str, dict[str, Any]] | None, num_threads: int) -> None:
+def _setup_process(registries: dict[str, dict[str, Any]] | None, num_threads: int, plugins: Any = None) -> None:
+    # the run's plugins first, as in every new process (their config keys, and names that the snapshot of the
+    # names in the kwargs misses: a plugin algorithm's own default network), then the shipped entries over them
+    from gops_dsacd.utils.config import import_plugins
+
+    import_plugins(plugins)
     restore_registries(registries)
     torch.set_num_threads(max(1, num_threads))  # small networks: more threads than reserved CPUs only contend
     # A SIGTERM sent to every process of the job (`pkill`, a scheduler that signals each process) ended the actors
@@ -202,7 +207,7 @@ class SamplerWorker:
                  num_threads: int = 1):
         from gops_dsacd.create_pkg.create_sampler import create_sampler
 
-        _setup_process(registries, num_threads)
+        _setup_process(registries, num_threads, kwargs.get("plugins"))
         self.index = index
         seed = kwargs["seed"] + index * SAMPLER_SEED_STRIDE
         if _actor_restarted():  # a restarted sampler must not replay the transitions it gave before
@@ -239,7 +244,7 @@ class BufferWorker:
     def __init__(self, kwargs: dict[str, Any], index: int, registries: dict[str, dict[str, Any]] | None = None):
         from gops_dsacd.create_pkg.create_buffer import create_buffer
 
-        _setup_process(registries, 1)
+        _setup_process(registries, 1, kwargs.get("plugins"))
         self.buffer = create_buffer(**{**kwargs, "seed": kwargs["seed"] + index})
 
     def add_batch(self, batch: dict[str, Any]) -> int:
@@ -273,7 +278,7 @@ class EvaluatorWorker:
         from gops_dsacd.create_pkg.create_evaluator import create_evaluator
         from gops_dsacd.trainer.evaluator.evaluator import takes_stop
 
-        _setup_process(registries, num_threads)
+        _setup_process(registries, num_threads, kwargs.get("plugins"))
         # a diffusion policy's chain draws noise even when acting deterministically; its own stream, not the driver's
         set_seed(stream_seed("evaluator", kwargs["seed"]))
         self.evaluator = create_evaluator(**kwargs)
@@ -317,7 +322,7 @@ class LearnerWorker:
                  num_threads: int = 1):
         from gops_dsacd.create_pkg.create_alg import create_alg
 
-        _setup_process(registries, num_threads)
+        _setup_process(registries, num_threads, kwargs.get("plugins"))
         set_seed(stream_seed(f"learner{index}", kwargs["seed"]))
         self.alg = create_alg(**kwargs)
 

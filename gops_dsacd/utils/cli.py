@@ -318,10 +318,27 @@ def env_seed(text: str) -> int:
     return _int_in(text, 0, 2 ** 32, "an integer from 0 to 2**32 - 1")
 
 
+def user_code_location(exc: BaseException) -> str:
+    """" (raised in FILE:LINE)" for the innermost frame of the traceback in the user's own code (a plugin's env or
+    algorithm: neither this package, nor an installed library, nor Python's), else "": the one-line errors of the
+    scripts then still say where a plugin's error came from."""
+    import sysconfig
+    import traceback
+
+    package = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    repository = os.path.dirname(package)  # its scripts: example_run's main is in the traceback of every error
+    ours = {package, *(os.path.join(repository, d) for d in ("example_run", "example_train", "benchmarks"))}
+    ours |= {os.path.abspath(sysconfig.get_paths()[k]) for k in ("stdlib", "platstdlib", "purelib", "platlib")}
+    frames = [f for f in traceback.extract_tb(exc.__traceback__)
+              if not os.path.abspath(f.filename).startswith(tuple(p + os.sep for p in ours))
+              and not f.filename.startswith("<")]
+    return f" (raised in {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
+
+
 def run_cli(main: Callable[[], Any]) -> Any:
     """Run an example_run script's main: a wrong folder, iteration or value exits with one line naming it (the
     messages say what is allowed), not a traceback."""
     try:
         return main()
     except (FileNotFoundError, ValueError) as exc:
-        raise SystemExit(f"error: {exc}") from None
+        raise SystemExit(f"error: {exc}{user_code_location(exc)}") from None

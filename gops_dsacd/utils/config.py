@@ -364,6 +364,10 @@ def import_plugins(modules: Any) -> None:
                 raise  # a module the plugin imports is missing: its own error says which
             raise ConfigError(f"config key 'plugins' names module {name!r}, which is not importable here (no "
                               f"module {exc.name!r}; is its folder on PYTHONPATH?)") from None
+        except Exception as exc:  # noqa: BLE001 - a bug in the plugin: as an ImportError, the command line shows
+            from gops_dsacd.create_pkg.registry import ModuleImportError  # its traceback (a ValueError: one line)
+
+            raise ModuleImportError(f"plugin module {name!r} failed to import ({type(exc).__name__}: {exc})") from exc
 
 
 def validate_config(kwargs: dict[str, Any], allow_derived: bool = False) -> dict[str, Any]:
