@@ -105,6 +105,20 @@ def test_every_bad_key_is_reported_in_one_error_a_line_each():
     assert validate_config({"gamma": 1, "max_iteration": 5}) == {"gamma": 1.0, "max_iteration": 5}
 
 
+def test_relations_between_keys_are_reported_with_the_bad_values_in_one_pass():
+    """README's own example took two passes: the relations were checked only once every value was good, and then
+    one at a time."""
+    with pytest.raises(ConfigError) as e:
+        validate_config({"policy_learning_rate": -1, "gamma": 1.5, "replay_batch_size": 2000, "buffer_warm_size": 1000,
+                         "sample_batch_size": 5, "vector_env_num": 2})
+    lines = str(e.value).splitlines()
+    assert lines[0] == "4 config errors:" and "replay_batch_size=2000 is larger than buffer_warm_size=1000" in lines[3]
+    assert "sample_batch_size=5 is not a multiple of vector_env_num=2" in lines[4]
+    with pytest.raises(ConfigError) as e:  # a relation with a bad value in it is not checked (nor a crash)
+        validate_config({"replay_batch_size": "many", "buffer_warm_size": 1000})
+    assert "replay_batch_size" in str(e.value) and "larger than" not in str(e.value)
+
+
 def test_the_command_line_reports_unknown_flags_unparsable_and_bad_values_together():
     with pytest.raises(ConfigError) as e:
         parse_args({"gamma": 0.99}, ["--gama", "0.9", "--auto_alpha", "maybe", "--tau", "-1", "--seed", "3"])
@@ -788,6 +802,10 @@ def test_a_key_that_a_plugin_registers_can_be_set_on_the_command_line(tmp_path, 
         "test_plugin_scale_qrs"] == 2.0
     with pytest.raises(ConfigError, match="'test_plugin_scale_qrs' has value -1.0"):
         parse_args({"plugins": ["test_plugin_keys_qrs"]}, ["--test_plugin_scale_qrs", "-1"])
+    # --plugins as a bare module name or comma-separated names (the YAML list was the only form taken)
+    for text in ("test_plugin_keys_qrs", "[test_plugin_keys_qrs]", "test_plugin_keys_qrs, json"):
+        args = parse_args({}, ["--plugins", text, "--test_plugin_scale_qrs", "4"])
+        assert args["plugins"][0] == "test_plugin_keys_qrs" and args["test_plugin_scale_qrs"] == 4.0
 
 
 def test_help_and_list_keys_say_what_each_key_means_and_what_the_script_sets(capsys):

@@ -36,7 +36,8 @@ def test_every_script_writes_out_the_algorithm_keys_that_config_json_does_not_re
         if kwargs["algorithm"] in ("DSACT", "DACER", "DSACD"):
             need += ["next_action_policy"]
         if kwargs["algorithm"] in ("DACER", "DSACD") or kwargs.get("policy_func_type") == "DIFFUSION":
-            need += ["explore_noise_scale", "target_entropy_scale", "delay_alpha_update"]
+            need += ["explore_noise_scale", "target_entropy_scale", "delay_alpha_update", "entropy_num_samples",
+                     "entropy_num_components"]
         assert [k for k in need if k not in kwargs] == [], os.path.relpath(script, ROOT)
 
 

@@ -48,6 +48,8 @@ KWARGS = {
     "alpha": 3.0,
     "next_action_policy": "target",
     "explore_noise_scale": 0.1,
+    "entropy_num_samples": 200,
+    "entropy_num_components": 3,
     "target_entropy_scale": 0.9,
     "delay_alpha_update": 10_000,
 }

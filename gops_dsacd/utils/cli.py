@@ -50,6 +50,8 @@ def parse_value(key: str, text: str) -> Any:
             if glued:  # YAML reads {a:1} as the key "a:1" with no value: the space after the colon is missing
                 raise ConfigError(f"--{key} {text!r}: {glued[0]!r} reads as a key without a value; write a space "
                                   f"after the colon, e.g. {{{glued[0].replace(':', ': ', 1)}}}")
+            if key == "plugins" and isinstance(parsed, str):  # --plugins my_pkg.register[,other]: a list too
+                return [m.strip() for m in parsed.split(",") if m.strip()]
             return parsed
         return text
     except yaml.YAMLError as exc:

@@ -373,16 +373,18 @@ def import_plugins(modules: Any) -> None:
 def validate_config(kwargs: dict[str, Any], allow_derived: bool = False) -> dict[str, Any]:
     """Check every key and value (the `plugins` modules imported first: they may register keys and names); return
     the dict with floats given as ints turned into floats. All bad keys and values are reported in one ConfigError,
-    one line each, so that an edited script is fixed in one pass."""
-    raise_config_errors(config_errors(kwargs, allow_derived))
+    one line each, so that an edited script is fixed in one pass (the relations between keys too, among the keys
+    whose own values are good)."""
+    errors = config_errors(kwargs, allow_derived)
+    good = {k: v for k, v in kwargs.items() if not _key_error(k, v, allow_derived)}
     out = dict(kwargs)
-    for key, value in kwargs.items():
+    for key, value in good.items():
         spec = KEYS[key]
         if value is not None and spec.type == "float":
             out[key] = float(value)
         if value is not None and spec.type == "int_list":
             out[key] = list(value)
-    _check_relations(out)
+    raise_config_errors(errors + _relation_errors({k: out[k] for k in good}))
     return out
 
 
@@ -447,40 +449,46 @@ def check_mirror_signs(obs_signs: Any, act_signs: Any, obsv_dim: int, action_dim
     return out[0], out[1]
 
 
-def _check_relations(kw: dict[str, Any]) -> None:
+def _relation_errors(kw: dict[str, Any]) -> list[str]:
+    """A message for each broken relation between keys (all of them: one pass fixes them)."""
+    errors: list[str] = []
+
     def both(a: str, b: str) -> bool:
         return kw.get(a) is not None and kw.get(b) is not None
 
     if both("replay_batch_size", "buffer_warm_size") and kw["replay_batch_size"] > kw["buffer_warm_size"]:
-        raise ConfigError(f"replay_batch_size={kw['replay_batch_size']} is larger than "
-                          f"buffer_warm_size={kw['buffer_warm_size']}; allowed: replay_batch_size <= buffer_warm_size")
+        errors.append(f"replay_batch_size={kw['replay_batch_size']} is larger than "
+                      f"buffer_warm_size={kw['buffer_warm_size']}; allowed: replay_batch_size <= buffer_warm_size")
     if both("buffer_warm_size", "buffer_max_size") and kw["buffer_warm_size"] > kw["buffer_max_size"]:
-        raise ConfigError(f"buffer_warm_size={kw['buffer_warm_size']} is larger than "
-                          f"buffer_max_size={kw['buffer_max_size']}; allowed: buffer_warm_size <= buffer_max_size")
+        errors.append(f"buffer_warm_size={kw['buffer_warm_size']} is larger than "
+                      f"buffer_max_size={kw['buffer_max_size']}; allowed: buffer_warm_size <= buffer_max_size")
     if both("sample_batch_size", "vector_env_num") and kw["sample_batch_size"] % kw["vector_env_num"]:
-        raise ConfigError(f"sample_batch_size={kw['sample_batch_size']} is not a multiple of "
-                          f"vector_env_num={kw['vector_env_num']}; allowed: a multiple, each env steps equally")
+        errors.append(f"sample_batch_size={kw['sample_batch_size']} is not a multiple of "
+                      f"vector_env_num={kw['vector_env_num']}; allowed: a multiple, each env steps equally")
     if kw.get("trainer") in RAY_TRAINERS:
-        _check_ray_relations({**RAY_DEFAULTS, **kw})
+        errors += _ray_relation_errors({**RAY_DEFAULTS, **kw})
     if both("policy_min_log_std", "policy_max_log_std") and kw["policy_min_log_std"] >= kw["policy_max_log_std"]:
-        raise ConfigError(f"policy_min_log_std={kw['policy_min_log_std']} must be below "
-                          f"policy_max_log_std={kw['policy_max_log_std']}")
+        errors.append(f"policy_min_log_std={kw['policy_min_log_std']} must be below "
+                      f"policy_max_log_std={kw['policy_max_log_std']}")
+    return errors
 
 
-def _check_ray_relations(kw: dict[str, Any]) -> None:
+def _ray_relation_errors(kw: dict[str, Any]) -> list[str]:
+    errors: list[str] = []
     if kw["address"] not in (None, "local") and kw["ray_num_cpus"] is not None:  # ray.init: no num_cpus to join
-        raise ConfigError(f"ray_num_cpus={kw['ray_num_cpus']} with address={kw['address']!r}: ray_num_cpus sizes a "
-                          f"local cluster that the run starts itself; allowed: address None (a local cluster) or "
-                          f"ray_num_cpus None (the joined cluster has the CPUs its `ray start` gave it)")
+        errors.append(f"ray_num_cpus={kw['ray_num_cpus']} with address={kw['address']!r}: ray_num_cpus sizes a "
+                      f"local cluster that the run starts itself; allowed: address None (a local cluster) or "
+                      f"ray_num_cpus None (the joined cluster has the CPUs its `ray start` gave it)")
     if kw["num_buffers"] > kw["num_samplers"]:  # sampler i feeds buffer i % num_buffers: none may stay empty
-        raise ConfigError(f"num_buffers={kw['num_buffers']} is larger than num_samplers={kw['num_samplers']}; "
-                          f"allowed: num_buffers <= num_samplers (each buffer is fed by its own samplers)")
+        errors.append(f"num_buffers={kw['num_buffers']} is larger than num_samplers={kw['num_samplers']}; "
+                      f"allowed: num_buffers <= num_samplers (each buffer is fed by its own samplers)")
     if kw["num_samplers"] % kw["num_buffers"]:  # replay batches take the buffers in turn, whatever their feeds
-        raise ConfigError(f"num_samplers={kw['num_samplers']} is not a multiple of num_buffers={kw['num_buffers']}; "
-                          "allowed: a multiple (sampler i feeds buffer i % num_buffers and replay batches take the "
-                          "buffers in turn: an uneven split would replay some samplers' transitions more often)")
+        errors.append(f"num_samplers={kw['num_samplers']} is not a multiple of num_buffers={kw['num_buffers']}; "
+                      "allowed: a multiple (sampler i feeds buffer i % num_buffers and replay batches take the "
+                      "buffers in turn: an uneven split would replay some samplers' transitions more often)")
     if kw["trainer"] == "off_sync_trainer" and kw.get("replay_batch_size") is not None \
             and kw["replay_batch_size"] % kw["num_algs"]:
-        raise ConfigError(f"replay_batch_size={kw['replay_batch_size']} is not a multiple of num_algs="
-                          f"{kw['num_algs']}; allowed: a multiple (off_sync_trainer splits each batch among the "
-                          f"learners)")
+        errors.append(f"replay_batch_size={kw['replay_batch_size']} is not a multiple of num_algs="
+                      f"{kw['num_algs']}; allowed: a multiple (off_sync_trainer splits each batch among the "
+                      f"learners)")
+    return errors
