@@ -181,8 +181,8 @@ def main(argv: Sequence[str] | None = None) -> str:
             med = statistics.median(sec)
             rows.append([vec, vec * SAMPLER_K, label, f"{1e6 * med:.1f}", f"{1 / med:.0f}"])
             print(f"sampler {vec} {label}: {1 / med:.0f} steps/s", file=sys.stderr)
-    lines += [f"### Sampler (gym_hopper, OffSampler, sync vector env, {args.sampler_steps} env steps x "
-              f"{args.repeats} repeats, median)", "",
+    lines += [f"### Sampler (gym_hopper, OffSampler, sync vector env, {args.sampler_steps} env steps (at least one "
+              f"sample() call, vector_env_num x {SAMPLER_K}) x {args.repeats} repeats, median)", "",
               *table(["vector_env_num", "sample_batch_size", "actions", "us/env step", "env steps/s"], rows), ""]
 
     lines.append("Load average (1/5/15 min) at end: " + "/".join(f"{x:.2f}" for x in os.getloadavg()))

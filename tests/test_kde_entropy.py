@@ -54,3 +54,15 @@ def test_many_close_samples_far_from_zero_keep_exact_distances():
     h = 0.001
     ref = kde_entropy(x.double(), h)
     assert torch.allclose(kde_entropy(x, h).double(), ref, rtol=1e-4)
+
+
+def test_bad_shapes_an_infinite_bandwidth_and_half_precision():
+    """2-D samples failed on unpacking, d = 0 returned -0, bandwidth=inf returned inf, float16 failed in cdist."""
+    x = torch.randn(3, 8, 2, generator=torch.Generator().manual_seed(0))
+    for bad in (x[0], x[:, :, :0]):
+        with pytest.raises(ValueError, match=r"samples \[batch, n_samples, dim >= 1\]"):
+            kde_entropy(bad)
+    with pytest.raises(ValueError, match="bandwidth=inf; allowed: a finite number > 0"):
+        kde_entropy(x, bandwidth=math.inf)
+    half = kde_entropy(x.half())
+    assert half.dtype == torch.float32 and torch.allclose(half, kde_entropy(x.half().float()))

@@ -18,12 +18,17 @@ import torch
 
 
 def kde_entropy(samples: torch.Tensor, bandwidth: float = 0.1) -> torch.Tensor:
-    """samples [B, M, d] (M >= 2) -> entropy estimate [B], differentiable in the samples."""
+    """samples [B, M, d] (M >= 2) -> entropy estimate [B], differentiable in the samples (half precision is
+    computed in float32: cdist has no half kernel)."""
+    if samples.dim() != 3 or samples.shape[-1] < 1:
+        raise ValueError(f"kde_entropy takes samples [batch, n_samples, dim >= 1], got shape {tuple(samples.shape)}")
     B, M, d = samples.shape
     if M < 2:
         raise ValueError(f"kde_entropy needs at least 2 samples per state, got {M}")
-    if not bandwidth > 0:
-        raise ValueError(f"bandwidth={bandwidth}; allowed: a number > 0")
+    if not 0 < bandwidth < math.inf:
+        raise ValueError(f"bandwidth={bandwidth}; allowed: a finite number > 0")
+    if samples.dtype in (torch.float16, torch.bfloat16):
+        samples = samples.float()
     # exact distances: past 25 samples cdist's default takes a matrix-product form whose float32 cancellation is
     # of the order of h^2 for near-duplicate samples at small bandwidths
     d2 = torch.cdist(samples, samples, compute_mode="donot_use_mm_for_euclid_dist").pow(2)  # [B, M, M]
