@@ -681,3 +681,19 @@ def test_a_full_disk_ends_the_script_with_one_line_naming_the_file(small_kwargs,
     with pytest.raises(SystemExit, match=r"cannot write .*apprfunc_20.pkl \(No space left on device\); the "
                                          r"checkpoint on disk is from iteration 10"):
         main(kw, [])
+
+
+def test_in_a_log_file_the_progress_bar_writes_lines_and_ends_on_the_last_evaluation(small_kwargs, capfd):
+    """Not a terminal: tqdm's carriage returns kept the whole run on one line, set_postfix redrew at every log row
+    (not per 30 s), and the bar ended on an older evaluation than evaluation.csv's last (the off-schedule one)."""
+    import csv
+
+    kw = small_kwargs("SAC", max_iteration=25, eval_interval=10, progress_bar=True)
+    train(kw)
+    err = capfd.readouterr().err
+    bars = [line for line in err.splitlines() if "25/25" in line or "/25 [" in line]
+    assert "\r" not in err and bars, err[-500:]
+    with open(os.path.join(kw["save_folder"], "evaluation.csv")) as f:
+        last = list(csv.DictReader(f))[-1]
+    assert last["iteration"] == "25" and f"TAR={float(last['TAR']):.1f}" in bars[-1]
+    assert len(bars) <= 3  # the first line, the final one (30 s apart at most once here)

@@ -82,6 +82,22 @@ def training_stopped(signum: int = signal.SIGINT) -> KeyboardInterrupt:
     return exc
 
 
+class _LineWriter:
+    """tqdm's output to a log file: each redraw as its own line (tqdm starts a redraw with a carriage return, so a
+    log file held the whole run's progress on one line that `tail` could not follow)."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+
+    def write(self, text: str) -> None:
+        text = text.replace("\r", "").strip("\n")
+        if text:
+            self.stream.write(text + "\n")
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
 class NonFiniteError(FloatingPointError):
     """A loss or a parameter became NaN or infinite."""
 
@@ -162,18 +178,21 @@ class OffSerialTrainer:
                     self._evaluate(start)
                 self._remember_good_state()
                 # made after the warm-up and the first evaluation: its rate and ETA are those of the iterations
+                tty = sys.stderr.isatty()
                 bar = tqdm(total=self.max_iteration, initial=self.iteration, disable=not self.show_progress,
-                           desc=self.title, dynamic_ncols=True, smoothing=0.05,
-                           mininterval=0.1 if sys.stderr.isatty() else 30.0)  # a log file: a line per 30 s
+                           desc=self.title, dynamic_ncols=True, smoothing=0.05, mininterval=0.1 if tty else 30.0,
+                           file=sys.stderr if tty else _LineWriter(sys.stderr))  # a log file: a line per 30 s
+                shown = None
                 while self.iteration < self.max_iteration and not stop.requested:
                     try:
                         self._step(start)
                     except (RuntimeError, ValueError) as exc:  # e.g. torch.normal refusing a NaN std
                         self._raise_if_diverged(exc)
                         raise
+                    if self.last_tar is not None and (self.last_tar, self.best_tar) != shown:  # a new evaluation
+                        shown = (self.last_tar, self.best_tar)  # refresh=False: mininterval paces the redraws
+                        bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}", refresh=False)
                     bar.update(1)
-                    if self.last_tar is not None and self.iteration % self.log_interval == 0:
-                        bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}")
                 if stop.requested:  # between two iterations: the state an uninterrupted run passes through
                     self._save_apprfunc()  # the networks of the stop too: example_run's "last" finds them
                     path = self._save_checkpoint(start)
@@ -182,6 +201,7 @@ class OffSerialTrainer:
                     raise training_stopped(stop.signum)
                 if self.iteration % self.eval_interval and not self._evaluated_at(self.iteration):
                     self._evaluate(start)  # off the schedule: the run's last networks (once: not on a re-run)
+                    bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}")  # the final bar
                 self._finish_evaluations()
                 self._save_apprfunc()
                 self._save_checkpoint(start)
