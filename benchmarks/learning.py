@@ -302,15 +302,13 @@ def merged_rows(out: str, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     mine = {tuple(str(r[k]) for k in RUN_KEY) for r in rows}
     with open(path) as f:
         earlier = list(csv.DictReader(f))
-    wall = {tuple(r[k] for k in RUN_KEY): r["wall_s"] for r in earlier}
-    compiled = {tuple(r[k] for k in RUN_KEY): r.get("compiled", "") for r in earlier}
+    by_run = {tuple(r[k] for k in RUN_KEY): r for r in earlier}
     for r in rows:  # a run this call reused keeps the wall time and compile status of the call that trained it
-        key = tuple(str(r[k]) for k in RUN_KEY)
-        trained = wall.get(key, "")
-        if r["wall_s"] == "" and trained != "":
-            r["wall_s"] = float(trained)
-        if r["compiled"] == "n/a (reused)" and compiled.get(key, "") not in ("", "n/a (reused)"):
-            r["compiled"] = compiled[key]
+        trained = by_run.get(tuple(str(r[k]) for k in RUN_KEY), {})
+        if r["wall_s"] == "" and trained.get("wall_s", "") != "":
+            r["wall_s"] = float(trained["wall_s"])
+        if r["compiled"] == "n/a (reused)" and trained.get("compiled", "") not in ("", "n/a (reused)"):
+            r["compiled"] = trained["compiled"]
     old = [r for r in earlier if tuple(r[k] for k in RUN_KEY) not in mine]
     for r in old:  # back to numbers, as this call's rows
         r["settings"] = r.get("settings") or ""  # "": a row written before the column existed

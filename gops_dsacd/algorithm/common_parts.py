@@ -187,9 +187,9 @@ def require_networks(algorithm: str, kwargs: dict[str, Any], value: tuple[str, .
 
 def network_class(kwargs: dict[str, Any], net: str) -> type:
     """The class configured as `net` ("value" or "policy"), read off the registry without building it."""
-    name = f"{kwargs[net + '_func_type']}/{kwargs[net + '_func_name']}"
-    APPRFUNC_REGISTRY.check(name, key_name=f"{net}_func_type/{net}_func_name")  # half a pair given: name the keys
-    cls, _ = APPRFUNC_REGISTRY.get(name)
+    # the keys named in the error: half a pair given completes to a pair that may not exist
+    cls, _ = APPRFUNC_REGISTRY.get(f"{kwargs[net + '_func_type']}/{kwargs[net + '_func_name']}",
+                                   key_name=f"{net}_func_type/{net}_func_name")
     return cls
 
 

@@ -69,9 +69,10 @@ class Registry:
     def kind_module(self) -> str:
         return f"gops_dsacd.create_pkg.create_{self.kind}"
 
-    def get(self, name: str) -> tuple[Callable, dict[str, Any]]:
-        """The callable (imported if lazy) and its registered default kwargs."""
-        self.check(name)
+    def get(self, name: str, key_name: str | None = None) -> tuple[Callable, dict[str, Any]]:
+        """The callable (imported if lazy) and its registered default kwargs; an unknown name is an error naming
+        `key_name` (default: the registry's own key)."""
+        self.check(name, key_name)
         entry, defaults = self._entries[name]
         if isinstance(entry, str):
             module_name, attr = entry.split(":", 1)
@@ -82,9 +83,9 @@ class Registry:
                     raise  # a module the registered one imports is missing: its own error says which
                 raise ModuleNotFoundError(f"{self.kind} {name!r} is registered as {entry!r}, but there is no module "
                                           f"{exc.name!r}", name=exc.name) from exc
-            except Exception as exc:  # noqa: BLE001 - a bug in the module: an ImportError keeps its traceback
+            except Exception as exc:  # noqa: BLE001 - a bug in the module: as an ImportError it keeps its traceback
                 raise ModuleImportError(f"{self.kind} {name!r}: its module {module_name!r} failed to import "
-                                        f"({type(exc).__name__}: {exc})") from exc  # (a ValueError was shrunk to a line)
+                                        f"({type(exc).__name__}: {exc})") from exc
             try:
                 entry = getattr(module, attr)
             except AttributeError as exc:

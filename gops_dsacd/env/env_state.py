@@ -128,15 +128,12 @@ def get_vector_env_state(venv: gym.vector.VectorEnv) -> list[dict[str, Any]] | N
 
 
 def set_vector_env_state(venv: gym.vector.VectorEnv, states: list[dict[str, Any]]) -> None:
+    if len(states) != venv.num_envs:  # zip would restore some of the envs and leave the others without a word
+        raise ValueError(f"{len(states)} saved env states for a vector env of {venv.num_envs} envs: vector_env_num "
+                         "must be the one the states were saved with")
     envs = getattr(venv, "envs", None)
     if envs is None:
-        if len(states) != venv.num_envs:
-            raise ValueError(f"{len(states)} saved env states for a vector env of {venv.num_envs} envs: "
-                             "vector_env_num must be the one the states were saved with")
         venv.set_attr("env_state", list(states))
         return
-    if len(states) != len(envs):
-        raise ValueError(f"{len(states)} saved env states for a vector env of {len(envs)} envs: vector_env_num must "
-                         "be the one the states were saved with")
     for e, s in zip(envs, states):
         set_env_state(e, s)

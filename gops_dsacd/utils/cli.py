@@ -269,7 +269,7 @@ def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
                           "continues in its own folder; leave save_folder out, or start a new run from this one "
                           f"with --config {os.path.join(folder, 'config.json')} --save_folder <new folder> "
                           f"--ini_network_dir <a .pkl of {os.path.join(folder, 'apprfunc')}>")
-    if run.get("trainer") in RAY_TRAINERS:  # config.json leaves the Ray keys' defaults out
+    if run.get("trainer") in RAY_TRAINERS:  # runs before 2026-12-24 left the Ray keys' defaults out of config.json
         run = {**RAY_DEFAULTS, **run}
     # the fixed scale is read only by a fixed normalisation (running statistics come from the checkpoint anyway)
     unread = {"value_norm_scale", "value_norm_shift"} if run.get("value_norm_mode") != "fixed" else set()

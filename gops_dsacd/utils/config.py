@@ -375,8 +375,8 @@ def validate_config(kwargs: dict[str, Any], allow_derived: bool = False) -> dict
     the dict with floats given as ints turned into floats. All bad keys and values are reported in one ConfigError,
     one line each, so that an edited script is fixed in one pass (the relations between keys too, among the keys
     whose own values are good)."""
-    errors = config_errors(kwargs, allow_derived)
-    good = {k: v for k, v in kwargs.items() if not _key_error(k, v, allow_derived)}
+    key_errors = _key_errors(kwargs, allow_derived)
+    good = {k: v for k, v in kwargs.items() if k not in key_errors}
     out = dict(kwargs)
     for key, value in good.items():
         spec = KEYS[key]
@@ -384,14 +384,19 @@ def validate_config(kwargs: dict[str, Any], allow_derived: bool = False) -> dict
             out[key] = float(value)
         if value is not None and spec.type == "int_list":
             out[key] = list(value)
-    raise_config_errors(errors + _relation_errors({k: out[k] for k in good}))
+    raise_config_errors(list(key_errors.values()) + _relation_errors({k: out[k] for k in good}))
     return out
 
 
 def config_errors(kwargs: dict[str, Any], allow_derived: bool = False) -> list[str]:
     """A message for each bad key or value (the `plugins` modules imported first), without the relations."""
+    return list(_key_errors(kwargs, allow_derived).values())
+
+
+def _key_errors(kwargs: dict[str, Any], allow_derived: bool) -> dict[str, str]:
+    """key -> its message, for the bad keys and values (the `plugins` modules imported first)."""
     import_plugins(kwargs.get("plugins"))
-    return [e for e in (_key_error(key, value, allow_derived) for key, value in kwargs.items()) if e]
+    return {key: e for key, value in kwargs.items() if (e := _key_error(key, value, allow_derived))}
 
 
 def raise_config_errors(errors: list[str]) -> None:
