@@ -194,10 +194,14 @@ def compile_status(kwargs: dict[str, Any]) -> str:
     return "yes" if all(f.compiled is not None for _, f in asked) else "not reached"
 
 
-def _mean_or_blank(values: list[float], digits: int) -> float | str:
-    """The mean of the values that are not NaN, rounded; "" when there are none."""
+def _mean_or_blank(values: list[float], digits: int, count_missing: bool = False) -> float | str:
+    """The mean of the values that are not NaN, rounded; "" when there are none. count_missing: where some are NaN,
+    "mean (k of n)", so that a mean over fewer runs than the row's seeds says so."""
     finite = [v for v in values if v == v]
-    return round(statistics.mean(finite), digits) if finite else ""
+    if not finite:
+        return ""
+    mean = round(statistics.mean(finite), digits)
+    return f"{mean} ({len(finite)} of {len(values)})" if count_missing and len(finite) < len(values) else mean
 
 
 def final_metric(eval_csv: str, iterations: int) -> dict[str, float]:
@@ -341,7 +345,8 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
                             "settings": settings,
                             "mean_best_final_tar": round(statistics.mean(tars), 1),
                             "std": round(statistics.pstdev(tars), 1),
-                            "mean_relative_value_bias": _mean_or_blank([r["value_relative_bias"] for r in mine], 3),
+                            "mean_relative_value_bias": _mean_or_blank([r["value_relative_bias"] for r in mine], 3,
+                                                                       count_missing=True),
                             "mean_value_bias_second_half": _mean_or_blank([r["value_bias_second_half"] for r in mine],
                                                                           1),
                             "paper_1.5M": PAPER.get((alg, task), ""),
@@ -353,7 +358,9 @@ def write_outputs(rows: list[dict[str, Any]], a: argparse.Namespace, argv: Seque
         md = ["Commands: " + "; ".join(f"`{c}`" for c in seen) + f". {datetime.date.today()}; {cpu_name()}, "
               f"{os.cpu_count()} cores; the last call: device {a.device}, {a.threads} torch thread(s). Budget: "
               f"{' / '.join(map(str, budgets))} iterations per run (the iterations column), not the paper's 1.5 M. "
-              "mean_relative_value_bias: each run's last evaluation; mean_value_bias_second_half: the mean over "
+              "mean_relative_value_bias: each run's last evaluation (\"(k of n)\": over the k runs that have one; the "
+              "evaluator omits it where mean |G| < 1e-3 mean |Q|: returns near zero, or a critic a thousand times "
+              "the returns, which the value bias itself shows); mean_value_bias_second_half: the mean over "
               "the second half's evaluations.", "",
               "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|",
               *["| " + " | ".join(str(r[k]) for k in head) + " |" for r in summary]]

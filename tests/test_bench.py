@@ -171,6 +171,16 @@ def test_learning_final_metric_averages_the_bias_of_the_second_half(tmp_path):
     assert got["value_bias_second_half"] == pytest.approx((-10.0 + 30.0 + 10.0) / 3)
 
 
+def test_learning_summary_says_over_how_many_runs_a_relative_bias_mean_is():
+    """The evaluator omits the relative bias of a run whose critic is a thousand times its returns: the cross-seed
+    mean must not drop that seed silently."""
+    mean_or_blank = _load("learning")._mean_or_blank
+    nan = float("nan")
+    assert mean_or_blank([0.2, nan, 0.4], 3, count_missing=True) == "0.3 (2 of 3)"
+    assert mean_or_blank([0.2, 0.4], 3, count_missing=True) == 0.3
+    assert mean_or_blank([nan, nan], 3, count_missing=True) == "" and mean_or_blank([0.2, nan], 1) == 0.2
+
+
 def test_dvn_location_slope_weights_the_centre_and_reports_every_row():
     m = _load("dvn_location_slope")
     assert m.centre_weight(1.0) == 0.0  # no shrinkage: the centre has no pull

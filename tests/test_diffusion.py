@@ -669,3 +669,62 @@ def test_the_loss_and_ddim_refuse_mismatched_shapes_and_an_unknown_reduction() -
     with pytest.raises(ValueError, match=r"noise of shape \(8, 2\); allowed: \[k, \*\(8, 2\)\]"):
         s.ddim_sample_loop(lambda x, t: torch.zeros_like(x), (8, 2), noise=torch.randn(8, 2))
     assert s.ddim_sample_loop(lambda x, t: torch.zeros_like(x), (8, 2), noise=torch.randn(1, 8, 2)).shape == (8, 2)
+
+
+def test_a_bad_input_to_a_compiled_chain_raises_its_own_error_and_leaves_compilation_on(monkeypatch) -> None:
+    """A wrong noise shape is refused before any compiled call; an input that fails eagerly too (a float64 obs for a
+    float32 net) raises the eager error, with no 'torch.compile failed' warning and compilation still on for the
+    process's other networks. Only a failure that eager code does not share turns compilation off."""
+    import gops_dsacd.apprfunc.diffusion_net as dn
+
+    calls = []
+
+    def traced(*args, **kwargs):  # stands in for dynamo tracing an input that cannot run
+        calls.append(args[2].shape[0])
+        raise RuntimeError("traced failure")
+
+    monkeypatch.setattr(dn.COMPILED_CHAIN, "compiled", traced)
+    monkeypatch.setattr(dn.COMPILED_CHAIN, "error", None)
+    net = DiffusionNet(**COMPILE_SMALL, compile_chain=True)
+    obs = torch.randn(dn.COMPILE_MIN_ROWS, 3)
+    with pytest.raises(ValueError, match=r"noise has shape \(3, 64, 5\); expected"):
+        net.sample(obs, noise=torch.randn(3, dn.COMPILE_MIN_ROWS, 5))
+    assert calls == []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(RuntimeError, match="dtype"):
+            net.sample(obs.double())
+    assert calls == [dn.COMPILE_MIN_ROWS] and dn.COMPILED_CHAIN.error is None
+
+
+def test_unbatched_obs_give_one_action_and_bad_shapes_or_counts_are_refused() -> None:
+    torch.manual_seed(0)
+    net = DiffusionNet(**SMALL, num_steps=4)
+    obs = torch.randn(3)
+    one = net.sample(obs, generator=torch.Generator().manual_seed(1))
+    batch = net.sample(obs.unsqueeze(0), generator=torch.Generator().manual_seed(1))
+    assert one.shape == (2,) and torch.equal(one, batch[0]) and net(obs).shape == (2,)
+    assert net.sample(obs, n=5).shape == (5, 2)
+    with pytest.raises(ValueError, match=r"obs has shape \(2, 4, 3\); allowed: \[batch, obs_dim\]"):
+        net.sample(torch.randn(2, 4, 3))
+    for n in (0, 2.5, True):
+        with pytest.raises(ValueError, match=f"n={n!r}; allowed: an integer >= 1"):
+            net.sample(obs.unsqueeze(0), n=n)
+    with pytest.raises(ValueError, match="an empty batch"):
+        net.loss(torch.zeros(0, 3), torch.zeros(0, 2))
+
+
+def test_time_dim_below_two_and_misspelt_names_are_refused_naming_the_key() -> None:
+    from gops_dsacd.create_pkg.create_apprfunc import create_network
+    from gops_dsacd.utils.config import ConfigError, validate_config
+
+    base = dict(policy_func_type="DIFFUSION", policy_func_name="DiffusionNet", policy_hidden_sizes=[8],
+                policy_num_steps=3, obsv_dim=3, action_dim=2)
+    with pytest.raises(ValueError, match="policy_time_dim=1; allowed: an integer >= 2"):
+        create_network("policy", {**base, "policy_time_dim": 1})
+    with pytest.raises(ConfigError, match="policy_time_dim"):
+        validate_config({"policy_time_dim": 1})
+    with pytest.raises(ValueError, match="policy_schedule='VP'; allowed: 'vp'"):
+        create_network("policy", {**base, "policy_schedule": "VP"})
+    with pytest.raises(ValueError, match="policy_hidden_activation='Mish'; allowed: 'relu'"):
+        create_network("policy", {**base, "policy_hidden_activation": "Mish"})

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 
 import pytest
 import torch
@@ -593,3 +594,30 @@ def test_calibration_restores_the_spread_a_trained_chain_narrows() -> None:
     assert abs(rms(calibrated) - 0.05) < 0.2 * 0.05
     assert (head - obs[:, 0]).abs().mean().item() < 0.02  # the centre is the law's mean
 
+
+
+def test_unbatched_pairs_give_a_scalar_and_bad_shapes_counts_or_batches_are_refused() -> None:
+    obs, act = _pairs()
+    for est in ESTIMATORS:
+        net = DiffusionValueNet(**SMALL, mean_estimator=est)
+        torch.manual_seed(1)
+        one = net.mean_q(obs[0], act[0])
+        torch.manual_seed(1)
+        assert one.shape == () and torch.allclose(one, net.mean_q(obs[:1], act[:1])[0])
+    net = DiffusionValueNet(**SMALL)
+    assert net.sample(obs[0], act[0]).shape == () and net.sample(obs[0], act[0], n=3).shape == (3,)
+    with pytest.raises(ValueError, match="obs has 4 rows and act 3"):
+        net.sample(obs, act[:3])
+    with pytest.raises(ValueError, match=r"act has shape \(2,\)"):
+        net.mean_q(obs, act[0])
+    with pytest.raises(ValueError, match="n=0; allowed: an integer >= 1"):
+        DiffusionValueNet(**PLAIN).mean_q(obs, act, n=0)
+    with pytest.raises(ValueError, match="an empty batch"):
+        net.loss(obs[:0], act[:0], torch.zeros(0))
+    loss = net.loss(obs, act, torch.randn(4, dtype=torch.float64) * 10)  # a float64 target: the net's own dtype
+    assert loss.dtype == torch.float32 and torch.isfinite(loss)
+    from gops_dsacd.create_pkg.create_apprfunc import create_network
+    with pytest.raises(ValueError, match="value_num_steps=0") as err:  # not value_ddim_steps, never set
+        create_network("value", dict(value_func_type="DIFFUSION", value_func_name="DiffusionValueNet",
+                                     value_num_steps=0, obsv_dim=3, action_dim=2))
+    assert "ddim" not in str(err.value)

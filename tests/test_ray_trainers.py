@@ -160,6 +160,31 @@ def test_averaged_learner_gradients_equal_one_update_on_the_concatenated_batch_s
         assert_same_algorithm_state(central, reference)
 
 
+def test_averaged_dsac_d_learners_store_the_root_of_the_merged_return_variance(tmp_path):
+    """Two DSAC-D learners on the halves of a batch whose rewards differ between the halves: the merged z_std is
+    the root of the merged z_var (not the mean of the learners' stds, 84 against 89 before the fix); one learner's
+    pair is kept bit for bit, as a local update stores it."""
+    diffusion = dict(policy_func_type="DIFFUSION", policy_func_name="DiffusionNet", policy_num_steps=3,
+                     value_func_type="DIFFUSION", value_func_name="DiffusionValueNet", value_num_steps=3,
+                     entropy_num_samples=20, policy_hidden_sizes=[16], value_hidden_sizes=[16])
+    args = _args("DSACD", str(tmp_path / "args"), **diffusion)
+    batch = _batch(64, seed=4)
+    batch["rew"][32:] *= 5.0
+    central, single = create_alg(**args), create_alg(**args)
+    learners = [LearnerWorker(args, j) for j in range(2)]
+    weights = pack_state(central.networks)
+    results = [w.compute(weights, d, 0) for w, d in zip(learners, _halves(batch))]
+    central.remote_update(average_updates([(i, unpack_update(u)) for i, u in results], central.STAT_RULES)[1])
+    info, one = LearnerWorker(args, 0).compute(pack_state(single.networks), batch, 0)
+    one = unpack_update(one)
+    single.remote_update(one)
+    for q in ("q1", "q2"):
+        net = central.networks.get_submodule(q)
+        assert net.z_std.item() == pytest.approx(net.z_var.sqrt().item(), rel=1e-6)
+        assert abs(results[0][1]["stats"][f"{q}.z_std"] - results[1][1]["stats"][f"{q}.z_std"]) > 1.0
+        assert torch.equal(single.networks.get_submodule(q).z_std, one["stats"][f"{q}.z_std"])
+
+
 # ---------------------------------------------------------------- on a local 2-CPU cluster
 def test_sync_two_learners_equal_one_learner_on_the_concatenated_batch(cluster, tmp_path):
     """Learner actors (the sync trainer's update path): TD3 without target noise has no random draw, so two actors

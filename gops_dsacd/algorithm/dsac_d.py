@@ -177,11 +177,15 @@ class DSACD(DelayedActorCriticAlgorithm):
         for q in ("q1", "q2"):
             net = self.networks.get_submodule(q)
             if f"{q}.z_var" in out and net.norm_mode == "running":  # fixed statistics never move
-                var = out[f"{q}.z_var"]
-                std = var.clamp(min=0.0).to(torch.float64).sqrt().clamp(min=net.norm_min_std).to(net.z_std.dtype)
-                # exact where z_var is the sent or the current one (their z_std came from the float64 variance)
-                kept = torch.where(var == net.z_var, net.z_std, std)
-                out[f"{q}.z_std"] = torch.where(var == new[f"{q}.z_var"], out[f"{q}.z_std"], kept)
+                def std_of(var: torch.Tensor) -> torch.Tensor:
+                    return var.clamp(min=0.0).to(torch.float64).sqrt().clamp(min=net.norm_min_std).to(net.z_std.dtype)
+                var, sent_var, sent_std = out[f"{q}.z_var"], new[f"{q}.z_var"], new[f"{q}.z_std"]
+                # one learner's pair is consistent (its z_std came from the float64 variance: kept bit for bit); the
+                # average of several learners' pairs is not (the mean of their stds is not the root of the mean
+                # variance), nor is a z_var moved on by other learners in between
+                sent_pair = (var == sent_var) & torch.isclose(std_of(sent_var), sent_std, rtol=1e-6, atol=0.0)
+                kept = torch.where(var == net.z_var, net.z_std, std_of(var))
+                out[f"{q}.z_std"] = torch.where(sent_pair, sent_std, kept)
         return out
 
     def apply_gradients(self, iteration: int, stats: dict[str, torch.Tensor]) -> None:

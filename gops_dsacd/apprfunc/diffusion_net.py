@@ -153,7 +153,9 @@ _OUT_OF_MEMORY = getattr(torch, "OutOfMemoryError", torch.cuda.OutOfMemoryError)
 
 class CompiledFunction:
     """torch.compile(fn, dynamic=True), made on first use. If compiling fails (no C++ compiler, unsupported device),
-    a RuntimeWarning says why once and every later call returns None: the caller then runs fn eagerly."""
+    a RuntimeWarning says why once, this call returns fn's eager result and every later call returns None: the
+    caller then runs fn eagerly. A call that fails eagerly too (bad input: a wrong shape or dtype) raises fn's own
+    error and leaves compilation on for the other networks of the process."""
 
     def __init__(self, fn: Callable, option: str) -> None:
         self.fn, self.option = fn, option
@@ -172,11 +174,12 @@ class CompiledFunction:
                 return self.compiled(*args)
         except _OUT_OF_MEMORY:  # not a compile failure: the caller must see it
             raise
-        except Exception as err:  # noqa: BLE001 - any compile failure: the caller falls back to eager
+        except Exception as err:  # noqa: BLE001 - a compile failure, or the input's own error: eager tells which
+            out = self.fn(*args)  # raises the input's error as eager code would
             self.error = f"{type(err).__name__}: {err}"
             warnings.warn(f"{self.option}: torch.compile failed, this part runs eagerly from now on "
                           f"({self.error[:400]})", RuntimeWarning, stacklevel=3)
-            return None
+            return out
 
 
 def _chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: torch.Tensor, n: int, noise: torch.Tensor,
@@ -198,12 +201,32 @@ def sample_chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: 
     if compile_chain and not deterministic and shape[0] >= COMPILE_MIN_ROWS and COMPILED_CHAIN.error is None:
         if noise is None:
             noise = schedule.draw_noise(shape, generator, device=cond.device, dtype=cond.dtype)
+        elif tuple(noise.shape) != (schedule.noise_steps, *shape):  # the traced chain takes its shape from noise
+            raise ValueError(f"noise has shape {tuple(noise.shape)}; expected (noise_steps, *shape) = "
+                             f"{(schedule.noise_steps, *shape)}")
         schedule._loop_tensors(cond.device, cond.dtype)  # fill the cache outside the traced region
         out = COMPILED_CHAIN(eps_net, schedule, cond, n, noise, clip, clip_gradient)
         if out is not None:
             return out
     return schedule.p_sample_loop(eps_net.chain_eps_fn(cond, n), shape, clip=clip, deterministic=deterministic,
                                   generator=generator, noise=noise, clip_gradient=clip_gradient)
+
+
+def _check_num_samples(n: object) -> None:
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n={n!r}; allowed: an integer >= 1 (samples per row)")
+
+
+def _check_rows(name: str, x: torch.Tensor) -> None:
+    if x.dim() != 2:
+        raise ValueError(f"{name} has shape {tuple(x.shape)}; allowed: [batch, {name}_dim] or unbatched [{name}_dim]")
+
+
+def _check_pairs(obs: torch.Tensor, act: torch.Tensor) -> None:
+    _check_rows("obs", obs)
+    _check_rows("act", act)
+    if obs.shape[0] != act.shape[0]:
+        raise ValueError(f"obs has {obs.shape[0]} rows and act {act.shape[0]}; allowed: the same number of rows")
 
 
 def _check_tweedie_dtype(sampling_variance: str, matmul_dtype: str) -> None:
@@ -266,7 +289,12 @@ class DiffusionNet(nn.Module):
 
         deterministic: no chain noise (see DiffusionSchedule.p_sample_loop): the same action for the same obs.
         noise: optional [T, B*n, act_dim] pre-drawn chain noise (row b*n + j is sample j of state b).
+        An unbatched obs [obs_dim] gives [act_dim] (or [n, act_dim]), as a batch of one.
         """
+        _check_num_samples(n)
+        if obs.dim() == 1:
+            return self.sample(obs.unsqueeze(0), deterministic, n, generator, noise)[0]
+        _check_rows("obs", obs)
         B = obs.shape[0]
         out = sample_chain(self.eps_net, self.schedule, obs, n, (B * n, self.act_dim), ACTION_BOX, deterministic,
                            generator, noise, self.clip_gradient, self.compile_chain)
@@ -280,6 +308,9 @@ class DiffusionNet(nn.Module):
              reduction: str = "mean") -> torch.Tensor:
         """The diffusion loss L_simple of the actions `act` (in [-1, 1]) given obs: behaviour cloning.
         reduction "none": one loss per row [B] (for weighted fits)."""
+        _check_pairs(obs, act)
+        if obs.shape[0] == 0:
+            raise ValueError("DiffusionNet.loss: an empty batch (0 rows); allowed: at least one row")
         return self.schedule.diffusion_loss(lambda a_t, t: self.eps_net(a_t, obs, t), act, generator, reduction)
 
     @torch.inference_mode()
@@ -413,7 +444,6 @@ class DiffusionValueNet(nn.Module):
         if mean_samples < 1:
             raise ValueError(f"mean_samples={mean_samples}; allowed: an integer >= 1")
         ddim_steps = min(4, num_steps) if ddim_steps is None else ddim_steps  # None: 4 steps, or T if shorter
-        self._check_ddim_steps(ddim_steps, num_steps)
         if mean_head_body not in ("shared", "separate"):
             raise ValueError(f"mean_head_body={mean_head_body!r}; allowed: 'shared', 'separate'")
         if not mean_head_weight > 0:
@@ -431,7 +461,8 @@ class DiffusionValueNet(nn.Module):
         self.norm_mode, self.norm_rate, self.norm_min_std = norm_mode, norm_rate, norm_min_std
         self.mean_estimator, self.mean_samples, self.ddim_steps = mean_estimator, mean_samples, ddim_steps
         self.schedule = DiffusionSchedule(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s,
-                                          sampling_variance)
+                                          sampling_variance)  # checks num_steps first
+        self._check_ddim_steps(ddim_steps, num_steps)
         self.eps_net = ConditionalEpsMLP(obs_dim + act_dim, 1, hidden_sizes, hidden_activation, num_steps, time_dim,
                                          time_hidden, matmul_dtype)  # the mean head stays float32
         self.mean_head_body, self.mean_head_weight = mean_head_body, float(mean_head_weight)
@@ -596,10 +627,15 @@ class DiffusionValueNet(nn.Module):
         """L_simple of the targets z_target ([B] or [B, 1], reward units, treated as constants) given (s, a): one
         t ~ U{1..T} per sample, on normalised targets (the statistics are updated from this batch first when
         update_stats). With the mean head, + MSE(head, normalised target)."""
+        _check_pairs(obs, act)
         B = obs.shape[0]
+        if B == 0:
+            raise ValueError("DiffusionValueNet.loss: an empty batch (0 rows); allowed: at least one row")
         if z_target.numel() != B:
             raise ValueError(f"z_target has {z_target.numel()} elements for a batch of {B}; expected [B] or [B, 1]")
-        z = z_target.detach().reshape(B)
+        z = z_target.detach().reshape(B).to(self.z_mean.dtype)  # a float64 target would make x0 float64
+        if mean_target is not None:
+            mean_target = mean_target.to(self.z_mean.dtype)
         if update_stats:
             self.update_statistics(z)
         cond = torch.cat((obs, act), dim=-1)
@@ -623,7 +659,12 @@ class DiffusionValueNet(nn.Module):
                generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """Returns in reward units (current statistics): [B] for n = 1, [B, n] for n > 1, from ONE reverse chain
         at batch B*n (row b*n + j is sample j of pair b). Reparameterised: differentiable w.r.t. act and the
-        parameters. deterministic / noise ([noise_steps, B*n, 1]) as in DiffusionSchedule.p_sample_loop."""
+        parameters. deterministic / noise ([noise_steps, B*n, 1]) as in DiffusionSchedule.p_sample_loop.
+        An unbatched pair (obs [obs_dim], act [act_dim]) gives a 0-d sample (or [n]), as a batch of one."""
+        _check_num_samples(n)
+        if obs.dim() == 1 and act.dim() == 1:
+            return self.sample(obs.unsqueeze(0), act.unsqueeze(0), n, deterministic, generator, noise)[0]
+        _check_pairs(obs, act)
         B = obs.shape[0]
         cond = torch.cat((obs, act), dim=-1)
         x = self._chain_x(cond, n, deterministic, generator, noise)
@@ -695,6 +736,11 @@ class DiffusionValueNet(nn.Module):
         must be None or 1 for "mean_head". ddim_steps: None = the constructor's. generator: only "sample_mean"
         draws.
         """
+        if obs.dim() == 1 and act.dim() == 1:  # unbatched: a 0-d estimate, as a batch of one
+            return self.mean_q(obs.unsqueeze(0), act.unsqueeze(0), estimator, n, ddim_steps, generator)[0]
+        _check_pairs(obs, act)
+        if n is not None:
+            _check_num_samples(n)
         est = self.mean_estimator if estimator is None else estimator
         if est == "sample_mean":
             m = self.mean_samples if n is None else n
@@ -710,8 +756,6 @@ class DiffusionValueNet(nn.Module):
         if est not in ("x0_one_step", "ddim_few_step"):
             raise ValueError(f"estimator={est!r}; allowed: {', '.join(map(repr, self.MEAN_ESTIMATORS))}")
         m = (1 if est == "x0_one_step" else self.mean_samples) if n is None else n
-        if m < 1:
-            raise ValueError(f"n={n}; allowed: None or an integer >= 1")
         x_T = self._prior_quantiles(m, cond.shape[0], cond.device, cond.dtype)
         k = 1 if est == "x0_one_step" else (self.ddim_steps if ddim_steps is None else ddim_steps)
         x0 = self._ddim(cond, x_T, k, m).view(cond.shape[0], m).mean(1)

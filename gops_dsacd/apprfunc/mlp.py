@@ -18,12 +18,12 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
 }
 
 
-def get_activation(name: str) -> type[nn.Module]:
-    """The activation module class for a config name ("relu", "gelu", ...)."""
+def get_activation(name: str, key: str = "hidden_activation") -> type[nn.Module]:
+    """The activation module class for a config name ("relu", "gelu", ...); `key` names the argument in errors."""
     try:
         return ACTIVATIONS[name]
-    except KeyError:
-        raise ValueError(f"unknown activation {name!r}; allowed: {', '.join(ACTIVATIONS)}") from None
+    except (KeyError, TypeError):
+        raise ValueError(f"{key}={name!r}; allowed: {', '.join(map(repr, ACTIVATIONS))}") from None
 
 
 def mlp(sizes: Sequence[int], hidden_activation: str, output_activation: str = "linear") -> nn.Sequential:
@@ -31,7 +31,8 @@ def mlp(sizes: Sequence[int], hidden_activation: str, output_activation: str = "
     layers: list[nn.Module] = []
     for j in range(len(sizes) - 1):
         act = hidden_activation if j < len(sizes) - 2 else output_activation
-        layers += [nn.Linear(sizes[j], sizes[j + 1]), get_activation(act)()]
+        key = "hidden_activation" if j < len(sizes) - 2 else "output_activation"
+        layers += [nn.Linear(sizes[j], sizes[j + 1]), get_activation(act, key)()]
     return nn.Sequential(*layers)
 
 

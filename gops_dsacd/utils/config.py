@@ -142,7 +142,8 @@ register_keys({
                                        "(the paper's DVN sampling equation), or 'tweedie': the posterior variance "
                                        "plus the x0 uncertainty read off the noise predictor's slope (scalar "
                                        "samples: the DVN, or a 1-D action)"),
-        "time_dim": _spec("int", **POS_INT, doc="sinusoidal time-embedding size"),
+        "time_dim": _spec("int", allowed="an integer >= 2", check=lambda v: v >= 2,
+                          doc="sinusoidal time-embedding size (>= 2: one sine and one cosine at least)"),
         "time_hidden": _spec("int", **POS_INT, doc="hidden size of the time-embedding MLP"),
         "compile_chain": _spec("bool", doc="run each reverse chain of >= 64 rows as one torch.compile graph "
                                            "(faster updates after a one-off compilation; docs/benchmarks.md)"),

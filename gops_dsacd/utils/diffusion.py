@@ -103,7 +103,7 @@ def make_betas(num_steps: int, schedule: str = "vp", beta_min: float = 0.1, beta
         f = torch.cos((steps + cosine_s) / (1 + cosine_s) * math.pi / 2) ** 2
         betas = (1.0 - f[1:] / f[:-1]).clamp(max=0.999)
     else:
-        raise ValueError(f"unknown schedule {schedule!r}; allowed: {', '.join(SCHEDULES)}")
+        raise ValueError(f"schedule={schedule!r}; allowed: {', '.join(map(repr, SCHEDULES))}")
     if not bool(((betas > 0) & (betas < 1)).all()):  # a zero beta divides by zero in the posterior
         need = {"vp": "beta_min > 0, and beta_max small enough that no step's beta rounds to 1",
                 "linear": "beta_start > 0", "cosine": "cosine_s > 0"}[schedule]
@@ -367,6 +367,8 @@ class TimeEmbedding(nn.Module):
 
 def sinusoidal_embedding(t: torch.Tensor, dim: int, max_period: float = 10_000.0) -> torch.Tensor:
     """[N] positions -> [N, dim] = (sin(t f_j), cos(t f_j)), f_j geometric from 1 to 1/max_period."""
+    if isinstance(dim, bool) or not isinstance(dim, int) or dim < 2:  # dim 1 has no frequency: every step looks alike
+        raise ValueError(f"time_dim={dim!r}; allowed: an integer >= 2")
     half = dim // 2
     freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float64, device=t.device)
                       / max(half - 1, 1))

@@ -13,7 +13,8 @@ Value-estimation bias (the paper's Table II), recorded when `record_value_bias` 
                           before 2026-12-23 it was that mean of ratios)
                           It is omitted where mean(|G_t|) is below RELATIVE_BIAS_MIN_RETURN times mean(|Q_t|) (or
                           zero): returns that near zero (a sparse reward not yet reached) make the ratio a number
-                          of thousands that says nothing.
+                          of thousands that says nothing. The same rule leaves it out for a critic a thousand
+                          times the returns: value_bias shows that one (benchmarks/learning.py counts such runs).
     value_bias_steps    = the number of kept steps.
   A terminated episode keeps all its steps (its return is complete). A truncated one (time limit) misses the
   rewards after the cut; n = `bias_exclude_steps`, or when that is None the effective horizon
