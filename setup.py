@@ -11,14 +11,16 @@ setup(
         "torch>=2.4",  # fused Adam on CPU parameters (the optimizers are built before .to(device))
         "gymnasium[mujoco]>=1.1",  # 1.1: the vector envs' autoreset_mode
         "numpy>=1.24",
-        "scikit-learn>=1.3",
+        "scipy>=1.10",  # utils/return_distribution.py: Wasserstein-1 distances
         "pyyaml>=6",
         "tensorboard>=2.12",
         "tqdm>=4.60",
         "matplotlib>=3.7",
     ],
     extras_require={
-        "test": ["pytest>=7", "pytest-xdist>=3"],  # make test runs the suite on two workers
+        # make test runs the suite on two workers; scikit-learn is the reference of the mixture-entropy tests and
+        # benchmark (the package itself does not import it)
+        "test": ["pytest>=7", "pytest-xdist>=3", "scikit-learn>=1.3"],
         "ray": ["ray[default]>=2.9"],
         "render": ["pillow>=9", "pygame>=2.1"],
     },

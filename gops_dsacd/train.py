@@ -20,7 +20,8 @@ from gops_dsacd.create_pkg.check_names import check_names
 from gops_dsacd.create_pkg.registry import UnknownNameError
 from gops_dsacd.trainer.off_serial_trainer import NonFiniteError
 from gops_dsacd.utils.cli import check_resume_overrides, parse_args, run_args, user_code_location
-from gops_dsacd.utils.config import RAY_DEFAULTS, RAY_TRAINERS, ConfigError, unread_algorithm_keys, validate_config
+from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, MissingDependencyError,
+                                     unread_algorithm_keys, validate_config)
 from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
                                        make_results_folder, save_config)
 
@@ -184,6 +185,8 @@ def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[st
         trainer = build(args)
     except (ConfigError, UnknownNameError) as exc:
         raise SystemExit(f"config error: {exc}") from None
+    except MissingDependencyError as exc:  # Ray for a Ray trainer: what to install, in one line
+        raise SystemExit(f"error: {exc}") from None
     except ValueError as exc:  # the factories' and algorithms' own checks of the kwargs (or a plugin's error: where)
         raise SystemExit(f"error: {exc}{user_code_location(exc)}") from None
     try:

@@ -782,6 +782,42 @@ def test_a_plugin_s_own_error_keeps_its_traceback_and_a_one_line_error_says_wher
         main({"algorithm": "SAC", "env_id": "gym_pendulum", "gamma": 3}, [])
 
 
+def test_a_copied_script_and_a_compiled_library_are_not_named_as_user_code(tmp_path):
+    """An example_run script copied out of the repository (or run from a pip-installed package) had its own main
+    named in every error; a numpy error was placed in 'numpy/random/_generator.pyx' (a relative frame)."""
+    import importlib.util
+
+    from gops_dsacd.utils.cli import run_cli
+
+    script = tmp_path / "my_copy_of_run_policy.py"
+    script.write_text("import numpy as np\n"
+                      "def main():\n"
+                      "    raise ValueError(\"no config.json in '/nonexistent'\")\n"
+                      "def draw():\n"
+                      "    return np.random.default_rng(0).choice(3, size=5, replace=False)\n")
+    spec = importlib.util.spec_from_file_location("my_copy_of_run_policy", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    with pytest.raises(SystemExit, match=r"^error: no config.json in '/nonexistent'$"):
+        run_cli(module.main)
+    with pytest.raises(SystemExit) as stop:
+        run_cli(module.draw)
+    assert str(stop.value).startswith("error: Cannot take a larger sample") and "raised in" not in str(stop.value)
+
+
+def test_a_ray_trainer_without_ray_installed_exits_with_one_line_saying_what_to_install(small_kwargs, monkeypatch):
+    import sys
+
+    from gops_dsacd.train import main
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    kw = small_kwargs("SAC", trainer="off_sync_trainer")
+    with pytest.raises(SystemExit, match=r"^error: trainer='off_sync_trainer' runs on Ray, which cannot be imported "
+                                         r"here \(.*\); install it with pip install \"ray\[default\]>=2.9\""):
+        main(kw, [])
+    assert not os.path.exists(kw["save_folder"])
+
+
 def test_a_key_that_a_plugin_registers_can_be_set_on_the_command_line(tmp_path, monkeypatch):
     """The parser was built from KEYS before the plugins were imported: --key of a plugin was 'unknown'."""
     (tmp_path / "test_plugin_keys_qrs.py").write_text(

@@ -62,7 +62,7 @@ def registry_snapshot(kwargs: dict[str, Any] | None = None) -> dict[str, dict[st
     """The entries of every registry an actor builds from, without those that cannot be pickled (with a warning).
     With kwargs, only the entries this run names (its algorithm, env, networks, buffer, sampler, evaluator): an
     entry registered elsewhere in the driver (a test module, a notebook) may not be importable in a worker."""
-    import cloudpickle  # a dependency of Ray; it pickles functions defined in scripts by value
+    from ray import cloudpickle  # Ray's own copy; it pickles functions defined in scripts by value
 
     from gops_dsacd.create_pkg.create_alg import ALG_REGISTRY
     from gops_dsacd.create_pkg.create_apprfunc import APPRFUNC_REGISTRY

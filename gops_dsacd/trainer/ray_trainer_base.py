@@ -16,15 +16,17 @@ from gops_dsacd.trainer.checkpoint import checkpoint_path
 from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
 from gops_dsacd.trainer.off_serial_trainer import OffSerialTrainer
 from gops_dsacd.trainer.ray_actors import ActorLostError, pack_state, registry_snapshot, unpack_state
-from gops_dsacd.utils.config import RAY_DEFAULTS
+from gops_dsacd.utils.config import RAY_DEFAULTS, MissingDependencyError
 
 
 def require_ray(trainer: str) -> Any:
     try:
         import ray
     except ImportError as exc:
-        raise ImportError(f"trainer={trainer!r} runs on Ray, which is not installed; install the extra with "
-                          f'pip install -e ".[ray]" (or use trainer="off_serial_trainer")') from exc
+        raise MissingDependencyError(
+            f"trainer={trainer!r} runs on Ray, which cannot be imported here ({exc}); install it with "
+            f'pip install "ray[default]>=2.9" (in a checkout: pip install -e ".[ray]"), or use '
+            f'trainer="off_serial_trainer"') from exc
     return ray
 
 

@@ -320,10 +320,11 @@ def env_seed(text: str) -> int:
     return _int_in(text, 0, 2 ** 32, "an integer from 0 to 2**32 - 1")
 
 
-def user_code_location(exc: BaseException) -> str:
+def user_code_location(exc: BaseException, script: str | None = None) -> str:
     """" (raised in FILE:LINE)" for the innermost frame of the traceback in the user's own code (a plugin's env or
-    algorithm: neither this package, nor an installed library, nor Python's), else "": the one-line errors of the
-    scripts then still say where a plugin's error came from."""
+    algorithm: neither this package, nor an installed library, nor Python's, nor `script`: the file of the script
+    whose main is running, wherever it was copied to), else "": the one-line errors of the scripts then still say
+    where a plugin's error came from."""
     import sysconfig
     import traceback
 
@@ -331,16 +332,19 @@ def user_code_location(exc: BaseException) -> str:
     repository = os.path.dirname(package)  # its scripts: example_run's main is in the traceback of every error
     ours = {package, *(os.path.join(repository, d) for d in ("example_run", "example_train", "benchmarks"))}
     ours |= {os.path.abspath(sysconfig.get_paths()[k]) for k in ("stdlib", "platstdlib", "purelib", "platlib")}
+    mine = None if script is None else os.path.abspath(script)
+    # a compiled module's frame names a relative source file (numpy/random/_generator.pyx): a library's
     frames = [f for f in traceback.extract_tb(exc.__traceback__)
-              if not os.path.abspath(f.filename).startswith(tuple(p + os.sep for p in ours))
-              and not f.filename.startswith("<")]
+              if os.path.isabs(f.filename) and os.path.abspath(f.filename) != mine
+              and not os.path.abspath(f.filename).startswith(tuple(p + os.sep for p in ours))]
     return f" (raised in {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
 
 
 def run_cli(main: Callable[[], Any]) -> Any:
     """Run an example_run script's main: a wrong folder, iteration or value exits with one line naming it (the
     messages say what is allowed), not a traceback."""
+    script = getattr(getattr(main, "__code__", None), "co_filename", None)  # a copied script is not user code
     try:
         return main()
     except (FileNotFoundError, ValueError) as exc:
-        raise SystemExit(f"error: {exc}{user_code_location(exc)}") from None
+        raise SystemExit(f"error: {exc}{user_code_location(exc, script)}") from None

@@ -19,6 +19,11 @@ class ConfigError(ValueError):
     """A bad key or value in the kwargs dict."""
 
 
+class MissingDependencyError(ImportError):
+    """The kwargs ask for an optional library that is not installed (Ray for the Ray trainers): the message says
+    what to install; the scripts report it in one line."""
+
+
 ACTIVATIONS = ("relu", "gelu", "mish", "tanh", "elu", "linear", "sigmoid", "softplus")
 
 
