@@ -2,7 +2,9 @@
 trained policy from one start state: steady-state tracking error (mean |lateral offset| after the transient, cm),
 collision rate and return; trajectory plots per style, speed and lateral offset over time (speeds.png); the
 critic's return distribution at the start (samples of a DSAC-D diffusion value network, or a DSAC-T Gaussian)
-beside the Monte-Carlo returns per style.
+beside the Monte-Carlo returns per style of the policy whose return the critic learns (that of its TD target: the
+target policy for DSAC-D and DSAC-T, the policy with its exploration noise for DACER; run from the same starts and
+seeds where it is not the analysed one).
 
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time> --runs 20
     python example_run/analyze_crossroad.py <folder> --stochastic --transient 3.0 --seed 4
@@ -21,6 +23,7 @@ from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
 from gops_dsacd.utils.cli import env_seed, run_cli
 from gops_dsacd.utils.policy_runner import load_policy, network_notes
+from gops_dsacd.utils.return_distribution import critic_policy_acts, critic_policy_networks, policy_acts_own_law
 
 ENV_ID = "veh_meeting_crossroad"
 
@@ -54,20 +57,32 @@ def main(argv: list[str] | None = None) -> dict:
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
     analysis.check_transient(env, a.transient)  # before the folder: a refused call leaves nothing behind
     os.makedirs(out, exist_ok=True)
+    gamma = float(args.get("gamma", 0.99))
     policy = analysis.network_policy(alg.networks, not a.stochastic)
-    result = analysis.crossroad_runs(env, policy, a.runs, a.seed, a.transient, float(args.get("gamma", 0.99)))
+    result = analysis.crossroad_runs(env, policy, a.runs, a.seed, a.transient, gamma)
+    # the critic learns the return of its TD target's policy (the target policy, with or without the exploration
+    # noise): its return comparison runs that one, from the same starts and seeds, where it is not the one above
+    nap = getattr(alg, "next_action_policy", None)
+    critic_networks = critic_policy_networks(alg.networks, nap)
+    critic_deterministic = critic_policy_acts(alg.networks, nap)
+    same = critic_networks is alg.networks and critic_deterministic == (not a.stochastic)
+    critic_runs = result if same else analysis.crossroad_runs(
+        env, analysis.network_policy(critic_networks, critic_deterministic), a.runs, a.seed, a.transient, gamma)
+    critic_policy = ("the target policy" if critic_networks is not alg.networks else "the policy") + (
+        "" if critic_deterministic == policy_acts_own_law(alg.networks) else " with its exploration noise")
     style_probs = env.unwrapped.style_probs
     env.close()
     analysis.write_crossroad_csv(result, os.path.join(out, "styles.csv"))
     analysis.plot_crossroad(result, os.path.join(out, "trajectories.png"), os.path.join(out, "speeds.png"),
                             f"{args['algorithm']}: ego (blue) and the surrounding vehicle, {a.runs} runs per style")
-    critic = analysis.critic_return_distribution(alg.networks, args["value_func_name"], result["start_obs"],
-                                                 result["start_act"], float(args.get("reward_scale", 1.0)),
+    critic = analysis.critic_return_distribution(alg.networks, args["value_func_name"], critic_runs["start_obs"],
+                                                 critic_runs["start_act"], float(args.get("reward_scale", 1.0)),
                                                  a.critic_samples)
-    analysis.plot_return_distribution(critic, result, os.path.join(out, "return_distribution.png"), style_probs,
-                                      f"{args['algorithm']} ({args['value_func_name']}): return at the start")
-    rows = [(s, "monte_carlo", float(g)) for s, v in result["styles"].items() for g in v["discounted_returns"]]
-    rows += [(s, "monte_carlo_episode", float(g)) for s, v in result["styles"].items()  # without the tail past the cut
+    analysis.plot_return_distribution(critic, critic_runs, os.path.join(out, "return_distribution.png"), style_probs,
+                                      f"{args['algorithm']} ({args['value_func_name']}): return at the start, "
+                                      f"rollouts of {critic_policy}")
+    rows = [(s, "monte_carlo", float(g)) for s, v in critic_runs["styles"].items() for g in v["discounted_returns"]]
+    rows += [(s, "monte_carlo_episode", float(g)) for s, v in critic_runs["styles"].items()  # no tail past the cut
              for g in v["discounted_returns_episode"]]
     if critic["kind"] == "samples":
         rows += [("all", "critic_sample", float(z)) for z in critic["samples"]] + [
@@ -81,8 +96,9 @@ def main(argv: list[str] | None = None) -> dict:
               f"{100 * v['collision_rate']:.0f} %, off road {100 * v['off_road_rate']:.0f} %, mean return "
               f"{v['mean_return']:.2f}")
     estimate = f", its mean estimate {critic['estimate']:.2f}" if "estimate" in critic else ""
-    print(f"critic at the start ({critic['kind']}): mean {critic['mean']:.2f}{estimate}; plots and CSV in {out}")
-    return {**result, "critic": critic, "out_dir": out}
+    print(f"critic at the start ({critic['kind']}): mean {critic['mean']:.2f}{estimate}, beside Monte-Carlo returns "
+          f"of {critic_policy} (the critic's TD target's); plots and CSV in {out}")
+    return {**result, "critic": critic, "critic_runs": critic_runs, "critic_policy": critic_policy, "out_dir": out}
 
 
 if __name__ == "__main__":

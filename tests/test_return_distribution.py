@@ -184,6 +184,33 @@ def test_rollouts_act_as_the_policy_of_the_critics_target_and_report_the_w1_nois
     assert 0.0 < r["mc_w1_halves"] < 2.0  # two halves of one law are not at W1 0
 
 
+def test_rollouts_act_with_the_target_policy_where_the_critics_target_draws_from_it():
+    """DSAC-D's and DSAC-T's critics learn the return of the target policy (next_action_policy="target"): the
+    rollouts acted with the online one, which early in a run is another policy."""
+    from gops_dsacd.create_pkg.create_alg import create_alg
+    from gops_dsacd.utils.return_distribution import critic_policy_networks
+    from tests.test_algorithms import make_kwargs
+
+    alg = create_alg(**make_kwargs("DSACT", value_hidden_sizes=[8], policy_hidden_sizes=[8]))
+    n = alg.networks
+    with torch.no_grad():
+        for p in n.policy_target.parameters():
+            p.add_(torch.randn_like(p))
+    online = n.policy
+    obs = torch.randn(5, 3)
+    target_acting = critic_policy_networks(n, "target")
+    got = target_acting.act(obs, True)
+    assert n.policy is online and target_acting.policy_has_log_prob == n.policy_has_log_prob
+    n.policy = n.policy_target
+    want = n.act(obs, True)
+    n.policy = online
+    assert torch.equal(got, want) and not torch.equal(got, n.act(obs, True))
+    assert critic_policy_networks(n, "target_noisy") is not n
+    assert critic_policy_networks(n, "online") is n and critic_policy_networks(n, None) is n
+    zero = _ZeroAct()
+    assert critic_policy_networks(zero, "target") is zero  # no target policy: the networks themselves
+
+
 def test_plot_return_distribution_refuses_max_steps_zero(capsys):
     import runpy
 

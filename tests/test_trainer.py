@@ -697,3 +697,41 @@ def test_in_a_log_file_the_progress_bar_writes_lines_and_ends_on_the_last_evalua
         last = list(csv.DictReader(f))[-1]
     assert last["iteration"] == "25" and f"TAR={float(last['TAR']):.1f}" in bars[-1]
     assert len(bars) <= 3  # the first line, the final one (30 s apart at most once here)
+
+
+def test_checkpoint_rng_keeps_only_the_training_gpus_state_and_resumes_where_fewer_gpus_are_visible(monkeypatch):
+    """A checkpoint saved every visible GPU's RNG state; resumed where fewer were visible, set_rng_state_all raised
+    IndexError (no GPU here: torch.cuda's calls are stood in for). A CPU run on a GPU host does not start CUDA."""
+    from gops_dsacd.trainer import checkpoint as ck
+
+    calls = []
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "is_initialized", lambda: False)
+    monkeypatch.setattr(torch.cuda, "get_rng_state", lambda *a: calls.append(("get", a)) or torch.tensor([7]))
+    monkeypatch.setattr(torch.cuda, "get_rng_state_all", lambda: calls.append(("get_all",)) or [torch.tensor([7])] * 2)
+    monkeypatch.setattr(torch.cuda, "set_rng_state", lambda state, *a: calls.append(("set", int(state[0]), a)))
+    monkeypatch.setattr(torch.cuda, "current_device", lambda: 1)
+    assert "cuda_device" not in ck.rng_states() and calls == []  # CUDA unused: not touched
+    monkeypatch.setattr(torch.cuda, "is_initialized", lambda: True)
+    states = ck.rng_states()
+    assert torch.equal(states["cuda_device"], torch.tensor([7])) and calls == [("get", ())]
+    calls.clear()
+    ck.set_rng_states(states)
+    assert calls == [("set", 7, ())]
+    calls.clear()
+    old = {k: v for k, v in states.items() if k != "cuda_device"}
+    ck.set_rng_states({**old, "cuda": [torch.tensor([3]), torch.tensor([4])]})  # saved on a 2-GPU host
+    assert calls == [("set", 4, ())]
+    calls.clear()
+    monkeypatch.setattr(torch.cuda, "current_device", lambda: 2)  # that device's state was never saved
+    ck.set_rng_states({**old, "cuda": [torch.tensor([3]), torch.tensor([4])]})
+    assert calls == []
+
+
+def test_saved_network_files_hold_detached_cpu_tensors():
+    from gops_dsacd.trainer.checkpoint import cpu_state_dict
+
+    layer = torch.nn.Linear(2, 3)
+    out = cpu_state_dict({**layer.state_dict(keep_vars=True), "note": "kept"})
+    assert out["note"] == "kept" and all(out[k].device.type == "cpu" and not out[k].requires_grad
+                                         for k in ("weight", "bias"))

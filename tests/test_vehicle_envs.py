@@ -459,6 +459,8 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
     else:
         result = run["main"]([folder, "--runs", "1", "--critic_samples", "30", "--out", out])
         assert result["critic"]["kind"] == "samples" and set(result["styles"]) == set(STYLES)
+        # DSAC-D's critic learns the target policy's return: its comparison runs that policy, not the analysed one
+        assert result["critic_policy"] == "the target policy" and result["critic_runs"] is not result
         for bad in (["--transient", "-1"], ["--critic_samples", "0"]):
             with pytest.raises(SystemExit):
                 run["main"]([folder, "--runs", "1", *bad])

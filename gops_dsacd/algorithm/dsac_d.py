@@ -179,7 +179,8 @@ class DSACD(DelayedActorCriticAlgorithm):
             if f"{q}.z_var" in out and net.norm_mode == "running":  # fixed statistics never move
                 def std_of(var: torch.Tensor) -> torch.Tensor:
                     return var.clamp(min=0.0).to(torch.float64).sqrt().clamp(min=net.norm_min_std).to(net.z_std.dtype)
-                var, sent_var, sent_std = out[f"{q}.z_var"], new[f"{q}.z_var"], new[f"{q}.z_std"]
+                device = net.z_var.device  # a learner's statistics arrive on the CPU
+                var, sent_var, sent_std = out[f"{q}.z_var"], new[f"{q}.z_var"].to(device), new[f"{q}.z_std"].to(device)
                 # one learner's pair is consistent (its z_std came from the float64 variance: kept bit for bit); the
                 # average of several learners' pairs is not (the mean of their stds is not the root of the mean
                 # variance), nor is a z_var moved on by other learners in between

@@ -15,9 +15,12 @@ CHECKPOINT_NAME = "checkpoint.pt"
 
 
 def rng_states() -> dict[str, Any]:
+    """The global RNG states; CUDA's only where this process uses CUDA (a CPU run on a GPU host does not start
+    it), and then the current device's alone (the one enable_cuda trains on): a checkpoint of a host with more GPUs
+    then resumes where fewer are visible."""
     states = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
-    if torch.cuda.is_available():
-        states["cuda"] = torch.cuda.get_rng_state_all()
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        states["cuda_device"] = torch.cuda.get_rng_state()
     return states
 
 
@@ -25,8 +28,20 @@ def set_rng_states(states: dict[str, Any]) -> None:
     random.setstate(states["python"])
     np.random.set_state(states["numpy"])
     torch.set_rng_state(states["torch"])
-    if "cuda" in states and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(states["cuda"])
+    if not torch.cuda.is_available():
+        return
+    if "cuda_device" in states:
+        torch.cuda.set_rng_state(states["cuda_device"])
+    elif "cuda" in states:  # checkpoints before 2026-12-24: every visible device's; the current one's, if saved
+        index = torch.cuda.current_device()
+        if index < len(states["cuda"]):
+            torch.cuda.set_rng_state(states["cuda"][index])
+
+
+def cpu_state_dict(state: dict[str, Any]) -> dict[str, Any]:
+    """A state dict with CPU tensors (no copy of those already there): the networks files (.pkl) of a GPU run then
+    load with a plain torch.load on a machine without one."""
+    return {k: v.detach().cpu() if isinstance(v, torch.Tensor) else v for k, v in state.items()}
 
 
 def checkpoint_path(save_folder: str) -> str:

@@ -24,8 +24,8 @@ from typing import Any, Callable
 import torch
 from tqdm import tqdm
 
-from gops_dsacd.trainer.checkpoint import (checkpoint_path, load_checkpoint, rng_states, save_checkpoint,
-                                           set_rng_states, torch_save_atomic)
+from gops_dsacd.trainer.checkpoint import (checkpoint_path, cpu_state_dict, load_checkpoint, rng_states,
+                                           save_checkpoint, set_rng_states, torch_save_atomic)
 from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped, takes_stop
 from gops_dsacd.trainer.run_log import RunLog
 from gops_dsacd.utils.common import get_device
@@ -324,7 +324,7 @@ class OffSerialTrainer:
         if result["TAR"] > self.best_tar:
             self.best_tar = result["TAR"]
             best = os.path.join(self.save_folder, "apprfunc", f"apprfunc_{iteration}_opt.pkl")
-            torch_save_atomic(weights(), best)  # written first: a failed write keeps the previous best networks
+            torch_save_atomic(cpu_state_dict(weights()), best)  # first: a failed write keeps the previous best
             self._prune_best_files()
 
     def _prune_best_files(self, discard_after: int | None = None) -> None:
@@ -348,7 +348,7 @@ class OffSerialTrainer:
                 os.remove(files[it])
 
     def _save_apprfunc(self) -> None:
-        torch_save_atomic(self.networks.state_dict(),
+        torch_save_atomic(cpu_state_dict(self.networks.state_dict()),
                           os.path.join(self.save_folder, "apprfunc", f"apprfunc_{self.iteration}.pkl"))
 
     def _elapsed(self, start: float) -> float:

@@ -129,12 +129,42 @@ def critic_policy_acts(networks: Any, next_action_policy: str | None) -> bool:
     return own_law if next_action_policy in (None, "target") else False
 
 
+class ActingWith:
+    """`networks` whose act() runs `policy` in place of networks.policy (every other attribute is the networks'
+    own): the policy module is swapped in for the call only."""
+
+    def __init__(self, networks: Any, policy: torch.nn.Module) -> None:
+        self.networks, self.policy = networks, policy
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.networks, name)
+
+    def act(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        online = self.networks.policy
+        self.networks.policy = self.policy
+        try:
+            return self.networks.act(obs, deterministic)
+        finally:
+            self.networks.policy = online
+
+
+def critic_policy_networks(networks: Any, next_action_policy: str | None) -> Any:
+    """`networks`, acting with the policy whose return the critic learns: the target policy where the TD target's
+    a' comes from it (next_action_policy "target", DSAC-D's and DSAC-T's default, or "target_noisy"), the policy
+    itself otherwise ("online", DACER's; None, not known; no target policy). Early in a run, or with rare target
+    updates, the two differ by much (docs/diffusion.md)."""
+    target = getattr(networks, "policy_target", None)
+    if next_action_policy in ("target", "target_noisy") and target is not None:
+        return ActingWith(networks, target)
+    return networks
+
+
 def compare_at_state(env: Any, networks: Any, obs: np.ndarray, act: np.ndarray | None, gamma: float,
                      reward_scale: float = 1.0, n_critic: int = 1000, n_mc: int = 200, max_steps: int | None = None,
                      seed: int = 0, next_action_policy: str | None = None) -> dict[str, Any]:
     """Critic samples and Monte-Carlo returns at the env's CURRENT state (whose observation is obs); act None takes
-    one action of the policy. The rollouts act as the policy of the critic's TD target (critic_policy_acts: pass
-    the run's next_action_policy, e.g. alg.next_action_policy). Returns samples, W1, means and stds, in raw reward
+    one action of the policy. The rollouts act as the policy of the critic's TD target (critic_policy_networks and
+    critic_policy_acts: pass the run's next_action_policy, e.g. alg.next_action_policy). Returns samples, W1, means and stds, in raw reward
     units, and mc_w1_halves: W1 between the two halves of the Monte-Carlo returns, the scale of W1's own sampling
     noise at this n_mc (two draws of one law are not at W1 0)."""
     if act is None:
@@ -144,8 +174,8 @@ def compare_at_state(env: Any, networks: Any, obs: np.ndarray, act: np.ndarray |
                                policy_acts_own_law(networks))[0].numpy()
     state = get_env_state(env)
     z, kind = critic_return_samples(networks, obs, act, n_critic, reward_scale, seed)
-    mc = monte_carlo_returns(env, state, networks, act, n_mc, gamma, max_steps,
-                             critic_policy_acts(networks, next_action_policy), seed)
+    mc = monte_carlo_returns(env, state, critic_policy_networks(networks, next_action_policy), act, n_mc, gamma,
+                             max_steps, critic_policy_acts(networks, next_action_policy), seed)
     set_env_state(env, state)
     g = mc["returns"]
     half = len(g) // 2
