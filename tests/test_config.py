@@ -371,6 +371,28 @@ def test_a_saved_config_json_starts_a_new_run(tmp_path, small_kwargs):
     assert not (tmp_path / "wrong").exists()
 
 
+def test_an_older_config_json_is_rebuilt_and_resumed_as_the_run_was_built(tmp_path, small_kwargs):
+    """A config.json written before a key was recorded: a resume changed that fixed key unseen (the run's value was
+    taken to be the new one), and --config filled it from the script in use, not from what the run had."""
+    kw = small_kwargs("DSACD", max_iteration=10, policy_func_type="DIFFUSION", policy_func_name="DiffusionNet",
+                      value_func_type="DIFFUSION", value_func_name="DiffusionValueNet", policy_num_steps=3,
+                      value_num_steps=3, policy_hidden_sizes=[16], value_hidden_sizes=[16], entropy_num_samples=8)
+    train(kw)
+    path = os.path.join(kw["save_folder"], "config.json")
+    cfg = json.load(open(path))
+    for key in ("value_sampling_variance", "value_target_statistics", "policy_clip_gradient"):
+        cfg.pop(key)
+    json.dump(cfg, open(path, "w"))
+    with pytest.raises(ConfigError, match=r"value_sampling_variance='beta' \(the run has 'posterior'\)"):
+        parse_args({}, ["--resume", kw["save_folder"], "--value_sampling_variance", "beta"])
+    script = {"policy_clip_gradient": "inward", "value_target_statistics": "average", "seed": 5}
+    args = parse_args(script, ["--config", path, "--save_folder", str(tmp_path / "again"), "--env_kwargs", "{}"])
+    resumed = parse_args(script, ["--resume", kw["save_folder"]])
+    for a in (args, resumed):  # the earlier default of a key recorded later; the run's own seed; no script value
+        assert a["value_target_statistics"] == "copy" and a["seed"] == cfg["seed"]
+        assert a.get("policy_clip_gradient", "hard") == "hard" and "obsv_dim" not in a
+
+
 def test_half_a_network_pair_that_names_no_network_names_its_keys():
     """DSACD with value_func_type='MLP' alone completes to MLP/DiffusionValueNet, which does not exist: the error
     named no config key."""

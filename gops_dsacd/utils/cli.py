@@ -196,7 +196,13 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         from_file = load_yaml(ns.config) or {}
         if not isinstance(from_file, dict):
             raise ConfigError(f"--config {ns.config!r} must hold a mapping of key: value, got {type(from_file).__name__}")
-        args.update(from_file)
+        if not ns.resume and any(k in from_file for k in DERIVED_KEYS):
+            # a run's config.json (it records the keys derived from its env): that run again, as --resume reads
+            # it, not the script's dict with the file on top. Keys the file lacks take the defaults the run had
+            # (EARLIER_DEFAULTS, then today's), never the script's, and the env derives its own keys again.
+            args = run_args(from_file)
+        else:
+            args.update(from_file)
     parse_errors = [unknown_key_message(flag.lstrip("-").split("=")[0]) for flag in flags]
     for key in user_keys:
         text = getattr(ns, key)
@@ -271,6 +277,13 @@ def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
                           f"--ini_network_dir <a .pkl of {os.path.join(folder, 'apprfunc')}>")
     if run.get("trainer") in RAY_TRAINERS:  # runs before 2026-12-24 left the Ray keys' defaults out of config.json
         run = {**RAY_DEFAULTS, **run}
+    # keys an older config.json lacks: what the run was built with, the network constructors' defaults (or the
+    # earlier default where one changed), so that a resume cannot change them unseen
+    from gops_dsacd.create_pkg.create_apprfunc import network_config_keys  # lazy: it imports torch
+
+    run = {**run, **run_args(run)}
+    if "obsv_dim" in run and "action_dim" in run:  # every config.json written by train() has them
+        run = {**network_config_keys(run), **run}
     # the fixed scale is read only by a fixed normalisation (running statistics come from the checkpoint anyway)
     unread = {"value_norm_scale", "value_norm_shift"} if run.get("value_norm_mode") != "fixed" else set()
     changed = [k for k in RESUME_FIXED_KEYS if k in args and k not in unread and args[k] != run.get(k, args[k])]
