@@ -309,3 +309,13 @@ def test_the_actor_step_logs_the_fraction_of_actions_at_the_bound():
             last.weight.zero_()
             last.bias.fill_(-50.0)
         assert alg.local_update(make_batch(1), 2)["actor_actions_at_bound"] == 1.0
+
+
+@pytest.mark.parametrize("samples,components", [(1, 1), (2, 2), (5, 3)])
+def test_the_regulator_refuses_fewer_than_two_samples_per_mixture_component(samples, components):
+    """One sample per component fits points: the entropy estimate sat at reg_covar's floor (-5.49 for a 1-D action)
+    whatever the policy did, and alpha only rose."""
+    with pytest.raises(ValueError, match=f"entropy_num_samples={samples} must be at least twice "
+                                         f"entropy_num_components={components}"):
+        make_dacer(entropy_num_samples=samples, entropy_num_components=components)
+    make_dacer(entropy_num_samples=2 * components, entropy_num_components=components)

@@ -728,3 +728,10 @@ def test_time_dim_below_two_and_misspelt_names_are_refused_naming_the_key() -> N
         create_network("policy", {**base, "policy_schedule": "VP"})
     with pytest.raises(ValueError, match="policy_hidden_activation='Mish'; allowed: 'relu'"):
         create_network("policy", {**base, "policy_hidden_activation": "Mish"})
+
+
+def test_a_one_step_linear_schedule_ends_near_noise():
+    """linspace(start, end, 1) is its start: the one beta was 0.1 (alpha_bar_T 0.9), so a chain started at N(0, I)
+    sampled data the network was trained to see only slightly noised."""
+    assert DiffusionSchedule(1, "linear").alpha_bars[-1].item() < 0.01
+    assert torch.allclose(DiffusionSchedule(2, "linear").betas, torch.tensor([0.05, 0.999]))

@@ -464,3 +464,12 @@ def test_spread_calibration_moves_the_gain_and_scales_the_bootstrapped_samples()
     plain = make_dsacd()
     plain.local_update(make_batch(0), 0)
     assert plain.networks.q1.spread_target_var.item() == 1.0  # off by default: nothing measured
+
+
+def test_a_batch_of_one_row_trains_without_a_nan_diagnostic():
+    """z0.std() of one row is NaN, and the trainer's guard stopped the run at iteration 0 over that logged value."""
+    alg = make_dsacd()
+    batch = make_batch(0, n=1)
+    for it in range(3):
+        info = alg.local_update(batch, it)
+        assert all(math.isfinite(v) for v in info.values()), info

@@ -201,7 +201,7 @@ def test_a_resumed_run_warns_of_nothing(tmp_path):
     script = os.path.join(ROOT, "example_train/dsac_d/dsac_d_diffusion_pendulum_offserial.py")
     kw = _script_kwargs(script, tmp_path, max_iteration=2, buffer_warm_size=32, replay_batch_size=32,
                         eval_interval=2, num_eval_episode=1, apprfunc_save_interval=2, policy_num_steps=2,
-                        value_num_steps=2, value_hidden_sizes=[8], policy_hidden_sizes=[8], entropy_num_samples=4)
+                        value_num_steps=2, value_hidden_sizes=[8], policy_hidden_sizes=[8], entropy_num_samples=6)
     with warnings.catch_warnings():
         warnings.simplefilter("error", UnreadKeyWarning)
         folder = train(kw)["save_folder"]

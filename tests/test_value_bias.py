@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+import warnings
 import os
 from typing import Any
 
@@ -337,3 +338,15 @@ def test_rolling_on_past_the_cut_leaves_a_noisy_policy_s_episodes_alone():
         results.append(toy_evaluator(bias_time_limit=mode, **kw).run_evaluation(Noisy(1.0), 0))
     assert results[0]["TAR"] == results[1]["TAR"] and results[0]["TAR_min"] == results[1]["TAR_min"]
     assert "value_bias" not in results[0] and results[1]["value_bias_steps"] == 600
+
+
+def test_a_discount_near_one_warns_that_the_value_bias_tail_makes_evaluations_slow():
+    """gamma 0.9999 rolled each Pendulum evaluation episode on for 46 050 steps, unannounced (39 s an evaluation)."""
+    with pytest.warns(RuntimeWarning, match=r"for up to 46050 more steps \(gamma=0.9999"):
+        toy_evaluator(gamma=0.9999)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        toy_evaluator(gamma=0.999)  # 4 603 steps: no warning
+        toy_evaluator(gamma=0.9999, bias_time_limit="exclude")
+        toy_evaluator(gamma=0.9999, record_value_bias=False)
+        toy_evaluator(gamma=1.0)  # no finite tail: none is rolled

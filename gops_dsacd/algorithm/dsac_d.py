@@ -135,7 +135,8 @@ class DSACD(DelayedActorCriticAlgorithm):
         loss_q.backward()
         stats = {f"{q}.{b}": n.get_buffer(f"{q}.{b}") for q in ("q1", "q2") for b in NORM_BUFFERS}
         stats["spread_ema"] = spread
-        logs = {"loss_critic": loss_q, "alpha": alpha, "target_q_mean": z0.mean(), "target_q_std": z0.std(),
+        logs = {"loss_critic": loss_q, "alpha": alpha, "target_q_mean": z0.mean(),
+                "target_q_std": z0.std(correction=0),  # a batch of one row: 0, not the NaN that stopped the run
                 "z_mean": n.q1.z_mean, "z_std": n.q1.z_std}
         if n.q1.spread_calibration:
             logs["value_spread_gain"] = n.q1.spread_gain()

@@ -34,9 +34,12 @@ class EntropyRegulator:
                           "target_entropy", "target_entropy_scale"}  # with auto_alpha; a fixed alpha: NOISE_KEYS
         # only (and ESTIMATE_KEYS where the entropy is still estimated: DSAC-D's "constant" target term)
         self.gmm_workspace = GMMWorkspace()  # the fit's scratch memory, reused from one estimate to the next
-        if self.num_samples < self.num_components:
-            raise ValueError(f"entropy_num_samples={self.num_samples} must be at least "
-                             f"entropy_num_components={self.num_components}")
+        # one sample per component fits a point, whose entropy is reg_covar's floor whatever the policy does (a
+        # constant estimate, so alpha only ever rose): at least two per component
+        if self.num_samples < 2 * self.num_components:
+            raise ValueError(f"entropy_num_samples={self.num_samples} must be at least twice "
+                             f"entropy_num_components={self.num_components} (two samples per mixture component; "
+                             f"the paper: 200 samples, 3 components)")
 
     def is_alpha_step(self, iteration: int) -> bool:
         return iteration % self.delay_alpha_update == 0

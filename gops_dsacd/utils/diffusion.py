@@ -91,7 +91,9 @@ def make_betas(num_steps: int, schedule: str = "vp", beta_min: float = 0.1, beta
         # DDPM's 1e-4..2e-2 are for T = 1000; scale by 1000/T (improved DDPM) so that a short chain still ends near
         # N(0, I), and cap at 0.999 as the cosine schedule does.
         scale = 1000.0 / T
-        betas = torch.linspace(beta_start * scale, beta_end * scale, T, dtype=torch.float64)
+        # T = 1: the one step is the last (linspace's single point is its start: alpha_bar_T 0.9, far from noise)
+        betas = torch.linspace(beta_start * scale, beta_end * scale, T, dtype=torch.float64) if T > 1 else \
+            torch.tensor([beta_end * scale], dtype=torch.float64)
         capped = int((betas > 0.999).sum())
         if capped > 1:  # T < 20 at the defaults (T = 20 caps its last step only): those steps are pure noise
             warnings.warn(f"schedule 'linear' at num_steps={T}: {capped} of {T} betas exceed 0.999 and are capped "

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import warnings
 from typing import Any, Callable
 
 import numpy as np
@@ -97,6 +98,7 @@ def episode_tail(env: Any, networks: Any, episode: dict[str, Any], deterministic
     return np.asarray(rewards, dtype=np.float64)
 
 
+LONG_BIAS_TAIL = 5_000  # tail steps per episode past which the evaluator warns (gamma above about 0.999)
 RELATIVE_BIAS_MIN_RETURN = 1e-3  # the relative bias is omitted where mean |G_t| < this * mean |Q_t| (or is 0)
 
 
@@ -174,6 +176,12 @@ class Evaluator:
         self.bias_time_limit = kwargs.get("bias_time_limit", "auto")
         if self.bias_time_limit not in ("auto", "exclude", "extend"):
             raise ValueError(f"bias_time_limit={self.bias_time_limit!r}; allowed: 'auto', 'exclude', 'extend'")
+        tail = self.bias_exclude_steps
+        if self.record_value_bias and self.bias_time_limit != "exclude" and LONG_BIAS_TAIL < tail < math.inf:
+            warnings.warn(f"the value bias rolls each evaluation episode cut by its time limit on for up to "
+                          f"{int(tail)} more steps (gamma={self.gamma}: gamma^n < 1 % at n = {int(tail)}), which "
+                          f"makes every evaluation slow; bias_time_limit='exclude', a smaller bias_exclude_steps or "
+                          f"record_value_bias=false keeps it short", RuntimeWarning, stacklevel=2)
 
     def _extends(self, episode: dict[str, Any]) -> bool:
         """Whether a truncated episode is rolled on past its cut for the value bias (the module docstring)."""
