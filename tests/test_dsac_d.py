@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 import pickle
 
 import numpy as np
@@ -473,3 +474,20 @@ def test_a_batch_of_one_row_trains_without_a_nan_diagnostic():
     for it in range(3):
         info = alg.local_update(batch, it)
         assert all(math.isfinite(v) for v in info.values()), info
+
+
+def test_a_fixed_normalisation_far_from_the_returns_is_named_once():
+    """A fixed shift and scale set for other returns (another reward_scale): the targets lay hundreds of scales out
+    and nothing said so."""
+    far = make_dsacd(value_norm_mode="fixed", value_norm_shift=0.0, value_norm_scale=0.002)
+    batch = make_batch(0)
+    with pytest.warns(RuntimeWarning, match=r"value_norm_mode='fixed' \(value_norm_shift=0, value_norm_scale=0.002\) "
+                                            r"puts training targets \d+ scales from the shift"):
+        far.local_update(batch, 0)
+        far.local_update(batch, 1000)  # the envelope of iteration 0 is read at 1000
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        far.local_update(batch, 2000)  # once only
+        near = make_dsacd(value_norm_mode="fixed", value_norm_shift=0.0, value_norm_scale=2.0)
+        for it in (0, 1000):
+            near.local_update(batch, it)

@@ -28,6 +28,7 @@ on Pendulum) and returned as stats, so a remote update stores exactly what its l
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import torch
@@ -45,6 +46,9 @@ DSACD_DEFAULTS: dict[str, Any] = {
 NORM_BUFFERS = ("z_mean", "z_var", "z_std", "z_count", "target_lo", "target_hi",  # the first 3: the statistics
                 "spread_target_var", "spread_chain_var")
 HORIZON_CAP = 1000.0  # effective horizon of the reward-based statistics at gamma = 1 without terminations
+# a fixed normalisation whose training targets reach this many scales from its shift is set for other returns (a
+# changed reward_scale, say); checked every FIXED_SCALE_CHECK_EVERY updates (one host sync), warned once
+FIXED_SCALE_WARN_EXTENT, FIXED_SCALE_CHECK_EVERY = 200.0, 1000  # the crossroads script: 41 at 1 000 iterations
 
 
 class ApproxContainer(StochasticActorTwinCritic):
@@ -132,6 +136,8 @@ class DSACD(DelayedActorCriticAlgorithm):
             n.q1.update_statistics(pseudo)
             n.q2.update_statistics(pseudo)
         loss_q = self.critic_loss(obs, act, z0, y_mean)
+        if n.q1.norm_mode == "fixed" and iteration % FIXED_SCALE_CHECK_EVERY == 0:
+            self._check_fixed_scale()
         loss_q.backward()
         stats = {f"{q}.{b}": n.get_buffer(f"{q}.{b}") for q in ("q1", "q2") for b in NORM_BUFFERS}
         stats["spread_ema"] = spread
@@ -158,6 +164,21 @@ class DSACD(DelayedActorCriticAlgorithm):
             logs["policy_entropy"] = entropy
             stats["last_entropy"] = entropy
         return to_floats(logs), stats
+
+    def _check_fixed_scale(self) -> None:
+        """Warn once where a fixed normalisation (value_norm_shift / value_norm_scale) puts the training targets
+        far outside the chain's +/- sample_clip window (a vehicle script's scale with another reward_scale, say):
+        the chain then reaches them only through its widened clip window, in steps of many scales. Reads the
+        window's target envelope."""
+        q1 = self.networks.q1
+        extent = max(abs(float(q1.target_lo)), abs(float(q1.target_hi)))
+        if extent > FIXED_SCALE_WARN_EXTENT and not getattr(self, "_fixed_scale_warned", False):
+            self._fixed_scale_warned = True
+            warnings.warn(f"value_norm_mode='fixed' (value_norm_shift={float(q1.z_mean):.6g}, value_norm_scale="
+                          f"{float(q1.z_std):.6g}) puts training targets {extent:.0f} scales from the shift, in reward "
+                          f"units {float(q1.denormalise(q1.target_lo)):.6g} to {float(q1.denormalise(q1.target_hi)):.6g}"
+                          f" (the rewards times reward_scale, discounted): set a shift and scale for these returns, "
+                          f"or value_norm_mode='running'", RuntimeWarning, stacklevel=3)
 
     def stats_unset(self, values: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """As the base; a DVN's return statistics are unset until its first batch (z_count 0), which sets them."""
