@@ -385,6 +385,8 @@ def test_an_older_config_json_is_rebuilt_and_resumed_as_the_run_was_built(tmp_pa
     json.dump(cfg, open(path, "w"))
     with pytest.raises(ConfigError, match=r"value_sampling_variance='beta' \(the run has 'posterior'\)"):
         parse_args({}, ["--resume", kw["save_folder"], "--value_sampling_variance", "beta"])
+    # arguments the run's networks do not read (the linear schedule's, under "vp") change nothing: accepted
+    parse_args({}, ["--resume", kw["save_folder"], "--policy_beta_start", "0.5", "--value_cosine_s", "0.1"])
     script = {"policy_clip_gradient": "inward", "value_target_statistics": "average", "seed": 5}
     args = parse_args(script, ["--config", path, "--save_folder", str(tmp_path / "again"), "--env_kwargs", "{}"])
     resumed = parse_args(script, ["--resume", kw["save_folder"]])

@@ -319,3 +319,4 @@ def test_the_regulator_refuses_fewer_than_two_samples_per_mixture_component(samp
                                          f"entropy_num_components={components}"):
         make_dacer(entropy_num_samples=samples, entropy_num_components=components)
     make_dacer(entropy_num_samples=2 * components, entropy_num_components=components)
+    make_dacer(entropy_num_samples=samples, entropy_num_components=components, auto_alpha=False)  # no estimate

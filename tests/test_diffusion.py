@@ -692,8 +692,9 @@ def test_a_bad_input_to_a_compiled_chain_raises_its_own_error_and_leaves_compila
     assert calls == []
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
-        with pytest.raises(RuntimeError, match="dtype"):
+        with pytest.raises(RuntimeError, match="dtype") as err:
             net.sample(obs.double())
+    assert err.value.__context__ is None  # the eager error alone, not chained under the traced one
     assert calls == [dn.COMPILE_MIN_ROWS] and dn.COMPILED_CHAIN.error is None
 
 

@@ -483,11 +483,16 @@ def test_a_fixed_normalisation_far_from_the_returns_is_named_once():
     batch = make_batch(0)
     with pytest.warns(RuntimeWarning, match=r"value_norm_mode='fixed' \(value_norm_shift=0, value_norm_scale=0.002\) "
                                             r"puts training targets \d+ scales from the shift"):
-        far.local_update(batch, 0)
-        far.local_update(batch, 1000)  # the envelope of iteration 0 is read at 1000
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            far.local_update(batch, 1)  # not a checked iteration
+        far.local_update(batch, 1000)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         far.local_update(batch, 2000)  # once only
         near = make_dsacd(value_norm_mode="fixed", value_norm_shift=0.0, value_norm_scale=2.0)
+        residual = make_dsacd(value_norm_mode="fixed", value_norm_shift=0.0, value_norm_scale=0.002,
+                              value_chain_target="residual")  # its envelope is of residuals, not of returns
         for it in (0, 1000):
             near.local_update(batch, it)
+            residual.local_update(batch, it)

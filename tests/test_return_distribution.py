@@ -207,6 +207,8 @@ def test_rollouts_act_with_the_target_policy_where_the_critics_target_draws_from
     assert torch.equal(got, want) and not torch.equal(got, n.act(obs, True))
     assert critic_policy_networks(n, "target_noisy") is not n
     assert critic_policy_networks(n, "online") is n and critic_policy_networks(n, None) is n
+    td3 = create_alg(**make_kwargs("TD3", value_hidden_sizes=[8], policy_hidden_sizes=[8]))
+    assert critic_policy_networks(td3.networks, td3.next_action_policy).policy is td3.networks.policy_target
     zero = _ZeroAct()
     assert critic_policy_networks(zero, "target") is zero  # no target policy: the networks themselves
 

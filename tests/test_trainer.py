@@ -727,6 +727,14 @@ def test_checkpoint_rng_keeps_only_the_training_gpus_state_and_resumes_where_few
     ck.set_rng_states({**old, "cuda": [torch.tensor([3]), torch.tensor([4])]})
     assert calls == []
 
+    def starts_cuda():
+        raise AssertionError("current_device() starts CUDA")
+
+    monkeypatch.setattr(torch.cuda, "is_initialized", lambda: False)  # a CPU run resuming an old GPU-host checkpoint
+    monkeypatch.setattr(torch.cuda, "current_device", starts_cuda)
+    ck.set_rng_states({**old, "cuda": [torch.tensor([3]), torch.tensor([4])]})
+    assert calls == [("set", 3, ())]  # set_rng_state itself is lazy
+
 
 def test_saved_network_files_hold_detached_cpu_tensors():
     from gops_dsacd.trainer.checkpoint import cpu_state_dict

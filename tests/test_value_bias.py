@@ -350,3 +350,5 @@ def test_a_discount_near_one_warns_that_the_value_bias_tail_makes_evaluations_sl
         toy_evaluator(gamma=0.9999, bias_time_limit="exclude")
         toy_evaluator(gamma=0.9999, record_value_bias=False)
         toy_evaluator(gamma=1.0)  # no finite tail: none is rolled
+    with pytest.warns(RuntimeWarning, match=r"for up to 6000 more steps \(bias_exclude_steps=6000\)"):
+        toy_evaluator(bias_exclude_steps=6000)

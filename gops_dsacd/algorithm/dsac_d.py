@@ -136,7 +136,7 @@ class DSACD(DelayedActorCriticAlgorithm):
             n.q1.update_statistics(pseudo)
             n.q2.update_statistics(pseudo)
         loss_q = self.critic_loss(obs, act, z0, y_mean)
-        if n.q1.norm_mode == "fixed" and iteration % FIXED_SCALE_CHECK_EVERY == 0:
+        if n.q1.norm_mode == "fixed" and n.q1.chain_target == "return" and iteration % FIXED_SCALE_CHECK_EVERY == 0:
             self._check_fixed_scale()
         loss_q.backward()
         stats = {f"{q}.{b}": n.get_buffer(f"{q}.{b}") for q in ("q1", "q2") for b in NORM_BUFFERS}

@@ -33,6 +33,9 @@ class ApproxContainer(ActorTwinCritic):
 
 
 class TD3(DelayedActorCriticAlgorithm):
+    # a' comes from the target policy (its smoothing noise aside): what the return tools roll out for this critic
+    next_action_policy = "target"
+
     def __init__(self, **kwargs: Any) -> None:
         kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValue",
                   "policy_func_type": "MLP", "policy_func_name": "DetermPolicy", **kwargs}

@@ -175,11 +175,12 @@ class CompiledFunction:
         except _OUT_OF_MEMORY:  # not a compile failure: the caller must see it
             raise
         except Exception as err:  # noqa: BLE001 - a compile failure, or the input's own error: eager tells which
-            out = self.fn(*args)  # raises the input's error as eager code would
-            self.error = f"{type(err).__name__}: {err}"
-            warnings.warn(f"{self.option}: torch.compile failed, this part runs eagerly from now on "
-                          f"({self.error[:400]})", RuntimeWarning, stacklevel=3)
-            return out
+            failure = f"{type(err).__name__}: {err}"
+        out = self.fn(*args)  # raises the input's error as eager code would (outside the except: no chained trace)
+        self.error = failure
+        warnings.warn(f"{self.option}: torch.compile failed, this part runs eagerly from now on "
+                      f"({self.error[:400]})", RuntimeWarning, stacklevel=3)
+        return out
 
 
 def _chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: torch.Tensor, n: int, noise: torch.Tensor,

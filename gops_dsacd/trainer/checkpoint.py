@@ -33,7 +33,7 @@ def set_rng_states(states: dict[str, Any]) -> None:
     if "cuda_device" in states:
         torch.cuda.set_rng_state(states["cuda_device"])
     elif "cuda" in states:  # checkpoints before 2026-12-24: every visible device's; the current one's, if saved
-        index = torch.cuda.current_device()
+        index = torch.cuda.current_device() if torch.cuda.is_initialized() else 0  # current_device() starts CUDA
         if index < len(states["cuda"]):
             torch.cuda.set_rng_state(states["cuda"][index])
 

@@ -1,7 +1,8 @@
 """Command-line overrides for example scripts: `--key value` for any known key, `--config file.yaml`, `--resume`.
 
 Precedence: the script's kwargs dict < the YAML file < the command line. On `--resume FOLDER` the base is the
-folder's config.json instead of the script's dict (command-line keys, e.g. a larger max_iteration, still apply).
+folder's config.json instead of the script's dict (command-line keys, e.g. a larger max_iteration, still apply), and
+so is a run's config.json given as `--config` (a file with every derived key, `algorithm` and `env_id`).
 """
 from __future__ import annotations
 
@@ -196,7 +197,7 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         from_file = load_yaml(ns.config) or {}
         if not isinstance(from_file, dict):
             raise ConfigError(f"--config {ns.config!r} must hold a mapping of key: value, got {type(from_file).__name__}")
-        if not ns.resume and any(k in from_file for k in DERIVED_KEYS):
+        if not ns.resume and all(k in from_file for k in (*DERIVED_KEYS, "algorithm", "env_id")):
             # a run's config.json (it records the keys derived from its env): that run again, as --resume reads
             # it, not the script's dict with the file on top. Keys the file lacks take the defaults the run had
             # (EARLIER_DEFAULTS, then today's), never the script's, and the env derives its own keys again.
@@ -216,7 +217,7 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         raise_config_errors(parse_errors + config_errors(args, allow_derived=True))
     if ns.resume:
         check_resume_overrides(run, args)
-    return validate_config(args, allow_derived=True)  # derived keys (a config.json as --config) must match the env
+    return validate_config(args, allow_derived=True)  # derived keys of a hand-written --config must match the env
 
 
 # What a resumed run cannot change: the checkpoint's networks, chains and envs were built from these. (Shapes that
@@ -284,8 +285,16 @@ def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
     run = {**run, **run_args(run)}
     if "obsv_dim" in run and "action_dim" in run:  # every config.json written by train() has them
         run = {**network_config_keys(run), **run}
-    # the fixed scale is read only by a fixed normalisation (running statistics come from the checkpoint anyway)
+    # the fixed scale is read only by a fixed normalisation (running statistics come from the checkpoint anyway),
+    # the other schedules' arguments by none, the mean head's body only with a head: changing them changes nothing
+    from gops_dsacd.utils.diffusion import unused_schedule_args
+
     unread = {"value_norm_scale", "value_norm_shift"} if run.get("value_norm_mode") != "fixed" else set()
+    for net in ("value", "policy"):
+        if f"{net}_schedule" in run:
+            unread |= {f"{net}_{a}" for a in unused_schedule_args(run[f"{net}_schedule"])}
+    if run.get("value_mean_estimator", "mean_head") != "mean_head":
+        unread.add("value_mean_head_body")
     changed = [k for k in RESUME_FIXED_KEYS if k in args and k not in unread and args[k] != run.get(k, args[k])]
     if changed:
         pairs = ", ".join(f"{k}={args[k]!r} (the run has {run[k]!r})" for k in changed)
@@ -346,9 +355,9 @@ def user_code_location(exc: BaseException, script: str | None = None) -> str:
     ours = {package, *(os.path.join(repository, d) for d in ("example_run", "example_train", "benchmarks"))}
     ours |= {os.path.abspath(sysconfig.get_paths()[k]) for k in ("stdlib", "platstdlib", "purelib", "platlib")}
     mine = None if script is None else os.path.abspath(script)
-    # a compiled module's frame names a relative source file (numpy/random/_generator.pyx): a library's
+    # a compiled module's frame names a source file that is not there (numpy/random/_generator.pyx): a library's
     frames = [f for f in traceback.extract_tb(exc.__traceback__)
-              if os.path.isabs(f.filename) and os.path.abspath(f.filename) != mine
+              if os.path.isfile(f.filename) and os.path.abspath(f.filename) != mine
               and not os.path.abspath(f.filename).startswith(tuple(p + os.sep for p in ours))]
     return f" (raised in {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
 

@@ -178,9 +178,10 @@ class Evaluator:
             raise ValueError(f"bias_time_limit={self.bias_time_limit!r}; allowed: 'auto', 'exclude', 'extend'")
         tail = self.bias_exclude_steps
         if self.record_value_bias and self.bias_time_limit != "exclude" and LONG_BIAS_TAIL < tail < math.inf:
+            why = f"bias_exclude_steps={exclude}" if exclude is not None else \
+                f"gamma={self.gamma}: gamma^n < 1 % at n = {int(tail)}"
             warnings.warn(f"the value bias rolls each evaluation episode cut by its time limit on for up to "
-                          f"{int(tail)} more steps (gamma={self.gamma}: gamma^n < 1 % at n = {int(tail)}), which "
-                          f"makes every evaluation slow; bias_time_limit='exclude', a smaller bias_exclude_steps or "
+                          f"{int(tail)} more steps ({why}), which makes every evaluation slow; bias_time_limit='exclude', a smaller bias_exclude_steps or "
                           f"record_value_bias=false keeps it short", RuntimeWarning, stacklevel=2)
 
     def _extends(self, episode: dict[str, Any]) -> bool:
