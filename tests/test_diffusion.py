@@ -221,6 +221,10 @@ def _assert_two_modes(x: torch.Tensor, split: float, lo: float, hi: float, tol: 
     left = x < split
     assert 0.25 <= left.float().mean().item() <= 0.75
     assert abs(x[left].median().item() - lo) < tol and abs(x[~left].median().item() - hi) < tol
+    # the medians of the two halves alone pass one wide mode too (a clipped N(0, 0.89^2) put 27 % in this valley):
+    # the band between the modes must be nearly empty (measured 2.2 % to 4.2 % in these tests, 2026-12-24)
+    valley = ((x - split).abs() < 0.25 * (hi - lo)).float().mean().item()
+    assert valley < 0.10, valley
 
 
 def _bimodal(n: int, g: torch.Generator) -> torch.Tensor:

@@ -66,7 +66,11 @@ def test_policy_runner_writes_plots_and_csv(tmp_path, small_kwargs):
     run = runpy.run_path(os.path.join(ROOT, "example_run", "run_policy.py"))
     folder = train(small_kwargs("DSACT"))["save_folder"]
     out = run["main"]([folder, "--episodes", "2", "--iteration", "last", "--out", str(tmp_path / "out")])
-    assert len(out["returns"]) == 2 and all(r < 0 for r in out["returns"])
+    # Pendulum's reward lies in [-16.3, 0] per step: 200 steps in [-3260, 0]; two seeded starts, two returns
+    assert len(out["returns"]) == 2 and all(-3260 <= r <= 0 for r in out["returns"])
+    assert out["returns"][0] != out["returns"][1]
+    with open(tmp_path / "out" / "returns.csv") as f:
+        assert [float(r["return"]) for r in csv.DictReader(f)] == pytest.approx(list(out["returns"]), rel=1e-6)
     for name in ("returns.csv", "returns.png", "states.png", "actions.png", "episode_1_states.csv",
                  "episode_1_actions.csv"):
         assert (tmp_path / "out" / name).is_file(), name

@@ -73,12 +73,16 @@ def test_matches_sklearn(d, k, sep, n, states):
     h = gmm_entropy(x, n_components=k, generator=torch.Generator().manual_seed(1))
     ref = sklearn_entropy(x, k)
     assert close(h.double().mean().item(), float(ref.mean()), d), (h.mean().item(), ref.mean())
+    # state by state too: a batched fit that mixed states up (when it compacts converged ones) keeps the mean.
+    # Measured: median <= 0.015, max 0.18 (1-D, 3 overlapping components); states rolled by one: max 0.49 to 1.4
+    rel = np.abs(h.double().numpy() - ref) / np.maximum(np.abs(ref), 0.5 * d)
+    assert np.median(rel) <= 0.03 and rel.max() <= 0.35, (np.median(rel), rel.max())
 
 
 @pytest.mark.parametrize("d,k,n", [(1, 2, 8000), (2, 3, 8000), (6, 1, 4000), (6, 2, 8000)])
 def test_matches_true_parameters_when_well_sampled(d, k, n):
     x, (w, _, cov) = make_mixture(8, n, d, k, sep=10, seed=7 + d + k)
-    h = gmm_entropy(x, n_components=k).double().mean().item()
+    h = gmm_entropy(x, n_components=k, generator=torch.Generator().manual_seed(2)).double().mean().item()
     truth = float(mixture_entropy_formula(torch.tensor(w), torch.tensor(cov)).mean())
     assert close(h, truth, d), (h, truth)
 
@@ -104,8 +108,8 @@ def test_monte_carlo_below_formula_and_near_truth():
     assert close(h_mc.double().mean().item(), truth, 2), (h_mc.mean().item(), truth)
     # overlapping: the gap is real, so the bound is strict for every state
     x, _ = make_mixture(4, 1500, 1, 2, sep=1.0, seed=4)
-    h_f = gmm_entropy(x, 2)
-    h_mc = gmm_entropy(x, 2, method="monte_carlo", mc_samples=20_000)
+    h_f = gmm_entropy(x, 2, generator=torch.Generator().manual_seed(1))
+    h_mc = gmm_entropy(x, 2, method="monte_carlo", mc_samples=20_000, generator=torch.Generator().manual_seed(1))
     assert torch.all(h_mc < h_f), (h_mc, h_f)
 
 

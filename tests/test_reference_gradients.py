@@ -2,7 +2,8 @@
 
 Each reference is written from the formulas, not from the package's helpers, and draws its noise in the same
 order as the algorithm from the same seed, so the gradients agree to float32 rounding. A changed sign, a missing
-entropy term, the wrong twin or an unfrozen critic moves them far more than the tolerance.
+entropy term, the wrong twin, an online network in place of a target (the targets are moved apart from the online
+networks first) or an unfrozen critic moves them far more than the tolerance.
 """
 from __future__ import annotations
 
@@ -38,6 +39,12 @@ def _update_and_reference(algorithm: str) -> tuple:
     """The algorithm after one compute_gradients on a fixed batch, an untouched copy of its networks for the
     reference, and the batch; torch is reseeded so that the reference draws the update's noise again."""
     alg, batch = make_alg(algorithm), make_batch(0)
+    with torch.no_grad():  # targets apart from the online nets (they start as copies): the wrong one shows
+        g = torch.Generator().manual_seed(7)
+        for name in ("q1_target", "q2_target", "policy_target"):
+            net = getattr(alg.networks, name, None)  # SAC has no target policy
+            for p in net.parameters() if net is not None else ():
+                p.add_(0.05 * torch.randn(p.shape, generator=g))
     ref = copy.deepcopy(alg.networks)
     torch.manual_seed(1)
     alg.compute_gradients(batch, 0)

@@ -1,4 +1,5 @@
 """Vehicle model (GOPS 3-DOF semi-implicit bicycle) and collision geometry."""
+import dataclasses
 import math
 
 import numpy as np
@@ -23,9 +24,9 @@ def _rand(n, seed=0):
 
 def test_params_are_frozen_with_gops_defaults():
     assert (P.k_f, P.k_r, P.l_f, P.l_r, P.m, P.I_z, P.dt) == (KF, KR, LF, LR, M, IZ, DT)
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         P.m = 1.0
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="k_f"):
         VehicleParams(k_f=1.0)
 
 
