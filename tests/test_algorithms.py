@@ -291,6 +291,11 @@ def test_critic_fits_a_constant_reward_and_policy_finds_the_best_action(algorith
                  "done": torch.ones(128)}
         info = alg.local_update(batch, it)
     assert abs(info["q_mean"] - info["target_q_mean"]) < 0.1
+    # the critic itself, on fresh pairs (the batch means above pass a constant critic): Var(r) is about 0.4
+    obs, act = torch.randn(512, 3), torch.rand(512, 1) * 2 - 1
+    with torch.no_grad():
+        mse = float(((alg.networks.estimate_q(obs, act).reshape(-1) - (1.0 - (act[:, 0] - 0.5) ** 2)) ** 2).mean())
+    assert mse < 0.01, mse  # measured 3.5e-4 to 4.7e-4; a constant critic: about 0.4
     a = alg.networks.act(torch.randn(64, 3), deterministic=True)
     assert (a - 0.5).abs().mean() < 0.15
 

@@ -291,6 +291,7 @@ def test_diffusion_policy_keeps_both_modes_of_the_bandit_where_the_gaussian_cann
         _, acts = plot["action_samples"](folder, 200)
         shares[name] = plot["mode_shares"](acts, [-0.6, 0.6], 0.1)
     assert min(shares["diffusion"]) >= 0.15, shares
+    assert sum(shares["diffusion"]) >= 0.5, shares  # most samples in the two modes: a near-uniform law has 0.2
     assert max(shares["gaussian"]) >= 0.5 and min(shares["gaussian"]) < 0.15, shares
 
 

@@ -294,6 +294,7 @@ def test_dvn_recovers_a_multimodal_return_law_that_the_dsact_gaussian_cannot(tmp
             assert abs(np.median(z[low]) - lo) < 0.1 * (hi - lo), np.median(z[low])
             assert abs(np.median(z[~low]) - hi) < 0.1 * (hi - lo), np.median(z[~low])
     assert 2.0 * w1["DSACD"] < w1["DSACT"], w1
+    assert w1["DSACD"] < 0.3, w1  # on its own too (0.17 measured): the ratio loosens where DSAC-T does worse
 
 
 def _grads(module: torch.nn.Module) -> dict[str, torch.Tensor | None]:

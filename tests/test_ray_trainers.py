@@ -659,8 +659,10 @@ def test_a_sampler_restarted_between_batches_is_counted_and_gets_the_weights_aga
         samplers.close()
 
 
-def test_an_evaluator_that_cannot_restart_is_reported_lost_at_once(cluster):
+def test_an_evaluator_that_cannot_restart_is_reported_lost_at_once(cluster, monkeypatch):
     """With sampler_max_restarts=0 a dead evaluator was called again for RESTART_TIMEOUT_S (2 minutes)."""
+    import types
+
     from gops_dsacd.trainer import ray_support
     from gops_dsacd.trainer.ray_actors import ActorLostError, registry_snapshot
 
@@ -673,10 +675,12 @@ def test_an_evaluator_that_cannot_restart_is_reported_lost_at_once(cluster):
     try:
         evaluator.state_dict()
         ray.kill(evaluator.actor, no_restart=True)
-        start = time.monotonic()
+        waits = []  # the retry loop's back-off sleeps: none for an actor that Ray does not restart
+        monkeypatch.setattr(ray_support, "time", types.SimpleNamespace(monotonic=time.monotonic,
+                                                                       sleep=lambda s: waits.append(s)))
         with pytest.raises(ActorLostError, match="the evaluator actor is unreachable"):
             evaluator.state_dict()
-        assert time.monotonic() - start < 30
+        assert waits == []
     finally:
         evaluator.close()
 
