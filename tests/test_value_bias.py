@@ -262,12 +262,17 @@ def test_config_keys():
 
 
 # ---------------------------------------------------------------- estimate_q of the twin critics
-@pytest.mark.parametrize("algorithm", ["SAC", "TD3", "DSACT"])
+@pytest.mark.parametrize("algorithm", ["SAC", "TD3", "DSACT", "DACER", "DSACD"])
 def test_estimate_q_is_the_min_of_the_twin_means(algorithm):
-    n = make_alg(algorithm).networks
+    over = dict(policy_num_steps=3, value_num_steps=3) if algorithm == "DSACD" else \
+        dict(policy_num_steps=3) if algorithm == "DACER" else {}
+    n = make_alg(algorithm, **over).networks
     obs, act = torch.randn(7, 3), torch.rand(7, 2) * 2 - 1
-    q1, q2 = n.q1(obs, act), n.q2(obs, act)
-    if algorithm == "DSACT":
+    if algorithm == "DSACD":  # the DVNs' mean heads (the default, deterministic estimator), in reward units
+        q1, q2 = n.q1.mean_q(obs, act, "mean_head"), n.q2.mean_q(obs, act, "mean_head")
+    else:
+        q1, q2 = n.q1(obs, act), n.q2(obs, act)
+    if algorithm in ("DSACT", "DACER"):
         q1, q2 = q1[:, 0], q2[:, 0]
     q = n.estimate_q(obs, act)
     assert q.shape == (7,) and not q.requires_grad
