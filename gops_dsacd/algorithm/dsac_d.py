@@ -97,6 +97,7 @@ class DSACD(DelayedActorCriticAlgorithm):
             raise ValueError("value_mean_head_popart=True with value_target_statistics='copy': the copied statistics "
                              "would meet target heads that were never rescaled; allowed with 'average'")
         self.setup_actor_loss(kwargs)
+        self._fixed_scale_warned = False  # _check_fixed_scale warns once per run
         self.keys_read |= {"tau_b", "target_selection", "bounded_target", "target_entropy_term",
                            "value_target_statistics"}
         q1 = self.networks.q1  # two keys act only where their part exists: an UnreadKeyWarning otherwise
@@ -172,13 +173,13 @@ class DSACD(DelayedActorCriticAlgorithm):
         window's target envelope."""
         q1 = self.networks.q1
         extent = max(abs(float(q1.target_lo)), abs(float(q1.target_hi)))
-        if extent > FIXED_SCALE_WARN_EXTENT and not getattr(self, "_fixed_scale_warned", False):
+        if extent > FIXED_SCALE_WARN_EXTENT and not self._fixed_scale_warned:
             self._fixed_scale_warned = True
+            lo, hi = float(q1.denormalise(q1.target_lo)), float(q1.denormalise(q1.target_hi))
             warnings.warn(f"value_norm_mode='fixed' (value_norm_shift={float(q1.z_mean):.6g}, value_norm_scale="
                           f"{float(q1.z_std):.6g}) puts training targets {extent:.0f} scales from the shift, in reward "
-                          f"units {float(q1.denormalise(q1.target_lo)):.6g} to {float(q1.denormalise(q1.target_hi)):.6g}"
-                          f" (the rewards times reward_scale, discounted): set a shift and scale for these returns, "
-                          f"or value_norm_mode='running'", RuntimeWarning, stacklevel=3)
+                          f"units {lo:.6g} to {hi:.6g} (the rewards times reward_scale, discounted): set a shift and "
+                          f"scale for these returns, or value_norm_mode='running'", RuntimeWarning, stacklevel=3)
 
     def stats_unset(self, values: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """As the base; a DVN's return statistics are unset until its first batch (z_count 0), which sets them."""

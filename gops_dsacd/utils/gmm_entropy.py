@@ -64,7 +64,6 @@ def _check(actions: Tensor, n_components: int, max_iter: int = 1, reg_covar: flo
         raise ValueError(f"actions contain NaN or inf values in {bad} of {b} states")
 
 
-
 def _nearest(dist: Tensor) -> Tensor:
     """One-hot [b, K, N] of the first minimum over the small dim 1 of dist [b, K, N] (a loop over K: torch's
     reductions over a short non-inner dim are slow)."""

@@ -164,9 +164,9 @@ def compare_at_state(env: Any, networks: Any, obs: np.ndarray, act: np.ndarray |
                      seed: int = 0, next_action_policy: str | None = None) -> dict[str, Any]:
     """Critic samples and Monte-Carlo returns at the env's CURRENT state (whose observation is obs); act None takes
     one action of the policy. The rollouts act as the policy of the critic's TD target (critic_policy_networks and
-    critic_policy_acts: pass the run's next_action_policy, e.g. alg.next_action_policy). Returns samples, W1, means and stds, in raw reward
-    units, and mc_w1_halves: W1 between the two halves of the Monte-Carlo returns, the scale of W1's own sampling
-    noise at this n_mc (two draws of one law are not at W1 0)."""
+    critic_policy_acts: pass the run's next_action_policy, e.g. alg.next_action_policy). Returns samples, W1, means
+    and stds, in raw reward units, and mc_w1_halves: W1 between the two halves of the Monte-Carlo returns, the scale
+    of W1's own sampling noise at this n_mc (two draws of one law are not at W1 0)."""
     if act is None:
         with torch.random.fork_rng(devices=[]), torch.no_grad():  # the caller's RNG stays as it was
             torch.manual_seed(seed)

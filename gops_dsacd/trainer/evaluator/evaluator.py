@@ -181,8 +181,9 @@ class Evaluator:
             why = f"bias_exclude_steps={exclude}" if exclude is not None else \
                 f"gamma={self.gamma}: gamma^n < 1 % at n = {int(tail)}"
             warnings.warn(f"the value bias rolls each evaluation episode cut by its time limit on for up to "
-                          f"{int(tail)} more steps ({why}), which makes every evaluation slow; bias_time_limit='exclude', a smaller bias_exclude_steps or "
-                          f"record_value_bias=false keeps it short", RuntimeWarning, stacklevel=2)
+                          f"{int(tail)} more steps ({why}), which makes every evaluation slow; "
+                          f"bias_time_limit='exclude', a smaller bias_exclude_steps or record_value_bias=false keeps "
+                          f"it short", RuntimeWarning, stacklevel=2)
 
     def _extends(self, episode: dict[str, Any]) -> bool:
         """Whether a truncated episode is rolled on past its cut for the value bias (the module docstring)."""
