@@ -15,7 +15,7 @@ from gops_dsacd.create_pkg.create_buffer import create_buffer
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.create_pkg.create_evaluator import create_evaluator
 from gops_dsacd.create_pkg.create_sampler import create_sampler
-from gops_dsacd.create_pkg.create_trainer import create_trainer
+from gops_dsacd.create_pkg.create_trainer import config_defaults, create_trainer
 from gops_dsacd.create_pkg.check_names import check_names
 from gops_dsacd.create_pkg.registry import UnknownNameError
 from gops_dsacd.trainer.off_serial_trainer import NonFiniteError
@@ -113,8 +113,9 @@ def build(args: dict[str, Any]) -> Any:
     try_first_step(env, args["seed"])
     env.close()
     alg = create_alg(**args)
-    # config.json also records the network arguments left to defaults, so the run rebuilds even if a default changes
-    args = {**args, **{k: v for k, v in getattr(alg, "network_args", {}).items() if k not in args}}
+    # config.json also records the keys the algorithm and its networks left to defaults, so the run rebuilds (and
+    # resumes) as it was built even if a default changes
+    args = {**args, **{k: v for k, v in config_defaults(alg).items() if k not in args}}
     if "gamma" not in args and isinstance(getattr(alg, "gamma", None), float):  # the evaluator's value bias and
         args["gamma"] = alg.gamma  # the analysis tools discount with it: a plugin's own default, not 0.99
     if args.get("trainer") in RAY_TRAINERS:  # recorded as the network defaults are: a later default must not

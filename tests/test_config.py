@@ -286,6 +286,86 @@ def test_config_json_records_network_defaults_so_a_changed_default_still_rebuild
         APPRFUNC_REGISTRY.restore(old)
 
 
+ALGORITHM_KEYS_GIVEN = ("gamma", "tau", "delay_update", "value_learning_rate", "policy_learning_rate",
+                        "alpha_learning_rate")
+
+
+@pytest.mark.parametrize("algorithm", ["SAC", "TD3", "DSACT", "DACER", "DSACD"])
+def test_config_json_records_the_algorithm_s_own_defaults_so_a_rebuild_reads_none(tmp_path, small_kwargs,
+                                                                                    algorithm):
+    """A run that leaves every algorithm key to its default: config.json holds each one that has an effect (with
+    the value used), so the algorithm rebuilt from it hands out no default of today's code for them."""
+    from gops_dsacd.utils.policy_runner import load_policy
+
+    kw = small_kwargs(algorithm, max_iteration=2, apprfunc_save_interval=2, eval_interval=2, buffer_warm_size=64,
+                      policy_num_steps=3, value_num_steps=3)
+    for key in ALGORITHM_KEYS_GIVEN:
+        kw.pop(key, None)
+    if algorithm not in ("DACER", "DSACD"):  # the diffusion chain lengths are read by diffusion networks only
+        kw.pop("policy_num_steps"), kw.pop("value_num_steps")
+    elif algorithm == "DACER":
+        kw.pop("value_num_steps")
+    else:  # DSACD's own network defaults: DIFFUSION / DiffusionValueNet and DiffusionNet, mish
+        for key in ("value_func_type", "value_func_name", "policy_func_type", "policy_func_name",
+                    "value_hidden_activation", "policy_hidden_activation"):
+            kw.pop(key)
+    built = create_alg.create_alg(**init_args_of(kw))
+    assert built.defaults_read.conflicts == set() and built.networks.defaults_read.conflicts == set()
+    train(kw)
+    cfg = json.load(open(os.path.join(kw["save_folder"], "config.json")))
+    assert cfg["tau"] == 0.005 and cfg["gamma"] == 0.99 and cfg["policy_update_start"] == 0
+    if algorithm in ("DSACT", "DACER", "DSACD"):
+        assert "tau_b" in cfg and cfg["tau_b"] is None  # None: tau's value
+        assert cfg["next_action_policy"] == ("online" if algorithm == "DACER" else "target")
+    validate_config(cfg, allow_derived=True)
+    _, alg, _ = load_policy(kw["save_folder"], 2)
+    for reader in (alg.defaults_read, alg.networks.defaults_read):
+        assert sorted(k for k in reader.recorded() if k in alg.keys_read) == []
+    assert sorted(k for k in alg.keys_read if k not in cfg) == []
+
+
+def init_args_of(kw):
+    from gops_dsacd.utils.init_args import init_args
+
+    env = create_env.create_env(**kw)
+    try:
+        return init_args(env, make_folder=False, **kw)
+    finally:
+        env.close()
+
+
+def test_a_later_change_of_an_algorithm_default_leaves_a_recorded_run_as_it_was(tmp_path, small_kwargs,
+                                                                                 monkeypatch):
+    """DSACT's next_action_policy default moved to "online" after the run: the run rebuilt from its config.json
+    still draws a' from the target policy, as it was trained; a kwargs dict without the key gets the new one."""
+    from gops_dsacd.algorithm.dsact import DSACT
+    from gops_dsacd.utils.policy_runner import load_policy
+
+    kw = small_kwargs("DSACT", max_iteration=2, apprfunc_save_interval=2, eval_interval=2, buffer_warm_size=64)
+    train(kw)
+    monkeypatch.setattr(DSACT, "NEXT_ACTION_DEFAULT", "online")
+    _, alg, _ = load_policy(kw["save_folder"], 2)
+    assert alg.next_action_policy == "target"
+    assert create_alg.create_alg(**init_args_of(kw)).next_action_policy == "online"
+    # the file holds DSACT's defaults (delay_update 2, ...): another algorithm would take them as given
+    path = os.path.join(kw["save_folder"], "config.json")
+    with pytest.raises(ConfigError, match="--algorithm SAC with --config of a DSACT run's config.json"):
+        parse_args({}, ["--config", path, "--algorithm", "SAC", "--save_folder", str(tmp_path / "sac")])
+    assert parse_args({}, ["--config", path, "--algorithm", "DSACT", "--save_folder",
+                           str(tmp_path / "again")])["delay_update"] == 2
+
+
+def test_recording_kwargs_notes_the_defaults_handed_out_and_drops_a_key_read_with_two():
+    from gops_dsacd.utils.config import RecordingKwargs
+
+    kw = RecordingKwargs({"tau": 0.01})
+    assert kw.get("tau", 0.005) == 0.01 and kw.get("gamma", 0.99) == 0.99 and kw.get("tau_b") is None
+    assert kw.get("alpha", 0.2) == 0.2 and kw.get("alpha", 3.0) == 3.0  # two code paths, two defaults
+    assert kw.recorded() == {"gamma": 0.99, "tau_b": None} and kw.conflicts == {"alpha"}
+    assert RecordingKwargs.of(kw) is kw and dict(kw) == {"tau": 0.01}
+    assert kw.get("flag", 1) == 1 and kw.get("flag", True) is True and "flag" in kw.conflicts  # 1 is not True
+
+
 def test_yaml_reads_exponent_numbers_as_numbers(tmp_path):
     cfg = tmp_path / "c.yaml"
     cfg.write_text("value_learning_rate: 1e-3\npolicy_learning_rate: 3E-4\nseed: 7\nenv_kwargs: {}\n")

@@ -27,7 +27,7 @@ def test_there_is_a_script_per_algorithm_and_task():
 
 
 def test_every_script_writes_out_the_algorithm_keys_that_config_json_does_not_record_from_defaults():
-    """config.json records algorithm keys only where given (README, "Results folder"): the scripts give these."""
+    """The scripts spell out the keys users edit most (config.json records the defaults of the others too)."""
     for script in SCRIPTS:
         kwargs = runpy.run_path(script)["KWARGS"]
         need = ["gamma", "tau", "delay_update"]

@@ -84,6 +84,11 @@ class AlgorithmBase(ABC):
     def after_step(self, iteration: int) -> None:
         """Hook after the optimizer steps (target networks); default: nothing."""
 
+    def config_defaults(self) -> dict[str, Any]:
+        """Keys left to defaults that config.json records beside the given ones, so that the run rebuilds (and
+        resumes) as it was built even if a default changes later: here the network arguments (`network_args`)."""
+        return dict(getattr(self, "network_args", {}))
+
     # ---- the shared compute / apply machinery ----
     def zero_grad(self) -> None:
         for opt in self.networks.optimizers.values():

@@ -17,7 +17,7 @@ from gops_dsacd.algorithm.entropy_regulator import NOISE_KEYS, EntropyRegulator
 from gops_dsacd.create_pkg.create_apprfunc import (APPRFUNC_REGISTRY, create_network, network_config_keys)
 from gops_dsacd.utils.act_distribution import get_distribution_cls
 from gops_dsacd.utils.common import get_device, polyak_update, set_requires_grad
-from gops_dsacd.utils.config import check_mirror_signs
+from gops_dsacd.utils.config import RecordingKwargs, check_mirror_signs
 
 BATCH_KEYS = ("obs", "act", "rew", "obs2", "done")
 
@@ -45,6 +45,8 @@ class ActorTwinCritic(ApproxContainerBase):
     def __init__(self, kwargs: dict[str, Any], *, policy_target: bool, default_lr: float,
                  default_distribution: str) -> None:
         super().__init__()
+        kwargs = RecordingKwargs.of(kwargs)
+        self.defaults_read = kwargs  # its `recorded()` defaults go to config.json (DelayedActorCriticAlgorithm)
         self.q1 = create_network("value", kwargs)
         self.q2 = create_network("value", kwargs)
         self.q1_target, self.q2_target = target_copy(self.q1), target_copy(self.q2)
@@ -98,6 +100,7 @@ class StochasticActorTwinCritic(ActorTwinCritic):
     """
 
     def __init__(self, kwargs: dict[str, Any], *, policy_target: bool, default_lr: float) -> None:
+        kwargs = RecordingKwargs.of(kwargs)  # the reads below are recorded with those of ActorTwinCritic
         super().__init__(kwargs, policy_target=policy_target, default_lr=default_lr,
                          default_distribution="TanhGaussDistribution")
         self.policy_has_log_prob = getattr(self.policy, "has_log_prob", True)
@@ -225,7 +228,9 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
 
     def setup(self, container_cls: type[ActorTwinCritic], kwargs: dict[str, Any], *, delay_update: int) -> None:
         """The keys every one of them reads (gamma, tau, delay_update, policy_update_start, enable_cuda), then the
-        networks."""
+        networks. kwargs: the algorithm's RecordingKwargs, whose defaults handed out go to config.json
+        (`config_defaults`; a plain dict records none of the algorithm's own)."""
+        self.defaults_read = RecordingKwargs.of(kwargs)
         self.gamma = kwargs.get("gamma", 0.99)
         self.tau = kwargs.get("tau", 0.005)
         self.delay_update = kwargs.get("delay_update", delay_update)
@@ -250,6 +255,15 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
                 raise ValueError("mirror_target_policy=True needs the symmetry: set buffer_mirror_obs_signs and "
                                  "buffer_mirror_act_signs (docs/environments.md)")
             self.target_mirror = tuple(torch.as_tensor(v, device=self.device) for v in signs)
+
+    def config_defaults(self) -> dict[str, Any]:
+        """The network arguments left to defaults, and the defaults that the algorithm and its container read for
+        keys with an effect here (keys_read); a key read with two different defaults is left out."""
+        own, container = self.defaults_read, self.networks.defaults_read
+        clash = {k for k in own.defaults.keys() & container.defaults.keys()
+                 if repr(own.defaults[k]) != repr(container.defaults[k])}
+        read = {**container.recorded(), **own.recorded()}
+        return {**{k: v for k, v in read.items() if k in self.keys_read and k not in clash}, **self.network_args}
 
     def setup_next_action(self, kwargs: dict[str, Any], default: str) -> None:
         """`next_action_policy`, the policy that draws a' in the TD target: "target" the target policy as it is;

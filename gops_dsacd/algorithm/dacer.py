@@ -28,11 +28,12 @@ from gops_dsacd.algorithm.dsact import DSACT
 DACER_DEFAULTS: dict[str, Any] = {
     "value_func_type": "MLP", "value_func_name": "ActionValueDistri",
     "policy_func_type": "DIFFUSION", "policy_func_name": "DiffusionNet", "policy_hidden_activation": "mish",
-    "next_action_policy": "online",
 }
 
 
 class DACER(DSACT):
+    NEXT_ACTION_DEFAULT = "online"  # the official DACER's a': the online policy with exploration noise
+
     def __init__(self, **kwargs: Any) -> None:
         kwargs = {**DACER_DEFAULTS, **kwargs}
         if policy_has_log_prob(kwargs):

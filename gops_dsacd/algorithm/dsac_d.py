@@ -37,6 +37,7 @@ from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, Stoc
                                                at_bound_fraction, network_role, policy_has_log_prob,
                                                refuse_actor_entropy_weight, to_floats)
 from gops_dsacd.algorithm.entropy_regulator import ESTIMATE_KEYS
+from gops_dsacd.utils.config import RecordingKwargs
 from gops_dsacd.utils.distributional import ema_of_mean
 
 DSACD_DEFAULTS: dict[str, Any] = {
@@ -67,7 +68,7 @@ class DSACD(DelayedActorCriticAlgorithm):
     STAT_UNSET = {"spread_ema": -1.0}
 
     def __init__(self, **kwargs: Any) -> None:
-        kwargs = {**DSACD_DEFAULTS, **kwargs}
+        kwargs = RecordingKwargs({**DSACD_DEFAULTS, **kwargs})  # its defaults handed out go to config.json
         wrong = []  # both named at once
         if policy_has_log_prob(kwargs):
             wrong.append(f"DSACD needs a diffusion policy (policy_func_type='DIFFUSION', policy_func_name="

@@ -22,6 +22,7 @@ import torch
 from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
                                                at_bound_fraction, entropy_alpha_loss, require_networks,
                                                target_entropy, to_floats)
+from gops_dsacd.utils.config import RecordingKwargs
 from gops_dsacd.utils.distributional import bounded_target, dsact_critic_loss, ema_of_mean, sample_clipped_normal
 from gops_dsacd.utils.kde_entropy import kde_entropy
 
@@ -38,10 +39,11 @@ class ApproxContainer(StochasticActorTwinCritic):
 
 class DSACT(DelayedActorCriticAlgorithm):
     STAT_UNSET = {"mean_std1": -1.0, "mean_std2": -1.0}  # b's EMA; set by the first batch
+    NEXT_ACTION_DEFAULT = "target"  # next_action_policy when not given (DACER: "online")
 
     def __init__(self, **kwargs: Any) -> None:
-        kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValueDistri",
-                  "policy_func_type": "MLP", "policy_func_name": "StochaPolicy", **kwargs}
+        kwargs = RecordingKwargs({"value_func_type": "MLP", "value_func_name": "ActionValueDistri",
+                                   "policy_func_type": "MLP", "policy_func_name": "StochaPolicy", **kwargs})
         require_networks(type(self).__name__, kwargs, value=("gaussian_q",),
                          policy=("stochastic_policy", "diffusion_policy"))
         self.setup(ApproxContainer, kwargs, delay_update=2)
@@ -49,7 +51,7 @@ class DSACT(DelayedActorCriticAlgorithm):
         self.tau_b = self.tau if tau_b is None else tau_b
         self.auto_alpha = kwargs.get("auto_alpha", True)
         self.target_entropy = target_entropy(kwargs)
-        self.setup_next_action(kwargs, default="target")
+        self.setup_next_action(kwargs, default=self.NEXT_ACTION_DEFAULT)
         self.actor_entropy_weight = kwargs.get("actor_entropy_weight", 0.0)
         self.actor_entropy_samples = kwargs.get("actor_entropy_samples", 16)
         self.actor_entropy_bandwidth = kwargs.get("actor_entropy_bandwidth", 0.1)

@@ -36,7 +36,7 @@ class EntropyRegulator:
         self.gmm_workspace = GMMWorkspace()  # the fit's scratch memory, reused from one estimate to the next
         # one sample per component fits a point, whose entropy is reg_covar's floor whatever the policy does (a
         # constant estimate, so alpha only ever rose): at least two per component
-        estimated = kwargs.get("auto_alpha", True) or kwargs.get("target_entropy_term") == "constant"
+        estimated = kwargs.get("auto_alpha", True) or kwargs.get("target_entropy_term", "none") == "constant"
         if estimated and self.num_samples < 2 * self.num_components:
             raise ValueError(f"entropy_num_samples={self.num_samples} must be at least twice "
                              f"entropy_num_components={self.num_components} (two samples per mixture component; "

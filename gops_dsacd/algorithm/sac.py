@@ -15,6 +15,7 @@ import torch
 from gops_dsacd.algorithm.common_parts import (DelayedActorCriticAlgorithm, StochasticActorTwinCritic,
                                                entropy_alpha_loss, policy_has_log_prob, require_networks,
                                                target_entropy, to_floats)
+from gops_dsacd.utils.config import RecordingKwargs
 
 
 class ApproxContainer(StochasticActorTwinCritic):
@@ -26,8 +27,8 @@ class ApproxContainer(StochasticActorTwinCritic):
 
 class SAC(DelayedActorCriticAlgorithm):
     def __init__(self, **kwargs: Any) -> None:
-        kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValue",
-                  "policy_func_type": "MLP", "policy_func_name": "StochaPolicy", **kwargs}
+        kwargs = RecordingKwargs({"value_func_type": "MLP", "value_func_name": "ActionValue",
+                                   "policy_func_type": "MLP", "policy_func_name": "StochaPolicy", **kwargs})
         # the most basic refusal first: a script swapped to SAC with a diffusion policy met the next-action and the
         # critic refusals before the one that says SAC cannot take that policy at all
         if not policy_has_log_prob(kwargs):

@@ -14,12 +14,14 @@ import torch
 
 from gops_dsacd.algorithm.common_parts import (ActorTwinCritic, DelayedActorCriticAlgorithm, require_networks,
                                                to_floats)
+from gops_dsacd.utils.config import RecordingKwargs
 
 
 class ApproxContainer(ActorTwinCritic):
     """policy, policy_target, q1, q2, q1_target, q2_target; optimizers "q1", "q2", "policy"."""
 
     def __init__(self, **kwargs: Any) -> None:
+        kwargs = RecordingKwargs(kwargs)  # explore_noise_std's default goes to config.json too
         super().__init__(kwargs, policy_target=True, default_lr=3e-4, default_distribution="DiracDistribution")
         self.explore_noise_std = kwargs.get("explore_noise_std", 0.1)
         self.keys_read.add("explore_noise_std")
@@ -37,8 +39,8 @@ class TD3(DelayedActorCriticAlgorithm):
     next_action_policy = "target"
 
     def __init__(self, **kwargs: Any) -> None:
-        kwargs = {"value_func_type": "MLP", "value_func_name": "ActionValue",
-                  "policy_func_type": "MLP", "policy_func_name": "DetermPolicy", **kwargs}
+        kwargs = RecordingKwargs({"value_func_type": "MLP", "value_func_name": "ActionValue",
+                                   "policy_func_type": "MLP", "policy_func_name": "DetermPolicy", **kwargs})
         require_networks("TD3", kwargs, value=("scalar_q",), policy=("deterministic_policy", "diffusion_policy"))
         self.refuse_actor_loss(kwargs)  # before the networks are built: a refused key costs nothing
         self.setup(ApproxContainer, kwargs, delay_update=2)

@@ -15,11 +15,18 @@ register("off_async_trainer", "gops_dsacd.trainer.off_async_trainer:OffAsyncTrai
 register("off_sync_trainer", "gops_dsacd.trainer.off_sync_trainer:OffSyncTrainer")
 
 
+def config_defaults(alg: Any) -> dict[str, Any]:
+    """alg.config_defaults() (AlgorithmBase), or a plugin algorithm's `network_args` where it has no such method."""
+    method = getattr(alg, "config_defaults", None)
+    return dict(method()) if callable(method) else dict(getattr(alg, "network_args", {}))
+
+
 def create_trainer(alg: Any, sampler: Any, buffer: Any, evaluator: Any, **kwargs: Any) -> Any:
     """The trainer named by `trainer`. In GOPS's calling sequence (init_args, then create_alg, ...) config.json was
-    written before the algorithm existed: its network arguments left to defaults are added to it here, so that the
-    run rebuilds (and resumes under the rules it started with) even if a default changes."""
-    missing = {k: v for k, v in getattr(alg, "network_args", {}).items() if k not in kwargs}
+    written before the algorithm existed: the keys the algorithm and its networks left to defaults are added to it
+    here (`config_defaults`), so that the run rebuilds (and resumes under the rules it started with) even if a
+    default changes."""
+    missing = {k: v for k, v in config_defaults(alg).items() if k not in kwargs}
     if missing:
         kwargs = {**kwargs, **missing}
         folder = kwargs.get("save_folder")

@@ -202,6 +202,13 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
             # it, not the script's dict with the file on top. Keys the file lacks take the defaults the run had
             # (EARLIER_DEFAULTS, then today's), never the script's, and the env derives its own keys again.
             args = run_args(from_file)
+            other = getattr(ns, "algorithm", None)
+            if other is not None and parse_value("algorithm", other) != from_file["algorithm"]:
+                # the file holds the run's algorithm's own defaults too (delay_update, learning rates, ...)
+                raise ConfigError(f"--algorithm {other} with --config of a {from_file['algorithm']} run's "
+                                  f"config.json ({ns.config}): the file records that algorithm's defaults, which "
+                                  f"{other} would take as given; allowed: the run's algorithm "
+                                  f"({from_file['algorithm']}), or start from a script of {other} (example_train/)")
         else:
             args.update(from_file)
     parse_errors = [unknown_key_message(flag.lstrip("-").split("=")[0]) for flag in flags]

@@ -24,6 +24,39 @@ class MissingDependencyError(ImportError):
     what to install; the scripts report it in one line."""
 
 
+class RecordingKwargs(dict):
+    """An algorithm's kwargs dict that notes every default it hands out (`get` of a key not given), so that
+    config.json can hold what a run was built with and not only what was given: a later change of a default then
+    cannot alter a rebuild or a resume unseen. A key read with two different defaults is noted in `conflicts` and
+    left out of `defaults` (which one the run used depends on the code path; the tests keep this set empty)."""
+
+    def __init__(self, given: dict[str, Any]) -> None:
+        super().__init__(given)
+        self.defaults: dict[str, Any] = {}
+        self.conflicts: set[str] = set()
+
+    @classmethod
+    def of(cls, kwargs: dict[str, Any]) -> "RecordingKwargs":
+        """kwargs itself when it records already (an algorithm hands its dict on), else a recording copy."""
+        return kwargs if isinstance(kwargs, cls) else cls(kwargs)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        if key in self:
+            return self[key]
+        if key in self.defaults and not _same_default(self.defaults[key], default):
+            self.conflicts.add(key)
+        self.defaults.setdefault(key, default)
+        return default
+
+    def recorded(self) -> dict[str, Any]:
+        """The defaults handed out, less the conflicting ones."""
+        return {k: v for k, v in self.defaults.items() if k not in self.conflicts}
+
+
+def _same_default(a: Any, b: Any) -> bool:
+    return type(a) is type(b) and a == b
+
+
 ACTIVATIONS = ("relu", "gelu", "mish", "tanh", "elu", "linear", "sigmoid", "softplus")
 
 
