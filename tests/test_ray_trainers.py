@@ -703,3 +703,38 @@ def test_an_actor_process_imports_the_run_s_plugins(tmp_path, monkeypatch):
         APPRFUNC_REGISTRY._entries.pop("MLP/PluginNetForActorsXyz", None)
         sys.modules.pop("plugin_net_for_actors_xyz", None)
         signal.signal(signal.SIGTERM, sigterm)  # _setup_process leaves SIGTERM to an actor's driver
+
+
+def test_a_buffer_actor_refuses_a_non_finite_batch_and_the_run_stops_with_its_checkpoint_named(cluster,
+                                                                                               monkeypatch):
+    """The buffer actors stored NaN transitions, and every later checkpoint held them (a resume diverged again
+    where one was drawn). They refuse them now; the driver stops the run naming the checkpoint it keeps."""
+    from gops_dsacd.trainer import ray_support as rs
+    from gops_dsacd.trainer.buffer.replay_buffer import NonFiniteTransitionError
+    from gops_dsacd.trainer.off_async_trainer import OffAsyncTrainer
+    from gops_dsacd.trainer.off_serial_trainer import NonFiniteError, OffSerialTrainer
+    from gops_dsacd.trainer.ray_actors import BufferWorker
+
+    buffers = object.__new__(rs.RemoteBuffers)
+    buffers.actors = [ray.remote(num_cpus=0)(BufferWorker).remote(
+        {"obsv_dim": 3, "action_dim": 1, "buffer_max_size": 10, "seed": 0}, 0)]
+    buffers.pending, buffers.sizes = {}, [0]
+    batch = {"obs": np.zeros((2, 3), np.float32), "act": np.zeros((2, 1), np.float32), "rew": np.zeros(2, np.float32),
+             "obs2": np.zeros((2, 3), np.float32), "done": np.zeros(2, bool), "trunc": np.zeros(2, bool)}
+    buffers.add(0, ray.put(batch))
+    buffers.poll(block=True)
+    batch["rew"][0] = np.nan
+    buffers.add(0, ray.put(batch))
+    with pytest.raises(NonFiniteTransitionError, match=r"^replay-buffer actor 0 refused a batch: field 'rew' holds"):
+        buffers.poll(block=True)
+    assert ray.get(buffers.actors[0].size.remote()) == 2  # nothing of the refused batch
+
+    def refused(self):
+        raise NonFiniteTransitionError("replay-buffer actor 0 refused a batch: field 'rew' ...")
+
+    monkeypatch.setattr(OffSerialTrainer, "train", refused)
+    trainer = object.__new__(OffAsyncTrainer)
+    trainer.save_folder, trainer._checkpoint_iteration, trainer.iteration = "/runs/x", 20, 27
+    with pytest.raises(NonFiniteError, match=r"by iteration 27: replay-buffer actor 0 refused .*last checkpoint kept "
+                                             r"at /runs/x/checkpoint/checkpoint.pt \(iteration 20\)"):
+        trainer.train()

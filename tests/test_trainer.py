@@ -3,6 +3,7 @@ import glob
 import json
 import os
 import signal
+import warnings
 
 import numpy as np
 import pytest
@@ -743,3 +744,113 @@ def test_saved_network_files_hold_detached_cpu_tensors():
     out = cpu_state_dict({**layer.state_dict(keep_vars=True), "note": "kept"})
     assert out["note"] == "kept" and all(out[k].device.type == "cpu" and not out[k].requires_grad
                                          for k in ("weight", "bias"))
+
+
+def test_a_non_finite_transition_from_the_env_is_not_stored_and_the_clean_checkpoint_resumes(small_kwargs,
+                                                                                             monkeypatch):
+    """A NaN reward the env returned at iteration 23 sat in the buffer unsampled; the checkpoint of iteration 30
+    was written with it, and every resume diverged again where it was drawn. Now the buffer refuses it and the
+    run stops there, the checkpoint of iteration 20 kept (its buffer all finite) and resumable."""
+    from gops_dsacd.trainer.sampler.off_sampler import OffSampler
+
+    real = OffSampler.sample
+    calls = {"n": 0}
+
+    def poisoned(self, networks=None, random_action=False, device="cpu"):
+        batch, info = real(self, networks, random_action=random_action, device=device)
+        calls["n"] += not random_action  # the training loop's calls, one per iteration
+        if calls["n"] == 24:  # iteration 23
+            batch["rew"][1] = float("nan")
+        return batch, info
+
+    monkeypatch.setattr(OffSampler, "sample", poisoned)
+    kw = small_kwargs("SAC", checkpoint_interval=10, log_save_interval=5)
+    with pytest.raises(NonFiniteError, match=r"non-finite transition at iteration 23: field 'rew' holds a "
+                                             r"non-finite value in row 1 .*last checkpoint kept .*iteration 20"):
+        train(kw)
+    state = load_checkpoint(kw["save_folder"])
+    assert state["iteration"] == 20
+    size = state["buffer"]["size"]
+    assert all(np.isfinite(np.asarray(v)[:size]).all() for k, v in state["buffer"]["data"].items())
+    monkeypatch.setattr(OffSampler, "sample", real)
+    assert train(parse_args({}, ["--resume", kw["save_folder"]]))["iteration"] == 40
+
+
+def test_the_buffer_refuses_a_non_finite_transition_and_stores_nothing_of_its_batch():
+    from gops_dsacd.trainer.buffer.replay_buffer import NonFiniteTransitionError, ReplayBuffer
+
+    buf = ReplayBuffer(obsv_dim=2, action_dim=1, buffer_max_size=10, seed=0)
+    batch = {"obs": np.zeros((3, 2), np.float32), "act": np.zeros((3, 1), np.float32),
+             "rew": np.zeros(3, np.float32), "obs2": np.zeros((3, 2), np.float32), "done": np.zeros(3, bool),
+             "trunc": np.zeros(3, bool)}
+    buf.add_batch(batch)
+    bad = {**batch, "obs2": batch["obs2"].copy()}
+    bad["obs2"][2, 1] = np.inf
+    with pytest.raises(NonFiniteTransitionError, match=r"field 'obs2' .* row 2 .*\[0.0, inf\]"):
+        buf.add_batch(bad)
+    assert len(buf) == 3 and buf.ptr == 3
+
+
+def test_a_nan_evaluation_return_before_a_nan_stop_is_no_best_of_the_resumed_run(small_kwargs, monkeypatch):
+    """The good state's best_tar was max() of the kept returns, NaN when the first was NaN: no later return
+    exceeds NaN, so the resumed run never wrote a new best file."""
+    from gops_dsacd.algorithm.sac import SAC
+    from gops_dsacd.trainer.evaluator.evaluator import Evaluator
+
+    real = Evaluator.run_evaluation
+
+    def first_nan(self, networks, iteration, device="cpu"):
+        return {**real(self, networks, iteration, device), "TAR": float("nan") if iteration == 0 else
+                float(iteration)}
+
+    monkeypatch.setattr(Evaluator, "run_evaluation", first_nan)
+    original = _nan_loss_at(monkeypatch, SAC, 9)
+    kw = small_kwargs("SAC", eval_interval=2, log_save_interval=5, checkpoint_interval=100, max_iteration=14)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the NaN evaluation's own warning
+        with pytest.raises(NonFiniteError):
+            train(kw)
+        assert load_checkpoint(kw["save_folder"])["best_tar"] == 4.0
+        monkeypatch.setattr(SAC, "local_update", original)
+        train(parse_args({}, ["--resume", kw["save_folder"]]))
+    opt = glob.glob(os.path.join(kw["save_folder"], "apprfunc", "*_opt.pkl"))
+    assert [os.path.basename(p) for p in opt] == ["apprfunc_14_opt.pkl"]
+
+
+def test_an_infinite_adam_moment_stops_the_run_before_a_checkpoint_keeps_it(small_kwargs, monkeypatch):
+    """Gradients of 1e21 (finite) overflow Adam's exp_avg_sq to inf while loss and parameters stay finite: the
+    checkpoint kept the infinite moments and the weights they touch never moved again."""
+    from gops_dsacd.algorithm.sac import SAC
+
+    original = SAC.compute_gradients
+
+    def huge(self, data, iteration):
+        info, stats = original(self, data, iteration)
+        if iteration == 12:
+            for p in self.networks.q1.parameters():
+                p.grad.mul_(1e21)
+        return info, stats
+
+    monkeypatch.setattr(SAC, "compute_gradients", huge)
+    kw = small_kwargs("SAC", checkpoint_interval=10, log_save_interval=5)
+    with pytest.raises(NonFiniteError, match=r"non-finite optimizer state of 'q1' at iteration 15"):
+        train(kw)
+    state = load_checkpoint(kw["save_folder"])
+    assert state["iteration"] == 10
+    for opt in state["alg"]["optimizers"].values():
+        for s in opt["state"].values():
+            assert all(torch.isfinite(v).all() for v in s.values() if torch.is_tensor(v))
+    monkeypatch.setattr(SAC, "compute_gradients", original)
+    assert train(parse_args({}, ["--resume", kw["save_folder"]]))["iteration"] == 40
+
+
+def test_a_checkpoint_write_removes_the_temporary_files_of_killed_writers(tmp_path):
+    folder = str(tmp_path)
+    path = checkpoint_path(folder)
+    os.makedirs(os.path.dirname(path))
+    for name in (f"{path}.tmp999999", f"{path}.tmp12"):  # left by SIGKILLed writers
+        open(name, "wb").write(b"x" * 10)
+    open(f"{path}.tmpnotes", "w").write("a user's file")
+    save_checkpoint(folder, {"iteration": 3})
+    assert sorted(os.listdir(os.path.dirname(path))) == ["checkpoint.pt", "checkpoint.pt.tmpnotes"]
+    assert load_checkpoint(folder)["iteration"] == 3

@@ -1,6 +1,7 @@
 """Complete checkpoints: written atomically, so a crash mid-write leaves the previous one intact."""
 from __future__ import annotations
 
+import glob
 import os
 import pickle
 import random
@@ -54,9 +55,18 @@ def torch_save_atomic(obj: Any, path: str) -> str:
 
 
 def save_checkpoint(save_folder: str, state: dict[str, Any]) -> str:
+    """Write the checkpoint atomically, then remove the temporary files that killed writers left (SIGKILL, the
+    OOM killer: no handler runs to remove them). Each holds a whole buffer; one per preemption filled the disk."""
     path = checkpoint_path(save_folder)
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    return torch_save_atomic(state, path)
+    torch_save_atomic(state, path)
+    for stale in glob.glob(glob.escape(path) + ".tmp*"):
+        if stale[len(path) + 4:].isdigit():  # write_atomic's names: <path>.tmp<pid>
+            try:
+                os.remove(stale)
+            except OSError:  # gone already, or not ours to remove: the checkpoint itself is written
+                pass
+    return path
 
 
 def load_checkpoint(save_folder: str) -> dict[str, Any]:

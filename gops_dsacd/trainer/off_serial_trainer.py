@@ -24,6 +24,7 @@ from typing import Any, Callable
 import torch
 from tqdm import tqdm
 
+from gops_dsacd.trainer.buffer.replay_buffer import NonFiniteTransitionError
 from gops_dsacd.trainer.checkpoint import (checkpoint_path, cpu_state_dict, load_checkpoint, rng_states,
                                            save_checkpoint, set_rng_states, torch_save_atomic)
 from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped, takes_stop
@@ -99,7 +100,8 @@ class _LineWriter:
 
 
 class NonFiniteError(FloatingPointError):
-    """A loss or a parameter became NaN or infinite."""
+    """A loss, a parameter, a running statistic, an optimizer state or a sampled transition became NaN or
+    infinite."""
 
 
 class OffSerialTrainer:
@@ -239,19 +241,35 @@ class OffSerialTrainer:
         (a 300 000-sample warm-up outlasted the grace period of a SIGTERM), and the run's checkpoint resumes it."""
         while len(self.buffer) < self.warm_size and not (stop is not None and stop.requested):
             batch, _ = self.sampler.sample(random_action=True)
-            self.buffer.add_batch(batch)
+            self._store(batch)
 
     def _step(self, start: float) -> None:
         it = self.iteration
         if it % self.sample_interval == 0:
             batch, sample_info = self.sampler.sample(self.networks, device=self.device)
-            self.buffer.add_batch(batch)
+            self._store(batch)
             self._window["sampler_time_ms"].append(sample_info["sampler_time_ms"])
         data = self.buffer.sample_batch(self.batch_size, self.device)
         t0 = time.perf_counter()
         info = self.alg.local_update(data, it)
         self._window["alg_time_ms"].append(1000 * (time.perf_counter() - t0))
         self._finish_iteration(info, start)
+
+    def _store(self, batch: dict[str, Any]) -> None:
+        """The sampled transitions into the buffer. A non-finite one (the env returned NaN or inf) stops the run
+        with the last checkpoint kept: its buffer holds no such transition, while the current sampler state (its
+        envs' last observations) may carry the value on."""
+        try:
+            self.buffer.add_batch(batch)
+        except NonFiniteTransitionError as exc:
+            path = checkpoint_path(self.save_folder)
+            if self._checkpoint_iteration >= 0:
+                self._prune_best_files(discard_after=self._checkpoint_iteration)  # a resume drops later evaluations
+                where = f"last checkpoint kept at {path} (iteration {self._checkpoint_iteration})"
+            else:
+                where = f"no checkpoint was written yet ({path})"
+            raise NonFiniteError(f"the env returned a non-finite transition at iteration {self.iteration}: {exc}; "
+                                 f"{where}; a resume meets it again unless the env changes") from None
 
     def _finish_iteration(self, info: dict[str, float], start: float) -> None:
         """After the update of iteration self.iteration: NaN guard, log window, counters, periodic work."""
@@ -416,10 +434,24 @@ class OffSerialTrainer:
         """Before a state is kept (the good state, a checkpoint): its floating buffers, running statistics such as
         DSAC-T's mean_std or the DVN's z_std, must be finite, else the kept state could not resume. Checked here,
         where a state is kept, not after every update: it doubled the per-step cost of the parameter check."""
-        bad = [n for n, b in self.networks.named_buffers() if b.is_floating_point() and not torch.isfinite(b).all()]
+        bad = [f"buffer {n}" for n, b in self.networks.named_buffers()
+               if b.is_floating_point() and not torch.isfinite(b).all()]
+        bad += self._non_finite_optimizer_states()
         if bad:
             where = self._save_last_good_state()
-            raise NonFiniteError(f"non-finite buffer {bad[0]} at iteration {self.iteration}; {where}")
+            raise NonFiniteError(f"non-finite {bad[0]} at iteration {self.iteration}; {where}")
+
+    def _non_finite_optimizer_states(self) -> list[str]:
+        """The optimizers whose state (Adam's moments) holds inf or NaN. A gradient above about 1.8e19 overflows
+        exp_avg_sq to inf while the loss and the parameters stay finite; the parameters it touches then stop
+        moving for good. The largest magnitude is checked, not a norm, which would overflow on finite values."""
+        bad = []
+        for name, opt in self.networks.optimizers.items():
+            tensors = [v for s in opt.state.values() for v in s.values()
+                       if isinstance(v, torch.Tensor) and v.is_floating_point() and v.numel()]
+            if tensors and not bool(torch.isfinite(torch.stack(torch._foreach_norm(tensors, float("inf")))).all()):
+                bad.append(f"optimizer state of {name!r}")
+        return bad
 
     def _raise_if_diverged(self, exc: BaseException) -> None:
         """An error inside a step whose cause is divergence (a NaN reached a sampler or a distribution before the
@@ -445,7 +477,8 @@ class OffSerialTrainer:
         # ... and the best and last returns of the evaluations a resume keeps (evaluation.csv is cut back to that
         # point): a later, discarded evaluation's best held back every new best file of the resumed run
         kept = [r["TAR"] for r in self.log.evaluation.rows if r["iteration"] <= good["iteration"]]
-        state["best_tar"] = max(kept, default=-math.inf)
+        # a NaN evaluation return is no best (max() returns a leading NaN, and no later return exceeds it)
+        state["best_tar"] = max((r for r in kept if not math.isnan(r)), default=-math.inf)
         state["last_tar"] = kept[-1] if kept else None
         state.update(self._good_state_extras(good))
         save_checkpoint(self.save_folder, state)

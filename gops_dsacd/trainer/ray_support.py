@@ -18,6 +18,7 @@ import ray
 import torch
 from ray.exceptions import ObjectLostError, RayActorError, RayTaskError
 
+from gops_dsacd.trainer.buffer.replay_buffer import NonFiniteTransitionError
 from gops_dsacd.trainer.ray_actors import (ActorLostError, BufferActorLostError, BufferWorker, EvaluatorWorker,
                                            LearnerActorLostError, LearnerWorker, SamplerActorLostError,
                                            SamplerWithoutWeightsError, SamplerWorker, average_updates,
@@ -245,6 +246,9 @@ class RemoteBuffers:
                 self.sizes[j] = ray.get(ref)
             except RayActorError as exc:
                 raise self._lost(j, exc) from exc
+            except NonFiniteTransitionError as exc:  # Ray's error is also of its cause's class: its message alone
+                cause = exc.cause if isinstance(getattr(exc, "cause", None), Exception) else exc
+                raise NonFiniteTransitionError(f"replay-buffer actor {j} refused a batch: {cause}") from None
             except ObjectLostError as exc:  # the batch died with its sampler's node before the buffer fetched it
                 warnings.warn(f"a sampler batch for replay-buffer actor {j} was lost ({type(exc).__name__}); "
                               "training goes on without it")

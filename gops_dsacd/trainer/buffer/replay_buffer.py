@@ -13,6 +13,11 @@ from gops_dsacd.utils.config import check_mirror_signs
 FIELDS = ("obs", "act", "rew", "obs2", "done", "trunc")
 
 
+class NonFiniteTransitionError(ValueError):
+    """add_batch refused a transition holding NaN or inf: stored, it would poison every batch that samples it and
+    every checkpoint from then on (a resume would diverge again where it was drawn)."""
+
+
 def available_memory_bytes() -> int | None:
     """MemAvailable (free memory plus the page cache the kernel can reclaim); free pages where it is not known."""
     try:
@@ -73,6 +78,12 @@ class ReplayBuffer:
             if np.shape(batch[k]) != want:
                 raise ValueError(f"add_batch: field {k!r} has shape {np.shape(batch[k])}; allowed: {want} "
                                  f"(n = {n} rows, as 'obs' has)")
+        for k in FIELDS:
+            values = np.asarray(batch[k])
+            if values.dtype.kind == "f" and not np.isfinite(values).all():
+                row = int(np.argwhere(~np.isfinite(values))[0][0])
+                raise NonFiniteTransitionError(f"field {k!r} holds a non-finite value in row {row} of the batch "
+                                               f"({np.ravel(values[row])[:4].tolist()}); nothing of it was stored")
         if n > self.max_size:  # keep only the newest ones
             batch = {k: v[-self.max_size:] for k, v in batch.items()}
             n = self.max_size
