@@ -738,3 +738,24 @@ def test_a_buffer_actor_refuses_a_non_finite_batch_and_the_run_stops_with_its_ch
     with pytest.raises(NonFiniteError, match=r"by iteration 27: replay-buffer actor 0 refused .*last checkpoint kept "
                                              r"at /runs/x/checkpoint/checkpoint.pt \(iteration 20\)"):
         trainer.train()
+
+
+def test_an_actor_lost_while_a_resume_loads_is_reported_as_lost_not_as_a_checkpoint_that_does_not_fit(
+        tmp_path, monkeypatch):
+    from gops_dsacd.trainer.checkpoint import save_checkpoint
+    from gops_dsacd.trainer.off_async_trainer import OffAsyncTrainer
+    from gops_dsacd.trainer.ray_actors import BufferActorLostError
+
+    save_checkpoint(str(tmp_path), {"iteration": 10})
+
+    def lost(self, state):
+        raise BufferActorLostError("replay-buffer actor 0 was lost (RayActorError): its transitions are gone")
+
+    monkeypatch.setattr(OffAsyncTrainer, "load_state", lost)
+    trainer = object.__new__(OffAsyncTrainer)
+    with pytest.raises(BufferActorLostError, match="replay-buffer actor 0 was lost"):
+        trainer._resume(str(tmp_path))
+    monkeypatch.setattr(OffAsyncTrainer, "load_state", lambda self, state: (_ for _ in ()).throw(
+        KeyError("sampler")))  # a checkpoint of another config: still named as one
+    with pytest.raises(ConfigError, match="its checkpoint does not load into what this config builds: KeyError"):
+        trainer._resume(str(tmp_path))

@@ -138,12 +138,18 @@ class OffSerialTrainer:
         if kwargs.get("resume_from"):  # the log dropped the evaluations after the checkpoint: their best files go too
             self._prune_best_files(discard_after=self.iteration)
 
+    # errors of load_state that say what happened themselves (the Ray trainers: an actor lost while it loaded its
+    # state is no checkpoint that does not fit); the others are reported as a checkpoint that does not fit
+    RESUME_ERRORS_AS_RAISED: tuple[type[BaseException], ...] = ()
+
     def _resume(self, folder: str) -> None:
         """Load the checkpoint of `folder`; a checkpoint that does not fit this config, or a max_iteration below its
         iteration, stops with a ConfigError before anything in the folder is touched (the logs are opened later)."""
         state = load_checkpoint(folder)
         try:
             self.load_state(state)
+        except self.RESUME_ERRORS_AS_RAISED:
+            raise
         except (RuntimeError, KeyError, ValueError) as exc:  # shapes, networks or envs that are not the run's
             cause = getattr(exc, "cause", None)  # a Ray actor's error: its own, not Ray's traceback preamble
             exc = cause if isinstance(cause, Exception) else exc

@@ -33,6 +33,7 @@ def require_ray(trainer: str) -> Any:
 
 class RayTrainerBase(OffSerialTrainer):
     trainer_name = ""
+    RESUME_ERRORS_AS_RAISED = (ActorLostError,)  # an actor lost on resume: not "a checkpoint that does not fit"
 
     def __init__(self, alg: Any, sampler: Any, buffer: Any, evaluator: Any, **kwargs: Any):
         self.ray = require_ray(self.trainer_name)
