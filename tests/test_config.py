@@ -355,6 +355,43 @@ def test_a_later_change_of_an_algorithm_default_leaves_a_recorded_run_as_it_was(
                            str(tmp_path / "again")])["delay_update"] == 2
 
 
+def test_config_json_records_the_env_s_own_defaults_so_a_changed_default_still_rebuilds_the_env(tmp_path,
+                                                                                                monkeypatch):
+    """The crossroads' arrival_offset_range default changed once (2026-12-12); runs made before kept no record of
+    theirs. config.json's env_kwargs now hold the env class's defaults (the script's values win), so the env
+    rebuilt from it is the one trained on after a later default change."""
+    import inspect
+
+    from gops_dsacd.env.env_vehicle.veh_meeting_crossroad import VehMeetingCrossroadEnv
+    from gops_dsacd.utils.init_args import init_args
+
+    kw = {"env_id": "veh_meeting_crossroad", "algorithm": "SAC", "save_folder": str(tmp_path / "run"),
+          "env_kwargs": {"v_ref": 7.0}}
+    env = create_env.create_env(**kw)
+    args = init_args(env, **kw)
+    env.close()
+    cfg = json.load(open(tmp_path / "run" / "config.json"))
+    assert cfg["env_kwargs"] == args["env_kwargs"]
+    assert cfg["env_kwargs"]["v_ref"] == 7.0 and cfg["env_kwargs"]["arrival_offset_range"] == [-1.1, -0.7]
+    assert "render_mode" not in cfg["env_kwargs"] and "render_size" not in cfg["env_kwargs"]
+    params = [p for p in inspect.signature(VehMeetingCrossroadEnv.__init__).parameters.values()
+              if p.default is not inspect.Parameter.empty]
+    defaults = tuple((-0.5, 0.5) if p.name == "arrival_offset_range" else p.default for p in params)
+    monkeypatch.setattr(VehMeetingCrossroadEnv.__init__, "__defaults__", defaults)  # a later version's default
+    assert create_env.create_env(env_id="veh_meeting_crossroad").unwrapped.draws["arrival_offset"] == (-0.5, 0.5)
+    rebuilt = create_env.create_env(**cfg)
+    assert rebuilt.unwrapped.draws["arrival_offset"] == (-1.1, -0.7) and rebuilt.unwrapped.v_ref == 7.0
+    # a new run of another env from this file: its env_kwargs belong to the crossroads, they are not carried over
+    path = str(tmp_path / "run" / "config.json")
+    other = parse_args({}, ["--config", path, "--env_id", "veh_meeting_static_obstacle", "--save_folder",
+                            str(tmp_path / "other")])
+    assert other["env_kwargs"] == {}
+    given = parse_args({}, ["--config", path, "--env_id", "veh_meeting_static_obstacle", "--env_kwargs",
+                            '{"v_ref": 6.0}', "--save_folder", str(tmp_path / "given")])
+    assert given["env_kwargs"] == {"v_ref": 6.0}
+    assert create_env.env_defaults(create_env.create_env(env_id="gym_pendulum")) == {}  # pinned by its -v1 id
+
+
 def test_recording_kwargs_notes_the_defaults_handed_out_and_drops_a_key_read_with_two():
     from gops_dsacd.utils.config import RecordingKwargs
 

@@ -1,6 +1,8 @@
 """Environments by `env_id`: one env (create_env) or a vector of them (create_vector_env), always wrapped alike."""
 from __future__ import annotations
 
+import inspect
+import json
 import os
 import signal
 from typing import Any
@@ -37,6 +39,30 @@ register("toy_mixture_return", "gops_dsacd.env.env_toy.toy_bimodal:make_mixture_
 register("veh_meeting_static_obstacle",
          "gops_dsacd.env.env_vehicle.veh_meeting_static_obstacle:make_veh_meeting_static_obstacle")
 register("veh_meeting_crossroad", "gops_dsacd.env.env_vehicle.veh_meeting_crossroad:make_veh_meeting_crossroad")
+
+
+_RENDER_ARGS = ("render_mode", "render_size")  # drawing only: not recorded
+
+
+def env_defaults(env: gym.Env) -> dict[str, Any]:
+    """The constructor defaults of the env class under the wrappers, where it is one of this package's (the
+    vehicle and toy envs; Gymnasium's tasks are pinned by their -v5 ids): config.json records them in env_kwargs,
+    so that a later change of a default cannot alter a rebuild or a resume unseen. Tuples as lists; a None default
+    stays None (the env resolves it: those values are not pinned); values JSON cannot hold are left out."""
+    cls = type(env.unwrapped)
+    if not cls.__module__.startswith("gops_dsacd."):
+        return {}
+    out: dict[str, Any] = {}
+    for name, p in inspect.signature(cls.__init__).parameters.items():
+        if name in _RENDER_ARGS or p.default is inspect.Parameter.empty:
+            continue
+        value = list(p.default) if isinstance(p.default, tuple) else p.default
+        try:
+            json.dumps(value)
+        except (TypeError, ValueError):
+            continue
+        out[name] = value
+    return out
 
 
 def create_env(env_id: str, reward_scale: float = 1.0, max_episode_steps: int | None = None,

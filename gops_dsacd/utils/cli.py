@@ -202,6 +202,10 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
             # it, not the script's dict with the file on top. Keys the file lacks take the defaults the run had
             # (EARLIER_DEFAULTS, then today's), never the script's, and the env derives its own keys again.
             args = run_args(from_file)
+            env_id = getattr(ns, "env_id", None)
+            if env_id is not None and getattr(ns, "env_kwargs", None) is None \
+                    and parse_value("env_id", env_id) != from_file["env_id"]:
+                args["env_kwargs"] = {}  # the file's env_kwargs (its env's defaults too) belong to its own env
             other = getattr(ns, "algorithm", None)
             if other is not None and parse_value("algorithm", other) != from_file["algorithm"]:
                 # the file holds the run's algorithm's own defaults too (delay_update, learning rates, ...)
