@@ -259,7 +259,8 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
     def config_defaults(self) -> dict[str, Any]:
         """The network arguments left to defaults, and the defaults that the algorithm and its container read for
         keys with an effect here (keys_read); a key read with two different defaults is left out."""
-        own, container = self.defaults_read, self.networks.defaults_read
+        # a plugin's container that is no ActorTwinCritic records none of its own
+        own, container = self.defaults_read, getattr(self.networks, "defaults_read", RecordingKwargs({}))
         clash = {k for k in own.defaults.keys() & container.defaults.keys()
                  if repr(own.defaults[k]) != repr(container.defaults[k])}
         read = {**container.recorded(), **own.recorded()}

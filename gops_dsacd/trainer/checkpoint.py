@@ -56,7 +56,7 @@ def torch_save_atomic(obj: Any, path: str) -> str:
 
 def save_checkpoint(save_folder: str, state: dict[str, Any]) -> str:
     """Write the checkpoint atomically, then remove the temporary files that killed writers left (SIGKILL, the
-    OOM killer: no handler runs to remove them). Each holds a whole buffer; one per preemption filled the disk."""
+    OOM killer: no handler runs to remove them). Each holds a whole buffer: one per preemption could fill the disk."""
     path = checkpoint_path(save_folder)
     os.makedirs(os.path.dirname(path), exist_ok=True)
     torch_save_atomic(state, path)
