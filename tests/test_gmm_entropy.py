@@ -299,3 +299,35 @@ def test_huge_values_bad_argument_types_and_an_empty_regulator_batch_are_named()
     regulator = EntropyRegulator({"action_dim": 3})
     with pytest.raises(ValueError, match="obs holds no states"):
         regulator.estimate_entropy(None, torch.zeros(0, 5), torch.tensor(1.0))
+
+
+def test_samples_near_a_subspace_at_a_large_scale_match_sklearn():
+    """Rank-1 samples in 3-D at scale 10: float32 products round by about 1e-7 of the variance, past reg_covar,
+    so Cholesky failed in the null direction and the component kept the start's mean 0 and reg_covar I, reported
+    converged: -16.47 (a point's entropy) against sklearn's -7.0. float64 input is now fitted in float64, and a
+    float32 component that loses definiteness is fitted again in float64."""
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(8, 200, 1, generator=gen, dtype=torch.float64) * 10 * torch.tensor([1.0, 0.3, 0.7],
+                                                                                      dtype=torch.float64)
+    ref = sklearn_entropy(x, 1)
+    h, p = gmm_entropy(x, 1, return_params=True)
+    assert np.abs(h.numpy() - ref).max() < 0.03 and bool(p.converged.all())
+    h32 = gmm_entropy(x.float(), 1).numpy()  # float32 products: no component stuck at the floor any more
+    assert h32.min() > ref.min() - 0.5 and np.median(np.abs(h32 - ref)) < 0.05
+    low = torch.randn(8, 200, 3, generator=gen, dtype=torch.float64) @ torch.randn(3, 6, generator=gen,
+                                                                                   dtype=torch.float64) * 10
+    assert close(float(gmm_entropy(low, 3).mean()), float(sklearn_entropy(low, 3).mean()), 6)
+
+
+def test_tol_reg_covar_mc_samples_and_an_overflowing_mean_are_named():
+    x = torch.randn(2, 30, 2, generator=torch.Generator().manual_seed(0))
+    for tol in (-1.0, math.nan, math.inf):  # a negative or NaN tol ran max_iter iterations, none converged
+        with pytest.raises(ValueError, match=f"tol={tol}; allowed: a finite number >= 0"):
+            gmm_entropy(x, 2, tol=tol)
+    with pytest.raises(TypeError, match="reg_covar='1e-6'; allowed: a number"):
+        gmm_entropy(x, 2, reg_covar="1e-6")
+    for n in (100.0, True, math.nan):  # 100.0 and NaN failed deep inside, True drew one sample
+        with pytest.raises(ValueError, match=f"mc_samples={n!r}; allowed: an integer >= 1"):
+            gmm_entropy(x, 2, method="monte_carlo", mc_samples=n)
+    with pytest.raises(ValueError, match="their per-state mean overflows float64"):  # said "up to inf from the mean"
+        gmm_entropy(torch.full((2, 200, 2), 1.7e308, dtype=torch.float64), 1)

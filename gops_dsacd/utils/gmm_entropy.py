@@ -4,10 +4,16 @@ DACER fits scikit-learn's GaussianMixture state by state (seconds per estimate).
 once in torch, following sklearn's algorithm (k-means init, full covariances with reg_covar on the diagonal, stop on
 the change of the mean log-likelihood), so that sklearn stays the reference in tests.
 
-Speed: the per-sample work of an EM step is two batched products per state, in float32 on the centred samples:
+Speed: the per-sample work of an EM step is two batched products per state, on the centred samples in float32
+(in float64 for float64 input):
 the E-step whitens the samples for all K components at once, [L_k^-1, -L_k^-1 mu_k] @ [x; 1]; the M-step sums
 r_nk (x_n - mu_k) [x_n; 1]^T. The small per-component work (Cholesky, inverse factor, log-determinant) stays in
 float64. Converged states leave the working set. docs/benchmarks.md has the timings and what was tried before.
+
+Precision: float32 products round by about 1e-7 of the variance. For actions in [-1, 1] (the entropy regulator's)
+that stays below reg_covar (1e-6); for samples near a lower-dimensional subspace at scales above about 3 it does
+not, and the null directions' variances come out too large (entropies too high): pass float64 samples there (or a
+larger reg_covar). A component whose float32 covariance loses definiteness is fitted again in float64.
 """
 from __future__ import annotations
 
@@ -36,9 +42,14 @@ class GMMParams(NamedTuple):
 
 
 def _check(actions: Tensor, n_components: int, max_iter: int = 1, reg_covar: float = 1.0,
-           n_init: int = 1, kmeans_iter: int = 0) -> None:
+           n_init: int = 1, kmeans_iter: int = 0, tol: float = 0.0) -> None:
     if not isinstance(actions, torch.Tensor):
         raise TypeError(f"actions must be a torch.Tensor [batch, n_samples, dim], got {type(actions).__name__}")
+    for name, value in (("reg_covar", reg_covar), ("tol", tol)):  # '<' between int and str, or NaN let through
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError(f"{name}={value!r}; allowed: a number")
+    if not 0 <= tol < math.inf:  # a negative or NaN tol ran max_iter iterations and reported no state converged
+        raise ValueError(f"tol={tol!r}; allowed: a finite number >= 0")
     for name, value in (("n_components", n_components), ("max_iter", max_iter), ("n_init", n_init),
                         ("kmeans_iter", kmeans_iter)):  # 3.0 failed deep inside ('cannot be interpreted as an int')
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
@@ -106,7 +117,7 @@ def _kmeans_resp(x: Tensor, k: int, gen: torch.Generator, kmeans_iter: int) -> T
 class GMMWorkspace:
     """Scratch memory of `fit_gmm`, kept from one fit to the next.
 
-    One EM step writes two [b, K, d, N] float32 intermediates (10 MB for 256 states x 200 samples x 3 components at
+    One EM step writes two [b, K, d, N] intermediates (float32: 10 MB for 256 states x 200 samples x 3 components at
     d = 17) into one buffer. Fresh memory of that size is page-faulted in on every fit; a caller that estimates
     entropies again and again (the entropy regulator) keeps one workspace and passes it. It holds the largest
     buffer seen so far until it is dropped. One fit at a time: not for two threads at once.
@@ -204,12 +215,35 @@ def _m_step(xat: Tensor, resp: Tensor, reg: float, prev: _Params, buf: Tensor) -
     covs.addcmul_(pt[..., d:].double(), means[..., None, :], value=-1.0).div_(nk[..., None, None])
     covs.diagonal(dim1=-2, dim2=-1).add_(reg)  # not symmetrised here: Cholesky reads the lower triangle only
     _, linv, info = _factor(covs)
+    if xat.dtype != torch.float64 and bool((info > 0).any()):
+        means, covs, linv, info = _refit_in_float64(xat, resp, nk, reg, info > 0, means, covs, linv, info)
     keep = (info > 0) | (nk < 1e-8)
     if bool(keep.any()):  # a component that emptied out or lost definiteness keeps its previous mean and cov
         means = torch.where(keep[..., None], prev[1], means)
         covs = torch.where(keep[..., None, None], prev[2], covs)
         linv = torch.where(keep[..., None, None], prev[3], linv)
     return nk / n, means, covs, linv
+
+
+def _refit_in_float64(xat: Tensor, resp: Tensor, nk: Tensor, reg: float, bad: Tensor, means: Tensor,
+                      covs: Tensor, linv: Tensor, info: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The mean and covariance of the components whose float32 covariance lost definiteness (samples near a
+    subspace at scales where float32's rounding, about 1e-7 of the variance, passes reg_covar), again in float64
+    from the samples. They used to keep their previous parameters, at the first step the start's mean 0 and
+    reg_covar I, and stayed there, reported converged. Rare; only those components."""
+    s_idx, k_idx = bad.nonzero(as_tuple=True)
+    d = xat.shape[1] - 1
+    x = xat[s_idx, :d].double()  # [m, d, N]
+    r = resp[s_idx, k_idx].double()  # [m, N]
+    w = nk[s_idx, k_idx]
+    mu = (x * r[:, None]).sum(-1) / w[:, None]
+    c = x - mu[..., None]
+    cov = (c * r[:, None]) @ c.mT / w[:, None, None]
+    cov.diagonal(dim1=-2, dim2=-1).add_(reg)
+    _, inv, ok = _factor(cov)
+    means, covs, linv, info = means.double().clone(), covs.clone(), linv.clone(), info.clone()
+    means[s_idx, k_idx], covs[s_idx, k_idx], linv[s_idx, k_idx], info[s_idx, k_idx] = mu, cov, inv, ok
+    return means, covs, linv, info
 
 
 def _exp_resp(logp: Tensor) -> tuple[Tensor, Tensor]:
@@ -237,11 +271,11 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
     soft responsibilities). n_init runs are stacked along the batch; the best lower bound per state is kept.
     workspace: a GMMWorkspace whose scratch memory the fit reuses (see there); None allocates afresh.
     generator None means a fixed seed 0, so that the estimate is deterministic and leaves the global RNG alone.
-    The per-sample products run in float32 on samples centred per state and per component (see `_m_step`; float32
-    moment features, x_i x_j, were tried and moved entropies by nats on clipped actions); the parameters are
-    float64. Returns float64 parameters.
+    The per-sample products run in float32 (float64 for float64 actions; see the module's "Precision") on samples
+    centred per state and per component (see `_m_step`; float32 moment features, x_i x_j, were tried and moved
+    entropies by nats on clipped actions); the parameters are float64. Returns float64 parameters.
     """
-    _check(actions, n_components, max_iter, reg_covar, n_init, kmeans_iter)
+    _check(actions, n_components, max_iter, reg_covar, n_init, kmeans_iter, tol)
     if init not in ("kmeans++", "random"):
         raise ValueError(f"init must be 'kmeans++' or 'random', got {init!r}")
     b0, n, d = actions.shape
@@ -251,15 +285,22 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
         return GMMParams(e(0, n_components), e(0, n_components, d), e(0, n_components, d, d), e(0),
                          e(0, dtype=torch.long), e(0, dtype=torch.bool), e(0, n_components))
     # The entropy is shift-invariant; centring keeps the moments accurate. Centred in the input's precision (at
-    # least float32), then float32 for the per-sample work (see above): a float64 copy of the samples cost 9 ms of
-    # page faults at 256 x 200 x 17 (docs/benchmarks.md).
+    # least float32), then float32 for the per-sample work of float32 and narrower input (see above: a float64
+    # copy of the samples cost 9 ms of page faults at 256 x 200 x 17, docs/benchmarks.md); float64 input is
+    # worked on in float64, as sklearn does (float32 products round by about 1e-7 of the variance, which passes
+    # reg_covar for samples near a subspace at scales above about 3)
     shift = actions.detach().mean(1, keepdim=True, dtype=f64)
+    if not bool(torch.isfinite(shift).all()):  # finite samples whose sum overflows float64
+        raise ValueError(f"actions up to {float(actions.detach().abs().amax()):.3g} in magnitude: their per-state "
+                         "mean overflows float64; allowed: magnitudes below 1e300")
+    work = f64 if actions.dtype == f64 else torch.float32
     wide = torch.promote_types(actions.dtype, torch.float32)
-    x32 = (actions.detach().to(wide) - shift.to(wide)).float()
+    x32 = (actions.detach().to(wide) - shift.to(wide)).to(work)
     spread = float(x32.abs().amax()) if x32.numel() else 0.0
-    if not spread < 1e15:  # squared distances overflow float32: k-means++ failed in torch.multinomial, random: NaN
-        raise ValueError(f"actions lie up to {spread:.3g} from their state's mean; allowed: below 1e15 (their "
-                         "squared distances overflow float32)")
+    limit = 1e15 if work == torch.float32 else 1e150
+    if not spread < limit:  # squared distances overflow: k-means++ failed in torch.multinomial, random: NaN
+        raise ValueError(f"actions lie up to {spread:.3g} from their state's mean; allowed: below {limit:.0e} "
+                         f"(their squared distances overflow {str(work).replace('torch.', '')})")
     if n_init > 1:
         x32 = x32.repeat(n_init, 1, 1)
     gen = generator if generator is not None else torch.Generator(device=dev).manual_seed(0)
@@ -268,7 +309,7 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
         resp = _kmeans_resp(x32, k, gen, kmeans_iter)
     else:
         resp = torch.rand((b, k, n), generator=gen, device=dev, dtype=f64)
-        resp = (resp / resp.sum(1, keepdim=True)).float()
+        resp = (resp / resp.sum(1, keepdim=True)).to(work)
     xat = _augment(x32)
     numel = b * k * d * n
     buf = xat.new_empty(numel) if workspace is None else workspace.buffer(numel, xat)
@@ -350,7 +391,8 @@ def gmm_entropy(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol
     """
     if method not in ("formula", "monte_carlo"):
         raise ValueError(f"method must be 'formula' or 'monte_carlo', got {method!r}")
-    if method == "monte_carlo" and mc_samples < 1:  # returned NaN silently
+    if method == "monte_carlo" and (isinstance(mc_samples, bool) or not isinstance(mc_samples, numbers.Integral)
+                                    or mc_samples < 1):  # 0 returned NaN silently, 100.0 failed deep inside
         raise ValueError(f"mc_samples={mc_samples!r}; allowed: an integer >= 1")
     gen = generator if generator is not None else torch.Generator(device=actions.device).manual_seed(0)
     p = fit_gmm(actions, n_components, max_iter, tol, reg_covar, init, n_init, gen, kmeans_iter, workspace)
