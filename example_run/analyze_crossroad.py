@@ -21,7 +21,7 @@ import os
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import env_seed, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, env_seed, run_cli
 from gops_dsacd.utils.policy_runner import load_policy, network_notes
 from gops_dsacd.utils.return_distribution import critic_policy_acts, critic_policy_networks, policy_acts_own_law
 
@@ -29,7 +29,8 @@ ENV_ID = "veh_meeting_crossroad"
 
 
 def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=HelpWithDefaults)
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
     p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
     p.add_argument("--runs", type=int, default=20, help="rollouts per style")

@@ -23,14 +23,15 @@ from typing import Any
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import env_seed, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, env_seed, run_cli
 from gops_dsacd.utils.policy_runner import find_apprfunc, load_networks, load_policy, network_notes, saved_iterations
 
 ENV_ID = "veh_meeting_static_obstacle"
 
 
 def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=HelpWithDefaults)
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
     p.add_argument("--iteration", default="best",
                    help='saved iteration, "best" (default), "last" or "all" (every saved network, one table)')
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--deterministic", action="store_true",
                    help="act(deterministic=True): a Gaussian policy's mean; a diffusion policy's chain without the "
                         "exploration noise (its chain still samples)")
-    p.add_argument("--seed", type=env_seed, default=0)
+    p.add_argument("--seed", type=env_seed, default=0, help="run k resets with seed + k; torch (a stochastic policy's draws) is seeded with seed")
     p.add_argument("--out", default=None, help="output folder")
     a = p.parse_args(argv)
     if a.runs < 1:

@@ -26,7 +26,7 @@ from typing import Any
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import env_seed, parse_value, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, env_seed, parse_value, run_cli
 from gops_dsacd.utils.config import ConfigError, validate_config
 from gops_dsacd.utils.policy_runner import load_policy, network_notes
 
@@ -34,10 +34,11 @@ ENV_IDS = ("veh_meeting_static_obstacle", "veh_meeting_crossroad")
 
 
 def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=HelpWithDefaults)
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
     p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
-    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--episodes", type=int, default=100, help="episodes from the env's random starts")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic mode")
     p.add_argument("--seed", type=env_seed, default=analysis.FRESH_SEED, help="first episode seed")
     p.add_argument("--transient", type=float, default=3.0, help="seconds left out of the steady-state error")

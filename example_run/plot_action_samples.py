@@ -19,8 +19,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from gops_dsacd.create_pkg.create_env import create_env  # noqa: E402
-from gops_dsacd.utils.cli import run_cli  # noqa: E402
-from gops_dsacd.utils.policy_runner import load_policy  # noqa: E402
+from gops_dsacd.utils.cli import HelpWithDefaults, run_cli  # noqa: E402
+from gops_dsacd.utils.policy_runner import load_policy, network_notes  # noqa: E402
 from gops_dsacd.utils.return_distribution import policy_acts_own_law  # noqa: E402
 
 
@@ -28,7 +28,10 @@ def action_samples(folder: str, n: int, seed: int = 0, iteration: str | int = "l
     """n samples of the policy's own action distribution at the start state of the run's env: a Gaussian policy
     samples (act(deterministic=False)); a diffusion policy runs its chain without the added exploration noise
     (act(deterministic=True))."""
-    args, alg, _ = load_policy(folder, iteration)
+    args, alg, path = load_policy(folder, iteration)
+    print(f"{folder}: networks {os.path.basename(path)}")  # the figure's title does not say which
+    for note in network_notes(folder, iteration, path):
+        print(f"note: {note}")
     env = create_env(**{**args, "reward_scale": 1.0})
     obs, _ = env.reset(seed=seed)
     torch.manual_seed(seed)
@@ -42,7 +45,8 @@ def mode_shares(actions: np.ndarray, modes: list[float], radius: float) -> list[
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=HelpWithDefaults)
     p.add_argument("folders", nargs="+", help="results folders of training runs")
     p.add_argument("--samples", type=int, default=200, help="action samples per folder at the start state")
     p.add_argument("--modes", default=None,
@@ -52,7 +56,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--label", action="append", default=None,
                    help="one per folder, in order (repeat the option; default: algorithm and folder name)")
     p.add_argument("--iteration", default="last",
-                   help="which saved networks of each folder: 'last', 'best' or an iteration number")
+                   help="which saved networks of each folder: 'last', 'best' or an iteration number (the last by "
+                        "default, unlike the other example_run tools: the docs' figures were made so)")
     p.add_argument("--out", default=None, help="the figure (default: action_samples.png in the first folder)")
     a = p.parse_args(argv)
     out = a.out or os.path.join(a.folders[0], "action_samples.png")

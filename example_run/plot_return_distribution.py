@@ -27,14 +27,15 @@ import numpy as np
 import torch
 
 from gops_dsacd.create_pkg.create_env import create_env
-from gops_dsacd.utils.cli import env_seed, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, env_seed, run_cli
 from gops_dsacd.utils.policy_runner import load_policy, network_notes
 from gops_dsacd.utils.return_distribution import compare_at_state, plot_return_comparison, policy_acts_own_law
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("folder")
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=HelpWithDefaults)
+    p.add_argument("folder", help="results folder with config.json and apprfunc/")
     p.add_argument("--iteration", default="best", help='a number, "best" or "last"')
     p.add_argument("--steps", default="0", help="comma-separated steps of the episode to compare at")
     # underscores as in every other example_run script; the hyphenated spellings of before still work
@@ -44,8 +45,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--max_steps", "--max-steps", dest="max_steps", type=int, default=None,
                    help="rollout length cap (default: the n with gamma^n < 1e-3, 688 at gamma 0.99; the rollouts "
                         "run on through the env's time limit)")
-    p.add_argument("--seed", type=env_seed, default=0)
-    p.add_argument("--out", default=None)
+    p.add_argument("--seed", type=env_seed, default=0,
+                   help="reset seed of the episode the states are taken from, and of the rollouts (not the run's "
+                        "own seed)")
+    p.add_argument("--out", default=None, help="output folder (default: return_distribution_<networks>_seed<seed> "
+                   "in the run's folder)")
     a = p.parse_args(argv)
     try:
         steps = sorted({int(s) for s in a.steps.split(",")})

@@ -16,7 +16,7 @@ import os
 
 import numpy as np
 
-from gops_dsacd.utils.cli import run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, run_cli
 from gops_dsacd.utils.plot import plot_curves, read_csv
 
 
@@ -69,15 +69,16 @@ def default_labels(folders: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=HelpWithDefaults)
     p.add_argument("folders", nargs="+", help="results folders with train_log.csv")
-    p.add_argument("--column", default="q_mean")
+    p.add_argument("--column", default="q_mean", help="train_log.csv column to plot")
     p.add_argument("--label", action="append", default=None,
                    help="one per folder, in order (repeat the option; default: the folder names)")
     p.add_argument("--reward_units", action="store_true", help="divide by each run's reward_scale")
     p.add_argument("--smooth", type=int, default=1, help="trailing mean over this many logged rows")
     p.add_argument("--hline", type=float, default=None, help="a reference level to draw")
-    p.add_argument("--title", default="")
+    p.add_argument("--title", default="", help="figure title")
     p.add_argument("--out", default=None, help="the figure (default: train_log_<column>.png in the first folder)")
     a = p.parse_args(argv)
     paths = [os.path.normpath(os.path.abspath(f)) for f in a.folders]

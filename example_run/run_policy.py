@@ -17,15 +17,16 @@ from __future__ import annotations
 
 import argparse
 
-from gops_dsacd.utils.cli import run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, run_cli
 from gops_dsacd.utils.policy_runner import run_policy
 
 
 def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=HelpWithDefaults)
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
     p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
-    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--episodes", type=int, default=5, help="evaluation episodes to run")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", default=None,
                       help="sample actions (default: the mode the run evaluated in, its eval_deterministic)")

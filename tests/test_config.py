@@ -1001,3 +1001,14 @@ def test_help_and_list_keys_say_what_each_key_means_and_what_the_script_sets(cap
         parse_args(defaults, ["--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "--eval_interval INT iterations between evaluations; allowed: an integer >= 1; this script: 500" in out
+
+
+def test_refusals_offer_alternatives_that_take_the_run_s_networks(small_kwargs):
+    """SAC with DiffusionNet offered DACER and DSACT, which then refused the script's scalar critic; DSAC-D from
+    the DSAC-T script offered DACER, which refuses its Gaussian policy."""
+    with pytest.raises(ValueError, match=r"use DACER or DSACT .*value_func_name='ActionValueDistri'"):
+        train(small_kwargs("SAC", policy_func_type="DIFFUSION", policy_func_name="DiffusionNet"))
+    with pytest.raises(ValueError, match=r"for a Gaussian critic use DSACT \(DACER with a diffusion policy\)"):
+        train(small_kwargs("DSACD"))  # the DSAC-T networks: Gaussian critic and policy
+    with pytest.raises(ValueError, match=r"for a Gaussian critic use DACER$"):
+        train(small_kwargs("DSACD", policy_func_type="DIFFUSION", policy_func_name="DiffusionNet"))

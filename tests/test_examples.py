@@ -295,3 +295,28 @@ def test_policy_runner_names_state_columns_by_the_envs_observation_names():
     assert observation_columns(env, 3) == ["obs_0", "obs_1", "obs_2"]  # names that do not fit are not used
     pendulum = create_env(env_id="gym_pendulum")
     assert observation_columns(pendulum, 3) == ["obs_0", "obs_1", "obs_2"]
+
+
+def test_the_example_run_tools_show_their_defaults_in_help_once(capsys):
+    """analyze_crossroad's --transient 3 s failed on a run with 2-s episodes, and --help said nothing of 3."""
+    for tool, needle in (("analyze_crossroad.py", r"--transient TRANSIENT\s+seconds left out of the steady-state "
+                                                  r"error \(default:\s+3.0\)"),
+                         ("run_policy.py", r"--episodes EPISODES\s+evaluation episodes to run \(default: 5\)"),
+                         ("plot_return_distribution.py", r"not the run's\s+own seed\) \(default:\s+0\)")):
+        with pytest.raises(SystemExit):
+            runpy.run_path(os.path.join(ROOT, "example_run", tool))["main"](["--help"])
+        text = capsys.readouterr().out
+        assert re.search(needle, text), (tool, text)
+        assert "(default: None)" not in text and not re.search(r"default[^()]*\)\s*\(default", text), tool
+
+
+def test_action_samples_name_the_networks_and_say_when_best_is_the_untrained_ones(tmp_path, small_kwargs, capsys):
+    from gops_dsacd.train import train
+
+    plot = runpy.run_path(os.path.join(ROOT, "example_run", "plot_action_samples.py"))
+    kw = small_kwargs("SAC", max_iteration=4, eval_interval=100, apprfunc_save_interval=4, buffer_warm_size=64)
+    folder = train(kw)["save_folder"]  # its one evaluation is at iteration 0: the best networks are untrained
+    plot["action_samples"](folder, 5, iteration="best")
+    out = capsys.readouterr().out
+    assert f"{folder}: networks apprfunc_0_opt.pkl" in out
+    assert "note: the best evaluation was at iteration 0: these are the untrained networks" in out

@@ -77,7 +77,8 @@ class DSACD(DelayedActorCriticAlgorithm):
         if network_role(kwargs, "value") != "diffusion_q":
             wrong.append(f"DSACD's critic is the diffusion value network (value_func_type='DIFFUSION', "
                          f"value_func_name='DiffusionValueNet'), got {kwargs['value_func_type']}/"
-                         f"{kwargs['value_func_name']}; for a Gaussian critic use DACER")
+                         f"{kwargs['value_func_name']}; for a Gaussian critic use "
+                         + ("DACER" if not policy_has_log_prob(kwargs) else "DSACT (DACER with a diffusion policy)"))
         if wrong:
             raise ValueError("\n".join(wrong))
         refuse_actor_entropy_weight("DSACD", kwargs)

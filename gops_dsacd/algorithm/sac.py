@@ -34,7 +34,9 @@ class SAC(DelayedActorCriticAlgorithm):
         if not policy_has_log_prob(kwargs):
             raise ValueError(f"SAC needs log pi(a|s) in its target and actor loss, and policy "
                              f"{kwargs['policy_func_type']}/{kwargs['policy_func_name']} has no log-density; "
-                             f"use DACER or DSACT (entropy from a Gaussian mixture) or TD3 with this policy")
+                             f"use DACER or DSACT (entropy from a Gaussian mixture; both take a Gaussian return "
+                             f"critic, value_func_name='ActionValueDistri': example_train/dacer/) or TD3 with this "
+                             f"policy")
         # a diffusion policy was refused just above (no log pi): the message must not offer it
         require_networks("SAC", kwargs, value=("scalar_q",), policy=("stochastic_policy",))
         if kwargs.get("next_action_policy", "online") != "online":

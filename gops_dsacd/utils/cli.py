@@ -373,6 +373,18 @@ def user_code_location(exc: BaseException, script: str | None = None) -> str:
     return f" (raised in {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
 
 
+class HelpWithDefaults(argparse.HelpFormatter):
+    """The example_run tools' --help: each option's default where its help does not state one already (a default
+    that fails for a run, --transient 3 s against 2-s episodes, was invisible), not for flags or None."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" in text or any(action.default is v for v in (None, False, argparse.SUPPRESS)) \
+                or not action.option_strings:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 def run_cli(main: Callable[[], Any]) -> Any:
     """Run an example_run script's main: a wrong folder, iteration or value exits with one line naming it (the
     messages say what is allowed), not a traceback."""
