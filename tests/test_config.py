@@ -995,7 +995,9 @@ def test_help_and_list_keys_say_what_each_key_means_and_what_the_script_sets(cap
         parse_args(defaults, ["--list_keys"])
     lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
     assert lines["eval_interval"].endswith("an integer >= 1 | iterations between evaluations | 500")
-    assert lines["gamma"].endswith("| discount factor | (not set: the default)")
+    assert lines["gamma"].endswith("| discount factor | (not set: the algorithm's or network's default)")
+    assert lines["checkpoint_interval"].endswith("| (not set: the default, None)")  # the value, where it is shared
+    assert lines["num_eval_episode"].endswith("| (not set: the default, 10)")
     assert " true or false | " in lines["record_value_bias"]
     with pytest.raises(SystemExit):
         parse_args(defaults, ["--help"])

@@ -16,7 +16,7 @@ import yaml
 
 from gops_dsacd.utils.config import (KEYS, RAY_DEFAULTS, RAY_TRAINERS, TYPE_WORDS, ConfigError, config_errors,
                                      import_plugins, raise_config_errors, unknown_key_message, validate_config)
-from gops_dsacd.utils.init_args import DERIVED_KEYS, load_config
+from gops_dsacd.utils.init_args import DERIVED_KEYS, TRAINING_DEFAULTS, load_config
 
 TRUE_WORDS, FALSE_WORDS = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
 NONE_WORDS = {"none", "null"}
@@ -179,10 +179,13 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
     if unknown and not flags:
         raise ConfigError(f"unexpected command-line argument {unknown[0]!r}")
     if ns.list_keys:
-        print(f"{'key':28s} {'type':9s} allowed | meaning | this script's value")
+        print(f"{'key':28s} {'type':9s} allowed | meaning | this script's value (before --config and the command "
+              "line)")
+        shared = {**TRAINING_DEFAULTS, **RAY_DEFAULTS}  # the other keys' defaults are each algorithm's or network's
         for key in user_keys:
             s = KEYS[key]
-            value = repr(defaults[key]) if key in defaults else "(not set: the default)"
+            value = (repr(defaults[key]) if key in defaults else f"(not set: the default, {shared[key]!r})"
+                     if key in shared else "(not set: the algorithm's or network's default)")
             allowed = s.allowed or TYPE_WORDS.get(s.type, "any value")
             print(f"{key:28s} {s.type:9s} {allowed} | {s.doc or '-'} | {value}")
         raise SystemExit(0)
