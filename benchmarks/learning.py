@@ -27,7 +27,8 @@ Modes (every number is also a command-line key):
        acting (batch-4 chains, 5 per iteration) and 20 evaluations of 5 episodes on top. Give --tasks, --seeds,
        --algorithms and --iterations for a larger grid.
 A second call with the same --out continues the first: finished runs are reused (with the wall time of the call
-that trained them), interrupted ones resume from their checkpoints, and the tables keep the rows of earlier calls
+that trained them), interrupted ones resume from their checkpoints (their wall time is then the trainer's training
+time over all the calls, the last evaluation's total_time_s, start-up left out), and the tables keep the rows of earlier calls
 for other runs (calls side by side, one per task, merge theirs under a lock; learning_commands.txt lists the
 commands; a call that would train a run another call is training stops before any training). A run folder trained
 with other settings (another budget, mode or --set) stops the call before any training, naming the keys: give such
@@ -218,6 +219,15 @@ def final_metric(eval_csv: str, iterations: int) -> dict[str, float]:
             "first_tar": float(rows[0]["TAR"]), "value_bias": float(last.get("value_bias") or nan),
             "value_relative_bias": float(last.get("value_relative_bias") or nan),
             "value_bias_second_half": statistics.mean(late) if late else nan}
+
+
+def training_time(eval_csv: str) -> float | str:
+    """A resumed run's wall time: the trainer's training time summed over the calls that ran it (total_time_s of
+    its last evaluation; start-up left out), since this call saw only its own part. Blank without one."""
+    with open(eval_csv) as f:
+        rows = list(csv.DictReader(f))
+    last = rows[-1].get("total_time_s", "") if rows else ""
+    return round(float(last), 1) if last not in ("", None) else ""
 
 
 def curves(eval_csvs: list[tuple[str, list[str]]], png: str, title: str) -> None:
@@ -472,7 +482,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                 train(kwargs)
         row = {"task": task, "algorithm": alg, "seed": seed, "iterations": a.iterations,
                **final_metric(os.path.join(folder, "evaluation.csv"), a.iterations),
-               "wall_s": round(time.time() - t0, 1) if status == "new" else "",
+               "wall_s": (round(time.time() - t0, 1) if status == "new" else
+                          training_time(os.path.join(folder, "evaluation.csv")) if status == "unfinished" else ""),
                "run": {"new": "trained", "unfinished": "resumed", "finished": "reused"}[status],
                "compiled": compile_status(kwargs) if status != "finished" else "n/a (reused)",
                "settings": settings_label(a)}

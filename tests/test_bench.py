@@ -99,6 +99,8 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     with open(tmp_path / "learning_runs.csv") as f:
         runs = {r["algorithm"]: r for r in csv.DictReader(f)}
     assert runs["SAC"]["run"] == "reused" and runs["DSACD"]["run"] == "resumed" and len(again) == 2
+    with open(dsacd / "evaluation.csv") as f:  # its training time over both calls; it was left blank
+        assert float(runs["DSACD"]["wall_s"]) == round(float(list(csv.DictReader(f))[-1]["total_time_s"]), 1) > 0
     assert runs["SAC"]["compiled"] == "off"  # the call that trained it said so; "n/a (reused)" lost that
     assert (dsacd / "checkpoint").is_dir()
     shutil.rmtree(dsacd / "checkpoint")  # a run stopped before its first checkpoint is started again
