@@ -26,13 +26,13 @@ Modes (every number is also a command-line key):
        this project's sessions): 5 000 updates at an estimated 20 ms are under 2 minutes per DSAC-D run, with
        acting (batch-4 chains, 5 per iteration) and 20 evaluations of 5 episodes on top. Give --tasks, --seeds,
        --algorithms and --iterations for a larger grid.
-A second call with the same --out continues the first: finished runs are reused (with the wall time of the call
-that trained them), interrupted ones resume from their checkpoints (their wall time is then the trainer's training
-time over all the calls, the last evaluation's total_time_s, start-up left out), and the tables keep the rows of earlier calls
-for other runs (calls side by side, one per task, merge theirs under a lock; learning_commands.txt lists the
+A second call with the same --out continues the first: finished runs are reused (with the wall time of the call that
+trained them), interrupted ones resume from their checkpoints (their wall time is then the trainer's training time
+over all the calls, the last evaluation's total_time_s, start-up left out), and the tables keep the rows of earlier
+calls for other runs (calls side by side, one per task, merge theirs under a lock; learning_commands.txt lists the
 commands; a call that would train a run another call is training stops before any training). A run folder trained
-with other settings (another budget, mode or --set) stops the call before any training, naming the keys: give such
-a call its own --out. The "compiled" column says whether the compiled chains ran compiled or fell back.
+with other settings (another budget, mode or --set) stops the call before any training, naming the keys: give such a
+call its own --out. The "compiled" column says whether the compiled chains ran compiled or fell back.
 
     python benchmarks/learning.py --mode cpu --algorithms DSACD,DACER,DSACT,SAC \\
         --tasks inverteddoublependulum,hopper --seeds 0,1,2 [--iterations N] [--out DIR] [--set KEY=VALUE ...]

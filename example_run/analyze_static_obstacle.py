@@ -39,7 +39,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--deterministic", action="store_true",
                    help="act(deterministic=True): a Gaussian policy's mean; a diffusion policy's chain without the "
                         "exploration noise (its chain still samples)")
-    p.add_argument("--seed", type=env_seed, default=0, help="run k resets with seed + k; torch (a stochastic policy's draws) is seeded with seed")
+    p.add_argument("--seed", type=env_seed, default=0,
+                   help="run k resets with seed + k; torch (a stochastic policy's draws) is seeded with seed")
     p.add_argument("--out", default=None, help="output folder")
     a = p.parse_args(argv)
     if a.runs < 1:

@@ -259,12 +259,10 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
     def config_defaults(self) -> dict[str, Any]:
         """The network arguments left to defaults, and the defaults that the algorithm and its container read for
         keys with an effect here (keys_read); a key read with two different defaults is left out."""
-        # a plugin's container that is no ActorTwinCritic records none of its own
-        own, container = self.defaults_read, getattr(self.networks, "defaults_read", RecordingKwargs({}))
-        clash = {k for k in own.defaults.keys() & container.defaults.keys()
-                 if repr(own.defaults[k]) != repr(container.defaults[k])}
-        read = {**container.recorded(), **own.recorded()}
-        return {**{k: v for k, v in read.items() if k in self.keys_read and k not in clash}, **self.network_args}
+        read = RecordingKwargs({})
+        read.absorb(self.defaults_read)
+        read.absorb(getattr(self.networks, "defaults_read", RecordingKwargs({})))  # a plugin container: none
+        return {**{k: v for k, v in read.recorded().items() if k in self.keys_read}, **self.network_args}
 
     def setup_next_action(self, kwargs: dict[str, Any], default: str) -> None:
         """`next_action_policy`, the policy that draws a' in the TD target: "target" the target policy as it is;

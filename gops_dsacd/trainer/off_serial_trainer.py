@@ -268,14 +268,19 @@ class OffSerialTrainer:
         try:
             self.buffer.add_batch(batch)
         except NonFiniteTransitionError as exc:
-            path = checkpoint_path(self.save_folder)
-            if self._checkpoint_iteration >= 0:
-                self._prune_best_files(discard_after=self._checkpoint_iteration)  # a resume drops later evaluations
-                where = f"last checkpoint kept at {path} (iteration {self._checkpoint_iteration})"
-            else:
-                where = f"no checkpoint was written yet ({path})"
-            raise NonFiniteError(f"the env returned a non-finite transition at iteration {self.iteration}: {exc}; "
-                                 f"{where}; a resume meets it again unless the env changes") from None
+            raise self._non_finite_transition(exc, "at") from None
+
+    def _non_finite_transition(self, exc: NonFiniteTransitionError, when: str) -> NonFiniteError:
+        """The stop for a transition the buffer refused (here, or in the Ray trainers' buffer actors): the last
+        checkpoint is kept as it is, with the best files of the evaluations a resume keeps."""
+        path = checkpoint_path(self.save_folder)
+        if self._checkpoint_iteration >= 0:
+            self._prune_best_files(discard_after=self._checkpoint_iteration)  # a resume drops later evaluations
+            where = f"last checkpoint kept at {path} (iteration {self._checkpoint_iteration})"
+        else:
+            where = f"no checkpoint was written yet ({path})"
+        return NonFiniteError(f"the env returned a non-finite transition {when} iteration {self.iteration}: {exc}; "
+                              f"{where}; a resume meets it again unless the env changes")
 
     def _finish_iteration(self, info: dict[str, float], start: float) -> None:
         """After the update of iteration self.iteration: NaN guard, log window, counters, periodic work."""

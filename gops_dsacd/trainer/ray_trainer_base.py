@@ -15,7 +15,7 @@ from tqdm import tqdm
 from gops_dsacd.trainer.buffer.replay_buffer import NonFiniteTransitionError
 from gops_dsacd.trainer.checkpoint import checkpoint_path
 from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
-from gops_dsacd.trainer.off_serial_trainer import NonFiniteError, OffSerialTrainer
+from gops_dsacd.trainer.off_serial_trainer import OffSerialTrainer
 from gops_dsacd.trainer.ray_actors import ActorLostError, pack_state, registry_snapshot, unpack_state
 from gops_dsacd.utils.config import RAY_DEFAULTS, MissingDependencyError
 
@@ -78,11 +78,7 @@ class RayTrainerBase(OffSerialTrainer):
                     if self._checkpoint_iteration >= 0 else "no checkpoint was written yet")
             raise type(exc)(f"{exc} at iteration {self.iteration}; {kept}") from exc
         except NonFiniteTransitionError as exc:  # the buffers refused it: the checkpoint on disk holds none
-            path = checkpoint_path(self.save_folder)
-            kept = (f"last checkpoint kept at {path} (iteration {self._checkpoint_iteration})"
-                    if self._checkpoint_iteration >= 0 else f"no checkpoint was written yet ({path})")
-            raise NonFiniteError(f"the env returned a non-finite transition by iteration {self.iteration}: {exc}; "
-                                 f"{kept}; a resume meets it again unless the env changes") from None
+            raise self._non_finite_transition(exc, "by") from None
 
     # ---------------------------------------------------------------- samples
     def _publish_sampler_weights(self, packed: Any = None) -> None:

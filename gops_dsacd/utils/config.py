@@ -48,6 +48,13 @@ class RecordingKwargs(dict):
         self.defaults.setdefault(key, default)
         return default
 
+    def absorb(self, other: "RecordingKwargs") -> None:
+        """Note other's defaults and conflicts as if read here (a container's beside its algorithm's): a key both
+        handed out with different defaults becomes a conflict by the same rule as `get`."""
+        for key, default in other.defaults.items():
+            self.get(key, default)
+        self.conflicts |= other.conflicts
+
     def recorded(self) -> dict[str, Any]:
         """The defaults handed out, less the conflicting ones."""
         return {k: v for k, v in self.defaults.items() if k not in self.conflicts}

@@ -216,7 +216,7 @@ def _m_step(xat: Tensor, resp: Tensor, reg: float, prev: _Params, buf: Tensor) -
     covs.diagonal(dim1=-2, dim2=-1).add_(reg)  # not symmetrised here: Cholesky reads the lower triangle only
     _, linv, info = _factor(covs)
     if xat.dtype != torch.float64 and bool((info > 0).any()):
-        means, covs, linv, info = _refit_in_float64(xat, resp, nk, reg, info > 0, means, covs, linv, info)
+        means, covs, linv, info = _refit_in_float64(xat, resp, nk, reg, means, covs, linv, info)
     keep = (info > 0) | (nk < 1e-8)
     if bool(keep.any()):  # a component that emptied out or lost definiteness keeps its previous mean and cov
         means = torch.where(keep[..., None], prev[1], means)
@@ -225,13 +225,13 @@ def _m_step(xat: Tensor, resp: Tensor, reg: float, prev: _Params, buf: Tensor) -
     return nk / n, means, covs, linv
 
 
-def _refit_in_float64(xat: Tensor, resp: Tensor, nk: Tensor, reg: float, bad: Tensor, means: Tensor,
-                      covs: Tensor, linv: Tensor, info: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+def _refit_in_float64(xat: Tensor, resp: Tensor, nk: Tensor, reg: float, means: Tensor, covs: Tensor,
+                      linv: Tensor, info: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """The mean and covariance of the components whose float32 covariance lost definiteness (samples near a
     subspace at scales where float32's rounding, about 1e-7 of the variance, passes reg_covar), again in float64
     from the samples. They used to keep their previous parameters, at the first step the start's mean 0 and
     reg_covar I, and stayed there, reported converged. Rare; only those components."""
-    s_idx, k_idx = bad.nonzero(as_tuple=True)
+    s_idx, k_idx = (info > 0).nonzero(as_tuple=True)
     d = xat.shape[1] - 1
     x = xat[s_idx, :d].double()  # [m, d, N]
     r = resp[s_idx, k_idx].double()  # [m, N]
@@ -241,7 +241,7 @@ def _refit_in_float64(xat: Tensor, resp: Tensor, nk: Tensor, reg: float, bad: Te
     cov = (c * r[:, None]) @ c.mT / w[:, None, None]
     cov.diagonal(dim1=-2, dim2=-1).add_(reg)
     _, inv, ok = _factor(cov)
-    means, covs, linv, info = means.double().clone(), covs.clone(), linv.clone(), info.clone()
+    means, covs, linv, info = means.clone(), covs.clone(), linv.clone(), info.clone()
     means[s_idx, k_idx], covs[s_idx, k_idx], linv[s_idx, k_idx], info[s_idx, k_idx] = mu, cov, inv, ok
     return means, covs, linv, info
 
@@ -295,22 +295,22 @@ def fit_gmm(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol: fl
                          "mean overflows float64; allowed: magnitudes below 1e300")
     work = f64 if actions.dtype == f64 else torch.float32
     wide = torch.promote_types(actions.dtype, torch.float32)
-    x32 = (actions.detach().to(wide) - shift.to(wide)).to(work)
-    spread = float(x32.abs().amax()) if x32.numel() else 0.0
+    xw = (actions.detach().to(wide) - shift.to(wide)).to(work)  # the working samples
+    spread = float(xw.abs().amax()) if xw.numel() else 0.0
     limit = 1e15 if work == torch.float32 else 1e150
     if not spread < limit:  # squared distances overflow: k-means++ failed in torch.multinomial, random: NaN
         raise ValueError(f"actions lie up to {spread:.3g} from their state's mean; allowed: below {limit:.0e} "
                          f"(their squared distances overflow {str(work).replace('torch.', '')})")
     if n_init > 1:
-        x32 = x32.repeat(n_init, 1, 1)
+        xw = xw.repeat(n_init, 1, 1)
     gen = generator if generator is not None else torch.Generator(device=dev).manual_seed(0)
-    b, k = x32.shape[0], n_components
+    b, k = xw.shape[0], n_components
     if init == "kmeans++":
-        resp = _kmeans_resp(x32, k, gen, kmeans_iter)
+        resp = _kmeans_resp(xw, k, gen, kmeans_iter)
     else:
         resp = torch.rand((b, k, n), generator=gen, device=dev, dtype=f64)
         resp = (resp / resp.sum(1, keepdim=True)).to(work)
-    xat = _augment(x32)
+    xat = _augment(xw)
     numel = b * k * d * n
     buf = xat.new_empty(numel) if workspace is None else workspace.buffer(numel, xat)
     eye = torch.eye(d, dtype=f64, device=dev).expand(b, k, d, d)
