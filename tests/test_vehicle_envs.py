@@ -289,6 +289,22 @@ def test_a_conservative_car_brakes_to_yield_speed_and_no_lower_and_wrap_angle_ke
     assert wrap_angle(3 * np.pi / 2) == pytest.approx(-np.pi / 2)
 
 
+def test_a_yielding_conservative_car_holds_yield_speed_under_the_noise():
+    """With 0 acceleration below yield_speed the step noise random-walked the speed down while it yielded (mean
+    1.33, lowest 0.69 m/s over these 100 seeds); the style's feedback now holds it from either side."""
+    env = VehMeetingCrossroadEnv()  # default accel_noise_std 0.3: about 0.03 m/s per step
+    speeds = []
+    for seed in range(100):
+        env.reset(seed=seed, options={"style": "conservative", "arrival_offset": 0.0})
+        for t in range(100):  # the ego brakes to a stop far before the crossing: the car keeps yielding
+            *_, info = env.step(np.array([0.0, -3.0]))
+            if t >= 40 and 0.0 < info["sur_to_conflict"] <= env.react_distance:  # after the braking transient
+                speeds.append(info["sur_speed"])
+    speeds = np.array(speeds)
+    assert len(speeds) > 1000
+    assert abs(speeds.mean() - env.yield_speed) < 0.01 and speeds.min() > env.yield_speed - 0.2
+
+
 def test_crossroad_keeping_speed_meets_normal_and_yielding_avoids_it():
     env = create_env(env_id="veh_meeting_crossroad")
     keep = lambda obs: analysis._lane_keep(analysis._unscale(obs, env), env)  # noqa: E731

@@ -18,7 +18,7 @@ Its style is drawn at reset with `style_probs` and sets its acceleration while i
 conflict point and has not passed it:
   aggressive:   +aggressive_accel up to aggressive_max_speed (passes first),
   normal:       0 (keeps its speed),
-  conservative: -conservative_decel down to yield_speed (yields); once the ego's rear is past the crossing lane, or
+  conservative: -conservative_decel down to yield_speed, then holds it (yields); once the ego's rear is past the crossing lane, or
                 after it has passed the conflict point itself, it accelerates back to v0 at resume_accel,
 plus N(0, accel_noise_std^2) noise on every step, speed kept in [0, aggressive_max_speed]. The ego observes positions
 and speeds only, never the style; info["style"] carries it for tests and plots.
@@ -166,8 +166,9 @@ class VehMeetingCrossroadEnv(VehMeetingEnv):
             return self.aggressive_accel if approaching and v < self.aggressive_max_speed else 0.0
         if self.style == "conservative":
             if approaching and not self.ego_cleared():
-                # no lower than yield_speed: a full step of braking went up to decel * dt below it
-                return max(-self.conservative_decel, (self.yield_speed - v) / self.dt) if v > self.yield_speed else 0.0
+                # holds yield_speed from either side: a full step of braking went up to decel * dt below it, and
+                # with 0 below it the step noise random-walked the speed down (to 0.69 m/s in 100 seeds)
+                return min(max((self.yield_speed - v) / self.dt, -self.conservative_decel), self.resume_accel)
             return self.resume_accel if v < self.sur_speed0 else 0.0
         return 0.0
 
