@@ -38,6 +38,16 @@ def test_results_folder_layout(small_kwargs):
     assert set(state["alg"]["optimizers"]) and state["buffer"]["size"] == 200 + 40 * 2
 
 
+def test_a_run_closes_its_evaluation_env_as_it_closes_its_sampler(small_kwargs, monkeypatch):
+    """The evaluator's env was left open at the end of a run (the sampler's envs were closed)."""
+    from gops_dsacd.trainer.evaluator.evaluator import Evaluator
+    closed = []
+    real = Evaluator.close
+    monkeypatch.setattr(Evaluator, "close", lambda self: (closed.append(self), real(self)))
+    train(small_kwargs("SAC", max_iteration=2))
+    assert len(closed) == 1
+
+
 def test_same_seed_same_losses(small_kwargs, tmp_path):
     a = train(small_kwargs("SAC", log_save_interval=1, max_iteration=10, save_folder=str(tmp_path / "a")))
     b = train(small_kwargs("SAC", log_save_interval=1, max_iteration=10, save_folder=str(tmp_path / "b")))

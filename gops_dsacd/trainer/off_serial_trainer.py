@@ -27,7 +27,7 @@ from tqdm import tqdm
 from gops_dsacd.trainer.buffer.replay_buffer import NonFiniteTransitionError
 from gops_dsacd.trainer.checkpoint import (checkpoint_path, cpu_state_dict, load_checkpoint, rng_states,
                                            save_checkpoint, set_rng_states, torch_save_atomic)
-from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped, takes_stop
+from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped, close_evaluator, takes_stop
 from gops_dsacd.trainer.run_log import RunLog
 from gops_dsacd.utils.common import get_device
 from gops_dsacd.utils.config import ConfigError
@@ -241,6 +241,7 @@ class OffSerialTrainer:
 
     def _close(self) -> None:
         self.sampler.close()
+        close_evaluator(self.evaluator)
 
     def _warm_up(self, stop: StopRequest | None = None) -> None:
         """Random-action transitions until the buffer holds warm_size; a stop request ends it between two batches

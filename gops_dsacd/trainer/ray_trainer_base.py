@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from gops_dsacd.trainer.buffer.replay_buffer import NonFiniteTransitionError
 from gops_dsacd.trainer.checkpoint import checkpoint_path
-from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
+from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped, close_evaluator
 from gops_dsacd.trainer.off_serial_trainer import OffSerialTrainer
 from gops_dsacd.trainer.ray_actors import ActorLostError, pack_state, registry_snapshot, unpack_state
 from gops_dsacd.utils.config import RAY_DEFAULTS, MissingDependencyError
@@ -52,6 +52,7 @@ class RayTrainerBase(OffSerialTrainer):
         self._batch_count = 0  # replay batches drawn: picks the buffer round-robin
         self._last_log = (0, time.perf_counter())
         sampler.close()  # the driver's own envs are not used: every sampler actor has its own
+        close_evaluator(evaluator)  # nor its evaluator's: the evaluator actor has its own
         self._started_ray = rs.init_ray(self.cfg)
         try:
             rs.check_cluster_cpus(self.cfg)

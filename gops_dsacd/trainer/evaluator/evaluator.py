@@ -57,6 +57,13 @@ def takes_stop(evaluator: Any) -> bool:
     return run is not None and "stop" in inspect.signature(run).parameters
 
 
+def close_evaluator(evaluator: Any) -> None:
+    """Close a registered evaluator's resources where it has a close() (plugin evaluators need not)."""
+    close = getattr(evaluator, "close", None)
+    if callable(close):
+        close()
+
+
 def policy_action(networks: Any, obs: np.ndarray, deterministic: bool, device: torch.device | str) -> np.ndarray:
     """The networks' action at one observation, as the env takes it."""
     with torch.no_grad():
@@ -184,6 +191,10 @@ class Evaluator:
                           f"{int(tail)} more steps ({why}), which makes every evaluation slow; "
                           f"bias_time_limit='exclude', a smaller bias_exclude_steps or record_value_bias=false keeps "
                           f"it short", RuntimeWarning, stacklevel=2)
+
+    def close(self) -> None:
+        """Close the evaluation env (a renderer or a simulator process of its own would outlive the run)."""
+        self.env.close()
 
     def _extends(self, episode: dict[str, Any]) -> bool:
         """Whether a truncated episode is rolled on past its cut for the value bias (the module docstring)."""
