@@ -34,7 +34,8 @@ def main(argv: list[str] | None = None) -> dict:
                                 formatter_class=HelpWithDefaults)
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
     p.add_argument("--iteration", default="best",
-                   help='saved iteration, "best" (default), "last" or "all" (every saved network, one table)')
+                   help='saved networks: "best" (default), "last", an iteration number or "all" (every saved '
+                        'network, one table)')
     p.add_argument("--runs", type=int, default=50, help="rollouts from the symmetric start")
     p.add_argument("--deterministic", action="store_true",
                    help="act(deterministic=True): a Gaussian policy's mean; a diffusion policy's chain without the "

@@ -37,7 +37,8 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=HelpWithDefaults)
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
-    p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
+    p.add_argument("--iteration", default="best",
+                   help='saved networks: "best" (default), "last" or an iteration number (apprfunc/apprfunc_<it>.pkl)')
     p.add_argument("--episodes", type=int, default=100, help="episodes from the env's random starts")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic mode")
     p.add_argument("--seed", type=env_seed, default=analysis.FRESH_SEED, help="first episode seed")

@@ -25,7 +25,8 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=HelpWithDefaults)
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
-    p.add_argument("--iteration", default="best", help='saved iteration, "best" (default) or "last"')
+    p.add_argument("--iteration", default="best",
+                   help='saved networks: "best" (default), "last" or an iteration number (apprfunc/apprfunc_<it>.pkl)')
     p.add_argument("--episodes", type=int, default=5, help="evaluation episodes to run")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", default=None,

@@ -127,6 +127,9 @@ def test_the_runner_says_when_best_is_not_a_best_file_or_is_the_untrained_networ
         "the best evaluation was at iteration 0: these are the untrained networks (--iteration last runs the newest "
         "saved ones)"]
     assert notes("apprfunc_0_opt.pkl") == ["the best evaluation was at iteration 0: these are the untrained networks"]
+    # a run stopped in its warm-up saved only the networks of iteration 0: they were run without a word
+    assert notes("apprfunc_0.pkl")[1] == "these are the networks of iteration 0, before any training: the " \
+        "untrained networks"
 
 
 def test_a_recorded_episode_ends_on_the_frame_of_its_final_state():

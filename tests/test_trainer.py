@@ -48,6 +48,38 @@ def test_a_run_closes_its_evaluation_env_as_it_closes_its_sampler(small_kwargs, 
     assert len(closed) == 1
 
 
+def test_a_resume_keeps_the_wall_times_of_the_tensorboard_points_it_writes_again(small_kwargs, tmp_path):
+    """A resume wrote the kept rows into a fresh event file at the time of the resume: TensorBoard's relative and
+    wall-time axes showed the whole history up to the checkpoint as one vertical line."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    kw = small_kwargs("SAC", max_iteration=10, log_save_interval=2, eval_interval=5, save_folder=str(tmp_path / "r"))
+    train(kw)
+    first = {int(r["iteration"]): float(r["wall_time"]) for r in _rows(kw["save_folder"])}
+    first_eval = {int(r["iteration"]): float(r["wall_time"]) for r in _rows(kw["save_folder"], "evaluation.csv")}
+    assert len(set(first.values())) == len(first) == 5  # one time per row, as logged
+    train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "20"]))
+    acc = EventAccumulator(kw["save_folder"])
+    acc.Reload()
+    loss = {e.step: e.wall_time for e in acc.Scalars("Loss/Critic loss-RL iter")}
+    tar = {e.step: e.wall_time for e in acc.Scalars("Evaluation/1. TAR-RL iter")}
+    assert sorted(loss) == list(range(2, 21, 2)) and sorted(tar) == [0, 5, 10, 15, 20]
+    assert all(loss[it] == pytest.approx(t, abs=1e-3) for it, t in first.items())
+    assert all(tar[it] == pytest.approx(t, abs=1e-3) for it, t in first_eval.items())
+    assert min(loss[it] for it in (12, 14)) > max(first.values())  # the resumed part: later, in order
+
+
+def test_the_progress_bar_in_a_log_file_has_no_repeated_lines(small_kwargs, capsys):
+    """Redirected to a file, a run ending off the evaluation schedule printed its final bar twice, and a re-run of a
+    finished run printed a '100%' bar twice."""
+    kw = small_kwargs("SAC", max_iteration=7, eval_interval=5, progress_bar=True)
+    train(kw)
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if "/7 [" in ln]
+    assert lines and all(a != b for a, b in zip(lines, lines[1:]))
+    assert sum("7/7 [" in ln for ln in lines) == 1, lines
+    train(parse_args({}, ["--resume", kw["save_folder"]]))  # finished: nothing to do, no bar
+    assert not [ln for ln in capsys.readouterr().err.splitlines() if "/7 [" in ln]
+
+
 def test_same_seed_same_losses(small_kwargs, tmp_path):
     a = train(small_kwargs("SAC", log_save_interval=1, max_iteration=10, save_folder=str(tmp_path / "a")))
     b = train(small_kwargs("SAC", log_save_interval=1, max_iteration=10, save_folder=str(tmp_path / "b")))
@@ -74,7 +106,7 @@ def test_resume_gives_the_same_losses(small_kwargs, tmp_path, algorithm):
     full_cells = {r["iteration"]: r for r in _rows(full["save_folder"], "evaluation.csv")}
     resumed_rows = _rows(half["save_folder"], "evaluation.csv")
     assert all(r["iteration"].isdigit() and r["collected_samples"].isdigit() for r in resumed_rows)
-    same = [k for k in resumed_rows[0] if k != "total_time_s"]  # everything but the wall clock
+    same = [k for k in resumed_rows[0] if k not in ("total_time_s", "wall_time")]  # everything but the clocks
     assert all([full_cells[r["iteration"]][k] for k in same] == [r[k] for k in same]
                for r in resumed_rows if r["iteration"] in full_cells)
     assert [r["iteration"] for r in _rows(half["save_folder"])] == [r["iteration"] for r in _rows(full["save_folder"])]

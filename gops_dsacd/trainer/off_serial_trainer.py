@@ -89,11 +89,13 @@ class _LineWriter:
 
     def __init__(self, stream: Any) -> None:
         self.stream = stream
+        self._last = ""
 
     def write(self, text: str) -> None:
         text = text.replace("\r", "").strip("\n")
-        if text:
+        if text and text != self._last:  # close() redraws the last state: once in the file is enough
             self.stream.write(text + "\n")
+            self._last = text
 
     def flush(self) -> None:
         self.stream.flush()
@@ -187,7 +189,9 @@ class OffSerialTrainer:
                 self._remember_good_state()
                 # made after the warm-up and the first evaluation: its rate and ETA are those of the iterations
                 tty = sys.stderr.isatty()
-                bar = tqdm(total=self.max_iteration, initial=self.iteration, disable=not self.show_progress,
+                nothing_to_do = stop.requested or self.iteration >= self.max_iteration  # no bar drawn twice
+                bar = tqdm(total=self.max_iteration, initial=self.iteration,
+                           disable=not self.show_progress or nothing_to_do,
                            desc=self.title, dynamic_ncols=True, smoothing=0.05, mininterval=0.1 if tty else 30.0,
                            file=sys.stderr if tty else _LineWriter(sys.stderr))  # a log file: a line per 30 s
                 shown = None
@@ -209,7 +213,8 @@ class OffSerialTrainer:
                     raise training_stopped(stop.signum)
                 if self.iteration % self.eval_interval and not self._evaluated_at(self.iteration):
                     self._evaluate(start)  # off the schedule: the run's last networks (once: not on a re-run)
-                    bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}")  # the final bar
+                    bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}",
+                                    refresh=False)  # the final bar: close() draws it
                 self._finish_evaluations()
                 self._save_apprfunc()
                 self._save_checkpoint(start)

@@ -1,14 +1,24 @@
-"""Logs of a run: TensorBoard scalars with GOPS's tags and CSV tables (one row per log or evaluation)."""
+"""Logs of a run: TensorBoard scalars with GOPS's tags and CSV tables (one row per log or evaluation).
+
+Each CSV row holds `wall_time`, the Unix time (s) at which it was logged: a resume writes the kept rows into a fresh
+event file with their own times, so that TensorBoard's relative and wall-time axes keep the run's history (rows of
+runs made before 2026-12-24 have none and get the time of the resume).
+"""
 from __future__ import annotations
 
 import csv
 import glob
 import io
 import os
+import time
 from typing import Any
 
 from gops_dsacd.utils.common import write_text_atomic
 from gops_dsacd.utils.tensorboard_tags import tb_tag
+
+
+WALL_TIME = "wall_time"  # CSV column: Unix time (s) of the row
+_NOT_SCALARS = ("iteration", WALL_TIME)
 
 
 def _number(text: str) -> int | float:
@@ -67,35 +77,42 @@ class RunLog:
             self.train.truncate_after(start_iteration)
             self.evaluation.truncate_after(start_iteration)
             for row in self.train.rows:
-                self._train_scalars(row["iteration"], {k: v for k, v in row.items() if k != "iteration"})
+                self._train_scalars(row["iteration"], {k: v for k, v in row.items() if k not in _NOT_SCALARS},
+                                    row.get(WALL_TIME))
             for row in self.evaluation.rows:
-                self._evaluation_scalars(row["iteration"], row, row["total_time_s"], row["collected_samples"])
+                self._evaluation_scalars(row["iteration"], row, row["total_time_s"], row["collected_samples"],
+                                         row.get(WALL_TIME))
             self.writer.flush()
             for path in earlier:
                 os.remove(path)
 
-    def _train_scalars(self, iteration: int, values: dict[str, float]) -> None:
+    def _train_scalars(self, iteration: int, values: dict[str, float], wall_time: float | None) -> None:
         for k, v in values.items():
-            self.writer.add_scalar(tb_tag(k), v, iteration)
+            self.writer.add_scalar(tb_tag(k), v, iteration, walltime=wall_time)
 
     def _evaluation_scalars(self, iteration: int, result: dict[str, float], total_time_s: float,
-                            samples: int) -> None:
-        self.writer.add_scalar(tb_tag("TAR"), result["TAR"], iteration)
-        self.writer.add_scalar(tb_tag("TAR_std"), result["TAR_std"], iteration)
-        self.writer.add_scalar(tb_tag("TAR_time"), result["TAR"], int(total_time_s))
-        self.writer.add_scalar(tb_tag("TAR_samples"), result["TAR"], samples)
+                            samples: int, wall_time: float | None) -> None:
+        def add(key: str, value: float, step: int) -> None:
+            self.writer.add_scalar(tb_tag(key), value, step, walltime=wall_time)
+
+        add("TAR", result["TAR"], iteration)
+        add("TAR_std", result["TAR_std"], iteration)
+        add("TAR_time", result["TAR"], int(total_time_s))
+        add("TAR_samples", result["TAR"], samples)
         for key in ("value_bias", "value_relative_bias"):  # absent when not recorded or no step was kept
             if key in result:
-                self.writer.add_scalar(tb_tag(key), result[key], iteration)
+                add(key, result[key], iteration)
 
     def log_train(self, iteration: int, values: dict[str, float]) -> None:
-        self._train_scalars(iteration, values)
-        self.train.append({"iteration": iteration, **values})
+        now = time.time()
+        self._train_scalars(iteration, values, now)
+        self.train.append({"iteration": iteration, **values, WALL_TIME: now})
 
     def log_evaluation(self, iteration: int, result: dict[str, float], total_time_s: float, samples: int) -> None:
-        self._evaluation_scalars(iteration, result, total_time_s, samples)
+        now = time.time()
+        self._evaluation_scalars(iteration, result, total_time_s, samples, now)
         self.evaluation.append({**result, "iteration": iteration, "total_time_s": total_time_s,
-                                "collected_samples": samples})
+                                "collected_samples": samples, WALL_TIME: now})
 
     def close(self) -> None:
         self.writer.flush()

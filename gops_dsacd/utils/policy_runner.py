@@ -88,6 +88,8 @@ def network_notes(folder: str, iteration: str | int, path: str) -> list[str]:
         later = [it for it in saved_iterations(folder) if it > 0]
         notes.append("the best evaluation was at iteration 0: these are the untrained networks"
                      + (" (--iteration last runs the newest saved ones)" if later else ""))
+    elif name == "apprfunc_0.pkl":  # e.g. a run stopped in its warm-up: nothing trained, nothing evaluated
+        notes.append("these are the networks of iteration 0, before any training: the untrained networks")
     return notes
 
 
