@@ -488,6 +488,22 @@ def test_a_saved_config_json_starts_a_new_run(tmp_path, small_kwargs):
     assert not (tmp_path / "wrong").exists()
 
 
+def test_config_of_a_moved_run_starts_a_new_folder_not_the_run_s_old_path(tmp_path, small_kwargs, monkeypatch):
+    """--config <run>/config.json took the file's save_folder: a run moved elsewhere had its old path made again
+    and trained into, silently."""
+    import shutil
+    kw = small_kwargs("SAC", max_iteration=5, save_folder=str(tmp_path / "old"))
+    train(kw)
+    shutil.move(kw["save_folder"], tmp_path / "moved")
+    monkeypatch.chdir(tmp_path)
+    args = parse_args({}, ["--config", str(tmp_path / "moved" / "config.json")])
+    assert args.get("save_folder") is None  # the default: a new timestamped folder under results/
+    out = train(args)
+    assert not (tmp_path / "old").exists() and out["save_folder"].startswith(str(tmp_path / "results"))
+    given = parse_args({}, ["--config", str(tmp_path / "moved" / "config.json"), "--save_folder", "x"])
+    assert given["save_folder"] == "x"
+
+
 def test_an_older_config_json_is_rebuilt_and_resumed_as_the_run_was_built(tmp_path, small_kwargs):
     """A config.json written before a key was recorded: a resume changed that fixed key unseen (the run's value was
     taken to be the new one), and --config filled it from the script in use, not from what the run had."""

@@ -205,6 +205,9 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
             # it, not the script's dict with the file on top. Keys the file lacks take the defaults the run had
             # (EARLIER_DEFAULTS, then today's), never the script's, and the env derives its own keys again.
             args = run_args(from_file)
+            # a new run, in a folder of its own: the file's save_folder is that run's (a run moved elsewhere had
+            # its old path made again and trained into)
+            args.pop("save_folder", None)
             env_id = getattr(ns, "env_id", None)
             if env_id is not None and getattr(ns, "env_kwargs", None) is None \
                     and parse_value("env_id", env_id) != from_file["env_id"]:
