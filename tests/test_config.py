@@ -1011,7 +1011,10 @@ def test_help_and_list_keys_say_what_each_key_means_and_what_the_script_sets(cap
         parse_args(defaults, ["--list_keys"])
     lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
     assert lines["eval_interval"].endswith("an integer >= 1 | iterations between evaluations | 500")
-    assert lines["gamma"].endswith("| discount factor | (not set: the algorithm's or network's default)")
+    # the algorithm's and networks' own defaults, from building them (they were "the algorithm's default")
+    assert lines["gamma"].endswith("| discount factor | (not set: SAC's or its networks' default, 0.99)")
+    assert lines["value_hidden_activation"].endswith("(not set: SAC's or its networks' default, 'gelu')")
+    assert lines["value_num_steps"].endswith("| (not set: the algorithm's or network's default)")  # SAC reads none
     assert lines["checkpoint_interval"].endswith("| (not set: the default, None)")  # the value, where it is shared
     assert lines["num_eval_episode"].endswith("| (not set: the default, 10)")
     assert " true or false | " in lines["record_value_bias"]
@@ -1019,6 +1022,24 @@ def test_help_and_list_keys_say_what_each_key_means_and_what_the_script_sets(cap
         parse_args(defaults, ["--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "--eval_interval INT iterations between evaluations; allowed: an integer >= 1; this script: 500" in out
+
+
+def test_list_keys_shows_the_values_of_config_and_the_command_line(capsys, tmp_path):
+    """--list_keys printed the script's dict only, whatever --config and the command line set."""
+    from gops_dsacd.utils.cli import parse_args
+
+    (tmp_path / "c.yaml").write_text("eval_interval: 700\ntau: 0.01\n")
+    defaults = {"algorithm": "SAC", "env_id": "gym_pendulum", "eval_interval": 500}
+    with pytest.raises(SystemExit):
+        parse_args(defaults, ["--config", str(tmp_path / "c.yaml"), "--gamma", "0.95", "--list_keys"])
+    lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
+    assert lines["eval_interval"].endswith("| 700") and lines["tau"].endswith("| 0.01")
+    assert lines["gamma"].endswith("| 0.95")
+    with pytest.raises(SystemExit):  # an env that cannot be built: the listing still comes, and says why
+        parse_args({"algorithm": "SAC", "env_id": "gym_pendulum", "env_kwargs": {"no_such_kwarg": 1}}, ["--list_keys"])
+    out = capsys.readouterr().out
+    assert "eval_interval" in out and out.splitlines()[-1].startswith(
+        "# the algorithm's and networks' own defaults are not shown: building them failed (ValueError: env_kwargs=")
 
 
 def test_refusals_offer_alternatives_that_take_the_run_s_networks(small_kwargs):

@@ -169,7 +169,8 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
     parser.add_argument("--config", help="YAML file of key: value overrides")
     parser.add_argument("--resume", help="results folder of an earlier run to continue from its checkpoint")
     parser.add_argument("--list_keys", action="store_true",
-                        help="print every known key (type, allowed values, meaning, this script's value) and exit")
+                        help="print every known key (type, allowed values, meaning, the value this command runs "
+                             "with: the script's, --config's, the command line's or the default) and exit")
     user_keys = sorted(k for k, s in KEYS.items() if not s.derived)
     for key in user_keys:
         parser.add_argument(f"--{key}", dest=key, default=None, metavar=KEYS[key].type.upper(),
@@ -178,17 +179,6 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
     flags = [u for u in unknown if u.startswith("--")]
     if unknown and not flags:
         raise ConfigError(f"unexpected command-line argument {unknown[0]!r}")
-    if ns.list_keys:
-        print(f"{'key':28s} {'type':9s} allowed | meaning | this script's value (before --config and the command "
-              "line)")
-        shared = {**TRAINING_DEFAULTS, **RAY_DEFAULTS}  # the other keys' defaults are each algorithm's or network's
-        for key in user_keys:
-            s = KEYS[key]
-            value = (repr(defaults[key]) if key in defaults else f"(not set: the default, {shared[key]!r})"
-                     if key in shared else "(not set: the algorithm's or network's default)")
-            allowed = s.allowed or TYPE_WORDS.get(s.type, "any value")
-            print(f"{key:28s} {s.type:9s} {allowed} | {s.doc or '-'} | {value}")
-        raise SystemExit(0)
     if ns.resume:
         run = _resumable_config(ns.resume)
         args = run_args(run)
@@ -234,7 +224,47 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         raise_config_errors(parse_errors + config_errors(args, allow_derived=True))
     if ns.resume:
         check_resume_overrides(run, args)
-    return validate_config(args, allow_derived=True)  # derived keys of a hand-written --config must match the env
+    args = validate_config(args, allow_derived=True)  # derived keys of a hand-written --config must match the env
+    if ns.list_keys:
+        _list_keys(args, user_keys)
+        raise SystemExit(0)
+    return args
+
+
+def _built_defaults(args: dict[str, Any]) -> tuple[dict[str, Any], str]:
+    """The defaults the algorithm and networks of `args` take, from building them once (the env too; nothing is
+    written), and "" or why they could not be built."""
+    try:
+        from gops_dsacd.create_pkg.create_alg import create_alg  # lazy: these import torch and the envs
+        from gops_dsacd.create_pkg.create_env import create_env
+        from gops_dsacd.create_pkg.create_trainer import config_defaults
+        from gops_dsacd.utils.init_args import init_args
+
+        env = create_env(**args)
+        try:
+            built = init_args(env, make_folder=False, **args)
+        finally:
+            env.close()
+        return config_defaults(create_alg(**built)), ""
+    except Exception as exc:  # noqa: BLE001 - a listing must not fail on what only a run would need
+        return {}, f"{type(exc).__name__}: {exc}"
+
+
+def _list_keys(args: dict[str, Any], user_keys: list[str]) -> None:
+    """--list_keys: every key with its type, allowed values, meaning and the value this command runs with."""
+    built, why = _built_defaults(args)
+    print(f"{'key':28s} {'type':9s} allowed | meaning | value for this command (the script, --config or --resume, "
+          "and the command line), or the default it takes")
+    shared = {**TRAINING_DEFAULTS, **RAY_DEFAULTS}  # the other keys' defaults are each algorithm's or network's
+    for key in user_keys:
+        s = KEYS[key]
+        value = (repr(args[key]) if key in args else f"(not set: the default, {shared[key]!r})"
+                 if key in shared else f"(not set: {args.get('algorithm')}'s or its networks' default, "
+                 f"{built[key]!r})" if key in built else "(not set: the algorithm's or network's default)")
+        allowed = s.allowed or TYPE_WORDS.get(s.type, "any value")
+        print(f"{key:28s} {s.type:9s} {allowed} | {s.doc or '-'} | {value}")
+    if why:
+        print(f"# the algorithm's and networks' own defaults are not shown: building them failed ({why})")
 
 
 # What a resumed run cannot change: the checkpoint's networks, chains and envs were built from these. (Shapes that
