@@ -392,6 +392,40 @@ def test_config_json_records_the_env_s_own_defaults_so_a_changed_default_still_r
     assert create_env.env_defaults(create_env.create_env(env_id="gym_pendulum")) == {}  # pinned by its -v1 id
 
 
+def test_config_json_pins_what_a_vehicle_env_made_of_its_none_defaults(tmp_path, monkeypatch, small_kwargs):
+    """reward_weights, error_clips, style_probs and offroad_penalty default to None, which the env resolves from its
+    tables: config.json recorded None, so a later change of a table (the crossroads' lateral weight changed once,
+    2026-12-18) altered a rebuild or a resume unseen. The resolved values are now recorded."""
+    from gops_dsacd.env.env_vehicle import meeting_common
+    from gops_dsacd.utils.init_args import init_args
+
+    kw = {"env_id": "veh_meeting_crossroad", "algorithm": "SAC", "save_folder": str(tmp_path / "run"),
+          "env_kwargs": {"reward_weights": {"lateral": 0.5}, "style_probs": {"normal": 1.0}}}
+    env = create_env.create_env(**kw)
+    init_args(env, **kw)
+    env.close()
+    cfg = json.load(open(tmp_path / "run" / "config.json"))["env_kwargs"]
+    assert cfg["reward_weights"] == {**meeting_common.REWARD_WEIGHTS, "lateral": 0.5}  # given merged with the table
+    assert cfg["error_clips"] == meeting_common.ERROR_CLIPS and cfg["offroad_penalty"] == 100.0
+    assert cfg["style_probs"] == {"aggressive": 0.0, "normal": 1.0, "conservative": 0.0}
+    trained = {**meeting_common.REWARD_WEIGHTS, "lateral": 0.5}
+    monkeypatch.setattr(meeting_common, "REWARD_WEIGHTS", {**meeting_common.REWARD_WEIGHTS, "speed": 123.0})
+    assert create_env.create_env(env_id="veh_meeting_crossroad").unwrapped.weights["speed"] == 123.0  # later table
+    rebuilt = create_env.create_env(env_id="veh_meeting_crossroad", env_kwargs=cfg).unwrapped
+    assert rebuilt.weights == trained  # as trained
+    monkeypatch.undo()
+    # a run made before: its config.json holds None for them; it resumes, and is pinned from then on
+    run = train(small_kwargs("SAC", env_id="veh_meeting_static_obstacle", max_iteration=4, checkpoint_interval=4,
+                             save_folder=str(tmp_path / "old")))
+    path = os.path.join(run["save_folder"], "config.json")
+    old = json.load(open(path))
+    old["env_kwargs"].update(reward_weights=None, error_clips=None, offroad_penalty=None)
+    json.dump(old, open(path, "w"))
+    out = train(parse_args({}, ["--resume", run["save_folder"], "--max_iteration", "6"]))
+    assert out["iteration"] == 6
+    assert json.load(open(path))["env_kwargs"]["reward_weights"] == meeting_common.REWARD_WEIGHTS
+
+
 def test_recording_kwargs_notes_the_defaults_handed_out_and_drops_a_key_read_with_two():
     from gops_dsacd.utils.config import RecordingKwargs
 

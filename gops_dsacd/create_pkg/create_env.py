@@ -48,7 +48,7 @@ def env_defaults(env: gym.Env) -> dict[str, Any]:
     """The constructor defaults of the env class under the wrappers, where it is one of this package's (the
     vehicle and toy envs; Gymnasium's tasks are pinned by their -v5 ids): config.json records them in env_kwargs,
     so that a later change of a default cannot alter a rebuild or a resume unseen. Tuples as lists; a None default
-    stays None (the env resolves it: those values are not pinned); values JSON cannot hold are left out."""
+    stays None here (`env_resolved_kwargs` has what the env made of it); values JSON cannot hold are left out."""
     cls = type(env.unwrapped)
     if not cls.__module__.startswith("gops_dsacd."):
         return {}
@@ -57,6 +57,23 @@ def env_defaults(env: gym.Env) -> dict[str, Any]:
         if name in _RENDER_ARGS or p.default is inspect.Parameter.empty:
             continue
         value = list(p.default) if isinstance(p.default, tuple) else p.default
+        try:
+            json.dumps(value)
+        except (TypeError, ValueError):
+            continue
+        out[name] = value
+    return out
+
+
+def env_resolved_kwargs(env: gym.Env) -> dict[str, Any]:
+    """What the env under the wrappers made of its arguments whose default is None (reward_weights merged with the
+    env's table, say), where it says so with a `resolved_kwargs()` method (this package's vehicle envs); {} else.
+    They include what was given, so config.json records them over the given env_kwargs."""
+    method = getattr(env.unwrapped, "resolved_kwargs", None)
+    if not callable(method):
+        return {}
+    out = {}
+    for name, value in method().items():
         try:
             json.dumps(value)
         except (TypeError, ValueError):

@@ -68,15 +68,16 @@ def init_args(env: gym.Env, make_folder: bool = True, **kwargs: Any) -> dict[str
     made and config.json written (`make_results_folder`; `create_trainer` adds the algorithm's network arguments
     to it). Derived keys given (a config.json of an earlier run) must match what this env dictates."""
     from gops_dsacd.create_pkg.check_names import check_names  # lazy: the factories import this module
-    from gops_dsacd.create_pkg.create_env import env_defaults
+    from gops_dsacd.create_pkg.create_env import env_defaults, env_resolved_kwargs
     given = {k: kwargs[k] for k in DERIVED_KEYS if k in kwargs}
     args = check_training_args(kwargs)  # imports the plugins, whose names check_names needs
     check_names(kwargs)  # a misspelt name stops here, before the results folder and config.json are written
     obs_space, act_space = env.observation_space, env.action_space
     if len(obs_space.shape) != 1:
         raise ValueError(f"env {args['env_id']} has observation shape {obs_space.shape}; the MLP networks need 1-D")
-    # the env's own defaults too, so that config.json rebuilds this env after a default changes
-    args["env_kwargs"] = {**env_defaults(env), **(args["env_kwargs"] or {})}
+    # the env's own defaults too, so that config.json rebuilds this env after a default changes, and what it made
+    # of the None ones (a partial reward_weights given is recorded merged with the env's table)
+    args["env_kwargs"] = {**env_defaults(env), **(args["env_kwargs"] or {}), **env_resolved_kwargs(env)}
     args["obsv_dim"] = int(obs_space.shape[0])
     args["action_dim"] = int(np.prod(act_space.shape))
     args["action_type"] = "continu"

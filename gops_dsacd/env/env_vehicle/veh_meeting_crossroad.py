@@ -122,6 +122,10 @@ class VehMeetingCrossroadEnv(VehMeetingEnv):
         self.sur_arrival_time: float | None = None  # first time its centre reached the conflict point
 
     # ------------------------------------------------------------------ reset
+    def resolved_kwargs(self) -> dict[str, Any]:
+        return {**super().resolved_kwargs(),
+                "style_probs": {style: float(p) for style, p in zip(STYLES, self.style_probs)}}
+
     def _draw_conditions(self, options: dict[str, Any]) -> dict[str, Any]:
         style = STYLES[int(self.np_random.choice(len(STYLES), p=self.style_probs))]  # drawn first, always
         c = self.draw_conditions_from({k: v for k, v in options.items() if k != "style"}, self.draws)
