@@ -60,6 +60,7 @@ from gops_dsacd.utils.cli import parse_set_overrides, positive_int  # noqa: E402
 from gops_dsacd.utils.common import write_text_atomic  # noqa: E402
 from gops_dsacd.utils.config import ConfigError  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name  # noqa: E402
+from gops_dsacd.utils.run_results import final_metric  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = {"DSACD": "dsac_d/dsac_d_diffusion_{task}_offserial.py", "DACER": "dacer/dacer_diffusion_{task}_offserial.py",
@@ -205,22 +206,6 @@ def _mean_or_blank(values: list[float], digits: int, count_missing: bool = False
     return f"{mean} ({len(finite)} of {len(values)})" if count_missing and len(finite) < len(values) else mean
 
 
-def final_metric(eval_csv: str, iterations: int) -> dict[str, float]:
-    """Best TAR among evaluations in the final 10 % of iterations; the last value bias (NaN if not recorded) and the
-    mean value bias over the evaluations of the second half (one evaluation's bias swings by tens between
-    neighbours, docs/results.md)."""
-    with open(eval_csv) as f:
-        rows = list(csv.DictReader(f))
-    final = [r for r in rows if int(r["iteration"]) >= 0.9 * iterations] or rows[-1:]
-    late = [float(r["value_bias"]) for r in rows if int(r["iteration"]) >= 0.5 * iterations and r.get("value_bias")]
-    last = rows[-1]
-    nan = float("nan")
-    return {"best_final_tar": max(float(r["TAR"]) for r in final), "last_tar": float(last["TAR"]),
-            "first_tar": float(rows[0]["TAR"]), "value_bias": float(last.get("value_bias") or nan),
-            "value_relative_bias": float(last.get("value_relative_bias") or nan),
-            "value_bias_second_half": statistics.mean(late) if late else nan}
-
-
 def training_time(eval_csv: str) -> float | str:
     """A resumed run's wall time: the trainer's training time summed over the calls that ran it (total_time_s of
     its last evaluation; start-up left out), since this call saw only its own part. Blank without one."""
@@ -231,31 +216,9 @@ def training_time(eval_csv: str) -> float | str:
 
 
 def curves(eval_csvs: list[tuple[str, list[str]]], png: str, title: str) -> None:
-    import matplotlib
+    from gops_dsacd.utils.plot import plot_grouped_returns  # lazy: matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    for alg, files in eval_csvs:
-        runs = []
-        for path in files:
-            with open(path) as f:
-                rows = list(csv.DictReader(f))
-            runs.append(([int(r["iteration"]) for r in rows], [float(r["TAR"]) for r in rows]))
-        common = sorted(set.intersection(*(set(its) for its, _ in runs)))  # the iterations every seed evaluated
-        x = np.array(common)
-        y = np.array([[dict(zip(its, tars))[i] for i in common] for its, tars in runs])
-        ax.plot(x, y.mean(0), label=f"{alg} ({len(runs)} seeds)")
-        ax.fill_between(x, y.min(0), y.max(0), alpha=0.2)
-    ax.set_xlabel("iteration (one update each)")
-    ax.set_ylabel("evaluation return")
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
+    plot_grouped_returns(eval_csvs, png, title)
 
 
 RUN_KEY = ("task", "algorithm", "seed", "iterations")

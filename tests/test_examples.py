@@ -196,6 +196,50 @@ def _fake_run(folder, reward_scale, q_means):
             f.write(f"{100 * i},{'' if q is None else q},1.0\n")  # an empty cell: a row that did not log q_mean
 
 
+def _fake_evaluations(folder: str, algorithm: str, tars: list[float], env_id: str = "gym_pendulum",
+                      biases: list[float] | None = None) -> str:
+    os.makedirs(folder)
+    with open(os.path.join(folder, "config.json"), "w") as f:
+        json.dump({"algorithm": algorithm, "env_id": env_id}, f)
+    with open(os.path.join(folder, "evaluation.csv"), "w") as f:
+        f.write("TAR,iteration,total_time_s,collected_samples,value_bias\n")
+        for i, tar in enumerate(tars):
+            f.write(f"{tar},{i * 100},{i * 2.5},{200 + i * 200},{(biases or [0.0] * len(tars))[i]}\n")
+    return folder
+
+
+def test_compare_runs_averages_the_seeds_of_a_setting_and_refuses_other_envs(tmp_path, capsys):
+    tool = runpy.run_path(os.path.join(ROOT, "example_run", "compare_runs.py"))
+    t = str(tmp_path)
+    a0 = _fake_evaluations(t + "/a0", "SAC", [-900, -500, -300, -200, -250, -100, -150, -120, -130, -140, -160],
+                           biases=[0.0] * 10 + [2.0])
+    a1 = _fake_evaluations(t + "/a1", "SAC", [-800, -400, -350, -300, -200, -210, -190, -180, -170, -110, -300],
+                           biases=[0.0] * 10 + [4.0])
+    b0 = _fake_evaluations(t + "/b0", "DSACT", [-700, -300, -200])  # a shorter run: its own final 10 %
+    png = t + "/cmp.png"
+    rows = tool["main"]([a0, a1, b0, "--out", png])  # grouped by algorithm by default
+    assert os.path.getsize(png) > 1000
+    sac, dsact = rows
+    # final 10 % of iterations 0..1000: 900 and 1000; best of those per run: -140 and -110, mean -125, std 15
+    assert (sac["label"], sac["runs"], sac["best_final_tar"], sac["std"]) == ("SAC", 2, -125.0, 15.0)
+    assert sac["last_tar"] == -230.0 and sac["value_bias"] == 3.0
+    assert (dsact["runs"], dsact["best_final_tar"]) == (1, -200.0)  # iterations >= 180: only the last
+    assert "| SAC | 2 | -125.0 +- 15.0 | -230.0 | 3.00 |" in capsys.readouterr().out
+    relabelled = tool["main"]([a0, a1, b0, "--label", "x", "--label", "y", "--label", "x", "--x", "time",
+                               "--out", png])
+    assert [(r["label"], r["runs"]) for r in relabelled] == [("x", 2), ("y", 1)]
+    other = _fake_evaluations(t + "/c0", "SAC", [-1.0], env_id="gym_hopper")
+    with pytest.raises(ValueError, match=r"runs of different envs \(gym_hopper, gym_pendulum\)"):
+        tool["main"]([a0, other, "--out", png])
+    with pytest.raises(ValueError, match="--label given 1 times for 2 folders"):
+        tool["main"]([a0, a1, "--label", "x", "--out", png])
+    os.makedirs(t + "/new")
+    with open(t + "/new/config.json", "w") as f:
+        f.write("{}")
+    with pytest.raises(FileNotFoundError, match="no evaluation.csv yet"):
+        tool["main"]([a0, t + "/new", "--out", png])
+
+
 def test_train_log_plot_compares_runs_in_reward_units(tmp_path):
     plot = runpy.run_path(os.path.join(ROOT, "example_run", "plot_train_logs.py"))
     _fake_run(str(tmp_path / "a"), 1.0, [-4.0, None, -2.0, 0.0])

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import math
 import os
 from typing import Sequence
 
@@ -81,5 +82,29 @@ def plot_curves(curves: Sequence[tuple[str, Sequence[float], Sequence[float]]], 
         ax.legend(fontsize=7, ncol=2 if len(curves) > 6 else 1)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png
+
+
+def plot_grouped_returns(groups: Sequence[tuple[str, Sequence[str]]], png: str, title: str = "",
+                         x_column: str = "iteration", xlabel: str = "iteration (one update each)",
+                         runs_word: str = "seeds") -> str:
+    """Evaluation return of groups of runs (label, evaluation.csv paths), each the mean over its runs with their
+    min-max band, at the iterations every run of the group evaluated (a longer run does not stretch the others'
+    curves), placed at the runs' mean `x_column` there (iteration, collected_samples or total_time_s)."""
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for label, files in groups:
+        runs = [{r["iteration"]: (r.get(x_column, math.nan), r["TAR"]) for r in read_csv(path)} for path in files]
+        common = sorted(set.intersection(*(set(run) for run in runs)))
+        x = np.array([[run[i][0] for i in common] for run in runs]).reshape(len(runs), len(common)).mean(0)
+        y = np.array([[run[i][1] for i in common] for run in runs]).reshape(len(runs), len(common))
+        ax.plot(x, y.mean(0), label=f"{label} ({len(runs)} {runs_word})")
+        ax.fill_between(x, y.min(0), y.max(0), alpha=0.2)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("evaluation return")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
     plt.close(fig)
     return png
