@@ -52,11 +52,15 @@ def env_defaults(env: gym.Env) -> dict[str, Any]:
     cls = type(env.unwrapped)
     if not cls.__module__.startswith("gops_dsacd."):
         return {}
+    return _json_holdable({name: list(p.default) if isinstance(p.default, tuple) else p.default
+                           for name, p in inspect.signature(cls.__init__).parameters.items()
+                           if name not in _RENDER_ARGS and p.default is not inspect.Parameter.empty})
+
+
+def _json_holdable(values: dict[str, Any]) -> dict[str, Any]:
+    """The entries config.json can hold (an object default, say a renderer, is left out)."""
     out: dict[str, Any] = {}
-    for name, p in inspect.signature(cls.__init__).parameters.items():
-        if name in _RENDER_ARGS or p.default is inspect.Parameter.empty:
-            continue
-        value = list(p.default) if isinstance(p.default, tuple) else p.default
+    for name, value in values.items():
         try:
             json.dumps(value)
         except (TypeError, ValueError):
@@ -70,16 +74,7 @@ def env_resolved_kwargs(env: gym.Env) -> dict[str, Any]:
     env's table, say), where it says so with a `resolved_kwargs()` method (this package's vehicle envs); {} else.
     They include what was given, so config.json records them over the given env_kwargs."""
     method = getattr(env.unwrapped, "resolved_kwargs", None)
-    if not callable(method):
-        return {}
-    out = {}
-    for name, value in method().items():
-        try:
-            json.dumps(value)
-        except (TypeError, ValueError):
-            continue
-        out[name] = value
-    return out
+    return _json_holdable(method()) if callable(method) else {}
 
 
 def create_env(env_id: str, reward_scale: float = 1.0, max_episode_steps: int | None = None,
