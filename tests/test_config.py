@@ -1074,6 +1074,15 @@ def test_list_keys_shows_the_values_of_config_and_the_command_line(capsys, tmp_p
     out = capsys.readouterr().out
     assert "eval_interval" in out and out.splitlines()[-1].startswith(
         "# the algorithm's and networks' own defaults are not shown: building them failed (ValueError: env_kwargs=")
+    # a command with an error still lists (the unknown-key message sends users to --list_keys), and says so
+    with pytest.raises(SystemExit) as stop:
+        parse_args(defaults, ["--gama", "0.9", "--eval_interval", "0", "--list_keys"])
+    lines = capsys.readouterr().out.splitlines()
+    note = lines.index("# the command has an error, so the values above are the script's alone:")
+    assert stop.value.code == 0 and all(ln.startswith("#   ") for ln in lines[note + 1:])
+    assert any("unknown config key 'gama'" in ln for ln in lines[note:]) and "'eval_interval' has value 0" in lines[-1]
+    assert [ln for ln in lines if ln.startswith("eval_interval ")][0].endswith("| 500")
+    assert [ln for ln in lines if ln.startswith("gamma ")][0].endswith("(not set: SAC's or its networks' default, 0.99)")
 
 
 def test_refusals_offer_alternatives_that_take_the_run_s_networks(small_kwargs):

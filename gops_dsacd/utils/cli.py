@@ -176,6 +176,19 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         parser.add_argument(f"--{key}", dest=key, default=None, metavar=KEYS[key].type.upper(),
                             help=_key_help(key, defaults).replace("%", "%%"))
     ns, unknown = parser.parse_known_args(argv)
+    if ns.list_keys:  # the listing comes even where the command has an error (the unknown-key one sends users here)
+        try:
+            args, error = _command_args(ns, unknown, defaults, user_keys), ""
+        except ConfigError as exc:
+            args, error = dict(defaults), str(exc)
+        _list_keys(args, user_keys, error)
+        raise SystemExit(0)
+    return _command_args(ns, unknown, defaults, user_keys)
+
+
+def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str, Any],
+                  user_keys: list[str]) -> dict[str, Any]:
+    """The kwargs of the parsed command: the script's dict (or --resume's run), --config, then the command line."""
     flags = [u for u in unknown if u.startswith("--")]
     if unknown and not flags:
         raise ConfigError(f"unexpected command-line argument {unknown[0]!r}")
@@ -224,11 +237,7 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         raise_config_errors(parse_errors + config_errors(args, allow_derived=True))
     if ns.resume:
         check_resume_overrides(run, args)
-    args = validate_config(args, allow_derived=True)  # derived keys of a hand-written --config must match the env
-    if ns.list_keys:
-        _list_keys(args, user_keys)
-        raise SystemExit(0)
-    return args
+    return validate_config(args, allow_derived=True)  # derived keys of a hand-written --config must match the env
 
 
 def _built_defaults(args: dict[str, Any]) -> tuple[dict[str, Any], str]:
@@ -250,8 +259,9 @@ def _built_defaults(args: dict[str, Any]) -> tuple[dict[str, Any], str]:
         return {}, f"{type(exc).__name__}: {exc}"
 
 
-def _list_keys(args: dict[str, Any], user_keys: list[str]) -> None:
-    """--list_keys: every key with its type, allowed values, meaning and the value this command runs with."""
+def _list_keys(args: dict[str, Any], user_keys: list[str], error: str = "") -> None:
+    """--list_keys: every key with its type, allowed values, meaning and the value this command runs with (the
+    script's values, where the command has an `error`, which is printed after them)."""
     built, why = _built_defaults(args)
     print(f"{'key':28s} {'type':9s} allowed | meaning | value for this command (the script, --config or --resume, "
           "and the command line), or the default it takes")
@@ -265,6 +275,9 @@ def _list_keys(args: dict[str, Any], user_keys: list[str]) -> None:
         print(f"{key:28s} {s.type:9s} {allowed} | {s.doc or '-'} | {value}")
     if why:
         print(f"# the algorithm's and networks' own defaults are not shown: building them failed ({why})")
+    if error:
+        print("# the command has an error, so the values above are the script's alone:\n"
+              + "\n".join(f"#   {line}" for line in error.splitlines()))
 
 
 # What a resumed run cannot change: the checkpoint's networks, chains and envs were built from these. (Shapes that
