@@ -45,7 +45,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--transient", type=float, default=3.0, help="seconds left out of the steady-state error")
     p.add_argument("--out", default=None, help="CSV path")
     p.add_argument("--env_kwargs", default=None,
-                   help="YAML mapping of env keyword arguments over the trained ones, for these episodes only")
+                   help="YAML mapping of env keyword arguments over the trained ones, for these episodes only (a "
+                        "mapping such as reward_weights is updated key by key)")
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error(f"--episodes {a.episodes}: allowed: an integer >= 1")
@@ -59,7 +60,7 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; allowed: {', '.join(ENV_IDS)}")
     for note in network_notes(a.folder, a.iteration, path):
         print(note)
-    env_kwargs = {**(args.get("env_kwargs") or {}), **override}
+    env_kwargs = over_trained(args.get("env_kwargs") or {}, override)
     try:
         env = create_env(**{**args, "env_kwargs": env_kwargs, "reward_scale": 1.0, "render_mode": None})
     except (TypeError, ValueError) as e:  # an unknown keyword or a bad value, named by the env
@@ -82,6 +83,17 @@ def main(argv: list[str] | None = None) -> dict:
           f"off road {result['off_road']}, steady-state lateral error {result['steady_lateral_error_cm']:.1f} cm "
           f"(after {a.transient:g} s); {out}")
     return result
+
+
+def over_trained(trained: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """The trained env_kwargs with the override on top; a mapping value (reward_weights, style_probs) is updated
+    key by key, so that {reward_weights: {speed: 0}} keeps the other weights the run was trained with (replacing
+    the mapping gave the env's current table for them)."""
+    out = dict(trained)
+    for key, value in override.items():
+        base = out.get(key)
+        out[key] = {**base, **value} if isinstance(value, dict) and isinstance(base, dict) else value
+    return out
 
 
 def parse_env_kwargs(p: argparse.ArgumentParser, text: str | None) -> dict[str, Any]:

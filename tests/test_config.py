@@ -393,8 +393,7 @@ def test_config_json_records_the_env_s_own_defaults_so_a_changed_default_still_r
 
 
 def test_config_json_pins_what_a_vehicle_env_made_of_its_none_defaults(tmp_path, monkeypatch, small_kwargs):
-    """reward_weights, error_clips, style_probs and offroad_penalty default to None, which the env resolves from its
-    tables: config.json recorded None, so a later change of a table (the crossroads' lateral weight changed once,
+    """reward_weights, error_clips and style_probs default to None, which the env resolves from its tables: config.json recorded None, so a later change of a table (the crossroads' lateral weight changed once,
     2026-12-18) altered a rebuild or a resume unseen. The resolved values are now recorded."""
     from gops_dsacd.env.env_vehicle import meeting_common
     from gops_dsacd.utils.init_args import init_args
@@ -406,7 +405,8 @@ def test_config_json_pins_what_a_vehicle_env_made_of_its_none_defaults(tmp_path,
     env.close()
     cfg = json.load(open(tmp_path / "run" / "config.json"))["env_kwargs"]
     assert cfg["reward_weights"] == {**meeting_common.REWARD_WEIGHTS, "lateral": 0.5}  # given merged with the table
-    assert cfg["error_clips"] == meeting_common.ERROR_CLIPS and cfg["offroad_penalty"] == 100.0
+    assert cfg["error_clips"] == meeting_common.ERROR_CLIPS
+    assert cfg["offroad_penalty"] is None  # a rule (the collision penalty), which an evaluation override must move
     assert cfg["style_probs"] == {"aggressive": 0.0, "normal": 1.0, "conservative": 0.0}
     trained = {**meeting_common.REWARD_WEIGHTS, "lateral": 0.5}
     monkeypatch.setattr(meeting_common, "REWARD_WEIGHTS", {**meeting_common.REWARD_WEIGHTS, "speed": 123.0})
@@ -419,7 +419,7 @@ def test_config_json_pins_what_a_vehicle_env_made_of_its_none_defaults(tmp_path,
                              save_folder=str(tmp_path / "old")))
     path = os.path.join(run["save_folder"], "config.json")
     old = json.load(open(path))
-    old["env_kwargs"].update(reward_weights=None, error_clips=None, offroad_penalty=None)
+    old["env_kwargs"].update(reward_weights=None, error_clips=None)
     json.dump(old, open(path, "w"))
     out = train(parse_args({}, ["--resume", run["save_folder"], "--max_iteration", "6"]))
     assert out["iteration"] == 6

@@ -509,6 +509,11 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
             evaluate([folder, "--episodes", "1", "--env_kwargs", "{obstacle_ofset_range: [0, 0]}"])
         with pytest.raises(SystemExit):  # argparse's error: not a mapping
             evaluate([folder, "--episodes", "1", "--env_kwargs", "[1, 2]"])
+        # a mapping is updated key by key: the other weights stay the trained ones, not the env's current table
+        over = runpy.run_path(os.path.join(ROOT, "example_run", "evaluate_vehicle_episodes.py"))["over_trained"]
+        trained = {"reward_weights": {"speed": 0.04, "lateral": 0.5}, "v_ref": 8.0}
+        assert over(trained, {"reward_weights": {"speed": 0.0}, "v_ref": 6.0}) == {
+            "reward_weights": {"speed": 0.0, "lateral": 0.5}, "v_ref": 6.0}
 
 
 def test_fresh_episodes_count_collisions_of_a_straight_policy_and_none_of_a_swerve():

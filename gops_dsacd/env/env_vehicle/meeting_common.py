@@ -222,9 +222,10 @@ class VehMeetingEnv(gym.Env):
     def resolved_kwargs(self) -> dict[str, Any]:
         """The constructor arguments whose None default this env resolves, as it resolved them (the tables of this
         module merged with what was given): config.json records them (`create_env.env_resolved_kwargs`), so that a
-        later change of REWARD_WEIGHTS or ERROR_CLIPS cannot alter a rebuild or a resume unseen."""
-        return {"reward_weights": dict(self.weights), "error_clips": dict(self.clips),
-                "offroad_penalty": self.offroad_penalty}
+        later change of REWARD_WEIGHTS or ERROR_CLIPS cannot alter a rebuild or a resume unseen. offroad_penalty
+        None is a rule, not a table (the collision penalty): it stays None, so that an evaluation with another
+        collision_penalty moves it too."""
+        return {"reward_weights": dict(self.weights), "error_clips": dict(self.clips)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
