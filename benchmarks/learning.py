@@ -137,6 +137,19 @@ def overrides_path(folder: str) -> str:
     return folder.rstrip(os.sep) + ".overrides.json"
 
 
+def _holds(recorded: Any, wanted: Any, key: str) -> bool:
+    """Whether config.json's value is the one asked for. env_kwargs (and the mappings in it) may hold more: the
+    env's own defaults, and its tables merged with what was given (docs/environments.md), so every entry asked for
+    must be there with its value, and the rest is not compared (every reuse of a vehicle or toy env's run was
+    refused as "other settings")."""
+    if key == "env_kwargs":
+        recorded, wanted = recorded or {}, wanted or {}  # None: no keyword given
+    if key == "env_kwargs" or (isinstance(recorded, dict) and isinstance(wanted, dict)):
+        return isinstance(recorded, dict) and isinstance(wanted, dict) and all(
+            k in recorded and _holds(recorded[k], v, k) for k, v in wanted.items())
+    return recorded == wanted
+
+
 def run_status(folder: str, kwargs: dict[str, Any]) -> str:
     """"new" (no run in the folder), "finished" (its evaluations reach max_iteration: reused as it is),
     "unfinished" (it has a checkpoint: resumed) or "stopped before its first checkpoint" (started again).
@@ -157,7 +170,7 @@ def run_status(folder: str, kwargs: dict[str, Any]) -> str:
         with open(config_json) as f:
             run = json.load(f)
         wanted = json.loads(json.dumps(kwargs))  # as config.json stores them (lists, not tuples)
-        changed = [k for k in wanted if k not in BOOKKEEPING_KEYS and run.get(k) != wanted[k]]
+        changed = [k for k in wanted if k not in BOOKKEEPING_KEYS and not _holds(run.get(k), wanted[k], k)]
         # and a --set of the call that trained it, dropped in this call (the keys it left to defaults are not in
         # kwargs, so the comparison above cannot see it): each call records its overrides in the run folder
         overrides = overrides_path(folder)

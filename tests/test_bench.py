@@ -163,6 +163,28 @@ def test_learning_benchmark_writes_runs_summary_and_curves(tmp_path):
     assert kw["value_mean_head_target"] == "sample" and kw["tau"] == 0.01
 
 
+def test_learning_run_status_accepts_the_env_defaults_config_json_adds(tmp_path):
+    """config.json's env_kwargs hold the env's own defaults and its tables merged with what was given: every reuse
+    or resume of a vehicle or toy env's benchmark run was refused as 'a run with other settings'."""
+    learning = _load("learning")
+    folder = tmp_path / "run"
+    folder.mkdir()
+    recorded = {"env_kwargs": {"v_ref": 8.0, "reward_weights": {"lateral": 1.0, "speed": 0.04}}, "seed": 0,
+                "max_iteration": 30, "checkpoint_interval": 30}
+    (folder / "config.json").write_text(json.dumps(recorded))
+    asked = {"env_kwargs": {"reward_weights": {"lateral": 1.0}}, "seed": 0, "max_iteration": 30,
+             "checkpoint_interval": 30}
+    assert learning.run_status(str(folder), asked) == "stopped before its first checkpoint"
+    for other in ({"reward_weights": {"lateral": 0.5}}, {"v_ref": 7.0}, {"no_such": 1}):
+        with pytest.raises(SystemExit, match="other settings.*env_kwargs"):
+            learning.run_status(str(folder), {**asked, "env_kwargs": other})
+    empty = tmp_path / "gym"
+    empty.mkdir()
+    (empty / "config.json").write_text(json.dumps({"env_kwargs": {}, "max_iteration": 30, "checkpoint_interval": 30}))
+    assert learning.run_status(str(empty), {"env_kwargs": None, "max_iteration": 30, "checkpoint_interval": 30}) \
+        == "stopped before its first checkpoint"
+
+
 def test_learning_final_metric_averages_the_bias_of_the_second_half(tmp_path):
     path = tmp_path / "evaluation.csv"
     rows = [(0, 10.0, 50.0), (500, 30.0, 40.0), (1000, 20.0, -10.0), (1500, 25.0, 30.0), (2000, 22.0, 10.0)]
