@@ -27,7 +27,7 @@ X_AXES = {"iteration": ("iteration", "iteration (one update each)"),
           "time": ("total_time_s", "training time (s)")}
 
 
-def run_info(folder: str) -> tuple[dict, str]:
+def run_info(folder: str, x_column: str = "iteration") -> tuple[dict, str]:
     """(config.json, evaluation.csv path) of a results folder, or a clear error naming what is missing."""
     config, evaluation = os.path.join(folder, "config.json"), os.path.join(folder, "evaluation.csv")
     if not os.path.isfile(config):
@@ -37,8 +37,14 @@ def run_info(folder: str) -> tuple[dict, str]:
     with open(config) as f:
         cfg = json.load(f)
     with open(evaluation) as f:
-        if not list(csv.DictReader(f)):
-            raise ValueError(f"{evaluation} holds no evaluation yet")
+        reader = csv.DictReader(f)
+        rows = list(reader)
+    if not rows:
+        raise ValueError(f"{evaluation} holds no evaluation yet")
+    missing = [c for c in ("iteration", "TAR", x_column) if c not in (reader.fieldnames or [])]
+    if missing:
+        raise ValueError(f"{evaluation} has no {', '.join(missing)} column; it is not a training run's evaluation "
+                         "log")
     return cfg, evaluation
 
 
@@ -74,7 +80,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, object]]:
         raise ValueError(f"a folder is given twice: {' '.join(a.folders)}")
     if a.label is not None and len(a.label) != len(a.folders):
         raise ValueError(f"--label given {len(a.label)} times for {len(a.folders)} folders; allowed: one per folder")
-    runs = [run_info(f) for f in a.folders]
+    column, xlabel = X_AXES[a.x]
+    runs = [run_info(f, column) for f in a.folders]
     envs = sorted({cfg.get("env_id", "?") for cfg, _ in runs})
     if len(envs) > 1:
         raise ValueError(f"runs of different envs ({', '.join(envs)}): their returns do not compare; give runs of "
@@ -83,7 +90,6 @@ def main(argv: list[str] | None = None) -> list[dict[str, object]]:
     groups: dict[str, list[str]] = {}
     for label, (_, evaluation) in zip(labels, runs):
         groups.setdefault(label, []).append(evaluation)
-    column, xlabel = X_AXES[a.x]
     plot_grouped_returns(list(groups.items()), a.out, envs[0] if a.title is None else a.title, column, xlabel,
                          "runs")
     rows = summary(groups)

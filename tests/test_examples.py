@@ -130,6 +130,14 @@ def test_the_runner_says_when_best_is_not_a_best_file_or_is_the_untrained_networ
     # a run stopped in its warm-up saved only the networks of iteration 0: they were run without a word
     assert notes("apprfunc_0.pkl")[1] == "these are the networks of iteration 0, before any training: the " \
         "untrained networks"
+    # a warm-started run's iteration 0 holds the networks it loaded, not untrained ones
+    folder = tmp_path / "warm"
+    (folder / "apprfunc").mkdir(parents=True)
+    (folder / "apprfunc" / "apprfunc_0_opt.pkl").write_bytes(b"")
+    (folder / "config.json").write_text('{"ini_network_dir": "/runs/a/apprfunc/apprfunc_10.pkl"}')
+    assert network_notes(str(folder), "best", find_apprfunc(str(folder), "best")) == [
+        "the best evaluation was at iteration 0: these are the networks loaded from ini_network_dir "
+        "(/runs/a/apprfunc/apprfunc_10.pkl), not trained in this run"]
 
 
 def test_a_recorded_episode_ends_on_the_frame_of_its_final_state():
@@ -238,6 +246,15 @@ def test_compare_runs_averages_the_seeds_of_a_setting_and_refuses_other_envs(tmp
         f.write("{}")
     with pytest.raises(FileNotFoundError, match="no evaluation.csv yet"):
         tool["main"]([a0, t + "/new", "--out", png])
+    with open(t + "/new/evaluation.csv", "w") as f:  # a bare KeyError: 'TAR' before
+        f.write("iteration,return\n0,-1\n")
+    with pytest.raises(ValueError, match="has no TAR column"):
+        tool["main"]([a0, t + "/new", "--out", png])
+    shifted = _fake_evaluations(t + "/a2", "SAC", [-1.0, -2.0])
+    with open(shifted + "/evaluation.csv", "w") as f:  # evaluated at other iterations than a0
+        f.write("TAR,iteration,total_time_s,collected_samples\n-5,50,1,100\n")
+    with pytest.raises(ValueError, match="the runs of 'SAC' share no evaluated iteration"):
+        tool["main"]([a0, shifted, "--out", png])
 
 
 def test_train_log_plot_compares_runs_in_reward_units(tmp_path):

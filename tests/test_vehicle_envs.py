@@ -290,8 +290,9 @@ def test_a_conservative_car_brakes_to_yield_speed_and_no_lower_and_wrap_angle_ke
 
 
 def test_a_yielding_conservative_car_holds_yield_speed_under_the_noise():
-    """With 0 acceleration below yield_speed the step noise random-walked the speed down while it yielded (mean
-    1.33, lowest 0.69 m/s over these 100 seeds); the style's feedback now holds it from either side."""
+    """With 0 acceleration below yield_speed the step noise random-walked the speed down while it yielded (over
+    these 100 seeds a mean of 1.37 m/s after the braking transient, 0.69 at the lowest); the style's feedback now
+    holds it from either side."""
     env = VehMeetingCrossroadEnv()  # default accel_noise_std 0.3: about 0.03 m/s per step
     speeds = []
     for seed in range(100):

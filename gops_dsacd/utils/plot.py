@@ -96,6 +96,9 @@ def plot_grouped_returns(groups: Sequence[tuple[str, Sequence[str]]], png: str, 
     for label, files in groups:
         runs = [{r["iteration"]: (r.get(x_column, math.nan), r["TAR"]) for r in read_csv(path)} for path in files]
         common = sorted(set.intersection(*(set(run) for run in runs)))
+        if not common:  # an empty line and a legend entry were drawn without a word
+            raise ValueError(f"the runs of {label!r} share no evaluated iteration (their eval_interval differs?); "
+                             "give each its own label")
         x = np.array([[run[i][0] for i in common] for run in runs]).reshape(len(runs), len(common)).mean(0)
         y = np.array([[run[i][1] for i in common] for run in runs]).reshape(len(runs), len(common))
         ax.plot(x, y.mean(0), label=f"{label} ({len(runs)} {runs_word})")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import glob
+import json
 import os
 import re
 from typing import Any
@@ -84,13 +85,25 @@ def network_notes(folder: str, iteration: str | int, path: str) -> list[str]:
     if iteration == "best" and not name.endswith("_opt.pkl"):
         notes.append(f"no best-network file (apprfunc_*_opt.pkl) in {folder}: {name}, the newest saved networks, "
                      "are used")
+    start = _warm_start(folder)  # iteration 0 holds the loaded networks of a warm-started run, not untrained ones
+    what = f"the networks loaded from ini_network_dir ({start}), not trained in this run" if start else \
+        "the untrained networks"
     if name == "apprfunc_0_opt.pkl":
         later = [it for it in saved_iterations(folder) if it > 0]
-        notes.append("the best evaluation was at iteration 0: these are the untrained networks"
+        notes.append(f"the best evaluation was at iteration 0: these are {what}"
                      + (" (--iteration last runs the newest saved ones)" if later else ""))
     elif name == "apprfunc_0.pkl":  # e.g. a run stopped in its warm-up: nothing trained, nothing evaluated
-        notes.append("these are the networks of iteration 0, before any training: the untrained networks")
+        notes.append(f"these are the networks of iteration 0, before any training: {what}")
     return notes
+
+
+def _warm_start(folder: str) -> str | None:
+    """The run's ini_network_dir (config.json), None where it has none or the file cannot be read."""
+    try:
+        with open(os.path.join(folder, "config.json")) as f:
+            return json.load(f).get("ini_network_dir") or None
+    except (OSError, ValueError):
+        return None
 
 
 def _write_csv(path: str, header: list[str], rows: np.ndarray | list[list[Any]]) -> None:
