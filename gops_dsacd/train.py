@@ -90,6 +90,17 @@ def warn_unread_keys(given: list[str], alg: Any, args: dict[str, Any]) -> None:
                       "nothing in this run", UnreadKeyWarning, stacklevel=3)
 
 
+def _close_quietly(*parts: Any) -> None:
+    """Close what was built before a failure; an error while closing must not hide the failure."""
+    for part in parts:
+        close = getattr(part, "close", None)
+        if callable(close):
+            try:
+                close()
+            except Exception:  # noqa: BLE001 - the original error is the one to report
+                pass
+
+
 def build(args: dict[str, Any]) -> Any:
     """Everything up to the trainer, in GOPS's order. Nothing is written to disk until the algorithm is built (its
     own checks of the network and algorithm combination run there): a bad combination leaves no folder behind. A
@@ -126,12 +137,14 @@ def build(args: dict[str, Any]) -> Any:
     new_run = "resume_from" not in args
     existed = os.path.isdir(args["save_folder"])
     make_results_folder(args)
+    sampler = evaluator = None
     try:
         sampler = create_sampler(**args)
         buffer = create_buffer(**args)
         evaluator = create_evaluator(**args)
         trainer = create_trainer(alg, sampler, buffer, evaluator, **args)
     except BaseException:  # e.g. Ray actors that cannot start, Ctrl-C while they start
+        _close_quietly(sampler, evaluator)  # their envs (an async vector env's worker processes) must not outlive it
         if new_run:  # what make_results_folder wrote (a new run's folder was absent or empty) must not block a rerun
             _remove_contents(args["save_folder"], remove_folder=not existed)
         raise

@@ -80,6 +80,26 @@ def test_the_progress_bar_in_a_log_file_has_no_repeated_lines(small_kwargs, caps
     assert not [ln for ln in capsys.readouterr().err.splitlines() if "/7 [" in ln]
 
 
+def test_a_trainer_that_fails_to_start_leaves_no_env_open(small_kwargs, monkeypatch):
+    """A failure after the sampler and evaluator were made (a resume whose checkpoint does not fit, Ray actors that
+    cannot start) left their envs open."""
+    import gops_dsacd.train as train_module
+    from gops_dsacd.trainer.evaluator.evaluator import Evaluator
+    from gops_dsacd.trainer.sampler.off_sampler import OffSampler
+    closed = []
+    for cls in (Evaluator, OffSampler):
+        real = cls.close
+        monkeypatch.setattr(cls, "close", lambda self, real=real: (closed.append(type(self).__name__), real(self)))
+
+    def failing(*args, **kwargs):
+        raise RuntimeError("the trainer could not start")
+    monkeypatch.setattr(train_module, "create_trainer", failing)
+    kw = small_kwargs("SAC", max_iteration=2)
+    with pytest.raises(RuntimeError, match="could not start"):
+        train(kw)
+    assert sorted(closed) == ["Evaluator", "OffSampler"] and not os.path.exists(kw["save_folder"])
+
+
 def test_same_seed_same_losses(small_kwargs, tmp_path):
     a = train(small_kwargs("SAC", log_save_interval=1, max_iteration=10, save_folder=str(tmp_path / "a")))
     b = train(small_kwargs("SAC", log_save_interval=1, max_iteration=10, save_folder=str(tmp_path / "b")))
