@@ -322,17 +322,19 @@ def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch, capsys
 
     def interrupted(self, data, iteration):
         info = original(self, data, iteration)
-        if iteration == 5:  # the evaluation of iteration 0 is still running in the evaluator actor
+        if iteration == 1:  # the evaluation of iteration 0 is still running in the evaluator actor
             os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C: the trainer stops once this iteration is done
         return info
 
     monkeypatch.setattr(SAC, "local_update", interrupted)
-    episodes = 12  # about 0.5 s per evaluation: several times 5 iterations and the stop's way to the actor
+    # with 12 episodes the evaluation had ended before the trainer reached iteration 2 on a faster VM (AVX-512), and
+    # no evaluation was stopped: five times as many
+    episodes = 60
     kw = ray_kwargs("SAC", str(tmp_path / "ctrl_c"), max_iteration=30, num_eval_episode=episodes)
     with pytest.raises(KeyboardInterrupt):
         train(kw)
     state = load_checkpoint(kw["save_folder"])
-    assert state["iteration"] == 6 and state["buffer"]["buffers"][0]["size"] >= 200
+    assert state["iteration"] == 2 and state["buffer"]["buffers"][0]["size"] >= 200
     assert state["sampler"]["restarts"] == 0  # the run's sampler_restarts count goes on after a resume
     assert state["stopped_evaluation"]["iteration"] == 0
     stopped = capsys.readouterr()
