@@ -232,7 +232,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--bf16", action="store_true", help="also time DSAC-D and DACER with policy_matmul_dtype "
                    "bfloat16 (compiled chains with --compile); the DVN stays float32")
     p.add_argument("--out", default=None)
-    p.add_argument("--peak_size", type=n, default=None,
+    p.add_argument("--peak-size", "--peak_size", dest="peak_size", type=n, default=None,
                    help=f"side of the square product that measures the peak (default {FULL['peak_size']})")
     p.add_argument("--quick", action="store_true",
                    help="tiny sizes and counts (for tests); options given explicitly keep their values")

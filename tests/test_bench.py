@@ -52,8 +52,10 @@ def _load(name: str):
 
 
 def test_dsac_d_benchmark_reports_parts_whole_updates_and_throughput(tmp_path):
-    text = _load("bench_dsac_d").main(["--quick", "--bf16", "--out", str(tmp_path / "b.md")])
+    # --peak-size as the other benchmarks spell their options (--max-load); --peak_size still works
+    text = _load("bench_dsac_d").main(["--quick", "--bf16", "--peak-size", "128", "--out", str(tmp_path / "b.md")])
     got = {r[0]: r[1:] for r in rows(text)}
+    assert "matmul 128 x 128 x 128 (peak)" in got
     for part in ("target (inference)", "DVN loss, fwd + bwd", "actor chain, fwd + bwd",
                  "mixture entropy (one estimate)", "DSACD", "DACER", "DSACT", "actor chain, fwd + bwd (bf16 policy)",
                  "DACER (bf16 policy)", "DSACD (bf16 policy)"):
