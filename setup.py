@@ -1,8 +1,13 @@
+import re
+
 from setuptools import find_packages, setup
+
+with open("gops_dsacd/__init__.py") as f:  # one place for the version (read, not imported: no torch at setup)
+    VERSION = re.search(r'^__version__ = "([^"]+)"', f.read(), re.M).group(1)
 
 setup(
     name="gops_dsacd",
-    version="0.1.0",
+    version=VERSION,
     description="DSAC-D (Distributional Soft Actor-Critic with Diffusion Policy) and baselines in a GOPS-style framework",
     packages=find_packages(include=["gops_dsacd", "gops_dsacd.*"]),
     python_requires=">=3.10",

@@ -24,6 +24,7 @@ from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, Mi
                                      unread_algorithm_keys, validate_config)
 from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
                                        make_results_folder, save_config)
+from gops_dsacd.utils.run_sessions import record_session
 
 
 def check_initial_networks(alg: Any, path: str | None) -> None:
@@ -150,6 +151,7 @@ def build(args: dict[str, Any]) -> Any:
         raise
     if "resume_from" in args:
         save_config(args)
+    record_session(args["save_folder"], getattr(trainer, "iteration", 0), getattr(trainer, "device", "cpu"))
     return trainer
 
 

@@ -100,6 +100,21 @@ def test_a_trainer_that_fails_to_start_leaves_no_env_open(small_kwargs, monkeypa
     assert sorted(closed) == ["Evaluator", "OffSampler"] and not os.path.exists(kw["save_folder"])
 
 
+def test_sessions_json_records_each_start_with_its_code_and_machine(small_kwargs):
+    """Which code and machine trained which part of a run was kept nowhere (config.json says what was trained)."""
+    import gops_dsacd
+    kw = small_kwargs("SAC", max_iteration=4, checkpoint_interval=4)
+    train(kw)
+    train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "8"]))
+    with open(os.path.join(kw["save_folder"], "sessions.json")) as f:
+        sessions = json.load(f)
+    assert [s["from_iteration"] for s in sessions] == [0, 4]
+    first = sessions[0]
+    assert first["gops_dsacd"] == gops_dsacd.__version__ and first["torch"] == torch.__version__
+    assert first["device"] == "cpu" and first["python"].count(".") == 2 and first["cores"] >= 1
+    assert first["git_commit"] is None or len(first["git_commit"].split("+")[0]) == 40  # a checkout: its commit
+
+
 def test_same_seed_same_losses(small_kwargs, tmp_path):
     a = train(small_kwargs("SAC", log_save_interval=1, max_iteration=10, save_folder=str(tmp_path / "a")))
     b = train(small_kwargs("SAC", log_save_interval=1, max_iteration=10, save_folder=str(tmp_path / "b")))

@@ -1,0 +1,67 @@
+"""sessions.json in a results folder: which code and machine trained each part of a run.
+
+One record per start (a new run, every resume or extension): the iteration it started from, the time, the package
+version and git commit, the Python, torch, numpy, gymnasium and MuJoCo versions, the CPU and the device. A run
+resumed on another machine or after an update says so; config.json says what was trained, this file with what.
+"""
+from __future__ import annotations
+
+import datetime
+import functools
+import json
+import os
+import platform
+import subprocess
+from typing import Any
+
+from gops_dsacd.utils.common import write_text_atomic
+
+SESSIONS_FILE = "sessions.json"
+
+
+@functools.lru_cache(maxsize=1)  # once per process: the tests start hundreds of runs
+def git_commit() -> str | None:
+    """The commit of the checkout this package runs from, "+dirty" where it has uncommitted changes; None for an
+    installed package or without git."""
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    try:
+        head = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        if head.returncode != 0:
+            return None
+        status = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head.stdout.strip() + ("+dirty" if status.stdout.strip() else "")
+
+
+def _version(module: str) -> str | None:
+    try:
+        return __import__(module).__version__
+    except Exception:  # noqa: BLE001 - absent or broken: not this record's business
+        return None
+
+
+def session_record(iteration: int, device: str) -> dict[str, Any]:
+    from gops_dsacd import __version__
+    from gops_dsacd.utils.machine import cpu_name
+
+    return {"started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "from_iteration": int(iteration), "gops_dsacd": __version__, "git_commit": git_commit(),
+            "python": platform.python_version(), "torch": _version("torch"), "numpy": _version("numpy"),
+            "gymnasium": _version("gymnasium"), "mujoco": _version("mujoco"), "cpu": cpu_name(),
+            "cores": os.cpu_count(), "device": str(device)}
+
+
+def record_session(folder: str, iteration: int, device: str) -> str:
+    """Append this start's record to folder/sessions.json (an unreadable file is started again)."""
+    path = os.path.join(folder, SESSIONS_FILE)
+    sessions: list[dict[str, Any]] = []
+    if os.path.isfile(path):
+        try:
+            with open(path) as f:
+                sessions = list(json.load(f))
+        except (OSError, ValueError, TypeError):
+            sessions = []
+    sessions.append(session_record(iteration, device))
+    return write_text_atomic(path, json.dumps(sessions, indent=2))
