@@ -115,6 +115,31 @@ def test_sessions_json_records_each_start_with_its_code_and_machine(small_kwargs
     assert first["git_commit"] is None or len(first["git_commit"].split("+")[0]) == 40  # a checkout: its commit
 
 
+def test_git_commit_is_none_for_a_package_inside_another_repository(tmp_path, monkeypatch):
+    """Installed into a project's .venv inside that project's git repository, the package reported the project's
+    commit as its own."""
+    import shutil
+    import subprocess
+
+    from gops_dsacd.utils import run_sessions
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    project = tmp_path / "project"
+    site = project / ".venv" / "lib" / "site-packages" / "gops_dsacd" / "utils"
+    site.mkdir(parents=True)
+    subprocess.run(["git", "init", "-q", str(project)], check=True)
+    (project / "a.txt").write_text("x")
+    subprocess.run(["git", "-C", str(project), "add", "a.txt"], check=True)
+    subprocess.run(["git", "-C", str(project), "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "x"],
+                   check=True)
+    monkeypatch.setattr(run_sessions, "__file__", str(site / "run_sessions.py"))
+    run_sessions.git_commit.cache_clear()
+    try:
+        assert run_sessions.git_commit() is None
+    finally:
+        run_sessions.git_commit.cache_clear()
+
+
 def test_same_seed_same_losses(small_kwargs, tmp_path):
     a = train(small_kwargs("SAC", log_save_interval=1, max_iteration=10, save_folder=str(tmp_path / "a")))
     b = train(small_kwargs("SAC", log_save_interval=1, max_iteration=10, save_folder=str(tmp_path / "b")))
