@@ -144,9 +144,8 @@ def _holds(recorded: Any, wanted: Any, key: str) -> bool:
     refused as "other settings")."""
     if key == "env_kwargs":
         recorded, wanted = recorded or {}, wanted or {}  # None: no keyword given
-    if key == "env_kwargs" or (isinstance(recorded, dict) and isinstance(wanted, dict)):
-        return isinstance(recorded, dict) and isinstance(wanted, dict) and all(
-            k in recorded and _holds(recorded[k], v, k) for k, v in wanted.items())
+    if isinstance(recorded, dict) and isinstance(wanted, dict):
+        return all(k in recorded and _holds(recorded[k], v, k) for k, v in wanted.items())
     return recorded == wanted
 
 

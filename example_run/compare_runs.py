@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import os
 import statistics
 
 from gops_dsacd.utils.cli import HelpWithDefaults, run_cli
+from gops_dsacd.utils.init_args import load_config
 from gops_dsacd.utils.plot import plot_grouped_returns
 from gops_dsacd.utils.run_results import final_metric
 
@@ -29,18 +29,14 @@ X_AXES = {"iteration": ("iteration", "iteration (one update each)"),
 
 def run_info(folder: str, x_column: str = "iteration") -> tuple[dict, str]:
     """(config.json, evaluation.csv path) of a results folder, or a clear error naming what is missing."""
-    config, evaluation = os.path.join(folder, "config.json"), os.path.join(folder, "evaluation.csv")
-    if not os.path.isfile(config):
-        raise FileNotFoundError(f"{folder}: no config.json; give results folders of training runs")
+    cfg = load_config(folder)  # FileNotFoundError: not a results folder
+    evaluation = os.path.join(folder, "evaluation.csv")
     if not os.path.isfile(evaluation):
         raise FileNotFoundError(f"{folder}: no evaluation.csv yet (the run has not finished its first evaluation)")
-    with open(config) as f:
-        cfg = json.load(f)
     with open(evaluation) as f:
         reader = csv.DictReader(f)
-        rows = list(reader)
-    if not rows:
-        raise ValueError(f"{evaluation} holds no evaluation yet")
+        if next(reader, None) is None:
+            raise ValueError(f"{evaluation} holds no evaluation yet")
     missing = [c for c in ("iteration", "TAR", x_column) if c not in (reader.fieldnames or [])]
     if missing:
         raise ValueError(f"{evaluation} has no {', '.join(missing)} column; it is not a training run's evaluation "
@@ -52,11 +48,7 @@ def summary(groups: dict[str, list[str]]) -> list[dict[str, object]]:
     """Per label: runs, the paper's metric (mean, std over runs), last TAR and last value bias (means)."""
     rows = []
     for label, files in groups.items():
-        metrics = []
-        for path in files:
-            with open(path) as f:
-                last_iteration = int(list(csv.DictReader(f))[-1]["iteration"])
-            metrics.append(final_metric(path, last_iteration))
+        metrics = [final_metric(path) for path in files]  # each run's own final 10 %
         best = [m["best_final_tar"] for m in metrics]
         bias = [m["value_bias"] for m in metrics if not math.isnan(m["value_bias"])]
         rows.append({"label": label, "runs": len(files), "best_final_tar": statistics.mean(best),

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import csv
 import glob
-import json
 import os
 import re
 from typing import Any
@@ -100,8 +99,7 @@ def network_notes(folder: str, iteration: str | int, path: str) -> list[str]:
 def _warm_start(folder: str) -> str | None:
     """The run's ini_network_dir (config.json), None where it has none or the file cannot be read."""
     try:
-        with open(os.path.join(folder, "config.json")) as f:
-            return json.load(f).get("ini_network_dir") or None
+        return load_config(folder).get("ini_network_dir") or None
     except (OSError, ValueError):
         return None
 

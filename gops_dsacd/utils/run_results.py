@@ -6,14 +6,16 @@ import csv
 import statistics
 
 
-def final_metric(eval_csv: str, iterations: int) -> dict[str, float]:
-    """Best TAR among evaluations in the final 10 % of iterations (the paper's metric, per run); the last value bias
-    (NaN if not recorded) and the mean value bias over the evaluations of the second half (one evaluation's bias
-    swings by tens between neighbours, docs/results.md)."""
+def final_metric(eval_csv: str, iterations: int | None = None) -> dict[str, float]:
+    """Best TAR among evaluations in the final 10 % of iterations (the paper's metric, per run; None: of the run's
+    own evaluated iterations); the last value bias (NaN if not recorded) and the mean value bias over the
+    evaluations of the second half (one evaluation's bias swings by tens between neighbours, docs/results.md)."""
     with open(eval_csv) as f:
         rows = list(csv.DictReader(f))
     if not rows:
         raise ValueError(f"{eval_csv} holds no evaluation yet")
+    if iterations is None:
+        iterations = int(rows[-1]["iteration"])
     final = [r for r in rows if int(r["iteration"]) >= 0.9 * iterations] or rows[-1:]
     late = [float(r["value_bias"]) for r in rows if int(r["iteration"]) >= 0.5 * iterations and r.get("value_bias")]
     last = rows[-1]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import datetime
 import functools
+import importlib.metadata
 import json
 import os
 import platform
@@ -41,10 +42,11 @@ def git_commit() -> str | None:
     return head.stdout.strip() + ("+dirty" if status.stdout.strip() else "")
 
 
-def _version(module: str) -> str | None:
+def _version(distribution: str) -> str | None:
+    """The installed version, from the package metadata: nothing is imported at a run's start for it."""
     try:
-        return __import__(module).__version__
-    except Exception:  # noqa: BLE001 - absent or broken: not this record's business
+        return importlib.metadata.version(distribution)
+    except importlib.metadata.PackageNotFoundError:
         return None
 
 
