@@ -66,3 +66,13 @@ def test_bad_shapes_an_infinite_bandwidth_and_half_precision():
         kde_entropy(x, bandwidth=math.inf)
     half = kde_entropy(x.half())
     assert half.dtype == torch.float32 and torch.allclose(half, kde_entropy(x.half().float()))
+
+
+def test_non_finite_samples_raise_naming_the_state():
+    """A NaN sample gave a NaN entropy (and NaN actor parameters one step later) without a word."""
+    x = torch.randn(4, 8, 2, generator=torch.Generator().manual_seed(0))
+    for value in (float("nan"), float("inf")):
+        bad = x.clone()
+        bad[2, 5, 1] = value
+        with pytest.raises(ValueError, match=r"samples of 1 state\(s\) hold NaN or inf \(first: state 2\)"):
+            kde_entropy(bad)

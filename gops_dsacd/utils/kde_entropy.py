@@ -27,6 +27,11 @@ def kde_entropy(samples: torch.Tensor, bandwidth: float = 0.1) -> torch.Tensor:
         raise ValueError(f"kde_entropy needs at least 2 samples per state, got {M}")
     if not 0 < bandwidth < math.inf:
         raise ValueError(f"bandwidth={bandwidth}; allowed: a finite number > 0")
+    if not bool(torch.isfinite(samples).all()):
+        # a NaN would come back as a NaN entropy and, in an actor loss, as NaN parameters one step later
+        bad = (~torch.isfinite(samples)).flatten(1).any(1).nonzero().flatten()
+        raise ValueError(f"kde_entropy: samples of {bad.numel()} state(s) hold NaN or inf (first: state "
+                         f"{int(bad[0])}); allowed: finite samples")
     if samples.dtype in (torch.float16, torch.bfloat16):
         samples = samples.float()
     # exact distances: past 25 samples cdist's default takes a matrix-product form whose float32 cancellation is
