@@ -347,6 +347,33 @@ def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch, capsys
     assert [int(float(r["iteration"])) for r in rows(kw["save_folder"], "evaluation.csv")] == [0, 20, 30]
 
 
+def test_a_stop_during_the_final_evaluation_before_any_result_saves_and_resumes(cluster, tmp_path, monkeypatch,
+                                                                                capsys):
+    """A stop landing in the final (off-schedule) evaluation while the evaluator actor still ran iteration 0's
+    raised TypeError on the missing return (the progress bar's TAR) before the checkpoint: the run was lost."""
+    from gops_dsacd.trainer.ray_trainer_base import RayTrainerBase
+
+    original = RayTrainerBase._evaluate
+
+    def interrupted(self, start):
+        if self.iteration == 3:  # the last iteration: the loop is over when the signal lands
+            os.kill(os.getpid(), signal.SIGINT)
+        return original(self, start)
+
+    monkeypatch.setattr(RayTrainerBase, "_evaluate", interrupted)
+    kw = ray_kwargs("SAC", str(tmp_path / "final"), max_iteration=3, num_eval_episode=60)
+    capsys.readouterr()
+    with pytest.raises(KeyboardInterrupt):
+        train(kw)
+    out = capsys.readouterr()
+    assert "stopped by Ctrl-C at iteration 3" in out.out + out.err and "finished at" not in out.out
+    state = load_checkpoint(kw["save_folder"])
+    assert state["iteration"] == 3 and state["stopped_evaluation"]["iteration"] == 0
+    monkeypatch.setattr(RayTrainerBase, "_evaluate", original)
+    train(parse_args({}, ["--resume", kw["save_folder"]]))
+    assert [int(float(r["iteration"])) for r in rows(kw["save_folder"], "evaluation.csv")] == [0, 3]
+
+
 def test_sync_trainer_runs_dsacd_with_two_learners(cluster, tmp_path):  # 15 s here
     """DSAC-D (diffusion policy and diffusion value networks) through the whole sync loop with gradient averaging."""
     kw = ray_kwargs("DSACD", str(tmp_path / "dsacd"), trainer="off_sync_trainer", num_algs=2, max_iteration=20,

@@ -404,6 +404,39 @@ def test_a_stop_during_an_evaluation_drops_it_checkpoints_and_the_resume_runs_it
         [[r[k] for k in keys] for r in _rows(full["save_folder"])]
 
 
+def test_a_stop_during_the_final_evaluation_is_a_stop_and_the_resume_runs_it(small_kwargs, tmp_path, monkeypatch,
+                                                                              capsys):
+    """A SIGTERM during the evaluation after the last iteration (off the schedule) cut it short, and the run then
+    said "finished", exited 0 and left evaluation.csv without its last row: a scheduler would never resume it."""
+    from gops_dsacd.trainer.evaluator import evaluator as ev
+
+    common = dict(max_iteration=25, log_save_interval=5, eval_interval=10, num_eval_episode=3)
+    full = train(small_kwargs("SAC", save_folder=str(tmp_path / "full"), **common))
+    real, episodes = ev.run_episode, []
+
+    def interrupted(env, networks, deterministic, seed=None, device="cpu", record_frames=False):
+        episodes.append(seed)
+        if len(episodes) == 10:  # the 1st episode of the evaluation at iteration 25 (3 each at 0, 10, 20)
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(env, networks, deterministic, seed, device, record_frames)
+
+    monkeypatch.setattr(ev, "run_episode", interrupted)
+    cut = small_kwargs("SAC", save_folder=str(tmp_path / "cut"), **common)
+    capsys.readouterr()  # the full run's lines
+    with pytest.raises(KeyboardInterrupt) as stopped:
+        train(cut)
+    assert stopped.value.signum == signal.SIGTERM
+    out = capsys.readouterr()
+    assert "stopped by SIGTERM at iteration 25" in out.out + out.err and "finished at" not in out.out
+    assert load_checkpoint(cut["save_folder"])["iteration"] == 25
+    assert [int(r["iteration"]) for r in _rows(cut["save_folder"], "evaluation.csv")] == [0, 10, 20]
+    monkeypatch.undo()
+    train(parse_args({}, ["--resume", cut["save_folder"]]))
+    same = ("iteration", "TAR", "collected_samples")
+    assert [[r[k] for k in same] for r in _rows(cut["save_folder"], "evaluation.csv")] == \
+        [[r[k] for k in same] for r in _rows(full["save_folder"], "evaluation.csv")]
+
+
 def test_a_second_ctrl_c_stops_at_once_without_a_checkpoint(small_kwargs, monkeypatch):
     from gops_dsacd.algorithm.sac import SAC
 

@@ -206,16 +206,16 @@ class OffSerialTrainer:
                         bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}", refresh=False)
                     bar.update(1)
                 if stop.requested:  # between two iterations: the state an uninterrupted run passes through
-                    self._save_apprfunc()  # the networks of the stop too: example_run's "last" finds them
-                    path = self._save_checkpoint(start)
-                    tqdm.write(f"stopped by {stop.name} at iteration {self.iteration}; checkpoint saved to {path}; "
-                               f"continue with --resume {self.save_folder}")
-                    raise training_stopped(stop.signum)
+                    self._stop_with_checkpoint(stop, start)
                 if self.iteration % self.eval_interval and not self._evaluated_at(self.iteration):
                     self._evaluate(start)  # off the schedule: the run's last networks (once: not on a re-run)
+                self._finish_evaluations()
+                if stop.requested and not self._evaluated_at(self.iteration):
+                    # the last evaluation was cut short: a stop, not a finished run (exit status, resume line)
+                    self._stop_with_checkpoint(stop, start)
+                if self.last_tar is not None:  # None: a Ray run whose every evaluation a stop cut short
                     bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}",
                                     refresh=False)  # the final bar: close() draws it
-                self._finish_evaluations()
                 self._save_apprfunc()
                 self._save_checkpoint(start)
         except KeyboardInterrupt:
@@ -240,6 +240,13 @@ class OffSerialTrainer:
               f"results in {self.save_folder}", flush=True)
         return {"iteration": self.iteration, "best_TAR": self.best_tar, "last_TAR": self.last_tar,
                 "save_folder": self.save_folder}
+
+    def _stop_with_checkpoint(self, stop: StopRequest, start: float) -> None:
+        self._save_apprfunc()  # the networks of the stop too: example_run's "last" finds them
+        path = self._save_checkpoint(start)
+        tqdm.write(f"stopped by {stop.name} at iteration {self.iteration}; checkpoint saved to {path}; "
+                   f"continue with --resume {self.save_folder}")
+        raise training_stopped(stop.signum)
 
     def _finish_evaluations(self) -> None:
         """Hook: wait for evaluations still running elsewhere (the Ray trainers' evaluator actor)."""
