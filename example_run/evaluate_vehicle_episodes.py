@@ -8,9 +8,9 @@ over the runs without a collision or an off-road exit; on the static obstacle it
     python example_run/evaluate_vehicle_episodes.py <folder> --env_kwargs '{obstacle_offset_range: [-0.6, 0.6]}'
 
 --env_kwargs (a YAML mapping) changes the scenario's keyword arguments for these episodes only, over those the
-policy was trained with (config.json's env_kwargs): starts, styles or weights the training did not see. Each
-top-level key replaces the trained one whole: `{reward_weights: {speed: 0.1}}` drops trained reward_weights that
-it does not repeat.
+policy was trained with (config.json's env_kwargs): starts, styles or weights the training did not see. A mapping
+value is merged key by key: `{reward_weights: {speed: 0.1}}` keeps the other trained reward_weights; any other
+value replaces the trained one.
 
 Writes <folder>/fresh_<network>_<deterministic|stochastic>.csv (one row per episode; with --env_kwargs,
 fresh_<network>_<mode>_env<8 hex digits of the override>.csv) unless --out names a file.

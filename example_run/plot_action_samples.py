@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 
 import matplotlib
 
@@ -19,7 +20,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from gops_dsacd.create_pkg.create_env import create_env  # noqa: E402
-from gops_dsacd.utils.cli import HelpWithDefaults, run_cli  # noqa: E402
+from gops_dsacd.utils.cli import HelpWithDefaults, join_negative_values, run_cli  # noqa: E402
 from gops_dsacd.utils.policy_runner import load_policy, network_notes  # noqa: E402
 from gops_dsacd.utils.return_distribution import policy_acts_own_law  # noqa: E402
 
@@ -59,7 +60,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                    help="which saved networks of each folder: 'last', 'best' or an iteration number (the last by "
                         "default, unlike the other example_run tools: the docs' figures were made so)")
     p.add_argument("--out", default=None, help="the figure (default: action_samples.png in the first folder)")
-    a = p.parse_args(argv)
+    # `--modes -0.6,0.6` as `--modes=-0.6,0.6`: argparse reads a value starting with "-" as an option
+    a = p.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv, keys=("modes",)))
     out = a.out or os.path.join(a.folders[0], "action_samples.png")
     try:
         modes = [] if a.modes is None else [float(m) for m in a.modes.split(",")]

@@ -384,3 +384,14 @@ def test_action_samples_name_the_networks_and_say_when_best_is_the_untrained_one
     out = capsys.readouterr().out
     assert f"{folder}: networks apprfunc_0_opt.pkl" in out
     assert "note: the best evaluation was at iteration 0: these are the untrained networks" in out
+
+
+def test_action_samples_take_modes_with_a_leading_minus_after_a_space(tmp_path, small_kwargs, capsys):
+    """`--modes -0.6,0.6`, the help's example, failed with "expected one argument" (only --modes=-0.6,0.6 ran)."""
+    from gops_dsacd.train import train
+
+    plot = runpy.run_path(os.path.join(ROOT, "example_run", "plot_action_samples.py"))
+    folder = train(small_kwargs("SAC", max_iteration=2, eval_interval=100, buffer_warm_size=64))["save_folder"]
+    out = str(tmp_path / "samples.png")
+    plot["main"]([folder, "--samples", "20", "--modes", "-0.6,0.6", "--out", out])
+    assert os.path.isfile(out) and "within 0.3 of -0.6" in capsys.readouterr().out

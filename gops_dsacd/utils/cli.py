@@ -10,7 +10,7 @@ import argparse
 import os
 import re
 import sys
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Collection, Sequence
 
 import yaml
 
@@ -70,12 +70,12 @@ def _words(t: str) -> str:
             "int_list": "a list of integers like 256,256", "dict": "a YAML mapping"}.get(t, t)
 
 
-def _join_negative_values(argv: Sequence[str]) -> list[str]:
-    """`--key -1,1` -> `--key=-1,1` for known keys: argparse takes a value that starts with "-" and is not a plain
-    negative number (a list like the mirror signs) for an option name."""
+def join_negative_values(argv: Sequence[str], keys: Collection[str] = KEYS) -> list[str]:
+    """`--key -1,1` -> `--key=-1,1` for the given option names (default: the config keys): argparse takes a value
+    that starts with "-" and is not a plain negative number (a list like the mirror signs) for an option name."""
     out: list[str] = []
     for tok in argv:
-        if out and out[-1].startswith("--") and "=" not in out[-1] and out[-1][2:] in KEYS \
+        if out and out[-1].startswith("--") and "=" not in out[-1] and out[-1][2:] in keys \
                 and re.fullmatch(r"-\d[\d.eE+-]*(,\s*-?\d[\d.eE+-]*)*", tok):
             out[-1] = f"{out[-1]}={tok}"
         else:
@@ -157,7 +157,7 @@ def _import_named_plugins(defaults: dict[str, Any], argv: list[str]) -> None:
 
 
 def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
-    argv = _join_negative_values(sys.argv[1:] if argv is None else argv)
+    argv = join_negative_values(sys.argv[1:] if argv is None else argv)
     if "--" in argv:  # argparse reads what follows as positionals, and there are none: "--seed" was reported unknown
         rest = argv[argv.index("--") + 1:]
         raise ConfigError(f"'--' ends the options, and this script takes no other arguments: put "
