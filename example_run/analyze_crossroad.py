@@ -3,8 +3,8 @@ trained policy from one start state: steady-state tracking error (mean |lateral 
 collision rate and return; trajectory plots per style, speed and lateral offset over time (speeds.png); the
 critic's return distribution at the start (samples of a DSAC-D diffusion value network, or a DSAC-T Gaussian)
 beside the Monte-Carlo returns per style of the policy whose return the critic learns (that of its TD target: the
-target policy for DSAC-D and DSAC-T, the policy with its exploration noise for DACER; run from the same starts and
-seeds where it is not the analysed one).
+target policy for DSAC-D and DSAC-T, the policy with its exploration noise for DACER), from the same starts and
+seeds, each run taking the critic's start action as its first (the critic's law is at that one action).
 
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time> --runs 20
     python example_run/analyze_crossroad.py <folder> --stochastic --transient 3.0 --seed 4
@@ -18,6 +18,9 @@ from __future__ import annotations
 
 import argparse
 import os
+
+import numpy as np
+import torch
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
@@ -68,8 +71,17 @@ def main(argv: list[str] | None = None) -> dict:
     critic_networks = critic_policy_networks(alg.networks, nap)
     critic_deterministic = critic_policy_acts(alg.networks, nap)
     same = critic_networks is alg.networks and critic_deterministic == (not a.stochastic)
-    critic_runs = result if same else analysis.crossroad_runs(
-        env, analysis.network_policy(critic_networks, critic_deterministic), a.runs, a.seed, a.transient, gamma)
+    # the critic's law is that of Z(s0, a0) at one action a0, while a diffusion chain (or the exploration noise)
+    # draws another first action per run, whose returns spread wider: the critic's runs all take a0
+    critic_acts = analysis.network_policy(critic_networks, critic_deterministic)
+    if same:  # a0: the first run's first action (every style starts from the same observation)
+        start_act = result["styles"][analysis.STYLES[0]]["runs"][0]["act"][0]
+    else:
+        torch.manual_seed(a.seed)
+        start_act = np.asarray(critic_acts(result["start_obs"]), dtype=np.float64)
+    first_actions = np.stack([r["act"][0] for v in result["styles"].values() for r in v["runs"]])
+    critic_runs = result if same and np.array_equal(first_actions, np.broadcast_to(start_act, first_actions.shape)) \
+        else analysis.crossroad_runs(env, critic_acts, a.runs, a.seed, a.transient, gamma, first_action=start_act)
     critic_policy = ("the target policy" if critic_networks is not alg.networks else "the policy") + (
         "" if critic_deterministic == policy_acts_own_law(alg.networks) else " with its exploration noise")
     style_probs = env.unwrapped.style_probs

@@ -478,6 +478,9 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
         assert result["critic"]["kind"] == "samples" and set(result["styles"]) == set(STYLES)
         # DSAC-D's critic learns the target policy's return: its comparison runs that policy, not the analysed one
         assert result["critic_policy"] == "the target policy" and result["critic_runs"] is not result
+        # the critic's law is at one action: its runs all take it first (a chain drew one per run, a wider law)
+        firsts = [r["act"][0] for v in result["critic_runs"]["styles"].values() for r in v["runs"]]
+        assert len(firsts) == 3 and all(np.array_equal(f, result["critic_runs"]["start_act"]) for f in firsts)
         for bad in (["--transient", "-1"], ["--critic_samples", "0"]):
             with pytest.raises(SystemExit):
                 run["main"]([folder, "--runs", "1", *bad])

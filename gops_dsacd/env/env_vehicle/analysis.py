@@ -89,9 +89,12 @@ def scripted_yield(env: Any, gap: float = 1.5) -> Policy:
 
 # ---------------------------------------------------------------------- rollouts
 def rollout(env: Any, policy: Policy, seed: int | None = None, options: dict[str, Any] | None = None,
-            gamma: float = 1.0, tail_tolerance: float | None = None) -> dict[str, Any]:
+            gamma: float = 1.0, tail_tolerance: float | None = None,
+            first_action: np.ndarray | None = None) -> dict[str, Any]:
     """One episode: ego trajectory (x, y, u per step, start included), observations, actions, rewards, the last
     info, the discounted start return G0 and the per-step lateral offsets (after each step).
+
+    first_action: the first step's action instead of the policy's (a return of Q(s0, a0) for a critic at a0).
 
     tail_tolerance: after a time-limit cut, the policy drives on until gamma^t < tail_tolerance (or a termination),
     and those rewards enter G0 only ("discounted_return"; "discounted_return_episode" is the episode's alone). A
@@ -103,7 +106,7 @@ def rollout(env: Any, policy: Policy, seed: int | None = None, options: dict[str
     observations, actions, rewards, offsets, collided = [obs], [], [], [], False
     done = False
     while not done:
-        act = np.asarray(policy(obs), dtype=np.float64)
+        act = np.asarray(policy(obs) if first_action is None or actions else first_action, dtype=np.float64)
         obs, reward, terminated, truncated, info = env.step(act)
         done = terminated or truncated
         xs.append(base.ego[0])
@@ -302,18 +305,20 @@ def write_static_obstacle_csv(result: dict[str, Any], path: str) -> str:
 
 # ---------------------------------------------------------------------- scenario 2: crossroads
 def crossroad_runs(env: Any, policy: Policy, n_per_style: int, seed: int = 0, transient_s: float = 3.0,
-                   gamma: float = 0.99, styles: Sequence[str] = STYLES) -> dict[str, Any]:
+                   gamma: float = 0.99, styles: Sequence[str] = STYLES,
+                   first_action: np.ndarray | None = None) -> dict[str, Any]:
     """n_per_style episodes per style from the start state that `seed` draws (its other conditions fixed), each
     with its own seed for the surrounding vehicle's noise (and torch seeded for a stochastic policy). The start
     returns (`discounted_returns`, beside the critic's) run on past the time limit to gamma^t < 1e-3; the
-    episodes' own are `discounted_returns_episode`."""
+    episodes' own are `discounted_returns_episode`. With `first_action`, every run takes it as its first action
+    (the returns of Q(s0, a0) at that action; a diffusion chain draws another first action per run otherwise)."""
     torch.manual_seed(seed)
     _, info = env.reset(seed=seed)
     start = {k: v for k, v in info["conditions"].items() if k != "style"}
     per_style: dict[str, Any] = {}
     for j, style in enumerate(styles):
-        runs = [rollout(env, policy, seed + 1 + j * n_per_style + k, {**start, "style": style}, gamma, 1e-3)
-                for k in range(n_per_style)]
+        runs = [rollout(env, policy, seed + 1 + j * n_per_style + k, {**start, "style": style}, gamma, 1e-3,
+                        first_action) for k in range(n_per_style)]
         per_style[style] = {
             "runs": runs,
             "steady_lateral_error_cm": _mean_cm([steady_lateral_error(r, transient_s) for r in runs]),
