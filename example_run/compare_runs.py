@@ -7,12 +7,16 @@ Runs with the same label are the seeds of one setting: its curve is their mean e
 band, drawn at the evaluations all of them made. The table gives, per label, the paper's metric (the best
 evaluation return in the final 10 % of each run's evaluated iterations, mean and std over the runs), the last
 return and the last value bias (estimate minus Monte-Carlo return, docs/algorithms.md). Returns are unscaled env
-rewards. Runs of different envs are refused: their returns do not compare.
+rewards. Runs of different envs, env_kwargs or max_episode_steps are refused: their returns do not compare. Runs
+that share a label but differ in another setting (a learning rate, the budget, network sizes; the seed and the
+logging and checkpoint intervals do not count) are averaged all the same, with a note naming the keys: give
+--label to keep them apart.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import os
 import statistics
@@ -42,6 +46,43 @@ def run_info(folder: str, x_column: str = "iteration") -> tuple[dict, str]:
         raise ValueError(f"{evaluation} has no {', '.join(missing)} column; it is not a training run's evaluation "
                          "log")
     return cfg, evaluation
+
+
+# config.json keys that do not change what a run learns or how it is evaluated
+NOT_SETTINGS = frozenset({"seed", "save_folder", "progress_bar", "log_save_interval", "apprfunc_save_interval",
+                          "checkpoint_interval", "save_buffer_in_checkpoint", "enable_cuda"})
+ENV_SETTINGS = ("env_id", "env_kwargs", "max_episode_steps")
+
+
+def _shown(value: object) -> str:
+    text = json.dumps(value, sort_keys=True)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def differences(cfgs: list[dict], keys: list[str]) -> list[str]:
+    """'key (value / value)' for each of `keys` on which the configs differ; a key some configs lack (recorded
+    only by later versions) is not compared."""
+    out = []
+    for key in keys:
+        if all(key in c for c in cfgs):
+            values = sorted({json.dumps(c[key], sort_keys=True) for c in cfgs})
+            if len(values) > 1:
+                out.append(f"{key} ({' / '.join(_shown(json.loads(v)) for v in values)})")
+    return out
+
+
+def env_differences(cfgs: list[dict]) -> list[str]:
+    """The env settings on which the runs differ: env_id, max_episode_steps and each env_kwargs key they all set."""
+    found = differences(cfgs, ["env_id", "max_episode_steps"])
+    env_kwargs = [c.get("env_kwargs") or {} for c in cfgs]
+    shared = sorted(set.intersection(*(set(k) for k in env_kwargs)))
+    return found + [f"env_kwargs.{d}" for d in differences(env_kwargs, shared)]
+
+
+def setting_differences(cfgs: list[dict]) -> list[str]:
+    """The other config.json keys on which the runs of one label differ."""
+    keys = sorted(set().union(*cfgs) - NOT_SETTINGS - set(ENV_SETTINGS))
+    return differences(cfgs, keys)
 
 
 def summary(groups: dict[str, list[str]]) -> list[dict[str, object]]:
@@ -75,13 +116,21 @@ def main(argv: list[str] | None = None) -> list[dict[str, object]]:
     column, xlabel = X_AXES[a.x]
     runs = [run_info(f, column) for f in a.folders]
     envs = sorted({cfg.get("env_id", "?") for cfg, _ in runs})
-    if len(envs) > 1:
-        raise ValueError(f"runs of different envs ({', '.join(envs)}): their returns do not compare; give runs of "
-                         "one env")
+    unlike = env_differences([cfg for cfg, _ in runs])
+    if unlike:
+        raise ValueError(f"runs of different envs or env settings: {'; '.join(unlike)}; their returns do not "
+                         "compare; give runs of one env and setting")
     labels = a.label or [str(cfg.get("algorithm", "?")) for cfg, _ in runs]
     groups: dict[str, list[str]] = {}
-    for label, (_, evaluation) in zip(labels, runs):
+    configs: dict[str, list[dict]] = {}
+    for label, (cfg, evaluation) in zip(labels, runs):
         groups.setdefault(label, []).append(evaluation)
+        configs.setdefault(label, []).append(cfg)
+    for label, cfgs in configs.items():
+        unlike = setting_differences(cfgs)
+        if unlike:
+            print(f"note: the {len(cfgs)} runs labelled {label!r} differ in {'; '.join(unlike)}; they are averaged as "
+                  "seeds of one setting" + ("" if a.label else " (give --label per folder to keep them apart)"))
     plot_grouped_returns(list(groups.items()), a.out, envs[0] if a.title is None else a.title, column, xlabel,
                          "runs")
     rows = summary(groups)

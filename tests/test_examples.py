@@ -205,10 +205,10 @@ def _fake_run(folder, reward_scale, q_means):
 
 
 def _fake_evaluations(folder: str, algorithm: str, tars: list[float], env_id: str = "gym_pendulum",
-                      biases: list[float] | None = None) -> str:
+                      biases: list[float] | None = None, **config) -> str:
     os.makedirs(folder)
     with open(os.path.join(folder, "config.json"), "w") as f:
-        json.dump({"algorithm": algorithm, "env_id": env_id}, f)
+        json.dump({"algorithm": algorithm, "env_id": env_id, **config}, f)
     with open(os.path.join(folder, "evaluation.csv"), "w") as f:
         f.write("TAR,iteration,total_time_s,collected_samples,value_bias\n")
         for i, tar in enumerate(tars):
@@ -237,8 +237,26 @@ def test_compare_runs_averages_the_seeds_of_a_setting_and_refuses_other_envs(tmp
                                "--out", png])
     assert [(r["label"], r["runs"]) for r in relabelled] == [("x", 2), ("y", 1)]
     other = _fake_evaluations(t + "/c0", "SAC", [-1.0], env_id="gym_hopper")
-    with pytest.raises(ValueError, match=r"runs of different envs \(gym_hopper, gym_pendulum\)"):
+    with pytest.raises(ValueError, match=r'runs of different envs or env settings: env_id \("gym_hopper" / '
+                                         r'"gym_pendulum"\)'):
         tool["main"]([a0, other, "--out", png])
+    # the same env under other settings: averaged as seeds before, silently (200- against 50-step episodes)
+    e0 = _fake_evaluations(t + "/e0", "SAC", [-9.0, -8.0], max_episode_steps=200, env_kwargs={"g": 10.0, "m": 1})
+    e1 = _fake_evaluations(t + "/e1", "SAC", [-3.0, -2.0], max_episode_steps=50, env_kwargs={"g": 10.0})
+    e2 = _fake_evaluations(t + "/e2", "SAC", [-3.0, -2.0], max_episode_steps=200, env_kwargs={"g": 9.8})
+    with pytest.raises(ValueError, match=r"max_episode_steps \(200 / 50\); their returns do not compare"):
+        tool["main"]([e0, e1, "--out", png])
+    with pytest.raises(ValueError, match=r"env_kwargs.g \(10.0 / 9.8\)"):
+        tool["main"]([e0, e2, "--label", "a", "--label", "b", "--out", png])
+    # other hyperparameters under one label: averaged, with a note naming them; under two labels: no note
+    capsys.readouterr()
+    h0 = _fake_evaluations(t + "/h0", "SAC", [-9.0, -8.0], seed=0, value_learning_rate=1e-3)
+    h1 = _fake_evaluations(t + "/h1", "SAC", [-3.0, -2.0], seed=1, value_learning_rate=3e-4)
+    tool["main"]([h0, h1, "--out", png])
+    assert ("note: the 2 runs labelled 'SAC' differ in value_learning_rate (0.0003 / 0.001); they are averaged as "
+            "seeds of one setting (give --label per folder") in capsys.readouterr().out
+    tool["main"]([h0, h1, "--label", "fast", "--label", "slow", "--out", png])
+    assert "note:" not in capsys.readouterr().out
     with pytest.raises(ValueError, match="--label given 1 times for 2 folders"):
         tool["main"]([a0, a1, "--label", "x", "--out", png])
     os.makedirs(t + "/new")
