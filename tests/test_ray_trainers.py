@@ -9,6 +9,7 @@ import csv
 import json
 import math
 import os
+import re
 import signal
 import threading
 import sys
@@ -282,10 +283,16 @@ def test_lost_buffer_stops_cleanly_and_keeps_the_last_checkpoint(cluster, tmp_pa
     monkeypatch.setattr(OffAsyncTrainer, "_finish_iteration", kill_buffer)
     kw = ray_kwargs("SAC", str(tmp_path / "lost"), checkpoint_interval=10 if kill_at == 19 else 20)
     with pytest.raises(BufferActorLostError, match=r"replay-buffer actor 0 was lost.*last checkpoint is kept at "
-                                                   rf".*checkpoint\.pt \(iteration {kept}\)"):
+                                                   rf".*checkpoint\.pt \(iteration {kept}\)") as lost:
         train(kw)
     state = load_checkpoint(kw["save_folder"])
     assert state["iteration"] == kept and state["buffer"]["buffers"][0]["size"] > 0
+    # the driver's networks of the iteration the loss stopped are kept too (up to checkpoint_interval iterations)
+    stopped = int(re.search(r"at iteration (\d+);", str(lost.value)).group(1))
+    assert stopped > kept and f"the networks of iteration {stopped} are saved as apprfunc/apprfunc_{stopped}.pkl" \
+        in str(lost.value)
+    saved = torch.load(os.path.join(kw["save_folder"], "apprfunc", f"apprfunc_{stopped}.pkl"))
+    assert all(torch.isfinite(v).all() for v in saved.values() if v.is_floating_point())
 
 
 def test_nan_stop_leaves_a_checkpoint_that_resumes(cluster, tmp_path, monkeypatch):

@@ -77,9 +77,23 @@ class RayTrainerBase(OffSerialTrainer):
             path = checkpoint_path(self.save_folder)
             kept = (f"the last checkpoint is kept at {path} (iteration {self._checkpoint_iteration})"
                     if self._checkpoint_iteration >= 0 else "no checkpoint was written yet")
-            raise type(exc)(f"{exc} at iteration {self.iteration}; {kept}") from exc
+            raise type(exc)(f"{exc} at iteration {self.iteration}; {kept}{self._save_networks_of_a_lost_run()}") \
+                from exc
         except NonFiniteTransitionError as exc:  # the buffers refused it: the checkpoint on disk holds none
             raise self._non_finite_transition(exc, "by") from None
+
+    def _save_networks_of_a_lost_run(self) -> str:
+        """The driver's networks outlive a lost actor: saved as apprfunc_<iteration>.pkl, so that up to
+        checkpoint_interval iterations of training are not lost to example_run (a resume still starts from the
+        checkpoint, whose buffers and samplers fit together). A note for the error message, or ""."""
+        if self.iteration <= self._checkpoint_iteration or self._non_finite_parameter() is not None:
+            return ""
+        try:
+            self._save_apprfunc()
+        except OSError:
+            return ""
+        return (f"; the networks of iteration {self.iteration} are saved as apprfunc/apprfunc_{self.iteration}.pkl "
+                "(example_run runs them; a resume continues from the checkpoint)")
 
     # ---------------------------------------------------------------- samples
     def _publish_sampler_weights(self, packed: Any = None) -> None:
