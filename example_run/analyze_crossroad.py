@@ -9,7 +9,7 @@ seeds, each run taking the critic's start action as its first (the critic's law 
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time> --runs 20
     python example_run/analyze_crossroad.py <folder> --stochastic --transient 3.0 --seed 4
 
-Writes into <folder>/crossroad_<network>[_stochastic]/ (or --out): styles.csv, trajectories.png, speeds.png,
+Writes into <folder>/crossroad_<network>[_stochastic][_seed<N>, a --seed other than 0]/ (or --out): styles.csv, trajectories.png, speeds.png,
 return_distribution.png and start_returns.csv (every Monte-Carlo discounted start return, and the critic's samples
 and mean estimate, or Gaussian).
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.
@@ -58,7 +58,8 @@ def main(argv: list[str] | None = None) -> dict:
     for note in network_notes(a.folder, a.iteration, path):
         print(note)
     out = a.out or os.path.join(a.folder, "crossroad_" + os.path.splitext(os.path.basename(path))[0]
-                                + ("_stochastic" if a.stochastic else ""))  # the two modes must not overwrite
+                                + ("_stochastic" if a.stochastic else "")
+                                + (f"_seed{a.seed}" if a.seed != 0 else ""))  # modes and seeds must not overwrite
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
     analysis.check_transient(env, a.transient)  # before the folder: a refused call leaves nothing behind
     os.makedirs(out, exist_ok=True)

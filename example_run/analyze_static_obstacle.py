@@ -6,10 +6,10 @@ centre line), each classified as a left pass, a right pass or a failure, all dra
     python example_run/analyze_static_obstacle.py <folder> --iteration all --runs 50
 
 Writes into <folder>/static_obstacle_<network>/ (static_obstacle_<network>_deterministic/ with
---deterministic; or --out): runs.csv (class, return, steps, max/min y per run), summary.csv (counts and mean
-return) and trajectories.png. A DSAC-D (diffusion) policy that keeps both modes shows
+--deterministic, and _seed<N> after it with a --seed other than 0; or --out): runs.csv (class, return, steps,
+max/min y per run), summary.csv (counts, mean return, runs and seed) and trajectories.png. A DSAC-D (diffusion) policy that keeps both modes shows
 two families; a unimodal Gaussian policy (DSAC-T) one. `--iteration all` runs every saved network (the numbered
-apprfunc_<it>.pkl) with the same seeds and writes <folder>/static_obstacle_all/ (or --out): families.csv (one row
+apprfunc_<it>.pkl) with the same seeds and writes <folder>/static_obstacle_all/ (the same suffixes; or --out): families.csv (one row
 per network: counts, mean return, the evaluation return logged at that iteration) and families.png, so that one
 can see whether a split holds from network to network.
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.
@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> dict:
     for note in network_notes(a.folder, a.iteration, path):
         print(note)
     out = a.out or os.path.join(a.folder, "static_obstacle_" + os.path.splitext(os.path.basename(path))[0]
-                                + ("_deterministic" if a.deterministic else ""))  # the two modes must not overwrite
+                                + _suffix(a))  # the two modes, and other seeds, must not overwrite
     os.makedirs(out, exist_ok=True)
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
     result = analysis.static_obstacle_runs(env, analysis.network_policy(alg.networks, a.deterministic), a.runs, a.seed)
@@ -64,8 +64,9 @@ def main(argv: list[str] | None = None) -> dict:
     mode = "deterministic" if a.deterministic else "stochastic"
     analysis.write_static_obstacle_csv(result, os.path.join(out, "runs.csv"))
     c = result["counts"]
-    analysis.write_csv(os.path.join(out, "summary.csv"), ["left", "right", "failure", "mean_return", "policy"],
-                       [(c["left"], c["right"], c["failure"], round(result["mean_return"], 4), mode)])
+    analysis.write_csv(os.path.join(out, "summary.csv"),
+                       ["left", "right", "failure", "mean_return", "policy", "runs", "seed"],
+                       [(c["left"], c["right"], c["failure"], round(result["mean_return"], 4), mode, a.runs, a.seed)])
     analysis.plot_static_obstacle(result, os.path.join(out, "trajectories.png"),
                                   f"{args['algorithm']}: {a.runs} {mode} runs from the symmetric start "
                                   f"(left {c['left']}, right {c['right']}, failure {c['failure']})")
@@ -73,6 +74,11 @@ def main(argv: list[str] | None = None) -> dict:
           f"right {c['right']}, failure {c['failure']}, mean return {result['mean_return']:.2f}")
     print(f"plots and CSV in {out}")
     return {**result, "out_dir": out}
+
+
+def _suffix(a: argparse.Namespace) -> str:
+    """The default folder's mode and (when not the default 0) seed: other runs' results stay beside it."""
+    return ("_deterministic" if a.deterministic else "") + (f"_seed{a.seed}" if a.seed != 0 else "")
 
 
 def _evaluation_returns(folder: str) -> dict[int, float]:
@@ -86,7 +92,7 @@ def _evaluation_returns(folder: str) -> dict[int, float]:
 
 def _all_networks(a: argparse.Namespace, args: dict[str, Any], alg: Any) -> dict:
     """Every numbered saved network through the same seeded runs; one row each."""
-    out = a.out or os.path.join(a.folder, "static_obstacle_all" + ("_deterministic" if a.deterministic else ""))
+    out = a.out or os.path.join(a.folder, "static_obstacle_all" + _suffix(a))
     os.makedirs(out, exist_ok=True)
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
     policy = analysis.network_policy(alg.networks, a.deterministic)

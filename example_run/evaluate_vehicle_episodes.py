@@ -13,7 +13,8 @@ value is merged key by key: `{reward_weights: {speed: 0.1}}` keeps the other tra
 value replaces the trained one.
 
 Writes <folder>/fresh_<network>_<deterministic|stochastic>.csv (one row per episode; with --env_kwargs,
-fresh_<network>_<mode>_env<8 hex digits of the override>.csv) unless --out names a file.
+fresh_<network>_<mode>_env<8 hex digits of the override>.csv; with a --seed other than the default, _seed<N>
+before .csv) unless --out names a file.
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.
 """
 from __future__ import annotations
@@ -72,7 +73,8 @@ def main(argv: list[str] | None = None) -> dict:
     name = os.path.splitext(os.path.basename(path))[0]
     # one file per env_kwargs override: a second override must not overwrite the first's rows
     tag = "_env" + hashlib.sha1(json.dumps(override, sort_keys=True).encode()).hexdigest()[:8] if override else ""
-    out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}{tag}.csv")
+    seed = f"_seed{a.seed}" if a.seed != analysis.FRESH_SEED else ""  # other seeds' rows stay beside these
+    out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}{tag}{seed}.csv")
     analysis.write_csv(out, ["seed", "return", "steps", "collision", "off_road", "steady_lateral_error_cm"],
                        [[a.seed + k, r["return"], len(r["rew"]), int(r["collision"]), int(r["off_road"]),
                          100.0 * lat]

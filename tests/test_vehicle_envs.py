@@ -463,6 +463,10 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
         assert sum(result["counts"].values()) == 3
         sampled, mode = run["main"]([folder, "--runs", "1"]), run["main"]([folder, "--runs", "1", "--deterministic"])
         assert mode["out_dir"] == sampled["out_dir"] + "_deterministic"  # the two modes do not overwrite
+        other_seed = run["main"]([folder, "--runs", "1", "--seed", "3"])  # nor do other seeds (they did)
+        assert other_seed["out_dir"] == sampled["out_dir"] + "_seed3"
+        summary = open(os.path.join(other_seed["out_dir"], "summary.csv")).read().splitlines()
+        assert summary[0].endswith(",runs,seed") and summary[1].endswith(",1,3")
         names = ("runs.csv", "summary.csv", "trajectories.png")
         every = run["main"]([folder, "--runs", "2", "--iteration", "all", "--out", str(tmp_path / "all")])
         from gops_dsacd.utils.policy_runner import saved_iterations
@@ -481,6 +485,8 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
         # the critic's law is at one action: its runs all take it first (a chain drew one per run, a wider law)
         firsts = [r["act"][0] for v in result["critic_runs"]["styles"].values() for r in v["runs"]]
         assert len(firsts) == 3 and all(np.array_equal(f, result["critic_runs"]["start_act"]) for f in firsts)
+        seeded = run["main"]([folder, "--runs", "1", "--critic_samples", "5", "--seed", "2"])
+        assert seeded["out_dir"].endswith("_opt_seed2")  # another seed's analysis overwrote the default's folder
         for bad in (["--transient", "-1"], ["--critic_samples", "0"]):
             with pytest.raises(SystemExit):
                 run["main"]([folder, "--runs", "1", *bad])
@@ -509,6 +515,10 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
         evaluate([folder, "--episodes", "1", "--env_kwargs", "{obstacle_offset_range: [-1.5, -1.5]}"])
         tagged = [f for f in os.listdir(folder) if "_deterministic_env" in f]
         assert len(tagged) == 2  # beside, not over, the CSV; and one file per override
+        evaluate([folder, "--episodes", "1"])
+        evaluate([folder, "--episodes", "1", "--seed", "70000"])  # it overwrote the default seed's file
+        fresh_files = {f for f in os.listdir(folder) if f.startswith("fresh_") and "_env" not in f}
+        assert len(fresh_files) == 2 and any(f.endswith("_deterministic_seed70000.csv") for f in fresh_files)
         with pytest.raises(SystemExit, match="obstacle_ofset_range"):  # a misspelt keyword, named
             evaluate([folder, "--episodes", "1", "--env_kwargs", "{obstacle_ofset_range: [0, 0]}"])
         with pytest.raises(SystemExit):  # argparse's error: not a mapping
