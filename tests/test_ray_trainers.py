@@ -468,8 +468,8 @@ def test_actors_draw_their_own_random_streams(tmp_path):
 
 
 def test_a_stopped_evaluation_leaves_the_evaluator_rngs_as_before_it(tmp_path):
-    """The evaluator actor's stop: EvaluationStopped, with its RNGs rewound, so that the resumed run's evaluation of
-    the same networks (a diffusion policy's chains draw noise) comes out as the uninterrupted run's."""
+    """The evaluator actor's stop: EvaluationStopped, with its RNGs as before, so that the resumed run's evaluation
+    of the same networks (a diffusion policy's chains draw noise) comes out as the uninterrupted run's."""
     from gops_dsacd.trainer.checkpoint import rng_states
     from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
     from gops_dsacd.trainer.ray_actors import EvaluatorWorker, pack_state
@@ -500,6 +500,35 @@ def test_a_stopped_evaluation_leaves_the_evaluator_rngs_as_before_it(tmp_path):
         assert worker._stop.calls == 2 and torch.equal(rng_states()["torch"], before)  # drew chain noise, rewound
         worker._stop = threading.Event()  # the resumed run's actor: no stop requested
         assert worker.evaluate(weights, 20)["TAR"] == uninterrupted["TAR"]
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_the_evaluator_actor_evaluates_as_the_serial_trainer_whatever_came_before(tmp_path):
+    """The evaluator actor drew a diffusion policy's chain noise from one running stream: the same networks got
+    other returns under Ray than under the serial trainer, and other returns after other evaluations."""
+    from gops_dsacd.create_pkg.create_alg import create_alg
+    from gops_dsacd.create_pkg.create_evaluator import create_evaluator
+    from gops_dsacd.trainer.evaluator.evaluator import run_seeded_evaluation
+    from gops_dsacd.trainer.ray_actors import EvaluatorWorker, pack_state
+
+    policy = {k: v for k, v in DIFFUSION.items() if not k.startswith("value_")}
+    threads = torch.get_num_threads()
+    try:
+        kw = ray_kwargs("DACER", str(tmp_path / "eval"), num_eval_episode=2, max_episode_steps=20,
+                        eval_deterministic=False, seed=3, **policy)
+        env = create_env(**kw)
+        args = init_args(env, make_folder=False, **kw)
+        env.close()
+        networks = create_alg(**args).networks
+        serial = run_seeded_evaluation(create_evaluator(**args), networks, 20, args["seed"])
+        worker = EvaluatorWorker(args)
+        weights = pack_state(networks)
+        first = worker.evaluate(weights, 20)
+        worker.evaluate(weights, 10)  # another evaluation in between
+        again = worker.evaluate(weights, 20)
+        assert first["TAR"] == serial["TAR"] == again["TAR"]
+        assert worker.evaluate(weights, 21)["TAR"] != first["TAR"]  # the chains draw noise: iterations differ
     finally:
         torch.set_num_threads(threads)
 
@@ -709,13 +738,16 @@ def test_an_evaluator_that_cannot_restart_is_reported_lost_at_once(cluster, monk
     evaluator = ray_support.RemoteEvaluator(args, {**RAY_DEFAULTS, "sampler_max_restarts": 0},
                                             registry_snapshot(args))
     try:
-        evaluator.state_dict()
+        ray_support.wait_ready([evaluator.actor])
         ray.kill(evaluator.actor, no_restart=True)
         waits = []  # the retry loop's back-off sleeps: none for an actor that Ray does not restart
         monkeypatch.setattr(ray_support, "time", types.SimpleNamespace(monotonic=time.monotonic,
                                                                        sleep=lambda s: waits.append(s)))
+        from gops_dsacd.create_pkg.create_alg import create_alg
+        from gops_dsacd.trainer.ray_actors import pack_state
+        job = evaluator.submit(ray.put(pack_state(create_alg(**args).networks)), 0)
         with pytest.raises(ActorLostError, match="the evaluator actor is unreachable"):
-            evaluator.state_dict()
+            evaluator.result(job, block=True)
         assert waits == []
     finally:
         evaluator.close()

@@ -27,7 +27,8 @@ from tqdm import tqdm
 from gops_dsacd.trainer.buffer.replay_buffer import NonFiniteTransitionError
 from gops_dsacd.trainer.checkpoint import (checkpoint_path, cpu_state_dict, load_checkpoint, rng_states,
                                            save_checkpoint, set_rng_states, torch_save_atomic)
-from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped, close_evaluator, takes_stop
+from gops_dsacd.trainer.evaluator.evaluator import (EvaluationStopped, close_evaluator, run_seeded_evaluation,
+                                                    takes_stop)
 from gops_dsacd.trainer.run_log import RunLog
 from gops_dsacd.utils.common import get_device
 from gops_dsacd.utils.config import ConfigError
@@ -331,17 +332,13 @@ class OffSerialTrainer:
                                               / self.sample_interval)}
 
     def _evaluate(self, start: float) -> None:
-        # A diffusion policy's chain draws noise even when it acts deterministically. Those draws come from a forked
-        # RNG seeded by the run's seed and the iteration: evaluation settings (episodes, interval, value bias)
-        # never change the training run, and a resumed run evaluates as an uninterrupted one.
         extra = {"stop": self._stop_requested} if self._evaluator_takes_stop else {}
-        with torch.random.fork_rng(devices=[self.device] if self.device.type == "cuda" else []):
-            torch.manual_seed(self.seed * 2 ** 32 + self.iteration)  # seed < 2^32: no two (seed, iteration) alike
-            try:
-                result = self.evaluator.run_evaluation(self.networks, self.iteration, self.device, **extra)
-            except EvaluationStopped as exc:  # the checkpoint follows; a resume evaluates this iteration first
-                tqdm.write(f"{exc}; it is run again when the run resumes")
-                return
+        try:  # on an RNG of its own, seeded by (seed, iteration)
+            result = run_seeded_evaluation(self.evaluator, self.networks, self.iteration, self.seed, self.device,
+                                           **extra)
+        except EvaluationStopped as exc:  # the checkpoint follows; a resume evaluates this iteration first
+            tqdm.write(f"{exc}; it is run again when the run resumes")
+            return
         self._record_evaluation(result, self._elapsed(start), self.sampler.total_steps, self.networks.state_dict)
 
     def _stop_requested(self) -> bool:

@@ -279,8 +279,8 @@ class EvaluatorWorker:
         from gops_dsacd.trainer.evaluator.evaluator import takes_stop
 
         _setup_process(registries, num_threads, kwargs.get("plugins"))
-        # a diffusion policy's chain draws noise even when acting deterministically; its own stream, not the driver's
-        set_seed(stream_seed("evaluator", kwargs["seed"]))
+        set_seed(stream_seed("evaluator", kwargs["seed"]))  # not the driver's streams (each evaluation seeds its own)
+        self.seed = kwargs["seed"]
         self.evaluator = create_evaluator(**kwargs)
         self.networks = _build_networks(kwargs)
         self._stop = threading.Event()
@@ -291,30 +291,15 @@ class EvaluatorWorker:
         has two threads (RemoteEvaluator), so this runs while `evaluate` does."""
         self._stop.set()
 
-    def evaluate(self, weights: Packed, iteration: int, keep_rng: bool = False) -> dict[str, float]:
-        """keep_rng: an evaluation off the schedule leaves this actor's torch RNG stream as it was, so a longer run
-        evaluates on from the same point (the serial trainer seeds each evaluation from seed and iteration).
-        A stop request raises EvaluationStopped with the RNGs as they were before this evaluation: the resumed run
-        evaluates these networks again from there, as the uninterrupted run did."""
-        from gops_dsacd.trainer.evaluator.evaluator import EvaluationStopped
+    def evaluate(self, weights: Packed, iteration: int) -> dict[str, float]:
+        """As the serial trainer evaluates: on an RNG seeded by (seed, iteration), so that the same networks give
+        the same returns under either trainer, whatever was evaluated before (a diffusion policy's chains draw
+        noise). A stop request raises EvaluationStopped; the resumed run evaluates these networks again."""
+        from gops_dsacd.trainer.evaluator.evaluator import run_seeded_evaluation
 
         _load_weights(self.networks, weights)
         extra = {"stop": self._stop.is_set} if self._takes_stop else {}
-        before = rng_states()
-        try:
-            if not keep_rng:
-                return self.evaluator.run_evaluation(self.networks, iteration, "cpu", **extra)
-            with torch.random.fork_rng(devices=[]):
-                return self.evaluator.run_evaluation(self.networks, iteration, "cpu", **extra)
-        except EvaluationStopped:
-            set_rng_states(before)
-            raise
-
-    def state_dict(self) -> dict[str, Any]:  # a diffusion policy's evaluation chains draw from these RNGs
-        return {"rng": rng_states()}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        set_rng_states(state["rng"])
+        return run_seeded_evaluation(self.evaluator, self.networks, iteration, self.seed, "cpu", **extra)
 
 
 class LearnerWorker:

@@ -312,8 +312,8 @@ class RemoteEvaluator:
         self.actor = cls.remote(kwargs, registries)
         self.restarts = cfg["sampler_max_restarts"] > 0
 
-    def submit(self, weights_ref: Any, iteration: int, keep_rng: bool = False) -> dict[str, Any]:
-        args = (weights_ref, iteration, keep_rng)
+    def submit(self, weights_ref: Any, iteration: int) -> dict[str, Any]:
+        args = (weights_ref, iteration)
         return {"ref": self.actor.evaluate.remote(*args), "args": args}
 
     def result(self, job: dict[str, Any], block: bool,
@@ -336,14 +336,6 @@ class RemoteEvaluator:
         except RayActorError:
             return _get_retrying(lambda: self.actor.evaluate.remote(*job["args"]), "the evaluator actor",
                                  ActorLostError, self.restarts)
-
-    def state_dict(self) -> dict[str, Any]:  # a restarting evaluator answers once it is back
-        return _get_retrying(lambda: self.actor.state_dict.remote(), "the evaluator actor", ActorLostError,
-                             self.restarts)
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        _get_retrying(lambda: self.actor.load_state_dict.remote(state), "the evaluator actor", ActorLostError,
-                      self.restarts)
 
     def close(self) -> None:
         _kill([self.actor])

@@ -167,9 +167,7 @@ class RayTrainerBase(OffSerialTrainer):
                        "when the run resumes")  # episode; a resume at this iteration evaluates it first
             return
         weights = self.ray.put(pack_state(self.networks))
-        # off the schedule (the run's last iteration): leave the evaluator's RNGs where a longer run continues
-        keep_rng = self.iteration % self.eval_interval != 0
-        self._pending_eval = {"job": self.remote_evaluator.submit(weights, self.iteration, keep_rng),
+        self._pending_eval = {"job": self.remote_evaluator.submit(weights, self.iteration),
                               "weights": weights,
                               "elapsed": self._elapsed(start), "samples": self.samplers.total_steps}
 
@@ -223,10 +221,9 @@ class RayTrainerBase(OffSerialTrainer):
         state["learners"] = self.learners.state_dict() if self.learners is not None else None
         state["batch_count"] = self._batch_count
         state["sampler_weights"] = None if self._sampler_weights is None else self.ray.get(self._sampler_weights[1])
-        state["evaluator"] = self.remote_evaluator.state_dict()  # its RNGs: a resumed run evaluates the same
-        cut = self._stopped_eval
+        cut = self._stopped_eval  # the evaluator keeps no state: each evaluation seeds its own RNG
         state["stopped_evaluation"] = None if cut is None else {
-            "iteration": cut["job"]["args"][1], "keep_rng": cut["job"]["args"][2], "weights": self.ray.get(
+            "iteration": cut["job"]["args"][1], "weights": self.ray.get(
                 cut["weights"]), "elapsed": cut["elapsed"], "samples": cut["samples"]}
         return state
 
@@ -246,12 +243,12 @@ class RayTrainerBase(OffSerialTrainer):
         self._resumed_sampler_weights = state.get("sampler_weights")
         if self.learners is not None and state.get("learners") is not None:
             self.learners.load_state_dict(state["learners"])
-        if state.get("evaluator") is not None:  # absent in checkpoints made before 2026-12-20
-            self.remote_evaluator.load_state_dict(state["evaluator"])
+        # state["evaluator"] (the evaluator actor's RNGs, 2026-12-20 to 12-24) is no longer read: each evaluation
+        # seeds its own RNG by (seed, iteration) now
         cut = state.get("stopped_evaluation")  # absent before 2026-12-23
-        if cut is not None:  # first, from the evaluator RNGs it started from: its row comes out as uninterrupted
+        if cut is not None:  # first: its row comes out as the uninterrupted run's
             weights = self.ray.put(cut["weights"])
-            self._pending_eval = {"job": self.remote_evaluator.submit(weights, cut["iteration"], cut["keep_rng"]),
+            self._pending_eval = {"job": self.remote_evaluator.submit(weights, cut["iteration"]),
                                   "weights": weights, "elapsed": cut["elapsed"], "samples": cut["samples"]}
 
     def _close_actors(self) -> None:

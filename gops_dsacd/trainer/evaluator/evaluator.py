@@ -64,6 +64,18 @@ def close_evaluator(evaluator: Any) -> None:
         close()
 
 
+def run_seeded_evaluation(evaluator: Any, networks: Any, iteration: int, seed: int,
+                          device: torch.device | str = "cpu", **extra: Any) -> dict[str, float]:
+    """evaluator.run_evaluation on a forked torch RNG seeded by (seed, iteration). A diffusion policy's chain draws
+    noise even when it acts deterministically: so evaluation settings (episodes, interval, value bias) never change
+    the training run, a resumed run evaluates as an uninterrupted one, and the Ray trainers' evaluator actor as the
+    serial trainer (the same networks, the same returns)."""
+    device = torch.device(device)
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(seed * 2 ** 32 + iteration)  # seed < 2^32: no two (seed, iteration) alike
+        return evaluator.run_evaluation(networks, iteration, device, **extra)
+
+
 def policy_action(networks: Any, obs: np.ndarray, deterministic: bool, device: torch.device | str) -> np.ndarray:
     """The networks' action at one observation, as the env takes it."""
     with torch.no_grad():
