@@ -1035,6 +1035,28 @@ def test_a_key_that_a_plugin_registers_can_be_set_on_the_command_line(tmp_path, 
         assert args["plugins"][0] == "test_plugin_keys_qrs" and args["test_plugin_scale_qrs"] == 4.0
 
 
+def test_every_plugin_module_imported_is_recorded_so_the_run_rebuilds(tmp_path, monkeypatch, small_kwargs):
+    """--plugins (or a --config file's plugins) replaced the script's or the resumed run's list: the run trained,
+    since the dropped module was imported already, but config.json no longer named the module that registers its
+    env or algorithm, and run_policy and the next --resume failed with 'unknown alg'."""
+    (tmp_path / "test_plugin_first_uvw.py").write_text("")
+    (tmp_path / "test_plugin_second_uvw.py").write_text("")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    script = {"algorithm": "SAC", "env_id": "gym_pendulum", "plugins": ["test_plugin_first_uvw"]}
+    args = parse_args(script, ["--plugins", "test_plugin_second_uvw"])
+    assert args["plugins"] == ["test_plugin_second_uvw", "test_plugin_first_uvw"]
+    (tmp_path / "over.yaml").write_text("plugins: [test_plugin_second_uvw]\n")
+    assert parse_args(script, ["--config", str(tmp_path / "over.yaml")])["plugins"] == [
+        "test_plugin_second_uvw", "test_plugin_first_uvw"]
+    assert parse_args(script, [])["plugins"] == ["test_plugin_first_uvw"]  # nothing added where nothing else named
+    assert "plugins" not in parse_args({"algorithm": "SAC", "env_id": "gym_pendulum"}, [])
+    from gops_dsacd.train import train  # a resume with --plugins keeps the run's own module in config.json
+    folder = train(small_kwargs("SAC", max_iteration=2, plugins=["test_plugin_first_uvw"]))["save_folder"]
+    train(parse_args({}, ["--resume", folder, "--plugins", "test_plugin_second_uvw", "--max_iteration", "3"]))
+    with open(os.path.join(folder, "config.json")) as f:
+        assert json.load(f)["plugins"] == ["test_plugin_second_uvw", "test_plugin_first_uvw"]
+
+
 def test_help_and_list_keys_say_what_each_key_means_and_what_the_script_sets(capsys):
     """--help listed 279 lines of bare `--key TYPE`; --list_keys ran the allowed values into the meaning and did not
     show the script's value."""
@@ -1094,3 +1116,14 @@ def test_refusals_offer_alternatives_that_take_the_run_s_networks(small_kwargs):
         train(small_kwargs("DSACD"))  # the DSAC-T networks: Gaussian critic and policy
     with pytest.raises(ValueError, match=r"for a Gaussian critic use DACER$"):
         train(small_kwargs("DSACD", policy_func_type="DIFFUSION", policy_func_name="DiffusionNet"))
+
+
+def test_an_unknown_network_of_a_run_is_named_by_its_keys_and_the_plugins_hint():
+    """Rebuilding a run whose network a missing plugin registered said 'unknown apprfunc func_type/func_name=...',
+    with no word of the run's keys or of `plugins`."""
+    from gops_dsacd.create_pkg.create_apprfunc import network_config_keys
+    from gops_dsacd.create_pkg.registry import UnknownNameError
+
+    with pytest.raises(UnknownNameError, match=r"unknown apprfunc value_func_type/value_func_name='MLP/MyQ'; known: "
+                                               r".*names the module that registers them in its `plugins` key"):
+        network_config_keys({"value_func_type": "MLP", "value_func_name": "MyQ", "obsv_dim": 3, "action_dim": 1})

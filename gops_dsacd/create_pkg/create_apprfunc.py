@@ -67,6 +67,8 @@ def network_config_keys(kwargs: dict[str, Any]) -> dict[str, Any]:
     for key in ("value", "policy"):
         if f"{key}_func_type" not in kwargs or f"{key}_func_name" not in kwargs:
             continue
+        APPRFUNC_REGISTRY.check(f"{kwargs[f'{key}_func_type']}/{kwargs[f'{key}_func_name']}",
+                                key_name=f"{key}_func_type/{key}_func_name")  # the run's keys in the message
         args = apprfunc_call_args(**get_apprfunc_dict(key, **kwargs))
         entries = {"func_type": kwargs[f"{key}_func_type"], "func_name": kwargs[f"{key}_func_name"], **args}
         for name, value in entries.items():

@@ -63,7 +63,8 @@ class Registry:
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise UnknownNameError(
                 f"unknown {self.kind} {key_name or self.key_name}={name!r}{hint}; known: {', '.join(self.names())}. "
-                f"Other packages add entries with {self.kind_module()}.register(...)"
+                f"Other packages add entries with {self.kind_module()}.register(...); a run names the module that "
+                "registers them in its `plugins` key, so that config.json, --resume and example_run import it"
             )
 
     def kind_module(self) -> str:

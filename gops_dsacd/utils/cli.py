@@ -134,9 +134,11 @@ def _key_help(key: str, defaults: dict[str, Any]) -> str:
     return "; ".join(parts)
 
 
-def _import_named_plugins(defaults: dict[str, Any], argv: list[str]) -> None:
+def _import_named_plugins(defaults: dict[str, Any], argv: list[str]) -> list[str]:
     """Import the `plugins` that the script, --plugins, the --config file or the --resume run name, before the
-    parser is built from KEYS: their register_keys() calls add command-line flags."""
+    parser is built from KEYS: their register_keys() calls add command-line flags. Returns them all, in order,
+    once each: the run records every one (a --plugins that replaced the resumed run's list left a config.json that
+    no longer rebuilt the run, whose names the dropped module registers)."""
     pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     for flag in ("--config", "--resume", "--plugins"):
         pre.add_argument(flag)
@@ -152,8 +154,11 @@ def _import_named_plugins(defaults: dict[str, Any], argv: list[str]) -> None:
             named.append(load_config(ns.resume).get("plugins"))
     except ConfigError:  # an unreadable file is reported by the parse proper, after --help has had its say
         pass
+    imported: list[str] = []
     for modules in named:
         import_plugins(modules)
+        imported += [m for m in modules or () if m not in imported]
+    return imported
 
 
 def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -162,7 +167,7 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
         rest = argv[argv.index("--") + 1:]
         raise ConfigError(f"'--' ends the options, and this script takes no other arguments: put "
                           f"{' '.join(rest) or 'the keys'} before it (or drop the '--')")
-    _import_named_plugins(defaults, argv)
+    plugins = _import_named_plugins(defaults, argv)
     parser = argparse.ArgumentParser(description="Train with the kwargs of this script; any key can be overridden.",
                                      epilog="Example: --max_iteration 2000 --seed 3 --policy_hidden_sizes 64,64",
                                      allow_abbrev=False)  # --max_iter must not silently mean --max_iteration
@@ -183,7 +188,10 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
             args, error = dict(defaults), str(exc)
         _list_keys(args, user_keys, error)
         raise SystemExit(0)
-    return _command_args(ns, unknown, defaults, user_keys)
+    args = _command_args(ns, unknown, defaults, user_keys)
+    if plugins:  # the command's own list first, then any other module imported above
+        args["plugins"] = [*(args.get("plugins") or ()), *(m for m in plugins if m not in (args.get("plugins") or ()))]
+    return args
 
 
 def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str, Any],
