@@ -73,6 +73,22 @@ def test_duplicate_registration_refused():
         reg.register("a", print)
 
 
+def test_registered_defaults_of_config_keys_are_refused_where_the_run_s_kwargs_win():
+    """create_buffer.register("small", ReplayBuffer, buffer_max_size=500) built a buffer of 1 000 000 (the run's
+    training default won); an algorithm's registered tau applied, unrecorded in config.json."""
+    from gops_dsacd.create_pkg import create_alg, create_buffer
+    from gops_dsacd.trainer.buffer.replay_buffer import ReplayBuffer
+
+    with pytest.raises(ValueError, match=r"buffer 'test_small_buffer': default kwargs \['buffer_max_size'\] are config "
+                                         r"keys.*allowed: set them in the run's kwargs"):
+        create_buffer.register("test_small_buffer", ReplayBuffer, buffer_max_size=500)
+    with pytest.raises(ValueError, match=r"alg 'TEST_SAC_TAU': default kwargs \['tau'\]"):
+        create_alg.register("TEST_SAC_TAU", "gops_dsacd.algorithm.sac:SAC", tau=0.05)
+    assert "test_small_buffer" not in create_buffer.BUFFER_REGISTRY
+    create_buffer.register("test_buffer_extra", ReplayBuffer, overwrite=True, not_a_config_key=1)  # others stay
+    create_buffer.BUFFER_REGISTRY._entries.pop("test_buffer_extra")
+
+
 @pytest.mark.parametrize("key,value,needle", [
     ("value_learning_rate", -1e-3, "a number > 0"),
     ("gamma", 1.5, "(0, 1]"),

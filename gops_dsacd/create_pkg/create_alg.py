@@ -5,7 +5,7 @@ from typing import Any
 
 from gops_dsacd.create_pkg.registry import Registry
 
-ALG_REGISTRY = Registry("alg", "algorithm")
+ALG_REGISTRY = Registry("alg", "algorithm", takes_run_kwargs=True)
 register = ALG_REGISTRY.register
 
 register("SAC", "gops_dsacd.algorithm.sac:SAC")

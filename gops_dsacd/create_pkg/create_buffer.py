@@ -5,7 +5,7 @@ from typing import Any
 
 from gops_dsacd.create_pkg.registry import Registry
 
-BUFFER_REGISTRY = Registry("buffer", "buffer_name")
+BUFFER_REGISTRY = Registry("buffer", "buffer_name", takes_run_kwargs=True)
 register = BUFFER_REGISTRY.register
 register("replay_buffer", "gops_dsacd.trainer.buffer.replay_buffer:ReplayBuffer")
 

@@ -5,7 +5,7 @@ from typing import Any
 
 from gops_dsacd.create_pkg.registry import Registry
 
-EVALUATOR_REGISTRY = Registry("evaluator", "evaluator_name")
+EVALUATOR_REGISTRY = Registry("evaluator", "evaluator_name", takes_run_kwargs=True)
 register = EVALUATOR_REGISTRY.register
 register("evaluator", "gops_dsacd.trainer.evaluator.evaluator:Evaluator")
 

@@ -5,7 +5,7 @@ from typing import Any
 
 from gops_dsacd.create_pkg.registry import Registry
 
-SAMPLER_REGISTRY = Registry("sampler", "sampler_name")
+SAMPLER_REGISTRY = Registry("sampler", "sampler_name", takes_run_kwargs=True)
 register = SAMPLER_REGISTRY.register
 register("off_sampler", "gops_dsacd.trainer.sampler.off_sampler:OffSampler")
 

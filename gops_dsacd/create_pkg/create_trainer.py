@@ -7,7 +7,7 @@ from typing import Any
 from gops_dsacd.create_pkg.registry import Registry
 from gops_dsacd.utils.init_args import save_config
 
-TRAINER_REGISTRY = Registry("trainer", "trainer")
+TRAINER_REGISTRY = Registry("trainer", "trainer", takes_run_kwargs=True)
 register = TRAINER_REGISTRY.register
 register("off_serial_trainer", "gops_dsacd.trainer.off_serial_trainer:OffSerialTrainer")
 # Ray trainers: their modules import without Ray; building one without it stops with the install command

@@ -25,9 +25,13 @@ class ModuleImportError(ImportError):
 
 
 class Registry:
-    def __init__(self, kind: str, key_name: str) -> None:
+    def __init__(self, kind: str, key_name: str, takes_run_kwargs: bool = False) -> None:
         self.kind = kind  # "algorithm", "env", ... used in messages
         self.key_name = key_name  # the kwargs key that selects an entry, for messages
+        # entries called with the run's whole kwargs (algorithms, buffers, samplers, evaluators, trainers): a
+        # registered default of a config key is refused, since the run's value (or its training default, which
+        # init_args fills in) always wins, or it would apply unrecorded in config.json
+        self.takes_run_kwargs = takes_run_kwargs
         self._entries: dict[str, tuple[Callable | str, dict[str, Any]]] = {}
 
     def register(self, name: str, entry: Callable | str, overwrite: bool = False, **default_kwargs: Any) -> None:
@@ -39,6 +43,14 @@ class Registry:
             raise TypeError(f"{self.kind} entry for {name!r} must be callable or 'module:attribute', got {entry!r}")
         if name in self._entries and not overwrite:
             raise ValueError(f"{self.kind} {name!r} is already registered; pass overwrite=True to replace it")
+        if self.takes_run_kwargs:
+            from gops_dsacd.utils.config import KEYS
+
+            taken = sorted(k for k in default_kwargs if k in KEYS)
+            if taken:
+                raise ValueError(f"{self.kind} {name!r}: default kwargs {taken} are config keys, which the run's "
+                                 "kwargs (or their training defaults) set, unseen by config.json otherwise; allowed: "
+                                 "set them in the run's kwargs (the example script's dict) instead")
         self._entries[name] = (entry, dict(default_kwargs))
 
     def snapshot(self) -> dict[str, tuple[Callable | str, dict[str, Any]]]:
