@@ -51,10 +51,12 @@ def check_initial_networks(alg: Any, path: str | None) -> None:
                               "networks' outputs are in that scale)")
 
 
-def try_first_step(env: Any, seed: int) -> None:
+def try_first_step(env: Any, seed: int, env_id: str | None = None, env_kwargs: dict[str, Any] | None = None) -> None:
     """One reset and one step with the middle action, on the throwaway env of the checks: an env that fails there
     (a bad env_kwargs value that only its step reads, a bug) fails before the results folder exists, so it does
-    not block a rerun. Its own error surfaces unchanged. The global RNGs are put back (init_args seeded them)."""
+    not block a rerun. Its own error surfaces with its traceback, and with a note naming the env_kwargs where
+    there are any (a Gymnasium env's `{g: abc}` said only "unsupported operand type(s) for /: 'str' and 'float'").
+    The global RNGs are put back (init_args seeded them)."""
     from gops_dsacd.trainer.checkpoint import rng_states, set_rng_states
 
     states = rng_states()
@@ -62,6 +64,11 @@ def try_first_step(env: Any, seed: int) -> None:
         env.reset(seed=seed)
         space = env.action_space  # a bounded 1-D Box: the action wrapper refused anything else
         env.step(((space.low.astype(np.float64) + space.high) / 2).astype(space.dtype))
+    except (TypeError, ValueError) as exc:
+        if env_kwargs and hasattr(exc, "add_note"):  # Python 3.11 on
+            exc.add_note(f"(raised by the first reset and step of env_id={env_id!r} with env_kwargs={env_kwargs!r}: "
+                         "check those values)")
+        raise
     finally:
         set_rng_states(states)
 
@@ -122,7 +129,7 @@ def build(args: dict[str, Any]) -> Any:
     check_training_args(args)  # every key, relation and value before the env is built
     env = create_env(**args)
     args = init_args(env, make_folder=False, **args)
-    try_first_step(env, args["seed"])
+    try_first_step(env, args["seed"], args["env_id"], args.get("env_kwargs"))
     env.close()
     alg = create_alg(**args)
     # config.json also records the keys the algorithm and its networks left to defaults, so the run rebuilds (and

@@ -1,5 +1,6 @@
 import json
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ from gops_dsacd.create_pkg import create_alg, create_env
 from gops_dsacd.create_pkg.registry import Registry, UnknownNameError
 from gops_dsacd.train import check_names, train
 from gops_dsacd.utils.cli import parse_args
-from gops_dsacd.utils.config import ConfigError, KeySpec, register_keys, validate_config
+from gops_dsacd.utils.config import KEYS, ConfigError, KeySpec, register_keys, validate_config
 
 
 def test_unknown_algorithm_lists_known_names():
@@ -263,6 +264,11 @@ def test_register_keys_for_plugins():
     assert validate_config({"my_plugin_rate": 2})["my_plugin_rate"] == 2.0
     with pytest.raises(ConfigError, match="my_plugin_rate"):
         validate_config({"my_plugin_rate": -2})
+    # a spec of no known type: AssertionError('unknown spec type number') at the first run that set the key
+    with pytest.raises(ValueError, match=r"config key 'my_plugin_count': spec type 'number'; allowed: a KeySpec of "
+                                         r"type int, float"):
+        register_keys({"my_plugin_count": KeySpec("number")})
+    assert "my_plugin_count" not in KEYS
 
 
 def test_config_json_records_network_defaults_so_a_changed_default_still_rebuilds_the_run(tmp_path, small_kwargs):
@@ -742,6 +748,20 @@ def test_misspelt_env_kwargs_name_the_key():
     with pytest.raises(ValueError, match=r"env_kwargs=\{'horizn': 3\} do not fit env_id='toy_mixture_return'"):
         create_env(env_id="toy_mixture_return", env_kwargs={"horizn": 3})
 
+
+
+def test_a_bad_env_kwargs_value_that_fails_the_first_step_is_noted_before_the_folder(small_kwargs):
+    """A Gymnasium env's `--env_kwargs '{g: abc}'` ended in pendulum.py's "unsupported operand type(s) for /: 'str'
+    and 'float'", with no word of env_kwargs; the env's own error (and traceback) stays, with a note."""
+    from gops_dsacd.train import train
+
+    kw = small_kwargs("SAC", env_kwargs={"g": "abc"})
+    with pytest.raises(TypeError) as failed:
+        train(kw)
+    notes = getattr(failed.value, "__notes__", [])
+    assert notes == ["(raised by the first reset and step of env_id='gym_pendulum' with env_kwargs={'g': 'abc'}: "
+                     "check those values)"] or sys.version_info < (3, 11)
+    assert not os.path.exists(kw["save_folder"])
 
 
 def test_env_kwargs_cannot_swap_a_gym_task_and_an_envs_own_type_error_is_not_blamed_on_them():

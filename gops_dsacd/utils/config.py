@@ -67,9 +67,12 @@ def _same_default(a: Any, b: Any) -> bool:
 ACTIVATIONS = ("relu", "gelu", "mish", "tanh", "elu", "linear", "sigmoid", "softplus")
 
 
+SPEC_TYPES = ("int", "float", "bool", "str", "int_list", "dict", "any")
+
+
 @dataclass(frozen=True)
 class KeySpec:
-    type: str  # "int", "float", "bool", "str", "int_list", "dict", "any"
+    type: str  # one of SPEC_TYPES
     allowed: str = ""  # human text for the error message; empty means any value of the type
     check: Callable[[Any], bool] | None = None
     optional: bool = False  # None is allowed
@@ -86,6 +89,10 @@ def register_keys(specs: dict[str, KeySpec], overwrite: bool = False, algorithm_
     trainer and its parts): a run names those of them that its algorithm and networks do not read
     (`unread_algorithm_keys`)."""
     for name, spec in specs.items():
+        if not isinstance(spec, KeySpec) or spec.type not in SPEC_TYPES:  # it failed at the first run setting it
+            got = spec.type if isinstance(spec, KeySpec) else type(spec).__name__
+            raise ValueError(f"config key {name!r}: spec type {got!r}; allowed: a KeySpec of type "
+                             f"{', '.join(SPEC_TYPES)}")
         if algorithm_keys:
             spec = replace(spec, algorithm_key=True)
         if name in KEYS and not overwrite and KEYS[name] != spec:
