@@ -398,11 +398,14 @@ def test_sync_trainer_runs_dsacd_with_two_learners(cluster, tmp_path):  # 15 s h
 
 @pytest.mark.slow
 def test_sync_trainer_resume_gives_the_same_losses(cluster, tmp_path):
-    common = dict(log_save_interval=1, checkpoint_interval=15, eval_interval=10, num_samplers=2, num_algs=2)
+    # sample_interval 2 and a resume at an odd iteration: batches_per_iteration was a mean since the warm-up, which
+    # the resume restarted (now one per log window, as the uninterrupted run's)
+    common = dict(log_save_interval=1, checkpoint_interval=15, eval_interval=10, num_samplers=2, num_algs=2,
+                  sample_interval=2)
     full = train(ray_kwargs("SAC", str(tmp_path / "full"), "off_sync_trainer", max_iteration=30, **common))
     half = train(ray_kwargs("SAC", str(tmp_path / "half"), "off_sync_trainer", max_iteration=15, **common))
     train(parse_args({}, ["--resume", half["save_folder"], "--max_iteration", "30"]))
-    keys = ("loss_critic", "q_mean", "alpha")
+    keys = ("loss_critic", "q_mean", "alpha", "batches_per_iteration")
     want = [[r.get(k) for k in keys] for r in rows(full["save_folder"])]
     got = [[r.get(k) for k in keys] for r in rows(half["save_folder"])]
     assert len(got) == 30 and got == want

@@ -50,7 +50,7 @@ class RayTrainerBase(OffSerialTrainer):
         self._batches = 0  # batches delivered to the buffers since the warm-up
         self._it0 = 0  # iteration at the end of the warm-up
         self._batch_count = 0  # replay batches drawn: picks the buffer round-robin
-        self._last_log = (0, time.perf_counter())
+        self._last_log = (0, time.perf_counter(), 0)  # iteration, time and batches at the last log row
         sampler.close()  # the driver's own envs are not used: every sampler actor has its own
         close_evaluator(evaluator)  # nor its evaluator's: the evaluator actor has its own
         self._started_ray = rs.init_ray(self.cfg)
@@ -125,7 +125,7 @@ class RayTrainerBase(OffSerialTrainer):
         # a resumed run acts with the policy copy its samplers had, not with the newer networks
         self._publish_sampler_weights(self._resumed_sampler_weights)
         self._resumed_sampler_weights = None
-        self._last_log = (self.iteration, time.perf_counter())
+        self._last_log = (self.iteration, time.perf_counter(), self._batches)
 
     def _sample_round(self, weights: tuple[int, Any] | None, random_action: bool = False,
                       launched: bool = False) -> None:
@@ -197,15 +197,16 @@ class RayTrainerBase(OffSerialTrainer):
 
     # ---------------------------------------------------------------- logs, checkpoints, shutdown
     def _speed_values(self, values: dict[str, float]) -> dict[str, float]:
-        """Wall-clock iterations per second (sampling and learning overlap, so their times do not add up)."""
-        it0, t0 = self._last_log
+        """Wall-clock iterations per second (sampling and learning overlap, so their times do not add up) and the
+        sampler batches stored per iteration, both over the log window (the batches were a mean since the warm-up,
+        which a resume restarted)."""
+        it0, t0, b0 = self._last_log
         now = time.perf_counter()
-        self._last_log = (self.iteration, now)
+        self._last_log = (self.iteration, now, self._batches)
         out = {"sampler_restarts": float(self.samplers.restarts)}
         if now > t0 and self.iteration > it0:
             out["iterations_per_s"] = (self.iteration - it0) / (now - t0)
-        if self.iteration > self._it0:
-            out["batches_per_iteration"] = self._batches / (self.iteration - self._it0)
+            out["batches_per_iteration"] = (self._batches - b0) / (self.iteration - it0)
         return out
 
     def _quiesce(self) -> None:
