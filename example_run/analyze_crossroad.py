@@ -38,7 +38,9 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--iteration", default="best",
                    help='saved networks: "best" (default), "last" or an iteration number (apprfunc/apprfunc_<it>.pkl)')
     p.add_argument("--runs", type=int, default=20, help="rollouts per style")
-    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the policy's mode")
+    p.add_argument("--stochastic", action="store_true",
+                   help="act(deterministic=False): a Gaussian policy samples; a diffusion policy adds the "
+                        "training-time exploration noise to its chain (which samples in either mode)")
     p.add_argument("--transient", type=float, default=3.0, help="seconds left out of the steady-state error")
     p.add_argument("--seed", type=env_seed, default=0,
                    help="run k of style j (in the order aggressive, normal, conservative) resets with seed + 1 + "

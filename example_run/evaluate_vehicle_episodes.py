@@ -41,7 +41,9 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--iteration", default="best",
                    help='saved networks: "best" (default), "last" or an iteration number (apprfunc/apprfunc_<it>.pkl)')
     p.add_argument("--episodes", type=int, default=100, help="episodes from the env's random starts")
-    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic mode")
+    p.add_argument("--stochastic", action="store_true",
+                   help="act(deterministic=False): a Gaussian policy samples; a diffusion policy adds the "
+                        "training-time exploration noise to its chain (which samples in either mode)")
     p.add_argument("--seed", type=env_seed, default=analysis.FRESH_SEED, help="first episode seed")
     p.add_argument("--transient", type=float, default=3.0, help="seconds left out of the steady-state error")
     p.add_argument("--out", default=None, help="CSV path")

@@ -89,6 +89,23 @@ def test_policy_runner_writes_plots_and_csv(tmp_path, small_kwargs):
     run["main"]([folder, "--episodes", "1", "--iteration", "last", "--out", str(tmp_path / "out")])
     assert not (tmp_path / "out" / "episode_1_states.csv").exists()
     assert (tmp_path / "out" / "episode_0_states.csv").exists()
+    # a rerun that fails after its first episode left the earlier run's returns.csv beside its own episode 0
+    from gops_dsacd.utils import policy_runner
+    real, calls = policy_runner.run_episode, []
+
+    def fails_second(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("a renderer that dies")
+        return real(*a, **k)
+
+    policy_runner.run_episode = fails_second
+    try:
+        with pytest.raises(RuntimeError, match="a renderer that dies"):
+            run["main"]([folder, "--episodes", "2", "--iteration", "last", "--out", str(tmp_path / "out")])
+    finally:
+        policy_runner.run_episode = real
+    assert not (tmp_path / "out" / "returns.csv").exists() and (tmp_path / "out" / "episode_0_states.csv").exists()
     assert run["main"]([folder, "--episodes", "1", "--seed", "4"])["out_dir"] == det["out_dir"] + "_seed4"
     # the run's own evaluation mode is the default (run_policy always ran the deterministic one)
     with open(os.path.join(folder, "config.json")) as f:

@@ -140,9 +140,10 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
                                       + ("" if deterministic else "_stochastic")
                                       + ("" if seed is None else f"_seed{seed}"))
     os.makedirs(out_dir, exist_ok=True)
-    # a rerun with fewer episodes or without --video must not leave the earlier run's files beside its returns
-    for stale in glob.glob(os.path.join(out_dir, "episode_*")):
-        if re.fullmatch(r"episode_\d+(_states\.csv|_actions\.csv|\.gif)", os.path.basename(stale)):
+    # a rerun with fewer episodes or without --video must not leave the earlier run's files beside its returns,
+    # nor a rerun that fails part way the earlier returns beside its own first episodes
+    for stale in glob.glob(os.path.join(out_dir, "*")):
+        if re.fullmatch(r"episode_\d+(_states\.csv|_actions\.csv|\.gif)|returns\.(csv|png)", os.path.basename(stale)):
             os.remove(stale)
     returns, notes = [], network_notes(folder, iteration, path)
     env_args = {**args, "reward_scale": 1.0}
