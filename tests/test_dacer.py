@@ -321,3 +321,26 @@ def test_the_regulator_refuses_fewer_than_two_samples_per_mixture_component(samp
         make_dacer(entropy_num_samples=samples, entropy_num_components=components)
     make_dacer(entropy_num_samples=2 * components, entropy_num_components=components)
     make_dacer(entropy_num_samples=samples, entropy_num_components=components, auto_alpha=False)  # no estimate
+
+
+def test_entropy_estimate_is_that_of_the_exploration_noise_around_the_chain_s_actions():
+    """The estimate's value had no test (only -5 < H < 5): an estimate of the chain's actions without the added
+    noise passed. A constant chain plus lambda alpha N(0, I): the noise's Gaussian entropy, d/2 log(2 pi e (lambda
+    alpha)^2), and d log 2 more when alpha doubles."""
+    import math
+
+    from gops_dsacd.algorithm.entropy_regulator import EntropyRegulator
+
+    class _ConstantChain(torch.nn.Module):
+        def sample(self, obs: torch.Tensor, n: int = 1) -> torch.Tensor:
+            return torch.full((obs.shape[0], n, 6), 0.2)
+
+    regulator = EntropyRegulator({"action_dim": 6})  # lambda 0.1, 200 samples, 3 components
+    obs = torch.zeros(32, 3)
+    estimates = {}
+    for alpha in (1.0, 2.0):  # noise std 0.1 and 0.2: the clip at +-1 is 8 and 4 stds away
+        torch.manual_seed(0)
+        estimates[alpha] = regulator.estimate_entropy(_ConstantChain(), obs, torch.tensor(alpha)).item()
+    true = 0.5 * 6 * math.log(2 * math.pi * math.e * 0.1 ** 2)  # -5.30
+    assert estimates[1.0] == pytest.approx(true, abs=0.2)  # -5.25 measured
+    assert estimates[2.0] - estimates[1.0] == pytest.approx(6 * math.log(2.0), abs=0.05)  # 4.159 measured

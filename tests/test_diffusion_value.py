@@ -58,13 +58,14 @@ def test_shapes_and_api() -> None:
     assert net.loss(obs, act, torch.full((4, 1), 1000.0)).dim() == 0
     with pytest.raises(ValueError, match="mean_head"):
         net.mean_q(obs, act, "mean_head")
-    with pytest.raises(ValueError, match="allowed"):
+    with pytest.raises(ValueError, match="estimator='median'; allowed: 'sample_mean'"):
         net.mean_q(obs, act, "median")
     with pytest.raises(ValueError, match="expected"):
         net.loss(obs, act, torch.zeros(5))
     for bad in (dict(norm_mode="popart"), dict(norm_rate=0.0), dict(norm_scale=0.0), dict(mean_estimator="max"),
                 dict(ddim_steps=6), dict(mean_samples=0), dict(norm_min_std=0.0)):
-        with pytest.raises(ValueError, match="allowed"):
+        key, value = next(iter(bad.items()))  # the message names the argument and its value, then what is allowed
+        with pytest.raises(ValueError, match=rf"{key}={value!r}.*; allowed: "):
             DiffusionValueNet(**SMALL, **bad)
 
 

@@ -46,9 +46,14 @@ def test_takes_a_registered_subclass_of_the_diffusion_value_network():
     class PluginDVN(DiffusionValueNet):
         pass
 
+    from gops_dsacd.create_pkg.create_apprfunc import APPRFUNC_REGISTRY
+
     register("DIFFUSION", "TestPluginDVN", PluginDVN, overwrite=True)
-    alg = make_dsacd(value_func_name="TestPluginDVN")
-    assert isinstance(alg.networks.q1, PluginDVN)
+    try:
+        alg = make_dsacd(value_func_name="TestPluginDVN")
+        assert isinstance(alg.networks.q1, PluginDVN)
+    finally:  # a local class no other process can import: it must not stay in the registry for later tests
+        APPRFUNC_REGISTRY._entries.pop("DIFFUSION/TestPluginDVN", None)
 
 
 @pytest.mark.parametrize("option", [{}, {"target_selection": "min_shared_noise"}, {"bounded_target": True},
@@ -341,6 +346,12 @@ def test_weighted_denoising_actor_steps_the_policy_and_leaves_the_dvns_alone(own
             assert g is not None and torch.allclose(g, critic_only[q][k], rtol=1e-3, atol=1e-6), (q, k)
     assert all(g is not None and g.abs().sum() > 0 for g in _grads(n.policy).values())
     assert 1.0 <= info["actor_weight_ess"] <= own + 6 and "loss_actor" in info
+    # the weights follow DSAC-D's own Q estimate (a constant one, uniform weights, passed the lines above): with an
+    # estimate peaked at one action, a few candidates carry the weight
+    n.estimate_q = lambda o, a: -(a - 0.5).square().sum(-1)
+    torch.manual_seed(5)
+    peaked, _ = alg.compute_gradients(batch, 2)
+    assert peaked["actor_weight_ess"] < 0.6 * (own + 6), peaked["actor_weight_ess"]
     with pytest.raises(ValueError, match="a Gaussian policy has its own actor loss"):
         create_alg(**make_kwargs("DSACT", actor_loss="weighted_denoising"))
 
@@ -367,7 +378,11 @@ def test_resume_gives_the_same_losses(tmp_path):
 def test_dsacd_learns_pendulum(tmp_path):
     """The settings of example_train/dsac_d/dsac_d_diffusion_pendulum_offserial.py. Measured (seed 0): 2026-12-12,
     -1163 at 0, -404 at 5 000, -98 at 8 000 iterations; 2026-12-20 (evaluations on their own RNG since), -1205 at
-    0, -216 at 5 000, -102 at 6 500, -737 and -662 at 7 500 and 8 000; 2 min here."""
+    0, -216 at 5 000, -102 at 6 500, -737 and -662 at 7 500 and 8 000; 2026-12-23, 1 thread: -219 at 5 000, -101
+    at 7 500 and 8 000; 2 threads: -107 at 6 500, -827 at 7 500, -102 at 8 000; 2 min here. The policy can fall
+    back for an evaluation or two late in the run (one seed; docs/results.md), so the check is the best evaluation
+    from 5 000 on (-101 to -107 in these runs; a random policy about -1200): it asserted the best of the last three,
+    which the 2026-12-20 run passed on its 7 000 evaluation alone."""
     from gops_dsacd.train import train
     from tests.conftest import pendulum_kwargs
     from tests.test_dacer import PENDULUM, _evals
@@ -376,8 +391,8 @@ def test_dsacd_learns_pendulum(tmp_path):
                          policy_func_type="DIFFUSION", policy_func_name="DiffusionNet", policy_num_steps=10,
                          policy_hidden_activation="mish", delay_alpha_update=500, value_func_type="DIFFUSION",
                          value_func_name="DiffusionValueNet", value_num_steps=10, value_hidden_activation="mish")
-    evals = _evals(train(kw)["save_folder"])
-    assert evals[0] < -900 and max(evals[-3:]) > -450, evals
+    evals = _evals(train(kw)["save_folder"])  # iterations 0, 500, ..., 8 000
+    assert len(evals) == 17 and evals[0] < -900 and max(evals[10:]) > -300, evals
 
 
 def test_the_target_dvns_clip_window_holds_the_online_one_after_a_target_step():
@@ -497,3 +512,60 @@ def test_a_fixed_normalisation_far_from_the_returns_is_named_once():
         for it in (0, 1000):
             near.local_update(batch, it)
             residual.local_update(batch, it)
+
+
+def _stub_target_dvns(alg, mean1, mean2, sample1: float, sample2: float) -> None:
+    """Target DVNs with given mean estimates per row and constant samples (which net was sampled reads off z')."""
+    n = alg.networks
+    n.q1_target.mean_q = lambda o, a: mean1[: o.shape[0]].clone()
+    n.q2_target.mean_q = lambda o, a: mean2[: o.shape[0]].clone()
+    n.q1_target.sample = lambda o, a, noise=None: torch.full((o.shape[0],), sample1)
+    n.q2_target.sample = lambda o, a, noise=None: torch.full((o.shape[0],), sample2)
+
+
+def test_target_takes_the_sample_of_the_lower_mean_net_and_done_stops_the_bootstrap():
+    """compute_target's values had no test: taking the higher mean's net, a discount that ignored done, or no clip
+    of the bounded target all passed the suite."""
+    from tests.test_algorithms import make_batch
+
+    alg = make_dsacd()
+    b = make_batch(0, n=16)
+    mean1 = torch.full((16,), 1.0)
+    mean2 = torch.where(torch.arange(16) % 2 == 0, torch.tensor(2.0), torch.tensor(0.5))  # net 1 lower on even rows
+    _stub_target_dvns(alg, mean1, mean2, 10.0, 20.0)
+    alpha = torch.tensor(0.3)
+    done = torch.zeros(16)
+    done[:4] = 1.0
+    z0, y_mean, _ = alg.compute_target(b["obs"], b["act"], b["rew"], b["obs2"], done, alpha)
+    even = torch.arange(16) % 2 == 0
+    z_next, m_next = torch.where(even, 10.0, 20.0), torch.where(even, 1.0, 0.5)
+    assert torch.allclose(z0, b["rew"] + 0.99 * (1 - done) * z_next)
+    assert torch.allclose(y_mean, b["rew"] + 0.99 * (1 - done) * m_next)
+    assert torch.equal(z0[:4], b["rew"][:4]) and torch.equal(y_mean[:4], b["rew"][:4])  # no bootstrap at a terminal
+    # the "constant" entropy term: alpha times the last estimate inside the discount
+    alg.target_entropy_term = "constant"
+    z0_h, y_h, _ = alg.compute_target(b["obs"], b["act"], b["rew"], b["obs2"], done, alpha, torch.tensor(-1.5))
+    assert torch.allclose(z0_h, z0 + 0.99 * (1 - done) * 0.3 * -1.5)
+    assert torch.allclose(y_h, y_mean + 0.99 * (1 - done) * 0.3 * -1.5)
+    # min_shared_noise: the element-wise min of both nets' samples and of their means
+    alg.target_entropy_term, alg.target_selection = "dropped", "min_shared_noise"
+    z0_m, y_m, _ = alg.compute_target(b["obs"], b["act"], b["rew"], b["obs2"], done, alpha)
+    assert torch.allclose(z0_m, b["rew"] + 0.99 * (1 - done) * 10.0)
+    assert torch.allclose(y_m, b["rew"] + 0.99 * (1 - done) * torch.minimum(mean1, mean2))
+
+
+def test_bounded_target_clips_to_three_spreads_around_the_online_estimate():
+    from tests.test_algorithms import make_batch
+
+    alg = make_dsacd(bounded_target=True, tau_b=0.01)
+    b = make_batch(1, n=16)
+    _stub_target_dvns(alg, torch.full((16,), 1.0), torch.full((16,), 2.0), 10.0, 20.0)  # |z' - mean'| = 9
+    alg.networks.estimate_q = lambda o, a: torch.zeros(o.shape[0])
+    alg.networks.spread_ema.fill_(0.1)
+    done = torch.zeros(16)
+    z0, _, spread = alg.compute_target(b["obs"], b["act"], b["rew"], b["obs2"], done, torch.tensor(0.2))
+    want_spread = 0.99 * 0.1 + 0.01 * 9.0 * math.sqrt(math.pi / 2)
+    assert spread.item() == pytest.approx(want_spread, rel=1e-5)
+    unclipped = b["rew"] + 0.99 * 10.0  # 8 to 12: far past 3 spreads (0.6) from the estimate 0
+    assert torch.allclose(z0, torch.clamp(unclipped, -3 * want_spread, 3 * want_spread))
+    assert (z0.abs() < unclipped.abs()).all()
