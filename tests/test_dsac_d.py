@@ -240,10 +240,17 @@ def test_resume_of_a_run_made_before_the_statistics_rule_keeps_the_copy_rule(tmp
 
 
 def test_schedule_policy_every_second_update_alpha_on_its_own():
-    alg = make_dsacd(delay_update=2)
-    seen = [set(alg.local_update(make_batch(it), it)) for it in range(4)]
+    alg = make_dsacd(delay_update=2)  # delay_alpha_update 3 (SMALL)
+    seen, alpha_moved = [], []
+    for it in range(4):
+        before = alg.networks.log_alpha.detach().clone()
+        seen.append(set(alg.local_update(make_batch(it), it)))
+        alpha_moved.append(not torch.equal(alg.networks.log_alpha.detach(), before))
     assert "loss_actor" in seen[0] and "loss_actor" not in seen[1] and "loss_actor" in seen[2]
+    assert "loss_actor" not in seen[3]
     assert "policy_entropy" in seen[0] and "policy_entropy" in seen[3] and "policy_entropy" not in seen[2]
+    assert "policy_entropy" not in seen[1]
+    assert alpha_moved == [True, False, False, True]  # alpha itself steps at 0 and 3 only (not only its log key)
 
 
 def test_mixture_return_env_has_the_stated_law():

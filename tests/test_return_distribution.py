@@ -59,8 +59,12 @@ class _ZeroPolicy:
 def test_monte_carlo_returns_take_gamma_one():
     env = create_env(env_id="toy_mixture_return", env_kwargs={"horizon": 2})
     env.reset(seed=0)
-    mc = monte_carlo_returns(env, get_env_state(env), _ZeroPolicy(), np.zeros(1), 20, 1.0, seed=0)
-    assert mc["returns"].shape == (20,) and mc["cut"] == 0  # the toy terminates: no horizon needed
+    mc = monte_carlo_returns(env, get_env_state(env), _ZeroPolicy(), np.zeros(1), 1000, 1.0, seed=0)
+    assert mc["returns"].shape == (1000,) and mc["cut"] == 0  # the toy terminates: no horizon needed
+    # the undiscounted law (the shape alone was checked): -1 w.p. 0.7, +2 w.p. 0.3, each of std 0.1
+    truth = env.unwrapped.sample_returns(20000, np.random.default_rng(1), 1.0)
+    assert wasserstein1(mc["returns"], truth) < 0.08
+    assert abs(np.mean(mc["returns"] < 0.5) - 0.7) < 0.05
 
 
 @pytest.mark.parametrize("horizon", [1, 3])

@@ -85,14 +85,17 @@ def fingerprint(name: str, **over: Any) -> list[torch.Tensor]:
 
 def fingerprints_with(name: str, key: str) -> list[list[torch.Tensor]]:
     """The fingerprint with each alternative value of `key` (a tuple in ALTERNATIVE lists several) that the
-    algorithm accepts; a value it refuses with an error is not ignored silently, so it counts for neither test."""
+    algorithm accepts; a value it refuses with an error is not ignored silently, so it counts for neither test.
+    The refusal must name the key (or its network argument): one for another reason would drop the key from both
+    tests unseen."""
     values = ALTERNATIVE[key] if isinstance(ALTERNATIVE[key], tuple) else (ALTERNATIVE[key],)
     out = []
     for value in values:
         try:
             out.append(fingerprint(name, **{key: value}, **NEEDS.get(key, {})))
-        except ValueError:
-            pass
+        except ValueError as exc:
+            bare = key.split("_", 1)[1] if key.startswith(("value_", "policy_")) else key
+            assert bare in str(exc), f"{name}: {key}={value!r} refused for another reason: {exc}"
     return out
 
 

@@ -289,11 +289,17 @@ TINY_DACER = dict(policy_num_steps=3, policy_hidden_sizes=[16, 16], value_hidden
                   policy_hidden_activation="mish", entropy_num_samples=20)
 
 
-@pytest.mark.parametrize("algorithm", ["SAC", "TD3", "DSACT", "DACER"])
+TINY_DSACD = dict(TINY_DACER, policy_func_type="DIFFUSION", policy_func_name="DiffusionNet",
+                  value_func_type="DIFFUSION", value_func_name="DiffusionValueNet", value_num_steps=3,
+                  value_hidden_activation="mish")
+
+
+@pytest.mark.parametrize("algorithm", ["SAC", "TD3", "DSACT", "DACER", "DSACD"])
 def test_every_algorithm_records_value_bias(small_kwargs, algorithm):
     """Pendulum's 200-step episodes are all truncated; with gamma 0.99 the automatic exclusion (459) would keep
-    nothing, so the run leaves out the last 150 steps and keeps 50 per episode."""
-    extra = TINY_DACER if algorithm == "DACER" else {}
+    nothing, so the run leaves out the last 150 steps and keeps 50 per episode. (DSAC-D was left out: its value
+    bias was never recorded in a run of the suite.)"""
+    extra = {"DACER": TINY_DACER, "DSACD": TINY_DSACD}.get(algorithm, {})
     out = train(small_kwargs(algorithm, max_iteration=20, bias_exclude_steps=150, reward_scale=0.5, **extra))
     rows = _eval_rows(out["save_folder"])
     assert [int(float(r["iteration"])) for r in rows] == [0, 20]
