@@ -9,9 +9,9 @@ seeds, each run taking the critic's start action as its first (the critic's law 
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time> --runs 20
     python example_run/analyze_crossroad.py <folder> --stochastic --transient 3.0 --seed 4
 
-Writes into <folder>/crossroad_<network>[_stochastic][_seed<N>, a --seed other than 0]/ (or --out): styles.csv, trajectories.png, speeds.png,
-return_distribution.png and start_returns.csv (every Monte-Carlo discounted start return, and the critic's samples
-and mean estimate, or Gaussian).
+Writes into <folder>/crossroad_<network>[_stochastic][_seed<N>, a --seed other than 0]/ (or --out): styles.csv,
+trajectories.png, speeds.png, return_distribution.png and start_returns.csv (every Monte-Carlo discounted start
+return, and the critic's samples and mean estimate, or Gaussian).
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.
 """
 from __future__ import annotations

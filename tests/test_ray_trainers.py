@@ -355,7 +355,7 @@ def test_ctrl_c_saves_and_the_run_resumes(cluster, tmp_path, monkeypatch, capsys
 
 
 def test_a_stop_during_the_final_evaluation_before_any_result_saves_a_checkpoint(cluster, tmp_path, monkeypatch,
-                                                                                capsys):
+                                                                                 capsys):
     """A stop landing in the final (off-schedule) evaluation while the evaluator actor still ran iteration 0's
     raised TypeError on the missing return (the progress bar's TAR) before the checkpoint: the run was lost."""
     from gops_dsacd.trainer.ray_trainer_base import RayTrainerBase
