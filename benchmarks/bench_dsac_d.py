@@ -28,8 +28,10 @@ import argparse
 import datetime
 import os
 import platform
+import signal
 import statistics
 import sys
+import threading
 import time
 from typing import Any, Callable, Sequence
 
@@ -209,7 +211,7 @@ def table(header: Sequence[str], rows: list[Sequence[Any]]) -> list[str]:
             *["| " + " | ".join(str(c) for c in r) + " |" for r in rows]]
 
 
-QUICK = dict(obs=5, act=2, batch=16, hidden="16,16", steps=4, iterations=1, repeats=1, peak_size=256)
+QUICK = dict(obs=5, act=2, batch=16, hidden="16,16", steps=4, iterations=2, repeats=1, peak_size=256)
 FULL = dict(obs=17, act=6, batch=256, hidden="256,256,256", steps=20, iterations=20, repeats=3, peak_size=2048)
 
 
@@ -246,6 +248,9 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         hidden = []
     if not hidden or min(hidden) < 1:
         p.error(f"--hidden {a.hidden!r}: allowed: comma-separated layer widths of at least 1, e.g. 256,256,256")
+    if a.iterations % 2:  # each timed window starts one past an untimed update: an odd count starts every window on
+        # an odd iteration and times fewer policy steps (every 2nd update) than the FLOPs, half of each, assume
+        p.error(f"--iterations {a.iterations}: allowed: an even number (policy steps come every 2nd update)")
     last_timed = a.repeats * (a.iterations + 1) + 1  # whole_update runs iterations 1 .. this one
     if a.alpha_interval <= max(last_timed, 3):
         p.error(f"--alpha-interval {a.alpha_interval}: allowed: more than {max(last_timed, 3)}, the last update "
@@ -269,6 +274,43 @@ def main(argv: Sequence[str] | None = None) -> str:
              "- load average (1/5/15 min) at start: " + "/".join(f"{x:.2f}" for x in os.getloadavg()),
              f"- sizes: obs {a.obs}, act {a.act}, batch {a.batch}, hidden {a.hidden}, T = {a.steps} (policy and "
              f"DVN), delay_alpha_update {a.alpha_interval}", ""]
+    progress: dict[str, Any] = {"stage": "measuring memory", "first_updates": {}}
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_time_limit) if main_thread else None
+    try:
+        _measure(a, lines, progress)
+    except _TimeLimit:  # a device run's time limit: what was measured comes back (compile times above all)
+        lines += ["### Incomplete: stopped by SIGTERM (a time limit)", "", f"It stopped while {progress['stage']}.",
+                  "First two updates so far (s; the entropy estimate, the compilations): " + (
+                      "; ".join(f"{k} {v:.1f}" for k, v in progress["first_updates"].items()) or "none")]
+        _emit("\n".join(lines) + "\n", a.out)
+        raise SystemExit(124) from None
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    text = "\n".join(lines) + "\n"
+    _emit(text, a.out)
+    return text
+
+
+class _TimeLimit(Exception):
+    pass
+
+
+def _raise_time_limit(signum: int, frame: Any) -> None:
+    raise _TimeLimit()
+
+
+def _emit(text: str, out: str | None) -> None:
+    if out:
+        with open(out, "w") as f:
+            f.write(text)
+    else:
+        print(text)
+
+
+def _measure(a: argparse.Namespace, lines: list[str], progress: dict[str, Any]) -> None:
+    """The measurements, appended to `lines`; `progress` says how far they got (for a run a time limit stops)."""
     batches = random_batches(a)
     net_mib, update_mib = dsacd_memory_mib(a, batches)  # first: the CPU's measure only grows
     rss0 = peak_rss_kib()
@@ -278,12 +320,14 @@ def main(argv: Sequence[str] | None = None) -> str:
     if a.bf16:
         variants.append((" (compiled, bf16 policy)" if a.compile else " (bf16 policy)", a.compile, "bfloat16"))
     algs: dict[str, Any] = {}
-    first_updates: dict[str, float] = {}  # updates 0 (with the entropy estimate) and 1: where compiled chains compile
+    first_updates: dict[str, float] = progress["first_updates"]  # updates 0 (with the entropy estimate) and 1:
+    # where compiled chains compile
     fns: dict[str, Callable[[], Any]] = {}
     for suffix, compiled, policy_dtype in variants:
         for name in ("DSACD", "DACER", "DSACT"):
             if name == "DSACT" and suffix:
                 continue  # no diffusion chain to compile or to run in bfloat16
+            progress["stage"] = f"building {name}{suffix} and running its first two updates"
             torch.manual_seed(0)
             alg = algs[name + suffix] = create_alg(**alg_kwargs(name, a, compiled, policy_dtype))
             sync(a.device)  # create_alg's queued GPU work is not an update's
@@ -299,6 +343,7 @@ def main(argv: Sequence[str] | None = None) -> str:
     # change on a shared machine moves all of them alike (the medians then compare as ratios)
     timers: dict[str, Callable[[], Any]] = {**fns, **{name: whole_update(alg, batches) for name, alg in algs.items()}}
     counts = {label: (1 if label.startswith("mixture") else a.iterations) for label in timers}
+    progress["stage"] = "timing the parts and whole updates"
     for fn in timers.values():  # one untimed call each
         fn()
     sec: dict[str, list[float]] = {label: [] for label in timers}
@@ -352,13 +397,6 @@ def main(argv: Sequence[str] | None = None) -> str:
               "Load average (1/5/15 min) at end: " + "/".join(f"{x:.2f}" for x in os.getloadavg())]
     if a.compile:  # a failed torch.compile falls back to eager: the "compiled" rows would then be eager ones
         lines += ["", "Compiled parts: " + "; ".join(compile_report())]
-    text = "\n".join(lines) + "\n"
-    if a.out:
-        with open(a.out, "w") as f:
-            f.write(text)
-    else:
-        print(text)
-    return text
 
 
 if __name__ == "__main__":

@@ -110,6 +110,7 @@ def _run(a: argparse.Namespace) -> str:
         sync = torch.cuda.synchronize if a.device == "cuda" else (lambda: None)
         workspace = GMMWorkspace()  # as the entropy regulator keeps one between estimates
         gmm_entropy(xt, workspace=workspace)  # warm-up (allocator, BLAS init, the workspace's memory)
+        sync()  # its queued GPU work must not land in the first timed call
         fresh, reused = [], []
         for r in range(a.repeats):  # interleaved, first one then the other, so that machine speed hits both
             for use_workspace in ((False, True) if r % 2 == 0 else (True, False)):

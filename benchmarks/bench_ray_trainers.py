@@ -189,8 +189,8 @@ def main(argv: Sequence[str] | None = None) -> str:
     lines = ["#### Machine", "", *machine_info(argv), ""]
     names = a.configs.split(",")
     rates: dict[str, list[float]] = {n: [] for n in names}
-    steps: dict[str, float] = {}
-    times: dict[str, tuple[float, float]] = {}
+    steps: dict[str, list[float]] = {n: [] for n in names}
+    times: dict[str, list[tuple[float, float]]] = {n: [] for n in names}  # medians below, as the rates
     root = tempfile.mkdtemp(prefix="bench_ray_")
     started = not ray.is_initialized()
     if started:
@@ -200,8 +200,8 @@ def main(argv: Sequence[str] | None = None) -> str:
             for name in names:
                 out = run_config(name, a, os.path.join(root, f"{name}_{r}"))
                 rates[name].append(out["rate"])
-                steps[name] = out["env_steps_per_iteration"]
-                times[name] = (out["alg_ms"], out["sampler_ms"])
+                steps[name].append(out["env_steps_per_iteration"])
+                times[name].append((out["alg_ms"], out["sampler_ms"]))
                 print(f"# {name} repeat {r}: {out['rate']:.3f} iterations/s", flush=True)
     finally:
         if started:
@@ -217,9 +217,10 @@ def main(argv: Sequence[str] | None = None) -> str:
     for name in names:
         rate = statistics.median(rates[name])
         ratio = f"{rate / base:.2f}x" if base else "-"
+        alg_ms, sampler_ms = (statistics.median(t[i] for t in times[name]) for i in (0, 1))
         lines.append(f"| {split(name)[0]} | {describe(name, a)} | {split(name)[1]} | {rate:.2f} | "
-                     f"{1000 / rate:.0f} | {ratio} | {steps[name]:.1f} | {times[name][0]:.0f} | "
-                     f"{times[name][1]:.0f} |")
+                     f"{1000 / rate:.0f} | {ratio} | {statistics.median(steps[name]):.1f} | {alg_ms:.0f} | "
+                     f"{sampler_ms:.0f} |")
     lines += ["", "Load average (1/5/15 min) at end: " + "/".join(f"{x:.2f}" for x in os.getloadavg())]
     text = "\n".join(lines) + "\n"
     if a.out:

@@ -237,12 +237,38 @@ RUN_KEY = ("task", "algorithm", "seed", "iterations")
 GROUP_KEY = ("task", "algorithm", "iterations", "settings")  # runs averaged together in the summary
 
 
-def settings_label(a: argparse.Namespace) -> str:
-    """What, besides the budget, sets a run's numbers: the mode, the device, compiled chains and the --set
-    overrides. Runs of one algorithm and task with other settings (earlier calls into the same --out) form their own
-    rows in the summary."""
+def refuse_unread_overrides(plan: list[tuple], overrides: dict[str, Any]) -> None:
+    """SystemExit, before any run trains, where an algorithm of the grid does not read a --set key: its rows would
+    carry the key in their settings label as ordinary runs (train's UnreadKeyWarning is muted here, for the scripts'
+    own keys that a mode leaves unread)."""
+    if not overrides:
+        return
+    from gops_dsacd.create_pkg.create_alg import create_alg
+    from gops_dsacd.create_pkg.create_env import create_env
+    from gops_dsacd.utils.config import unread_algorithm_keys
+    from gops_dsacd.utils.init_args import init_args
+
+    seen: set[tuple[str, str]] = set()
+    for _, task, alg, _, kwargs, _ in plan:
+        if (task, alg) in seen:
+            continue
+        seen.add((task, alg))
+        env = create_env(**kwargs)
+        args = init_args(env, make_folder=False, **kwargs)
+        env.close()
+        unread = unread_algorithm_keys(overrides, getattr(create_alg(**args), "keys_read", None))
+        if unread:
+            raise SystemExit(f"learning.py: --set {', '.join(unread)}: {alg} does not read "
+                             f"{'it' if len(unread) == 1 else 'them'} (its rows would be ordinary runs labelled "
+                             "with it); run that algorithm in a call without it")
+
+
+def settings_label(a: argparse.Namespace, alg: str | None = None) -> str:
+    """What, besides the budget, sets a run's numbers: the mode, the device, compiled chains (DSAC-D's and DACER's
+    only: the other algorithms have none) and the --set overrides. Runs of one algorithm and task with other
+    settings (earlier calls into the same --out) form their own rows in the summary."""
     overrides = getattr(a, "overrides", {})
-    compiled = MODES[a.mode]["compile"] if a.compile is None else a.compile
+    compiled = (MODES[a.mode]["compile"] if a.compile is None else a.compile) and alg in (None, "DSACD", "DACER")
     return "; ".join([f"{a.mode} mode"] + ([f"device {a.device}"] if a.device != "cpu" else [])
                      + (["compiled chains"] if compiled else []) + [f"{k}={overrides[k]!r}" for k in sorted(overrides)])
 
@@ -438,6 +464,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                 folder = os.path.join(a.out, "runs", task, f"{alg}_seed{seed}")
                 kwargs = run_kwargs(alg, task, seed, a, folder)
                 plan.append((seed, task, alg, folder, kwargs, run_status(folder, kwargs)))
+    refuse_unread_overrides(plan, getattr(a, "overrides", {}))
     # locks on the runs this call trains, held while their open files live: until this call ends
     locks = [run_lock(folder) for _, _, _, folder, _, status in plan if status != "finished"]
     rows: list[dict[str, Any]] = []
@@ -461,7 +488,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                           training_time(os.path.join(folder, "evaluation.csv")) if status == "unfinished" else ""),
                "run": {"new": "trained", "unfinished": "resumed", "finished": "reused"}[status],
                "compiled": compile_status(kwargs) if status != "finished" else "n/a (reused)",
-               "settings": settings_label(a)}
+               "settings": settings_label(a, alg)}
         rows.append(row)
         print(f"{task} {alg} seed {seed}: best final TAR {row['best_final_tar']:.1f}, "
               f"bias {row['value_bias']:.2f}, {row['wall_s']} s", flush=True)

@@ -66,6 +66,33 @@ def test_dsac_d_benchmark_reports_parts_whole_updates_and_throughput(tmp_path):
     assert "DSACD (bf16 policy): fraction of peak" not in got  # no single-dtype peak for a mixed update
 
 
+def test_dsac_d_benchmark_leaves_what_it_measured_when_a_time_limit_stops_it(tmp_path, monkeypatch):
+    """The report was written only at the end: a device run's `timeout` during the compilations (the compiled step has
+    120 s, cold compiles took 160 s on a CPU) left nothing. An odd --iterations timed fewer policy steps than the
+    FLOP count assumes."""
+    import os
+    import signal
+
+    bench = _load("bench_dsac_d")
+    with pytest.raises(SystemExit):
+        bench.parse(["--quick", "--iterations", "3"])
+    real = bench.dsacd_memory_mib
+
+    def then_a_time_limit(*args):
+        out = real(*args)
+        os.kill(os.getpid(), signal.SIGTERM)  # as `timeout` sends it, once the first measurement is done
+        return out
+
+    monkeypatch.setattr(bench, "dsacd_memory_mib", then_a_time_limit)
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(SystemExit) as stopped:
+        bench.main(["--quick", "--out", str(tmp_path / "partial.md")])
+    assert stopped.value.code == 124 and signal.getsignal(signal.SIGTERM) is before
+    text = (tmp_path / "partial.md").read_text()
+    assert text.startswith("### Machine") and "### Incomplete: stopped by SIGTERM (a time limit)" in text
+    assert "It stopped while measuring memory." in text and "First two updates so far" in text
+
+
 def _cut_evaluations(folder, up_to: int) -> list[dict]:
     """evaluation.csv of a run folder cut back to the rows up to iteration `up_to`, as a time limit leaves it."""
     import csv
@@ -330,3 +357,27 @@ def test_the_learning_benchmark_s_gpu_mode_defaults_to_a_grid_sized_for_ten_minu
     b = learning.parse(["--out", "/nonexistent", "--compile"])
     assert (b.tasks, b.seeds, b.iterations) == ("inverteddoublependulum,hopper", "0,1,2", 3000)
     assert learning.settings_label(b) == "cpu mode; compiled chains"
+    # SAC, DSAC-T and TD3 have no chains: their rows of a --compile call are the eager ones
+    assert learning.settings_label(b, "SAC") == "cpu mode" and learning.settings_label(b, "DACER") == \
+        "cpu mode; compiled chains"
+
+
+def test_the_learning_benchmark_refuses_a_set_key_an_algorithm_of_its_grid_does_not_read(tmp_path):
+    """--set policy_clip_gradient=inward with SAC trained ordinary SAC runs (the UnreadKeyWarning is muted during
+    the benchmark's training) and labelled their rows 'inward'."""
+    with pytest.raises(SystemExit, match=r"--set policy_clip_gradient: SAC does not read it"):
+        _load("learning").main(["--algorithms", "DACER,SAC", "--tasks", "inverteddoublependulum", "--seeds", "0",
+                                "--iterations", "4", "--set", "policy_clip_gradient=inward", "--out", str(tmp_path)])
+    assert not (tmp_path / "runs").exists()  # refused before any run trained
+
+
+def test_wait_for_quiet_warns_only_where_the_load_stays_high(monkeypatch, capsys):
+    """It warned after its last wait without reading the load again, and always with max_wait_min 0."""
+    from gops_dsacd.utils import machine
+
+    monkeypatch.setattr(machine.os, "getloadavg", lambda: (0.4, 0.4, 0.4))
+    machine.wait_for_quiet(1.0, 0)
+    assert capsys.readouterr().out == ""
+    monkeypatch.setattr(machine.os, "getloadavg", lambda: (3.0, 3.0, 3.0))
+    machine.wait_for_quiet(1.0, 0)
+    assert "WARNING: load still 3.00" in capsys.readouterr().out

@@ -21,4 +21,6 @@ def wait_for_quiet(limit: float, max_wait_min: int) -> None:
             return
         print(f"# load {os.getloadavg()[0]:.2f} > {limit}: waiting 60 s", flush=True)
         time.sleep(60)
-    print(f"# WARNING: load still {os.getloadavg()[0]:.2f}; timings below are pessimistic", flush=True)
+    load = os.getloadavg()[0]  # read after the last wait (it warned without looking, also with max_wait_min 0)
+    if load > limit:
+        print(f"# WARNING: load still {load:.2f}; timings below are pessimistic", flush=True)
