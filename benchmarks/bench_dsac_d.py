@@ -141,7 +141,17 @@ def matmul_throughput(m: int, k: int, n: int, a: argparse.Namespace, seconds: fl
     x = torch.randn(m, k, device=a.device, dtype=dtype)
     w = torch.randn(k, n, device=a.device, dtype=dtype)
     torch.mm(x, w)
-    per_check = 10 if a.device == "cuda" else 1  # a GPU syncs per check: amortise that over 10 products
+    per_check = 1
+    if a.device == "cuda":  # a GPU syncs per check: enough products per check for about 2 ms of work (a 256^3
+        sync(a.device)  # product takes microseconds there, and ten of them were mostly synchronisation)
+        while True:
+            t = time.perf_counter()
+            for _ in range(per_check):
+                torch.mm(x, w)
+            sync(a.device)
+            if time.perf_counter() - t >= 2e-3 or per_check >= 1 << 16:
+                break
+            per_check *= 2
     sync(a.device)  # before the clock: the untimed first product must not count
     count, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
