@@ -627,7 +627,7 @@ def test_a_lost_batch_is_skipped_and_each_sampler_has_its_own_restart_budget(mon
     from gops_dsacd.trainer import ray_support as rs
 
     buffers = object.__new__(rs.RemoteBuffers)
-    buffers.pending, buffers.sizes = {"add 0": 0, "add 1": 0}, [0]
+    buffers.pending, buffers.sizes, buffers.lost_batches = {"add 0": 0, "add 1": 0}, [0], 0
 
     def get(ref):
         if ref == "add 0":
@@ -638,6 +638,11 @@ def test_a_lost_batch_is_skipped_and_each_sampler_has_its_own_restart_budget(mon
     with pytest.warns(UserWarning, match="sampler batch for replay-buffer actor 0 was lost"):
         buffers.poll(block=True)
     assert buffers.sizes == [7] and not buffers.pending
+    # a lost batch is not a stored one: the async schedule (its samples per update) makes it up
+    from gops_dsacd.trainer.off_async_trainer import OffAsyncTrainer
+    trainer = object.__new__(OffAsyncTrainer)
+    trainer.buffers, trainer._batches, trainer._lost_at_warm_up = buffers, 2, 0
+    assert buffers.lost_batches == 1 and trainer._stored_batches() == 1
     samplers = object.__new__(rs.RemoteSamplers)
     samplers.max_restarts, samplers.restarts, samplers.restarts_of = 1, 0, [0, 0]
     samplers.broken_since, samplers.version, samplers.retry_at = [None, None], [0, 0], [0.0, 0.0]

@@ -54,18 +54,18 @@ class OffAsyncTrainer(RayTrainerBase):
         SAMPLER_QUEUE rounds; store what finished; wait while the learner is a round ahead of the samples."""
         due, rounds = self._batches_due(self.iteration), self.num_samplers
         while True:
-            while self._batches + self.samplers.num_in_flight < due + SAMPLER_QUEUE * rounds:
+            while self._stored_batches() + self.samplers.num_in_flight < due + SAMPLER_QUEUE * rounds:
                 free = self.samplers.idle(depth=SAMPLER_QUEUE)
                 if not free:
                     break
                 self.samplers.launch(free[0], self._sampler_weights)
-            behind = self._batches < due - rounds
+            behind = self._stored_batches() < due - rounds
             if behind and not self.samplers.num_in_flight:
                 time.sleep(0.05)  # every idle sampler is restarting
                 continue
             self._route(self.samplers.collect(timeout=None if behind else 0))
             self.buffers.poll()
-            if self._batches >= due - rounds:
+            if self._stored_batches() >= due - rounds:
                 return
 
     def _local_update(self) -> dict[str, float]:

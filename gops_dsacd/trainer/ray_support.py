@@ -226,6 +226,7 @@ class RemoteBuffers:
         self.actors = [cls.remote(per_buffer, j, registries) for j in range(n)]
         self.sizes = [0] * n
         self.pending: dict[Any, int] = {}  # add_batch ref -> buffer index
+        self.lost_batches = 0  # sampler batches lost before their buffer fetched them (the samplers make them up)
 
     def _lost(self, j: int, exc: Exception) -> BufferActorLostError:
         return BufferActorLostError(f"replay-buffer actor {j} was lost ({type(exc).__name__}): its transitions are "
@@ -250,8 +251,9 @@ class RemoteBuffers:
                 cause = exc.cause if isinstance(getattr(exc, "cause", None), Exception) else exc
                 raise NonFiniteTransitionError(f"replay-buffer actor {j} refused a batch: {cause}") from None
             except ObjectLostError as exc:  # the batch died with its sampler's node before the buffer fetched it
+                self.lost_batches += 1
                 warnings.warn(f"a sampler batch for replay-buffer actor {j} was lost ({type(exc).__name__}); "
-                              "training goes on without it")
+                              "training goes on without it (it does not count as stored)")
 
     def sample(self, j: int, batch_size: int, count: int | None = None) -> Any:
         """Object ref of one replay batch, or of a list of `count` batches."""

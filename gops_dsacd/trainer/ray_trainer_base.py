@@ -47,7 +47,8 @@ class RayTrainerBase(OffSerialTrainer):
         self._stopped_eval: dict[str, Any] | None = None  # an evaluation a stop request cut short: in the checkpoint
         self._sampler_weights: tuple[int, Any] | None = None  # (version, object ref) of the samplers' policy copy
         self._resumed_sampler_weights: Any = None
-        self._batches = 0  # batches delivered to the buffers since the warm-up
+        self._batches = 0  # batches routed to the buffers since the warm-up (_stored_batches: less the lost ones)
+        self._lost_at_warm_up = 0  # the buffers' lost_batches count at the end of the warm-up
         self._it0 = 0  # iteration at the end of the warm-up
         self._batch_count = 0  # replay batches drawn: picks the buffer round-robin
         self._last_log = (0, time.perf_counter(), 0)  # iteration, time and batches at the last log row
@@ -122,10 +123,11 @@ class RayTrainerBase(OffSerialTrainer):
         if warmed:  # warm-up batches are not training samples (a resume past the warm-up keeps its restored window)
             self._window.pop("sampler_time_ms", None)
         self._batches, self._it0 = 0, self.iteration
+        self._lost_at_warm_up = self.buffers.lost_batches
         # a resumed run acts with the policy copy its samplers had, not with the newer networks
         self._publish_sampler_weights(self._resumed_sampler_weights)
         self._resumed_sampler_weights = None
-        self._last_log = (self.iteration, time.perf_counter(), self._batches)
+        self._last_log = (self.iteration, time.perf_counter(), self._stored_batches())
 
     def _sample_round(self, weights: tuple[int, Any] | None, random_action: bool = False,
                       launched: bool = False) -> None:
@@ -147,6 +149,11 @@ class RayTrainerBase(OffSerialTrainer):
                 time.sleep(0.05)  # the missing samplers are restarting
         self._route(delivered)
         self.buffers.poll(block=True)
+
+    def _stored_batches(self) -> int:
+        """Sampler batches stored since the warm-up: those routed, less any lost before their buffer fetched them
+        (counted as delivered, they made the async schedule believe its samples-per-update ratio held)."""
+        return self._batches - (self.buffers.lost_batches - self._lost_at_warm_up)
 
     def _batches_due(self, iteration: int) -> int:
         """Batches the serial trainer's schedule has taken by the update of `iteration`: every sampler gives
@@ -202,11 +209,11 @@ class RayTrainerBase(OffSerialTrainer):
         which a resume restarted)."""
         it0, t0, b0 = self._last_log
         now = time.perf_counter()
-        self._last_log = (self.iteration, now, self._batches)
+        self._last_log = (self.iteration, now, self._stored_batches())
         out = {"sampler_restarts": float(self.samplers.restarts)}
         if now > t0 and self.iteration > it0:
             out["iterations_per_s"] = (self.iteration - it0) / (now - t0)
-            out["batches_per_iteration"] = (self._batches - b0) / (self.iteration - it0)
+            out["batches_per_iteration"] = (self._stored_batches() - b0) / (self.iteration - it0)
         return out
 
     def _quiesce(self) -> None:
