@@ -6,7 +6,7 @@ beside the Monte-Carlo returns per style of the policy whose return the critic l
 target policy for DSAC-D and DSAC-T, the policy with its exploration noise for DACER), from the same starts and
 seeds, each run taking the critic's start action as its first (the critic's law is at that one action).
 
-    python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time> --runs 20
+    python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time>_s<seed> --runs 20
     python example_run/analyze_crossroad.py <folder> --stochastic --transient 3.0 --seed 4
 
 Writes into <folder>/crossroad_<network>[_stochastic][_seed<N>, a --seed other than 0]/ (or --out): styles.csv,

@@ -1,7 +1,7 @@
 """Scenario 1 analysis: N stochastic rollouts of a trained policy from the symmetric start (obstacle exactly on the
 centre line), each classified as a left pass, a right pass or a failure, all drawn over the road.
 
-    python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACT_<time> --runs 50
+    python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACT_<time>_s<seed> --runs 50
     python example_run/analyze_static_obstacle.py <folder> --iteration last --deterministic
     python example_run/analyze_static_obstacle.py <folder> --iteration all --runs 50
 

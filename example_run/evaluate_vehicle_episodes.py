@@ -3,7 +3,7 @@ styles) from seeds 50 000 onwards by default (above those training and evaluatio
 return, collisions, off road, and the steady-state lateral error (mean |lateral offset| after --transient seconds,
 over the runs without a collision or an off-road exit; on the static obstacle it includes the pass itself).
 
-    python example_run/evaluate_vehicle_episodes.py results/veh_meeting_crossroad/DSACD_<time> --episodes 90
+    python example_run/evaluate_vehicle_episodes.py results/veh_meeting_crossroad/DSACD_<time>_s<seed> --episodes 90
     python example_run/evaluate_vehicle_episodes.py <folder> --iteration last --stochastic
     python example_run/evaluate_vehicle_episodes.py <folder> --env_kwargs '{obstacle_offset_range: [-0.6, 0.6]}'
 

@@ -1,6 +1,6 @@
 """Run a trained policy from a results folder and save return, state and action plots (PNG and CSV).
 
-    python example_run/run_policy.py results/gym_pendulum/DSACT_<time>            # best evaluated networks
+    python example_run/run_policy.py results/gym_pendulum/DSACT_<time>_s<seed>            # best evaluated networks
     python example_run/run_policy.py <folder> --iteration 4000 --episodes 10 --stochastic --video
 
 Actions come from the mode the run evaluated in (its eval_deterministic, deterministic by default) unless
