@@ -296,14 +296,14 @@ def main(argv: Sequence[str] | None = None) -> str:
         _emit("\n".join(lines) + "\n", a.out)
         raise SystemExit(124) from None
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        if main_thread:  # None: a handler set from C, whose default is the closest Python can put back
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
     text = "\n".join(lines) + "\n"
     _emit(text, a.out)
     return text
 
 
-class _TimeLimit(Exception):
+class _TimeLimit(BaseException):  # not an Exception: the compiled chain's fallback catches those (and goes eager)
     pass
 
 

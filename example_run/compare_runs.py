@@ -7,7 +7,9 @@ Runs with the same label are the seeds of one setting: its curve is their mean e
 band, drawn at the evaluations all of them made. The table gives, per label, the paper's metric (the best
 evaluation return in the final 10 % of each run's evaluated iterations, mean and std over the runs), the last
 return and the last value bias (estimate minus Monte-Carlo return, docs/algorithms.md). Returns are unscaled env
-rewards. Runs of different envs, env_kwargs or max_episode_steps are refused: their returns do not compare. Runs
+rewards. Runs of different envs, env_kwargs or episode limits are refused: their returns do not compare (env_kwargs
+with the package envs' defaults filled in; a key one run sets and another leaves to a Gymnasium env's default counts
+as a difference, --allow_env_differences turns these into a note). Runs
 that share a label but differ in another setting (a learning rate, the budget, network sizes; the seed and the
 logging and checkpoint intervals do not count) are averaged all the same, with a note naming the keys: give
 --label to keep them apart.
@@ -71,12 +73,38 @@ def differences(cfgs: list[dict], keys: list[str]) -> list[str]:
     return out
 
 
+NOT_RECORDED = "not recorded"  # an env_kwargs key a run leaves to the env's default (Gymnasium's are not recorded)
+
+
+def effective_env_settings(cfg: dict) -> dict:
+    """env_id, the episode limit the env applies (max_episode_steps None: its own) and env_kwargs with the package
+    envs' constructor defaults filled in, read off the env the run's config builds."""
+    from gops_dsacd.create_pkg.create_env import create_env, env_defaults
+
+    env = create_env(**{**cfg, "render_mode": None})
+    try:
+        steps, wrapper = cfg.get("max_episode_steps"), env
+        while steps is None and wrapper is not None:  # the TimeLimit under the package's wrappers
+            steps = getattr(wrapper, "_max_episode_steps", None)
+            wrapper = getattr(wrapper, "env", None)
+        return {"env_id": cfg.get("env_id"), "max_episode_steps": steps,
+                "env_kwargs": {**env_defaults(env), **(cfg.get("env_kwargs") or {})}}
+    finally:
+        env.close()
+
+
 def env_differences(cfgs: list[dict]) -> list[str]:
-    """The env settings on which the runs differ: env_id, max_episode_steps and each env_kwargs key they all set."""
-    found = differences(cfgs, ["env_id", "max_episode_steps"])
-    env_kwargs = [c.get("env_kwargs") or {} for c in cfgs]
-    shared = sorted(set.intersection(*(set(k) for k in env_kwargs)))
-    return found + [f"env_kwargs.{d}" for d in differences(env_kwargs, shared)]
+    """The env settings on which the runs differ: env_id, the episode limit and each env_kwargs key (one a run
+    does not record counts as "not recorded": a Gymnasium env's default, unknown here)."""
+    found = differences(cfgs, ["env_id"])
+    if found:  # other envs: their kwargs and limits do not compare either
+        return found
+    settings = [effective_env_settings(c) for c in cfgs]
+    found = differences(settings, ["max_episode_steps"])
+    env_kwargs = [s["env_kwargs"] for s in settings]
+    keys = sorted(set().union(*env_kwargs))
+    filled = [{k: kw.get(k, NOT_RECORDED) for k in keys} for kw in env_kwargs]
+    return found + [f"env_kwargs.{d}" for d in differences(filled, keys)]
 
 
 def setting_differences(cfgs: list[dict]) -> list[str]:
@@ -107,6 +135,9 @@ def main(argv: list[str] | None = None) -> list[dict[str, object]]:
     p.add_argument("--x", choices=sorted(X_AXES), default="iteration", help="the curves' horizontal axis")
     p.add_argument("--title", default=None, help="figure title (default: the env)")
     p.add_argument("--out", default="compare_runs.png", help="the figure")
+    p.add_argument("--allow_env_differences", action="store_true",
+                   help="compare runs whose env_kwargs or episode limits differ (a note names them; other envs are "
+                        "still refused)")
     a = p.parse_args(argv)
     paths = [os.path.normpath(os.path.abspath(f)) for f in a.folders]
     if len(set(paths)) < len(paths):
@@ -117,9 +148,12 @@ def main(argv: list[str] | None = None) -> list[dict[str, object]]:
     runs = [run_info(f, column) for f in a.folders]
     envs = sorted({cfg.get("env_id", "?") for cfg, _ in runs})
     unlike = env_differences([cfg for cfg, _ in runs])
-    if unlike:
+    if unlike and (not a.allow_env_differences or unlike[0].startswith("env_id")):
         raise ValueError(f"runs of different envs or env settings: {'; '.join(unlike)}; their returns do not "
-                         "compare; give runs of one env and setting")
+                         "compare; give runs of one env and setting (or --allow_env_differences where a setting "
+                         "is the same in fact, say one run records a default the other leaves out)")
+    if unlike:
+        print(f"note: the runs differ in {'; '.join(unlike)} (--allow_env_differences)")
     labels = a.label or [str(cfg.get("algorithm", "?")) for cfg, _ in runs]
     groups: dict[str, list[str]] = {}
     configs: dict[str, list[dict]] = {}

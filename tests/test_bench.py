@@ -88,6 +88,8 @@ def test_dsac_d_benchmark_leaves_what_it_measured_when_a_time_limit_stops_it(tmp
     with pytest.raises(SystemExit) as stopped:
         bench.main(["--quick", "--out", str(tmp_path / "partial.md")])
     assert stopped.value.code == 124 and signal.getsignal(signal.SIGTERM) is before
+    # not an Exception: the compiled chain's fallback (except Exception: go eager) would swallow a time limit there
+    assert not issubclass(bench._TimeLimit, Exception)
     text = (tmp_path / "partial.md").read_text()
     assert text.startswith("### Machine") and "### Incomplete: stopped by SIGTERM (a time limit)" in text
     assert "It stopped while measuring memory." in text and "First two updates so far" in text

@@ -258,13 +258,22 @@ def test_compare_runs_averages_the_seeds_of_a_setting_and_refuses_other_envs(tmp
                                          r'"gym_pendulum"\)'):
         tool["main"]([a0, other, "--out", png])
     # the same env under other settings: averaged as seeds before, silently (200- against 50-step episodes)
-    e0 = _fake_evaluations(t + "/e0", "SAC", [-9.0, -8.0], max_episode_steps=200, env_kwargs={"g": 10.0, "m": 1})
+    e0 = _fake_evaluations(t + "/e0", "SAC", [-9.0, -8.0], max_episode_steps=200, env_kwargs={"g": 10.0})
     e1 = _fake_evaluations(t + "/e1", "SAC", [-3.0, -2.0], max_episode_steps=50, env_kwargs={"g": 10.0})
     e2 = _fake_evaluations(t + "/e2", "SAC", [-3.0, -2.0], max_episode_steps=200, env_kwargs={"g": 9.8})
+    e3 = _fake_evaluations(t + "/e3", "SAC", [-3.0, -2.0], max_episode_steps=None, env_kwargs={})
     with pytest.raises(ValueError, match=r"max_episode_steps \(200 / 50\); their returns do not compare"):
         tool["main"]([e0, e1, "--out", png])
     with pytest.raises(ValueError, match=r"env_kwargs.g \(10.0 / 9.8\)"):
         tool["main"]([e0, e2, "--label", "a", "--label", "b", "--out", png])
+    # a Gymnasium env's default is not recorded: {} against g = 9.8 passed; Pendulum's own limit (None) is its 200
+    with pytest.raises(ValueError, match=r'env_kwargs.g \("not recorded" / 9.8\)'):
+        tool["main"]([e2, e3, "--out", png])
+    assert "max_episode_steps" not in str(tool["env_differences"]([json.load(open(e2 + "/config.json")),
+                                                                  json.load(open(e3 + "/config.json"))]))
+    capsys.readouterr()
+    tool["main"]([e0, e3, "--allow_env_differences", "--out", png])  # the same setting in fact: g = 10 is the default
+    assert 'note: the runs differ in env_kwargs.g ("not recorded" / 10.0)' in capsys.readouterr().out
     # other hyperparameters under one label: averaged, with a note naming them; under two labels: no note
     capsys.readouterr()
     h0 = _fake_evaluations(t + "/h0", "SAC", [-9.0, -8.0], seed=0, value_learning_rate=1e-3)

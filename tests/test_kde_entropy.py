@@ -76,3 +76,5 @@ def test_non_finite_samples_raise_naming_the_state():
         bad[2, 5, 1] = value
         with pytest.raises(ValueError, match=r"samples of 1 state\(s\) hold NaN or inf \(first: state 2\)"):
             kde_entropy(bad)
+        # an actor loss leaves it to the trainer's NaN guard (which saves the last good state), without a sync
+        assert not torch.isfinite(kde_entropy(bad, check_finite=False)[2])

@@ -118,7 +118,7 @@ class DSACT(DelayedActorCriticAlgorithm):
         flat_obs = obs.repeat_interleave(m, dim=0)
         flat_act = acts.reshape(-1, acts.shape[-1])
         q = torch.min(n.q1(flat_obs, flat_act)[..., 0], n.q2(flat_obs, flat_act)[..., 0])
-        entropy = kde_entropy(acts, self.actor_entropy_bandwidth)
+        entropy = kde_entropy(acts, self.actor_entropy_bandwidth, check_finite=False)  # the NaN guard's to stop
         return -q.mean() - self.actor_entropy_weight * entropy.mean(), entropy.detach().mean()
 
     @torch.no_grad()

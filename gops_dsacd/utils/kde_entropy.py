@@ -17,9 +17,10 @@ import math
 import torch
 
 
-def kde_entropy(samples: torch.Tensor, bandwidth: float = 0.1) -> torch.Tensor:
+def kde_entropy(samples: torch.Tensor, bandwidth: float = 0.1, check_finite: bool = True) -> torch.Tensor:
     """samples [B, M, d] (M >= 2) -> entropy estimate [B], differentiable in the samples (half precision is
-    computed in float32: cdist has no half kernel)."""
+    computed in float32: cdist has no half kernel). check_finite=False skips the NaN/inf check (a device sync):
+    an actor loss leaves a NaN to the trainer's guard, which stops the run with its last good state saved."""
     if samples.dim() != 3 or samples.shape[-1] < 1:
         raise ValueError(f"kde_entropy takes samples [batch, n_samples, dim >= 1], got shape {tuple(samples.shape)}")
     B, M, d = samples.shape
@@ -27,7 +28,7 @@ def kde_entropy(samples: torch.Tensor, bandwidth: float = 0.1) -> torch.Tensor:
         raise ValueError(f"kde_entropy needs at least 2 samples per state, got {M}")
     if not 0 < bandwidth < math.inf:
         raise ValueError(f"bandwidth={bandwidth}; allowed: a finite number > 0")
-    if not bool(torch.isfinite(samples).all()):
+    if check_finite and not bool(torch.isfinite(samples).all()):
         # a NaN would come back as a NaN entropy and, in an actor loss, as NaN parameters one step later
         bad = (~torch.isfinite(samples)).flatten(1).any(1).nonzero().flatten()
         raise ValueError(f"kde_entropy: samples of {bad.numel()} state(s) hold NaN or inf (first: state "
