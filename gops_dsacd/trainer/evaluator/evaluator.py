@@ -69,7 +69,7 @@ def run_seeded_evaluation(evaluator: Any, networks: Any, iteration: int, seed: i
     """evaluator.run_evaluation on a forked torch RNG seeded by (seed, iteration). A diffusion policy's chain draws
     noise even when it acts deterministically: so evaluation settings (episodes, interval, value bias) never change
     the training run, a resumed run evaluates as an uninterrupted one, and the Ray trainers' evaluator actor as the
-    serial trainer (the same networks, the same returns)."""
+    serial trainer (the same networks, the same returns, on one device: the actor evaluates on the CPU)."""
     device = torch.device(device)
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
         torch.manual_seed(seed * 2 ** 32 + iteration)  # seed < 2^32: no two (seed, iteration) alike
