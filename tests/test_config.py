@@ -544,20 +544,25 @@ def test_a_saved_config_json_starts_a_new_run(tmp_path, small_kwargs):
     assert not (tmp_path / "wrong").exists()
 
 
-def test_config_of_a_moved_run_starts_a_new_folder_not_the_run_s_old_path(tmp_path, small_kwargs, monkeypatch):
+def test_config_of_a_moved_run_starts_a_new_folder_not_the_run_s_old_path(tmp_path, small_kwargs, monkeypatch,
+                                                                          capsys):
     """--config <run>/config.json took the file's save_folder: a run moved elsewhere had its old path made again
-    and trained into, silently."""
+    and trained into, silently. It now starts a new folder, and says so (the README alone did)."""
     import shutil
     kw = small_kwargs("SAC", max_iteration=5, save_folder=str(tmp_path / "old"))
     train(kw)
     shutil.move(kw["save_folder"], tmp_path / "moved")
     monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
     args = parse_args({}, ["--config", str(tmp_path / "moved" / "config.json")])
     assert args.get("save_folder") is None  # the default: a new timestamped folder under results/
+    assert f"is a run's config.json: this is a new run in a new folder, not {tmp_path / 'old'}" in \
+        capsys.readouterr().err
     out = train(args)
     assert not (tmp_path / "old").exists() and out["save_folder"].startswith(str(tmp_path / "results"))
+    capsys.readouterr()
     given = parse_args({}, ["--config", str(tmp_path / "moved" / "config.json"), "--save_folder", "x"])
-    assert given["save_folder"] == "x"
+    assert given["save_folder"] == "x" and "note:" not in capsys.readouterr().err  # a folder given: nothing to say
 
 
 def test_an_older_config_json_is_rebuilt_and_resumed_as_the_run_was_built(tmp_path, small_kwargs):

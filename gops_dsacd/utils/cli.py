@@ -218,7 +218,10 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
             args = run_args(from_file)
             # a new run, in a folder of its own: the file's save_folder is that run's (a run moved elsewhere had
             # its old path made again and trained into)
-            args.pop("save_folder", None)
+            dropped = args.pop("save_folder", None)
+            if dropped is not None and getattr(ns, "save_folder", None) is None:  # said, not only in the README
+                print(f"note: --config {ns.config} is a run's config.json: this is a new run in a new folder, not "
+                      f"{dropped} (continue that run with --resume <its folder>)", file=sys.stderr)
             env_id = getattr(ns, "env_id", None)
             if env_id is not None and getattr(ns, "env_kwargs", None) is None \
                     and parse_value("env_id", env_id) != from_file["env_id"]:
