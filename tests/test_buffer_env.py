@@ -408,3 +408,34 @@ def test_async_env_workers_outlive_a_job_wide_sigterm_and_a_forced_close_still_e
         start = time.monotonic()
         venv.close(terminate=True)  # gymnasium's terminate() is a SIGTERM, which the worker now ignores
     assert not worker.is_alive() and time.monotonic() - start < 10
+
+
+def test_a_state_restores_only_into_an_env_built_the_same_way():
+    """A Hopper state restored into a Walker2d failed half way (MuJoCo's buffer sizes) and left the env unable to
+    reset; one restored into an env of other kwargs gave no error and silently took on the saved ones."""
+    from gops_dsacd.create_pkg.create_env import create_env
+    from gops_dsacd.env.env_state import get_env_state, set_env_state
+
+    def stepped(env_id, **kw):
+        env = create_env(env_id=env_id, **kw)
+        env.reset(seed=0)
+        for _ in range(3):
+            env.step(np.zeros(env.action_space.shape, np.float32))
+        return env
+
+    hopper = stepped("gym_hopper")
+    state = get_env_state(hopper)
+    walker = stepped("gym_walker2d")
+    with pytest.raises(ValueError, match=r"another env than this one: class .*HopperEnv.*Walker2dEnv.*mujoco \[6, 6, 0\] "
+                                         r"\(this env: \[9, 9, 0\]\)"):
+        set_env_state(walker, state)
+    walker.reset(seed=1)  # left as it was
+    other = stepped("gym_hopper", env_kwargs={"ctrl_cost_weight": 0.5})
+    with pytest.raises(ValueError, match=r"_ctrl_cost_weight=0.001 \(this env: 0.5\)"):
+        set_env_state(other, state)
+    crossroad = get_env_state(stepped("veh_meeting_crossroad"))
+    with pytest.raises(ValueError, match=r"collision_penalty=100.0 \(this env: 999.0\)"):
+        set_env_state(stepped("veh_meeting_crossroad", env_kwargs={"collision_penalty": 999.0}), crossroad)
+    same = stepped("gym_hopper")
+    set_env_state(same, state)  # the same build: restores as before
+    assert np.array_equal(same.unwrapped.data.qpos, hopper.unwrapped.data.qpos)

@@ -56,11 +56,56 @@ def _picklable(value: Any) -> bool:
         return False
 
 
+def _identity(chain: list[gym.Env]) -> dict[str, Any]:
+    """What an env is, beyond its episode state: its class, task id, wrappers and MuJoCo sizes, and the values of
+    its constructor arguments that it keeps as attributes (`name` or `_name`). A state restores only into an env
+    that matches (a Hopper state in a Walker2d failed half way and left it unable to reset; one with other kwargs
+    silently took on the saved ones)."""
+    import inspect
+
+    base = chain[-1]
+    cls = type(base)
+    spec = getattr(base, "spec", None)
+    identity: dict[str, Any] = {"class": f"{cls.__module__}.{cls.__qualname__}",
+                                "spec": getattr(spec, "id", None), "wrappers": [type(w).__name__ for w in chain[:-1]]}
+    if hasattr(base, "model") and hasattr(base, "data"):
+        identity["mujoco"] = [int(base.model.nq), int(base.model.nv), int(base.model.na)]
+    config = {}
+    for name in inspect.signature(cls.__init__).parameters:
+        for attr in (name, "_" + name):
+            if name not in ("self", "render_mode") and attr in vars(base) and _picklable(vars(base)[attr]):
+                config[attr] = copy.deepcopy(vars(base)[attr])
+                break
+    identity["config"] = config
+    return identity
+
+
+def _same(a: Any, b: Any) -> bool:
+    try:
+        return bool(np.array_equal(np.asarray(a, dtype=object), np.asarray(b, dtype=object)))
+    except Exception:  # noqa: BLE001 - values numpy cannot line up compare as objects
+        return a == b
+
+
+def _check_identity(saved: dict[str, Any], target: dict[str, Any]) -> None:
+    """ValueError, before the target changes, where the env the state came from is not this one."""
+    bad = [f"{k} {saved[k]!r} (this env: {target.get(k)!r})" for k in ("class", "spec", "wrappers", "mujoco")
+           if k in saved and saved[k] != target.get(k)]
+    if not bad:
+        shared = sorted(set(saved["config"]) & set(target["config"]))
+        bad = [f"{k}={saved['config'][k]!r} (this env: {target['config'][k]!r})" for k in shared
+               if not _same(saved["config"][k], target["config"][k])]
+    if bad:
+        raise ValueError("set_env_state: the state comes from another env than this one: " + "; ".join(bad)
+                         + "; allowed: a state saved from an env built with the same env_id and env_kwargs")
+
+
 def get_env_state(env: gym.Env) -> dict[str, Any]:
     chain = _wrapper_chain(env)
     _warn_about_wrapper_state(chain)
     base = env.unwrapped
-    state: dict[str, Any] = {"elapsed_steps": [getattr(w, "_elapsed_steps", None) for w in chain]}
+    state: dict[str, Any] = {"elapsed_steps": [getattr(w, "_elapsed_steps", None) for w in chain],
+                             "identity": _identity(chain)}
     rng = getattr(base, "_np_random", None)
     state["np_random"] = None if rng is None else copy.deepcopy(rng.bit_generator.state)
     if hasattr(base, "get_state") and callable(base.get_state):
@@ -89,6 +134,8 @@ def get_env_state(env: gym.Env) -> dict[str, Any]:
 def set_env_state(env: gym.Env, state: dict[str, Any]) -> None:
     chain = _wrapper_chain(env)
     base = env.unwrapped
+    if "identity" in state:  # absent in states saved before 2026-12-24 (evening)
+        _check_identity(state["identity"], _identity(chain))
     for wrapper, steps in zip(chain, state["elapsed_steps"]):
         if steps is not None:
             wrapper._elapsed_steps = steps
