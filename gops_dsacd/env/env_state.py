@@ -73,14 +73,30 @@ def _identity(chain: list[gym.Env]) -> dict[str, Any]:
     config = {}
     for name in inspect.signature(cls.__init__).parameters:
         for attr in (name, "_" + name):
-            if name not in ("self", "render_mode") and attr in vars(base) and _picklable(vars(base)[attr]):
+            if name not in ("self", "render_mode") and attr in vars(base) and _plain(vars(base)[attr]):
                 config[attr] = copy.deepcopy(vars(base)[attr])
                 break
     identity["config"] = config
     return identity
 
 
+def _plain(value: Any) -> bool:
+    """Data that compares by value (numbers, text, arrays and containers of them): an object that compares by
+    identity would differ from its own saved copy."""
+    if value is None or isinstance(value, (bool, int, float, str, np.number, np.bool_)):
+        return True
+    if isinstance(value, np.ndarray):
+        return value.dtype != object
+    if isinstance(value, (list, tuple)):
+        return all(_plain(v) for v in value)
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and _plain(v) for k, v in value.items())
+    return False
+
+
 def _same(a: Any, b: Any) -> bool:
+    if pickle.dumps(a) == pickle.dumps(b):  # the same bits (a NaN too)
+        return True
     try:
         return bool(np.array_equal(np.asarray(a, dtype=object), np.asarray(b, dtype=object)))
     except Exception:  # noqa: BLE001 - values numpy cannot line up compare as objects
