@@ -243,20 +243,15 @@ def refuse_unread_overrides(plan: list[tuple], overrides: dict[str, Any]) -> Non
     own keys that a mode leaves unread)."""
     if not overrides:
         return
-    from gops_dsacd.create_pkg.create_alg import create_alg
-    from gops_dsacd.create_pkg.create_env import create_env
+    from gops_dsacd.train import build_algorithm
     from gops_dsacd.utils.config import unread_algorithm_keys
-    from gops_dsacd.utils.init_args import init_args
 
     seen: set[tuple[str, str]] = set()
     for _, task, alg, _, kwargs, _ in plan:
         if (task, alg) in seen:
             continue
         seen.add((task, alg))
-        env = create_env(**kwargs)
-        args = init_args(env, make_folder=False, **kwargs)
-        env.close()
-        unread = unread_algorithm_keys(overrides, getattr(create_alg(**args), "keys_read", None))
+        unread = unread_algorithm_keys(overrides, getattr(build_algorithm(kwargs), "keys_read", None))
         if unread:
             raise SystemExit(f"learning.py: --set {', '.join(unread)}: {alg} does not read "
                              f"{'it' if len(unread) == 1 else 'them'} (its rows would be ordinary runs labelled "

@@ -168,8 +168,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, object]]:
     plot_grouped_returns(list(groups.items()), a.out, envs[0] if a.title is None else a.title, column, xlabel,
                          "runs")
     rows = summary(groups)
-    print(f"| setting | runs | best return in the final 10 % (mean +- std over runs) | last return | "
-          f"value bias |\n| --- | --- | --- | --- | --- |")
+    print("| setting | runs | best return in the final 10 % (mean +- std over runs) | last return | "
+          "value bias |\n| --- | --- | --- | --- | --- |")
     for r in rows:
         print(f"| {r['label']} | {r['runs']} | {r['best_final_tar']:.1f} +- {r['std']:.1f} | {r['last_tar']:.1f} | "
               f"{r['value_bias']:.2f} |")

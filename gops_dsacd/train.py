@@ -109,6 +109,17 @@ def _close_quietly(*parts: Any) -> None:
                 pass
 
 
+def build_algorithm(args: dict[str, Any]) -> Any:
+    """The algorithm of a run's kwargs as a run builds it (the env once, for its sizes, then closed), with nothing
+    written: for what a command needs to know of it before any run (its own defaults, the keys it reads)."""
+    env = create_env(**args)
+    try:
+        built = init_args(env, make_folder=False, **args)
+    finally:
+        env.close()
+    return create_alg(**built)
+
+
 def build(args: dict[str, Any]) -> Any:
     """Everything up to the trainer, in GOPS's order. Nothing is written to disk until the algorithm is built (its
     own checks of the network and algorithm combination run there): a bad combination leaves no folder behind. A

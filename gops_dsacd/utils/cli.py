@@ -255,17 +255,10 @@ def _built_defaults(args: dict[str, Any]) -> tuple[dict[str, Any], str]:
     """The defaults the algorithm and networks of `args` take, from building them once (the env too; nothing is
     written), and "" or why they could not be built."""
     try:
-        from gops_dsacd.create_pkg.create_alg import create_alg  # lazy: these import torch and the envs
-        from gops_dsacd.create_pkg.create_env import create_env
-        from gops_dsacd.create_pkg.create_trainer import config_defaults
-        from gops_dsacd.utils.init_args import init_args
+        from gops_dsacd.create_pkg.create_trainer import config_defaults  # lazy: these import torch and the envs
+        from gops_dsacd.train import build_algorithm
 
-        env = create_env(**args)
-        try:
-            built = init_args(env, make_folder=False, **args)
-        finally:
-            env.close()
-        return config_defaults(create_alg(**built)), ""
+        return config_defaults(build_algorithm(args)), ""
     except Exception as exc:  # noqa: BLE001 - a listing must not fail on what only a run would need
         return {}, f"{type(exc).__name__}: {exc}"
 
