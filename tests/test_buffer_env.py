@@ -439,3 +439,25 @@ def test_a_state_restores_only_into_an_env_built_the_same_way():
     same = stepped("gym_hopper")
     set_env_state(same, state)  # the same build: restores as before
     assert np.array_equal(same.unwrapped.data.qpos, hopper.unwrapped.data.qpos)
+
+
+def test_an_observation_beyond_float32_is_refused_not_turned_into_inf():
+    from gops_dsacd.env.wrappers import Float32ObservationWrapper
+
+    class Huge(gym.Env):
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float64)
+        action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+        def __init__(self, obs):
+            self.obs = np.asarray(obs, dtype=np.float64)
+
+        def reset(self, *, seed=None, options=None):
+            return self.obs, {}
+
+        def step(self, action):
+            return self.obs, 0.0, False, False, {}
+
+    with pytest.raises(ValueError, match=r"entries \[1\] of magnitude up to 1e\+40.*float32"):
+        Float32ObservationWrapper(Huge([0.0, -1e40, 2.0])).reset()
+    passed, _ = Float32ObservationWrapper(Huge([np.nan, 1.0, np.inf])).reset()  # the env's own: the NaN guard's
+    assert np.isnan(passed[0]) and passed[1] == 1.0 and np.isinf(passed[2]) and passed.dtype == np.float32

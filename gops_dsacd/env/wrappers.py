@@ -61,7 +61,18 @@ class Float32ObservationWrapper(gym.ObservationWrapper, gym.utils.RecordConstruc
                                                 space.shape, np.float32)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
-        return np.asarray(observation, dtype=np.float32)
+        with np.errstate(over="ignore"):  # the overflow is raised below, with the env's name
+            obs = np.asarray(observation, dtype=np.float32)
+        if not np.isfinite(obs).all():
+            source = np.asarray(observation, dtype=np.float64)
+            cut = np.flatnonzero(np.isfinite(source.ravel()) & ~np.isfinite(obs.ravel()))
+            if cut.size:  # the env's own NaN or inf passes on (the trainer's guard); the cast's must not appear
+                name = self.env.spec.id if self.env.spec else type(self.env.unwrapped).__name__
+                raise ValueError(f"{name} returned observation entries {cut[:5].tolist()} of magnitude up to "
+                                 f"{float(np.abs(source.ravel()[cut]).max()):.3g}, beyond float32's "
+                                 f"{float(np.finfo(np.float32).max):.3g}: they would become inf; allowed: "
+                                 "observations within the float32 range (rescale them in the env)")
+        return obs
 
 
 class RewardScaleWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
