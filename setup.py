@@ -28,5 +28,7 @@ setup(
         "test": ["pytest>=7", "pytest-xdist>=3", "scikit-learn>=1.3"],
         "ray": ["ray[default]>=2.9"],
         "render": ["pillow>=9", "pygame>=2.1"],
+        # benchmarks/bench_dacer_vs_jax.py times our DACER update against a JAX one in the same run
+        "jax_peer": ["jax[cpu]>=0.4.30"],
     },
 )
