@@ -105,7 +105,7 @@ def _serve(conn: Any, run: Any, version: str) -> None:
         conn.send((time.perf_counter() - t0) / n)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> str:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--obs", type=int, default=17)
     p.add_argument("--act", type=int, default=6)
@@ -119,7 +119,7 @@ def main() -> None:
     p.add_argument("--rows", default="jax,compiled,compiled_delay1",
                    help=f"comma-separated, from {', '.join(ROWS)}; jax first")
     p.add_argument("--out", default=None, help="also append the report to this file")
-    a = p.parse_args()
+    a = p.parse_args(argv)
     rows = [r.strip() for r in a.rows.split(",") if r.strip()]
     bad = [r for r in rows if r not in ROWS]
     if bad or "jax" not in rows or len(rows) < 2:
@@ -129,7 +129,9 @@ def main() -> None:
         p.error(f"--iterations {a.iterations}: allowed: an even number (delay_update 2 steps the policy every "
                 "second update)")
     try:
-        import jax  # noqa: F401
+        import jax
+
+        del jax  # only its presence is checked here: the peer's worker imports it
     except ImportError:
         sys.exit('bench_dacer_vs_jax: the peer needs jax: pip install "jax[cpu]"')
     a.device, a.alpha_interval = "cpu", 10 ** 9  # the entropy estimate stays out of the timed updates
@@ -155,6 +157,7 @@ def main() -> None:
     if a.out:
         with open(a.out, "a") as f:
             f.write(report + "\n")
+    return report
 
 
 def _report(a: argparse.Namespace, rows: list[str], times: dict[str, list[float]],

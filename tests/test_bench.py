@@ -383,3 +383,51 @@ def test_wait_for_quiet_warns_only_where_the_load_stays_high(monkeypatch, capsys
     monkeypatch.setattr(machine.os, "getloadavg", lambda: (3.0, 3.0, 3.0))
     machine.wait_for_quiet(1.0, 0)
     assert "WARNING: load still 3.00" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, match", [(["--rows", "eager"], "allowed: 'jax'"),
+                                         (["--rows", "jax,fast"], "unknown: fast"),
+                                         (["--iterations", "3"], "even number")])
+def test_the_jax_comparison_refuses_bad_rows_and_odd_iterations_before_starting(argv, match, capsys):
+    with pytest.raises(SystemExit):
+        _load("bench_dacer_vs_jax").main(argv)
+    assert match in capsys.readouterr().err
+
+
+def test_the_jax_dacer_peer_steps_its_critics_every_update_and_its_policy_every_second():
+    jax = pytest.importorskip("jax")  # the peer's only need; not installed by make test
+    import numpy as np
+
+    peer = _load("jax_dacer_peer")
+    rng = np.random.default_rng(0)
+    batch = {"obs": rng.standard_normal((8, 3)), "act": rng.uniform(-1, 1, (8, 2)), "rew": rng.standard_normal(8),
+             "obs2": rng.standard_normal((8, 3)), "done": np.zeros(8)}
+    batch = {k: jax.numpy.asarray(v, jax.numpy.float32) for k, v in batch.items()}
+    update = peer.make_update(act=2, steps=3)
+    states = [peer.init_state(jax.random.PRNGKey(0), 3, 2, [16, 16])]
+    for _ in range(3):
+        state, losses = update(jax.random.PRNGKey(1), states[-1], batch)
+        assert np.all(np.isfinite(np.asarray(losses)))
+        states.append(state)
+    leaves = lambda tree: [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]  # noqa: E731
+    same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))  # noqa: E731
+    for before, after, policy_step in zip(states[:-1], states[1:], (True, False, True)):
+        assert not same(before.params.q1, after.params.q1) and not same(before.params.q2, after.params.q2)
+        assert same(before.params.policy, after.params.policy) is not policy_step
+        assert same(before.params.target_q1, after.params.target_q1) is not policy_step
+    a = peer.sample_action(jax.random.PRNGKey(2), states[-1].params.policy, states[-1].params.log_alpha,
+                           batch["obs"], peer.vp_schedule(3), 2)
+    assert a.shape == (8, 2) and float(abs(a).max()) <= 1.0
+
+
+def test_the_jax_comparison_reports_the_peer_and_ours_with_their_ratio(tmp_path, monkeypatch):
+    pytest.importorskip("jax")
+    monkeypatch.syspath_prepend(os.path.join(ROOT, "benchmarks"))  # its workers are spawned by module name
+    out = tmp_path / "vs_jax.md"
+    text = importlib.import_module("bench_dacer_vs_jax").main(["--obs", "3", "--act", "2", "--hidden", "16,16", "--steps", "3",
+                                             "--batch", "8", "--repeats", "1", "--iterations", "2",
+                                             "--rows", "jax,eager", "--out", str(out)])
+    assert out.read_text() == text + "\n"
+    got = {r[0]: r for r in rows(text) if r[0] not in ("configuration", "---")}
+    assert set(got) == {"JAX DACER peer (jit, policy gradient every update)", "ours, eager"}
+    assert float(got["ours, eager"][3].rstrip("x")) > 0 and float(got["ours, eager"][1]) > 0
