@@ -18,7 +18,7 @@ from gops_dsacd.create_pkg.create_sampler import create_sampler
 from gops_dsacd.create_pkg.create_trainer import config_defaults, create_trainer
 from gops_dsacd.create_pkg.check_names import check_names
 from gops_dsacd.create_pkg.registry import UnknownNameError
-from gops_dsacd.trainer.off_serial_trainer import NonFiniteError
+from gops_dsacd.trainer.off_serial_trainer import NonFiniteError, RunFinished
 from gops_dsacd.utils.cli import check_resume_overrides, parse_args, run_args, user_code_location
 from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, MissingDependencyError,
                                      unread_algorithm_keys, validate_config)
@@ -189,7 +189,12 @@ def _remove_contents(folder: str, remove_folder: bool) -> None:
 
 
 def train(args: dict[str, Any]) -> dict[str, Any]:
-    return build(args).train()
+    try:
+        trainer = build(args)
+    except RunFinished as done:  # a finished run resumed with its own max_iteration: left as it is
+        print(done, file=sys.stderr)
+        return done.result
+    return trainer.train()
 
 
 def _one_line_unread_key_warnings() -> None:
@@ -217,6 +222,9 @@ def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[st
     try:
         args = parse_args(defaults, argv)
         trainer = build(args)
+    except RunFinished as done:
+        print(done, file=sys.stderr)
+        return done.result
     except (ConfigError, UnknownNameError) as exc:
         raise SystemExit(f"config error: {exc}") from None
     except MissingDependencyError as exc:  # Ray for a Ray trainer: what to install, in one line

@@ -826,6 +826,7 @@ def test_an_actor_lost_while_a_resume_loads_is_reported_as_lost_not_as_a_checkpo
 
     monkeypatch.setattr(OffAsyncTrainer, "load_state", lost)
     trainer = object.__new__(OffAsyncTrainer)
+    trainer.max_iteration = 20  # a budget past the checkpoint: a run to continue
     with pytest.raises(BufferActorLostError, match="replay-buffer actor 0 was lost"):
         trainer._resume(str(tmp_path))
     monkeypatch.setattr(OffAsyncTrainer, "load_state", lambda self, state: (_ for _ in ()).throw(

@@ -989,3 +989,27 @@ def test_a_checkpoint_write_removes_the_temporary_files_of_killed_writers(tmp_pa
     save_checkpoint(folder, {"iteration": 3})
     assert sorted(os.listdir(os.path.dirname(path))) == ["checkpoint.pt", "checkpoint.pt.tmpnotes"]
     assert load_checkpoint(folder)["iteration"] == 3
+
+
+def test_resuming_a_finished_run_with_its_own_max_iteration_changes_nothing(small_kwargs, tmp_path, capsys):
+    """It rewrote config.json with the overrides, the event files, the checkpoint and sessions.json, and trained no
+    iteration (and a raised buffer_warm_size would have added random-action transitions)."""
+    import hashlib
+    kw = small_kwargs("SAC", max_iteration=6, eval_interval=3, save_folder=str(tmp_path / "r"))
+    first = train(kw)
+
+    def snapshot():
+        out = {}
+        for path in sorted(glob.glob(os.path.join(kw["save_folder"], "**"), recursive=True)):
+            if os.path.isfile(path):
+                with open(path, "rb") as f:
+                    out[os.path.relpath(path, kw["save_folder"])] = hashlib.md5(f.read()).hexdigest()
+        return out
+
+    before = snapshot()
+    again = train(parse_args({}, ["--resume", kw["save_folder"], "--value_learning_rate", "0.1"]))
+    assert snapshot() == before
+    assert again == first
+    assert "finished; nothing was changed" in capsys.readouterr().err
+    longer = train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "9"]))
+    assert longer["iteration"] == 9  # a larger budget still continues it

@@ -29,7 +29,7 @@ from gops_dsacd.trainer.checkpoint import (checkpoint_path, cpu_state_dict, load
                                            save_checkpoint, set_rng_states, torch_save_atomic)
 from gops_dsacd.trainer.evaluator.evaluator import (EvaluationStopped, close_evaluator, run_seeded_evaluation,
                                                     takes_stop)
-from gops_dsacd.trainer.run_log import RunLog
+from gops_dsacd.trainer.run_log import CsvTable, RunLog
 from gops_dsacd.utils.common import get_device
 from gops_dsacd.utils.config import ConfigError
 from gops_dsacd.utils.plot import plot_learning_curve
@@ -107,6 +107,15 @@ class NonFiniteError(FloatingPointError):
     infinite."""
 
 
+class RunFinished(Exception):
+    """--resume of a run that reached its max_iteration and evaluated its last networks: nothing to do. Raised before
+    anything in the folder changes (its logs, event files, config.json); `result` is what train() would return."""
+
+    def __init__(self, message: str, result: dict[str, Any]):
+        super().__init__(message)
+        self.result = result
+
+
 class OffSerialTrainer:
     def __init__(self, alg: Any, sampler: Any, buffer: Any, evaluator: Any, **kwargs: Any):
         self.alg, self.sampler, self.buffer, self.evaluator = alg, sampler, buffer, evaluator
@@ -149,6 +158,7 @@ class OffSerialTrainer:
         """Load the checkpoint of `folder`; a checkpoint that does not fit this config, or a max_iteration below its
         iteration, stops with a ConfigError before anything in the folder is touched (the logs are opened later)."""
         state = load_checkpoint(folder)
+        self._refuse_to_redo_a_finished_run(folder, state)
         try:
             self.load_state(state)
         except self.RESUME_ERRORS_AS_RAISED:
@@ -164,6 +174,20 @@ class OffSerialTrainer:
                               f"({self.iteration}); allowed: {self.iteration} or more")
         self._checkpoint_iteration = self.iteration
 
+    def _refuse_to_redo_a_finished_run(self, folder: str, state: dict[str, Any]) -> None:
+        """RunFinished where the checkpoint is at max_iteration and its evaluation is logged. Resumed, such a run
+        used to rewrite config.json (with any overrides), the event files and the checkpoint, and to record a
+        session, all to train no iteration. A run stopped during that last evaluation still resumes: it re-runs it."""
+        it = int(state["iteration"])
+        if it != self.max_iteration or not any(r["iteration"] == it for r in
+                                                CsvTable(os.path.join(folder, "evaluation.csv")).rows):
+            return
+        result = {"iteration": it, "best_TAR": state["best_tar"], "last_TAR": state["last_tar"],
+                  "save_folder": self.save_folder}
+        raise RunFinished(f"{self.title}: the run in {self.save_folder} is at iteration {it} already (max_iteration "
+                          f"{self.max_iteration}) and finished; nothing was changed. Pass a larger --max_iteration "
+                          "to continue it", result)
+
     # ---------------------------------------------------------------- main loop
     def train(self) -> dict[str, Any]:
         start = self._start = time.perf_counter()
@@ -173,7 +197,8 @@ class OffSerialTrainer:
                   flush=True)
         if self.iteration >= self.max_iteration:
             print(f"{self.title}: the run is at iteration {self.iteration} already (max_iteration "
-                  f"{self.max_iteration}); pass a larger --max_iteration to continue it", file=sys.stderr)
+                  f"{self.max_iteration}); only its last evaluation, which a stop cut short, is left to run",
+                  file=sys.stderr)
         bar = None
         stop = self._stop = StopRequest()
         try:
