@@ -1,5 +1,6 @@
 import json
 import os
+import re
 import sys
 
 import numpy as np
@@ -652,7 +653,10 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
             (["--env_kwargs", "{g: 9.0}"], r"env_kwargs=\{'g': 9.0\} \(the run has \{\}\)"),
             (["--algorithm", "TD3"], r"algorithm='TD3' \(the run has 'SAC'\)"),
             (["--trainer", "off_sync_trainer"], r"trainer='off_sync_trainer' \(the run has 'off_serial_trainer'\)"),
-            (["--seed", "7"], r"seed=7 \(the run has 0\)")):
+            (["--seed", "7"], r"seed=7 \(the run has 0\)"),
+            (["--max_episode_steps", "50"], r"max_episode_steps=50 \(the run has None\)"),
+            (["--eval_deterministic", "false"], r"eval_deterministic=False \(the run has True\)"),
+            (["--buffer_warm_size", "999"], r"buffer_warm_size=999 \(the run has \d+\)")):
         with pytest.raises(ConfigError, match=needle):
             parse_args({}, ["--resume", folder, *argv])
     events = sorted(f for f in os.listdir(folder) if f.startswith("events"))
@@ -661,6 +665,8 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
     assert sorted(f for f in os.listdir(folder) if f.startswith("events")) == events  # the logs were not opened
     with pytest.raises(ConfigError, match="no such folder"):
         parse_args({}, ["--resume", str(tmp_path / "missing")])
+    with pytest.raises(ConfigError, match=f"is a file.*--resume {re.escape(os.path.abspath(folder))}$"):
+        parse_args({}, ["--resume", os.path.join(folder, "config.json")])
     (tmp_path / "empty").mkdir()
     with pytest.raises(ConfigError, match="no config.json"):
         parse_args({}, ["--resume", str(tmp_path / "empty")])

@@ -297,6 +297,10 @@ _NETWORK_KEYS = ("func_type", "func_name", "hidden_sizes", "hidden_activation", 
 # learned as pre-tanh means or as actions
 RESUME_FIXED_KEYS = tuple(k for k in ("algorithm", "env_id", "env_kwargs", "vector_env_num", "reward_scale", "seed",
                                       "auto_alpha", "policy_act_distribution",
+                                      # the evaluations before and after would not compare, and the best networks
+                                      # are picked across them (50-step episodes made a run's "best")
+                                      "max_episode_steps", "eval_deterministic",
+                                      "buffer_warm_size",  # a larger one ran a second random-action phase mid-run
                                       "trainer", "num_samplers", "num_buffers", "num_algs",  # the Ray actors' states
                                       *(f"{net}_{k}" for net in ("value", "policy") for k in _NETWORK_KEYS))
                           if k in KEYS)
@@ -307,6 +311,9 @@ def _resumable_config(folder: str) -> dict[str, Any]:
     if os.path.isfile(folder) and os.path.basename(os.path.dirname(os.path.abspath(folder))) == "checkpoint":
         raise ConfigError(f"--resume {folder!r} is the checkpoint file; allowed: the results folder that holds it, "
                           f"--resume {os.path.dirname(os.path.dirname(os.path.abspath(folder)))}")
+    if os.path.isfile(folder):  # config.json, a network file: "no such folder" read as if the path were wrong
+        raise ConfigError(f"--resume {folder!r} is a file; allowed: the results folder of an earlier run, "
+                          f"--resume {os.path.dirname(os.path.abspath(folder))}")
     if not os.path.isdir(folder):
         raise ConfigError(f"--resume {folder!r}: no such folder; allowed: the results folder of an earlier run")
     try:
