@@ -127,6 +127,7 @@ def build(args: dict[str, Any]) -> Any:
     changes the networks' shapes, another algorithm) leaves the folder usable."""
     args = validate_config(args, allow_derived=True)
     given = list(args)
+    changed = None  # a resume's changes of the run's values, for sessions.json
     if "resume_from" in args:  # also for callers of train() that did not go through parse_args
         if args.get("save_folder") is None:  # a resumed run continues in its own folder
             args["save_folder"] = os.path.abspath(args["resume_from"])
@@ -136,6 +137,7 @@ def build(args: dict[str, Any]) -> Any:
         check_resume_overrides(run, args)
         # the run warned about its own unread keys when it started; a resume warns only about what it changes
         given = [k for k in args if k not in run or args[k] != run[k]]
+        changed = {k: {"from": run.get(k), "to": args[k]} for k in given if k not in ("resume_from", "save_folder")}
     check_names(args)
     check_training_args(args)  # every key, relation and value before the env is built
     env = create_env(**args)
@@ -169,7 +171,7 @@ def build(args: dict[str, Any]) -> Any:
         raise
     if "resume_from" in args:
         save_config(args)
-    record_session(args["save_folder"], getattr(trainer, "iteration", 0), getattr(trainer, "device", "cpu"))
+    record_session(args["save_folder"], getattr(trainer, "iteration", 0), getattr(trainer, "device", "cpu"), changed)
     return trainer
 
 

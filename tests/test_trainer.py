@@ -105,10 +105,14 @@ def test_sessions_json_records_each_start_with_its_code_and_machine(small_kwargs
     import gops_dsacd
     kw = small_kwargs("SAC", max_iteration=4, checkpoint_interval=4)
     train(kw)
-    train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "8"]))
+    train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "8", "--value_learning_rate", "0.01"]))
     with open(os.path.join(kw["save_folder"], "sessions.json")) as f:
         sessions = json.load(f)
     assert [s["from_iteration"] for s in sessions] == [0, 4]
+    # what the resume changed (config.json keeps only the latest values)
+    assert "changed" not in sessions[0]
+    assert sessions[1]["changed"] == {"max_iteration": {"from": 4, "to": 8},
+                                      "value_learning_rate": {"from": kw["value_learning_rate"], "to": 0.01}}
     first = sessions[0]
     assert first["gops_dsacd"] == gops_dsacd.__version__ and first["torch"] == torch.__version__
     assert first["device"] == "cpu" and first["python"].count(".") == 2 and first["cores"] >= 1

@@ -61,8 +61,10 @@ def session_record(iteration: int, device: str) -> dict[str, Any]:
             "cores": os.cpu_count(), "device": str(device)}
 
 
-def record_session(folder: str, iteration: int, device: str) -> str:
-    """Append this start's record to folder/sessions.json (an unreadable file is started again)."""
+def record_session(folder: str, iteration: int, device: str, changed: dict[str, Any] | None = None) -> str:
+    """Append this start's record to folder/sessions.json (an unreadable file is started again). changed: for a
+    resume, {key: {"from": value in the run, "to": value now}} of the keys it changes (config.json keeps only the
+    latest values: a learning rate changed at iteration 2100 read as if it applied from 0)."""
     path = os.path.join(folder, SESSIONS_FILE)
     sessions: list[dict[str, Any]] = []
     if os.path.isfile(path):
@@ -71,5 +73,8 @@ def record_session(folder: str, iteration: int, device: str) -> str:
                 sessions = list(json.load(f))
         except (OSError, ValueError, TypeError):
             sessions = []
-    sessions.append(session_record(iteration, device))
+    record = session_record(iteration, device)
+    if changed is not None:
+        record["changed"] = changed
+    sessions.append(record)
     return write_text_atomic(path, json.dumps(sessions, indent=2))
