@@ -24,7 +24,7 @@ from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, Mi
                                      unread_algorithm_keys, validate_config)
 from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
                                        make_results_folder, save_config)
-from gops_dsacd.utils.run_sessions import record_session
+from gops_dsacd.utils.run_sessions import RunFolderLock, record_session
 
 
 def check_initial_networks(alg: Any, path: str | None) -> None:
@@ -157,21 +157,27 @@ def build(args: dict[str, Any]) -> Any:
         check_initial_networks(alg, args.get("ini_network_dir"))
     new_run = "resume_from" not in args
     existed = os.path.isdir(args["save_folder"])
+    lock = None if new_run else RunFolderLock(args["save_folder"])  # before the checkpoint is read
     make_results_folder(args)
     sampler = evaluator = None
     try:
+        if lock is None:  # a new run's folder exists from here on
+            lock = RunFolderLock(args["save_folder"])
         sampler = create_sampler(**args)
         buffer = create_buffer(**args)
         evaluator = create_evaluator(**args)
         trainer = create_trainer(alg, sampler, buffer, evaluator, **args)
     except BaseException:  # e.g. Ray actors that cannot start, Ctrl-C while they start
         _close_quietly(sampler, evaluator)  # their envs (an async vector env's worker processes) must not outlive it
+        if lock is not None:
+            lock.release()
         if new_run:  # what make_results_folder wrote (a new run's folder was absent or empty) must not block a rerun
             _remove_contents(args["save_folder"], remove_folder=not existed)
         raise
     if "resume_from" in args:
         save_config(args)
     record_session(args["save_folder"], getattr(trainer, "iteration", 0), getattr(trainer, "device", "cpu"), changed)
+    trainer.run_folder_lock = lock  # held while the trainer lives (released at the end of train(), or at exit)
     return trainer
 
 

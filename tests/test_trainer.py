@@ -1017,3 +1017,31 @@ def test_resuming_a_finished_run_with_its_own_max_iteration_changes_nothing(smal
     assert "finished; nothing was changed" in capsys.readouterr().err
     longer = train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "9"]))
     assert longer["iteration"] == 9  # a larger budget still continues it
+
+
+def test_a_second_process_cannot_train_in_a_folder_that_one_trains_in(small_kwargs, tmp_path):
+    """Two resumes of one run both trained, each wrote its own checkpoint and the TensorBoard history twice."""
+    import subprocess
+    import sys
+    import textwrap
+    kw = small_kwargs("SAC", max_iteration=4, save_folder=str(tmp_path / "r"))
+    train(kw)
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import sys, time
+        from gops_dsacd.utils.run_sessions import RunFolderLock
+        lock = RunFolderLock({kw['save_folder']!r})
+        print("held", flush=True)
+        sys.stdin.readline()
+    """)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        events = sorted(os.listdir(kw["save_folder"]))
+        with pytest.raises(ConfigError, match=rf"is being trained by another process \(pid {holder.pid}\)"):
+            train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "8"]))
+        assert sorted(os.listdir(kw["save_folder"])) == events
+    finally:
+        holder.communicate("\n", timeout=60)
+    out = train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "8"]))  # free again: it ended
+    assert out["iteration"] == 8
+    again = train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "10"]))  # and after a run here
+    assert again["iteration"] == 10

@@ -261,7 +261,12 @@ class OffSerialTrainer:
                 warnings.warn(f"could not write the logs or learning_curve.png in {self.save_folder}: {exc}",
                               RuntimeWarning, stacklevel=2)
             finally:
-                self._close()
+                try:
+                    self._close()
+                finally:  # the folder is free for a resume once the run has ended (train.build took the lock)
+                    lock = getattr(self, "run_folder_lock", None)
+                    if lock is not None:
+                        lock.release()
         print(f"{self.title}: finished at iteration {self.iteration}, best evaluation return {self.best_tar:.4g}; "
               f"results in {self.save_folder}", flush=True)
         return {"iteration": self.iteration, "best_TAR": self.best_tar, "last_TAR": self.last_tar,

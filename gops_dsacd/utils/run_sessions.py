@@ -78,3 +78,43 @@ def record_session(folder: str, iteration: int, device: str, changed: dict[str, 
         record["changed"] = changed
     sessions.append(record)
     return write_text_atomic(path, json.dumps(sessions, indent=2))
+
+
+LOCK_FILE = ".training.lock"
+
+
+class RunFolderLock:
+    """An exclusive lock on a results folder while a process trains in it (flock on folder/.training.lock, which
+    holds the holder's pid). Two resumes of one run both trained, wrote their own checkpoints and doubled its
+    TensorBoard history. The operating system releases the lock when the process ends, however it ends (a SIGKILL
+    leaves no stale lock). Where fcntl is missing (Windows) there is no lock."""
+
+    def __init__(self, folder: str):
+        self.path = os.path.join(folder, LOCK_FILE)
+        self._file: Any = None
+        try:
+            import fcntl
+        except ImportError:
+            return
+        f = open(self.path, "a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "unknown"
+            f.close()
+            from gops_dsacd.utils.config import ConfigError
+
+            raise ConfigError(f"{folder!r} is being trained by another process (pid {holder}); allowed: one "
+                              "process per results folder: wait for it to end or stop it, or give this run "
+                              "another save_folder") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        self._file = f
+
+    def release(self) -> None:
+        if self._file is not None:
+            self._file.close()  # closing the file releases the flock
+            self._file = None
