@@ -16,6 +16,7 @@ units), states.png, actions.png and, with --video where the env can render, epis
 from __future__ import annotations
 
 import argparse
+import os
 
 from gops_dsacd.utils.cli import HelpWithDefaults, run_cli
 from gops_dsacd.utils.policy_runner import run_policy
@@ -42,8 +43,10 @@ def main(argv: list[str] | None = None) -> dict:
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error(f"--episodes {a.episodes}: allowed: an integer >= 1")
-    if a.seed is not None and not 0 <= a.seed + 10_000 + a.episodes - 1 < 2 ** 32:  # env seeds seed + 10000 + k
-        p.error(f"--seed {a.seed}: allowed: an integer from -10000 to {2 ** 32 - 10_000 - a.episodes}")
+    if a.seed is not None and not 0 <= a.seed <= 2 ** 32 - 10_000 - a.episodes:  # env seeds seed + 10000 + k
+        p.error(f"--seed {a.seed}: allowed: an integer from 0 (as a run's seed) to {2 ** 32 - 10_000 - a.episodes}")
+    if a.out is not None and os.path.exists(a.out) and not os.path.isdir(a.out):
+        p.error(f"--out {a.out!r} is a file; allowed: a folder (made if missing)")
     result = run_policy(a.folder, a.iteration, a.episodes, a.deterministic, a.out, a.video, a.seed)
     print(f"{len(result['returns'])} episodes of {result['apprfunc']}: mean return {result['mean_return']:.2f}")
     for note in result["notes"]:

@@ -60,7 +60,7 @@ def test_example_runs_two_iterations(script, tmp_path, monkeypatch):
     assert (folder / "checkpoint" / "checkpoint.pt").is_file()
 
 
-def test_policy_runner_writes_plots_and_csv(tmp_path, small_kwargs):
+def test_policy_runner_writes_plots_and_csv(tmp_path, small_kwargs, capsys):
     from gops_dsacd.train import train
 
     run = runpy.run_path(os.path.join(ROOT, "example_run", "run_policy.py"))
@@ -107,6 +107,11 @@ def test_policy_runner_writes_plots_and_csv(tmp_path, small_kwargs):
         policy_runner.run_episode = real
     assert not (tmp_path / "out" / "returns.csv").exists() and (tmp_path / "out" / "episode_0_states.csv").exists()
     assert run["main"]([folder, "--episodes", "1", "--seed", "4"])["out_dir"] == det["out_dir"] + "_seed4"
+    for bad, needle in ((["--seed", "-1"], "--seed -1: allowed: an integer from 0"),  # a run's seed is >= 0
+                        (["--out", os.path.join(folder, "config.json")], "is a file; allowed: a folder")):
+        with pytest.raises(SystemExit):
+            run["main"]([folder, "--episodes", "1", *bad])
+        assert needle in capsys.readouterr().err
     # the run's own evaluation mode is the default (run_policy always ran the deterministic one)
     with open(os.path.join(folder, "config.json")) as f:
         config = json.load(f)

@@ -557,6 +557,11 @@ def test_a_joined_cluster_short_of_cpus_warns_and_a_local_one_stops(monkeypatch)
     for local in (None, "local"):
         with pytest.raises(ConfigError, match="16 CPUs but the Ray cluster has 2"):
             rs.check_cluster_cpus({**cfg, "address": local})
+    # the arithmetic shown adds up (the single learner, the driver, reserves nothing) and names num_samplers
+    with pytest.raises(ConfigError, match=r"num_samplers \* sampler_num_cpus = 5 \* 1 = 5 CPUs .*lower num_samplers"):
+        rs.check_cluster_cpus({**cfg, "num_samplers": 5, "address": None})
+    with pytest.raises(ConfigError, match=r"= 1 \* 1 \+ num_algs \* learner_num_cpus = 2 \* 2 = 5 CPUs"):
+        rs.check_cluster_cpus({**cfg, "num_samplers": 1, "num_algs": 2, "learner_num_cpus": 2, "address": None})
     with pytest.raises(ConfigError, match=r"ray_num_cpus=4 with address='auto'.*allowed: address None"):
         validate_config({"trainer": "off_async_trainer", "address": "auto", "ray_num_cpus": 4})
     validate_config({"trainer": "off_async_trainer", "address": "local", "ray_num_cpus": 4})

@@ -56,14 +56,16 @@ def check_cluster_cpus(cfg: dict[str, Any]) -> None:
     one already started in this process) or warn (a joined cluster may grow: autoscaling, machines still joining;
     wait_ready stops the run if its actors are not placed in ACTOR_START_TIMEOUT_S)."""
     need = cfg["num_samplers"] * cfg["sampler_num_cpus"]
-    if cfg["num_algs"] > 1:
+    terms = f"num_samplers * sampler_num_cpus = {cfg['num_samplers']} * {cfg['sampler_num_cpus']:g}"
+    if cfg["num_algs"] > 1:  # one learner is the driver itself, which reserves nothing
         need += cfg["num_algs"] * cfg["learner_num_cpus"]
+        terms += f" + num_algs * learner_num_cpus = {cfg['num_algs']} * {cfg['learner_num_cpus']:g}"
     have = ray.cluster_resources().get("CPU", 0.0)
     if need <= have + 1e-9:
         return
-    msg = (f"the actors reserve num_samplers * sampler_num_cpus + num_algs * learner_num_cpus = {need:g} CPUs but "
-           f"the Ray cluster has {have:g}; lower sampler_num_cpus / learner_num_cpus (fractions are allowed) or add "
-           f"machines")
+    msg = (f"the actors reserve {terms} = {need:g} CPUs but the Ray cluster has {have:g}; lower num_samplers, or "
+           "sampler_num_cpus" + (" / learner_num_cpus" if cfg["num_algs"] > 1 else "")
+           + " (fractions are allowed), or add machines")
     if starts_local_cluster(cfg):
         from gops_dsacd.utils.config import ConfigError
         raise ConfigError(msg)
