@@ -73,6 +73,12 @@ def try_first_step(env: Any, seed: int, env_id: str | None = None, env_kwargs: d
         set_rng_states(states)
 
 
+def _env_kwargs_notes(exc: BaseException) -> str:
+    """The notes create_env and try_first_step add to an env's error on a run's env_kwargs, as " (...)" text."""
+    notes = [n for n in getattr(exc, "__notes__", []) if " with env_kwargs=" in n and n.startswith("(raised ")]
+    return "".join(" " + n for n in notes)
+
+
 class UnreadKeyWarning(UserWarning):
     """Given keys that the chosen algorithm and networks do not read (filter it like any warning)."""
 
@@ -238,7 +244,12 @@ def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[st
     except MissingDependencyError as exc:  # Ray for a Ray trainer: what to install, in one line
         raise SystemExit(f"error: {exc}") from None
     except ValueError as exc:  # the factories' and algorithms' own checks of the kwargs (or a plugin's error: where)
-        raise SystemExit(f"error: {exc}{user_code_location(exc)}") from None
+        raise SystemExit(f"error: {exc}{_env_kwargs_notes(exc)}{user_code_location(exc)}") from None
+    except TypeError as exc:  # an env's error on a bad env_kwargs value: one line; any other keeps its traceback
+        if not _env_kwargs_notes(exc):
+            raise
+        raise SystemExit(f"error: {type(exc).__name__}: {exc}{_env_kwargs_notes(exc)}"
+                         f"{user_code_location(exc)}") from None
     try:
         return trainer.train()
     except KeyboardInterrupt as exc:  # the trainer has said where the checkpoint is

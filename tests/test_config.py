@@ -758,6 +758,28 @@ def test_misspelt_env_kwargs_name_the_key():
 
     with pytest.raises(ValueError, match=r"env_kwargs=\{'horizn': 3\} do not fit env_id='toy_mixture_return'"):
         create_env(env_id="toy_mixture_return", env_kwargs={"horizn": 3})
+    # the constructor's own keys, and the closest one (the vehicle envs take them through a **kwargs factory)
+    with pytest.raises(ValueError, match=r"'steer_mx' \(did you mean 'steer_max'\?\); allowed keys: lane_width, "
+                                         r"v_ref, .*steer_max, accel_max"):
+        create_env(env_id="veh_meeting_static_obstacle", env_kwargs={"steer_mx": 0.3})
+
+
+def test_a_bad_env_kwargs_value_is_one_line_from_a_script_naming_env_kwargs(small_kwargs):
+    """A package env's float("a") said only "could not convert string to float: 'a'"; a Gymnasium env's error in
+    its first step printed a 30-line traceback."""
+    from gops_dsacd.train import main
+
+    for env_id, env_kwargs, needle in (
+            ("veh_meeting_static_obstacle", {"steer_max": "a"},
+             "error: could not convert string to float: 'a' (raised while building env_id="
+             "'veh_meeting_static_obstacle' with env_kwargs={'steer_max': 'a'}: check those values)"),
+            ("gym_pendulum", {"g": "abc"}, "error: TypeError: unsupported operand type(s) for /: 'str' and 'float' "
+             "(raised by the first reset and step of env_id='gym_pendulum' with env_kwargs={'g': 'abc'}")):
+        kw = small_kwargs("SAC", env_id=env_id, env_kwargs=env_kwargs)
+        with pytest.raises(SystemExit) as e:
+            main(kw, [])
+        assert str(e.value).startswith(needle) or sys.version_info < (3, 11)
+        assert not os.path.exists(kw["save_folder"])
 
 
 

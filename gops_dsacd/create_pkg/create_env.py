@@ -98,9 +98,42 @@ def _build_env(factory: Any, defaults: dict[str, Any], env_id: str, reward_scale
         # only where the message names one of those keys: a TypeError from inside the env keeps its traceback
         if not env_kwargs or "keyword argument" not in str(exc) or not any(f"'{k}'" in str(exc) for k in env_kwargs):
             raise
-        raise ValueError(f"env_kwargs={env_kwargs!r} do not fit env_id={env_id!r}: {exc}") from None
+        raise ValueError(f"env_kwargs={env_kwargs!r} do not fit env_id={env_id!r}: {exc}"
+                         + _allowed_env_kwargs(factory, str(exc), env_kwargs)) from None
+    except ValueError as exc:  # the env's own check of a value ("could not convert string to float: 'a'")
+        if env_kwargs and hasattr(exc, "add_note"):
+            exc.add_note(f"(raised while building env_id={env_id!r} with env_kwargs={env_kwargs!r}: check those "
+                         "values)")
+        raise
     env = Float32ObservationWrapper(ActionScaleWrapper(env))
     return RewardScaleWrapper(env, reward_scale)
+
+
+def _allowed_env_kwargs(factory: Any, message: str, env_kwargs: dict[str, Any]) -> str:
+    """"; allowed: ..." with the keyword arguments of the constructor the TypeError names (found in the factory's
+    module: `VehMeetingStaticObstacleEnv.__init__() got an unexpected keyword argument`), and the closest one to
+    the unknown key; "" where they cannot be known (a constructor that takes **kwargs, one of another module)."""
+    import difflib
+    import re
+    import sys
+
+    match = re.search(r"([\w.]+)\(\) got an unexpected keyword argument '(\w+)'", message)
+    if match is None:
+        return ""
+    name = match.group(1).removesuffix(".__init__").split(".")[-1]
+    module = sys.modules.get(getattr(factory, "__module__", "") or "")
+    target = factory if getattr(factory, "__name__", None) == name else getattr(module, name, None)
+    try:
+        params = inspect.signature(target).parameters.values()
+    except (TypeError, ValueError):  # no constructor found, or one without a signature
+        return ""
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        return ""
+    names = [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+             and p.name not in ("self", *_CALL_KEYS)]
+    close = difflib.get_close_matches(match.group(2), names, n=1)
+    return ((f" (did you mean {close[0]!r}?)" if close else "")
+            + f"; allowed keys: {', '.join(names)}" if names else "")
 
 
 class _EnvMaker:
