@@ -27,8 +27,9 @@ from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, 
 from gops_dsacd.utils.run_sessions import RunFolderLock, record_session
 
 
-def check_initial_networks(alg: Any, path: str | None) -> None:
-    """ini_network_dir (a saved apprfunc .pkl) loads into these networks: checked before the results folder is made."""
+def check_initial_networks(alg: Any, path: str | None, args: dict[str, Any] | None = None) -> None:
+    """ini_network_dir (a saved apprfunc .pkl) loads into these networks: checked before the results folder is made.
+    args: the run's kwargs, to name its networks beside the file's where they differ."""
     if not path:
         return
     if not os.path.isfile(path):
@@ -37,11 +38,30 @@ def check_initial_networks(alg: Any, path: str | None) -> None:
     # a fixed return scale of the value networks is a buffer: the file's would win over this run's keys unseen
     fixed = {name: (float(m.z_mean), float(m.z_std)) for name, m in alg.networks.named_modules()
              if getattr(m, "norm_mode", None) == "fixed"}
+    try:
+        state = torch.load(path, map_location="cpu")
+    except Exception as exc:  # noqa: BLE001 - torch's advice ("weights_only=False will likely succeed") misleads here
+        import zipfile
+
+        if not zipfile.is_zipfile(path):  # torch.save writes a zip archive
+            detail = "not a file torch.save wrote"
+        elif "Weights only load failed" in str(exc):
+            detail = "it holds more than tensors: torch's weights-only loader refused it"
+        else:
+            detail = f"{type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0][:200]}"
+        checkpoint = (" (a checkpoint: continue its run with --resume <run folder>, or warm-start from a file of "
+                      "<run>/apprfunc/)" if os.path.basename(path) == "checkpoint.pt" else "")
+        raise ConfigError(f"ini_network_dir={path!r} is not a networks file ({detail}){checkpoint}; allowed: a "
+                          "saved networks file such as <run>/apprfunc/apprfunc_<iteration>.pkl") from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ConfigError(f"ini_network_dir={path!r} holds a {type(state).__name__}, not the networks' tensors; "
+                          "allowed: a saved networks file such as <run>/apprfunc/apprfunc_<iteration>.pkl")
     try:  # the trainer loads it again, the same way
-        alg.networks.load_state_dict(torch.load(path, map_location="cpu"))
-    except Exception as exc:  # noqa: BLE001 - any unreadable or mismatched file is the user's key to fix
-        raise ConfigError(f"ini_network_dir={path!r} does not load into the {type(alg).__name__} networks: "
-                          f"{type(exc).__name__}: {str(exc)[:300]}") from None
+        alg.networks.load_state_dict(state)
+    except Exception as exc:  # noqa: BLE001 - any mismatched file is the user's key to fix
+        raise ConfigError(f"ini_network_dir={path!r} does not load into the {type(alg).__name__} networks of this "
+                          f"run ({_networks_of({**config_defaults(alg), **(args or {})})}){_file_networks(path)}: "
+                          f"{_state_dict_mismatch(alg.networks.state_dict(), state, exc)}") from None
     for name, (shift, scale) in fixed.items():
         m = alg.networks.get_submodule(name)
         if (float(m.z_mean), float(m.z_std)) != (shift, scale):
@@ -49,6 +69,36 @@ def check_initial_networks(alg: Any, path: str | None) -> None:
                               f"z_mean={float(m.z_mean)!r}, z_std={float(m.z_std)!r}; this run fixes "
                               f"value_norm_shift={shift!r}, value_norm_scale={scale!r}: set the file's values (the "
                               "networks' outputs are in that scale)")
+
+
+def _networks_of(run: dict[str, Any]) -> str:
+    nets = [f"{role} {run[f'{role}_func_type']}/{run[f'{role}_func_name']}" for role in ("value", "policy")
+            if f"{role}_func_type" in run and f"{role}_func_name" in run]
+    return ", ".join([str(run.get("algorithm", "?")), *nets])
+
+
+def _file_networks(path: str) -> str:
+    """'; the file comes from a run of ...' where the file sits in a results folder (<run>/apprfunc/x.pkl)."""
+    import json
+
+    config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(path))), "config.json")
+    try:
+        with open(config) as f:
+            return f"; the file comes from a run of {_networks_of(json.load(f))}"
+    except (OSError, ValueError, TypeError):
+        return ""
+
+
+def _state_dict_mismatch(mine: dict[str, Any], theirs: dict[str, Any], exc: Exception) -> str:
+    """Which tensors are missing, extra or of another shape, a few of each named (torch's text ran to pages)."""
+    missing = [k for k in mine if k not in theirs]
+    extra = [k for k in theirs if k not in mine]
+    shapes = [f"{k} {tuple(theirs[k].shape)} (this run: {tuple(mine[k].shape)})" for k in mine
+              if k in theirs and tuple(theirs[k].shape) != tuple(mine[k].shape)]
+    parts = [f"{len(v)} {what}: {', '.join(v[:3])}{', ...' if len(v) > 3 else ''}"
+             for what, v in (("missing", missing), ("not of these networks", extra), ("of another shape", shapes))
+             if v]
+    return "; ".join(parts) if parts else f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
 
 
 def try_first_step(env: Any, seed: int, env_id: str | None = None, env_kwargs: dict[str, Any] | None = None) -> None:
@@ -160,7 +210,7 @@ def build(args: dict[str, Any]) -> Any:
         args = {**RAY_DEFAULTS, **args}  # change how a resumed or --config-rebuilt run is distributed
     warn_unread_keys(given, alg, args)
     if "resume_from" not in args:  # a resumed run loads its checkpoint's networks: the warm start file may be gone
-        check_initial_networks(alg, args.get("ini_network_dir"))
+        check_initial_networks(alg, args.get("ini_network_dir"), args)
     new_run = "resume_from" not in args
     existed = os.path.isdir(args["save_folder"])
     lock = None if new_run else RunFolderLock(args["save_folder"])  # before the checkpoint is read

@@ -631,9 +631,18 @@ def test_a_bad_ini_network_dir_is_refused_before_the_run(tmp_path, small_kwargs,
     run = train(small_kwargs("TD3", max_iteration=20, save_folder=str(tmp_path / "td3")))
     pkl = os.path.join(run["save_folder"], "apprfunc", "apprfunc_20.pkl")
     kw = small_kwargs("SAC", ini_network_dir=pkl, save_folder=str(tmp_path / "sac"))
-    with pytest.raises(ConfigError, match="does not load into the SAC networks"):
+    # both runs' networks are named, and the mismatch summed up (torch's text was cut off mid-word)
+    with pytest.raises(ConfigError, match=r"does not load into the SAC networks of this run \(SAC, value "
+                                          r"MLP/ActionValue, policy MLP/StochaPolicy\); the file comes from a run of "
+                                          r"TD3, value MLP/ActionValue, policy MLP/DetermPolicy: \d+ missing: "):
         train(kw)
     assert not os.path.exists(kw["save_folder"])
+    for path, needle in ((os.path.join(run["save_folder"], "config.json"),  # torch said weights_only=False helps
+                          r"is not a networks file \(not a file torch.save wrote\)"),
+                         (os.path.join(run["save_folder"], "checkpoint", "checkpoint.pt"), r"is not a networks file "
+                          r"\(it holds more than tensors.*\(a checkpoint: continue its run with --resume")):
+        with pytest.raises(ConfigError, match=needle):
+            train(small_kwargs("SAC", ini_network_dir=path, save_folder=str(tmp_path / "sac")))
     assert train(small_kwargs("TD3", max_iteration=20, ini_network_dir=pkl,
                               save_folder=str(tmp_path / "td3_again")))["iteration"] == 20
     monkeypatch.chdir(tmp_path)  # a relative warm-start path is recorded absolute: config.json rebuilds from anywhere
