@@ -134,7 +134,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, object]]:
                         "setting (default: each run's algorithm)")
     p.add_argument("--x", choices=sorted(X_AXES), default="iteration", help="the curves' horizontal axis")
     p.add_argument("--title", default=None, help="figure title (default: the env)")
-    p.add_argument("--out", default="compare_runs.png", help="the figure")
+    p.add_argument("--out", default=None, help="the figure (default: compare_runs.png in the folder that holds "
+                   "the runs, their common parent: results/gym_hopper/ for results/gym_hopper/*)")
     p.add_argument("--allow_env_differences", action="store_true",
                    help="compare runs whose env_kwargs or episode limits differ (a note names them; other envs are "
                         "still refused)")
@@ -146,6 +147,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, object]]:
         raise ValueError(f"--label given {len(a.label)} times for {len(a.folders)} folders; allowed: one per folder")
     column, xlabel = X_AXES[a.x]
     runs = [run_info(f, column) for f in a.folders]
+    if a.out is None:  # it went into the current directory, wherever the command ran
+        a.out = os.path.join(os.path.commonpath([os.path.dirname(f) for f in paths]), "compare_runs.png")
     envs = sorted({cfg.get("env_id", "?") for cfg, _ in runs})
     unlike = env_differences([cfg for cfg, _ in runs])
     if unlike and (not a.allow_env_differences or unlike[0].startswith("env_id")):
@@ -173,7 +176,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, object]]:
     for r in rows:
         print(f"| {r['label']} | {r['runs']} | {r['best_final_tar']:.1f} +- {r['std']:.1f} | {r['last_tar']:.1f} | "
               f"{r['value_bias']:.2f} |")
-    print(f"figure: {a.out}")
+    print(f"figure: {os.path.abspath(a.out)}")
     return rows
 
 

@@ -288,6 +288,9 @@ def test_compare_runs_averages_the_seeds_of_a_setting_and_refuses_other_envs(tmp
             "seeds of one setting (give --label per folder") in capsys.readouterr().out
     tool["main"]([h0, h1, "--label", "fast", "--label", "slow", "--out", png])
     assert "note:" not in capsys.readouterr().out
+    tool["main"]([h0, h1])  # by default beside the runs, not in the current directory
+    assert f"figure: {os.path.join(t, 'compare_runs.png')}" in capsys.readouterr().out
+    assert os.path.getsize(os.path.join(t, "compare_runs.png")) > 1000
     with pytest.raises(ValueError, match="--label given 1 times for 2 folders"):
         tool["main"]([a0, a1, "--label", "x", "--out", png])
     os.makedirs(t + "/new")
