@@ -18,6 +18,13 @@ def test_unknown_algorithm_lists_known_names():
         create_alg.create_alg(algorithm="SACC")
     msg = str(e.value)
     assert "SACC" in msg and "SAC" in msg and "TD3" in msg and "DSACT" in msg and "did you mean 'SAC'" in msg
+    # case, and a Gymnasium task id, lead to the registered name (neither got a suggestion)
+    from gops_dsacd.create_pkg.create_env import create_env
+    for make, name, meant in ((create_alg.create_alg, {"algorithm": "dsact"}, "DSACT"),
+                              (create_env, {"env_id": "Hopper-v5"}, "gym_hopper"),
+                              (create_env, {"env_id": "hopper-v5"}, "gym_hopper")):
+        with pytest.raises(UnknownNameError, match=f"did you mean '{meant}'"):
+            make(**name)
 
 
 def test_unknown_env_and_register_from_outside():

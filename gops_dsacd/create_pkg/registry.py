@@ -71,13 +71,25 @@ class Registry:
     def check(self, name: Any, key_name: str | None = None) -> None:
         """Raise UnknownNameError naming the key, the value and the known names."""
         if name not in self._entries:
-            close = difflib.get_close_matches(str(name), self.names(), n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            close = self._closest(str(name))
+            hint = f" (did you mean {close!r}?)" if close else ""
             raise UnknownNameError(
                 f"unknown {self.kind} {key_name or self.key_name}={name!r}{hint}; known: {', '.join(self.names())}. "
                 f"Other packages add entries with {self.kind_module()}.register(...); a run names the module that "
                 "registers them in its `plugins` key, so that config.json, --resume and example_run import it"
             )
+
+    def _closest(self, name: str) -> str | None:
+        """The known name meant: the same but for case ("dsact"), the entry whose defaults hold it (env_id
+        gym_hopper for the Gymnasium task "Hopper-v5"), else the closest spelling, case ignored."""
+        lower = {n.lower(): n for n in self.names()}
+        if name.lower() in lower:
+            return lower[name.lower()]
+        for entry, (_, defaults) in sorted(self._entries.items()):
+            if any(isinstance(v, str) and v.lower() == name.lower() for v in defaults.values()):
+                return entry
+        close = difflib.get_close_matches(name.lower(), list(lower), n=1)
+        return lower[close[0]] if close else None
 
     def kind_module(self) -> str:
         return f"gops_dsacd.create_pkg.create_{self.kind}"
