@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import math
 import os
 from typing import Any
 
@@ -82,10 +83,12 @@ def main(argv: list[str] | None = None) -> dict:
                          100.0 * lat]
                         for k, (r, lat) in enumerate(zip(result["runs"], result["steady_lateral_errors"]))])
     where = f" with env_kwargs {override}" if override else ""
+    lateral = result["steady_lateral_error_cm"]
+    lateral_text = (f"{lateral:.1f} cm (after {a.transient:g} s)" if math.isfinite(lateral) else
+                    f"none (no episode ran past {a.transient:g} s without a collision or leaving the road)")
     print(f"{args['algorithm']} ({name}), {a.episodes} fresh {mode} episodes from seed {a.seed}{where}: return "
           f"{result['mean_return']:.1f} +- {result['std_return']:.1f}, collisions {result['collisions']}, "
-          f"off road {result['off_road']}, steady-state lateral error {result['steady_lateral_error_cm']:.1f} cm "
-          f"(after {a.transient:g} s); {out}")
+          f"off road {result['off_road']}, steady-state lateral error {lateral_text}; {out}")
     return result
 
 

@@ -6,7 +6,7 @@ steps, alpha every 250 updates; the learning rates are those that kept DSAC-T st
 (docs/results.md, "four seeds of the DSAC-D script"): at 20 000 iterations seed 0 never passed the obstacle; at
 40 000 (about 20 minutes beside another run) seeds 0 and 1 had no collision in 100 fresh episodes (returns -32.5 and
 -25.3), seed 0 from its last network only. Run with OMP_NUM_THREADS=1 on a small CPU. Then
-    python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DACER_<time>
+    python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DACER_<time>_s<seed>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dacer/dacer_diffusion_veh_meeting_static_obstacle_offserial.py --max_iteration 60000 --seed 1
 """

@@ -5,7 +5,7 @@ A short CPU budget: one env step and one update per iteration, 100-step episodes
 steps, alpha every 250 updates; the learning rates are those that kept DSAC-T stable here; results of this script:
 docs/results.md (at 30 000 iterations, seeds 0 and 1, about 24 minutes each beside another run: no collision in 90
 fresh episodes, 17 and 18 cm of steady-state lateral error). Run with OMP_NUM_THREADS=1 on a small CPU. Then
-    python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time>
+    python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time>_s<seed>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsac_d/dsac_d_diffusion_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1
 """

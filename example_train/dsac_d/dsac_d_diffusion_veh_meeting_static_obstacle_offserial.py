@@ -7,7 +7,7 @@ steps, alpha every 250 updates; the learning rates are those that kept DSAC-T st
 0 to 4 had no collision in 100 fresh episodes (returns -29.7, -40.0, -40.1, -32.3, -29.8), against two of four at
 20 000 iterations and four of six for DSAC-T's script at 40 000. Each network passes on one side; the side changes
 during training. Run with OMP_NUM_THREADS=1 on a small CPU. Then
-    python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACD_<time>
+    python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACD_<time>_s<seed>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsac_d/dsac_d_diffusion_veh_meeting_static_obstacle_offserial.py --max_iteration 60000 --seed 1
 """

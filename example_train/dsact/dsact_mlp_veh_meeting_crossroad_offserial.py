@@ -8,7 +8,7 @@ learning rates of 1e-3 learned faster but unstably); with this script's larger l
 minutes alone) gave no collision in 90 fresh episodes in two seeds and 8 to 23 cm of steady-state lateral error.
 Small networks on a small CPU: run with OMP_NUM_THREADS=1 (two threads competing with other jobs were many times
 slower here). Then
-    python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACT_<time> --runs 20
+    python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACT_<time>_s<seed> --runs 20
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsact/dsact_mlp_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1
 """

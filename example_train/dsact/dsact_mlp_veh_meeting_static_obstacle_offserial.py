@@ -8,7 +8,7 @@ OMP_NUM_THREADS=1; learning rates of 1e-3 were faster to a first collision-free 
 seeds 0 to 5 (section "four seeds of the DSAC-D script") four of six best networks were collision-free in 100 fresh
 episodes (seed 4: -17.4); seed 2 never passed the obstacle. Small networks on a small CPU: run with
 OMP_NUM_THREADS=1 (two threads competing with other jobs were many times slower here). Then
-    python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACT_<time> --runs 50
+    python example_run/analyze_static_obstacle.py results/veh_meeting_static_obstacle/DSACT_<time>_s<seed> --runs 50
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsact/dsact_mlp_veh_meeting_static_obstacle_offserial.py --max_iteration 40000 --seed 1
 """

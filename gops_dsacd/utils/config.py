@@ -299,7 +299,7 @@ register_keys({
                              doc="value bias at a time-limit cut: leave out the steps before it (exclude), roll the "
                                  "episode on past it for their returns (extend), or extend where exclude would "
                                  "keep no step (auto)"),
-    "save_folder": _spec("str", optional=True, doc="None means results/<env_id>/<ALG>_<time>"),
+    "save_folder": _spec("str", optional=True, doc="None means results/<env_id>/<ALG>_<time>_s<seed>"),
     "apprfunc_save_interval": _spec("int", **POS_INT),
     "log_save_interval": _spec("int", **POS_INT),
     "checkpoint_interval": _spec("int", optional=True, **POS_INT, doc="None means apprfunc_save_interval"),
