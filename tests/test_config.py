@@ -1149,13 +1149,17 @@ def test_help_and_list_keys_say_what_each_key_means_and_what_the_script_sets(cap
 
     defaults = {"algorithm": "SAC", "env_id": "gym_pendulum", "eval_interval": 500}
     with pytest.raises(SystemExit):
+        parse_args({**defaults, "policy_num_steps": 7}, ["--list_keys"])
+    assert "| 7 (not read by SAC and its networks: it changes nothing)" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
         parse_args(defaults, ["--list_keys"])
     lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
     assert lines["eval_interval"].endswith("an integer >= 1 | iterations between evaluations | 500")
     # the algorithm's and networks' own defaults, from building them (they were "the algorithm's default")
     assert lines["gamma"].endswith("| discount factor | (not set: SAC's or its networks' default, 0.99)")
     assert lines["value_hidden_activation"].endswith("(not set: SAC's or its networks' default, 'gelu')")
-    assert lines["value_num_steps"].endswith("| (not set: the algorithm's or network's default)")  # SAC reads none
+    assert lines["value_num_steps"].endswith("| (not read by SAC and its networks)")  # SAC reads none
+    assert lines["actor_loss"].endswith("| (not read by SAC and its networks)")  # it said "not set"
     assert lines["checkpoint_interval"].endswith("| (not set: the default, None)")  # the value, where it is shared
     assert lines["num_eval_episode"].endswith("| (not set: the default, 10)")
     assert " true or false | " in lines["record_value_bias"]

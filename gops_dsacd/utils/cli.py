@@ -15,7 +15,8 @@ from typing import Any, Callable, Collection, Sequence
 import yaml
 
 from gops_dsacd.utils.config import (KEYS, RAY_DEFAULTS, RAY_TRAINERS, TYPE_WORDS, ConfigError, config_errors,
-                                     import_plugins, raise_config_errors, unknown_key_message, validate_config)
+                                     import_plugins, raise_config_errors, unknown_key_message, unread_algorithm_keys,
+                                     validate_config)
 from gops_dsacd.utils.init_args import DERIVED_KEYS, TRAINING_DEFAULTS, load_config
 
 TRUE_WORDS, FALSE_WORDS = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
@@ -251,22 +252,23 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
     return validate_config(args, allow_derived=True)  # derived keys of a hand-written --config must match the env
 
 
-def _built_defaults(args: dict[str, Any]) -> tuple[dict[str, Any], str]:
+def _built_defaults(args: dict[str, Any]) -> tuple[dict[str, Any], set[str], str]:
     """The defaults the algorithm and networks of `args` take, from building them once (the env too; nothing is
-    written), and "" or why they could not be built."""
+    written), the algorithm keys they do not read, and "" or why they could not be built."""
     try:
         from gops_dsacd.create_pkg.create_trainer import config_defaults  # lazy: these import torch and the envs
         from gops_dsacd.train import build_algorithm
 
-        return config_defaults(build_algorithm(args)), ""
+        alg = build_algorithm(args)
+        return config_defaults(alg), set(unread_algorithm_keys(KEYS, getattr(alg, "keys_read", None))), ""
     except Exception as exc:  # noqa: BLE001 - a listing must not fail on what only a run would need
-        return {}, f"{type(exc).__name__}: {exc}"
+        return {}, set(), f"{type(exc).__name__}: {exc}"
 
 
 def _list_keys(args: dict[str, Any], user_keys: list[str], error: str = "") -> None:
     """--list_keys: every key with its type, allowed values, meaning and the value this command runs with (the
     script's values, where the command has an `error`, which is printed after them)."""
-    built, why = _built_defaults(args)
+    built, unread, why = _built_defaults(args)
     print(f"{'key':28s} {'type':9s} allowed | meaning | value for this command (the script, --config or --resume, "
           "and the command line), or the default it takes")
     shared = {**TRAINING_DEFAULTS, **RAY_DEFAULTS}  # the other keys' defaults are each algorithm's or network's
@@ -274,7 +276,10 @@ def _list_keys(args: dict[str, Any], user_keys: list[str], error: str = "") -> N
         s = KEYS[key]
         value = (repr(args[key]) if key in args else f"(not set: the default, {shared[key]!r})"
                  if key in shared else f"(not set: {args.get('algorithm')}'s or its networks' default, "
-                 f"{built[key]!r})" if key in built else "(not set: the algorithm's or network's default)")
+                 f"{built[key]!r})" if key in built else f"(not read by {args.get('algorithm')} and its networks)"
+                 if key in unread else "(not set: the algorithm's or network's default)")
+        if key in args and key in unread:
+            value += f" (not read by {args.get('algorithm')} and its networks: it changes nothing)"
         allowed = s.allowed or TYPE_WORDS.get(s.type, "any value")
         print(f"{key:28s} {s.type:9s} {allowed} | {s.doc or '-'} | {value}")
     if why:
