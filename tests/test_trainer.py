@@ -451,6 +451,19 @@ def test_a_second_ctrl_c_stops_at_once_without_a_checkpoint(small_kwargs, monkey
     assert not os.path.exists(checkpoint_path(kw["save_folder"]))  # none at 12: a mid-step state is not saved
 
 
+def test_a_sigterm_long_after_the_first_stops_at_once(monkeypatch):
+    from gops_dsacd.trainer.off_serial_trainer import StopRequest
+
+    stop = StopRequest()
+    clock = iter([100.0, 100.5, 103.0])
+    monkeypatch.setattr("gops_dsacd.trainer.off_serial_trainer.time.monotonic", lambda: next(clock))
+    stop._handle(signal.SIGTERM, None)
+    stop._handle(signal.SIGTERM, None)  # 0.5 s later: the same request
+    assert stop.presses == 1
+    with pytest.raises(KeyboardInterrupt):
+        stop._handle(signal.SIGTERM, None)  # 3 s later: a second request
+
+
 def test_an_error_from_diverged_parameters_is_reported_as_non_finite(small_kwargs, monkeypatch):
     # torch.normal refuses a NaN std before the loss is ever NaN: the NaN guard must still name it and keep the
     # last good state
@@ -568,7 +581,8 @@ def test_sigterm_stops_with_a_checkpoint_like_ctrl_c(small_kwargs, monkeypatch, 
     """A time limit (SIGTERM from a scheduler or `timeout`) keeps the work: checkpoint at the end of the iteration."""
     from gops_dsacd.algorithm.sac import SAC
 
-    _sigint_after(monkeypatch, SAC, 12, sig=signal.SIGTERM)
+    # twice: `timeout` signals the process and then its process group (a stop "at once" lost the checkpoint)
+    _sigint_after(monkeypatch, SAC, 12, presses=2, sig=signal.SIGTERM)
     kw = small_kwargs("SAC", checkpoint_interval=1000)
     before = signal.getsignal(signal.SIGTERM)  # Python's default, or Ray's if a test started Ray earlier
     with pytest.raises(KeyboardInterrupt) as stopped:

@@ -38,12 +38,18 @@ from gops_dsacd.utils.plot import plot_learning_curve
 class StopRequest:
     """SIGINT (or SIGTERM) during training: the first asks the loop to stop at the end of the current iteration,
     where the trainer saves a checkpoint that an uninterrupted run passes through (a checkpoint taken mid-step held
-    the new samples under the old iteration number, and the resumed run diverged); a second stops at once.
+    the new samples under the old iteration number, and the resumed run diverged); a second stops at once (a
+    SIGTERM within REPEAT_SIGTERM_S of the first SIGTERM counts as the same request).
     Outside the main thread (no signal handlers there) both keep Python's default."""
+
+    # a SIGTERM this soon after the first is the same request: `timeout` sends it to the process and then to its
+    # process group, a scheduler or `pkill` may signal each process of the job; a stop "at once" lost the checkpoint
+    REPEAT_SIGTERM_S = 2.0
 
     def __init__(self) -> None:
         self.presses = 0
         self.signum = signal.SIGINT  # the first stop request's signal
+        self._first_at = 0.0
         self._old: Any = None
 
     @property
@@ -55,10 +61,13 @@ class StopRequest:
         return self.presses > 0
 
     def _handle(self, signum: int, frame: Any) -> None:
+        if (self.presses and signum == signal.SIGTERM == self.signum
+                and time.monotonic() - self._first_at < self.REPEAT_SIGTERM_S):
+            return
         self.presses += 1
         if self.presses > 1:
             raise training_stopped(self.signum)
-        self.signum = signum
+        self.signum, self._first_at = signum, time.monotonic()
         print(f"\n{self.name}: stopping after the current iteration, warm-up batch or evaluation episode, with a "
               f"checkpoint (again: at once, without)", file=sys.stderr, flush=True)
 
