@@ -6,7 +6,7 @@ this script times the peer and ours in one invocation, so the goal is read as a 
 its own worker process (one thread pool per process: torch's OpenMP threads and XLA's would otherwise compete),
 built and warmed up (jit or torch.compile) first; then, for --repeats rounds, each worker in turn runs --iterations
 updates on random batches already in memory while the others wait. Reported: the median time per update of each,
-and per round the peer's time divided by ours (rounds are minutes apart at most, so the VM's drift cancels in it).
+and per round the peer's time divided by ours (a round takes seconds, so the VM's drift cancels in it).
 
 Configurations (--rows): jax (the peer), eager / compiled (our DACER, eager or with compiled chains, its default
 delay_update 2: the policy's chain and backward pass every second update), compiled_delay1 (delay_update 1: the
@@ -125,6 +125,12 @@ def main(argv: list[str] | None = None) -> str:
     if bad or "jax" not in rows or len(rows) < 2:
         p.error(f"--rows {a.rows!r}: allowed: 'jax' and at least one of {', '.join(ROWS[1:])}"
                 + (f" (unknown: {', '.join(bad)})" if bad else ""))
+    try:
+        hidden = [int(h) for h in a.hidden.split(",")]
+    except ValueError:
+        hidden = []
+    if not hidden or min(hidden) < 1:
+        p.error(f"--hidden {a.hidden!r}: allowed: comma-separated positive integers, e.g. 256,256,256")
     if a.iterations % 2:
         p.error(f"--iterations {a.iterations}: allowed: an even number (delay_update 2 steps the policy every "
                 "second update)")
@@ -142,13 +148,14 @@ def main(argv: list[str] | None = None) -> str:
         target, args = (_jax_worker, (child, a)) if row == "jax" else (_torch_worker, (child, a, row))
         proc = ctx.Process(target=target, args=args, daemon=True)
         proc.start()
-        setup[row] = parent.recv()
+        child.close()  # the worker's end only: a worker that dies then ends the parent's recv (EOFError)
         workers[row] = (proc, parent)
+        setup[row] = _receive(workers[row], row)
     times: dict[str, list[float]] = {r: [] for r in rows}
     for _ in range(a.repeats):
         for row in rows:
             workers[row][1].send(a.iterations)
-            times[row].append(workers[row][1].recv())
+            times[row].append(_receive(workers[row], row))
     for proc, conn in workers.values():
         conn.send(None)
         proc.join(30)
@@ -158,6 +165,15 @@ def main(argv: list[str] | None = None) -> str:
         with open(a.out, "a") as f:
             f.write(report + "\n")
     return report
+
+
+def _receive(worker: tuple[Any, Any], row: str) -> Any:
+    proc, conn = worker
+    try:
+        return conn.recv()
+    except EOFError:  # its traceback is on stderr above
+        proc.join(5)
+        sys.exit(f"bench_dacer_vs_jax: the {row!r} worker stopped (exit code {proc.exitcode}); see its error above")
 
 
 def _report(a: argparse.Namespace, rows: list[str], times: dict[str, list[float]],

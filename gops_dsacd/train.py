@@ -22,8 +22,8 @@ from gops_dsacd.trainer.off_serial_trainer import NonFiniteError, RunFinished
 from gops_dsacd.utils.cli import check_resume_overrides, parse_args, run_args, user_code_location
 from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, MissingDependencyError,
                                      unread_algorithm_keys, validate_config)
-from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
-                                       make_results_folder, save_config)
+from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, FolderHoldsRunError, check_training_args, init_args,
+                                       load_config, make_results_folder, save_config)
 from gops_dsacd.utils.run_sessions import RunFolderLock, record_session
 
 
@@ -193,7 +193,9 @@ def build(args: dict[str, Any]) -> Any:
         check_resume_overrides(run, args)
         # the run warned about its own unread keys when it started; a resume warns only about what it changes
         given = [k for k in args if k not in run or args[k] != run[k]]
-        changed = {k: {"from": run.get(k), "to": args[k]} for k in given if k not in ("resume_from", "save_folder")}
+        earlier = {**run, **run_args(run)}  # what the run had, with the defaults an older config.json left out
+        changed = {k: {"from": earlier.get(k), "to": args[k]} for k in given
+                   if k not in ("resume_from", "save_folder") and (k not in earlier or earlier[k] != args[k])}
     check_names(args)
     check_training_args(args)  # every key, relation and value before the env is built
     env = create_env(**args)
@@ -212,29 +214,44 @@ def build(args: dict[str, Any]) -> Any:
     if "resume_from" not in args:  # a resumed run loads its checkpoint's networks: the warm start file may be gone
         check_initial_networks(alg, args.get("ini_network_dir"), args)
     new_run = "resume_from" not in args
-    existed = os.path.isdir(args["save_folder"])
-    lock = None if new_run else RunFolderLock(args["save_folder"])  # before the checkpoint is read
-    make_results_folder(args)
+    folder = args["save_folder"]
+    existed = os.path.isdir(folder)
+    # the folder is locked before anything in it is read or written: a second process (a resume started twice,
+    # two new runs into one folder) stops there and leaves the first one's files alone
+    lock = _lock_results_folder(folder, new_run)
     sampler = evaluator = None
+    made = False  # whether this call wrote a new run's files (removed again on failure)
     try:
-        if lock is None:  # a new run's folder exists from here on
-            lock = RunFolderLock(args["save_folder"])
+        made = new_run
+        make_results_folder(args)
         sampler = create_sampler(**args)
         buffer = create_buffer(**args)
         evaluator = create_evaluator(**args)
         trainer = create_trainer(alg, sampler, buffer, evaluator, **args)
-    except BaseException:  # e.g. Ray actors that cannot start, Ctrl-C while they start
+        if not new_run:
+            save_config(args)
+        record_session(folder, getattr(trainer, "iteration", 0), getattr(trainer, "device", "cpu"), changed)
+    except BaseException as exc:  # e.g. Ray actors that cannot start, Ctrl-C while they start
         _close_quietly(sampler, evaluator)  # their envs (an async vector env's worker processes) must not outlive it
-        if lock is not None:
-            lock.release()
-        if new_run:  # what make_results_folder wrote (a new run's folder was absent or empty) must not block a rerun
-            _remove_contents(args["save_folder"], remove_folder=not existed)
+        # what this new run wrote (its folder was absent or empty) must not block a rerun; a folder that held an
+        # earlier run (make_results_folder refused it) is left as it was
+        if made and not isinstance(exc, FolderHoldsRunError):
+            _remove_contents(folder, remove_folder=not existed)
+        lock.release()
         raise
-    if "resume_from" in args:
-        save_config(args)
-    record_session(args["save_folder"], getattr(trainer, "iteration", 0), getattr(trainer, "device", "cpu"), changed)
     trainer.run_folder_lock = lock  # held while the trainer lives (released at the end of train(), or at exit)
     return trainer
+
+
+def _lock_results_folder(folder: str, new_run: bool) -> RunFolderLock:
+    """RunFolderLock on the run's folder; a new run's folder is made for it first (ConfigError where it cannot be)."""
+    if new_run:
+        try:
+            os.makedirs(folder, exist_ok=True)
+        except OSError as exc:  # as make_results_folder says it: a path that cannot be made
+            raise ConfigError(f"save_folder {folder!r} cannot be written: {exc.strerror or exc} "
+                              f"({exc.filename or folder}); choose a folder you can write") from None
+    return RunFolderLock(folder)
 
 
 def _remove_contents(folder: str, remove_folder: bool) -> None:

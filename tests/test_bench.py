@@ -387,7 +387,8 @@ def test_wait_for_quiet_warns_only_where_the_load_stays_high(monkeypatch, capsys
 
 @pytest.mark.parametrize("argv, match", [(["--rows", "eager"], "allowed: 'jax'"),
                                          (["--rows", "jax,fast"], "unknown: fast"),
-                                         (["--iterations", "3"], "even number")])
+                                         (["--iterations", "3"], "even number"),
+                                         (["--hidden", "16,x"], "comma-separated positive integers")])
 def test_the_jax_comparison_refuses_bad_rows_and_odd_iterations_before_starting(argv, match, capsys):
     with pytest.raises(SystemExit):
         _load("bench_dacer_vs_jax").main(argv)
@@ -428,6 +429,9 @@ def test_the_jax_comparison_reports_the_peer_and_ours_with_their_ratio(tmp_path,
                                              "--batch", "8", "--repeats", "1", "--iterations", "2",
                                              "--rows", "jax,eager", "--out", str(out)])
     assert out.read_text() == text + "\n"
+    with pytest.raises(SystemExit, match=r"worker stopped \(exit code 1\)"):  # it waited for it forever
+        importlib.import_module("bench_dacer_vs_jax").main(["--obs", "3", "--act", "2", "--hidden", "16", "--steps",
+                                                            "0", "--batch", "8", "--rows", "jax,eager"])
     got = {r[0]: r for r in rows(text) if r[0] not in ("configuration", "---")}
     assert set(got) == {"JAX DACER peer (jit, policy gradient every update)", "ours, eager"}
     assert float(got["ours, eager"][3].rstrip("x")) > 0 and float(got["ours, eager"][1]) > 0

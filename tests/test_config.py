@@ -681,8 +681,9 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
     assert sorted(f for f in os.listdir(folder) if f.startswith("events")) == events  # the logs were not opened
     with pytest.raises(ConfigError, match="no such folder"):
         parse_args({}, ["--resume", str(tmp_path / "missing")])
-    with pytest.raises(ConfigError, match=f"is a file.*--resume {re.escape(os.path.abspath(folder))}$"):
-        parse_args({}, ["--resume", os.path.join(folder, "config.json")])
+    for inside in ("config.json", os.path.join("apprfunc", "apprfunc_20.pkl")):  # the run, not apprfunc/
+        with pytest.raises(ConfigError, match=f"is a file.*--resume {re.escape(os.path.abspath(folder))}$"):
+            parse_args({}, ["--resume", os.path.join(folder, inside)])
     (tmp_path / "empty").mkdir()
     with pytest.raises(ConfigError, match="no config.json"):
         parse_args({}, ["--resume", str(tmp_path / "empty")])

@@ -1059,3 +1059,49 @@ def test_a_second_process_cannot_train_in_a_folder_that_one_trains_in(small_kwar
     assert out["iteration"] == 8
     again = train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "10"]))  # and after a run here
     assert again["iteration"] == 10
+
+
+def test_a_new_run_into_a_folder_another_process_trains_in_is_refused_and_leaves_its_files(small_kwargs, tmp_path):
+    """The loser of two new runs into one folder removed the winner's folder (its failure cleanup), after writing
+    its own config.json over the winner's; a second new run was told to rm -r the folder of a running one."""
+    import subprocess
+    import sys
+    import textwrap
+    folder = str(tmp_path / "shared")
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import os, sys
+        from gops_dsacd.utils.run_sessions import RunFolderLock
+        os.makedirs({folder!r})
+        lock = RunFolderLock({folder!r})
+        open(os.path.join({folder!r}, "config.json"), "w").write("{{}}")
+        print("held", flush=True)
+        sys.stdin.readline()
+    """)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(ConfigError, match=rf"is being trained by another process \(pid {holder.pid}\)"):
+            train(small_kwargs("SAC", max_iteration=2, save_folder=folder))
+        assert open(os.path.join(folder, "config.json")).read() == "{}"  # the holder's, untouched
+    finally:
+        holder.communicate("\n", timeout=60)
+
+
+def test_a_folder_this_process_holds_is_named_so_and_a_filesystem_without_flock_only_warns(small_kwargs, tmp_path,
+                                                                                           monkeypatch):
+    import errno
+    import fcntl
+    from gops_dsacd.utils.run_sessions import RunFolderLock
+    kw = small_kwargs("SAC", max_iteration=2, save_folder=str(tmp_path / "r"))
+    train(kw)
+    lock = RunFolderLock(kw["save_folder"])
+    with pytest.raises(ConfigError, match="being trained by this process itself"):
+        train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "4"]))
+    lock.release()
+
+    def no_flock(*a, **k):
+        raise OSError(errno.ENOSYS, "Function not implemented")
+
+    monkeypatch.setattr(fcntl, "flock", no_flock)  # Lustre without -o flock: the run must still train
+    with pytest.warns(RuntimeWarning, match="cannot be locked .*nothing stops a second process"):
+        out = train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "4"]))
+    assert out["iteration"] == 4

@@ -80,13 +80,13 @@ class Registry:
             )
 
     def _closest(self, name: str) -> str | None:
-        """The known name meant: the same but for case ("dsact"), the entry whose defaults hold it (env_id
-        gym_hopper for the Gymnasium task "Hopper-v5"), else the closest spelling, case ignored."""
+        """The known name meant: the same but for case ("dsact"), the env whose Gymnasium task it is (env_id
+        gym_hopper for "Hopper-v5"), else the closest spelling, case ignored."""
         lower = {n.lower(): n for n in self.names()}
         if name.lower() in lower:
             return lower[name.lower()]
-        for entry, (_, defaults) in sorted(self._entries.items()):
-            if any(isinstance(v, str) and v.lower() == name.lower() for v in defaults.values()):
+        for entry, (_, defaults) in sorted(self._entries.items()):  # an env's Gymnasium task id
+            if isinstance(defaults.get("gym_id"), str) and defaults["gym_id"].lower() == name.lower():
                 return entry
         close = difflib.get_close_matches(name.lower(), list(lower), n=1)
         return lower[close[0]] if close else None

@@ -317,8 +317,13 @@ def _resumable_config(folder: str) -> dict[str, Any]:
         raise ConfigError(f"--resume {folder!r} is the checkpoint file; allowed: the results folder that holds it, "
                           f"--resume {os.path.dirname(os.path.dirname(os.path.abspath(folder)))}")
     if os.path.isfile(folder):  # config.json, a network file: "no such folder" read as if the path were wrong
+        run_folder = os.path.dirname(os.path.abspath(folder))
+        while not os.path.isfile(os.path.join(run_folder, "config.json")) and os.path.dirname(run_folder) != run_folder:
+            run_folder = os.path.dirname(run_folder)  # <run>/apprfunc/apprfunc_10.pkl: the run, not apprfunc/
+        if not os.path.isfile(os.path.join(run_folder, "config.json")):
+            run_folder = "<the results folder of an earlier run>"
         raise ConfigError(f"--resume {folder!r} is a file; allowed: the results folder of an earlier run, "
-                          f"--resume {os.path.dirname(os.path.abspath(folder))}")
+                          f"--resume {run_folder}")
     if not os.path.isdir(folder):
         raise ConfigError(f"--resume {folder!r}: no such folder; allowed: the results folder of an earlier run")
     try:

@@ -16,6 +16,7 @@ import subprocess
 from typing import Any
 
 from gops_dsacd.utils.common import write_text_atomic
+from gops_dsacd.utils.config import ConfigError
 
 SESSIONS_FILE = "sessions.json"
 
@@ -83,11 +84,16 @@ def record_session(folder: str, iteration: int, device: str, changed: dict[str, 
 LOCK_FILE = ".training.lock"
 
 
+class FolderInUseError(ConfigError):
+    """Another process (or a run of this one) trains in the folder."""
+
+
 class RunFolderLock:
     """An exclusive lock on a results folder while a process trains in it (flock on folder/.training.lock, which
     holds the holder's pid). Two resumes of one run both trained, wrote their own checkpoints and doubled its
     TensorBoard history. The operating system releases the lock when the process ends, however it ends (a SIGKILL
-    leaves no stale lock). Where fcntl is missing (Windows) there is no lock."""
+    leaves no stale lock). Where there is no flock there is no lock: on Windows (no fcntl), and on a filesystem
+    that does not support it (Lustre mounted without -o flock, some FUSE or CIFS mounts), which a warning names."""
 
     def __init__(self, folder: str):
         self.path = os.path.join(folder, LOCK_FILE)
@@ -103,11 +109,18 @@ class RunFolderLock:
             f.seek(0)
             holder = f.read().strip() or "unknown"
             f.close()
-            from gops_dsacd.utils.config import ConfigError
+            who = ("this process itself (a run of it that has not ended, or a failed one whose traceback is still "
+                   "alive)" if holder == str(os.getpid()) else f"another process (pid {holder})")
+            raise FolderInUseError(f"{folder!r} is being trained by {who}; allowed: one process per results "
+                                   "folder: wait for it to end or stop it, or give this run another save_folder"
+                                   ) from None
+        except OSError as exc:  # ENOSYS, EOPNOTSUPP, ENOLCK: the filesystem has no flock
+            f.close()
+            import warnings
 
-            raise ConfigError(f"{folder!r} is being trained by another process (pid {holder}); allowed: one "
-                              "process per results folder: wait for it to end or stop it, or give this run "
-                              "another save_folder") from None
+            warnings.warn(f"{folder!r} cannot be locked ({exc.strerror or exc}): nothing stops a second process from "
+                          "training in it at the same time", RuntimeWarning, stacklevel=3)
+            return
         f.seek(0)
         f.truncate()
         f.write(f"{os.getpid()}\n")
@@ -118,3 +131,4 @@ class RunFolderLock:
         if self._file is not None:
             self._file.close()  # closing the file releases the flock
             self._file = None
+
