@@ -142,7 +142,17 @@ def main(argv: list[str] | None = None) -> str:
         sys.exit('bench_dacer_vs_jax: the peer needs jax: pip install "jax[cpu]"')
     a.device, a.alpha_interval = "cpu", 10 ** 9  # the entropy estimate stays out of the timed updates
     ctx = mp.get_context("spawn")
-    workers, setup = {}, {}
+    workers: dict[str, tuple[Any, Any]] = {}
+    try:
+        return _run(a, rows, ctx, workers)
+    finally:  # a worker that failed ends the run: the others must not stay behind (daemons live until exit)
+        for proc, _ in workers.values():
+            if proc.is_alive():
+                proc.terminate()
+
+
+def _run(a: argparse.Namespace, rows: list[str], ctx: Any, workers: dict[str, tuple[Any, Any]]) -> str:
+    setup = {}
     for row in rows:  # built one after the other, so that no compile competes with another
         parent, child = ctx.Pipe()
         target, args = (_jax_worker, (child, a)) if row == "jax" else (_torch_worker, (child, a, row))
@@ -171,7 +181,7 @@ def _receive(worker: tuple[Any, Any], row: str) -> Any:
     proc, conn = worker
     try:
         return conn.recv()
-    except EOFError:  # its traceback is on stderr above
+    except (EOFError, ConnectionResetError):  # its traceback is on stderr above
         proc.join(5)
         sys.exit(f"bench_dacer_vs_jax: the {row!r} worker stopped (exit code {proc.exitcode}); see its error above")
 

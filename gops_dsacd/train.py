@@ -22,9 +22,9 @@ from gops_dsacd.trainer.off_serial_trainer import NonFiniteError, RunFinished
 from gops_dsacd.utils.cli import check_resume_overrides, parse_args, run_args, user_code_location
 from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, MissingDependencyError,
                                      unread_algorithm_keys, validate_config)
-from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, FolderHoldsRunError, check_training_args, init_args,
-                                       load_config, make_results_folder, save_config)
-from gops_dsacd.utils.run_sessions import RunFolderLock, record_session
+from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
+                                       make_results_folder, refuse_a_folder_with_a_run, save_config)
+from gops_dsacd.utils.run_sessions import LOCK_FILE, RunFolderLock, record_session
 
 
 def check_initial_networks(alg: Any, path: str | None, args: dict[str, Any] | None = None) -> None:
@@ -216,13 +216,18 @@ def build(args: dict[str, Any]) -> Any:
     new_run = "resume_from" not in args
     folder = args["save_folder"]
     existed = os.path.isdir(folder)
-    # the folder is locked before anything in it is read or written: a second process (a resume started twice,
-    # two new runs into one folder) stops there and leaves the first one's files alone
+    if new_run:  # a folder of an earlier run is refused before anything is written into it (the lock file too)
+        RunFolderLock.refuse_if_held(folder)  # a running run's folder: say so, not "remove it and start again"
+        refuse_a_folder_with_a_run(folder)
+    # locked before the checkpoint is read or a new run writes: a second process (a resume started twice, two new
+    # runs into one folder) stops there and leaves the first one's files alone
     lock = _lock_results_folder(folder, new_run)
     sampler = evaluator = None
-    made = False  # whether this call wrote a new run's files (removed again on failure)
+    made = False  # whether this call writes a new run's files into a folder that was absent or empty
     try:
-        made = new_run
+        if new_run:
+            refuse_a_folder_with_a_run(folder)  # again, under the lock: a second new run may have written since
+            made = True
         make_results_folder(args)
         sampler = create_sampler(**args)
         buffer = create_buffer(**args)
@@ -231,13 +236,19 @@ def build(args: dict[str, Any]) -> Any:
         if not new_run:
             save_config(args)
         record_session(folder, getattr(trainer, "iteration", 0), getattr(trainer, "device", "cpu"), changed)
-    except BaseException as exc:  # e.g. Ray actors that cannot start, Ctrl-C while they start
-        _close_quietly(sampler, evaluator)  # their envs (an async vector env's worker processes) must not outlive it
-        # what this new run wrote (its folder was absent or empty) must not block a rerun; a folder that held an
-        # earlier run (make_results_folder refused it) is left as it was
-        if made and not isinstance(exc, FolderHoldsRunError):
-            _remove_contents(folder, remove_folder=not existed)
-        lock.release()
+    except BaseException:  # e.g. Ray actors that cannot start, Ctrl-C while they start
+        try:
+            _close_quietly(sampler, evaluator)  # their envs (an async vector env's workers) must not outlive it
+            if made:  # what this new run wrote must not block a rerun (the lock file stays until released)
+                _remove_contents(folder)
+        finally:
+            lock.release()
+        if made and not existed:  # the folder this run made, if nothing else was written into it meanwhile
+            for remove, path in ((os.remove, os.path.join(folder, LOCK_FILE)), (os.rmdir, folder)):
+                try:
+                    remove(path)
+                except OSError:
+                    pass
         raise
     trainer.run_folder_lock = lock  # held while the trainer lives (released at the end of train(), or at exit)
     return trainer
@@ -254,15 +265,14 @@ def _lock_results_folder(folder: str, new_run: bool) -> RunFolderLock:
     return RunFolderLock(folder)
 
 
-def _remove_contents(folder: str, remove_folder: bool) -> None:
-    """Delete what a new run wrote into `folder` (and the folder itself if the run made it)."""
+def _remove_contents(folder: str) -> None:
+    """Delete what a new run wrote into `folder`, but the lock file (held until the caller releases it)."""
     import shutil
 
-    if remove_folder:
-        shutil.rmtree(folder, ignore_errors=True)
-        return
     for name in os.listdir(folder):
         path = os.path.join(folder, name)
+        if name == LOCK_FILE:
+            continue
         if os.path.isdir(path):
             shutil.rmtree(path, ignore_errors=True)
         else:

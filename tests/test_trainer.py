@@ -1105,3 +1105,37 @@ def test_a_folder_this_process_holds_is_named_so_and_a_filesystem_without_flock_
     with pytest.warns(RuntimeWarning, match="cannot be locked .*nothing stops a second process"):
         out = train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "4"]))
     assert out["iteration"] == 4
+
+
+def test_a_refused_or_failed_new_run_leaves_an_earlier_run_and_an_empty_folder_as_they_were(small_kwargs, tmp_path,
+                                                                                            monkeypatch):
+    """A Ctrl-C during the check of a folder that holds an earlier run sent that run to the failure cleanup (its
+    files removed); a refused new run wrote its lock file into the earlier run's folder."""
+    import gops_dsacd.train as train_module
+    from gops_dsacd.trainer import checkpoint
+    from gops_dsacd.utils.run_sessions import LOCK_FILE
+    kw = small_kwargs("SAC", max_iteration=2, save_folder=str(tmp_path / "earlier"))
+    train(kw)
+    os.remove(os.path.join(kw["save_folder"], LOCK_FILE))  # a run made before the lock existed
+    before = sorted(os.listdir(kw["save_folder"]))
+    with pytest.raises(ConfigError, match="already holds an earlier run"):
+        train({**kw, "seed": 3})
+    with monkeypatch.context() as m:
+        m.setattr(checkpoint, "checkpoint_path", lambda folder: (_ for _ in ()).throw(KeyboardInterrupt()))
+        with pytest.raises(KeyboardInterrupt):
+            train({**kw, "seed": 3})
+    assert sorted(os.listdir(kw["save_folder"])) == before  # nothing removed, no lock file added
+
+    def plugin_error(*a, **k):
+        raise ValueError("a plugin trainer that fails")
+
+    for name, make in (("new", False), ("empty", True)):
+        folder = str(tmp_path / name)
+        if make:
+            os.makedirs(folder)
+        with monkeypatch.context() as m:
+            m.setattr(train_module, "create_trainer", plugin_error)
+            with pytest.raises(ValueError, match="a plugin trainer that fails"):
+                train(small_kwargs("SAC", max_iteration=2, save_folder=folder))
+        assert os.path.isdir(folder) is make and (not make or set(os.listdir(folder)) <= {LOCK_FILE})
+        assert train(small_kwargs("SAC", max_iteration=2, save_folder=folder))["iteration"] == 2  # a rerun trains

@@ -108,19 +108,27 @@ class FolderHoldsRunError(ConfigError):
     """A new run's save_folder holds an earlier run's files (left as they are)."""
 
 
-def make_results_folder(args: dict[str, Any]) -> str:
-    """Make save_folder (and apprfunc/) and write config.json. A fresh run refuses a folder that already holds a
-    run: its CSV rows, networks and checkpoint would mix with the new ones. A resumed run writes config.json later,
-    once its checkpoint has loaded (train.py), so that a failed resume leaves the folder as it was."""
-    folder = args["save_folder"]
-    if "resume_from" not in args and os.path.isdir(folder) and set(os.listdir(folder)) - {LOCK_FILE}:
+def refuse_a_folder_with_a_run(folder: str) -> None:
+    """FolderHoldsRunError where a new run's save_folder holds files of an earlier run (the lock file aside): its
+    CSV rows, networks and checkpoint would mix with the new ones."""
+    if os.path.isdir(folder) and set(os.listdir(folder)) - {LOCK_FILE}:
         from gops_dsacd.trainer.checkpoint import checkpoint_path  # lazy: the trainer package imports torch
         if os.path.isfile(checkpoint_path(folder)):
             raise FolderHoldsRunError(f"save_folder {folder!r} already holds an earlier run; continue it with "
                                       f"--resume {folder}, or choose another save_folder")
-        raise FolderHoldsRunError(f"save_folder {folder!r} already holds files of an earlier run that stopped before its "
-                          "first checkpoint (nothing to resume); to start it again, remove the folder first (rm -r "
-                          f"{folder}; its networks in apprfunc/ go with it), or choose another save_folder")
+        raise FolderHoldsRunError(f"save_folder {folder!r} already holds files of an earlier run that stopped "
+                                  "before its first checkpoint (nothing to resume); to start it again, remove the "
+                                  f"folder first (rm -r {folder}; its networks in apprfunc/ go with it), or choose "
+                                  "another save_folder")
+
+
+def make_results_folder(args: dict[str, Any]) -> str:
+    """Make save_folder (and apprfunc/) and write config.json. A fresh run refuses a folder that already holds a
+    run (refuse_a_folder_with_a_run). A resumed run writes config.json later, once its checkpoint has loaded
+    (train.py), so that a failed resume leaves the folder as it was."""
+    folder = args["save_folder"]
+    if "resume_from" not in args:
+        refuse_a_folder_with_a_run(folder)
     try:
         os.makedirs(os.path.join(folder, "apprfunc"), exist_ok=True)
         if "resume_from" not in args:

@@ -102,18 +102,18 @@ class RunFolderLock:
             import fcntl
         except ImportError:
             return
-        f = open(self.path, "a+")
+        try:
+            f = open(self.path, "a+")
+        except OSError as exc:  # a read-only folder, a full disk
+            raise ConfigError(f"save_folder {folder!r} cannot be written: {exc.strerror or exc} ({self.path}); "
+                              "choose a folder you can write") from None
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             f.seek(0)
             holder = f.read().strip() or "unknown"
             f.close()
-            who = ("this process itself (a run of it that has not ended, or a failed one whose traceback is still "
-                   "alive)" if holder == str(os.getpid()) else f"another process (pid {holder})")
-            raise FolderInUseError(f"{folder!r} is being trained by {who}; allowed: one process per results "
-                                   "folder: wait for it to end or stop it, or give this run another save_folder"
-                                   ) from None
+            raise _in_use(folder, holder) from None
         except OSError as exc:  # ENOSYS, EOPNOTSUPP, ENOLCK: the filesystem has no flock
             f.close()
             import warnings
@@ -127,8 +127,34 @@ class RunFolderLock:
         f.flush()
         self._file = f
 
+    @staticmethod
+    def refuse_if_held(folder: str) -> None:
+        """FolderInUseError where another process holds the folder's lock; nothing is created or changed (a new
+        run checks this before it says that a folder holds an earlier run)."""
+        path = os.path.join(folder, LOCK_FILE)
+        try:
+            import fcntl
+
+            f = open(path)
+        except (ImportError, OSError):  # no lock file, or none to be had
+            return
+        with f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise _in_use(folder, f.read().strip() or "unknown") from None
+            except OSError:  # a filesystem without flock
+                return
+            fcntl.flock(f, fcntl.LOCK_UN)
+
     def release(self) -> None:
         if self._file is not None:
             self._file.close()  # closing the file releases the flock
             self._file = None
 
+
+def _in_use(folder: str, holder: str) -> FolderInUseError:
+    who = ("this process itself (a run of it that has not ended, or a failed one whose traceback is still alive)"
+           if holder == str(os.getpid()) else f"another process (pid {holder})")
+    return FolderInUseError(f"{folder!r} is being trained by {who}; allowed: one process per results folder: wait "
+                            "for it to end or stop it, or give this run another save_folder")
