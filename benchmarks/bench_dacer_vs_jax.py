@@ -29,6 +29,8 @@ from typing import Any
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from gops_dsacd.utils.cli import layer_widths  # noqa: E402
+
 ROWS = ("jax", "eager", "compiled", "compiled_delay1")
 LABELS = {"jax": "JAX DACER peer (jit, policy gradient every update)", "eager": "ours, eager",
           "compiled": "ours, compiled chains", "compiled_delay1": "ours, compiled chains, delay_update 1"}
@@ -110,7 +112,7 @@ def main(argv: list[str] | None = None) -> str:
     p.add_argument("--obs", type=int, default=17)
     p.add_argument("--act", type=int, default=6)
     p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--hidden", default="256,256,256")
+    p.add_argument("--hidden", type=layer_widths, default="256,256,256")
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--iterations", type=int, default=10, help="updates per timed block (even: both delays align)")
     p.add_argument("--repeats", type=int, default=7)
@@ -125,12 +127,6 @@ def main(argv: list[str] | None = None) -> str:
     if bad or "jax" not in rows or len(rows) < 2:
         p.error(f"--rows {a.rows!r}: allowed: 'jax' and at least one of {', '.join(ROWS[1:])}"
                 + (f" (unknown: {', '.join(bad)})" if bad else ""))
-    try:
-        hidden = [int(h) for h in a.hidden.split(",")]
-    except ValueError:
-        hidden = []
-    if not hidden or min(hidden) < 1:
-        p.error(f"--hidden {a.hidden!r}: allowed: comma-separated positive integers, e.g. 256,256,256")
     if a.iterations % 2:
         p.error(f"--iterations {a.iterations}: allowed: an even number (delay_update 2 steps the policy every "
                 "second update)")

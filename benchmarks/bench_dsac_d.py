@@ -41,7 +41,7 @@ from torch.utils.flop_counter import FlopCounterMode
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from gops_dsacd.create_pkg.create_alg import create_alg  # noqa: E402
-from gops_dsacd.utils.cli import positive_int  # noqa: E402
+from gops_dsacd.utils.cli import layer_widths, positive_int  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name  # noqa: E402
 
 
@@ -231,7 +231,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--obs", type=n, default=None, help=f"default {FULL['obs']}")
     p.add_argument("--act", type=n, default=None, help=f"default {FULL['act']}")
     p.add_argument("--batch", type=n, default=None, help=f"default {FULL['batch']}")
-    p.add_argument("--hidden", default=None, help=f"default {FULL['hidden']}")
+    p.add_argument("--hidden", type=layer_widths, default=None, help=f"default {FULL['hidden']}")
     p.add_argument("--steps", type=n, default=None, help=f"T of both chains (default {FULL['steps']})")
     p.add_argument("--alpha-interval", type=n, default=10_000,
                    help="delay_alpha_update; larger than the timed updates, so that no entropy estimate falls in "
@@ -252,12 +252,6 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     for key, value in (QUICK if a.quick else FULL).items():
         if getattr(a, key) is None:
             setattr(a, key, value)
-    try:
-        hidden = [int(h) for h in a.hidden.split(",")]
-    except ValueError:
-        hidden = []
-    if not hidden or min(hidden) < 1:
-        p.error(f"--hidden {a.hidden!r}: allowed: comma-separated layer widths of at least 1, e.g. 256,256,256")
     if a.iterations % 2:  # each timed window starts one past an untimed update: an odd count starts every window on
         # an odd iteration and times fewer policy steps (every 2nd update) than the FLOPs, half of each, assume
         p.error(f"--iterations {a.iterations}: allowed: an even number (policy steps come every 2nd update)")

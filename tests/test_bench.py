@@ -388,7 +388,7 @@ def test_wait_for_quiet_warns_only_where_the_load_stays_high(monkeypatch, capsys
 @pytest.mark.parametrize("argv, match", [(["--rows", "eager"], "allowed: 'jax'"),
                                          (["--rows", "jax,fast"], "unknown: fast"),
                                          (["--iterations", "3"], "even number"),
-                                         (["--hidden", "16,x"], "comma-separated positive integers")])
+                                         (["--hidden", "16,x"], "comma-separated layer widths of at least 1")])
 def test_the_jax_comparison_refuses_bad_rows_and_odd_iterations_before_starting(argv, match, capsys):
     with pytest.raises(SystemExit):
         _load("bench_dacer_vs_jax").main(argv)

@@ -412,6 +412,19 @@ def _int_in(text: str, low: int, high: int | None, allowed: str) -> int:
     return value
 
 
+def layer_widths(text: str) -> str:
+    """argparse type of the benchmarks' --hidden: comma-separated layer widths of at least 1 ("256,256,256"),
+    returned as given (the scripts pass the text on)."""
+    try:
+        widths = [int(w) for w in text.split(",")]
+    except ValueError:
+        widths = []
+    if not widths or min(widths) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: allowed: comma-separated layer widths of at least 1, e.g. "
+                                         "256,256,256")
+    return text
+
+
 def positive_int(text: str) -> int:
     """argparse type of the benchmarks' counts and sizes: an integer of at least 1."""
     return _int_in(text, 1, None, "an integer of at least 1")
