@@ -79,15 +79,12 @@ NOT_RECORDED = "not recorded"  # an env_kwargs key a run leaves to the env's def
 def effective_env_settings(cfg: dict) -> dict:
     """env_id, the episode limit the env applies (max_episode_steps None: its own) and env_kwargs with the package
     envs' constructor defaults filled in, read off the env the run's config builds."""
-    from gops_dsacd.create_pkg.create_env import create_env, env_defaults
+    from gops_dsacd.create_pkg.create_env import create_env, env_defaults, episode_limit
 
     env = create_env(**{**cfg, "render_mode": None})
     try:
-        steps, wrapper = cfg.get("max_episode_steps"), env
-        while steps is None and wrapper is not None:  # the TimeLimit under the package's wrappers
-            steps = getattr(wrapper, "_max_episode_steps", None)
-            wrapper = getattr(wrapper, "env", None)
-        return {"env_id": cfg.get("env_id"), "max_episode_steps": steps,
+        steps = cfg.get("max_episode_steps")
+        return {"env_id": cfg.get("env_id"), "max_episode_steps": episode_limit(env) if steps is None else steps,
                 "env_kwargs": {**env_defaults(env), **(cfg.get("env_kwargs") or {})}}
     finally:
         env.close()

@@ -675,6 +675,8 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
             (["--buffer_warm_size", "999"], r"buffer_warm_size=999 \(the run has \d+\)")):
         with pytest.raises(ConfigError, match=needle):
             parse_args({}, ["--resume", folder, *argv])
+    # the limit an unset max_episode_steps means (Pendulum's 200), given explicitly, changes nothing: not refused
+    assert parse_args({}, ["--resume", folder, "--max_episode_steps", "200"])["max_episode_steps"] == 200
     events = sorted(f for f in os.listdir(folder) if f.startswith("events"))
     with pytest.raises(ConfigError, match=r"max_iteration=10 is below the iteration of the checkpoint \(20\)"):
         train(parse_args({}, ["--resume", folder, "--max_iteration", "10"]))

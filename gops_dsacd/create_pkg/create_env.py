@@ -44,6 +44,29 @@ register("veh_meeting_crossroad", "gops_dsacd.env.env_vehicle.veh_meeting_crossr
 _RENDER_ARGS = ("render_mode", "render_size")  # drawing only: not recorded
 
 
+def episode_limit(env: gym.Env) -> int | None:
+    """The time limit the env applies (its TimeLimit under the package's wrappers), None where it has none."""
+    wrapper: Any = env
+    while wrapper is not None:
+        steps = getattr(wrapper, "_max_episode_steps", None)
+        if steps is not None:
+            return int(steps)
+        wrapper = getattr(wrapper, "env", None)
+    return None
+
+
+def effective_episode_limit(cfg: dict[str, Any]) -> int | None:
+    """The episode limit a run's config applies: its max_episode_steps, or where that is None the task's own (read
+    off the env the config builds)."""
+    if cfg.get("max_episode_steps") is not None:
+        return int(cfg["max_episode_steps"])
+    env = create_env(**{**cfg, "render_mode": None})
+    try:
+        return episode_limit(env)
+    finally:
+        env.close()
+
+
 def env_defaults(env: gym.Env) -> dict[str, Any]:
     """The constructor defaults of the env class under the wrappers, where it is one of this package's (the
     vehicle and toy envs; Gymnasium's tasks are pinned by their -v5 ids): config.json records them in env_kwargs,

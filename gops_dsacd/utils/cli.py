@@ -377,6 +377,11 @@ def check_resume_overrides(run: dict[str, Any], args: dict[str, Any]) -> None:
     if run.get("value_mean_estimator", "mean_head") != "mean_head":
         unread.add("value_mean_head_body")
     changed = [k for k in RESUME_FIXED_KEYS if k in args and k not in unread and args[k] != run.get(k, args[k])]
+    if "max_episode_steps" in changed and None in (args["max_episode_steps"], run.get("max_episode_steps")):
+        from gops_dsacd.create_pkg.create_env import effective_episode_limit  # lazy: it imports the envs
+
+        if effective_episode_limit(args) == effective_episode_limit(run):  # None: the task's own limit, given
+            changed.remove("max_episode_steps")
     if changed:
         pairs = ", ".join(f"{k}={args[k]!r} (the run has {run[k]!r})" for k in changed)
         raise ConfigError(f"--resume cannot change what the checkpoint was built with: {pairs}; start a new run "
