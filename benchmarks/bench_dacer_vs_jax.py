@@ -10,7 +10,9 @@ and per round the peer's time divided by ours (a round takes seconds, so the VM'
 
 Configurations (--rows): jax (the peer), eager / compiled (our DACER, eager or with compiled chains, its default
 delay_update 2: the policy's chain and backward pass every second update), compiled_delay1 (delay_update 1: the
-policy's gradient every update, as the peer computes it every update and applies it every second one).
+policy's gradient every update, as the peer computes it every update and applies it every second one),
+dsacd_compiled (our DSAC-D at the same sizes, compiled chains and DVN loss: the DSAC-D issue asks for an update
+faster than the JAX DACER's, though it does more work).
 
     pip install "jax[cpu]"   # the peer's only need, not a dependency of the package
     python benchmarks/bench_dacer_vs_jax.py [--repeats 7 --iterations 10 --threads 2 --rows jax,compiled,...]
@@ -31,9 +33,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from gops_dsacd.utils.cli import layer_widths  # noqa: E402
 
-ROWS = ("jax", "eager", "compiled", "compiled_delay1")
+ROWS = ("jax", "eager", "compiled", "compiled_delay1", "dsacd_compiled")
 LABELS = {"jax": "JAX DACER peer (jit, policy gradient every update)", "eager": "ours, eager",
-          "compiled": "ours, compiled chains", "compiled_delay1": "ours, compiled chains, delay_update 1"}
+          "compiled": "ours, compiled chains", "compiled_delay1": "ours, compiled chains, delay_update 1",
+          "dsacd_compiled": "our DSAC-D, compiled chains and DVN loss"}
 
 
 def _jax_worker(conn: Any, a: argparse.Namespace) -> None:
@@ -72,7 +75,7 @@ def _torch_worker(conn: Any, a: argparse.Namespace, row: str) -> None:
 
     from gops_dsacd.create_pkg.create_alg import create_alg
 
-    kw = alg_kwargs("DACER", a, compiled=row != "eager")
+    kw = alg_kwargs("DSACD" if row.startswith("dsacd") else "DACER", a, compiled=row != "eager")
     if row == "compiled_delay1":
         kw["delay_update"] = 1
     alg = create_alg(**kw)
