@@ -24,7 +24,8 @@ from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, Mi
                                      unread_algorithm_keys, validate_config)
 from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
                                        make_results_folder, refuse_a_folder_with_a_run, save_config)
-from gops_dsacd.utils.run_sessions import LOCK_FILE, RunFolderLock, record_session
+from gops_dsacd.utils.run_lock import LOCK_FILE, RunFolderLock
+from gops_dsacd.utils.run_sessions import record_session
 
 
 def check_initial_networks(alg: Any, path: str | None, args: dict[str, Any] | None = None) -> None:

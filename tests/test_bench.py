@@ -425,13 +425,13 @@ def test_the_jax_comparison_reports_the_peer_and_ours_with_their_ratio(tmp_path,
     pytest.importorskip("jax")
     monkeypatch.syspath_prepend(os.path.join(ROOT, "benchmarks"))  # its workers are spawned by module name
     out = tmp_path / "vs_jax.md"
-    text = importlib.import_module("bench_dacer_vs_jax").main(["--obs", "3", "--act", "2", "--hidden", "16,16", "--steps", "3",
-                                             "--batch", "8", "--repeats", "1", "--iterations", "2",
-                                             "--rows", "jax,eager", "--out", str(out)])
+    bench = importlib.import_module("bench_dacer_vs_jax")
+    text = bench.main(["--obs", "3", "--act", "2", "--hidden", "16,16", "--steps", "3", "--batch", "8", "--repeats",
+                       "1", "--iterations", "2", "--rows", "jax,eager", "--out", str(out)])
     assert out.read_text() == text + "\n"
     with pytest.raises(SystemExit, match=r"worker stopped \(exit code 1\)"):  # it waited for it forever
-        importlib.import_module("bench_dacer_vs_jax").main(["--obs", "3", "--act", "2", "--hidden", "16", "--steps",
-                                                            "0", "--batch", "8", "--rows", "jax,eager"])
+        bench.main(["--obs", "3", "--act", "2", "--hidden", "16", "--steps",
+                    "0", "--batch", "8", "--rows", "jax,eager"])
     got = {r[0]: r for r in rows(text) if r[0] not in ("configuration", "---")}
     assert set(got) == {"JAX DACER peer (jit, policy gradient every update)", "ours, eager"}
     assert float(got["ours, eager"][3].rstrip("x")) > 0 and float(got["ours, eager"][1]) > 0

@@ -1042,7 +1042,7 @@ def test_a_second_process_cannot_train_in_a_folder_that_one_trains_in(small_kwar
     train(kw)
     holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import sys, time
-        from gops_dsacd.utils.run_sessions import RunFolderLock
+        from gops_dsacd.utils.run_lock import RunFolderLock
         lock = RunFolderLock({kw['save_folder']!r})
         print("held", flush=True)
         sys.stdin.readline()
@@ -1070,7 +1070,7 @@ def test_a_new_run_into_a_folder_another_process_trains_in_is_refused_and_leaves
     folder = str(tmp_path / "shared")
     holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import os, sys
-        from gops_dsacd.utils.run_sessions import RunFolderLock
+        from gops_dsacd.utils.run_lock import RunFolderLock
         os.makedirs({folder!r})
         lock = RunFolderLock({folder!r})
         open(os.path.join({folder!r}, "config.json"), "w").write("{{}}")
@@ -1090,7 +1090,7 @@ def test_a_folder_this_process_holds_is_named_so_and_a_filesystem_without_flock_
                                                                                            monkeypatch):
     import errno
     import fcntl
-    from gops_dsacd.utils.run_sessions import RunFolderLock
+    from gops_dsacd.utils.run_lock import RunFolderLock
     kw = small_kwargs("SAC", max_iteration=2, save_folder=str(tmp_path / "r"))
     train(kw)
     lock = RunFolderLock(kw["save_folder"])
@@ -1113,7 +1113,7 @@ def test_a_refused_or_failed_new_run_leaves_an_earlier_run_and_an_empty_folder_a
     files removed); a refused new run wrote its lock file into the earlier run's folder."""
     import gops_dsacd.train as train_module
     from gops_dsacd.trainer import checkpoint
-    from gops_dsacd.utils.run_sessions import LOCK_FILE
+    from gops_dsacd.utils.run_lock import LOCK_FILE
     kw = small_kwargs("SAC", max_iteration=2, save_folder=str(tmp_path / "earlier"))
     train(kw)
     os.remove(os.path.join(kw["save_folder"], LOCK_FILE))  # a run made before the lock existed

@@ -122,7 +122,7 @@ def _build_env(factory: Any, defaults: dict[str, Any], env_id: str, reward_scale
         if not env_kwargs or "keyword argument" not in str(exc) or not any(f"'{k}'" in str(exc) for k in env_kwargs):
             raise
         raise ValueError(f"env_kwargs={env_kwargs!r} do not fit env_id={env_id!r}: {exc}"
-                         + _allowed_env_kwargs(factory, str(exc), env_kwargs)) from None
+                         + _allowed_env_kwargs(factory, str(exc))) from None
     except ValueError as exc:  # the env's own check of a value ("could not convert string to float: 'a'")
         if env_kwargs and hasattr(exc, "add_note"):
             exc.add_note(f"(raised while building env_id={env_id!r} with env_kwargs={env_kwargs!r}: check those "
@@ -132,7 +132,7 @@ def _build_env(factory: Any, defaults: dict[str, Any], env_id: str, reward_scale
     return RewardScaleWrapper(env, reward_scale)
 
 
-def _allowed_env_kwargs(factory: Any, message: str, env_kwargs: dict[str, Any]) -> str:
+def _allowed_env_kwargs(factory: Any, message: str) -> str:
     """"; allowed: ..." with the keyword arguments of the constructor the TypeError names (found in the factory's
     module: `VehMeetingStaticObstacleEnv.__init__() got an unexpected keyword argument`), and the closest one to
     the unknown key; "" where they cannot be known (a constructor that takes **kwargs, one of another module)."""

@@ -13,7 +13,7 @@ import torch
 from gops_dsacd.env.wrappers import ActionScaleWrapper
 from gops_dsacd.utils.common import set_seed, write_text_atomic
 from gops_dsacd.utils.config import ConfigError, check_mirror_signs, import_plugins, validate_config
-from gops_dsacd.utils.run_sessions import LOCK_FILE
+from gops_dsacd.utils.run_lock import LOCK_FILE
 
 # Keys every run has; an example script overrides them. Algorithm-specific keys default inside each algorithm.
 TRAINING_DEFAULTS: dict[str, Any] = {
@@ -104,22 +104,17 @@ def init_args(env: gym.Env, make_folder: bool = True, **kwargs: Any) -> dict[str
     return args
 
 
-class FolderHoldsRunError(ConfigError):
-    """A new run's save_folder holds an earlier run's files (left as they are)."""
-
-
 def refuse_a_folder_with_a_run(folder: str) -> None:
-    """FolderHoldsRunError where a new run's save_folder holds files of an earlier run (the lock file aside): its
+    """ConfigError where a new run's save_folder holds files of an earlier run (the lock file aside): its
     CSV rows, networks and checkpoint would mix with the new ones."""
     if os.path.isdir(folder) and set(os.listdir(folder)) - {LOCK_FILE}:
         from gops_dsacd.trainer.checkpoint import checkpoint_path  # lazy: the trainer package imports torch
         if os.path.isfile(checkpoint_path(folder)):
-            raise FolderHoldsRunError(f"save_folder {folder!r} already holds an earlier run; continue it with "
-                                      f"--resume {folder}, or choose another save_folder")
-        raise FolderHoldsRunError(f"save_folder {folder!r} already holds files of an earlier run that stopped "
-                                  "before its first checkpoint (nothing to resume); to start it again, remove the "
-                                  f"folder first (rm -r {folder}; its networks in apprfunc/ go with it), or choose "
-                                  "another save_folder")
+            raise ConfigError(f"save_folder {folder!r} already holds an earlier run; continue it with --resume "
+                              f"{folder}, or choose another save_folder")
+        raise ConfigError(f"save_folder {folder!r} already holds files of an earlier run that stopped before its "
+                          "first checkpoint (nothing to resume); to start it again, remove the folder first (rm -r "
+                          f"{folder}; its networks in apprfunc/ go with it), or choose another save_folder")
 
 
 def make_results_folder(args: dict[str, Any]) -> str:
