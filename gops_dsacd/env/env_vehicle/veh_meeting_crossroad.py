@@ -9,7 +9,7 @@ vehicle gets a speed v0 and is placed so that at constant speeds it would reach 
 seconds after the ego would. The default draw, -1.1 to -0.7 s, puts it 0.7 to 1.1 s ahead (it comes from the right
 and has priority); the two-circle models collide when the arrivals are less than about 0.8 to 1.0 s apart
 (depending on v0), so an ego
-that keeps v_ref hits a vehicle keeping its speed in a little over half the draws (57 % of 600 seeds) and has to
+that keeps v_ref hits a vehicle keeping its speed in a little over half the draws (55.5 % of 600 seeds) and has to
 give way by up to about 0.3 s.
 Measured with DSAC-T at 20 000 iterations: with (-0.4, 0.4) every such draw collides unless the ego brakes for a
 second or more, and it still hit every normal vehicle; with (-1.2, -0.4) it learned one fixed slow-down and hit
