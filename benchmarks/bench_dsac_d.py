@@ -205,7 +205,8 @@ def dsacd_memory_mib(a: argparse.Namespace, batches: list[dict[str, torch.Tensor
 
 def compile_report() -> list[str]:
     """Whether each compiled part ran compiled, or fell back to eager mode (with the error)."""
-    from gops_dsacd.apprfunc.diffusion_net import COMPILED_CHAIN, COMPILED_DVN_LOSS
+    from gops_dsacd.apprfunc.diffusion_net import COMPILED_CHAIN
+    from gops_dsacd.apprfunc.diffusion_value_net import COMPILED_DVN_LOSS
 
     out = []
     for name, part in (("reverse chains", COMPILED_CHAIN), ("DVN loss", COMPILED_DVN_LOSS)):

@@ -28,7 +28,7 @@ from typing import Callable
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet  # noqa: E402
+from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet  # noqa: E402
 from gops_dsacd.utils.machine import cpu_name, wait_for_quiet  # noqa: E402
 
 OBS, ACT, BATCH = 17, 6, 256

@@ -25,7 +25,7 @@ import time
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet  # noqa: E402
+from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet  # noqa: E402
 
 W = torch.tensor([1.0, -0.5, 0.3])
 

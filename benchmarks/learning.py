@@ -195,7 +195,8 @@ def run_status(folder: str, kwargs: dict[str, Any]) -> str:
 def compile_status(kwargs: dict[str, Any]) -> str:
     """Whether the compiled parts this run asked for ran compiled: "off", "yes", or "fell back" with the error
     (torch.compile failures fall back to eager mode for the rest of the process; say so in the table)."""
-    from gops_dsacd.apprfunc.diffusion_net import COMPILED_CHAIN, COMPILED_DVN_LOSS
+    from gops_dsacd.apprfunc.diffusion_net import COMPILED_CHAIN
+    from gops_dsacd.apprfunc.diffusion_value_net import COMPILED_DVN_LOSS
 
     asked = [(k, f) for k, f in (("policy_compile_chain", COMPILED_CHAIN), ("value_compile_chain", COMPILED_CHAIN),
                                  ("value_compile_loss", COMPILED_DVN_LOSS)) if kwargs.get(k)]

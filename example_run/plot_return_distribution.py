@@ -23,7 +23,6 @@ import argparse
 import csv
 import os
 
-import numpy as np
 import torch
 
 from gops_dsacd.create_pkg.create_env import create_env

@@ -298,12 +298,12 @@ def test_probe_critic_actions_reports_the_critic_beside_the_returns(small_kwargs
 
 def test_dsac_d_benchmark_says_when_compiled_chains_fell_back(monkeypatch):
     """Its "(compiled chains)" rows would be eager ones after a torch.compile failure, with nothing in the file."""
-    from gops_dsacd.apprfunc import diffusion_net
+    from gops_dsacd.apprfunc import diffusion_net, diffusion_value_net
 
     report = _load("bench_dsac_d").compile_report
     monkeypatch.setattr(diffusion_net.COMPILED_CHAIN, "compiled", lambda *a: None)
     monkeypatch.setattr(diffusion_net.COMPILED_CHAIN, "error", None)
-    monkeypatch.setattr(diffusion_net.COMPILED_DVN_LOSS, "error", "InductorError: InvalidCxxCompiler")
+    monkeypatch.setattr(diffusion_value_net.COMPILED_DVN_LOSS, "error", "InductorError: InvalidCxxCompiler")
     assert report() == ["reverse chains: compiled", "DVN loss: FELL BACK to eager (InductorError: InvalidCxxCompiler)"]
 
 

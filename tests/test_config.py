@@ -301,7 +301,7 @@ def test_config_json_records_network_defaults_so_a_changed_default_still_rebuild
     validate_config(cfg, allow_derived=True)  # every recorded key is a known key with an allowed value
     old = APPRFUNC_REGISTRY.snapshot()
     try:
-        register("DIFFUSION", "DiffusionValueNet", "gops_dsacd.apprfunc.diffusion_net:DiffusionValueNet",
+        register("DIFFUSION", "DiffusionValueNet", "gops_dsacd.apprfunc.diffusion_value_net:DiffusionValueNet",
                  overwrite=True, mean_head_body="shared")  # a later version changes the default
         cfg_without = {k: v for k, v in cfg.items() if k != "value_mean_head_body"}
         assert create_alg.create_alg(**cfg_without).networks.q1.mean_head_body == "shared"  # what an unrecorded run would get
@@ -1055,7 +1055,7 @@ def test_a_plugin_s_own_error_keeps_its_traceback_and_a_one_line_error_says_wher
         main({"algorithm": "SAC", "env_id": "plugin_env_that_raises_xyz", "plugins": ["plugin_env_that_raises_xyz"],
               "save_folder": str(tmp_path / "run")}, [])
     assert str(stop.value).startswith("error: cannot reshape array of size 1 into shape (7,3) (raised in ")
-    assert str(stop.value).endswith(f"plugin_env_that_raises_xyz.py:9)") and not (tmp_path / "run").exists()
+    assert str(stop.value).endswith("plugin_env_that_raises_xyz.py:9)") and not (tmp_path / "run").exists()
     with pytest.raises(SystemExit, match=r"^config error: config key 'gamma' has value 3; allowed: a number in "
                                          r"\(0, 1\]$"):  # the package's own checks: no location
         main({"algorithm": "SAC", "env_id": "gym_pendulum", "gamma": 3}, [])

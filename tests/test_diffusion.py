@@ -325,7 +325,8 @@ COMPILE_SMALL = dict(obs_dim=3, act_dim=2, hidden_sizes=(16, 16), num_steps=3)
 def test_compiled_chain_gives_the_eager_samples_and_gradients() -> None:
     """Same generator, same noise: the compiled chain reproduces the eager one (values and every parameter's
     gradient) for the policy, with and without autograd, and for the diffusion value network."""
-    from gops_dsacd.apprfunc.diffusion_net import COMPILE_MIN_ROWS, DiffusionValueNet
+    from gops_dsacd.apprfunc.diffusion_net import COMPILE_MIN_ROWS
+    from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
     torch.manual_seed(0)
     eager = DiffusionNet(**COMPILE_SMALL)
     compiled = DiffusionNet(**COMPILE_SMALL, compile_chain=True)
@@ -393,14 +394,14 @@ def _dvn_loss_and_grads(net, generator_seed: int = 4):
 
 @pytest.mark.parametrize("body", ["separate", "shared"])  # "separate" compiles more graphs: 7 to 26 s here
 def test_compiled_dvn_loss_gives_the_eager_loss_and_gradients(body: str) -> None:
-    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
     torch.manual_seed(0)
     kw = dict(hidden_sizes=(16, 16), num_steps=3, mean_head_body=body, norm_mode="fixed", norm_scale=10.0)
     eager = DiffusionValueNet(3, 2, **kw)
     compiled = DiffusionValueNet(3, 2, **kw, compile_loss=True)
     compiled.load_state_dict(eager.state_dict())
     (l_e, g_e), (l_c, g_c) = _dvn_loss_and_grads(eager), _dvn_loss_and_grads(compiled)
-    from gops_dsacd.apprfunc.diffusion_net import COMPILED_DVN_LOSS
+    from gops_dsacd.apprfunc.diffusion_value_net import COMPILED_DVN_LOSS
     assert COMPILED_DVN_LOSS.error is None and COMPILED_DVN_LOSS.compiled is not None  # it did run compiled
     assert torch.allclose(l_e, l_c, rtol=1e-5, atol=1e-6)
     for a, b in zip(g_e, g_c):
@@ -409,7 +410,7 @@ def test_compiled_dvn_loss_gives_the_eager_loss_and_gradients(body: str) -> None
 
 
 def test_compiled_dvn_loss_falls_back_to_eager_with_a_warning(monkeypatch) -> None:
-    import gops_dsacd.apprfunc.diffusion_net as dn
+    import gops_dsacd.apprfunc.diffusion_value_net as dn
 
     def broken(*args, **kwargs):
         raise RuntimeError("no C++ compiler here")
@@ -429,7 +430,7 @@ def test_compiled_dvn_loss_falls_back_to_eager_with_a_warning(monkeypatch) -> No
 
 @pytest.mark.parametrize("bad", ["yes", 1, None])
 def test_compile_chain_must_be_a_bool(bad) -> None:
-    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
     with pytest.raises(ValueError, match="compile_chain"):
         DiffusionNet(**SMALL, compile_chain=bad)
     with pytest.raises(ValueError, match="compile_chain"):
@@ -440,7 +441,7 @@ def test_bfloat16_matmuls_give_float32_outputs_close_to_float32_and_gradients_ev
     """matmul_dtype='bfloat16': the denoiser's hidden layers in bfloat16 (8 bits of mantissa), the chain in float32.
     Same weights, same noise: a 20-step chain's actions agree to bfloat16 precision, not bit for bit, and every
     float32 parameter still gets a gradient through the casts."""
-    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
     torch.manual_seed(0)
     ref = DiffusionNet(**SMALL, num_steps=20)
     low = DiffusionNet(**SMALL, num_steps=20, matmul_dtype="bfloat16")
@@ -594,7 +595,7 @@ def test_tweedie_variance_recovers_a_bimodal_law_with_the_exact_predictor() -> N
 
 
 def test_tweedie_variance_needs_a_scalar_float32_sample_and_keeps_gradients_finite() -> None:
-    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
 
     with pytest.raises(ValueError, match=r"act_dim=2: allowed for this policy: 'posterior', 'beta'"):
         DiffusionNet(obs_dim=3, act_dim=2, hidden_sizes=[16], num_steps=5, sampling_variance="tweedie")
@@ -620,7 +621,7 @@ def test_tweedie_variance_needs_a_scalar_float32_sample_and_keeps_gradients_fini
 
 
 def test_sampling_variance_reaches_both_networks_and_bad_values_are_refused() -> None:
-    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
     from gops_dsacd.utils.config import ConfigError, validate_config
 
     assert DiffusionValueNet(3, 1, (16,), sampling_variance="beta").schedule.sampling_variance == "beta"

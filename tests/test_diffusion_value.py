@@ -1,15 +1,14 @@
-"""The diffusion value network (apprfunc/diffusion_net.py: DiffusionValueNet), algorithm_spec.md section 4."""
+"""The diffusion value network (apprfunc/diffusion_value_net.py: DiffusionValueNet), algorithm_spec.md section 4."""
 from __future__ import annotations
 
 import copy
 import math
-import warnings
 
 import pytest
 import torch
 from torch import nn
 
-from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
 from gops_dsacd.create_pkg.create_apprfunc import APPRFUNC_REGISTRY, create_apprfunc, get_apprfunc_dict, register
 from gops_dsacd.utils.common import polyak_update
 
@@ -75,7 +74,7 @@ def test_factory_builds_it_from_value_keys() -> None:
     func_type = "DIFFUSION"
     if name not in APPRFUNC_REGISTRY:  # until the lead registers it: a test-only name
         func_type = "TEST_DIFFUSION"
-        register(func_type, "DiffusionValueNet", "gops_dsacd.apprfunc.diffusion_net:DiffusionValueNet",
+        register(func_type, "DiffusionValueNet", "gops_dsacd.apprfunc.diffusion_value_net:DiffusionValueNet",
                  overwrite=True)
     kw = dict(value_func_type=func_type, value_func_name="DiffusionValueNet", value_hidden_sizes=[16, 16],
               value_hidden_activation="mish", value_num_steps=6, value_schedule="cosine", value_norm_mode="fixed",

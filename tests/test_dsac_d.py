@@ -40,7 +40,7 @@ def test_refuses_gaussian_policy_and_gaussian_critic():
 
 def test_takes_a_registered_subclass_of_the_diffusion_value_network():
     """DSACD checks its critic by role, as the other algorithms do: a plugin's subclass is accepted by its name."""
-    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
     from gops_dsacd.create_pkg.create_apprfunc import register
 
     class PluginDVN(DiffusionValueNet):

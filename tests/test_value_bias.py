@@ -12,7 +12,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from torch import nn
 
 from gops_dsacd.algorithm.base import ApproxContainerBase
 from gops_dsacd.create_pkg.create_env import register

@@ -422,7 +422,7 @@ def test_crossroad_analysis_per_style_and_critic_plots(tmp_path):
                                                 result["start_obs"], result["start_act"], reward_scale=2.0)
     assert point == {"kind": "point", "value": -3.0, "mean": -3.0}
     analysis.plot_return_distribution(point, result, str(tmp_path / "r3.png"))
-    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
 
     Networks.q1 = DiffusionValueNet(len(OBS_NAMES), 2, hidden_sizes=(8,), num_steps=3, ddim_steps=2)
     dvn = analysis.critic_return_distribution(Networks(), "DiffusionValueNet", result["start_obs"],
@@ -567,7 +567,7 @@ def test_the_crossroad_critic_law_is_the_lower_twins_and_repeats_for_a_seed():
     """It read q1 only and sampled from the global RNG, unlike plot_return_distribution at the same state."""
     import torch
 
-    from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet
+    from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
 
     class Gaussian(torch.nn.Module):
         def __init__(self, mean):

@@ -23,7 +23,7 @@ def register(func_type: str, func_name: str, entry: Any, overwrite: bool = False
 for _name in ("DetermPolicy", "StochaPolicy", "ActionValue", "ActionValueDistri", "StateValue"):
     register("MLP", _name, f"gops_dsacd.apprfunc.mlp:{_name}")
 register("DIFFUSION", "DiffusionNet", "gops_dsacd.apprfunc.diffusion_net:DiffusionNet")
-register("DIFFUSION", "DiffusionValueNet", "gops_dsacd.apprfunc.diffusion_net:DiffusionValueNet")
+register("DIFFUSION", "DiffusionValueNet", "gops_dsacd.apprfunc.diffusion_value_net:DiffusionValueNet")
 
 
 # `<key>_*` config keys that the algorithm reads, not the network: kept from a network class that takes **kwargs

@@ -1,4 +1,5 @@
-"""Diffusion math shared by the diffusion policy (apprfunc/diffusion_net.py) and the diffusion value network.
+"""Diffusion math shared by the diffusion policy (apprfunc/diffusion_net.py) and the diffusion value network
+(apprfunc/diffusion_value_net.py).
 
 Conventions (generic over the sample shape and the conditioning):
 - A step index `t` is 0-based: t = 0..T-1 stands for the paper's t = 1..T. It is either a LongTensor of shape [B]
