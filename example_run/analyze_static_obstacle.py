@@ -23,7 +23,7 @@ from typing import Any
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import HelpWithDefaults, env_seed, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, env_seed, run_cli
 from gops_dsacd.utils.policy_runner import find_apprfunc, load_networks, load_policy, network_notes, saved_iterations
 
 ENV_ID = "veh_meeting_static_obstacle"
@@ -33,6 +33,7 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=HelpWithDefaults)
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
+    add_plugins_argument(p)
     p.add_argument("--iteration", default="best",
                    help='saved networks: "best" (default), "last", an iteration number or "all" (every saved '
                         'network, one table)')

@@ -23,7 +23,7 @@ import math
 import os
 import statistics
 
-from gops_dsacd.utils.cli import HelpWithDefaults, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, run_cli
 from gops_dsacd.utils.init_args import load_config
 from gops_dsacd.utils.plot import plot_grouped_returns
 from gops_dsacd.utils.run_results import final_metric
@@ -126,6 +126,7 @@ def summary(groups: dict[str, list[str]]) -> list[dict[str, object]]:
 def main(argv: list[str] | None = None) -> list[dict[str, object]]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=HelpWithDefaults)
     p.add_argument("folders", nargs="+", help="results folders of training runs")
+    add_plugins_argument(p)
     p.add_argument("--label", action="append", default=None,
                    help="one per folder, in order (repeat the option); the same label for the seeds of one "
                         "setting (default: each run's algorithm)")

@@ -28,7 +28,7 @@ from typing import Any
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import HelpWithDefaults, env_seed, parse_value, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, env_seed, parse_value, run_cli
 from gops_dsacd.utils.config import ConfigError, validate_config
 from gops_dsacd.utils.policy_runner import load_policy, network_notes
 
@@ -39,6 +39,7 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=HelpWithDefaults)
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
+    add_plugins_argument(p)
     p.add_argument("--iteration", default="best",
                    help='saved networks: "best" (default), "last" or an iteration number (apprfunc/apprfunc_<it>.pkl)')
     p.add_argument("--episodes", type=int, default=100, help="episodes from the env's random starts")

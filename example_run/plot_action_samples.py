@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from gops_dsacd.create_pkg.create_env import create_env  # noqa: E402
-from gops_dsacd.utils.cli import HelpWithDefaults, join_negative_values, run_cli  # noqa: E402
+from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, join_negative_values, run_cli  # noqa: E402
 from gops_dsacd.utils.policy_runner import load_policy, network_notes  # noqa: E402
 from gops_dsacd.utils.return_distribution import policy_acts_own_law  # noqa: E402
 
@@ -49,6 +49,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=HelpWithDefaults)
     p.add_argument("folders", nargs="+", help="results folders of training runs")
+    add_plugins_argument(p)
     p.add_argument("--samples", type=int, default=200, help="action samples per folder at the start state")
     p.add_argument("--modes", default=None,
                    help="comma-separated action-0 values to count samples near, e.g. -0.6,0.6 for the bimodal "

@@ -26,7 +26,7 @@ import os
 import torch
 
 from gops_dsacd.create_pkg.create_env import create_env
-from gops_dsacd.utils.cli import HelpWithDefaults, env_seed, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, env_seed, run_cli
 from gops_dsacd.utils.policy_runner import load_policy, network_notes
 from gops_dsacd.utils.return_distribution import compare_at_state, plot_return_comparison, policy_acts_own_law
 
@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=HelpWithDefaults)
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
+    add_plugins_argument(p)
     p.add_argument("--iteration", default="best", help='a number, "best" or "last"')
     p.add_argument("--steps", default="0", help="comma-separated steps of the episode to compare at")
     # underscores as in every other example_run script; the hyphenated spellings of before still work

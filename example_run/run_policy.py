@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from gops_dsacd.utils.cli import HelpWithDefaults, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, run_cli
 from gops_dsacd.utils.policy_runner import run_policy
 
 
@@ -26,6 +26,7 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=HelpWithDefaults)
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
+    add_plugins_argument(p)
     p.add_argument("--iteration", default="best",
                    help='saved networks: "best" (default), "last" or an iteration number (apprfunc/apprfunc_<it>.pkl)')
     p.add_argument("--episodes", type=int, default=5, help="evaluation episodes to run")

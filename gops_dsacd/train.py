@@ -20,7 +20,7 @@ from gops_dsacd.create_pkg.check_names import check_names
 from gops_dsacd.create_pkg.registry import UnknownNameError
 from gops_dsacd.trainer.off_serial_trainer import NonFiniteError, RunFinished
 from gops_dsacd.utils.cli import check_resume_overrides, parse_args, run_args, user_code_location
-from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, MissingDependencyError,
+from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, MissingDependencyError, OneLineWarning,
                                      unread_algorithm_keys, validate_config)
 from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
                                        make_results_folder, refuse_a_folder_with_a_run, save_config)
@@ -130,7 +130,7 @@ def _env_kwargs_notes(exc: BaseException) -> str:
     return "".join(" " + n for n in notes)
 
 
-class UnreadKeyWarning(UserWarning):
+class UnreadKeyWarning(OneLineWarning):
     """Given keys that the chosen algorithm and networks do not read (filter it like any warning)."""
 
 
@@ -290,14 +290,14 @@ def train(args: dict[str, Any]) -> dict[str, Any]:
 
 
 def _one_line_unread_key_warnings() -> None:
-    """On the command line an UnreadKeyWarning is one line, without Python's file:line and source line (they point
-    into this package, not at the script's key)."""
+    """On the command line a OneLineWarning (UnreadKeyWarning, UnrecordedPluginWarning) is one line, without
+    Python's file:line and source line (they point into this package, not at the script's key)."""
     show = warnings.showwarning
     if getattr(show, "one_line_unread_keys", False):
         return
 
     def showwarning(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001 - warnings' API
-        if issubclass(category, UnreadKeyWarning):
+        if issubclass(category, OneLineWarning):
             print(f"warning: {message}", file=sys.stderr if file is None else file)
         else:
             show(message, category, filename, lineno, file, line)

@@ -78,8 +78,11 @@ def test_import_error_of_registered_module_surfaces():
 def test_duplicate_registration_refused():
     reg = Registry("env", "env_id")
     reg.register("a", print)
+    reg.register("a", print)  # the same module, entry and defaults again (a reload): nothing changes
     with pytest.raises(ValueError, match="already registered"):
-        reg.register("a", print)
+        reg.register("a", repr)
+    with pytest.raises(ValueError, match="already registered"):
+        reg.register("a", print, steps=3)
 
 
 def test_registered_defaults_of_config_keys_are_refused_where_the_run_s_kwargs_win():

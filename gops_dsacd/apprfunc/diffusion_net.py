@@ -322,3 +322,18 @@ class DiffusionNet(nn.Module):
         single = obs.dim() == 1
         a = self.sample(obs.unsqueeze(0) if single else obs, deterministic=deterministic, generator=generator)
         return a.squeeze(0) if single else a
+
+
+_MOVED_TO_VALUE_NET = ("DiffusionValueNet", "COMPILED_DVN_LOSS", "SPREAD_GAIN_MAX")
+
+
+def __getattr__(name: str) -> object:
+    """The diffusion value network's names, which moved to diffusion_value_net.py: a plugin's older import
+    (`from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet`) still works, with a DeprecationWarning."""
+    if name in _MOVED_TO_VALUE_NET:
+        from gops_dsacd.apprfunc import diffusion_value_net
+
+        warnings.warn(f"gops_dsacd.apprfunc.diffusion_net.{name} moved to gops_dsacd.apprfunc.diffusion_value_net",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(diffusion_value_net, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

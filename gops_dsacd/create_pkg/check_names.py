@@ -1,6 +1,8 @@
 """check_names: every registry name a run's kwargs use exists, checked before anything is built or written."""
 from __future__ import annotations
 
+import sys
+import warnings
 from typing import Any
 
 from gops_dsacd.create_pkg.create_alg import ALG_REGISTRY
@@ -10,22 +12,62 @@ from gops_dsacd.create_pkg.create_env import ENV_REGISTRY
 from gops_dsacd.create_pkg.create_evaluator import EVALUATOR_REGISTRY
 from gops_dsacd.create_pkg.create_sampler import SAMPLER_REGISTRY
 from gops_dsacd.create_pkg.create_trainer import TRAINER_REGISTRY
-from gops_dsacd.utils.config import ConfigError
+from gops_dsacd.create_pkg.registry import Registry
+from gops_dsacd.utils.config import _MODULE_NAME, ConfigError, OneLineWarning
 from gops_dsacd.utils.init_args import TRAINING_DEFAULTS
+
+
+class UnrecordedPluginWarning(OneLineWarning):
+    """A name the run uses was registered where config.json cannot point a new process to (the script itself)."""
+
+
+def _names_used(args: dict[str, Any]) -> list[tuple[Registry, str, str]]:
+    """(registry, name, key) of every registry name the kwargs use."""
+    for key in ("algorithm", "env_id"):
+        if key not in args:
+            raise ConfigError(f"config key {key!r} is required")
+    used = [(ALG_REGISTRY, args["algorithm"], "algorithm"), (ENV_REGISTRY, args["env_id"], "env_id")]
+    for registry, key in ((TRAINER_REGISTRY, "trainer"), (BUFFER_REGISTRY, "buffer_name"),
+                          (SAMPLER_REGISTRY, "sampler_name"), (EVALUATOR_REGISTRY, "evaluator_name")):
+        used.append((registry, args.get(key, TRAINING_DEFAULTS[key]), key))
+    for net in ("value", "policy"):
+        # a pair given whole; half of one is completed by the algorithm's defaults and checked when it is built
+        if args.get(f"{net}_func_type") is not None and args.get(f"{net}_func_name") is not None:
+            used.append((APPRFUNC_REGISTRY, f"{args.get(net + '_func_type')}/{args.get(net + '_func_name')}",
+                         f"{net}_func_type/{net}_func_name"))
+    return used
 
 
 def check_names(args: dict[str, Any]) -> None:
     """Every registry name in the kwargs exists: unknown names stop the run before anything is built."""
-    for key in ("algorithm", "env_id"):
-        if key not in args:
-            raise ConfigError(f"config key {key!r} is required")
-    ALG_REGISTRY.check(args["algorithm"])
-    ENV_REGISTRY.check(args["env_id"])
-    for registry, key in ((TRAINER_REGISTRY, "trainer"), (BUFFER_REGISTRY, "buffer_name"),
-                          (SAMPLER_REGISTRY, "sampler_name"), (EVALUATOR_REGISTRY, "evaluator_name")):
-        registry.check(args.get(key, TRAINING_DEFAULTS[key]))
-    for net in ("value", "policy"):
-        # a pair given whole; half of one is completed by the algorithm's defaults and checked when it is built
-        if args.get(f"{net}_func_type") is not None and args.get(f"{net}_func_name") is not None:
-            APPRFUNC_REGISTRY.check(f"{args.get(net + '_func_type')}/{args.get(net + '_func_name')}",
-                                    key_name=f"{net}_func_type/{net}_func_name")
+    for registry, name, key in _names_used(args):
+        registry.check(name, key_name=key)
+
+
+def _importable(module_name: str) -> bool:
+    """A module of that name with an import spec: not the script (`__main__`, even under `python -m`, whose
+    module would run its training again), nor code run by a tool (pytest-xdist's `__channelexec__`)."""
+    module = sys.modules.get(module_name)
+    return (module_name != "__main__" and _MODULE_NAME.fullmatch(module_name) is not None and module is not None
+            and getattr(module, "__spec__", None) is not None)
+
+
+def warn_unrecorded_plugins(args: dict[str, Any]) -> None:
+    """UnrecordedPluginWarning for each name the run uses that was registered by a module its `plugins` does not
+    name: config.json would not make a new process (--resume, --config, example_run) register it again. Given the
+    complete kwargs (create_trainer's: a network named without its type has the algorithm's type there)."""
+    plugins = args.get("plugins") or []
+    for registry, name, key in _names_used(args):
+        origin = registry.origin(name)
+        if origin is None or origin == "gops_dsacd" or origin.startswith("gops_dsacd.") or origin in plugins:
+            continue
+        if _importable(origin):
+            fix = (f"name it in the run's kwargs, 'plugins': [{origin!r}] (an example_run script or a --resume of "
+                   f"this run takes --plugins {origin})")
+        else:
+            origin = f"the running script ({origin})"
+            fix = ("put the register() calls in a module of their own and name it: 'plugins': ['my_pkg.register'] "
+                   "(or --plugins my_pkg.register)")
+        warnings.warn(f"{registry.kind} {key}={name!r} is registered by {origin}, which the run's `plugins` does not "
+                      f"name: --resume, --config and example_run of this run will not know the name; {fix}",
+                      UnrecordedPluginWarning, stacklevel=3)

@@ -17,4 +17,11 @@ register("DSACD", "gops_dsacd.algorithm.dsac_d:DSACD")
 
 def create_alg(**kwargs: Any) -> Any:
     """The algorithm object (with its `networks`) for `kwargs["algorithm"]`; kwargs must have passed init_args."""
-    return ALG_REGISTRY.create(kwargs["algorithm"], **kwargs)
+    from gops_dsacd.algorithm.base import AlgorithmBase  # lazy: torch
+
+    alg = ALG_REGISTRY.create(kwargs["algorithm"], **kwargs)
+    if not isinstance(alg, AlgorithmBase):  # the trainers failed later on a missing attribute ('networks')
+        raise TypeError(f"alg {kwargs['algorithm']!r} ({ALG_REGISTRY.registered_by(kwargs['algorithm'])}) built a "
+                        f"{type(alg).__name__}; allowed: an instance of gops_dsacd.algorithm.base.AlgorithmBase "
+                        "(subclass it)")
+    return alg

@@ -1,6 +1,7 @@
 """Approximate functions (networks) by `<key>_func_type` and `<key>_func_name`, e.g. MLP + StochaPolicy."""
 from __future__ import annotations
 
+import difflib
 import inspect
 import re
 from typing import Any
@@ -8,7 +9,7 @@ from typing import Any
 from torch import nn
 
 from gops_dsacd.create_pkg.registry import Registry
-from gops_dsacd.utils.config import KEYS
+from gops_dsacd.utils.config import KEYS, ConfigError
 
 APPRFUNC_REGISTRY = Registry("apprfunc", "func_type/func_name")
 
@@ -52,6 +53,14 @@ def apprfunc_call_args(**kwargs: Any) -> dict[str, Any]:
     args = {**defaults, **{k: v for k, v in kwargs.items() if k not in ("apprfunc", "name")}}
     params = inspect.signature(cls).parameters
     if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        foreign = sorted(k for k in defaults if k not in params)
+        if foreign:  # they were dropped with the run's other keys, unseen: the network was built without them
+            close = {k: difflib.get_close_matches(k, list(params), n=1) for k in foreign}
+            hint = "".join(f" ({k!r}: did you mean {c[0]!r}?)" for k, c in close.items() if c)
+            raise ConfigError(f"apprfunc {key!r} is {APPRFUNC_REGISTRY.registered_by(key)} (create_apprfunc."
+                              f"register) with default kwargs {foreign}, which "
+                              f"{getattr(cls, '__name__', key)} does not take{hint}; allowed: "
+                              f"{', '.join(n for n in params if n != 'self')}")
         args = {k: v for k, v in args.items() if k in params}
     for name, p in params.items():
         if p.default is not inspect.Parameter.empty and p.kind is not inspect.Parameter.VAR_KEYWORD:

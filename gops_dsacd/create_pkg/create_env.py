@@ -117,12 +117,18 @@ def _build_env(factory: Any, defaults: dict[str, Any], env_id: str, reward_scale
     try:
         env = factory(**{**defaults, **(env_kwargs or {})}, max_episode_steps=max_episode_steps,
                       render_mode=render_mode)
-    except TypeError as exc:  # a misspelt or foreign env_kwargs key: say which config key holds it
+    except TypeError as exc:  # a misspelt or foreign env_kwargs key, or registered default: say where it is
         # only where the message names one of those keys: a TypeError from inside the env keeps its traceback
-        if not env_kwargs or "keyword argument" not in str(exc) or not any(f"'{k}'" in str(exc) for k in env_kwargs):
+        given = [k for k in (env_kwargs or {}) if f"'{k}'" in str(exc)]
+        registered = [k for k in defaults if f"'{k}'" in str(exc) and k not in (env_kwargs or {})]
+        if "keyword argument" not in str(exc) or not (given or registered):
             raise
-        raise ValueError(f"env_kwargs={env_kwargs!r} do not fit env_id={env_id!r}: {exc}"
-                         + _allowed_env_kwargs(factory, str(exc))) from None
+        if given:
+            raise ValueError(f"env_kwargs={env_kwargs!r} do not fit env_id={env_id!r}: {exc}"
+                             + _allowed_env_kwargs(factory, str(exc))) from None
+        raise ValueError(f"env_id={env_id!r} is {ENV_REGISTRY.registered_by(env_id)} (create_env.register) "
+                         f"with default kwargs {defaults!r}, which do not fit its "
+                         f"factory: {exc}" + _allowed_env_kwargs(factory, str(exc))) from None
     except ValueError as exc:  # the env's own check of a value ("could not convert string to float: 'a'")
         if env_kwargs and hasattr(exc, "add_note"):
             exc.add_note(f"(raised while building env_id={env_id!r} with env_kwargs={env_kwargs!r}: check those "

@@ -26,11 +26,14 @@ def create_trainer(alg: Any, sampler: Any, buffer: Any, evaluator: Any, **kwargs
     written before the algorithm existed: the keys the algorithm and its networks left to defaults are added to it
     here (`config_defaults`), so that the run rebuilds (and resumes under the rules it started with) even if a
     default changes."""
+    from gops_dsacd.create_pkg.check_names import warn_unrecorded_plugins  # lazy: it imports this module
+
     missing = {k: v for k, v in config_defaults(alg).items() if k not in kwargs}
     if missing:
         kwargs = {**kwargs, **missing}
         folder = kwargs.get("save_folder")
         if folder and "resume_from" not in kwargs and os.path.isfile(os.path.join(folder, "config.json")):
             save_config(kwargs)
+    warn_unrecorded_plugins(kwargs)  # with the networks' keys complete
     return TRAINER_REGISTRY.create(kwargs.get("trainer", "off_serial_trainer"), alg, sampler, buffer, evaluator,
                                    **kwargs)

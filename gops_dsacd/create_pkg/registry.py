@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import inspect
+import os
 import re
+import sys
 from typing import Any, Callable
 
 _LAZY_ENTRY = re.compile(r"[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*:[A-Za-z_][\w]*")
@@ -24,6 +27,37 @@ class ModuleImportError(ImportError):
     that the scripts show its traceback (they shrink ValueErrors, the config checks' errors, to one line)."""
 
 
+def registering_module() -> str:
+    """The module whose code ran a register() call: the first module-level frame out from here (a plugin's
+    `register.py` being imported, or the script, `__main__`). Function frames are passed over: the wrappers
+    (create_apprfunc.register) and a plugin's helper that does the calls count as the module that ran them."""
+    frame = sys._getframe(1)
+    while frame is not None and frame.f_code.co_name != "<module>":
+        frame = frame.f_back
+    return str(frame.f_globals.get("__name__", "?")) if frame is not None else "?"
+
+
+def _entry_id(entry: Callable | str) -> str:
+    """What an entry stands for: the lazy string, or module:qualname of a callable (a reloaded module's class is
+    a new object with the same id)."""
+    if isinstance(entry, str):
+        return entry
+    return f"{getattr(entry, '__module__', '?')}:{getattr(entry, '__qualname__', repr(entry))}"
+
+
+def _same(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Equal default kwargs (False where comparing them fails: a numpy array's ambiguous truth value)."""
+    try:
+        return bool(a == b)
+    except Exception:  # noqa: BLE001 - an incomparable value is not the same
+        return False
+
+
+def _module_file(name: str) -> str | None:
+    path = getattr(sys.modules.get(name), "__file__", None)
+    return os.path.realpath(path) if path else None
+
+
 class Registry:
     def __init__(self, kind: str, key_name: str, takes_run_kwargs: bool = False) -> None:
         self.kind = kind  # "algorithm", "env", ... used in messages
@@ -33,16 +67,32 @@ class Registry:
         # init_args fills in) always wins, or it would apply unrecorded in config.json
         self.takes_run_kwargs = takes_run_kwargs
         self._entries: dict[str, tuple[Callable | str, dict[str, Any]]] = {}
+        self._origins: dict[str, str] = {}  # name -> the module that registered it (registering_module)
 
     def register(self, name: str, entry: Callable | str, overwrite: bool = False, **default_kwargs: Any) -> None:
+        """Add `name`, noting the module that registers it (`origin`). The same module registering the same entry
+        (module:qualname) and defaults again (a reload, a notebook cell run again) takes the new object; anything
+        else already registered needs overwrite=True."""
         if not isinstance(name, str) or not name:
             raise ValueError(f"{self.kind} name must be a non-empty string, got {name!r}")
         if isinstance(entry, str) and not _LAZY_ENTRY.fullmatch(entry):
             raise ValueError(f"lazy {self.kind} entry must read 'package.module:attribute', got {entry!r}")
         if not (isinstance(entry, str) or callable(entry)):
             raise TypeError(f"{self.kind} entry for {name!r} must be callable or 'module:attribute', got {entry!r}")
+        origin = registering_module()
         if name in self._entries and not overwrite:
-            raise ValueError(f"{self.kind} {name!r} is already registered; pass overwrite=True to replace it")
+            old, old_defaults = self._entries[name]
+            old_origin = self._origins.get(name)
+            if old_origin == origin and _entry_id(old) == _entry_id(entry) and _same(old_defaults, default_kwargs):
+                self._entries[name] = (entry, dict(default_kwargs))  # the reloaded code, not the old object
+                return
+            hint = "pass overwrite=True to replace it"
+            main_file = _module_file("__main__")
+            if old_origin == "__main__" and origin != "__main__" and main_file and _module_file(origin) == main_file:
+                hint = (f"this file runs as the script and was imported again as module {origin!r} (named in "
+                        "`plugins`?): put the register() calls in a module of their own and name that one")
+            by = f" (by module {old_origin!r})" if old_origin else ""
+            raise ValueError(f"{self.kind} {name!r} is already registered{by}; {hint}")
         if self.takes_run_kwargs:
             from gops_dsacd.utils.config import KEYS
 
@@ -52,6 +102,16 @@ class Registry:
                                  "kwargs (or their training defaults) set, unseen by config.json otherwise; allowed: "
                                  "set them in the run's kwargs (the example script's dict) instead")
         self._entries[name] = (entry, dict(default_kwargs))
+        self._origins[name] = origin
+
+    def origin(self, name: str) -> str | None:
+        """The module that registered `name` (None: unknown, an entry restored from a snapshot)."""
+        return self._origins.get(name)
+
+    def registered_by(self, name: str) -> str:
+        """"registered by module 'm'" for messages, or "registered" where the module is unknown."""
+        origin = self._origins.get(name)
+        return f"registered by module {origin!r}" if origin else "registered"
 
     def snapshot(self) -> dict[str, tuple[Callable | str, dict[str, Any]]]:
         """The entries, to rebuild this registry in another process (the Ray trainers' actors), where names
@@ -59,8 +119,13 @@ class Registry:
         return dict(self._entries)
 
     def restore(self, entries: dict[str, tuple[Callable | str, dict[str, Any]]]) -> None:
-        """Add the entries of a snapshot, replacing same-named ones."""
-        self._entries.update(entries)
+        """Add the entries of a snapshot, replacing same-named ones (a replaced entry's origin is then unknown)."""
+        for name, (entry, defaults) in entries.items():
+            if name in self._entries:
+                old, old_defaults = self._entries[name]
+                if not (_entry_id(old) == _entry_id(entry) and _same(old_defaults, defaults)):
+                    self._origins.pop(name, None)
+            self._entries[name] = (entry, defaults)
 
     def names(self) -> list[str]:
         return sorted(self._entries)
@@ -76,7 +141,8 @@ class Registry:
             raise UnknownNameError(
                 f"unknown {self.kind} {key_name or self.key_name}={name!r}{hint}; known: {', '.join(self.names())}. "
                 f"Other packages add entries with {self.kind_module()}.register(...); a run names the module that "
-                "registers them in its `plugins` key, so that config.json, --resume and example_run import it"
+                "registers them in its `plugins` key, so that config.json, --resume and example_run import it (for a "
+                "run whose config.json does not name it: --plugins my_pkg.register)"
             )
 
     def _closest(self, name: str) -> str | None:
@@ -125,4 +191,23 @@ class Registry:
     def create(self, name: str, *args: Any, **kwargs: Any) -> Any:
         """Call the entry for `name` with its registered defaults overridden by kwargs."""
         factory, defaults = self.get(name)
+        if self.takes_run_kwargs and not _takes_var_keyword(factory):  # it failed inside, on the first run key
+            raise TypeError(f"{self.kind} {name!r} ({_entry_id(factory)}) is called with the run's whole kwargs; "
+                            f"allowed: a callable that takes **kwargs, which its signature {_signature(factory)} "
+                            "does not")
         return factory(*args, **{**defaults, **kwargs})
+
+
+def _signature(fn: Callable) -> str:
+    try:
+        return str(inspect.signature(fn))
+    except (TypeError, ValueError):  # a builtin without one
+        return "(?)"
+
+
+def _takes_var_keyword(fn: Callable) -> bool:
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):
+        return True  # nothing to check against: let the call say
+    return any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params)

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from gops_dsacd.env.env_state import get_env_state, set_env_state
-from gops_dsacd.utils.common import scale_action
+from gops_dsacd.utils.common import env_action
 
 
 class ActionScaleWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
@@ -48,8 +48,7 @@ class ActionScaleWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
                              f"{self.action_space.shape}")
         if not np.all(np.isfinite(action)):
             raise ValueError(f"non-finite action {action.tolist()} given to {name}")
-        unit = np.clip(action, -1.0, 1.0)
-        return scale_action(unit, self._low, self._high).astype(self.env.action_space.dtype)
+        return env_action(action, self._low, self._high).astype(self.env.action_space.dtype)
 
 
 class Float32ObservationWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):

@@ -473,6 +473,25 @@ class HelpWithDefaults(argparse.HelpFormatter):
         return f"{text} (default: %(default)s)"
 
 
+def _import_plugin_list(text: str) -> list[str]:
+    """--plugins of an example_run script: the modules, imported as they are parsed (before any folder is read)."""
+    try:
+        modules = parse_value("plugins", text)  # a,b or [a, b], as training's --plugins
+        import_plugins(modules)
+    except ConfigError as exc:  # argparse would print only "invalid value"
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return modules
+
+
+def add_plugins_argument(parser: argparse.ArgumentParser) -> None:
+    """--plugins MOD[,MOD]: modules to import before the run is loaded, beside those its config.json names (for a
+    run whose names were registered where config.json does not say: an older run, or one registered by its own
+    script)."""
+    parser.add_argument("--plugins", type=_import_plugin_list, default=None, metavar="MODULE[,MODULE]",
+                        help="modules that register the run's names, imported before it is loaded, beside the "
+                             "plugins its config.json names")
+
+
 def run_cli(main: Callable[[], Any]) -> Any:
     """Run an example_run script's main: a wrong folder, iteration or value exits with one line naming it (the
     messages say what is allowed), not a traceback."""

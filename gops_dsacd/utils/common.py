@@ -47,6 +47,12 @@ def scale_action(action_unit: np.ndarray, low: np.ndarray, high: np.ndarray) -> 
     return low + (np.asarray(action_unit) + 1.0) * 0.5 * (high - low)
 
 
+def env_action(action_unit: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The networks' action as the env receives it: clipped to [-1, 1], then scaled to [low, high] (float64; the
+    env's wrapper casts it to the env's dtype)."""
+    return scale_action(np.clip(np.asarray(action_unit, dtype=np.float64), -1.0, 1.0), low, high)
+
+
 def unscale_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """[low, high] -> [-1, 1]."""
     return 2.0 * (np.asarray(action) - low) / (high - low) - 1.0

@@ -9,7 +9,7 @@ import difflib
 import importlib
 import math
 import re
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any, Callable, Iterable
 
 import numpy as np
@@ -22,6 +22,11 @@ class ConfigError(ValueError):
 class MissingDependencyError(ImportError):
     """The kwargs ask for an optional library that is not installed (Ray for the Ray trainers): the message says
     what to install; the scripts report it in one line."""
+
+
+class OneLineWarning(UserWarning):
+    """A warning about the run's own keys or names: the scripts print it as one line ("warning: ..."), without
+    Python's file:line and source line, which would point into this package, not at the script's key."""
 
 
 class RecordingKwargs(dict):
@@ -95,9 +100,31 @@ def register_keys(specs: dict[str, KeySpec], overwrite: bool = False, algorithm_
                              f"{', '.join(SPEC_TYPES)}")
         if algorithm_keys:
             spec = replace(spec, algorithm_key=True)
-        if name in KEYS and not overwrite and KEYS[name] != spec:
-            raise ValueError(f"config key {name!r} is already registered with a different spec")
+        if name in KEYS and not overwrite and not _same_spec(KEYS[name], spec):
+            differ = [f.name for f in fields(KeySpec) if getattr(KEYS[name], f.name) != getattr(spec, f.name)]
+            raise ValueError(f"config key {name!r} is already registered with a different spec (its "
+                             f"{', '.join(differ)} differ); pass overwrite=True to replace it")
         KEYS[name] = spec
+
+
+def _same_spec(a: KeySpec, b: KeySpec) -> bool:
+    """Equal, or equal but for check functions with the same code: a plugin module run again (a reload, or the
+    script imported as a module too) makes new lambdas, which never compare equal."""
+    if a == b:
+        return True
+    return _same_function(a.check, b.check) and replace(a, check=None) == replace(b, check=None)
+
+
+def _same_function(f: Any, g: Any) -> bool:
+    """The same code with the same defaults and captured values (False where comparing them fails)."""
+    code = getattr(f, "__code__", None)
+    if code is None or code != getattr(g, "__code__", None):
+        return False
+    try:
+        cells = [c.cell_contents for c in f.__closure__ or ()], [c.cell_contents for c in g.__closure__ or ()]
+        return bool(f.__defaults__ == g.__defaults__ and cells[0] == cells[1])
+    except Exception:  # noqa: BLE001 - an empty cell, or values that do not compare
+        return False
 
 
 def _positive(x: float) -> bool:
@@ -399,7 +426,8 @@ def unknown_key_message(key: str) -> str:
         return f"config key {key!r} is derived from the env or set by --resume; it cannot be given"
     close = difflib.get_close_matches(key, [k for k, s in KEYS.items() if not s.derived], n=1)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
-    return f"unknown config key {key!r}{hint}; --list_keys (or gops_dsacd.utils.config.KEYS) lists the known keys"
+    return (f"unknown config key {key!r}{hint}; --list_keys (or gops_dsacd.utils.config.KEYS) lists the known keys "
+            "(a plugin's keys once the module that registers them is in `plugins` or --plugins)")
 
 
 def import_plugins(modules: Any) -> None:

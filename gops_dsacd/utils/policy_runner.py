@@ -13,7 +13,7 @@ import torch
 from gops_dsacd.create_pkg.create_alg import create_alg
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.trainer.evaluator.evaluator import EVAL_SEED_OFFSET, run_episode
-from gops_dsacd.utils.common import scale_action
+from gops_dsacd.utils.common import env_action
 from gops_dsacd.utils.init_args import load_config
 from gops_dsacd.utils.plot import plot_episode_returns, plot_series
 
@@ -65,6 +65,11 @@ def load_policy(folder: str, iteration: str | int = "best") -> tuple[dict[str, A
     load_networks(alg.networks, path)
     alg.networks.eval()
     return args, alg, path
+
+
+def evaluation_mode(config: dict[str, Any], deterministic: bool | None) -> bool:
+    """deterministic, or where None the mode the run evaluated in (its eval_deterministic)."""
+    return bool(config.get("eval_deterministic", True)) if deterministic is None else deterministic
 
 
 def load_networks(networks: torch.nn.Module, path: str) -> None:
@@ -133,8 +138,7 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
     """Run `episodes` episodes and write returns, per-episode state and action CSVs and plots (and a GIF).
     `deterministic` None: the run's own eval_deterministic, as its evaluations ran."""
     args, alg, path = load_policy(folder, iteration)
-    if deterministic is None:
-        deterministic = bool(args.get("eval_deterministic", True))
+    deterministic = evaluation_mode(args, deterministic)
     # stochastic runs and other seeds get their own folder: they must not overwrite the default run's files
     out_dir = out_dir or os.path.join(folder, "run_" + os.path.splitext(os.path.basename(path))[0]
                                       + ("" if deterministic else "_stochastic")
@@ -175,8 +179,8 @@ def run_policy(folder: str, iteration: str | int = "best", episodes: int = 5, de
         returns.append(float(ep["rew"].sum()))
         obs_cols = observation_columns(env, ep["obs"].shape[1])
         act_cols = [f"act_{i}" for i in range(ep["act"].shape[1])]  # the networks' actions, in [-1, 1]
-        env_act = scale_action(np.clip(ep["act"], -1.0, 1.0), np.asarray(args["action_low_limit"]),
-                               np.asarray(args["action_high_limit"]))  # what the env received (its units)
+        env_act = env_action(ep["act"], np.asarray(args["action_low_limit"]),
+                             np.asarray(args["action_high_limit"]))  # what the env received (its units)
         _write_csv(os.path.join(out_dir, f"episode_{k}_states.csv"), obs_cols, ep["obs"])
         _write_csv(os.path.join(out_dir, f"episode_{k}_actions.csv"),
                    act_cols + [f"env_act_{i}" for i in range(env_act.shape[1])] + ["reward"],

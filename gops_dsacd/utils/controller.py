@@ -1,0 +1,69 @@
+"""A trained policy as a controller, for a control loop outside the framework (a vehicle's control task, a simulator
+of one's own): an observation as the run's env gives it in, the action in the env's own units out.
+
+    from gops_dsacd.utils.controller import TrainedPolicy
+    policy = TrainedPolicy("results/veh_meeting_crossroad/DSACT_<time>_s0")      # the best evaluated networks
+    steer, accel = policy(obs)                                                   # obs: [obs_dim] -> [act_dim]
+
+The networks act in [-1, 1]; the action is clipped there and mapped to the env's box as ActionScaleWrapper maps it
+before the env's step (`env_action`), so it is what the run's env receives, up to the cast to the env's dtype
+(example_run/run_policy.py's env_act columns).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from gops_dsacd.utils.common import env_action
+from gops_dsacd.utils.policy_runner import evaluation_mode, load_policy, network_notes
+
+
+class TrainedPolicy:
+    """obs [obs_dim] or [B, obs_dim] (numpy or a list, the run's env's observation) -> action [act_dim] or
+    [B, act_dim] (float64, in the env's units; the env's wrapper casts it to the env's dtype, float32 mostly).
+
+    deterministic: None takes the mode the run evaluated in (its eval_deterministic). A diffusion policy draws chain
+    noise in either mode: from a generator state of its own, seeded by `seed`, so that the actions repeat for a
+    seed and torch's global random state is left as it was (a caller's own sampling is not moved by it). One
+    caller at a time: the state is swapped in around each call, which two threads at once would interleave.
+    The networks run on the CPU (load_policy). `notes`: what the example_run scripts print about the networks
+    loaded (no best-network file, the best being the untrained iteration 0).
+    """
+
+    def __init__(self, folder: str, iteration: str | int = "best", deterministic: bool | None = None,
+                 seed: int = 0) -> None:
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ValueError(f"seed={seed!r}; allowed: an integer >= 0")
+        if deterministic is not None and not isinstance(deterministic, bool):
+            raise ValueError(f"deterministic={deterministic!r}; allowed: True, False or None (the run's own mode)")
+        with torch.random.fork_rng(devices=[]):  # building the networks draws their (then replaced) initial weights
+            self.config, alg, self.path = load_policy(folder, iteration)
+        self.networks = alg.networks
+        self.notes = network_notes(folder, iteration, self.path)
+        self.deterministic = evaluation_mode(self.config, deterministic)
+        self.obs_dim, self.act_dim = int(self.config["obsv_dim"]), int(self.config["action_dim"])
+        self.low = np.asarray(self.config["action_low_limit"], dtype=np.float64)
+        self.high = np.asarray(self.config["action_high_limit"], dtype=np.float64)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self._rng_state = torch.get_rng_state()
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        source = np.asarray(obs, dtype=np.float64)
+        if source.ndim not in (1, 2) or source.shape[-1] != self.obs_dim or source.size == 0:
+            raise ValueError(f"observation of shape {source.shape}; allowed: [{self.obs_dim}] or [batch >= 1, "
+                             f"{self.obs_dim}] (the observation of {self.config['env_id']})")
+        with np.errstate(over="ignore"):  # as the env's Float32ObservationWrapper: what the networks see
+            x = source.astype(np.float32)
+        bad = np.argwhere(~np.isfinite(x))
+        if bad.size:
+            raise ValueError(f"observation entries {bad[:5].tolist()} are NaN, inf or beyond float32; allowed: "
+                             "finite values below 3.4e38 in magnitude")
+        with torch.random.fork_rng(devices=[]), torch.inference_mode():
+            torch.set_rng_state(self._rng_state)
+            unit = self.networks.act(torch.from_numpy(x.reshape(-1, self.obs_dim)), deterministic=self.deterministic)
+            self._rng_state = torch.get_rng_state()
+        action = env_action(unit.numpy(), self.low, self.high)
+        return action[0] if source.ndim == 1 else action

@@ -1,0 +1,58 @@
+"""TrainedPolicy: a trained run's policy for a control loop outside the framework."""
+import numpy as np
+import pytest
+import torch
+
+from gops_dsacd.create_pkg.create_env import create_env
+from gops_dsacd.train import train
+from gops_dsacd.utils.controller import TrainedPolicy
+from gops_dsacd.utils.policy_runner import network_notes
+
+
+def test_its_actions_are_what_the_run_s_env_receives_in_the_run_s_evaluation_mode(small_kwargs):
+    folder = train(small_kwargs("SAC", max_iteration=4))["save_folder"]  # SAC evaluates deterministically
+    policy = TrainedPolicy(folder)
+    assert policy.deterministic and TrainedPolicy(folder, deterministic=False).deterministic is False
+    assert policy.notes == network_notes(folder, "best", policy.path)  # what the example_run scripts print
+    env = create_env(**{**policy.config, "reward_scale": 1.0})
+    received = []
+    inner_step = env.unwrapped.step
+    env.unwrapped.step = lambda a: (received.append(np.array(a)), inner_step(a))[1]
+    obs, _ = env.reset(seed=3)
+    sent = []
+    for _ in range(20):  # the framework's path: the networks' mean action in [-1, 1], scaled by the env's wrapper
+        with torch.no_grad():
+            unit = policy.networks.act(torch.as_tensor(obs, dtype=torch.float32)[None], deterministic=True)[0]
+        sent.append(policy(obs))
+        obs, *_ = env.step(unit.numpy())
+    env.close()
+    assert np.array_equal(np.asarray(sent).astype(env.unwrapped.action_space.dtype), np.asarray(received))
+    assert not np.allclose(np.asarray(received), 0.0)  # Pendulum's torque in [-2, 2], not the unit action
+    batch = policy(np.stack([np.zeros(3), np.ones(3)]))  # a batch of observations, a row each
+    assert batch.shape == (2, 1) and np.allclose(batch[1], policy(np.ones(3)))
+    stochastic = TrainedPolicy(folder, deterministic=False)
+    assert not np.allclose(stochastic(np.ones(3)), policy(np.ones(3)))  # it samples around the mean
+    with pytest.raises(ValueError, match=r"observation of shape \(4,\); allowed: \[3\] or \[batch >= 1, 3\]"):
+        policy(np.zeros(4))
+    with pytest.raises(ValueError, match=r"observation of shape \(0, 3\)"):
+        policy(np.zeros((0, 3)))
+    with pytest.raises(ValueError, match=r"observation entries \[\[1, 1\]\] are NaN, inf or beyond float32"):
+        policy([[0.0, 0.0, 0.0], [0.0, float("nan"), 0.0]])
+    with pytest.raises(ValueError, match=r"observation entries \[\[2\]\] are NaN, inf or beyond float32"):
+        policy([0.0, 0.0, 1e39])  # finite, but inf as the networks would see it
+    with pytest.raises(ValueError, match=r"seed=-1; allowed: an integer >= 0"):
+        TrainedPolicy(folder, seed=-1)
+
+
+def test_a_diffusion_policy_repeats_for_a_seed_and_leaves_torch_s_random_state_alone(small_kwargs):
+    folder = train(small_kwargs("DACER", max_iteration=2, policy_hidden_sizes=[16], policy_num_steps=3,
+                                entropy_num_samples=8))["save_folder"]
+    obs = np.array([0.3, -0.2, 0.5])
+    torch.manual_seed(123)
+    before = torch.get_rng_state()
+    a, b = TrainedPolicy(folder, deterministic=False, seed=5), TrainedPolicy(folder, deterministic=False, seed=5)
+    first = [a(obs) for _ in range(3)]
+    assert all(np.array_equal(x, b(obs)) for x in first)  # the same sequence for the same seed
+    assert not np.array_equal(first[0], first[1])  # and the chain's noise moves on from call to call
+    assert not np.array_equal(first[0], TrainedPolicy(folder, deterministic=False, seed=6)(obs))
+    assert torch.equal(torch.get_rng_state(), before)

@@ -1,0 +1,209 @@
+"""Extending the package from another one: where registered names come from, and the errors a plugin author meets
+(found by a plugin author's review: each test below failed, or passed silently, before its fix)."""
+import importlib
+import os
+import runpy
+import sys
+import warnings
+
+import pytest
+
+from gops_dsacd.create_pkg import create_alg, create_apprfunc, create_env
+from gops_dsacd.create_pkg.check_names import UnrecordedPluginWarning, warn_unrecorded_plugins
+from gops_dsacd.create_pkg.registry import UnknownNameError
+from gops_dsacd.utils.config import ConfigError, KeySpec, register_keys
+
+
+def _plugin(tmp_path, monkeypatch, name: str, body: str) -> None:
+    """A plugin module `name` in tmp_path, importable; forgotten again at the end of the test."""
+    (tmp_path / f"{name}.py").write_text(body)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, name, raising=False)
+
+
+def _forget(registry, name: str, module: str) -> None:
+    """What a new process knows: neither the plugin module nor its entry."""
+    registry._entries.pop(name, None)
+    registry._origins.pop(name, None)
+    sys.modules.pop(module, None)
+
+
+def test_a_name_whose_module_plugins_does_not_name_warns_and_example_run_takes_plugins(
+        tmp_path, monkeypatch, small_kwargs):
+    """A script that imported its plugin itself (no `plugins` key) trained without a word, config.json had plugins
+    null, and run_policy failed with "unknown env" with no way to name the module: no example_run script took
+    --plugins. A network given by its name alone (the type the algorithm's) is checked too."""
+    from gops_dsacd.train import train
+
+    monkeypatch.syspath_prepend(os.path.join(os.path.dirname(__file__), "..", "example_run"))
+    run_policy = importlib.import_module("run_policy")
+    mod = "test_plugin_unnamed_pqr"
+    _plugin(tmp_path, monkeypatch, mod, "from gops_dsacd.create_pkg import create_apprfunc, create_env\n"
+            "create_env.register('test_env_unnamed_pqr', 'gops_dsacd.env.env_gym.gym_mujoco:make_gym_env',\n"
+            "                    gym_id='Pendulum-v1')\n"
+            "create_apprfunc.register('MLP', 'TestUnnamedNet', 'gops_dsacd.apprfunc.mlp:StochaPolicy')\n")
+    importlib.import_module(mod)
+    assert create_env.ENV_REGISTRY.origin("test_env_unnamed_pqr") == mod
+    kwargs = small_kwargs("SAC", env_id="test_env_unnamed_pqr", max_iteration=2, policy_func_name="TestUnnamedNet")
+    del kwargs["policy_func_type"]  # the algorithm's own (MLP)
+    try:
+        with pytest.warns(UnrecordedPluginWarning) as caught:
+            folder = train(kwargs)["save_folder"]
+        messages = sorted(str(w.message) for w in caught if w.category is UnrecordedPluginWarning)
+        assert len(messages) == 2
+        assert messages[0].startswith(f"apprfunc policy_func_type/policy_func_name='MLP/TestUnnamedNet' is "
+                                      f"registered by {mod}, which the run's `plugins` does not name")
+        assert messages[1].startswith(f"env env_id='test_env_unnamed_pqr' is registered by {mod}")
+        assert messages[1].endswith(f"'plugins': ['{mod}'] (an example_run script or a --resume of this run takes "
+                                    f"--plugins {mod})")
+        _forget(create_env.ENV_REGISTRY, "test_env_unnamed_pqr", mod)  # a new process
+        _forget(create_apprfunc.APPRFUNC_REGISTRY, "MLP/TestUnnamedNet", mod)
+        with pytest.raises(UnknownNameError, match=r"unknown .*TestUnnamedNet.*--plugins my_pkg\.register"):
+            run_policy.main([folder, "--episodes", "1"])
+        assert run_policy.main([folder, "--episodes", "1", "--plugins", mod])["returns"]
+        # named in `plugins`, it warns no more
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", UnrecordedPluginWarning)
+            train(small_kwargs("SAC", env_id="test_env_unnamed_pqr", max_iteration=2, plugins=[mod],
+                               save_folder=str(tmp_path / "named")))
+    finally:
+        _forget(create_env.ENV_REGISTRY, "test_env_unnamed_pqr", mod)
+        _forget(create_apprfunc.APPRFUNC_REGISTRY, "MLP/TestUnnamedNet", mod)
+
+
+def test_a_name_registered_by_the_script_itself_warns_before_the_run_starts():
+    """config.json cannot point a new process to `__main__`: the run trained and could not be resumed or run."""
+    script = ("from gops_dsacd.create_pkg import create_alg\n"
+              "create_alg.register('TEST_SCRIPT_ALG', 'gops_dsacd.algorithm.sac:SAC')\n")
+    run = {"algorithm": "TEST_SCRIPT_ALG", "env_id": "gym_pendulum"}
+    try:
+        for name in ("__main__", "__channelexec__"):  # a script, and code a tool runs (pytest-xdist's workers)
+            exec(compile(script, "my_train_script.py", "exec"), {"__name__": name})
+            assert create_alg.ALG_REGISTRY.origin("TEST_SCRIPT_ALG") == name
+            with pytest.warns(UnrecordedPluginWarning, match=rf"algorithm='TEST_SCRIPT_ALG' is registered by the "
+                                                             rf"running script \({name}\).*'plugins': \['my_pkg."
+                                                             r"register'\]"):
+                warn_unrecorded_plugins(run)
+            _forget(create_alg.ALG_REGISTRY, "TEST_SCRIPT_ALG", "__never_imported__")
+        # an entry a snapshot puts back unchanged keeps its origin; one it replaces has none to report
+        exec(compile(script, "my_train_script.py", "exec"), {"__name__": "__main__"})
+        create_alg.ALG_REGISTRY.restore(create_alg.ALG_REGISTRY.snapshot())
+        assert create_alg.ALG_REGISTRY.origin("TEST_SCRIPT_ALG") == "__main__"
+        create_alg.ALG_REGISTRY.restore({"TEST_SCRIPT_ALG": ("gops_dsacd.algorithm.td3:TD3", {})})
+        assert create_alg.ALG_REGISTRY.origin("TEST_SCRIPT_ALG") is None
+        assert create_alg.ALG_REGISTRY.origin("SAC") == "gops_dsacd.create_pkg.create_alg"
+    finally:
+        _forget(create_alg.ALG_REGISTRY, "TEST_SCRIPT_ALG", "__never_imported__")
+
+
+def test_registering_again_takes_the_new_object_only_for_the_same_module_entry_and_defaults(tmp_path,
+                                                                                         monkeypatch):
+    """importlib.reload of a plugin failed with "already registered"; a clash did not say who registered first."""
+    mod = "test_plugin_twice_klm"
+    _plugin(tmp_path, monkeypatch, mod, "from gops_dsacd.create_pkg import create_env\n"
+            "from gops_dsacd.utils.config import KeySpec, register_keys\n"
+            "def make_env(**kwargs):\n"
+            "    from gops_dsacd.env.env_gym.gym_mujoco import make_gym_env\n"
+            "    return make_gym_env(gym_id='Pendulum-v1', **kwargs)\n"
+            "create_env.register('test_env_twice_klm', make_env, steps=3)\n"
+            "register_keys({'test_key_twice_klm': KeySpec('float', 'a number > 0', lambda v: v > 0)})\n")
+    try:
+        module = importlib.reload(importlib.import_module(mod))  # the same module, entry and defaults again
+        assert create_env.ENV_REGISTRY.get("test_env_twice_klm")[0] is module.make_env  # the reloaded function
+        with pytest.raises(ValueError, match=r"env 'test_env_twice_klm' is already registered \(by module "
+                                             r"'test_plugin_twice_klm'\); pass overwrite=True"):
+            create_env.register("test_env_twice_klm", module.make_env, steps=3)  # from another module (this one)
+        with pytest.raises(ValueError, match=r"env 'test_env_twice_klm' is already registered"):
+            module.create_env.register("test_env_twice_klm", module.make_env, steps=4)  # other defaults
+        with pytest.raises(ValueError, match=r"'test_key_twice_klm' is already registered with a different spec "
+                                             r"\(its allowed, check differ\)"):
+            register_keys({"test_key_twice_klm": KeySpec("float", "a number > 1", lambda v: v > 1)})
+        limit = 1.0  # the same code capturing another value is another check
+        with pytest.raises(ValueError, match=r"already registered with a different spec \(its check differ\)"):
+            register_keys({"test_key_twice_klm": KeySpec("float", "a number > 0", lambda v: v > limit)})
+    finally:
+        _forget(create_env.ENV_REGISTRY, "test_env_twice_klm", mod)
+        from gops_dsacd.utils.config import KEYS
+        KEYS.pop("test_key_twice_klm", None)
+
+
+def test_a_file_that_is_both_the_script_and_a_plugin_is_refused_with_why(tmp_path, monkeypatch):
+    """A one-file script that registers at its top and names itself in `plugins` ran its register() calls twice
+    (as __main__, then as the module) and failed with a bare "already registered"."""
+    mod = "test_plugin_onefile_stu"
+    _plugin(tmp_path, monkeypatch, mod, "from gops_dsacd.create_pkg import create_alg\n"
+            "create_alg.register('TEST_ONEFILE_ALG', 'gops_dsacd.algorithm.sac:SAC')\n"
+            "if __name__ == '__main__':\n"
+            f"    import {mod}  # what plugins: ['{mod}'] does when the run starts\n")
+    try:
+        with pytest.raises(ValueError, match=r"already registered \(by module '__main__'\); this file runs as the "
+                                             rf"script and was imported again as module '{mod}'"):
+            runpy.run_path(str(tmp_path / f"{mod}.py"), run_name="__main__")
+    finally:
+        _forget(create_alg.ALG_REGISTRY, "TEST_ONEFILE_ALG", mod)
+
+
+def test_registered_network_and_env_defaults_that_the_constructor_does_not_take_are_named():
+    """A misspelt registered network default was dropped silently (64 x 64 layers built, and recorded); a misspelt
+    registered env default was a bare TypeError traceback."""
+    create_apprfunc.register("MLP", "TestTypoNet", "gops_dsacd.apprfunc.mlp:DetermPolicy", hiden_sizes=[4])
+    create_env.register("test_env_typo_default", "gops_dsacd.env.env_vehicle.veh_meeting_static_obstacle:"
+                        "make_veh_meeting_static_obstacle", steer_mx=0.1)
+    try:
+        with pytest.raises(ConfigError, match=r"apprfunc 'MLP/TestTypoNet' is registered .* with default kwargs "
+                                              r"\['hiden_sizes'\], which DetermPolicy does not take \('hiden_sizes': "
+                                              r"did you mean 'hidden_sizes'\?\); allowed: obs_dim, act_dim, hidden"):
+            create_apprfunc.create_apprfunc(apprfunc="MLP", name="TestTypoNet", obs_dim=3, act_dim=1)
+        with pytest.raises(ValueError, match=r"env_id='test_env_typo_default' is registered .* with default kwargs "
+                                             r"\{'steer_mx': 0.1\}, which do not fit its factory.*did you mean "
+                                             r"'steer_max'"):
+            create_env.create_env("test_env_typo_default")
+    finally:
+        _forget(create_apprfunc.APPRFUNC_REGISTRY, "MLP/TestTypoNet", "__never_imported__")
+        _forget(create_env.ENV_REGISTRY, "test_env_typo_default", "__never_imported__")
+
+
+def test_an_algorithm_must_take_the_run_s_kwargs_and_be_an_algorithm_base():
+    """A class without **kwargs failed inside with "unexpected keyword argument 'enable_cuda'"; one that is not an
+    AlgorithmBase trained up to the trainer's "object has no attribute 'networks'"."""
+    class NoKwargs:
+        def __init__(self, env_id: str) -> None:
+            self.env_id = env_id
+
+    class NotAnAlgorithm:
+        def __init__(self, **kwargs) -> None:
+            self.kwargs = kwargs
+
+    create_alg.register("TEST_NO_KWARGS_ALG", NoKwargs)
+    create_alg.register("TEST_NOT_AN_ALG", NotAnAlgorithm)
+    try:
+        with pytest.raises(TypeError, match=r"alg 'TEST_NO_KWARGS_ALG' .*NoKwargs\) is called with the run's whole "
+                                            r"kwargs; allowed: a callable that takes \*\*kwargs, which its "
+                                            r"signature \(env_id: str\) -> None does not"):
+            create_alg.create_alg(algorithm="TEST_NO_KWARGS_ALG", env_id="gym_pendulum")
+        with pytest.raises(TypeError, match=r"alg 'TEST_NOT_AN_ALG' .* built a NotAnAlgorithm; allowed: an instance "
+                                            r"of gops_dsacd.algorithm.base.AlgorithmBase"):
+            create_alg.create_alg(algorithm="TEST_NOT_AN_ALG", env_id="gym_pendulum")
+    finally:
+        for name in ("TEST_NO_KWARGS_ALG", "TEST_NOT_AN_ALG"):
+            _forget(create_alg.ALG_REGISTRY, name, "__never_imported__")
+
+
+def test_the_diffusion_value_network_s_old_import_still_works_with_a_deprecation_warning():
+    from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
+
+    with pytest.warns(DeprecationWarning, match=r"diffusion_net.DiffusionValueNet moved to gops_dsacd.apprfunc."
+                                                r"diffusion_value_net"):
+        from gops_dsacd.apprfunc.diffusion_net import DiffusionValueNet as old
+    assert old is DiffusionValueNet
+    import gops_dsacd.apprfunc.diffusion_net as diffusion_net
+    with pytest.raises(AttributeError, match="has no attribute 'NoSuchNet'"):
+        getattr(diffusion_net, "NoSuchNet")
+
+
+def test_an_unknown_key_says_that_a_plugin_may_be_missing():
+    from gops_dsacd.utils.cli import parse_args
+
+    with pytest.raises(ConfigError, match=r"unknown config key 'test_plugin_key_nowhere'.*\(a plugin's keys once the "
+                                          r"module that registers them is in `plugins` or --plugins\)"):
+        parse_args({"algorithm": "SAC", "env_id": "gym_pendulum"}, ["--test_plugin_key_nowhere", "1"])
