@@ -435,3 +435,12 @@ def test_the_jax_comparison_reports_the_peer_and_ours_with_their_ratio(tmp_path,
     got = {r[0]: r for r in rows(text) if r[0] not in ("configuration", "---")}
     assert set(got) == {"JAX DACER peer (jit, policy gradient every update)", "ours, eager"}
     assert float(got["ours, eager"][3].rstrip("x")) > 0 and float(got["ours, eager"][1]) > 0
+
+
+def test_trained_policy_benchmark_times_both_paths_on_a_run_it_builds(tmp_path):
+    out = tmp_path / "tp.md"
+    text = _load("bench_trained_policy").main(["--quick", "--out", str(out)])
+    assert out.read_text() == text + "\n"
+    got = {r[0]: r for r in rows(text) if r[0] in ("networks.act", "TrainedPolicy")}
+    assert set(got) == {"networks.act", "TrainedPolicy"} and got["networks.act"][2] == "1.000"
+    assert all(float(r[1].split()[0]) > 0 for r in got.values()) and "obs 17, act 6" in text

@@ -42,6 +42,10 @@ def test_its_actions_are_what_the_run_s_env_receives_in_the_run_s_evaluation_mod
         policy([0.0, 0.0, 1e39])  # finite, but inf as the networks would see it
     with pytest.raises(ValueError, match=r"seed=-1; allowed: an integer >= 0"):
         TrainedPolicy(folder, seed=-1)
+    assert TrainedPolicy(folder, seed=np.int64(2)).deterministic  # a numpy integer seed is an integer
+    sampled = train(small_kwargs("SAC", max_iteration=2, eval_deterministic=False,
+                                 save_folder=str(folder) + "_sampled"))["save_folder"]
+    assert TrainedPolicy(sampled).deterministic is False  # the mode that run evaluated in
 
 
 def test_a_diffusion_policy_repeats_for_a_seed_and_leaves_torch_s_random_state_alone(small_kwargs):

@@ -25,6 +25,7 @@ def _forget(registry, name: str, module: str) -> None:
     """What a new process knows: neither the plugin module nor its entry."""
     registry._entries.pop(name, None)
     registry._origins.pop(name, None)
+    registry._ids.pop(name, None)
     sys.modules.pop(module, None)
 
 
@@ -55,7 +56,7 @@ def test_a_name_whose_module_plugins_does_not_name_warns_and_example_run_takes_p
                                       f"registered by {mod}, which the run's `plugins` does not name")
         assert messages[1].startswith(f"env env_id='test_env_unnamed_pqr' is registered by {mod}")
         assert messages[1].endswith(f"'plugins': ['{mod}'] (an example_run script or a --resume of this run takes "
-                                    f"--plugins {mod})")
+                                    f"--plugins {mod}; its folder must be on PYTHONPATH there)")
         _forget(create_env.ENV_REGISTRY, "test_env_unnamed_pqr", mod)  # a new process
         _forget(create_apprfunc.APPRFUNC_REGISTRY, "MLP/TestUnnamedNet", mod)
         with pytest.raises(UnknownNameError, match=r"unknown .*TestUnnamedNet.*--plugins my_pkg\.register"):
@@ -100,31 +101,68 @@ def test_registering_again_takes_the_new_object_only_for_the_same_module_entry_a
                                                                                          monkeypatch):
     """importlib.reload of a plugin failed with "already registered"; a clash did not say who registered first."""
     mod = "test_plugin_twice_klm"
-    _plugin(tmp_path, monkeypatch, mod, "from gops_dsacd.create_pkg import create_env\n"
-            "from gops_dsacd.utils.config import KeySpec, register_keys\n"
-            "def make_env(**kwargs):\n"
-            "    from gops_dsacd.env.env_gym.gym_mujoco import make_gym_env\n"
-            "    return make_gym_env(gym_id='Pendulum-v1', **kwargs)\n"
-            "create_env.register('test_env_twice_klm', make_env, steps=3)\n"
-            "register_keys({'test_key_twice_klm': KeySpec('float', 'a number > 0', lambda v: v > 0)})\n")
+    source = ("from gops_dsacd.create_pkg import create_env\n"
+              "from gops_dsacd.utils.config import KeySpec, register_keys\n"
+              "def reward_fn(x):\n"
+              "    return x\n"
+              "def make_env(**kwargs):\n"
+              "    from gops_dsacd.env.env_gym.gym_mujoco import make_gym_env\n"
+              "    return make_gym_env(gym_id='Pendulum-v1', **kwargs)\n"
+              "create_env.register('test_env_twice_klm', make_env, steps=3, reward=reward_fn)\n"
+              "def above(limit):\n"
+              "    return lambda v: v > limit\n"
+              "register_keys({'test_key_twice_klm': KeySpec('float', 'a number > 0', above(0))})\n")
+    _plugin(tmp_path, monkeypatch, mod, source)
     try:
-        module = importlib.reload(importlib.import_module(mod))  # the same module, entry and defaults again
-        assert create_env.ENV_REGISTRY.get("test_env_twice_klm")[0] is module.make_env  # the reloaded function
+        module = importlib.import_module(mod)
+        # edited (a line added above, the key's allowed text changed) and reloaded: the same module, entry, defaults
+        (tmp_path / f"{mod}.py").write_text("# edited\n" + source.replace("'a number > 0'", "'a positive number'"))
+        module = importlib.reload(module)
+        entry, defaults = create_env.ENV_REGISTRY.get("test_env_twice_klm")
+        assert entry is module.make_env and defaults["reward"] is module.reward_fn  # the reloaded objects
+        from gops_dsacd.utils.config import KEYS
+        assert KEYS["test_key_twice_klm"].allowed == "a positive number"
         with pytest.raises(ValueError, match=r"env 'test_env_twice_klm' is already registered \(by module "
                                              r"'test_plugin_twice_klm'\); pass overwrite=True"):
-            create_env.register("test_env_twice_klm", module.make_env, steps=3)  # from another module (this one)
+            create_env.register("test_env_twice_klm", module.make_env, steps=3, reward=module.reward_fn)  # here
         with pytest.raises(ValueError, match=r"env 'test_env_twice_klm' is already registered"):
             module.create_env.register("test_env_twice_klm", module.make_env, steps=4)  # other defaults
+        # another module: the same spec is accepted, a check of the same code with another captured value is not
+        register_keys({"test_key_twice_klm": KeySpec("float", "a positive number", module.above(0))})
         with pytest.raises(ValueError, match=r"'test_key_twice_klm' is already registered with a different spec "
-                                             r"\(its allowed, check differ\)"):
-            register_keys({"test_key_twice_klm": KeySpec("float", "a number > 1", lambda v: v > 1)})
-        limit = 1.0  # the same code capturing another value is another check
-        with pytest.raises(ValueError, match=r"already registered with a different spec \(its check differ\)"):
-            register_keys({"test_key_twice_klm": KeySpec("float", "a number > 0", lambda v: v > limit)})
+                                             r"\(its check differ\)"):
+            register_keys({"test_key_twice_klm": KeySpec("float", "a positive number", module.above(1))})
     finally:
         _forget(create_env.ENV_REGISTRY, "test_env_twice_klm", mod)
-        from gops_dsacd.utils.config import KEYS
+        from gops_dsacd.utils.config import _KEY_ORIGINS, KEYS
         KEYS.pop("test_key_twice_klm", None)
+        _KEY_ORIGINS.pop("test_key_twice_klm", None)
+
+
+def test_a_package_in_plugins_that_registers_through_its_submodule_does_not_warn(tmp_path, monkeypatch):
+    """The warning named the submodule that ran register() while the package, listed, registers it again."""
+    (tmp_path / "test_plugpkg_xyz").mkdir()
+    (tmp_path / "test_plugpkg_xyz" / "__init__.py").write_text("from test_plugpkg_xyz import envs  # noqa\n")
+    (tmp_path / "test_plugpkg_xyz" / "envs.py").write_text(
+        "from gops_dsacd.create_pkg import create_env\n"
+        "create_env.register('test_env_pkg_xyz', 'gops_dsacd.env.env_gym.gym_mujoco:make_gym_env',\n"
+        "                    gym_id='Pendulum-v1')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    run = {"algorithm": "SAC", "env_id": "test_env_pkg_xyz"}
+    try:
+        importlib.import_module("test_plugpkg_xyz")
+        assert create_env.ENV_REGISTRY.origin_chain("test_env_pkg_xyz")[:2] == ("test_plugpkg_xyz.envs",
+                                                                                 "test_plugpkg_xyz")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", UnrecordedPluginWarning)
+            warn_unrecorded_plugins({**run, "plugins": ["test_plugpkg_xyz"]})
+            warn_unrecorded_plugins({**run, "plugins": ["test_plugpkg_xyz.envs"]})
+        with pytest.warns(UnrecordedPluginWarning, match=r"registered by test_plugpkg_xyz.envs, .*'plugins': "
+                                                         r"\['test_plugpkg_xyz'\]"):  # the package's own name
+            warn_unrecorded_plugins(run)
+    finally:
+        _forget(create_env.ENV_REGISTRY, "test_env_pkg_xyz", "test_plugpkg_xyz.envs")
+        sys.modules.pop("test_plugpkg_xyz", None)
 
 
 def test_a_file_that_is_both_the_script_and_a_plugin_is_refused_with_why(tmp_path, monkeypatch):

@@ -324,7 +324,7 @@ class DiffusionNet(nn.Module):
         return a.squeeze(0) if single else a
 
 
-_MOVED_TO_VALUE_NET = ("DiffusionValueNet", "COMPILED_DVN_LOSS", "SPREAD_GAIN_MAX")
+_MOVED_TO_VALUE_NET = ("DiffusionValueNet",)  # not its settings: a patch of them here would reach nothing
 
 
 def __getattr__(name: str) -> object:

@@ -46,7 +46,7 @@ def check_names(args: dict[str, Any]) -> None:
 
 def _importable(module_name: str) -> bool:
     """A module of that name with an import spec: not the script (`__main__`, even under `python -m`, whose
-    module would run its training again), nor code run by a tool (pytest-xdist's `__channelexec__`)."""
+    module would run its training again), nor code a tool runs under a name of its own."""
     module = sys.modules.get(module_name)
     return (module_name != "__main__" and _MODULE_NAME.fullmatch(module_name) is not None and module is not None
             and getattr(module, "__spec__", None) is not None)
@@ -58,14 +58,17 @@ def warn_unrecorded_plugins(args: dict[str, Any]) -> None:
     complete kwargs (create_trainer's: a network named without its type has the algorithm's type there)."""
     plugins = args.get("plugins") or []
     for registry, name, key in _names_used(args):
-        origin = registry.origin(name)
-        if origin is None or origin == "gops_dsacd" or origin.startswith("gops_dsacd.") or origin in plugins:
+        chain = registry.origin_chain(name)
+        if not chain or chain[0] == "gops_dsacd" or chain[0].startswith("gops_dsacd.") or \
+                any(module in plugins for module in chain):  # a listed package whose import registers it
             continue
-        if _importable(origin):
-            fix = (f"name it in the run's kwargs, 'plugins': [{origin!r}] (an example_run script or a --resume of "
-                   f"this run takes --plugins {origin})")
+        importable = [module for module in chain if _importable(module)]
+        if importable:
+            origin, module = chain[0], importable[-1]  # the outermost: a plugin package's own name
+            fix = (f"name it in the run's kwargs, 'plugins': [{module!r}] (an example_run script or a --resume of "
+                   f"this run takes --plugins {module}; its folder must be on PYTHONPATH there)")
         else:
-            origin = f"the running script ({origin})"
+            origin = f"the running script ({chain[0]})"
             fix = ("put the register() calls in a module of their own and name it: 'plugins': ['my_pkg.register'] "
                    "(or --plugins my_pkg.register)")
         warnings.warn(f"{registry.kind} {key}={name!r} is registered by {origin}, which the run's `plugins` does not "

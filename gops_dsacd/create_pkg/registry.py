@@ -8,6 +8,7 @@ several names (every gym_* task uses one MuJoCo factory).
 from __future__ import annotations
 
 import difflib
+import functools
 import importlib
 import inspect
 import os
@@ -27,28 +28,37 @@ class ModuleImportError(ImportError):
     that the scripts show its traceback (they shrink ValueErrors, the config checks' errors, to one line)."""
 
 
-def registering_module() -> str:
-    """The module whose code ran a register() call: the first module-level frame out from here (a plugin's
-    `register.py` being imported, or the script, `__main__`). Function frames are passed over: the wrappers
-    (create_apprfunc.register) and a plugin's helper that does the calls count as the module that ran them."""
-    frame = sys._getframe(1)
-    while frame is not None and frame.f_code.co_name != "<module>":
+def registering_modules() -> tuple[str, ...]:
+    """The modules whose code is running a register() call, innermost first: each module-level frame out from here
+    (a plugin's `nets.py` being imported by its package's `__init__`, being imported by the script, `__main__`).
+    Function frames are passed over: the wrappers (create_apprfunc.register) and a plugin's helper that does the
+    calls count as the module that ran them. () where no module's code is running (a thread's function)."""
+    names, frame = [], sys._getframe(1)
+    while frame is not None:
+        if frame.f_code.co_name == "<module>":
+            names.append(str(frame.f_globals.get("__name__", "?")))
         frame = frame.f_back
-    return str(frame.f_globals.get("__name__", "?")) if frame is not None else "?"
+    return tuple(names)
 
 
-def _entry_id(entry: Callable | str) -> str:
-    """What an entry stands for: the lazy string, or module:qualname of a callable (a reloaded module's class is
-    a new object with the same id)."""
+def _entry_id(entry: Any) -> str:
+    """What an entry (or a callable default) stands for: the lazy string, or module:qualname of a callable (a
+    reloaded module's class is a new object with the same id; a partial by its function and arguments)."""
     if isinstance(entry, str):
         return entry
+    if isinstance(entry, functools.partial):
+        return f"partial({_entry_id(entry.func)}, {entry.args!r}, {entry.keywords!r})"
     return f"{getattr(entry, '__module__', '?')}:{getattr(entry, '__qualname__', repr(entry))}"
 
 
 def _same(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    """Equal default kwargs (False where comparing them fails: a numpy array's ambiguous truth value)."""
+    """Equal default kwargs, callables compared by what they stand for (a reload makes new objects); False where
+    comparing them fails (a numpy array's ambiguous truth value)."""
+    def key(d: dict[str, Any]) -> dict[str, Any]:
+        return {k: ("callable", _entry_id(v)) if callable(v) else v for k, v in d.items()}
+
     try:
-        return bool(a == b)
+        return bool(key(a) == key(b))
     except Exception:  # noqa: BLE001 - an incomparable value is not the same
         return False
 
@@ -67,7 +77,10 @@ class Registry:
         # init_args fills in) always wins, or it would apply unrecorded in config.json
         self.takes_run_kwargs = takes_run_kwargs
         self._entries: dict[str, tuple[Callable | str, dict[str, Any]]] = {}
-        self._origins: dict[str, str] = {}  # name -> the module that registered it (registering_module)
+        # name -> the modules whose code registered it, innermost first (registering_modules), and the entry's id
+        # when registered (get() swaps a lazy string for the object it names, which may live elsewhere)
+        self._origins: dict[str, tuple[str, ...]] = {}
+        self._ids: dict[str, str] = {}
 
     def register(self, name: str, entry: Callable | str, overwrite: bool = False, **default_kwargs: Any) -> None:
         """Add `name`, noting the module that registers it (`origin`). The same module registering the same entry
@@ -79,11 +92,13 @@ class Registry:
             raise ValueError(f"lazy {self.kind} entry must read 'package.module:attribute', got {entry!r}")
         if not (isinstance(entry, str) or callable(entry)):
             raise TypeError(f"{self.kind} entry for {name!r} must be callable or 'module:attribute', got {entry!r}")
-        origin = registering_module()
+        chain = registering_modules()
+        origin = chain[0] if chain else None
         if name in self._entries and not overwrite:
-            old, old_defaults = self._entries[name]
-            old_origin = self._origins.get(name)
-            if old_origin == origin and _entry_id(old) == _entry_id(entry) and _same(old_defaults, default_kwargs):
+            _, old_defaults = self._entries[name]
+            old_origin = self.origin(name)
+            if (old_origin is not None and old_origin == origin and self._ids.get(name) == _entry_id(entry)
+                    and _same(old_defaults, default_kwargs)):
                 self._entries[name] = (entry, dict(default_kwargs))  # the reloaded code, not the old object
                 return
             hint = "pass overwrite=True to replace it"
@@ -102,15 +117,26 @@ class Registry:
                                  "kwargs (or their training defaults) set, unseen by config.json otherwise; allowed: "
                                  "set them in the run's kwargs (the example script's dict) instead")
         self._entries[name] = (entry, dict(default_kwargs))
-        self._origins[name] = origin
+        self._ids[name] = _entry_id(entry)
+        if chain:
+            self._origins[name] = chain
+        else:
+            self._origins.pop(name, None)
 
     def origin(self, name: str) -> str | None:
-        """The module that registered `name` (None: unknown, an entry restored from a snapshot)."""
-        return self._origins.get(name)
+        """The module whose code registered `name` (None: unknown, an entry restored from a snapshot, or one
+        registered outside any module's code)."""
+        chain = self._origins.get(name)
+        return chain[0] if chain else None
+
+    def origin_chain(self, name: str) -> tuple[str, ...]:
+        """The modules whose import ran the registration, innermost first (a plugin package's `nets` submodule,
+        the package that imported it, ..., the script): importing any of them but the script registers it again."""
+        return self._origins.get(name, ())
 
     def registered_by(self, name: str) -> str:
         """"registered by module 'm'" for messages, or "registered" where the module is unknown."""
-        origin = self._origins.get(name)
+        origin = self.origin(name)
         return f"registered by module {origin!r}" if origin else "registered"
 
     def snapshot(self) -> dict[str, tuple[Callable | str, dict[str, Any]]]:
@@ -123,9 +149,12 @@ class Registry:
         for name, (entry, defaults) in entries.items():
             if name in self._entries:
                 old, old_defaults = self._entries[name]
-                if not (_entry_id(old) == _entry_id(entry) and _same(old_defaults, defaults)):
-                    self._origins.pop(name, None)
+                if _entry_id(old) == _entry_id(entry) and _same(old_defaults, defaults):
+                    self._entries[name] = (entry, defaults)
+                    continue
+            self._origins.pop(name, None)
             self._entries[name] = (entry, defaults)
+            self._ids[name] = _entry_id(entry)
 
     def names(self) -> list[str]:
         return sorted(self._entries)

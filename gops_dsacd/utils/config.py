@@ -87,12 +87,18 @@ class KeySpec:
 
 
 KEYS: dict[str, KeySpec] = {}
+_KEY_ORIGINS: dict[str, str] = {}  # key -> the module whose code registered it (registry.registering_modules)
 
 
 def register_keys(specs: dict[str, KeySpec], overwrite: bool = False, algorithm_keys: bool = False) -> None:
     """Add keys. `algorithm_keys=True` marks them as read by an algorithm or its networks (not by the env or the
     trainer and its parts): a run names those of them that its algorithm and networks do not read
-    (`unread_algorithm_keys`)."""
+    (`unread_algorithm_keys`). The module that registered a key may register it again with another spec (a reload
+    after an edit); any other module must give an equal one, or overwrite=True."""
+    from gops_dsacd.create_pkg.registry import registering_modules  # lazy: stdlib only, but a package import
+
+    modules = registering_modules()
+    origin = modules[0] if modules else None
     for name, spec in specs.items():
         if not isinstance(spec, KeySpec) or spec.type not in SPEC_TYPES:  # it failed at the first run setting it
             got = spec.type if isinstance(spec, KeySpec) else type(spec).__name__
@@ -100,10 +106,14 @@ def register_keys(specs: dict[str, KeySpec], overwrite: bool = False, algorithm_
                              f"{', '.join(SPEC_TYPES)}")
         if algorithm_keys:
             spec = replace(spec, algorithm_key=True)
-        if name in KEYS and not overwrite and not _same_spec(KEYS[name], spec):
+        # the module that registered it may change it (a reload after an edit); another must give the same spec
+        same_module = origin is not None and _KEY_ORIGINS.get(name) == origin
+        if name in KEYS and not overwrite and not same_module and not _same_spec(KEYS[name], spec):
             differ = [f.name for f in fields(KeySpec) if getattr(KEYS[name], f.name) != getattr(spec, f.name)]
             raise ValueError(f"config key {name!r} is already registered with a different spec (its "
                              f"{', '.join(differ)} differ); pass overwrite=True to replace it")
+        if name not in KEYS or same_module or overwrite:
+            _KEY_ORIGINS[name] = origin  # type: ignore[assignment]
         KEYS[name] = spec
 
 
@@ -122,7 +132,8 @@ def _same_function(f: Any, g: Any) -> bool:
         return False
     try:
         cells = [c.cell_contents for c in f.__closure__ or ()], [c.cell_contents for c in g.__closure__ or ()]
-        return bool(f.__defaults__ == g.__defaults__ and cells[0] == cells[1])
+        return bool(f.__defaults__ == g.__defaults__ and f.__kwdefaults__ == g.__kwdefaults__
+                    and cells[0] == cells[1])
     except Exception:  # noqa: BLE001 - an empty cell, or values that do not compare
         return False
 

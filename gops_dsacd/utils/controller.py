@@ -11,6 +11,7 @@ before the env's step (`env_action`), so it is what the run's env receives, up t
 """
 from __future__ import annotations
 
+import numbers
 from typing import Any
 
 import numpy as np
@@ -34,7 +35,7 @@ class TrainedPolicy:
 
     def __init__(self, folder: str, iteration: str | int = "best", deterministic: bool | None = None,
                  seed: int = 0) -> None:
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
             raise ValueError(f"seed={seed!r}; allowed: an integer >= 0")
         if deterministic is not None and not isinstance(deterministic, bool):
             raise ValueError(f"deterministic={deterministic!r}; allowed: True, False or None (the run's own mode)")
@@ -47,7 +48,7 @@ class TrainedPolicy:
         self.low = np.asarray(self.config["action_low_limit"], dtype=np.float64)
         self.high = np.asarray(self.config["action_high_limit"], dtype=np.float64)
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
+            torch.manual_seed(int(seed))
             self._rng_state = torch.get_rng_state()
 
     def __call__(self, obs: Any) -> np.ndarray:
