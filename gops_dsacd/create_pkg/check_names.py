@@ -62,9 +62,11 @@ def warn_unrecorded_plugins(args: dict[str, Any]) -> None:
         if not chain or chain[0] == "gops_dsacd" or chain[0].startswith("gops_dsacd.") or \
                 any(module in plugins for module in chain):  # a listed package whose import registers it
             continue
-        importable = [module for module in chain if _importable(module)]
-        if importable:
-            origin, module = chain[0], importable[-1]  # the outermost: a plugin package's own name
+        if _importable(chain[0]):
+            origin = module = chain[0]
+            for outer in chain[1:]:  # the plugin package whose import ran it, by its own name
+                if chain[0].startswith(outer + ".") and _importable(outer):
+                    module = outer
             fix = (f"name it in the run's kwargs, 'plugins': [{module!r}] (an example_run script or a --resume of "
                    f"this run takes --plugins {module}; its folder must be on PYTHONPATH there)")
         else:
