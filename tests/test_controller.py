@@ -60,3 +60,22 @@ def test_a_diffusion_policy_repeats_for_a_seed_and_leaves_torch_s_random_state_a
     assert not np.array_equal(first[0], first[1])  # and the chain's noise moves on from call to call
     assert not np.array_equal(first[0], TrainedPolicy(folder, deterministic=False, seed=6)(obs))
     assert torch.equal(torch.get_rng_state(), before)
+
+
+def test_the_control_loop_example_on_the_raw_env_repeats_the_policy_runner_s_episode(small_kwargs, capsys):
+    """example_run/control_loop.py drives the env without the package's wrappers (actions in the env's units):
+    from the same reset seed, a deterministic policy's return equals run_policy's, which goes through them."""
+    import os
+    import runpy
+
+    from gops_dsacd.utils.policy_runner import run_policy
+    from tests.conftest import ROOT
+
+    folder = train(small_kwargs("SAC", max_iteration=4))["save_folder"]
+    loop = runpy.run_path(os.path.join(ROOT, "example_run", "control_loop.py"))["main"]
+    out = loop([folder, "--steps", "200", "--seed", "10000", "--deterministic"])  # run_policy's episode 0 seed
+    assert out["returns"] == pytest.approx(run_policy(folder, episodes=1, deterministic=True)["returns"],
+                                           rel=1e-6)
+    assert len(out["action_ms"]) == 200 and "mean return" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        loop([folder, "--steps", "0"])

@@ -108,8 +108,24 @@ def create_env(env_id: str, reward_scale: float = 1.0, max_episode_steps: int | 
     return _build_env(factory, defaults, env_id, reward_scale, max_episode_steps, env_kwargs, render_mode)
 
 
+def create_raw_env(env_id: str, max_episode_steps: int | None = None, env_kwargs: dict[str, Any] | None = None,
+                   render_mode: str | None = None, **_other_keys: Any) -> gym.Env:
+    """The registered factory's env without this package's wrappers: actions in the env's own units, its own
+    observations and unscaled rewards, what a controller outside the framework (TrainedPolicy) drives. The same
+    checks of env_kwargs as create_env; takes the whole flat kwargs dict too (a run's config.json)."""
+    factory, defaults = ENV_REGISTRY.get(env_id)
+    return _unwrapped_env(factory, defaults, env_id, max_episode_steps, env_kwargs, render_mode)
+
+
 def _build_env(factory: Any, defaults: dict[str, Any], env_id: str, reward_scale: float,
                max_episode_steps: int | None, env_kwargs: dict[str, Any] | None, render_mode: str | None) -> gym.Env:
+    env = _unwrapped_env(factory, defaults, env_id, max_episode_steps, env_kwargs, render_mode)
+    env = Float32ObservationWrapper(ActionScaleWrapper(env))
+    return RewardScaleWrapper(env, reward_scale)
+
+
+def _unwrapped_env(factory: Any, defaults: dict[str, Any], env_id: str, max_episode_steps: int | None,
+                   env_kwargs: dict[str, Any] | None, render_mode: str | None) -> gym.Env:
     if env_kwargs and "gym_id" in env_kwargs and "gym_id" in defaults:  # env_id would then name another task
         raise ValueError(f"env_kwargs sets gym_id={env_kwargs['gym_id']!r}, but env_id={env_id!r} is the Gymnasium "
                          f"task {defaults['gym_id']!r}: choose the task by env_id, or register an env_id of your own "
@@ -134,8 +150,7 @@ def _build_env(factory: Any, defaults: dict[str, Any], env_id: str, reward_scale
             exc.add_note(f"(raised while building env_id={env_id!r} with env_kwargs={env_kwargs!r}: check those "
                          "values)")
         raise
-    env = Float32ObservationWrapper(ActionScaleWrapper(env))
-    return RewardScaleWrapper(env, reward_scale)
+    return env
 
 
 def _allowed_env_kwargs(factory: Any, message: str) -> str:
