@@ -18,7 +18,8 @@ from gops_dsacd.utils.init_args import TRAINING_DEFAULTS
 
 
 class UnrecordedPluginWarning(OneLineWarning):
-    """A name the run uses was registered where config.json cannot point a new process to (the script itself)."""
+    """A name the run uses was registered by a module the run's `plugins` does not name (or by the script itself):
+    config.json would not make a new process register it again."""
 
 
 def _names_used(args: dict[str, Any]) -> list[tuple[Registry, str, str]]:

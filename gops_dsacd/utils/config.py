@@ -87,7 +87,7 @@ class KeySpec:
 
 
 KEYS: dict[str, KeySpec] = {}
-_KEY_ORIGINS: dict[str, str] = {}  # key -> the module whose code registered it (registry.registering_modules)
+_KEY_ORIGINS: dict[str, str | None] = {}  # key -> the module whose code registered it (registering_modules)
 
 
 def register_keys(specs: dict[str, KeySpec], overwrite: bool = False, algorithm_keys: bool = False) -> None:
@@ -113,7 +113,7 @@ def register_keys(specs: dict[str, KeySpec], overwrite: bool = False, algorithm_
             raise ValueError(f"config key {name!r} is already registered with a different spec (its "
                              f"{', '.join(differ)} differ); pass overwrite=True to replace it")
         if name not in KEYS or same_module or overwrite:
-            _KEY_ORIGINS[name] = origin  # type: ignore[assignment]
+            _KEY_ORIGINS[name] = origin
         KEYS[name] = spec
 
 
