@@ -245,3 +245,53 @@ def test_an_unknown_key_says_that_a_plugin_may_be_missing():
     with pytest.raises(ConfigError, match=r"unknown config key 'test_plugin_key_nowhere'.*\(a plugin's keys once the "
                                           r"module that registers them is in `plugins` or --plugins\)"):
         parse_args({"algorithm": "SAC", "env_id": "gym_pendulum"}, ["--test_plugin_key_nowhere", "1"])
+
+
+def test_every_value_and_policy_key_is_a_network_argument_or_marked_as_the_algorithm_s():
+    """A network class that takes **kwargs is handed every `<key>_*` key but the algorithm's own: a key that is
+    neither was handed to it (policy_update_start reached DiffusionNet through a subclass's **kw)."""
+    import inspect
+
+    from gops_dsacd.utils.config import KEYS
+
+    params = {"func_type", "func_name"}
+    for name in create_apprfunc.APPRFUNC_REGISTRY.names():
+        params |= set(inspect.signature(create_apprfunc.APPRFUNC_REGISTRY.get(name)[0]).parameters)
+    side = create_apprfunc.algorithm_side_keys()
+    for key in KEYS:
+        if key.startswith(("value_", "policy_")):
+            suffix = key.split("_", 1)[1]
+            assert (key in side) != (suffix in params), key  # one or the other, not both
+    with pytest.raises(ValueError, match=r"'update_start'; allowed: a config key starting with 'value_' or "):
+        create_apprfunc.register_algorithm_side_keys("update_start")
+
+
+def test_a_plugin_network_with_var_kwargs_gets_no_algorithm_key_and_its_run_loads_again(tmp_path, monkeypatch,
+                                                                                       small_kwargs):
+    """A DiffusionNet subclass forwarding **kw trained with policy_update_start left at its default, and the run
+    (config.json records it) then failed to load: "unexpected keyword argument 'update_start'"; a value of 1 failed
+    the training itself."""
+    import torch
+
+    from gops_dsacd.train import train
+    from gops_dsacd.utils.controller import TrainedPolicy
+
+    mod = "test_plugin_varkw_net_rst"
+    _plugin(tmp_path, monkeypatch, mod,
+            "from gops_dsacd.apprfunc.diffusion_net import DiffusionNet\n"
+            "from gops_dsacd.create_pkg import create_apprfunc\n"
+            "class WideDiffusion(DiffusionNet):\n"
+            "    def __init__(self, obs_dim, act_dim, width=8, **kw):\n"
+            "        kw.pop('hidden_sizes', None)\n"
+            "        super().__init__(obs_dim, act_dim, hidden_sizes=(width, width), **kw)\n"
+            "create_apprfunc.register('DIFFUSION', 'TestWideDiffusionRst', WideDiffusion)\n")
+    try:
+        folder = train(small_kwargs("DACER", max_iteration=2, policy_func_name="TestWideDiffusionRst",
+                                    policy_update_start=1, policy_num_steps=3, entropy_num_samples=8,
+                                    plugins=[mod]))["save_folder"]
+        policy = TrainedPolicy(folder)
+        linear = [m for m in policy.networks.policy.modules() if isinstance(m, torch.nn.Linear)]
+        assert [m.out_features for m in linear[-3:]] == [8, 8, 1]  # the plugin's width
+        assert policy([0.1, 0.2, 0.3]).shape == (1,)
+    finally:
+        _forget(create_apprfunc.APPRFUNC_REGISTRY, "DIFFUSION/TestWideDiffusionRst", mod)

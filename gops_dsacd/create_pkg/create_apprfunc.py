@@ -27,17 +27,34 @@ register("DIFFUSION", "DiffusionNet", "gops_dsacd.apprfunc.diffusion_net:Diffusi
 register("DIFFUSION", "DiffusionValueNet", "gops_dsacd.apprfunc.diffusion_value_net:DiffusionValueNet")
 
 
-# `<key>_*` config keys that the algorithm reads, not the network: kept from a network class that takes **kwargs
-ALGORITHM_SIDE_SUFFIXES = ("learning_rate", "act_distribution")
+# `value_*` / `policy_*` config keys that the algorithm reads, not the network: kept from a network class that
+# takes **kwargs (a subclass of DiffusionNet that forwards **kw failed on policy_update_start). tests/test_config.py
+# checks that every such key of KEYS is here or a constructor argument of a built-in network.
+_ALGORITHM_SIDE_KEYS: set[str] = {
+    "value_learning_rate", "policy_learning_rate", "policy_act_distribution", "policy_update_start",
+    "value_norm_source", "value_target_statistics", "value_mean_head_target"}
+
+
+def register_algorithm_side_keys(*names: str) -> None:
+    """Mark `value_*` / `policy_*` config keys (registered with `register_keys`) as read by an algorithm, so that
+    they are not handed to a network class that takes **kwargs."""
+    for name in names:
+        if not isinstance(name, str) or not name.startswith(("value_", "policy_")):
+            raise ValueError(f"{name!r}; allowed: a config key starting with 'value_' or 'policy_'")
+    _ALGORITHM_SIDE_KEYS.update(names)
+
+
+def algorithm_side_keys() -> frozenset[str]:
+    return frozenset(_ALGORITHM_SIDE_KEYS)
 
 
 def get_apprfunc_dict(key: str, **kwargs: Any) -> dict[str, Any]:
     """Constructor kwargs of the `key` network ("value" or "policy"): every `<key>_*` entry without its prefix (but
-    the algorithm's own, ALGORITHM_SIDE_SUFFIXES), plus the env dimensions. The factory passes on only the arguments
+    the algorithm's own, `algorithm_side_keys()`), plus the env dimensions. The factory passes on only the arguments
     the class accepts."""
     prefix = key + "_"
     d = {k[len(prefix):]: v for k, v in kwargs.items()
-         if k.startswith(prefix) and k[len(prefix):] not in ALGORITHM_SIDE_SUFFIXES}
+         if k.startswith(prefix) and k not in _ALGORITHM_SIDE_KEYS}
     d["apprfunc"] = d.pop("func_type")
     d["name"] = d.pop("func_name")
     d["obs_dim"] = kwargs["obsv_dim"]
