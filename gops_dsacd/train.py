@@ -63,6 +63,12 @@ def check_initial_networks(alg: Any, path: str | None, args: dict[str, Any] | No
         raise ConfigError(f"ini_network_dir={path!r} does not load into the {type(alg).__name__} networks of this "
                           f"run ({_networks_of({**config_defaults(alg), **(args or {})})}){_file_networks(path)}: "
                           f"{_state_dict_mismatch(alg.networks.state_dict(), state, exc)}") from None
+    differences = _network_key_differences(path, args or {})
+    if differences:
+        warnings.warn(InitialNetworksWarning(
+            f"ini_network_dir={path!r} comes from a run whose networks were built with {', '.join(differences)}: "
+            "the weights load into this run's networks but were trained for the file's settings (a diffusion "
+            "chain's steps and schedule give its time input another meaning)"), stacklevel=2)
     for name, (shift, scale) in fixed.items():
         m = alg.networks.get_submodule(name)
         if (float(m.z_mean), float(m.z_std)) != (shift, scale):
@@ -76,6 +82,31 @@ def _networks_of(run: dict[str, Any]) -> str:
     nets = [f"{role} {run[f'{role}_func_type']}/{run[f'{role}_func_name']}" for role in ("value", "policy")
             if f"{role}_func_type" in run and f"{role}_func_name" in run]
     return ", ".join([str(run.get("algorithm", "?")), *nets])
+
+
+class InitialNetworksWarning(OneLineWarning):
+    """ini_network_dir's weights load, but its run built them with other network keys (same shapes)."""
+
+
+def _network_key_differences(path: str, args: dict[str, Any]) -> list[str]:
+    """`key=file's value (this run: value)` for every network key the file's run recorded (config.json of
+    <run>/apprfunc/x.pkl) with another value than this run's: the schedule, steps or activation of a diffusion
+    policy change what its weights mean without changing their shapes, so the load itself cannot tell."""
+    import json
+
+    from gops_dsacd.create_pkg.create_apprfunc import network_config_keys
+
+    config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(path))), "config.json")
+    try:
+        with open(config) as f:
+            theirs = json.load(f)
+        mine = network_config_keys(args)
+    except (OSError, ValueError, TypeError, KeyError):  # a file outside a run folder, or a run of unknown networks
+        return []
+    if not isinstance(theirs, dict):
+        return []
+    return [f"{k}={theirs[k]!r} (this run: {mine[k]!r})" for k in sorted(mine)
+            if k in theirs and theirs[k] != mine[k]]
 
 
 def _file_networks(path: str) -> str:

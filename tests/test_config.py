@@ -2,6 +2,7 @@ import json
 import os
 import re
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -1222,3 +1223,23 @@ def test_an_unknown_network_of_a_run_is_named_by_its_keys_and_the_plugins_hint()
     with pytest.raises(UnknownNameError, match=r"unknown apprfunc value_func_type/value_func_name='MLP/MyQ'; known: "
                                                r".*names the module that registers them in its `plugins` key"):
         network_config_keys({"value_func_type": "MLP", "value_func_name": "MyQ", "obsv_dim": 3, "action_dim": 1})
+
+
+def test_a_warm_start_from_networks_built_with_other_keys_of_the_same_shapes_is_warned_about(tmp_path,
+                                                                                            small_kwargs):
+    """A diffusion policy's steps and schedule are not in its weights: a file of a T = 3 VP run loaded silently into
+    a cosine (or T = 4) chain, whose time input then means another noise level."""
+    from gops_dsacd.train import InitialNetworksWarning
+
+    small = dict(max_iteration=2, policy_hidden_sizes=[16], entropy_num_samples=8)
+    run = train(small_kwargs("DACER", policy_num_steps=3, save_folder=str(tmp_path / "t3"), **small))
+    pkl = os.path.join(run["save_folder"], "apprfunc", "apprfunc_2.pkl")
+    with pytest.warns(InitialNetworksWarning, match=r"ini_network_dir=.*apprfunc_2.pkl' comes from a run whose "
+                                                    r"networks were built with policy_num_steps=3 \(this run: 4\), "
+                                                    r"policy_schedule='vp' \(this run: 'cosine'\): the weights load"):
+        train(small_kwargs("DACER", policy_num_steps=4, policy_schedule="cosine", ini_network_dir=pkl,
+                           save_folder=str(tmp_path / "cos"), **small))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", InitialNetworksWarning)  # the same keys: nothing to say
+        train(small_kwargs("DACER", policy_num_steps=3, ini_network_dir=pkl, save_folder=str(tmp_path / "same"),
+                           **small))
