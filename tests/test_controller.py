@@ -40,7 +40,7 @@ def test_its_actions_are_what_the_run_s_env_receives_in_the_run_s_evaluation_mod
         policy([[0.0, 0.0, 0.0], [0.0, float("nan"), 0.0]])
     with pytest.raises(ValueError, match=r"observation entries \[\[2\]\] are NaN, inf or beyond float32"):
         policy([0.0, 0.0, 1e39])  # finite, but inf as the networks would see it
-    with pytest.raises(ValueError, match=r"seed=-1; allowed: an integer >= 0"):
+    with pytest.raises(ValueError, match=r"seed=-1; allowed: an integer from 0 to 2\*\*64 - 1"):
         TrainedPolicy(folder, seed=-1)
     assert TrainedPolicy(folder, seed=np.int64(2)).deterministic  # a numpy integer seed is an integer
     sampled = train(small_kwargs("SAC", max_iteration=2, eval_deterministic=False,

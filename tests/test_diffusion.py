@@ -4,11 +4,13 @@ from __future__ import annotations
 import math
 import warnings
 
+import numpy as np
 import pytest
 import torch
 from torch.nn import functional as F
 
 from gops_dsacd.apprfunc.diffusion_net import ConditionalEpsMLP, DiffusionNet, fast_mish
+from gops_dsacd.apprfunc.diffusion_value_net import DiffusionValueNet
 from gops_dsacd.create_pkg.create_apprfunc import create_apprfunc, get_apprfunc_dict, register
 from gops_dsacd.utils.diffusion import (SCHEDULES, DiffusionSchedule, SinusoidalTimeEmbedding, TimeEmbedding,
                                         make_betas)
@@ -677,8 +679,8 @@ def test_the_loss_and_ddim_refuse_mismatched_shapes_and_an_unknown_reduction() -
 
 
 def test_a_bad_input_to_a_compiled_chain_raises_its_own_error_and_leaves_compilation_on(monkeypatch) -> None:
-    """A wrong noise shape is refused before any compiled call; an input that fails eagerly too (a float64 obs for a
-    float32 net) raises the eager error, with no 'torch.compile failed' warning and compilation still on for the
+    """A wrong noise shape is refused before any compiled call; an input that fails eagerly too (an obs with a feature
+    too many) raises the eager error, with no 'torch.compile failed' warning and compilation still on for the
     process's other networks. Only a failure that eager code does not share turns compilation off."""
     import gops_dsacd.apprfunc.diffusion_net as dn
 
@@ -697,8 +699,8 @@ def test_a_bad_input_to_a_compiled_chain_raises_its_own_error_and_leaves_compila
     assert calls == []
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
-        with pytest.raises(RuntimeError, match="dtype") as err:
-            net.sample(obs.double())
+        with pytest.raises(RuntimeError, match="shapes cannot be multiplied") as err:
+            net.sample(torch.randn(dn.COMPILE_MIN_ROWS, 4))  # one feature too many
     assert err.value.__context__ is None  # the eager error alone, not chained under the traced one
     assert calls == [dn.COMPILE_MIN_ROWS] and dn.COMPILED_CHAIN.error is None
 
@@ -718,6 +720,34 @@ def test_unbatched_obs_give_one_action_and_bad_shapes_or_counts_are_refused() ->
             net.sample(obs.unsqueeze(0), n=n)
     with pytest.raises(ValueError, match="an empty batch"):
         net.loss(torch.zeros(0, 3), torch.zeros(0, 2))
+    assert net.sample(obs.unsqueeze(0), n=np.int64(3)).shape == (1, 3, 2)  # a numpy integer count is an integer
+
+
+def test_inputs_torch_would_fail_on_deep_inside_are_refused_by_name() -> None:
+    """Found by an API review: numpy observations ('no attribute dim'), float64 into float32 ('mat1 and mat2 must
+    have the same dtype'), an unbatched pair to loss (its message offered unbatched input), num_steps 2.5 (inside
+    randn) or True (T = 1, silently), and a negative step to eps (read from the end of the chain)."""
+    net = DiffusionNet(**SMALL, num_steps=4)
+    value = DiffusionValueNet(3, 2, [8], num_steps=4)
+    obs, act = torch.zeros(2, 3), torch.zeros(2, 2)
+    for call in (lambda: net.sample(np.zeros((2, 3), np.float32)), lambda: net.act(np.zeros(3))):
+        with pytest.raises(TypeError, match=r"obs is a ndarray; allowed: a torch.Tensor \(utils.controller"):
+            call()
+    for call in (lambda: net.sample(obs.double()), lambda: net.loss(obs.double(), act.double()),
+                 lambda: value.sample(obs.double(), act.double()), lambda: value.loss(obs.double(), act.double(),
+                                                                                      torch.zeros(2))):
+        with pytest.raises(TypeError, match=r"obs is float64, the network's parameters float32; allowed: "
+                                            r"obs.to\(torch.float32\)"):
+            call()
+    assert net.double().sample(obs.double()).dtype == torch.float64  # the network converted: accepted
+    with pytest.raises(ValueError, match=r"obs has shape \(3,\); allowed: \[batch, obs_dim\]$"):
+        DiffusionNet(**SMALL, num_steps=4).loss(obs[0], act[0])
+    for steps in (2.5, True, 0):
+        with pytest.raises(ValueError, match=rf"num_steps={steps!r}; allowed: an integer >= 1"):
+            DiffusionNet(**SMALL, num_steps=steps)
+    assert DiffusionNet(**SMALL, num_steps=np.int64(3)).num_steps == 3
+    with pytest.raises(IndexError, match=r"diffusion step t has negative entries \(min -1\); allowed: 0 to 3"):
+        DiffusionNet(**SMALL, num_steps=4).eps(obs, act, torch.tensor([-1, 0]))
 
 
 def test_time_dim_below_two_and_misspelt_names_are_refused_naming_the_key() -> None:

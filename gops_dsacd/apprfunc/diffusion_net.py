@@ -7,6 +7,7 @@ clipped to [-1, 1].
 """
 from __future__ import annotations
 
+import numbers
 import warnings
 from typing import Callable, Sequence
 
@@ -214,19 +215,34 @@ def sample_chain(eps_net: ConditionalEpsMLP, schedule: DiffusionSchedule, cond: 
                                   generator=generator, noise=noise, clip_gradient=clip_gradient)
 
 
-def _check_num_samples(n: object) -> None:
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+def _check_num_samples(n: object) -> int:
+    """n as an int (a numpy integer too)."""
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
         raise ValueError(f"n={n!r}; allowed: an integer >= 1 (samples per row)")
+    return int(n)
 
 
-def _check_rows(name: str, x: torch.Tensor) -> None:
+def _check_rows(name: str, x: torch.Tensor, unbatched: bool = True, net: nn.Module | None = None) -> None:
+    """x is a [batch, dim] tensor (of net's parameter dtype, where net is given): torch's own errors said 'no
+    attribute dim' for numpy input and 'mat1 and mat2 must have the same dtype' for float64 into float32."""
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{name} is a {type(x).__name__}; allowed: a torch.Tensor (utils.controller.TrainedPolicy "
+                        "takes numpy observations)")
     if x.dim() != 2:
-        raise ValueError(f"{name} has shape {tuple(x.shape)}; allowed: [batch, {name}_dim] or unbatched [{name}_dim]")
+        also = f" or unbatched [{name}_dim]" if unbatched else ""
+        raise ValueError(f"{name} has shape {tuple(x.shape)}; allowed: [batch, {name}_dim]{also}")
+    if net is not None:
+        dtype = next(net.parameters()).dtype
+        if x.dtype != dtype:
+            raise TypeError(f"{name} is {str(x.dtype).replace('torch.', '')}, the network's parameters "
+                            f"{str(dtype).replace('torch.', '')}; allowed: {name}.to({dtype}) (or the network "
+                            "converted with .to(dtype))")
 
 
-def _check_pairs(obs: torch.Tensor, act: torch.Tensor) -> None:
-    _check_rows("obs", obs)
-    _check_rows("act", act)
+def _check_pairs(obs: torch.Tensor, act: torch.Tensor, unbatched: bool = False, net: nn.Module | None = None
+                 ) -> None:
+    _check_rows("obs", obs, unbatched, net)
+    _check_rows("act", act, unbatched, net)
     if obs.shape[0] != act.shape[0]:
         raise ValueError(f"obs has {obs.shape[0]} rows and act {act.shape[0]}; allowed: the same number of rows")
 
@@ -282,6 +298,7 @@ class DiffusionNet(nn.Module):
 
     def eps(self, obs: torch.Tensor, act_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """The noise prediction eps(s, a_t, t) for [B] (or 0-d) step indices t."""
+        self.schedule._check_step(t)  # a negative index read a step from the end of the chain
         return self.eps_net(act_t, obs, t)
 
     def sample(self, obs: torch.Tensor, deterministic: bool = False, n: int = 1,
@@ -293,10 +310,10 @@ class DiffusionNet(nn.Module):
         noise: optional [T, B*n, act_dim] pre-drawn chain noise (row b*n + j is sample j of state b).
         An unbatched obs [obs_dim] gives [act_dim] (or [n, act_dim]), as a batch of one.
         """
-        _check_num_samples(n)
-        if obs.dim() == 1:
+        n = _check_num_samples(n)
+        if isinstance(obs, torch.Tensor) and obs.dim() == 1:
             return self.sample(obs.unsqueeze(0), deterministic, n, generator, noise)[0]
-        _check_rows("obs", obs)
+        _check_rows("obs", obs, net=self)
         B = obs.shape[0]
         out = sample_chain(self.eps_net, self.schedule, obs, n, (B * n, self.act_dim), ACTION_BOX, deterministic,
                            generator, noise, self.clip_gradient, self.compile_chain)
@@ -310,7 +327,7 @@ class DiffusionNet(nn.Module):
              reduction: str = "mean") -> torch.Tensor:
         """The diffusion loss L_simple of the actions `act` (in [-1, 1]) given obs: behaviour cloning.
         reduction "none": one loss per row [B] (for weighted fits)."""
-        _check_pairs(obs, act)
+        _check_pairs(obs, act, net=self)
         if obs.shape[0] == 0:
             raise ValueError("DiffusionNet.loss: an empty batch (0 rows); allowed: at least one row")
         return self.schedule.diffusion_loss(lambda a_t, t: self.eps_net(a_t, obs, t), act, generator, reduction)
@@ -319,7 +336,7 @@ class DiffusionNet(nn.Module):
     def act(self, obs: torch.Tensor, deterministic: bool = False,
             generator: torch.Generator | None = None) -> torch.Tensor:
         """Acting path, no autograd bookkeeping: obs [obs_dim] or [B, obs_dim] -> action [act_dim] or [B, act_dim]."""
-        single = obs.dim() == 1
+        single = isinstance(obs, torch.Tensor) and obs.dim() == 1
         a = self.sample(obs.unsqueeze(0) if single else obs, deterministic=deterministic, generator=generator)
         return a.squeeze(0) if single else a
 

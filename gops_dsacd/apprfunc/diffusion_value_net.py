@@ -322,7 +322,7 @@ class DiffusionValueNet(nn.Module):
         """L_simple of the targets z_target ([B] or [B, 1], reward units, treated as constants) given (s, a): one
         t ~ U{1..T} per sample, on normalised targets (the statistics are updated from this batch first when
         update_stats). With the mean head, + MSE(head, normalised target)."""
-        _check_pairs(obs, act)
+        _check_pairs(obs, act, net=self)
         B = obs.shape[0]
         if B == 0:
             raise ValueError("DiffusionValueNet.loss: an empty batch (0 rows); allowed: at least one row")
@@ -356,10 +356,10 @@ class DiffusionValueNet(nn.Module):
         at batch B*n (row b*n + j is sample j of pair b). Reparameterised: differentiable w.r.t. act and the
         parameters. deterministic / noise ([noise_steps, B*n, 1]) as in DiffusionSchedule.p_sample_loop.
         An unbatched pair (obs [obs_dim], act [act_dim]) gives a 0-d sample (or [n]), as a batch of one."""
-        _check_num_samples(n)
-        if obs.dim() == 1 and act.dim() == 1:
+        n = _check_num_samples(n)
+        if isinstance(obs, torch.Tensor) and isinstance(act, torch.Tensor) and obs.dim() == 1 and act.dim() == 1:
             return self.sample(obs.unsqueeze(0), act.unsqueeze(0), n, deterministic, generator, noise)[0]
-        _check_pairs(obs, act)
+        _check_pairs(obs, act, unbatched=True, net=self)
         B = obs.shape[0]
         cond = torch.cat((obs, act), dim=-1)
         x = self._chain_x(cond, n, deterministic, generator, noise)
@@ -431,11 +431,11 @@ class DiffusionValueNet(nn.Module):
         must be None or 1 for "mean_head". ddim_steps: None = the constructor's. generator: only "sample_mean"
         draws.
         """
-        if obs.dim() == 1 and act.dim() == 1:  # unbatched: a 0-d estimate, as a batch of one
+        if isinstance(obs, torch.Tensor) and isinstance(act, torch.Tensor) and obs.dim() == 1 and act.dim() == 1:
             return self.mean_q(obs.unsqueeze(0), act.unsqueeze(0), estimator, n, ddim_steps, generator)[0]
-        _check_pairs(obs, act)
+        _check_pairs(obs, act, unbatched=True, net=self)  # unbatched: a 0-d estimate, as a batch of one
         if n is not None:
-            _check_num_samples(n)
+            n = _check_num_samples(n)
         est = self.mean_estimator if estimator is None else estimator
         if est == "sample_mean":
             m = self.mean_samples if n is None else n

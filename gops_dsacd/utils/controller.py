@@ -35,8 +35,8 @@ class TrainedPolicy:
 
     def __init__(self, folder: str, iteration: str | int = "best", deterministic: bool | None = None,
                  seed: int = 0) -> None:
-        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
-            raise ValueError(f"seed={seed!r}; allowed: an integer >= 0")
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not 0 <= seed < 2 ** 64:
+            raise ValueError(f"seed={seed!r}; allowed: an integer from 0 to 2**64 - 1 (torch's seeds)")
         if deterministic is not None and not isinstance(deterministic, bool):
             raise ValueError(f"deterministic={deterministic!r}; allowed: True, False or None (the run's own mode)")
         with torch.random.fork_rng(devices=[]):  # building the networks draws their (then replaced) initial weights

@@ -12,6 +12,7 @@ Conventions (generic over the sample shape and the conditioning):
 from __future__ import annotations
 
 import math
+import numbers
 import warnings
 from typing import Callable
 
@@ -78,8 +79,9 @@ def make_betas(num_steps: int, schedule: str = "vp", beta_min: float = 0.1, beta
                beta_start: float = 1e-4, beta_end: float = 2e-2, cosine_s: float = 0.008) -> torch.Tensor:
     """betas [T] in float64 for "vp" (DACER), "linear" (DDPM) or "cosine" (Nichol & Dhariwal)."""
     T = num_steps
-    if T < 1:
-        raise ValueError(f"num_steps={T}; allowed: an integer >= 1")
+    if isinstance(T, bool) or not isinstance(T, numbers.Integral) or T < 1:  # 2.5 failed inside randn, True was 1
+        raise ValueError(f"num_steps={T!r}; allowed: an integer >= 1")
+    T = int(T)
     if schedule == "vp" and not beta_min <= beta_max:  # a reversed schedule adds the most noise first
         raise ValueError(f"beta_min={beta_min} > beta_max={beta_max}; allowed: beta_min <= beta_max")
     if schedule == "linear" and not beta_start <= beta_end:
@@ -108,7 +110,8 @@ def make_betas(num_steps: int, schedule: str = "vp", beta_min: float = 0.1, beta
     else:
         raise ValueError(f"schedule={schedule!r}; allowed: {', '.join(map(repr, SCHEDULES))}")
     if not bool(((betas > 0) & (betas < 1)).all()):  # a zero beta divides by zero in the posterior
-        need = {"vp": "beta_min > 0, and beta_max small enough that no step's beta rounds to 1",
+        need = {"vp": "beta_min >= 0 (or a negative one small enough that every step's beta stays positive), "
+                      "and beta_max small enough that no step's beta rounds to 1",
                 "linear": "beta_start > 0", "cosine": "cosine_s > 0"}[schedule]
         raise ValueError(f"schedule {schedule!r} with these parameters gives betas outside (0, 1): "
                          f"{betas.min().item():.3g} to {betas.max().item():.3g}; allowed: {need}")
@@ -125,8 +128,9 @@ class DiffusionSchedule(nn.Module):
         if sampling_variance not in SAMPLING_VARIANCES:
             raise ValueError(f"sampling_variance={sampling_variance!r}; allowed: "
                              f"{', '.join(map(repr, SAMPLING_VARIANCES))}")
+        b = make_betas(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)  # checks num_steps
+        num_steps = int(num_steps)
         self.num_steps, self.schedule, self.sampling_variance = num_steps, schedule, sampling_variance
-        b = make_betas(num_steps, schedule, beta_min, beta_max, beta_start, beta_end, cosine_s)
         a = 1.0 - b
         ab = torch.cumprod(a, 0)
         ab_prev = torch.cat((torch.ones(1, dtype=b.dtype), ab[:-1]))
