@@ -174,8 +174,8 @@ def test_keys_after_a_double_dash_are_refused_with_where_to_put_them_and_help_be
 
 @pytest.mark.parametrize("over,needle", [
     ({"value_beta_min": 20.0, "value_beta_max": 0.1}, "value_beta_min=20.0 > value_beta_max=0.1"),
-    ({"policy_beta_max": 1e5}, "allowed: policy_beta_min >= 0 (or a negative one small enough that every step's beta stays positive), "
-                               "and policy_beta_max small enough"),
+    ({"policy_beta_max": 1e5}, "allowed: policy_beta_min >= 0 (or a negative one small enough that every step's "
+                               "beta stays positive), and policy_beta_max small enough"),
     ({"value_ddim_steps": 50, "value_num_steps": 5}, "value_ddim_steps=50; allowed: an integer from 1 to "
                                                      "value_num_steps=5"),
 ])
