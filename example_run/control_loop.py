@@ -29,12 +29,20 @@ def main(argv: list[str] | None = None) -> dict:
                       help="sample actions (default: the mode the run evaluated in)")
     mode.add_argument("--deterministic", dest="deterministic", action="store_true", help="the deterministic mode")
     p.add_argument("--seed", type=int, default=0, help="the env's first reset seed and the policy's noise seed")
+    p.add_argument("--noiseless_chain", action="store_true",
+                   help="a diffusion policy's chain without its noise: one action per observation (another policy "
+                        "than the one evaluated; compare the returns)")
     a = p.parse_args(argv)
     if a.steps < 1:
         p.error(f"--steps {a.steps}: allowed: an integer >= 1")
     if not 0 <= a.seed < 2 ** 32 - a.steps:
         p.error(f"--seed {a.seed}: allowed: an integer from 0 to {2 ** 32 - a.steps - 1}")
-    policy = TrainedPolicy(a.folder, a.iteration, a.deterministic, seed=a.seed)
+    try:
+        policy = TrainedPolicy(a.folder, a.iteration, a.deterministic, seed=a.seed, noiseless_chain=a.noiseless_chain)
+    except ValueError as exc:
+        if not a.noiseless_chain:
+            raise
+        p.error(str(exc))
     for note in policy.notes:
         print(note)
     env = create_raw_env(**{**policy.config, "render_mode": None})

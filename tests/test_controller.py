@@ -79,3 +79,28 @@ def test_the_control_loop_example_on_the_raw_env_repeats_the_policy_runner_s_epi
     assert len(out["action_ms"]) == 200 and "mean return" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         loop([folder, "--steps", "0"])
+
+
+def test_a_noiseless_chain_gives_a_diffusion_policy_s_one_action_and_is_refused_without_a_chain(small_kwargs):
+    """A control engineer's repeatable controller (API review): the run's deterministic mode still samples the
+    chain, so the same observation gave -0.20, then -0.60."""
+    folder = train(small_kwargs("DACER", max_iteration=2, policy_hidden_sizes=[16], policy_num_steps=3,
+                                entropy_num_samples=8))["save_folder"]
+    obs = np.array([0.3, -0.2, 0.5])
+    sampled = TrainedPolicy(folder)
+    assert not np.array_equal(sampled(obs), sampled(obs))
+    fixed = TrainedPolicy(folder, noiseless_chain=True)
+    first = fixed(obs)
+    assert all(np.array_equal(first, fixed(obs)) for _ in range(3))
+    assert np.array_equal(first, TrainedPolicy(folder, noiseless_chain=True, seed=9)(obs))  # no seed matters
+    expected = fixed.networks.policy.act(torch.tensor(obs, dtype=torch.float32)[None], deterministic=True)
+    low, high = fixed.low, fixed.high
+    assert np.allclose(first, low + (expected.numpy()[0] + 1.0) * (high - low) / 2)
+    with pytest.raises(ValueError, match=r"noiseless_chain=True with deterministic=False"):
+        TrainedPolicy(folder, noiseless_chain=True, deterministic=False)
+    with pytest.raises(ValueError, match=r"noiseless_chain=1; allowed: True or False"):
+        TrainedPolicy(folder, noiseless_chain=1)
+    sac = train(small_kwargs("SAC", max_iteration=2))["save_folder"]
+    with pytest.raises(ValueError, match=r"noiseless_chain=True: the policy of .* \(MLP/StochaPolicy\) has no "
+                                         r"diffusion chain; allowed there: False"):
+        TrainedPolicy(sac, noiseless_chain=True)

@@ -29,12 +29,17 @@ class TrainedPolicy:
     noise in either mode: from a generator state of its own, seeded by `seed`, so that the actions repeat for a
     seed and torch's global random state is left as it was (a caller's own sampling is not moved by it). One
     caller at a time: the state is swapped in around each call, which two threads at once would interleave.
+    noiseless_chain: a diffusion policy's chain run without its noise (DiffusionNet.act(deterministic=True)), so
+    that an observation always gives the same action. That is another policy than the one trained and evaluated
+    (whose chain samples), so check its returns before relying on it; refused for a policy without a chain.
     The networks run on the CPU (load_policy). `notes`: what the example_run scripts print about the networks
     loaded (no best-network file, the best being the untrained iteration 0).
     """
 
     def __init__(self, folder: str, iteration: str | int = "best", deterministic: bool | None = None,
-                 seed: int = 0) -> None:
+                 seed: int = 0, noiseless_chain: bool = False) -> None:
+        if not isinstance(noiseless_chain, bool):
+            raise ValueError(f"noiseless_chain={noiseless_chain!r}; allowed: True or False")
         if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not 0 <= seed < 2 ** 64:
             raise ValueError(f"seed={seed!r}; allowed: an integer from 0 to 2**64 - 1 (torch's seeds)")
         if deterministic is not None and not isinstance(deterministic, bool):
@@ -44,6 +49,14 @@ class TrainedPolicy:
         self.networks = alg.networks
         self.notes = network_notes(folder, iteration, self.path)
         self.deterministic = evaluation_mode(self.config, deterministic)
+        self.noiseless_chain = noiseless_chain
+        if noiseless_chain and getattr(self.networks.policy, "has_log_prob", True):
+            raise ValueError(f"noiseless_chain=True: the policy of {folder!r} "
+                             f"({self.config.get('policy_func_type')}/{self.config.get('policy_func_name')}) has "
+                             "no diffusion chain; allowed there: False (deterministic=True gives its mode)")
+        if noiseless_chain and not self.deterministic:
+            raise ValueError("noiseless_chain=True with deterministic=False: the exploration noise would be added "
+                             "again; allowed: deterministic True (or None where the run evaluated so)")
         self.obs_dim, self.act_dim = int(self.config["obsv_dim"]), int(self.config["action_dim"])
         self.low = np.asarray(self.config["action_low_limit"], dtype=np.float64)
         self.high = np.asarray(self.config["action_high_limit"], dtype=np.float64)
@@ -64,7 +77,9 @@ class TrainedPolicy:
                              "finite values below 3.4e38 in magnitude")
         with torch.random.fork_rng(devices=[]), torch.inference_mode():
             torch.set_rng_state(self._rng_state)
-            unit = self.networks.act(torch.from_numpy(x.reshape(-1, self.obs_dim)), deterministic=self.deterministic)
+            obs = torch.from_numpy(x.reshape(-1, self.obs_dim))
+            unit = self.networks.policy.act(obs, deterministic=True) if self.noiseless_chain else \
+                self.networks.act(obs, deterministic=self.deterministic)
             self._rng_state = torch.get_rng_state()
         action = env_action(unit.numpy(), self.low, self.high)
         return action[0] if source.ndim == 1 else action
