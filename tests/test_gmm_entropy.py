@@ -293,6 +293,9 @@ def test_huge_values_bad_argument_types_and_an_empty_regulator_batch_are_named()
             gmm_entropy(x, **{key: 3.0})
     with pytest.raises(TypeError, match="actions must be a torch.Tensor.*got ndarray"):
         gmm_entropy(x.numpy())
+    for bad in (x.to(torch.complex64), x > 0):  # complex lost its imaginary part with only torch's warning
+        with pytest.raises(TypeError, match=r"actions of dtype (complex64|bool); allowed: real numbers"):
+            gmm_entropy(bad)
     assert torch.equal(gmm_entropy(x, n_components=np.int64(2)), gmm_entropy(x, n_components=2))
     from gops_dsacd.algorithm.entropy_regulator import EntropyRegulator
 

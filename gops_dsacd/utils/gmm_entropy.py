@@ -54,6 +54,9 @@ def _check(actions: Tensor, n_components: int, max_iter: int = 1, reg_covar: flo
                         ("kmeans_iter", kmeans_iter)):  # 3.0 failed deep inside ('cannot be interpreted as an int')
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             raise TypeError(f"{name}={value!r}; allowed: an integer")
+    if actions.is_complex() or actions.dtype == torch.bool:  # complex lost its imaginary part with a warning only
+        raise TypeError(f"actions of dtype {str(actions.dtype).replace('torch.', '')}; allowed: real numbers "
+                        "(a floating or integer dtype)")
     if actions.dim() != 3:
         raise ValueError(f"actions must be [batch, n_samples, dim], got shape {tuple(actions.shape)}")
     b, n, d = actions.shape
@@ -388,6 +391,8 @@ def gmm_entropy(actions: Tensor, n_components: int = 3, max_iter: int = 100, tol
     method "formula": the paper's upper bound at the fitted GMM; "monte_carlo": -E[log f(a)] of the fitted GMM with
     `mc_samples` draws per state. return_params=True returns (entropy, GMMParams) with float64 parameters.
     workspace: memory reused by the fit (GMMWorkspace; see there), for callers that estimate repeatedly.
+    Not differentiable: the fit runs on detached samples (the entropy regulator only reads the estimate). Samples
+    spread less than about sqrt(reg_covar) per direction meet its floor, as sklearn's do.
     """
     if method not in ("formula", "monte_carlo"):
         raise ValueError(f"method must be 'formula' or 'monte_carlo', got {method!r}")
