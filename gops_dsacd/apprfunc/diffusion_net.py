@@ -263,6 +263,8 @@ class DiffusionNet(nn.Module):
 
     forward(obs): one reparameterised sample [B, act_dim]; sample(obs, n=..): n per state; loss(obs, act): the
     diffusion (behaviour-cloning) loss; act(obs): the no-grad acting path. There is no log-density.
+    Observations are not checked for NaN here (a check per call is a device sync): a NaN observation gives a NaN
+    action; TrainedPolicy refuses them, and the trainer's NaN guard stops a run that meets one.
     """
 
     role = "diffusion_policy"  # what algorithms check it against (common_parts.require_networks)
