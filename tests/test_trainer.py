@@ -603,6 +603,15 @@ def test_a_folder_without_checkpoint_says_how_to_start_again_and_a_cut_write_lea
     (folder / "config.json").write_text("{}")
     with pytest.raises(ConfigError, match=r"stopped before its first checkpoint.*rm -r"):
         train(small_kwargs("SAC", save_folder=str(folder)))
+    scripts = tmp_path / "scripts"  # a folder of the user's own files is no run: no advice to remove it
+    scripts.mkdir()
+    for name in ("a.py", "b.py", "c.py", "d.py", "notes.txt"):
+        (scripts / name).write_text("")
+    with pytest.raises(ConfigError, match=r"save_folder '.*scripts' is not empty and holds no run \(a.py, b.py, "
+                                          r"c.py, d.py, ...\); allowed: a new or empty folder, such as "
+                                          r".*scripts/<run name>$"):
+        train(small_kwargs("SAC", save_folder=str(scripts)))
+    assert sorted(os.listdir(scripts)) == ["a.py", "b.py", "c.py", "d.py", "notes.txt"]
     with pytest.raises(ConfigError, match=r"no checkpoint.*rm -r"):
         parse_args({}, ["--resume", str(folder)])
     kw = small_kwargs("SAC", max_iteration=10)

@@ -104,11 +104,22 @@ def init_args(env: gym.Env, make_folder: bool = True, **kwargs: Any) -> dict[str
     return args
 
 
+RUN_FILES = frozenset({"config.json", "apprfunc", "checkpoint", "train_log.csv", "evaluation.csv", "sessions.json"})
+# what a run writes at its folder's top level (config.json and apprfunc/ as it starts)
+
+
 def refuse_a_folder_with_a_run(folder: str) -> None:
     """ConfigError where a new run's save_folder holds files of an earlier run (the lock file aside): its
-    CSV rows, networks and checkpoint would mix with the new ones."""
-    if os.path.isdir(folder) and set(os.listdir(folder)) - {LOCK_FILE}:
+    CSV rows, networks and checkpoint would mix with the new ones. A non-empty folder without a run's files (the
+    user's scripts, other runs) is refused too, without the advice to remove it."""
+    entries = set(os.listdir(folder)) - {LOCK_FILE} if os.path.isdir(folder) else set()
+    if entries:
         from gops_dsacd.trainer.checkpoint import checkpoint_path  # lazy: the trainer package imports torch
+        if not entries & RUN_FILES:  # a folder of scripts or other runs: "rm -r" advice would delete them
+            shown = sorted(entries)
+            raise ConfigError(f"save_folder {folder!r} is not empty and holds no run ({', '.join(shown[:4])}"
+                              f"{', ...' if len(shown) > 4 else ''}); allowed: a new or empty folder, such as "
+                              f"{os.path.join(folder, '<run name>')}")
         if os.path.isfile(checkpoint_path(folder)):
             raise ConfigError(f"save_folder {folder!r} already holds an earlier run; continue it with --resume "
                               f"{folder}, or choose another save_folder")
