@@ -698,6 +698,16 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
     with pytest.raises(ConfigError, match="no checkpoint at"):
         parse_args({}, ["--resume", folder])
     os.rename(os.path.join(folder, "moved"), os.path.join(folder, "checkpoint"))
+    # a --config file under --resume: another run's config.json was blamed for a save_folder never given
+    other_run = train(small_kwargs("SAC", max_iteration=2, save_folder=str(tmp_path / "b")))["save_folder"]
+    with pytest.raises(ConfigError, match=r"--config .*b/config.json is a run's config.json, with --resume .*, "
+                                          r"whose own config.json is read already; allowed: --resume alone"):
+        parse_args({}, ["--resume", folder, "--config", os.path.join(other_run, "config.json")])
+    (tmp_path / "keys.yaml").write_text(f"save_folder: {tmp_path / 'x'}\nmax_iteration: 40\n")
+    with pytest.raises(ConfigError, match=r"--config .*keys.yaml sets save_folder='.*x' with --resume"):
+        parse_args({}, ["--resume", folder, "--config", str(tmp_path / "keys.yaml")])
+    (tmp_path / "keys.yaml").write_text("max_iteration: 40\n")  # only keys to change: taken
+    assert parse_args({}, ["--resume", folder, "--config", str(tmp_path / "keys.yaml")])["max_iteration"] == 40
     assert open(os.path.join(folder, "config.json")).read() == saved
     assert not (tmp_path / "other").exists()
 

@@ -212,7 +212,16 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
         from_file = load_yaml(ns.config) or {}
         if not isinstance(from_file, dict):
             raise ConfigError(f"--config {ns.config!r} must hold a mapping of key: value, got {type(from_file).__name__}")
-        if not ns.resume and all(k in from_file for k in (*DERIVED_KEYS, "algorithm", "env_id")):
+        a_run_s = all(k in from_file for k in (*DERIVED_KEYS, "algorithm", "env_id"))
+        if ns.resume and a_run_s:  # its save_folder was then blamed as if given on the command line
+            raise ConfigError(f"--config {ns.config} is a run's config.json, with --resume {ns.resume}, whose own "
+                              "config.json is read already; allowed: --resume alone, with flags (or a --config "
+                              "file) of only the keys to change")
+        if ns.resume and "save_folder" in from_file:
+            raise ConfigError(f"--config {ns.config} sets save_folder={from_file['save_folder']!r} with --resume "
+                              f"{ns.resume}: a resumed run continues in its own folder; leave save_folder out of "
+                              "the file")
+        if not ns.resume and a_run_s:
             # a run's config.json (it records the keys derived from its env): that run again, as --resume reads
             # it, not the script's dict with the file on top. Keys the file lacks take the defaults the run had
             # (EARLIER_DEFAULTS, then today's), never the script's, and the env derives its own keys again.
