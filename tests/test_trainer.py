@@ -1148,3 +1148,17 @@ def test_a_refused_or_failed_new_run_leaves_an_earlier_run_and_an_empty_folder_a
                 train(small_kwargs("SAC", max_iteration=2, save_folder=folder))
         assert os.path.isdir(folder) is make and (not make or set(os.listdir(folder)) <= {LOCK_FILE})
         assert train(small_kwargs("SAC", max_iteration=2, save_folder=folder))["iteration"] == 2  # a rerun trains
+
+
+def test_a_run_whose_networks_compile_says_so_before_its_progress_bar(small_kwargs, tmp_path, capsys, monkeypatch):
+    """The bar read 1/300 [01:26<7:10:14] while the chain compiled, with nothing saying why (researcher review).
+    Compilation itself is switched off here (its eager fallback), the message depends only on the networks' keys."""
+    import gops_dsacd.apprfunc.diffusion_net as dn
+
+    monkeypatch.setattr(dn.COMPILED_CHAIN, "error", "not compiled in this test")
+    small = dict(max_iteration=2, policy_hidden_sizes=[16], policy_num_steps=3, entropy_num_samples=8)
+    train(small_kwargs("DACER", policy_compile_chain=True, save_folder=str(tmp_path / "compiled"), **small))
+    assert ("DACER on gym_pendulum: the first updates compile the diffusion chains (torch.compile: a minute or "
+            "more on a CPU") in capsys.readouterr().out
+    train(small_kwargs("DACER", policy_compile_chain=False, **small))
+    assert "compile" not in capsys.readouterr().out

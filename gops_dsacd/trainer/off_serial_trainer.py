@@ -225,6 +225,10 @@ class OffSerialTrainer:
                 # made after the warm-up and the first evaluation: its rate and ETA are those of the iterations
                 tty = sys.stderr.isatty()
                 nothing_to_do = stop.requested or self.iteration >= self.max_iteration  # no bar drawn twice
+                if not nothing_to_do and self._compiled_parts():  # the bar's first minutes read as hours otherwise
+                    print(f"{self.title}: the first updates compile {' and '.join(self._compiled_parts())} "
+                          "(torch.compile: a minute or more on a CPU, less where this machine compiled them "
+                          "before); the rate and ETA of the bar settle after", flush=True)
                 bar = tqdm(total=self.max_iteration, initial=self.iteration,
                            disable=not self.show_progress or nothing_to_do,
                            desc=self.title, dynamic_ncols=True, smoothing=0.05, mininterval=0.1 if tty else 30.0,
@@ -290,6 +294,13 @@ class OffSerialTrainer:
 
     def _finish_evaluations(self) -> None:
         """Hook: wait for evaluations still running elsewhere (the Ray trainers' evaluator actor)."""
+
+    def _compiled_parts(self) -> list[str]:
+        """What this run's networks compile on first use (compile_chain, compile_loss), named for the message."""
+        modules = list(self.networks.modules())
+        chains = any(getattr(m, "compile_chain", False) is True for m in modules)
+        loss = any(getattr(m, "compile_loss", False) is True for m in modules)
+        return ["the diffusion chains"] * chains + ["the value network's loss"] * loss
 
     def _close(self) -> None:
         self.sampler.close()
