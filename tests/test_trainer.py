@@ -798,9 +798,17 @@ def test_a_damaged_checkpoint_and_a_gone_warm_start_file(small_kwargs, tmp_path)
     train(kw)
     os.remove(warm)  # the resume takes its checkpoint's networks: the warm-start file is not needed any more
     assert train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "30"]))["iteration"] == 30
+    with open(checkpoint_path(kw["save_folder"]), "rb") as f:
+        whole = f.read()
     with open(checkpoint_path(kw["save_folder"]), "wb"):
         pass  # what a power loss could leave before checkpoints were flushed
-    with pytest.raises(ConfigError, match="cannot be read .*the file is damaged"):
+    with pytest.raises(ConfigError, match="cannot be read .*the file is damaged") as err:
+        load_checkpoint(kw["save_folder"])
+    apprfunc = os.path.join(kw["save_folder"], "apprfunc")  # where the run's networks still are, and how to use them
+    assert f"networks are in {apprfunc}: a new run can start from them with ini_network_dir=" in str(err.value)
+    with open(checkpoint_path(kw["save_folder"]), "wb") as f:
+        f.write(whole[:len(whole) // 2])  # a copy cut short: torch's reader raised a bare OSError (EINVAL)
+    with pytest.raises(ConfigError, match=r"cannot be read \(\w+: [^\n]+\); the file is damaged"):
         load_checkpoint(kw["save_folder"])
 
 

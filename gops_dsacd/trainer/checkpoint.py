@@ -77,7 +77,14 @@ def load_checkpoint(save_folder: str) -> dict[str, Any]:
         raise FileNotFoundError(f"no checkpoint at {path}: nothing to resume (was checkpoint_interval reached?)")
     try:  # our own files hold numpy arrays and RNG tuples, which the weights-only loader refuses
         return torch.load(path, map_location="cpu", weights_only=False)
-    except (EOFError, RuntimeError, pickle.UnpicklingError, ValueError) as exc:  # a truncated or damaged file
-        raise ConfigError(f"--resume: the checkpoint {path} cannot be read ({type(exc).__name__}: "
-                          f"{str(exc)[:200]}); the file is damaged (a copy cut short, or a disk that filled up "
-                          f"before 2026-12-23, when checkpoints were not yet flushed before the rename)") from None
+    except PermissionError:
+        raise
+    # a truncated or damaged file (a zip cut short raises OSError 'Invalid argument' in torch's reader)
+    except (EOFError, OSError, RuntimeError, pickle.UnpicklingError, ValueError) as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else "no message"
+        reason = reason if len(reason) <= 200 else reason[:200].rsplit(" ", 1)[0] + " ..."  # whole words
+        raise ConfigError(f"--resume: the checkpoint {path} cannot be read ({type(exc).__name__}: {reason}); the "
+                          "file is damaged (a copy cut short, or a disk that filled up in a version before "
+                          "2026-12-23, which did not flush it before the rename). Its run's networks are in "
+                          f"{os.path.join(save_folder, 'apprfunc')}: a new run can start from them with "
+                          f"ini_network_dir={os.path.join(save_folder, 'apprfunc', '<file>.pkl')}") from None
