@@ -126,6 +126,14 @@ def test_policy_runner_writes_plots_and_csv(tmp_path, small_kwargs, capsys):
         f.truncate(os.path.getsize(damaged) // 2)
     with pytest.raises(ValueError, match=re.escape(damaged) + " cannot be read as saved networks"):
         run["main"]([folder, "--iteration", "last"])
+    # a networks file or a folder inside the run, given for the run: the message says what to pass instead
+    best, damaged_iteration = find_apprfunc(folder, "best"), re.findall(r"_(\d+)", os.path.basename(damaged))[0]
+    for given, hint in ((damaged, f"pass {folder} --iteration {damaged_iteration}"),
+                        (best, f"pass {folder} --iteration best"), (os.path.dirname(best), f"pass {folder}")):
+        with pytest.raises(FileNotFoundError, match="not a results folder; .*" + re.escape(hint) + "$"):
+            run["main"]([given])
+    with pytest.raises(FileNotFoundError, match="does not exist; allowed: a results folder"):
+        run["main"]([os.path.join(folder, "no_such_run")])
     for f in os.listdir(os.path.join(folder, "apprfunc")):  # only the best network left
         if not f.endswith("_opt.pkl"):
             os.remove(os.path.join(folder, "apprfunc", f))

@@ -4,6 +4,7 @@ from __future__ import annotations
 import datetime
 import json
 import os
+import re
 from typing import Any
 
 import gymnasium as gym
@@ -152,10 +153,27 @@ def save_config(args: dict[str, Any]) -> str:
                                               sort_keys=True))
 
 
+def _run_above(path: str) -> str:
+    """Where `path` lies inside a results folder (a networks file, its apprfunc/ folder), the way to name the run."""
+    parent = os.path.dirname(os.path.abspath(path))
+    for run in (parent, os.path.dirname(parent)):
+        if os.path.isfile(os.path.join(run, "config.json")):
+            break
+    else:
+        return ""
+    match = re.fullmatch(r"apprfunc_(\d+)(_opt)?\.pkl", os.path.basename(path))
+    if match:  # a networks file of that run (the _opt one: its best networks)
+        return (f"; {os.path.basename(path)} is a networks file of the run {run}: pass {run} --iteration "
+                f"{'best' if match[2] else match[1]}")
+    return f"; it lies inside the run {run}: pass {run}"
+
+
 def load_config(folder: str) -> dict[str, Any]:
     path = os.path.join(folder, "config.json")
     if not os.path.isfile(path):
-        raise FileNotFoundError(f"no config.json in {folder!r}: not a results folder")
+        if not os.path.exists(folder):
+            raise FileNotFoundError(f"{folder!r} does not exist; allowed: a results folder (it holds config.json)")
+        raise FileNotFoundError(f"no config.json in {folder!r}: not a results folder{_run_above(folder)}")
     with open(path) as f:
         config = json.load(f)
     import_plugins(config.get("plugins"))  # the run's own registered names, before anything is rebuilt
