@@ -12,7 +12,8 @@ with the package envs' defaults filled in; a key one run sets and another leaves
 as a difference, --allow_env_differences turns these into a note). Runs
 that share a label but differ in another setting (a learning rate, the budget, network sizes; the seed and the
 logging and checkpoint intervals do not count) are averaged all the same, with a note naming the keys: give
---label to keep them apart.
+--label to keep them apart. A note also names a run that has not reached its max_iteration (still running, or
+stopped) and a label whose curve stops early because one of its runs is shorter.
 """
 from __future__ import annotations
 
@@ -48,6 +49,20 @@ def run_info(folder: str, x_column: str = "iteration") -> tuple[dict, str]:
         raise ValueError(f"{evaluation} has no {', '.join(missing)} column; it is not a training run's evaluation "
                          "log")
     return cfg, evaluation
+
+
+def last_iteration(evaluation: str) -> int:
+    with open(evaluation) as f:
+        return max(int(row["iteration"]) for row in csv.DictReader(f))
+
+
+def print_if_unfinished(folder: str, cfg: dict, evaluation: str) -> None:
+    """A note for a run that has not evaluated its max_iteration (running, stopped, or crashed): its metric is of
+    the iterations it has."""
+    planned, reached = cfg.get("max_iteration"), last_iteration(evaluation)
+    if isinstance(planned, int) and reached < planned:
+        print(f"note: {folder} has evaluated up to iteration {reached} of its max_iteration {planned} (still "
+              "running, or stopped): its row counts the final 10 % of the iterations it has")
 
 
 # config.json keys that do not change what a run learns or how it is evaluated
@@ -166,6 +181,13 @@ def main(argv: list[str] | None = None) -> list[dict[str, object]]:
         if unlike:
             print(f"note: the {len(cfgs)} runs labelled {label!r} differ in {'; '.join(unlike)}; they are averaged as "
                   "seeds of one setting" + ("" if a.label else " (give --label per folder to keep them apart)"))
+    for folder, (cfg, evaluation) in zip(a.folders, runs):
+        print_if_unfinished(folder, cfg, evaluation)
+    for label, files in groups.items():
+        ends = {path: last_iteration(path) for path in files}
+        if len(set(ends.values())) > 1:  # the band is drawn where every run has evaluated
+            print(f"note: the curve of {label!r} stops at iteration {min(ends.values())}, where its shortest run "
+                  f"({os.path.dirname(min(ends, key=ends.get))}) ends; its runs reach {max(ends.values())}")
     plot_grouped_returns(list(groups.items()), a.out, envs[0] if a.title is None else a.title, column, xlabel,
                          "runs")
     rows = summary(groups)

@@ -262,7 +262,16 @@ def test_compare_runs_averages_the_seeds_of_a_setting_and_refuses_other_envs(tmp
     assert (sac["label"], sac["runs"], sac["best_final_tar"], sac["std"]) == ("SAC", 2, -125.0, 15.0)
     assert sac["last_tar"] == -230.0 and sac["value_bias"] == 3.0
     assert (dsact["runs"], dsact["best_final_tar"]) == (1, -200.0)  # iterations >= 180: only the last
-    assert "| SAC | 2 | -125.0 +- 15.0 | -230.0 | 3.00 |" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "| SAC | 2 | -125.0 +- 15.0 | -230.0 | 3.00 |" in out and "note:" not in out
+    # an unfinished run (config.json plans more than it evaluated) and a label whose runs end apart: notes
+    u0 = _fake_evaluations(t + "/u0", "SAC", [-900, -500, -300], max_iteration=1000)
+    tool["main"]([a0, u0, "--out", png])
+    out = capsys.readouterr().out
+    assert (f"note: {u0} has evaluated up to iteration 200 of its max_iteration 1000 (still running, or stopped)"
+            in out)
+    assert f"note: the curve of 'SAC' stops at iteration 200, where its shortest run ({u0}) ends; its runs reach 1000" \
+        in out
     relabelled = tool["main"]([a0, a1, b0, "--label", "x", "--label", "y", "--label", "x", "--x", "time",
                                "--out", png])
     assert [(r["label"], r["runs"]) for r in relabelled] == [("x", 2), ("y", 1)]
