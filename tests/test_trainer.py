@@ -1170,3 +1170,16 @@ def test_a_run_whose_networks_compile_says_so_before_its_progress_bar(small_kwar
             "more on a CPU") in capsys.readouterr().out
     train(small_kwargs("DACER", policy_compile_chain=False, **small))
     assert "compile" not in capsys.readouterr().out
+
+
+def test_a_budget_below_the_evaluation_and_save_intervals_says_so(small_kwargs, capsys):
+    """A script's max_iteration cut on the command line below eval_interval gave a learning curve of two points
+    (iteration 0 and the end), without a word (review finding)."""
+    train(small_kwargs("SAC", max_iteration=20, eval_interval=50, apprfunc_save_interval=10))
+    out = capsys.readouterr().out
+    assert ("SAC on gym_pendulum: no evaluations (eval_interval 50) between iteration 0 and the end, max_iteration "
+            "20; lower the interval for more") in out and "apprfunc_save_interval" not in out
+    kw = small_kwargs("SAC", max_iteration=20, eval_interval=10, apprfunc_save_interval=10)
+    kw["save_folder"] += "_2"
+    train(kw)
+    assert "lower the interval" not in capsys.readouterr().out

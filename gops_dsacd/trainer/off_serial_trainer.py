@@ -204,6 +204,10 @@ class OffSerialTrainer:
         if self._checkpoint_iteration >= 0:
             print(f"{self.title}: resumed at iteration {self.iteration} from {checkpoint_path(self.save_folder)}",
                   flush=True)
+        sparse = self._intervals_past_the_budget()
+        if sparse:  # a script's budget cut on the command line: a learning curve of two points, without a word
+            print(f"{self.title}: no {' and no '.join(sparse)} between iteration {self.iteration} and the end, "
+                  f"max_iteration {self.max_iteration}; lower the interval for more", flush=True)
         if self.iteration >= self.max_iteration:
             print(f"{self.title}: the run is at iteration {self.iteration} already (max_iteration "
                   f"{self.max_iteration}); only its last evaluation, which a stop cut short, is left to run",
@@ -294,6 +298,16 @@ class OffSerialTrainer:
 
     def _finish_evaluations(self) -> None:
         """Hook: wait for evaluations still running elsewhere (the Ray trainers' evaluator actor)."""
+
+    def _intervals_past_the_budget(self) -> list[str]:
+        """'evaluations (eval_interval 5000)' etc. for the evaluations and saved networks that no iteration left in this run
+        reaches (the run still evaluates and saves at its end)."""
+        if self.iteration >= self.max_iteration:
+            return []
+        return [f"{what} ({name} {every})" for name, every, what in (
+            ("eval_interval", self.eval_interval, "evaluations"),
+            ("apprfunc_save_interval", self.save_interval, "saved networks"))
+            if (self.iteration // every + 1) * every >= self.max_iteration]  # the next one is the end, or past it
 
     def _compiled_parts(self) -> list[str]:
         """What this run's networks compile on first use (compile_chain, compile_loss), named for the message."""
