@@ -3,6 +3,7 @@ critic math (utils/distributional.py)."""
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 import torch
@@ -221,3 +222,22 @@ def test_bounded_target_and_clipped_sample() -> None:
     torch.manual_seed(0)
     z = sample_clipped_normal(torch.full((100_000,), 2.0), torch.full((100_000,), 0.5))
     assert z.min() >= 0.5 and z.max() <= 3.5 and abs(z.mean().item() - 2.0) < 0.01
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    (dict(hidden_sizes=[0]), "hidden_sizes=[0]; allowed: integers >= 1"),
+    (dict(hidden_sizes=[64, 2.5]), "hidden_sizes=[64, 2.5]; allowed: integers >= 1"),
+    (dict(hidden_sizes=[True]), "hidden_sizes=[True]"),
+    (dict(time_hidden=0), "time_hidden=0; allowed: an integer >= 1"),
+])
+def test_networks_built_directly_refuse_layer_sizes_below_one(kwargs, needle) -> None:
+    """DiffusionNet(hidden_sizes=[0]) built a network of constant output with a torch warning only (the kwargs path
+    validates them; the direct API did not)."""
+    from gops_dsacd.apprfunc.diffusion_net import DiffusionNet
+    from gops_dsacd.apprfunc.mlp import ActionValue
+
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        DiffusionNet(3, 2, **kwargs)
+    if "hidden_sizes" in kwargs:
+        with pytest.raises(ValueError, match=re.escape(needle)):
+            ActionValue(obs_dim=3, act_dim=2, **kwargs)

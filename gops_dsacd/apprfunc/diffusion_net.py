@@ -16,7 +16,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from gops_dsacd.apprfunc.activation import fast_mish, mish_formula  # noqa: F401 (re-exported)
-from gops_dsacd.apprfunc.mlp import get_activation, mlp
+from gops_dsacd.apprfunc.mlp import check_layer_sizes, get_activation, mlp
 from gops_dsacd.utils.diffusion import (CLIP_GRADIENTS, TWEEDIE_STEP, Box, DiffusionSchedule, TimeEmbedding,
                                        unused_schedule_args)
 
@@ -61,6 +61,7 @@ class ConditionalEpsMLP(nn.Module):
         super().__init__()
         if len(hidden_sizes) < 1:
             raise ValueError("hidden_sizes must name at least one layer")
+        check_layer_sizes(hidden_sizes)  # 0 built a network of constant output, with a torch warning only
         if matmul_dtype not in MATMUL_DTYPES:
             raise ValueError(f"matmul_dtype={matmul_dtype!r}; allowed: {', '.join(map(repr, MATMUL_DTYPES))}")
         self.matmul_dtype, self.low_dtype = matmul_dtype, MATMUL_DTYPES[matmul_dtype]

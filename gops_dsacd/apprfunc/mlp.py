@@ -4,6 +4,7 @@ Actions are always in [-1, 1]: the env wrapper scales them to the task's box, so
 """
 from __future__ import annotations
 
+import numbers
 from typing import Sequence
 
 import torch
@@ -26,8 +27,20 @@ def get_activation(name: str, key: str = "hidden_activation") -> type[nn.Module]
         raise ValueError(f"{key}={name!r}; allowed: {', '.join(map(repr, ACTIVATIONS))}") from None
 
 
-def mlp(sizes: Sequence[int], hidden_activation: str, output_activation: str = "linear") -> nn.Sequential:
-    """Linear layers sizes[0] -> ... -> sizes[-1], hidden_activation between them, output_activation at the end."""
+def check_layer_sizes(sizes: Sequence[int], key: str = "hidden_sizes") -> None:
+    """Each size an integer >= 1, else a ValueError naming `key` (a one-element list is shown as its value where
+    the key is a single size, such as time_hidden)."""
+    if any(isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1 for v in sizes):
+        shown = list(sizes) if key.endswith("sizes") else sizes[0]
+        raise ValueError(f"{key}={shown!r}; allowed: " + ("integers >= 1" if key.endswith("sizes") else
+                                                          "an integer >= 1"))
+
+
+def mlp(sizes: Sequence[int], hidden_activation: str, output_activation: str = "linear",
+        hidden_key: str = "hidden_sizes") -> nn.Sequential:
+    """Linear layers sizes[0] -> ... -> sizes[-1], hidden_activation between them, output_activation at the end.
+    hidden_key names the hidden sizes in the error for a size below 1 (0 built a network of constant output)."""
+    check_layer_sizes(list(sizes[1:-1]), hidden_key)
     layers: list[nn.Module] = []
     for j in range(len(sizes) - 1):
         act = hidden_activation if j < len(sizes) - 2 else output_activation

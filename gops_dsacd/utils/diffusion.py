@@ -361,7 +361,7 @@ class TimeEmbedding(nn.Module):
 
         self.dim = dim
         self.register_buffer("sinusoid", sinusoidal_embedding(torch.arange(num_steps), dim), persistent=False)
-        self.mlp = mlp([dim, hidden, dim], activation)
+        self.mlp = mlp([dim, hidden, dim], activation, hidden_key="time_hidden")
 
     def forward(self, t: torch.Tensor) -> torch.Tensor:
         """[B] or 0-d step indices -> [B, dim] or [dim]."""
