@@ -300,8 +300,8 @@ class OffSerialTrainer:
         """Hook: wait for evaluations still running elsewhere (the Ray trainers' evaluator actor)."""
 
     def _intervals_past_the_budget(self) -> list[str]:
-        """'evaluations (eval_interval 5000)' etc. for the evaluations and saved networks that no iteration left in this run
-        reaches (the run still evaluates and saves at its end)."""
+        """'evaluations (eval_interval 5000)' etc. for the evaluations and saved networks that no iteration left
+        in this run reaches (the run still evaluates and saves at its end)."""
         if self.iteration >= self.max_iteration:
             return []
         return [f"{what} ({name} {every})" for name, every, what in (
