@@ -870,6 +870,20 @@ def test_in_a_log_file_the_progress_bar_writes_lines_and_ends_on_the_last_evalua
     assert len(bars) <= 3  # the first line, the final one (30 s apart at most once here)
 
 
+def test_in_a_log_file_the_bar_is_redrawn_no_more_often_than_every_30_s():
+    """tqdm's monitor thread redrew a bar after its default maxinterval of 10 s, so a log file got a line every 10
+    to 20 s against the README's 30 (measured: lines at 30, 50, 60, 80, 90 s). In a terminal it redraws in place."""
+    from gops_dsacd.trainer.off_serial_trainer import progress_bar
+
+    log, terminal = progress_bar(10, 0, "t", tty=False), progress_bar(10, 0, "t", tty=True)
+    try:
+        assert log.mininterval == log.maxinterval == 30.0
+        assert terminal.mininterval == 0.1 and terminal.maxinterval == 10.0
+    finally:
+        log.close()
+        terminal.close()
+
+
 def test_checkpoint_rng_keeps_only_the_training_gpus_state_and_resumes_where_fewer_gpus_are_visible(monkeypatch):
     """A checkpoint saved every visible GPU's RNG state; resumed where fewer were visible, set_rng_state_all raised
     IndexError (no GPU here: torch.cuda's calls are stood in for). A CPU run on a GPU host does not start CUDA."""

@@ -111,6 +111,14 @@ class _LineWriter:
         self.stream.flush()
 
 
+def progress_bar(total: int, initial: int, title: str, tty: bool, disable: bool = False) -> tqdm:
+    """The training bar on stderr: redrawn in place on a terminal; in a log file a line per 30 s (maxinterval too:
+    tqdm's monitor thread otherwise forces a redraw after its default 10 s, a line every 10 to 20 s)."""
+    every = 0.1 if tty else 30.0
+    return tqdm(total=total, initial=initial, disable=disable, desc=title, dynamic_ncols=True, smoothing=0.05,
+                mininterval=every, maxinterval=max(every, 10.0), file=sys.stderr if tty else _LineWriter(sys.stderr))
+
+
 class NonFiniteError(FloatingPointError):
     """A loss, a parameter, a running statistic, an optimizer state or a sampled transition became NaN or
     infinite."""
@@ -233,10 +241,8 @@ class OffSerialTrainer:
                     print(f"{self.title}: the first updates compile {' and '.join(self._compiled_parts())} "
                           "(torch.compile: a minute or more on a CPU, less where this machine compiled them "
                           "before); the rate and ETA of the bar settle after", flush=True)
-                bar = tqdm(total=self.max_iteration, initial=self.iteration,
-                           disable=not self.show_progress or nothing_to_do,
-                           desc=self.title, dynamic_ncols=True, smoothing=0.05, mininterval=0.1 if tty else 30.0,
-                           file=sys.stderr if tty else _LineWriter(sys.stderr))  # a log file: a line per 30 s
+                bar = progress_bar(self.max_iteration, self.iteration, self.title, tty,
+                                   disable=not self.show_progress or nothing_to_do)
                 shown = None
                 while self.iteration < self.max_iteration and not stop.requested:
                     try:
