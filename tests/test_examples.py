@@ -222,6 +222,12 @@ def test_best_network_of_the_highest_iteration_when_a_crash_left_two(tmp_path):
     for name in ("apprfunc_12_opt.pkl", "apprfunc_3_opt.pkl", "apprfunc_20.pkl"):
         (tmp_path / "apprfunc" / name).write_bytes(b"")
     assert find_apprfunc(str(tmp_path), "best").endswith("apprfunc_12_opt.pkl")
+    # a numbered iteration whose only file is its best one (iteration 0's networks, typically): that file
+    assert find_apprfunc(str(tmp_path), 3).endswith("apprfunc_3_opt.pkl")
+    assert find_apprfunc(str(tmp_path), "20").endswith("apprfunc_20.pkl")
+    with pytest.raises(FileNotFoundError, match=r"no apprfunc_7.pkl .*saved iterations: \[20\] \(and the best "
+                                                r"networks, of iteration 12: 'best'\)"):
+        find_apprfunc(str(tmp_path), 7)
 
 
 def _fake_run(folder, reward_scale, q_means):

@@ -29,7 +29,8 @@ def saved_iterations(folder: str) -> list[int]:
 
 
 def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
-    """The .pkl of `iteration`: a number, "best" (the *_opt.pkl; of the highest iteration if a crash between
+    """The .pkl of `iteration`: a number (apprfunc_<n>.pkl, or where only the best file of n is left,
+    apprfunc_<n>_opt.pkl: the same networks), "best" (the *_opt.pkl; of the highest iteration if a crash between
     writing a new best file and deleting the old left two) or "last"."""
     files = glob.glob(os.path.join(folder, "apprfunc", "apprfunc_*.pkl"))
     if not files:
@@ -49,7 +50,12 @@ def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
         raise ValueError(f"iteration={iteration!r}; allowed: 'best', 'last' or a saved iteration number "
                          f"({', '.join(map(str, sorted(numbered)))})")
     if int(iteration) not in numbered:
-        raise FileNotFoundError(f"no apprfunc_{iteration}.pkl in {folder!r}; saved iterations: {sorted(numbered)}")
+        best = os.path.join(folder, "apprfunc", f"apprfunc_{int(iteration)}_opt.pkl")
+        if os.path.isfile(best):  # the best file of that iteration holds its networks (iteration 0's, say)
+            return best
+        bests = [int(m[1]) for f in files if (m := re.search(r"apprfunc_(\d+)_opt\.pkl$", f))]
+        raise FileNotFoundError(f"no apprfunc_{iteration}.pkl in {folder!r}; saved iterations: {sorted(numbered)}"
+                                + (f" (and the best networks, of iteration {max(bests)}: 'best')" if bests else ""))
     return numbered[int(iteration)]
 
 
