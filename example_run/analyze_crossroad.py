@@ -24,7 +24,7 @@ import torch
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, env_seed, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, check_out, env_seed, run_cli
 from gops_dsacd.utils.policy_runner import load_policy, network_notes
 from gops_dsacd.utils.return_distribution import critic_policy_acts, critic_policy_networks, policy_acts_own_law
 
@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> dict:
     a = p.parse_args(argv)
     if a.runs < 1:
         p.error(f"--runs {a.runs}: allowed: an integer >= 1")
+    check_out(p, a.out, "folder")
     if not a.transient >= 0:
         p.error(f"--transient {a.transient}: allowed: seconds >= 0")
     if a.critic_samples < 1:

@@ -23,7 +23,7 @@ from typing import Any
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, env_seed, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, check_out, env_seed, run_cli
 from gops_dsacd.utils.policy_runner import find_apprfunc, load_networks, load_policy, network_notes, saved_iterations
 
 ENV_ID = "veh_meeting_static_obstacle"
@@ -47,6 +47,7 @@ def main(argv: list[str] | None = None) -> dict:
     a = p.parse_args(argv)
     if a.runs < 1:
         p.error(f"--runs {a.runs}: allowed: an integer >= 1")
+    check_out(p, a.out, "folder")
     if a.iteration not in ("best", "last", "all") and not a.iteration.isdigit():
         p.error(f"--iteration {a.iteration}: allowed: best, last, all or a saved iteration number")
     args, alg, path = load_policy(a.folder, "last" if a.iteration == "all" else a.iteration)

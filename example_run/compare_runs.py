@@ -24,7 +24,7 @@ import math
 import os
 import statistics
 
-from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, check_out, run_cli
 from gops_dsacd.utils.init_args import load_config
 from gops_dsacd.utils.plot import plot_grouped_returns
 from gops_dsacd.utils.run_results import final_metric
@@ -153,6 +153,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, object]]:
                    help="compare runs whose env_kwargs or episode limits differ (a note names them; other envs are "
                         "still refused)")
     a = p.parse_args(argv)
+    check_out(p, a.out, "file")
     paths = [os.path.normpath(os.path.abspath(f)) for f in a.folders]
     if len(set(paths)) < len(paths):
         raise ValueError(f"a folder is given twice: {' '.join(a.folders)}")

@@ -28,7 +28,8 @@ from typing import Any
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, env_seed, parse_value, run_cli
+from gops_dsacd.utils.cli import (HelpWithDefaults, add_plugins_argument, check_out, env_seed, parse_value,
+                                  run_cli)
 from gops_dsacd.utils.config import ConfigError, validate_config
 from gops_dsacd.utils.policy_runner import load_policy, network_notes
 
@@ -58,8 +59,7 @@ def main(argv: list[str] | None = None) -> dict:
     if not a.transient >= 0.0:
         p.error(f"--transient {a.transient}: allowed: a number of seconds >= 0")
     override = parse_env_kwargs(p, a.env_kwargs)
-    if a.out is not None and not os.path.isdir(os.path.dirname(os.path.abspath(a.out))):  # before the episodes
-        p.error(f"--out {a.out}: its folder {os.path.dirname(os.path.abspath(a.out))!r} does not exist")
+    check_out(p, a.out, "file")  # before the episodes
     args, alg, path = load_policy(a.folder, a.iteration)
     if args["env_id"] not in ENV_IDS:
         raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; allowed: {', '.join(ENV_IDS)}")

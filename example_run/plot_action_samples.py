@@ -20,7 +20,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from gops_dsacd.create_pkg.create_env import create_env  # noqa: E402
-from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, join_negative_values, run_cli  # noqa: E402
+from gops_dsacd.utils.cli import (HelpWithDefaults, add_plugins_argument, check_out,  # noqa: E402
+                                  join_negative_values, run_cli)
 from gops_dsacd.utils.policy_runner import load_policy, network_notes  # noqa: E402
 from gops_dsacd.utils.return_distribution import policy_acts_own_law  # noqa: E402
 
@@ -63,6 +64,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--out", default=None, help="the figure (default: action_samples.png in the first folder)")
     # `--modes -0.6,0.6` as `--modes=-0.6,0.6`: argparse reads a value starting with "-" as an option
     a = p.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv, keys=("modes",)))
+    check_out(p, a.out, "file")
     out = a.out or os.path.join(a.folders[0], "action_samples.png")
     try:
         modes = [] if a.modes is None else [float(m) for m in a.modes.split(",")]

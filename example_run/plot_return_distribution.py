@@ -26,7 +26,7 @@ import os
 import torch
 
 from gops_dsacd.create_pkg.create_env import create_env
-from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, env_seed, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, check_out, env_seed, run_cli
 from gops_dsacd.utils.policy_runner import load_policy, network_notes
 from gops_dsacd.utils.return_distribution import compare_at_state, plot_return_comparison, policy_acts_own_law
 
@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--out", default=None, help="output folder (default: return_distribution_<networks>_seed<seed> "
                    "in the run's folder)")
     a = p.parse_args(argv)
+    check_out(p, a.out, "folder")
     try:
         steps = sorted({int(s) for s in a.steps.split(",")})
     except ValueError:

@@ -16,7 +16,7 @@ import os
 
 import numpy as np
 
-from gops_dsacd.utils.cli import HelpWithDefaults, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, check_out, run_cli
 from gops_dsacd.utils.plot import plot_curves, read_csv
 
 
@@ -81,6 +81,7 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarra
     p.add_argument("--title", default="", help="figure title")
     p.add_argument("--out", default=None, help="the figure (default: train_log_<column>.png in the first folder)")
     a = p.parse_args(argv)
+    check_out(p, a.out, "file")
     paths = [os.path.normpath(os.path.abspath(f)) for f in a.folders]
     if len(set(paths)) < len(paths):
         raise ValueError(f"a folder is given twice: {' '.join(a.folders)}")

@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, run_cli
+from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, check_out, run_cli
 from gops_dsacd.utils.policy_runner import run_policy
 
 
@@ -46,8 +46,7 @@ def main(argv: list[str] | None = None) -> dict:
         p.error(f"--episodes {a.episodes}: allowed: an integer >= 1")
     if a.seed is not None and not 0 <= a.seed <= 2 ** 32 - 10_000 - a.episodes:  # env seeds seed + 10000 + k
         p.error(f"--seed {a.seed}: allowed: an integer from 0 (as a run's seed) to {2 ** 32 - 10_000 - a.episodes}")
-    if a.out is not None and os.path.exists(a.out) and not os.path.isdir(a.out):
-        p.error(f"--out {a.out!r} is a file; allowed: a folder (made if missing)")
+    check_out(p, a.out, "folder")
     result = run_policy(a.folder, a.iteration, a.episodes, a.deterministic, a.out, a.video, a.seed)
     print(f"{len(result['returns'])} episodes of {result['apprfunc']}: mean return {result['mean_return']:.2f}")
     for note in result["notes"]:

@@ -470,3 +470,23 @@ def test_action_samples_take_modes_with_a_leading_minus_after_a_space(tmp_path, 
     out = str(tmp_path / "samples.png")
     plot["main"]([folder, "--samples", "20", "--modes", "-0.6,0.6", "--out", out])
     assert os.path.isfile(out) and "within 0.3 of -0.6" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("script, kind", [
+    ("run_policy", "folder"), ("analyze_static_obstacle", "folder"), ("analyze_crossroad", "folder"),
+    ("plot_return_distribution", "folder"), ("evaluate_vehicle_episodes", "file"), ("plot_action_samples", "file"),
+    ("plot_train_logs", "file"), ("compare_runs", "file")])
+def test_every_example_run_tool_refuses_a_bad_out_before_any_work(script, kind, tmp_path, capsys):
+    """evaluate_vehicle_episodes --out <folder> failed with IsADirectoryError after all its episodes had run, the
+    analyses with a FileExistsError traceback (control-engineer review). The run folder here does not even exist:
+    the check comes first."""
+    tool = runpy.run_path(os.path.join(ROOT, "example_run", f"{script}.py"))
+    a_file = tmp_path / "a_file.csv"
+    a_file.write_text("x")
+    bad = [str(a_file)] if kind == "folder" else [str(tmp_path), str(tmp_path / "missing" / "x.csv")]
+    needles = (["is a file; allowed: a folder"] if kind == "folder" else
+               ["is a folder; allowed: a file name", "its folder"])
+    for out, needle in zip(bad, needles):
+        with pytest.raises(SystemExit):
+            tool["main"]([str(tmp_path / "no_run"), "--out", out])
+        assert needle in capsys.readouterr().err

@@ -439,6 +439,20 @@ def layer_widths(text: str) -> str:
     return text
 
 
+def check_out(parser: argparse.ArgumentParser, out: str | None, kind: str) -> None:
+    """--out checked before any work (a bad one failed with a traceback after every episode had run): kind "folder"
+    (made if missing; not an existing file) or "file" (not an existing folder; its folder must exist)."""
+    if out is None:
+        return
+    if kind == "folder" and os.path.exists(out) and not os.path.isdir(out):
+        parser.error(f"--out {out!r} is a file; allowed: a folder (made if missing)")
+    if kind == "file":
+        if os.path.isdir(out):
+            parser.error(f"--out {out!r} is a folder; allowed: a file name (in a folder that exists)")
+        if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
+            parser.error(f"--out {out}: its folder {os.path.dirname(os.path.abspath(out))!r} does not exist")
+
+
 def positive_int(text: str) -> int:
     """argparse type of the benchmarks' counts and sizes: an integer of at least 1."""
     return _int_in(text, 1, None, "an integer of at least 1")
