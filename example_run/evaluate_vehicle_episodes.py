@@ -10,7 +10,8 @@ over the runs without a collision or an off-road exit; on the static obstacle it
 --env_kwargs (a YAML mapping) changes the scenario's keyword arguments for these episodes only, over those the
 policy was trained with (config.json's env_kwargs): starts, styles or weights the training did not see. A mapping
 value is merged key by key: `{reward_weights: {speed: 0.1}}` keeps the other trained reward_weights; any other
-value replaces the trained one.
+value replaces the trained one; null drops a key (the env's default). A box change (steer_max, accel_max) is said:
+the policy's [-1, 1] actions map onto the new box. --max_episode_steps sets the episode length.
 
 Writes <folder>/fresh_<network>_<deterministic|stochastic>.csv (one row per episode; with --env_kwargs,
 fresh_<network>_<mode>_env<8 hex digits of the override>.csv; with a --seed other than the default, _seed<N>
@@ -26,10 +27,12 @@ import math
 import os
 from typing import Any
 
+import numpy as np
+
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
-from gops_dsacd.utils.cli import (HelpWithDefaults, add_plugins_argument, check_out, env_seed, parse_value,
-                                  run_cli)
+from gops_dsacd.utils.cli import (HelpWithDefaults, add_plugins_argument, check_out, env_seed,
+                                  merge_env_kwargs, parse_value, run_cli)
 from gops_dsacd.utils.config import ConfigError, validate_config
 from gops_dsacd.utils.policy_runner import load_policy, network_notes
 
@@ -50,6 +53,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed", type=env_seed, default=analysis.FRESH_SEED, help="first episode seed")
     p.add_argument("--transient", type=float, default=3.0, help="seconds left out of the steady-state error")
     p.add_argument("--out", default=None, help="CSV path")
+    p.add_argument("--max_episode_steps", type=int, default=None,
+                   help="episode length in steps for these episodes (default: the run's)")
     p.add_argument("--env_kwargs", default=None,
                    help="YAML mapping of env keyword arguments over the trained ones, for these episodes only (a "
                         "mapping such as reward_weights is updated key by key)")
@@ -58,6 +63,8 @@ def main(argv: list[str] | None = None) -> dict:
         p.error(f"--episodes {a.episodes}: allowed: an integer >= 1")
     if not a.transient >= 0.0:
         p.error(f"--transient {a.transient}: allowed: a number of seconds >= 0")
+    if a.max_episode_steps is not None and a.max_episode_steps < 1:
+        p.error(f"--max_episode_steps {a.max_episode_steps}: allowed: an integer >= 1")
     override = parse_env_kwargs(p, a.env_kwargs)
     check_out(p, a.out, "file")  # before the episodes
     args, alg, path = load_policy(a.folder, a.iteration)
@@ -65,25 +72,37 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; allowed: {', '.join(ENV_IDS)}")
     for note in network_notes(a.folder, a.iteration, path):
         print(note)
-    env_kwargs = over_trained(args.get("env_kwargs") or {}, override)
+    trained = args.get("env_kwargs") or {}
+    env_kwargs = over_trained(trained, override)
+    if a.max_episode_steps is not None:
+        args["max_episode_steps"] = a.max_episode_steps
     try:
         env = create_env(**{**args, "env_kwargs": env_kwargs, "reward_scale": 1.0, "render_mode": None})
     except (TypeError, ValueError) as e:  # an unknown keyword or a bad value, named by the env
-        raise SystemExit(f"--env_kwargs {a.env_kwargs}: {e}") from None
+        raise SystemExit(f"--env_kwargs {a.env_kwargs}: {str(e).splitlines()[0]}"
+                         f"{_merged_entries(trained, override)}") from None
+    if override:
+        trained_env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
+        note = action_box_note(trained_env, env)
+        trained_env.close()
+        if note:
+            print(note)
     analysis.check_transient(env, a.transient)
     result = analysis.fresh_episodes(env, analysis.network_policy(alg.networks, not a.stochastic), a.episodes, a.seed,
                                      a.transient)
     mode = "stochastic" if a.stochastic else "deterministic"
     name = os.path.splitext(os.path.basename(path))[0]
     # one file per env_kwargs override: a second override must not overwrite the first's rows
-    tag = "_env" + hashlib.sha1(json.dumps(override, sort_keys=True).encode()).hexdigest()[:8] if override else ""
+    changed = {**override, **({} if a.max_episode_steps is None else {"max_episode_steps": a.max_episode_steps})}
+    tag = "_env" + hashlib.sha1(json.dumps(changed, sort_keys=True).encode()).hexdigest()[:8] if changed else ""
     seed = f"_seed{a.seed}" if a.seed != analysis.FRESH_SEED else ""  # other seeds' rows stay beside these
     out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}{tag}{seed}.csv")
     analysis.write_csv(out, ["seed", "return", "steps", "collision", "off_road", "steady_lateral_error_cm"],
                        [[a.seed + k, r["return"], len(r["rew"]), int(r["collision"]), int(r["off_road"]),
                          100.0 * lat]
                         for k, (r, lat) in enumerate(zip(result["runs"], result["steady_lateral_errors"]))])
-    where = f" with env_kwargs {override}" if override else ""
+    where = (f" with env_kwargs {override}" if override else "") + (
+        f" of at most {a.max_episode_steps} steps" if a.max_episode_steps is not None else "")
     lateral = result["steady_lateral_error_cm"]
     lateral_text = (f"{lateral:.1f} cm (after {a.transient:g} s)" if math.isfinite(lateral) else
                     f"none (no episode ran past {a.transient:g} s without a collision or leaving the road)")
@@ -94,14 +113,33 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 def over_trained(trained: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
-    """The trained env_kwargs with the override on top; a mapping value (reward_weights, style_probs) is updated
-    key by key, so that {reward_weights: {speed: 0}} keeps the other weights the run was trained with (replacing
-    the mapping gave the env's current table for them)."""
-    out = dict(trained)
-    for key, value in override.items():
-        base = out.get(key)
-        out[key] = {**base, **value} if isinstance(value, dict) and isinstance(base, dict) else value
-    return out
+    """The trained env_kwargs with the override on top, as training's --env_kwargs goes over a script's
+    (cli.merge_env_kwargs): {reward_weights: {speed: 0}} keeps the other weights the run was trained with
+    (replacing the mapping gave the env's current table for them); null drops a key."""
+    return merge_env_kwargs(trained, override)
+
+
+def _merged_entries(trained: dict[str, Any], override: dict[str, Any]) -> str:
+    """' (style_probs was merged entry by entry with the trained {...})' for the mappings an error may be about."""
+    merged = [f"{k} was merged entry by entry with the trained {trained[k]}" for k, v in override.items()
+              if isinstance(v, dict) and isinstance(trained.get(k), dict)]
+    return f" ({'; '.join(merged)}: give every entry, or null for one to drop)" if merged else ""
+
+
+def action_box_note(trained_env: Any, env: Any) -> str:
+    """A note where the override moves the action box (steer_max, accel_max): the policy acts in [-1, 1], which
+    the env scales to its own box, so its commands in the env's units scale with the box."""
+    old, new = trained_env.unwrapped.action_space, env.unwrapped.action_space
+    if np.array_equal(old.low, new.low) and np.array_equal(old.high, new.high):
+        return ""
+    return (f"note: the action box is low [{_fmt(new.low)}], high [{_fmt(new.high)}] here against the trained "
+            f"low [{_fmt(old.low)}], high [{_fmt(old.high)}]: the policy's actions in [-1, 1] map onto the new box, so its "
+            "commands in the env's units (rad, m/s^2) scale with it; this is another controller, not the trained one "
+            "under other actuator limits")
+
+
+def _fmt(values: Any) -> str:
+    return ", ".join(f"{v:g}" for v in np.asarray(values, dtype=float))
 
 
 def parse_env_kwargs(p: argparse.ArgumentParser, text: str | None) -> dict[str, Any]:

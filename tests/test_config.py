@@ -1254,3 +1254,33 @@ def test_a_warm_start_from_networks_built_with_other_keys_of_the_same_shapes_is_
         warnings.simplefilter("error", InitialNetworksWarning)  # the same keys: nothing to say
         train(small_kwargs("DACER", policy_num_steps=3, ini_network_dir=pkl, save_folder=str(tmp_path / "same"),
                            **small))
+
+
+def test_env_kwargs_on_the_command_line_or_in_a_config_file_go_over_the_scripts(tmp_path, capsys):
+    """--env_kwargs '{style_probs: ...}' replaced a crossroads script's whole env_kwargs: its lateral weight of 1.0
+    went back to the env's 0.1 without a word (control-engineer review). Merged now, as evaluate_vehicle_episodes
+    merges over a run's: a mapping entry by entry, null drops a key; said on stderr."""
+    script = {"env_id": "veh_meeting_crossroad", "algorithm": "DSACT",
+              "env_kwargs": {"reward_weights": {"lateral": 1.0, "speed": 0.04}, "v_ref": 8.0}}
+    args = parse_args(script, ["--env_kwargs", "{style_probs: {normal: 1, aggressive: 0, conservative: 0}, "
+                                               "reward_weights: {speed: 0.0}, v_ref: null}"])
+    assert args["env_kwargs"] == {"reward_weights": {"lateral": 1.0, "speed": 0.0},
+                                  "style_probs": {"normal": 1, "aggressive": 0, "conservative": 0}}
+    assert "goes over the script's env_kwargs (a key set to null drops it)" in capsys.readouterr().err
+    assert script["env_kwargs"]["v_ref"] == 8.0  # the script's dict is left as it was
+    config = tmp_path / "over.yaml"
+    config.write_text("env_kwargs: {v_ref: 6.0}\n")
+    args = parse_args(script, ["--config", str(config), "--env_kwargs", "{reward_weights: {lateral: 2.0}}"])
+    assert args["env_kwargs"] == {"reward_weights": {"lateral": 2.0, "speed": 0.04}, "v_ref": 6.0}
+    # another env: the script's env_kwargs belong to its own env, the command line's replace them
+    other = parse_args(script, ["--env_id", "veh_meeting_static_obstacle", "--env_kwargs", "{v_ref: 5.0}"])
+    assert other["env_kwargs"] == {"v_ref": 5.0}
+
+
+def test_env_kwargs_holding_a_key_of_the_run_are_refused_naming_it():
+    """env_kwargs {max_episode_steps: 50} failed with 'got multiple values for keyword argument' at the end of a
+    dump of the whole env_kwargs (control-engineer review)."""
+    for key in ("max_episode_steps", "render_mode"):
+        with pytest.raises(ValueError, match=f"env_kwargs sets {key}: a key of the run, not of the env; allowed: "
+                                             f"the run's own {key} \\(--{key} on the command line\\)"):
+            create_env.create_env(env_id="veh_meeting_static_obstacle", env_kwargs={key: None})

@@ -442,7 +442,7 @@ def test_crossroad_analysis_per_style_and_critic_plots(tmp_path):
 @pytest.mark.parametrize("algorithm,env_id,script", [
     ("DSACT", "veh_meeting_static_obstacle", "analyze_static_obstacle.py"),
     ("DSACD", "veh_meeting_crossroad", "analyze_crossroad.py")])
-def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id, script):
+def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, capsys, algorithm, env_id, script):
     import runpy
 
     from gops_dsacd.train import train
@@ -528,6 +528,18 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, algorithm, env_id,
         trained = {"reward_weights": {"speed": 0.04, "lateral": 0.5}, "v_ref": 8.0}
         assert over(trained, {"reward_weights": {"speed": 0.0}, "v_ref": 6.0}) == {
             "reward_weights": {"speed": 0.0, "lateral": 0.5}, "v_ref": 6.0}
+        assert over(trained, {"v_ref": None}) == {"reward_weights": trained["reward_weights"]}  # null: the default
+        # a refused merged mapping says it was merged; a run key in env_kwargs is named; the episode length
+        with pytest.raises(SystemExit, match=r"reward_weights was merged entry by entry with the trained"):
+            evaluate([folder, "--episodes", "1", "--env_kwargs", "{reward_weights: {speed: -1.0}}"])
+        with pytest.raises(SystemExit, match=r"env_kwargs sets max_episode_steps: a key of the run"):
+            evaluate([folder, "--episodes", "1", "--env_kwargs", "{max_episode_steps: 20}"])
+        capsys.readouterr()
+        short = evaluate([folder, "--episodes", "1", "--max_episode_steps", "25", "--transient", "1",
+                          "--env_kwargs", "{steer_max: 0.5}"])
+        assert len(short["runs"][0]["rew"]) <= 25
+        out = capsys.readouterr().out  # the policy's unit actions map onto the wider box: said
+        assert "note: the action box is low [-0.5, " in out and "another controller, not the trained one" in out
 
 
 def test_fresh_episodes_count_collisions_of_a_straight_policy_and_none_of_a_swerve():

@@ -130,6 +130,11 @@ def _unwrapped_env(factory: Any, defaults: dict[str, Any], env_id: str, max_epis
         raise ValueError(f"env_kwargs sets gym_id={env_kwargs['gym_id']!r}, but env_id={env_id!r} is the Gymnasium "
                          f"task {defaults['gym_id']!r}: choose the task by env_id, or register an env_id of your own "
                          f"for another Gymnasium task (create_env.register)")
+    own = sorted(k for k in (env_kwargs or {}) if k in ("max_episode_steps", "render_mode"))
+    if own:  # failed with 'got multiple values for keyword argument' inside a dump of the whole env_kwargs
+        raise ValueError(f"env_kwargs sets {', '.join(own)}: {'keys' if len(own) > 1 else 'a key'} of the run, not "
+                         f"of the env; allowed: the run's own {', '.join(own)} "
+                         f"({' and '.join(f'--{k}' for k in own)} on the command line)")
     try:
         env = factory(**{**defaults, **(env_kwargs or {})}, max_episode_steps=max_episode_steps,
                       render_mode=render_mode)

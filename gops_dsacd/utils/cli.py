@@ -195,6 +195,23 @@ def parse_args(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> d
     return args
 
 
+def merge_env_kwargs(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """env_kwargs given on top of a script's (or a run's): each key replaces the base's, a mapping value
+    (reward_weights, style_probs) updates the base's mapping entry by entry, and null drops a key (or an entry),
+    leaving it to the env's default. (A whole replacement dropped the script's other keys without a word: a
+    crossroads script's lateral weight of 1.0 went back to the env's 0.1.)"""
+    out = dict(base)
+    for key, value in override.items():
+        prev = out.get(key)
+        if value is None:
+            out.pop(key, None)
+        elif isinstance(value, dict) and isinstance(prev, dict):
+            out[key] = {k: v for k, v in {**prev, **value}.items() if v is not None}
+        else:
+            out[key] = value
+    return out
+
+
 def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str, Any],
                   user_keys: list[str]) -> dict[str, Any]:
     """The kwargs of the parsed command: the script's dict (or --resume's run), --config, then the command line."""
@@ -208,6 +225,7 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
         args["save_folder"] = os.path.abspath(ns.resume)
     else:
         args = dict(defaults)
+    base_env_kwargs = (args.get("env_id"), args.get("env_kwargs"))  # what a --config or --env_kwargs goes over
     if ns.config:
         from_file = load_yaml(ns.config) or {}
         if not isinstance(from_file, dict):
@@ -245,6 +263,11 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
                                   f"({from_file['algorithm']}), or start from a script of {other} (example_train/)")
         else:
             args.update(from_file)
+            given = from_file.get("env_kwargs")
+            if isinstance(given, dict) and isinstance(base_env_kwargs[1] or {}, dict) \
+                    and args.get("env_id") == base_env_kwargs[0]:
+                args["env_kwargs"] = merge_env_kwargs(base_env_kwargs[1] or {}, given)
+        base_env_kwargs = (args.get("env_id"), args.get("env_kwargs"))
     parse_errors = [unknown_key_message(flag.lstrip("-").split("=")[0]) for flag in flags]
     for key in user_keys:
         text = getattr(ns, key)
@@ -254,6 +277,14 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
             except ConfigError as exc:  # reported with the other keys' errors below, all in one go
                 parse_errors.append(str(exc))
                 args.pop(key, None)
+    given = args.get("env_kwargs") if getattr(ns, "env_kwargs", None) is not None else None
+    if isinstance(given, dict) and isinstance(base_env_kwargs[1] or {}, dict) \
+            and args.get("env_id") == base_env_kwargs[0]:
+        args["env_kwargs"] = merge_env_kwargs(base_env_kwargs[1] or {}, given)
+        if args["env_kwargs"] != given:  # said: the other way round is what some users expect
+            source = "the run's" if ns.resume else "the --config file's" if ns.config else "the script's"
+            print(f"note: --env_kwargs {getattr(ns, 'env_kwargs')} goes over {source} env_kwargs (a key set to "
+                  f"null drops it): env_kwargs={args['env_kwargs']}", file=sys.stderr)
     if parse_errors:
         raise_config_errors(parse_errors + config_errors(args, allow_derived=True))
     if ns.resume:
