@@ -104,3 +104,23 @@ def test_a_noiseless_chain_gives_a_diffusion_policy_s_one_action_and_is_refused_
     with pytest.raises(ValueError, match=r"noiseless_chain=True: the policy of .* \(MLP/StochaPolicy\) has no "
                                          r"diffusion chain; allowed there: False"):
         TrainedPolicy(sac, noiseless_chain=True)
+
+
+def test_an_observation_outside_the_env_s_box_warns_once(small_kwargs):
+    """Vehicle observations in metres (up to 31) instead of the env's +/-5 scaling gave a saturated action without a
+    word (control-engineer review). Pendulum's box: cos and sin in [-1, 1], angular velocity in [-8, 8]."""
+    import warnings
+
+    from gops_dsacd.utils.controller import ObservationRangeWarning
+
+    policy = TrainedPolicy(train(small_kwargs("SAC", max_iteration=2))["save_folder"])
+    assert policy.obs_high.tolist() == [1.0, 1.0, 8.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        policy([1.0, 0.0, 8.0])  # on the bound: no warning
+    with pytest.warns(ObservationRangeWarning, match=r"observation entries \[2\] lie outside the observation box of "
+                                                     r"gym_pendulum \(2: \[-8, 8\]\)"):
+        policy([[1.0, 0.0, 0.0], [1.0, 0.0, 20.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        policy([1.0, 0.0, 20.0])  # once per policy: a control loop is not flooded

@@ -12,6 +12,7 @@ before the env's step (`env_action`), so it is what the run's env receives, up t
 from __future__ import annotations
 
 import numbers
+import warnings
 from typing import Any
 
 import numpy as np
@@ -19,6 +20,24 @@ import torch
 
 from gops_dsacd.utils.common import env_action
 from gops_dsacd.utils.policy_runner import evaluation_mode, load_policy, network_notes
+
+
+class ObservationRangeWarning(UserWarning):
+    """An observation outside the bounded part of the run's observation space (once per TrainedPolicy)."""
+
+
+def _observation_bounds(config: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """The run's env's observation box (float64; +/-inf where unbounded), read off a throwaway copy of the env."""
+    from gops_dsacd.create_pkg.create_env import create_env
+
+    env = create_env(**{**config, "render_mode": None})
+    try:
+        space = env.observation_space
+        low = np.broadcast_to(np.asarray(getattr(space, "low", -np.inf), dtype=np.float64), space.shape)
+        high = np.broadcast_to(np.asarray(getattr(space, "high", np.inf), dtype=np.float64), space.shape)
+        return low.reshape(-1), high.reshape(-1)
+    finally:
+        env.close()
 
 
 class TrainedPolicy:
@@ -58,6 +77,9 @@ class TrainedPolicy:
             raise ValueError("noiseless_chain=True with deterministic=False: the exploration noise would be added "
                              "again; allowed: deterministic True (or None where the run evaluated so)")
         self.obs_dim, self.act_dim = int(self.config["obsv_dim"]), int(self.config["action_dim"])
+        # a plant that reports metres where the env scales (the vehicle envs' +/-5 box): warned, once
+        self.obs_low, self.obs_high = _observation_bounds(self.config)
+        self._range_warned = False
         self.low = np.asarray(self.config["action_low_limit"], dtype=np.float64)
         self.high = np.asarray(self.config["action_high_limit"], dtype=np.float64)
         with torch.random.fork_rng(devices=[]):
@@ -75,6 +97,8 @@ class TrainedPolicy:
         if bad.size:
             raise ValueError(f"observation entries {bad[:5].tolist()} are NaN, inf or beyond float32; allowed: "
                              "finite values below 3.4e38 in magnitude")
+        if not self._range_warned:
+            self._warn_outside_box(x.reshape(-1, self.obs_dim))
         with torch.random.fork_rng(devices=[]), torch.inference_mode():
             torch.set_rng_state(self._rng_state)
             obs = torch.from_numpy(x.reshape(-1, self.obs_dim))
@@ -83,3 +107,15 @@ class TrainedPolicy:
             self._rng_state = torch.get_rng_state()
         action = env_action(unit.numpy(), self.low, self.high)
         return action[0] if source.ndim == 1 else action
+
+    def _warn_outside_box(self, x: np.ndarray) -> None:
+        slack = 1e-6 * np.maximum(1.0, np.abs(np.where(np.isfinite(self.obs_high), self.obs_high, 0.0)))
+        outside = np.argwhere((x < self.obs_low - slack) | (x > self.obs_high + slack))
+        if outside.size:
+            self._range_warned = True
+            entries = sorted({int(j) for j in outside[:, 1]})
+            bounds = ", ".join(f"{j}: [{self.obs_low[j]:g}, {self.obs_high[j]:g}]" for j in entries[:5])
+            warnings.warn(f"observation entries {entries[:10]} lie outside the observation box of "
+                          f"{self.config['env_id']} ({bounds}), which its env never gives: the networks never saw "
+                          "such values (is the observation in the env's own units and scaling?); warned once",
+                          ObservationRangeWarning, stacklevel=3)
