@@ -17,6 +17,7 @@ return, and the critic's samples and mean estimate, or Gaussian).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 
 import numpy as np
@@ -111,7 +112,10 @@ def main(argv: list[str] | None = None) -> dict:
             [("all", "critic_std", critic["std"])] if critic["kind"] == "gaussian" else [])
     analysis.write_csv(os.path.join(out, "start_returns.csv"), ["style", "kind", "value"], rows)
     for style, v in result["styles"].items():
-        print(f"{style:>12}: steady-state lateral error {v['steady_lateral_error_cm']:.2f} cm, collisions "
+        lateral = v["steady_lateral_error_cm"]  # NaN: no run of the style qualified, said in words
+        lateral_text = (f"{lateral:.2f} cm" if math.isfinite(lateral) else
+                        f"none (no run ran past {a.transient:g} s without a collision or leaving the road)")
+        print(f"{style:>12}: steady-state lateral error {lateral_text}, collisions "
               f"{100 * v['collision_rate']:.0f} %, off road {100 * v['off_road_rate']:.0f} %, mean return "
               f"{v['mean_return']:.2f}")
     estimate = f", its mean estimate {critic['estimate']:.2f}" if "estimate" in critic else ""

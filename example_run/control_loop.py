@@ -4,8 +4,8 @@ without this package's wrappers (actions in the env's units, its own observation
     python example_run/control_loop.py results/gym_pendulum/DSACT_<time>_s<seed>               # 1000 steps
     python example_run/control_loop.py <folder> --steps 5000 --iteration last --stochastic
 
-Copy it and put your own plant or simulator where `env.step` is. It prints the episodes' returns and how long
-each action took (median and slowest: what a 10 to 50 Hz control loop has to fit in).
+Copy it and put your own plant or simulator where `env.step` is. It prints each finished episode's return, their
+mean, and how long each action took (median and slowest: what a 10 to 50 Hz control loop has to fit in).
 """
 from __future__ import annotations
 
@@ -56,6 +56,7 @@ def main(argv: list[str] | None = None) -> dict:
         episode_return += float(reward)
         if terminated or truncated:
             returns.append(episode_return)
+            print(f"episode {episodes - 1} (reset seed {a.seed + episodes - 1}): return {episode_return:.2f}")
             obs, _ = env.reset(seed=a.seed + episodes)
             episode_return, episodes = 0.0, episodes + 1
     env.close()

@@ -76,7 +76,9 @@ def test_the_control_loop_example_on_the_raw_env_repeats_the_policy_runner_s_epi
     out = loop([folder, "--steps", "200", "--seed", "10000", "--deterministic"])  # run_policy's episode 0 seed
     assert out["returns"] == pytest.approx(run_policy(folder, episodes=1, deterministic=True)["returns"],
                                            rel=1e-6)
-    assert len(out["action_ms"]) == 200 and "mean return" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert len(out["action_ms"]) == 200 and "mean return" in printed
+    assert f"episode 0 (reset seed 10000): return {out['returns'][0]:.2f}" in printed  # each episode's, as said
     with pytest.raises(SystemExit):
         loop([folder, "--steps", "0"])
 

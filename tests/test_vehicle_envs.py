@@ -79,6 +79,8 @@ def test_bad_actions_raise_and_out_of_range_actions_are_clipped_and_counted(env_
         raw.step(np.array([np.nan, 0.0]))
     with pytest.raises(ValueError, match="action .*shape"):
         raw.step(np.zeros(3))
+    with pytest.raises(ValueError, match=r"^action None; allowed: shape \(2,\)"):  # was "action nan has shape ()"
+        raw.step(None)
     high = raw.action_space.high.astype(np.float64)
     twin = gym.make(IDS[env_id]).unwrapped
     twin.reset(seed=0)
@@ -90,6 +92,8 @@ def test_bad_actions_raise_and_out_of_range_actions_are_clipped_and_counted(env_
     wrapped.reset(seed=0)
     with pytest.raises(ValueError, match="non-finite action"):
         wrapped.step(np.array([np.inf, 0.0]))
+    with pytest.raises(ValueError, match=rf"action of shape \(3,\) given to {type(raw).__name__}; allowed"):
+        wrapped.step(np.zeros(3))  # the env's class, not "<TimeLimit<...Env instance>>"
     assert wrapped.step(np.array([1.5, 0.0]))[-1]["action_clipped"] == 1
     assert wrapped.step(np.array([1.0, 0.0]))[-1]["action_clipped"] == 0
 

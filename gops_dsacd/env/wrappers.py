@@ -42,7 +42,8 @@ class ActionScaleWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
 
     def action(self, action: np.ndarray) -> np.ndarray:
         action = np.asarray(action, dtype=np.float64)
-        name = self.env.spec.id if self.env.spec else self.env
+        # the env's id, or its class where it has no spec (the package's registry builds it without gym.make)
+        name = self.env.spec.id if self.env.spec else type(self.env.unwrapped).__name__
         if action.shape != self.action_space.shape:  # numpy would broadcast a wrong shape into the env silently
             raise ValueError(f"action of shape {action.shape} given to {name}; allowed: shape "
                              f"{self.action_space.shape}")

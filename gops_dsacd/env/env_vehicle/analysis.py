@@ -366,7 +366,8 @@ def plot_crossroad(result: dict[str, Any], trajectories_png: str, speeds_png: st
         ax.set_xlim(-45, 45)
         ax.set_ylim(-45, 45)
         ax.set_aspect("equal")
-        ax.set_title(f"{style}: lat. err {v['steady_lateral_error_cm']:.1f} cm, collisions "
+        lateral = v["steady_lateral_error_cm"]  # NaN: no run of the style qualified
+        ax.set_title(f"{style}: lat. err {f'{lateral:.1f} cm' if math.isfinite(lateral) else 'none'}, collisions "
                      f"{100 * v['collision_rate']:.0f} %, off road {100 * v['off_road_rate']:.0f} %", fontsize=9)
         ax.set_xlabel("x [m]")
     axes[0][0].set_ylabel("y [m]")

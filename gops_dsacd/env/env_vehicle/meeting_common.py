@@ -278,6 +278,8 @@ class VehMeetingEnv(gym.Env):
 
     def _check_action(self, action: Any) -> tuple[np.ndarray, int]:
         """(the action clipped to the box, float64; how many entries were outside it). NaN/inf raise."""
+        if action is None:  # np.asarray(None, float) is nan: "action nan has shape ()"
+            raise ValueError("action None; allowed: shape (2,), [steer (rad), acceleration (m/s^2)]")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (2,):
             raise ValueError(f"action {a.tolist()!r} has shape {a.shape}; allowed: shape (2,), "
