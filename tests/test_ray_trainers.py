@@ -567,6 +567,40 @@ def test_a_joined_cluster_short_of_cpus_warns_and_a_local_one_stops(monkeypatch)
     validate_config({"trainer": "off_async_trainer", "address": "local", "ray_num_cpus": 4})
 
 
+def test_an_address_where_nothing_answers_stops_in_seconds_with_one_line(monkeypatch):
+    """--address 127.0.0.1:1 hung for about 14 minutes of Ray's silent retries, then raised a ConnectionError naming
+    an address the user never typed; 'auto' without a cluster gave a 12-frame traceback (Ray-user review). So did
+    resuming a cluster run whose head was gone: config.json keeps its address."""
+    import socket
+    import time
+
+    from gops_dsacd.trainer import ray_support as rs
+
+    with socket.socket() as s:  # a port nothing listens on: bound, never listened
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        start = time.monotonic()
+        with pytest.raises(ConfigError, match=rf"address='127.0.0.1:{port}': nothing answers there \(connection "
+                                              r"refused\); start the head first .* --address local"):
+            rs.check_reachable(f"127.0.0.1:{port}")
+        assert time.monotonic() - start < rs.CONNECT_TIMEOUT_S
+    with socket.socket() as s:  # one that listens passes
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        rs.check_reachable(f"127.0.0.1:{s.getsockname()[1]}")
+    for left_to_ray in ("auto", "ray://127.0.0.1:1", "local"):
+        rs.check_reachable(left_to_ray)
+
+    def no_cluster(**kwargs):
+        raise ConnectionError("Could not find any running Ray instance.\nmore lines")
+
+    monkeypatch.setattr(rs.ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(rs.ray, "init", no_cluster)
+    with pytest.raises(ConfigError, match=r"^address='auto': Ray could not join a cluster there \(Could not find any "
+                                          r"running Ray instance.\); start the head first"):
+        rs.init_ray({**RAY_DEFAULTS, "address": "auto"})
+
+
 def test_resume_refuses_another_actor_layout_before_ray_starts(tmp_path):
     from gops_dsacd.utils.cli import check_resume_overrides
 

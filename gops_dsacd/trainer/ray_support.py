@@ -10,6 +10,7 @@ trainers import this module, after checking that Ray is installed.
 from __future__ import annotations
 
 import math
+import socket
 import time
 import warnings
 from typing import Any, Callable
@@ -42,9 +43,42 @@ def init_ray(cfg: dict[str, Any]) -> bool:
         return False
     if starts_local_cluster(cfg):  # "local": never pick up a RAY_ADDRESS or a running `ray start` by accident
         ray.init(address="local", num_cpus=cfg["ray_num_cpus"], include_dashboard=False)
-    else:
+        return True
+    check_reachable(cfg["address"])
+    try:
         ray.init(address=cfg["address"])
+    except ConnectionError as exc:  # 'auto' without a cluster, a head that went away between the check and here
+        from gops_dsacd.utils.config import ConfigError
+        raise ConfigError(f"address={cfg['address']!r}: Ray could not join a cluster there ("
+                          f"{str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__}); "
+                          f"{_ADDRESS_ADVICE}") from None
     return True
+
+
+_ADDRESS_ADVICE = ("start the head first (`ray start --head --port <port>`, README, \"Distributed training "
+                   "(Ray)\"), or train on a local Ray with --address local (a resumed run takes the address from "
+                   "its config.json: --resume <folder> --address local)")
+CONNECT_TIMEOUT_S = 5.0  # a head that answers does so at once; Ray's own retries took about 14 minutes
+
+
+def check_reachable(address: str) -> None:
+    """A host:port where nothing answers stops in seconds with one line (Ray retried silently for about 14
+    minutes, then raised ConnectionError naming an address the user never typed). 'auto' and ray:// addresses are
+    left to Ray."""
+    from gops_dsacd.utils.config import ConfigError
+
+    if address == "auto" or "://" in address or ":" not in address:
+        return
+    host, _, port = address.rpartition(":")
+    if not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        why = (f"no answer within {CONNECT_TIMEOUT_S:g} s" if isinstance(exc, socket.timeout) else
+               (exc.strerror or type(exc).__name__).lower())
+        raise ConfigError(f"address={address!r}: nothing answers there ({why}); "
+                          f"{_ADDRESS_ADVICE}") from None
 
 
 def starts_local_cluster(cfg: dict[str, Any]) -> bool:
