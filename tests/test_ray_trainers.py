@@ -92,6 +92,14 @@ def test_ray_keys_are_validated():
     with pytest.raises(ConfigError, match="replay_batch_size=30 is not a multiple of num_algs=4"):
         validate_config({"trainer": "off_sync_trainer", "num_algs": 4, "replay_batch_size": 30})
     validate_config({"trainer": "off_async_trainer", "num_algs": 4, "replay_batch_size": 30})  # async: whole batches
+    # a replay batch comes from one buffer: 256 rows drawn from a buffer of 150 ran without a word (Ray-user review)
+    split = {"trainer": "off_async_trainer", "num_samplers": 2, "num_buffers": 2, "buffer_warm_size": 300,
+             "buffer_max_size": 300}
+    with pytest.raises(ConfigError, match=r"replay_batch_size=256 is larger than each buffer's share of the warm-up, "
+                                          r"buffer_warm_size / num_buffers = 300 / 2 = 150"):
+        validate_config({**split, "replay_batch_size": 256})
+    validate_config({**split, "replay_batch_size": 150})
+    validate_config({**split, "num_buffers": 1, "replay_batch_size": 256})
     with pytest.raises(ConfigError, match="'num_samplers' has value 0"):
         validate_config({"num_samplers": 0})
     with pytest.raises(ConfigError, match="'sampler_num_cpus' has value -1"):

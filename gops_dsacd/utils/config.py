@@ -583,6 +583,13 @@ def _ray_relation_errors(kw: dict[str, Any]) -> list[str]:
         errors.append(f"num_samplers={kw['num_samplers']} is not a multiple of num_buffers={kw['num_buffers']}; "
                       "allowed: a multiple (sampler i feeds buffer i % num_buffers and replay batches take the "
                       "buffers in turn: an uneven split would replay some samplers' transitions more often)")
+    if kw["num_buffers"] > 1 and kw.get("replay_batch_size") is not None and kw.get("buffer_warm_size") is not None:
+        share = math.ceil(kw["buffer_warm_size"] / kw["num_buffers"])  # each batch comes from one buffer
+        if kw["replay_batch_size"] > share:  # ran, drawing 256-row batches from 150 rows, without a word
+            errors.append(f"replay_batch_size={kw['replay_batch_size']} is larger than each buffer's share of the "
+                          f"warm-up, buffer_warm_size / num_buffers = {kw['buffer_warm_size']} / "
+                          f"{kw['num_buffers']} = {share} (a replay batch comes from one buffer); allowed: "
+                          f"replay_batch_size <= {share}, a larger buffer_warm_size or fewer buffers")
     if kw["trainer"] == "off_sync_trainer" and kw.get("replay_batch_size") is not None \
             and kw["replay_batch_size"] % kw["num_algs"]:
         errors.append(f"replay_batch_size={kw['replay_batch_size']} is not a multiple of num_algs="
