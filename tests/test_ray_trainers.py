@@ -301,6 +301,27 @@ def test_lost_buffer_stops_cleanly_and_keeps_the_last_checkpoint(cluster, tmp_pa
         in str(lost.value)
     saved = torch.load(os.path.join(kw["save_folder"], "apprfunc", f"apprfunc_{stopped}.pkl"))
     assert all(torch.isfinite(v).all() for v in saved.values() if v.is_floating_point())
+    assert "a resume continues from the checkpoint" in str(lost.value)
+
+
+def test_a_buffer_lost_before_the_first_checkpoint_says_there_is_nothing_to_resume(cluster, tmp_path, monkeypatch):
+    """It said 'no checkpoint was written yet; ... a resume continues from the checkpoint' (Ray-user review)."""
+    from gops_dsacd.trainer.off_async_trainer import OffAsyncTrainer
+
+    original = OffAsyncTrainer._finish_iteration
+
+    def kill_buffer(self, info, start):
+        if self.iteration == 5:
+            ray.kill(self.buffers.actors[0])
+        return original(self, info, start)
+
+    monkeypatch.setattr(OffAsyncTrainer, "_finish_iteration", kill_buffer)
+    kw = ray_kwargs("SAC", str(tmp_path / "lost_early"), checkpoint_interval=1000)
+    with pytest.raises(BufferActorLostError, match=r"no checkpoint was written yet; the networks of iteration \d+ "
+                                                   r"are saved as .*there is no checkpoint to resume: a new run can "
+                                                   r"start from them with ini_network_dir=") as lost:
+        train(kw)
+    assert "a resume continues" not in str(lost.value)
 
 
 def test_nan_stop_leaves_a_checkpoint_that_resumes(cluster, tmp_path, monkeypatch):

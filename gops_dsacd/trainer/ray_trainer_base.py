@@ -7,6 +7,7 @@ Ray is imported only when a trainer is built; without it the error names the tra
 from __future__ import annotations
 
 import math
+import os
 import time
 from typing import Any
 
@@ -93,8 +94,11 @@ class RayTrainerBase(OffSerialTrainer):
             self._save_apprfunc()
         except OSError:
             return ""
-        return (f"; the networks of iteration {self.iteration} are saved as apprfunc/apprfunc_{self.iteration}.pkl "
-                "(example_run runs them; a resume continues from the checkpoint)")
+        saved = f"apprfunc/apprfunc_{self.iteration}.pkl"
+        way_on = ("a resume continues from the checkpoint" if self._checkpoint_iteration >= 0 else  # none to resume
+                  f"there is no checkpoint to resume: a new run can start from them with ini_network_dir="
+                  f"{os.path.join(self.save_folder, saved)}")
+        return f"; the networks of iteration {self.iteration} are saved as {saved} (example_run runs them; {way_on})"
 
     # ---------------------------------------------------------------- samples
     def _publish_sampler_weights(self, packed: Any = None) -> None:
