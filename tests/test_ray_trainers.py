@@ -624,6 +624,9 @@ def test_an_address_where_nothing_answers_stops_in_seconds_with_one_line(monkeyp
         raise ConnectionError("Could not find any running Ray instance.\nmore lines")
 
     monkeypatch.setattr(rs.ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(rs.ray, "init", lambda **kwargs: None)
+    with pytest.warns(UserWarning, match=r"ray_num_cpus=64 is more than this machine's \d+ cores"):
+        rs.init_ray({**RAY_DEFAULTS, "ray_num_cpus": 64})  # accepted silently on a 2-core machine (review)
     monkeypatch.setattr(rs.ray, "init", no_cluster)
     with pytest.raises(ConfigError, match=r"^address='auto': Ray could not join a cluster there \(Could not find any "
                                           r"running Ray instance.\); start the head first"):

@@ -10,6 +10,7 @@ trainers import this module, after checking that Ray is installed.
 from __future__ import annotations
 
 import math
+import os
 import socket
 import time
 import warnings
@@ -42,6 +43,11 @@ def init_ray(cfg: dict[str, Any]) -> bool:
                           "Ray is)")
         return False
     if starts_local_cluster(cfg):  # "local": never pick up a RAY_ADDRESS or a running `ray start` by accident
+        cores = os.cpu_count() or 1
+        if cfg.get("ray_num_cpus") is not None and cfg["ray_num_cpus"] > cores:  # Ray takes any number
+            warnings.warn(f"ray_num_cpus={cfg['ray_num_cpus']} is more than this machine's {cores} cores: the "
+                          "actors it lets start share them (each runs slower); allowed without this warning: up "
+                          f"to {cores}", stacklevel=2)
         ray.init(address="local", num_cpus=cfg["ray_num_cpus"], include_dashboard=False)
         return True
     check_reachable(cfg["address"])
