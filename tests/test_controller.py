@@ -108,7 +108,7 @@ def test_a_noiseless_chain_gives_a_diffusion_policy_s_one_action_and_is_refused_
         TrainedPolicy(sac, noiseless_chain=True)
 
 
-def test_an_observation_outside_the_env_s_box_warns_once(small_kwargs):
+def test_an_observation_outside_the_env_s_box_warns_once(small_kwargs, monkeypatch):
     """Vehicle observations in metres (up to 31) instead of the env's +/-5 scaling gave a saturated action without a
     word (control-engineer review). Pendulum's box: cos and sin in [-1, 1], angular velocity in [-8, 8]."""
     import warnings
@@ -126,3 +126,17 @@ def test_an_observation_outside_the_env_s_box_warns_once(small_kwargs):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         policy([1.0, 0.0, 20.0])  # once per policy: a control loop is not flooded
+    # where the env cannot be built (a plugin env of the training script's own, no MuJoCo here), it loads all the
+    # same, unchecked, and says so (the check's env build made TrainedPolicy fail there; diff review)
+    import gops_dsacd.utils.controller as controller
+
+    def no_env(config):
+        raise ModuleNotFoundError("No module named 'mujoco'")
+
+    monkeypatch.setattr(controller, "_observation_bounds", no_env)
+    unchecked = TrainedPolicy(policy.config["save_folder"])
+    assert np.isinf(unchecked.obs_high).all() and any("cannot be built here (ModuleNotFoundError" in n
+                                                       for n in unchecked.notes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        unchecked([1.0, 0.0, 20.0])

@@ -77,8 +77,16 @@ class TrainedPolicy:
             raise ValueError("noiseless_chain=True with deterministic=False: the exploration noise would be added "
                              "again; allowed: deterministic True (or None where the run evaluated so)")
         self.obs_dim, self.act_dim = int(self.config["obsv_dim"]), int(self.config["action_dim"])
-        # a plant that reports metres where the env scales (the vehicle envs' +/-5 box): warned, once
-        self.obs_low, self.obs_high = _observation_bounds(self.config)
+        # a plant that reports metres where the env scales (the vehicle envs' +/-5 box): warned, once. Where the
+        # env cannot be built here (a deployment machine without MuJoCo, a plugin env of the training script's
+        # own), the policy still loads, unchecked
+        try:
+            self.obs_low, self.obs_high = _observation_bounds(self.config)
+        except Exception as exc:  # noqa: BLE001 - whatever building that env raises here
+            self.obs_low, self.obs_high = np.full(self.obs_dim, -np.inf), np.full(self.obs_dim, np.inf)
+            self.notes.append(f"the run's env {self.config['env_id']!r} cannot be built here "
+                              f"({type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0][:120]}): "
+                              "observations are not checked against its observation box")
         self._range_warned = False
         self.low = np.asarray(self.config["action_low_limit"], dtype=np.float64)
         self.high = np.asarray(self.config["action_high_limit"], dtype=np.float64)
