@@ -99,6 +99,12 @@ def test_ray_keys_are_validated():
                                           r"buffer_warm_size / num_buffers = 300 / 2 = 150"):
         validate_config({**split, "replay_batch_size": 256})
     validate_config({**split, "replay_batch_size": 150})
+    # off_sync_trainer: each of num_algs learners draws replay_batch_size / num_algs rows from one buffer (diff review)
+    sync = {**split, "trainer": "off_sync_trainer", "num_algs": 2}
+    validate_config({**sync, "replay_batch_size": 256})
+    with pytest.raises(ConfigError, match=r"replay_batch_size / num_algs = 400 / 2 = 200 \(the rows each learner "
+                                          r"draws\) is larger than each buffer's share"):
+        validate_config({**sync, "replay_batch_size": 400})
     validate_config({**split, "num_buffers": 1, "replay_batch_size": 256})
     with pytest.raises(ConfigError, match="'num_samplers' has value 0"):
         validate_config({"num_samplers": 0})

@@ -585,11 +585,16 @@ def _ray_relation_errors(kw: dict[str, Any]) -> list[str]:
                       "buffers in turn: an uneven split would replay some samplers' transitions more often)")
     if kw["num_buffers"] > 1 and kw.get("replay_batch_size") is not None and kw.get("buffer_warm_size") is not None:
         share = math.ceil(kw["buffer_warm_size"] / kw["num_buffers"])  # each batch comes from one buffer
-        if kw["replay_batch_size"] > share:  # ran, drawing 256-row batches from 150 rows, without a word
-            errors.append(f"replay_batch_size={kw['replay_batch_size']} is larger than each buffer's share of the "
-                          f"warm-up, buffer_warm_size / num_buffers = {kw['buffer_warm_size']} / "
-                          f"{kw['num_buffers']} = {share} (a replay batch comes from one buffer); allowed: "
-                          f"replay_batch_size <= {share}, a larger buffer_warm_size or fewer buffers")
+        # off_sync_trainer: each learner draws its replay_batch_size / num_algs rows from a buffer of its own turn
+        learners = kw["num_algs"] if kw["trainer"] == "off_sync_trainer" else 1
+        if kw["replay_batch_size"] // learners > share:  # ran, drawing 256-row batches from 150 rows, silently
+            drawn = (f"replay_batch_size={kw['replay_batch_size']}" if learners == 1 else
+                     f"replay_batch_size / num_algs = {kw['replay_batch_size']} / {learners} = "
+                     f"{kw['replay_batch_size'] // learners} (the rows each learner draws)")
+            errors.append(f"{drawn} is larger than each buffer's share of the warm-up, buffer_warm_size / "
+                          f"num_buffers = {kw['buffer_warm_size']} / {kw['num_buffers']} = {share} (a replay batch "
+                          f"comes from one buffer); allowed: at most {share}, a larger buffer_warm_size or fewer "
+                          "buffers")
     if kw["trainer"] == "off_sync_trainer" and kw.get("replay_batch_size") is not None \
             and kw["replay_batch_size"] % kw["num_algs"]:
         errors.append(f"replay_batch_size={kw['replay_batch_size']} is not a multiple of num_algs="
