@@ -1275,6 +1275,24 @@ def test_env_kwargs_on_the_command_line_or_in_a_config_file_go_over_the_scripts(
     # another env: the script's env_kwargs belong to its own env, the command line's replace them
     other = parse_args(script, ["--env_id", "veh_meeting_static_obstacle", "--env_kwargs", "{v_ref: 5.0}"])
     assert other["env_kwargs"] == {"v_ref": 5.0}
+    # so where a --config file changes env_id: the script's env_kwargs were merged into the other env's (diff review)
+    moved = tmp_path / "moved.yaml"
+    moved.write_text("env_id: veh_meeting_static_obstacle\n")
+    capsys.readouterr()
+    other = parse_args(script, ["--config", str(moved), "--env_kwargs", "{v_ref: 7.0}"])
+    assert other["env_kwargs"] == {"v_ref": 7.0} and "the script's env_kwargs" in capsys.readouterr().err
+    # a null entry is dropped where the base has no such mapping too (it reached the env as None)
+    from gops_dsacd.utils.cli import merge_env_kwargs
+    assert merge_env_kwargs({}, {"reward_weights": {"speed": None, "lateral": 2.0}}) == {
+        "reward_weights": {"lateral": 2.0}}
+    # the note names where the base came from: a --config file without env_kwargs leaves the script's
+    capsys.readouterr()
+    parse_args(script, ["--config", str(config), "--env_kwargs", "{v_ref: 5.0}"])
+    assert "goes over the --config file's env_kwargs" in capsys.readouterr().err
+    plain = tmp_path / "plain.yaml"
+    plain.write_text("seed: 3\n")
+    parse_args(script, ["--config", str(plain), "--env_kwargs", "{v_ref: 5.0}"])
+    assert "goes over the script's env_kwargs" in capsys.readouterr().err
 
 
 def test_env_kwargs_holding_a_key_of_the_run_are_refused_naming_it():

@@ -205,8 +205,9 @@ def merge_env_kwargs(base: dict[str, Any], override: dict[str, Any]) -> dict[str
         prev = out.get(key)
         if value is None:
             out.pop(key, None)
-        elif isinstance(value, dict) and isinstance(prev, dict):
-            out[key] = {k: v for k, v in {**prev, **value}.items() if v is not None}
+        elif isinstance(value, dict):  # null entries dropped here too, with or without a base mapping
+            out[key] = {k: v for k, v in {**(prev if isinstance(prev, dict) else {}), **value}.items()
+                        if v is not None}
         else:
             out[key] = value
     return out
@@ -226,6 +227,7 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
     else:
         args = dict(defaults)
     base_env_kwargs = (args.get("env_id"), args.get("env_kwargs"))  # what a --config or --env_kwargs goes over
+    source = "the run's" if ns.resume else "the script's"
     if ns.config:
         from_file = load_yaml(ns.config) or {}
         if not isinstance(from_file, dict):
@@ -264,9 +266,15 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
         else:
             args.update(from_file)
             given = from_file.get("env_kwargs")
-            if isinstance(given, dict) and isinstance(base_env_kwargs[1] or {}, dict) \
+            if args.get("env_id") != base_env_kwargs[0] and "env_kwargs" not in from_file:
+                if args.pop("env_kwargs", None):  # the script's belong to the script's env, not the file's
+                    print(f"note: --config {ns.config} sets env_id={args.get('env_id')!r}: the script's env_kwargs "
+                          f"{base_env_kwargs[1]} (for {base_env_kwargs[0]!r}) are left out", file=sys.stderr)
+            elif isinstance(given, dict) and isinstance(base_env_kwargs[1] or {}, dict) \
                     and args.get("env_id") == base_env_kwargs[0]:
                 args["env_kwargs"] = merge_env_kwargs(base_env_kwargs[1] or {}, given)
+        source = ("the run's" if ns.resume else "the --config file's" if ns.config and "env_kwargs" in from_file
+                  else "the script's")
         base_env_kwargs = (args.get("env_id"), args.get("env_kwargs"))
     parse_errors = [unknown_key_message(flag.lstrip("-").split("=")[0]) for flag in flags]
     for key in user_keys:
@@ -282,9 +290,12 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
             and args.get("env_id") == base_env_kwargs[0]:
         args["env_kwargs"] = merge_env_kwargs(base_env_kwargs[1] or {}, given)
         if args["env_kwargs"] != given:  # said: the other way round is what some users expect
-            source = "the run's" if ns.resume else "the --config file's" if ns.config else "the script's"
+            result = str(args["env_kwargs"])
+            if len(result) > 300:  # a run's recorded env_kwargs hold every default: the count, not the dump
+                kept = len(set(base_env_kwargs[1] or {}) - set(given))
+                result = f"{len(args['env_kwargs'])} keys, {kept} of them as before"
             print(f"note: --env_kwargs {getattr(ns, 'env_kwargs')} goes over {source} env_kwargs (a key set to "
-                  f"null drops it): env_kwargs={args['env_kwargs']}", file=sys.stderr)
+                  f"null drops it): env_kwargs={result}", file=sys.stderr)
     if parse_errors:
         raise_config_errors(parse_errors + config_errors(args, allow_derived=True))
     if ns.resume:
