@@ -1174,16 +1174,23 @@ def test_a_refused_or_failed_new_run_leaves_an_earlier_run_and_an_empty_folder_a
 
 def test_a_run_whose_networks_compile_says_so_before_its_progress_bar(small_kwargs, tmp_path, capsys, monkeypatch):
     """The bar read 1/300 [01:26<7:10:14] while the chain compiled, with nothing saying why (researcher review).
-    Compilation itself is switched off here (its eager fallback), the message depends only on the networks' keys."""
+    Said only where something compiles: the flag on, a batch of COMPILE_MIN_ROWS rows or more, a working compiler
+    (it was said for a batch of 32 with compiling off; diff review). The compile itself is stood in for."""
     import gops_dsacd.apprfunc.diffusion_net as dn
 
-    monkeypatch.setattr(dn.COMPILED_CHAIN, "error", "not compiled in this test")
+    monkeypatch.setattr(dn.COMPILED_CHAIN, "compiled", dn._chain, raising=False)  # eager: no minutes of compiling
+    monkeypatch.setattr(dn, "COMPILE_MIN_ROWS", 32)
     small = dict(max_iteration=2, policy_hidden_sizes=[16], policy_num_steps=3, entropy_num_samples=8)
     train(small_kwargs("DACER", policy_compile_chain=True, save_folder=str(tmp_path / "compiled"), **small))
     assert ("DACER on gym_pendulum: the first updates compile the diffusion chains (torch.compile: a minute or "
             "more on a CPU") in capsys.readouterr().out
-    train(small_kwargs("DACER", policy_compile_chain=False, **small))
-    assert "compile" not in capsys.readouterr().out
+    for name, over in (("off", dict(policy_compile_chain=False)), ("small", dict(replay_batch_size=16)),
+                       ("broken", {})):
+        if name == "broken":
+            monkeypatch.setattr(dn.COMPILED_CHAIN, "error", "no compiler here")
+        train(small_kwargs("DACER", **{"policy_compile_chain": True, **over}, save_folder=str(tmp_path / name),
+                           **small))
+        assert "the first updates compile" not in capsys.readouterr().out, name
 
 
 def test_a_budget_below_the_evaluation_and_save_intervals_says_so(small_kwargs, capsys):

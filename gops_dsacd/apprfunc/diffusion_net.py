@@ -304,6 +304,12 @@ class DiffusionNet(nn.Module):
         self.schedule._check_step(t)  # a negative index read a step from the end of the chain
         return self.eps_net(act_t, obs, t)
 
+    def compiled_parts(self, rows: int) -> list[str]:
+        """What a training batch of `rows` compiles on first use (the trainer says so before its progress bar):
+        the stochastic chains, where compile_chain is on, rows reach COMPILE_MIN_ROWS and compiling works here."""
+        on = self.compile_chain and rows >= COMPILE_MIN_ROWS and COMPILED_CHAIN.error is None
+        return ["the diffusion chains"] if on else []
+
     def sample(self, obs: torch.Tensor, deterministic: bool = False, n: int = 1,
                generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """Reparameterised actions: [B, act_dim] for n = 1, [B, n, act_dim] for n > 1 (the n samples of a state

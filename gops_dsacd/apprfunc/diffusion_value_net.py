@@ -350,6 +350,13 @@ class DiffusionValueNet(nn.Module):
         return _dvn_loss_terms(self, x0, cond, t, noise, head_target)
 
     # ---------------------------------------------------------------- sampling
+    def compiled_parts(self, rows: int) -> list[str]:
+        """What a training batch of `rows` compiles on first use (see DiffusionNet.compiled_parts)."""
+        enough = rows >= diffusion_net.COMPILE_MIN_ROWS
+        return (["the diffusion chains"] * (self.compile_chain and enough
+                                            and diffusion_net.COMPILED_CHAIN.error is None)
+                + ["the value network's loss"] * (self.compile_loss and enough and COMPILED_DVN_LOSS.error is None))
+
     def sample(self, obs: torch.Tensor, act: torch.Tensor, n: int = 1, deterministic: bool = False,
                generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """Returns in reward units (current statistics): [B] for n = 1, [B, n] for n > 1, from ONE reverse chain

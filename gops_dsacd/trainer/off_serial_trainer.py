@@ -316,11 +316,13 @@ class OffSerialTrainer:
             if (self.iteration // every + 1) * every >= self.max_iteration]  # the next one is the end, or past it
 
     def _compiled_parts(self) -> list[str]:
-        """What this run's networks compile on first use (compile_chain, compile_loss), named for the message."""
-        modules = list(self.networks.modules())
-        chains = any(getattr(m, "compile_chain", False) is True for m in modules)
-        loss = any(getattr(m, "compile_loss", False) is True for m in modules)
-        return ["the diffusion chains"] * chains + ["the value network's loss"] * loss
+        """What this run's networks compile on first use, as each says (`compiled_parts(rows)`: a flag that is
+        on, a batch large enough, a compiler that works here), named once each for the message."""
+        parts: list[str] = []
+        for module in self.networks.modules():
+            says = getattr(module, "compiled_parts", None)
+            parts += [p for p in (says(self.batch_size) if callable(says) else []) if p not in parts]
+        return parts
 
     def _close(self) -> None:
         self.sampler.close()
