@@ -787,7 +787,7 @@ def test_a_failed_write_of_new_best_networks_keeps_the_old_ones(small_kwargs, mo
     assert os.path.isfile(best) and torch.load(best, weights_only=False)  # the previous best is there and loads
 
 
-def test_a_damaged_checkpoint_and_a_gone_warm_start_file(small_kwargs, tmp_path):
+def test_a_damaged_checkpoint_and_a_gone_warm_start_file(small_kwargs, tmp_path, monkeypatch):
     from gops_dsacd.utils.policy_runner import find_apprfunc
 
     first = small_kwargs("SAC", max_iteration=20)
@@ -809,6 +809,14 @@ def test_a_damaged_checkpoint_and_a_gone_warm_start_file(small_kwargs, tmp_path)
     with open(checkpoint_path(kw["save_folder"]), "wb") as f:
         f.write(whole[:len(whole) // 2])  # a copy cut short: torch's reader raised a bare OSError (EINVAL)
     with pytest.raises(ConfigError, match=r"cannot be read \(\w+: [^\n]+\); the file is damaged"):
+        load_checkpoint(kw["save_folder"])
+    import errno
+
+    def io_error(*args, **kwargs):  # the disk or an NFS mount, not the file: not called damaged (diff review)
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(torch, "load", io_error)
+    with pytest.raises(OSError, match="Input/output error"):
         load_checkpoint(kw["save_folder"])
 
 

@@ -1,6 +1,7 @@
 """Complete checkpoints: written atomically, so a crash mid-write leaves the previous one intact."""
 from __future__ import annotations
 
+import errno
 import glob
 import os
 import pickle
@@ -70,21 +71,26 @@ def save_checkpoint(save_folder: str, state: dict[str, Any]) -> str:
 
 
 def load_checkpoint(save_folder: str) -> dict[str, Any]:
-    from gops_dsacd.utils.config import ConfigError
-
     path = checkpoint_path(save_folder)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"no checkpoint at {path}: nothing to resume (was checkpoint_interval reached?)")
     try:  # our own files hold numpy arrays and RNG tuples, which the weights-only loader refuses
         return torch.load(path, map_location="cpu", weights_only=False)
-    except PermissionError:
-        raise
-    # a truncated or damaged file (a zip cut short raises OSError 'Invalid argument' in torch's reader)
-    except (EOFError, OSError, RuntimeError, pickle.UnpicklingError, ValueError) as exc:
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else "no message"
-        reason = reason if len(reason) <= 200 else reason[:200].rsplit(" ", 1)[0] + " ..."  # whole words
-        raise ConfigError(f"--resume: the checkpoint {path} cannot be read ({type(exc).__name__}: {reason}); the "
-                          "file is damaged (a copy cut short, or a disk that filled up in a version before "
-                          "2026-12-23, which did not flush it before the rename). Its run's networks are in "
-                          f"{os.path.join(save_folder, 'apprfunc')}: a new run can start from them with "
-                          f"ini_network_dir={os.path.join(save_folder, 'apprfunc', '<file>.pkl')}") from None
+    except OSError as exc:
+        if exc.errno != errno.EINVAL:  # EIO, ESTALE, EACCES: the disk or the mount, not the file; say it as it is
+            raise
+        raise _damaged(path, save_folder, exc) from None  # torch's reader on a zip cut short
+    except (EOFError, RuntimeError, pickle.UnpicklingError, ValueError) as exc:  # a truncated or damaged file
+        raise _damaged(path, save_folder, exc) from None
+
+
+def _damaged(path: str, save_folder: str, exc: BaseException) -> Exception:
+    from gops_dsacd.utils.config import ConfigError
+
+    reason = str(exc).strip().splitlines()[0] if str(exc).strip() else "no message"
+    reason = reason if len(reason) <= 200 else reason[:200].rsplit(" ", 1)[0] + " ..."  # whole words
+    return ConfigError(f"--resume: the checkpoint {path} cannot be read ({type(exc).__name__}: {reason}); the "
+                       "file is damaged (a copy cut short, or a disk that filled up in a version before "
+                       "2026-12-23, which did not flush it before the rename). Its run's networks are in "
+                       f"{os.path.join(save_folder, 'apprfunc')}: a new run can start from them with "
+                       f"ini_network_dir={os.path.join(save_folder, 'apprfunc', '<file>.pkl')}")
