@@ -623,8 +623,11 @@ def test_an_address_where_nothing_answers_stops_in_seconds_with_one_line(monkeyp
         s.bind(("127.0.0.1", 0))
         s.listen()
         rs.check_reachable(f"127.0.0.1:{s.getsockname()[1]}")
-    for left_to_ray in ("auto", "ray://127.0.0.1:1", "local"):
+    for left_to_ray in ("auto", "ray://127.0.0.1:1", "local", "::1"):  # a bare IPv6 address: split as ':' and '1'
         rs.check_reachable(left_to_ray)
+    with pytest.raises(ConfigError, match=r"address='no-such-host.invalid:6379': the host 'no-such-host.invalid' "
+                                          r"does not resolve"):  # a typo: not 'start the head first'
+        rs.check_reachable("no-such-host.invalid:6379")
 
     def no_cluster(**kwargs):
         raise ConnectionError("Could not find any running Ray instance.\nmore lines")

@@ -75,9 +75,16 @@ def check_reachable(address: str) -> None:
 
     if address == "auto" or "://" in address or ":" not in address:
         return
+    if address.count(":") > 1 and not address.startswith("["):  # a bare IPv6 address: where its port is, is Ray's
+        return
     host, _, port = address.rpartition(":")
     if not port.isdigit():
         return
+    try:
+        socket.getaddrinfo(host.strip("[]"), int(port))
+    except socket.gaierror as exc:  # a typo in the name: not a head to start
+        raise ConfigError(f"address={address!r}: the host {host!r} does not resolve ({exc.strerror}); allowed: "
+                          "a head's host:port, 'auto', or 'local'") from None
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S).close()
     except OSError as exc:
