@@ -14,7 +14,7 @@ value replaces the trained one; null drops a key (the env's default). A box chan
 the policy's [-1, 1] actions map onto the new box. --max_episode_steps sets the episode length.
 
 Writes <folder>/fresh_<network>_<deterministic|stochastic>.csv (one row per episode; with --env_kwargs,
-fresh_<network>_<mode>_env<8 hex digits of the override>.csv; with a --seed other than the default, _seed<N>
+fresh_<network>_<mode>_env<8 hex digits of the override>.csv, also for --max_episode_steps; with a --seed other than the default, _seed<N>
 before .csv) unless --out names a file.
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.
 """

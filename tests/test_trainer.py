@@ -1212,3 +1212,6 @@ def test_a_budget_below_the_evaluation_and_save_intervals_says_so(small_kwargs, 
     kw["save_folder"] += "_2"
     train(kw)
     assert "lower the interval" not in capsys.readouterr().out
+    # a resume within the last interval: not said (it came on nearly every resume; diff review)
+    train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "25"]))
+    assert "lower the interval" not in capsys.readouterr().out

@@ -306,9 +306,9 @@ class OffSerialTrainer:
         """Hook: wait for evaluations still running elsewhere (the Ray trainers' evaluator actor)."""
 
     def _intervals_past_the_budget(self) -> list[str]:
-        """'evaluations (eval_interval 5000)' etc. for the evaluations and saved networks that no iteration left
-        in this run reaches (the run still evaluates and saves at its end)."""
-        if self.iteration >= self.max_iteration:
+        """'evaluations (eval_interval 5000)' etc. for the evaluations and saved networks that no iteration of a new
+        run reaches before its end (it still evaluates and saves there)."""
+        if self.iteration > 0:  # a resumed run: its curve has its points already (said on nearly every resume)
             return []
         return [f"{what} ({name} {every})" for name, every, what in (
             ("eval_interval", self.eval_interval, "evaluations"),
