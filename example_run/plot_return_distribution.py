@@ -84,6 +84,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
                          "mc_past_time_limit": r["mc_past_time_limit"]})
             print(f"step {t}: W1 {r['w1']:.4g}  critic {r['critic_mean']:.4g} +/- {r['critic_std']:.3g}  "
                   f"MC {r['mc_mean']:.4g} +/- {r['mc_std']:.3g}  ({r['critic_kind']})")
+            if a.max_steps is not None and r["mc_cut"]:  # a short cap biases the MC side: said, not only in the CSV
+                print(f"note: {r['mc_cut']} of {a.mc} rollouts were stopped by --max_steps {a.max_steps}: their "
+                      f"returns leave out the rewards after it, weighted gamma^{a.max_steps} = "
+                      f"{gamma ** a.max_steps:.3g} and less (the default cap keeps that below 1e-3)")
         with torch.no_grad():
             act = alg.networks.act(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0), own_law)[0].numpy()
         obs, _, terminated, truncated, _ = env.step(act)

@@ -368,7 +368,7 @@ def test_train_log_plot_compares_runs_in_reward_units(tmp_path):
         plot["main"]([str(tmp_path / "a"), str(tmp_path / "b"), "--label", "x", "--label", "x", "--out", png])
 
 
-def test_return_distribution_plot_compares_the_same_states_whatever_else_is_asked(tmp_path, small_kwargs):
+def test_return_distribution_plot_compares_the_same_states_whatever_else_is_asked(tmp_path, small_kwargs, capsys):
     """The episode's states must not depend on which other steps are compared or on how many rollouts: each
     comparison draws from its own seed (a Gaussian policy's sampled episode exposed the shared RNG)."""
     from gops_dsacd.train import train
@@ -377,6 +377,9 @@ def test_return_distribution_plot_compares_the_same_states_whatever_else_is_aske
     folder = train(small_kwargs("DSACT"))["save_folder"]
     common = ["--iteration", "last", "--critic-samples", "20", "--max-steps", "20"]
     alone = plot["main"]([folder, "--steps", "3", "--mc", "2", *common, "--out", str(tmp_path / "a")])
+    # Pendulum never terminates: every 20-step rollout is cut there, and the output says so (not only the CSV)
+    assert "note: 2 of 2 rollouts were stopped by --max_steps 20: their returns leave out the rewards after it, " \
+           "weighted gamma^20 = " in capsys.readouterr().out and alone[0]["mc_cut"] == 2
     with_more = plot["main"]([folder, "--steps", "0,3", "--mc", "3", *common, "--out", str(tmp_path / "b")])
     assert alone[0]["step"] == with_more[1]["step"] == 3
     assert alone[0]["critic_mean"] == pytest.approx(with_more[1]["critic_mean"], rel=1e-12)
