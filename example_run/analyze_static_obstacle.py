@@ -9,7 +9,8 @@ Writes into <folder>/static_obstacle_<network>/ (static_obstacle_<network>_deter
 --deterministic, and _seed<N> after it with a --seed other than 0; or --out): runs.csv (class, return, steps,
 max/min y per run), summary.csv (counts, mean return, runs, seed and the policy mode) and trajectories.png. A
 DSAC-D (diffusion) policy that keeps both modes shows two families; a unimodal Gaussian policy (DSAC-T) one.
-`--iteration all` runs every saved network (the numbered apprfunc_<it>.pkl) with the same seeds and writes
+`--iteration all` runs every saved network (the numbered apprfunc_<it>.pkl, and a best network saved between
+two save intervals, apprfunc_<it>_opt.pkl) with the same seeds and writes
 <folder>/static_obstacle_all/ (the same suffixes; or --out): families.csv (one row per network: counts, mean return, the evaluation return
 logged at that iteration) and families.png, so that one can see whether a split holds from network to network.
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.

@@ -170,6 +170,17 @@ def test_the_runner_says_when_best_is_not_a_best_file_or_is_the_untrained_networ
         "(/runs/a/apprfunc/apprfunc_10.pkl), not trained in this run"]
 
 
+def test_saved_iterations_include_a_best_network_saved_between_save_intervals(tmp_path):
+    """`--iteration all` skipped the best network where its evaluation fell between two save intervals."""
+    from gops_dsacd.utils.policy_runner import find_apprfunc, saved_iterations
+    (tmp_path / "apprfunc").mkdir()
+    for name in ("apprfunc_0.pkl", "apprfunc_20.pkl", "apprfunc_15_opt.pkl", "apprfunc_20_opt.pkl", "notes.txt"):
+        (tmp_path / "apprfunc" / name).write_bytes(b"")
+    assert saved_iterations(str(tmp_path)) == [0, 15, 20]
+    assert find_apprfunc(str(tmp_path), 15).endswith("apprfunc_15_opt.pkl")
+    assert find_apprfunc(str(tmp_path), 20).endswith("apprfunc_20.pkl")
+
+
 def test_a_recorded_episode_ends_on_the_frame_of_its_final_state():
     """The GIF stopped one frame before a collision: frames were drawn before each step only."""
     from gops_dsacd.trainer.evaluator.evaluator import run_episode

@@ -24,8 +24,11 @@ def _numbered(files: list[str]) -> dict[int, str]:
 
 
 def saved_iterations(folder: str) -> list[int]:
-    """The iterations of the numbered apprfunc/apprfunc_<it>.pkl files (not the best network's _opt), ascending."""
-    return sorted(_numbered(glob.glob(os.path.join(folder, "apprfunc", "apprfunc_*.pkl"))))
+    """The iterations with saved networks in apprfunc/, ascending: the numbered apprfunc_<it>.pkl files and the best
+    network's apprfunc_<it>_opt.pkl (an evaluation between two save intervals leaves only that one;
+    `find_apprfunc(folder, it)` takes it there)."""
+    files = glob.glob(os.path.join(folder, "apprfunc", "apprfunc_*.pkl"))
+    return sorted({int(m.group(1)) for f in files if (m := re.search(r"apprfunc_(\d+)(?:_opt)?\.pkl$", f))})
 
 
 def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
