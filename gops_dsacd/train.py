@@ -19,6 +19,7 @@ from gops_dsacd.create_pkg.create_trainer import config_defaults, create_trainer
 from gops_dsacd.create_pkg.check_names import check_names
 from gops_dsacd.create_pkg.registry import UnknownNameError
 from gops_dsacd.trainer.off_serial_trainer import NonFiniteError, RunFinished
+from gops_dsacd.trainer.ray_actors import ActorLostError  # imports without Ray
 from gops_dsacd.utils.cli import check_resume_overrides, parse_args, run_args, user_code_location
 from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, MissingDependencyError, OneLineWarning,
                                      unread_algorithm_keys, validate_config)
@@ -340,7 +341,8 @@ def _one_line_unread_key_warnings() -> None:
 def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Entry point of an example_train script: command-line overrides of `defaults`, then train. A bad key or value,
     or a combination the algorithm refuses, exits with one line naming it (no traceback) before anything is
-    written; Ctrl-C stops at the end of the current iteration, after saving a checkpoint."""
+    written; Ctrl-C stops at the end of the current iteration, after saving a checkpoint. A stop in training (a
+    NaN, a lost Ray actor, a full disk) exits with one line that names the checkpoint kept."""
     _one_line_unread_key_warnings()
     try:
         args = parse_args(defaults, argv)
@@ -363,8 +365,8 @@ def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[st
         return trainer.train()
     except KeyboardInterrupt as exc:  # the trainer has said where the checkpoint is
         raise SystemExit(128 + getattr(exc, "signum", signal.SIGINT)) from None  # 130 for Ctrl-C, 143 for SIGTERM
-    except NonFiniteError as exc:  # its message names the value, the iteration and the checkpoint kept
-        raise SystemExit(f"training stopped: {exc}") from None
+    except (NonFiniteError, ActorLostError) as exc:  # the message names the cause, the iteration and what is kept
+        raise SystemExit(f"training stopped: {exc}") from None  # (a lost actor's: without Ray's chained traceback)
     except OSError as exc:  # a full disk or a folder gone: which file, and what is safe on disk
         at = getattr(trainer, "_checkpoint_iteration", -1)
         kept = f"the checkpoint on disk is from iteration {at}" if at >= 0 else "no checkpoint was written"

@@ -862,6 +862,26 @@ def test_a_full_disk_ends_the_script_with_one_line_naming_the_file(small_kwargs,
         main(kw, [])
 
 
+def test_a_lost_ray_actor_ends_the_script_with_its_one_line_not_rays_traceback(small_kwargs, monkeypatch):
+    """The trainer's message (which actor, the iteration, the checkpoint kept) came under Ray's chained traceback."""
+    import gops_dsacd.train as train_module
+    from gops_dsacd.trainer.ray_actors import BufferActorLostError
+
+    class Lost:
+        def train(self):
+            try:
+                raise RuntimeError("ray's own error")
+            except RuntimeError as ray_error:
+                raise BufferActorLostError("replay-buffer actor 0 was lost (RayActorError) at iteration 30; the last "
+                                           "checkpoint is kept at x/checkpoint.pt (iteration 20)") from ray_error
+
+    monkeypatch.setattr(train_module, "build", lambda args: Lost())
+    with pytest.raises(SystemExit, match=r"^training stopped: replay-buffer actor 0 was lost .* \(iteration 20\)$") \
+            as stop:
+        train_module.main(small_kwargs("SAC"), [])
+    assert stop.value.__cause__ is None and stop.value.__suppress_context__
+
+
 def test_in_a_log_file_the_progress_bar_writes_lines_and_ends_on_the_last_evaluation(small_kwargs, capfd):
     """Not a terminal: tqdm's carriage returns kept the whole run on one line, set_postfix redrew at every log row
     (not per 30 s), and the bar ended on an older evaluation than evaluation.csv's last (the off-schedule one)."""
