@@ -48,7 +48,8 @@ def main(argv: list[str] | None = None) -> dict:
                    help="run k of style j (in the order aggressive, normal, conservative) resets with seed + 1 + "
                         "j * runs + k")
     p.add_argument("--critic_samples", type=int, default=2000, help="samples of a diffusion critic")
-    p.add_argument("--out", default=None, help="output folder")
+    p.add_argument("--out", default=None, help="output folder (default: <folder>/crossroad_<network>, with "
+                   "_stochastic and _seed<N> for a --seed other than 0)")
     a = p.parse_args(argv)
     if a.runs < 1:
         p.error(f"--runs {a.runs}: allowed: an integer >= 1")

@@ -44,7 +44,8 @@ def main(argv: list[str] | None = None) -> dict:
                         "exploration noise (its chain still samples)")
     p.add_argument("--seed", type=env_seed, default=0,
                    help="run k resets with seed + k; torch (a stochastic policy's draws) is seeded with seed")
-    p.add_argument("--out", default=None, help="output folder")
+    p.add_argument("--out", default=None, help="output folder (default: <folder>/static_obstacle_<network>, or "
+                   "static_obstacle_all with --iteration all; with _deterministic and _seed<N> for a --seed other than 0)")
     a = p.parse_args(argv)
     if a.runs < 1:
         p.error(f"--runs {a.runs}: allowed: an integer >= 1")

@@ -52,7 +52,8 @@ def main(argv: list[str] | None = None) -> dict:
                         "training-time exploration noise to its chain (which samples in either mode)")
     p.add_argument("--seed", type=env_seed, default=analysis.FRESH_SEED, help="first episode seed")
     p.add_argument("--transient", type=float, default=3.0, help="seconds left out of the steady-state error")
-    p.add_argument("--out", default=None, help="CSV path")
+    p.add_argument("--out", default=None, help="CSV path (default: <folder>/fresh_<network>_<mode>.csv, with "
+                   "_env<hash> for env overrides and _seed<N> for another --seed)")
     p.add_argument("--max_episode_steps", type=int, default=None,
                    help="episode length in steps for these episodes (default: the run's)")
     p.add_argument("--env_kwargs", default=None,

@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> dict:
                    help="episode k resets with seed + 10000 + k, as the evaluator's episodes do, and seed + 10000 "
                         "seeds a diffusion policy's chain noise (default: the run's seed, and the chain seeded as "
                         "the serial trainer's evaluation of that network: its evaluation.csv returns come out again)")
-    p.add_argument("--out", default=None, help="output folder")
+    p.add_argument("--out", default=None, help="output folder (default: <folder>/run_<network>, with _stochastic "
+                   "for stochastic actions and _seed<N> for --seed N)")
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error(f"--episodes {a.episodes}: allowed: an integer >= 1")
