@@ -1275,6 +1275,12 @@ def test_env_kwargs_on_the_command_line_or_in_a_config_file_go_over_the_scripts(
     # another env: the script's env_kwargs belong to its own env, the command line's replace them
     other = parse_args(script, ["--env_id", "veh_meeting_static_obstacle", "--env_kwargs", "{v_ref: 5.0}"])
     assert other["env_kwargs"] == {"v_ref": 5.0}
+    # --env_id alone: the script's env_kwargs went to the other env unsaid (user review), as a --config drops them
+    capsys.readouterr()
+    other = parse_args(script, ["--env_id", "veh_meeting_static_obstacle"])
+    assert "env_kwargs" not in other
+    assert "--env_id veh_meeting_static_obstacle changes env_id: the script's env_kwargs" in capsys.readouterr().err
+    assert parse_args(script, ["--env_id", "veh_meeting_crossroad"])["env_kwargs"] == script["env_kwargs"]  # same env
     # so where a --config file changes env_id: the script's env_kwargs were merged into the other env's (diff review)
     moved = tmp_path / "moved.yaml"
     moved.write_text("env_id: veh_meeting_static_obstacle\n")
@@ -1298,7 +1304,10 @@ def test_env_kwargs_on_the_command_line_or_in_a_config_file_go_over_the_scripts(
 def test_env_kwargs_holding_a_key_of_the_run_are_refused_naming_it():
     """env_kwargs {max_episode_steps: 50} failed with 'got multiple values for keyword argument' at the end of a
     dump of the whole env_kwargs (control-engineer review)."""
-    for key in ("max_episode_steps", "render_mode"):
-        with pytest.raises(ValueError, match=f"env_kwargs sets {key}: a key of the run, not of the env; allowed: "
-                                             f"the run's own {key} \\(--{key} on the command line\\)"):
-            create_env.create_env(env_id="veh_meeting_static_obstacle", env_kwargs={key: None})
+    with pytest.raises(ValueError, match=r"env_kwargs sets max_episode_steps: a key of create_env, not of the env; "
+                                         r"allowed: the run's own max_episode_steps \(--max_episode_steps on the "):
+        create_env.create_env(env_id="veh_meeting_static_obstacle", env_kwargs={"max_episode_steps": None})
+    # it pointed at a --render_mode flag that training does not have ('unknown config key'; user review)
+    with pytest.raises(ValueError, match=r"env_kwargs sets render_mode: a key of create_env, not of the env; "
+                                         r"allowed: create_env's own render_mode argument .*run_policy.py --video"):
+        create_env.create_env(env_id="veh_meeting_static_obstacle", env_kwargs={"render_mode": None})

@@ -536,7 +536,7 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, capsys, algorithm,
         # a refused merged mapping says it was merged; a run key in env_kwargs is named; the episode length
         with pytest.raises(SystemExit, match=r"reward_weights was merged entry by entry with the trained"):
             evaluate([folder, "--episodes", "1", "--env_kwargs", "{reward_weights: {speed: -1.0}}"])
-        with pytest.raises(SystemExit, match=r"env_kwargs sets max_episode_steps: a key of the run"):
+        with pytest.raises(SystemExit, match=r"env_kwargs sets max_episode_steps: a key of create_env"):
             evaluate([folder, "--episodes", "1", "--env_kwargs", "{max_episode_steps: 20}"])
         capsys.readouterr()
         short = evaluate([folder, "--episodes", "1", "--max_episode_steps", "25", "--transient", "1",

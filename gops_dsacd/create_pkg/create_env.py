@@ -132,9 +132,11 @@ def _unwrapped_env(factory: Any, defaults: dict[str, Any], env_id: str, max_epis
                          f"for another Gymnasium task (create_env.register)")
     own = sorted(k for k in (env_kwargs or {}) if k in ("max_episode_steps", "render_mode"))
     if own:  # failed with 'got multiple values for keyword argument' inside a dump of the whole env_kwargs
-        raise ValueError(f"env_kwargs sets {', '.join(own)}: {'keys' if len(own) > 1 else 'a key'} of the run, not "
-                         f"of the env; allowed: the run's own {', '.join(own)} "
-                         f"({' and '.join(f'--{k}' for k in own)} on the command line)")
+        where = {"max_episode_steps": "the run's own max_episode_steps (--max_episode_steps on the command line)",
+                 "render_mode": "create_env's own render_mode argument (a training run does not render: "
+                                "example_run/run_policy.py --video draws a trained policy's episode)"}
+        raise ValueError(f"env_kwargs sets {', '.join(own)}: {'keys' if len(own) > 1 else 'a key'} of create_env, "
+                         f"not of the env; allowed: {'; '.join(where[k] for k in own)}")
     try:
         env = factory(**{**defaults, **(env_kwargs or {})}, max_episode_steps=max_episode_steps,
                       render_mode=render_mode)

@@ -285,6 +285,13 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
             except ConfigError as exc:  # reported with the other keys' errors below, all in one go
                 parse_errors.append(str(exc))
                 args.pop(key, None)
+    if getattr(ns, "env_id", None) is not None and getattr(ns, "env_kwargs", None) is None \
+            and args.get("env_id") != base_env_kwargs[0] and args.get("env_kwargs"):
+        # as a --config that changes env_id: the env_kwargs belong to the env they were written for (they went to
+        # the new env unsaid, or failed there with "do not fit")
+        args.pop("env_kwargs")
+        print(f"note: --env_id {args.get('env_id')} changes env_id: {source} env_kwargs {base_env_kwargs[1]} (for "
+              f"{base_env_kwargs[0]!r}) are left out; give --env_kwargs for the new env", file=sys.stderr)
     given = args.get("env_kwargs") if getattr(ns, "env_kwargs", None) is not None else None
     if isinstance(given, dict) and isinstance(base_env_kwargs[1] or {}, dict) \
             and args.get("env_id") == base_env_kwargs[0]:
