@@ -77,14 +77,17 @@ def _shown(value: object) -> str:
 
 
 def differences(cfgs: list[dict], keys: list[str]) -> list[str]:
-    """'key (value / value)' for each of `keys` on which the configs differ; a key some configs lack (recorded
-    only by later versions) is not compared."""
+    """'key (value / value)' for each of `keys` on which the configs differ, one value per config in their order
+    (so that two keys' values pair up by run: each key's sorted values did not); more than 8 configs give each
+    distinct value once, in the order they first appear. A key some configs lack (recorded only by later
+    versions) is not compared."""
     out = []
     for key in keys:
         if all(key in c for c in cfgs):
-            values = sorted({json.dumps(c[key], sort_keys=True) for c in cfgs})
-            if len(values) > 1:
-                out.append(f"{key} ({' / '.join(_shown(json.loads(v)) for v in values)})")
+            values = [json.dumps(c[key], sort_keys=True) for c in cfgs]
+            if len(set(values)) > 1:
+                shown = values if len(values) <= 8 else list(dict.fromkeys(values))
+                out.append(f"{key} ({' / '.join(_shown(json.loads(v)) for v in shown)})")
     return out
 
 

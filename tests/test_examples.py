@@ -293,8 +293,8 @@ def test_compare_runs_averages_the_seeds_of_a_setting_and_refuses_other_envs(tmp
                                "--out", png])
     assert [(r["label"], r["runs"]) for r in relabelled] == [("x", 2), ("y", 1)]
     other = _fake_evaluations(t + "/c0", "SAC", [-1.0], env_id="gym_hopper")
-    with pytest.raises(ValueError, match=r'runs of different envs or env settings: env_id \("gym_hopper" / '
-                                         r'"gym_pendulum"\)'):
+    with pytest.raises(ValueError, match=r'runs of different envs or env settings: env_id \("gym_pendulum" / '
+                                         r'"gym_hopper"\)'):
         tool["main"]([a0, other, "--out", png])
     # the same env under other settings: averaged as seeds before, silently (200- against 50-step episodes)
     e0 = _fake_evaluations(t + "/e0", "SAC", [-9.0, -8.0], max_episode_steps=200, env_kwargs={"g": 10.0})
@@ -306,20 +306,26 @@ def test_compare_runs_averages_the_seeds_of_a_setting_and_refuses_other_envs(tmp
     with pytest.raises(ValueError, match=r"env_kwargs.g \(10.0 / 9.8\)"):
         tool["main"]([e0, e2, "--label", "a", "--label", "b", "--out", png])
     # a Gymnasium env's default is not recorded: {} against g = 9.8 passed; Pendulum's own limit (None) is its 200
-    with pytest.raises(ValueError, match=r'env_kwargs.g \("not recorded" / 9.8\)'):
+    with pytest.raises(ValueError, match=r'env_kwargs.g \(9.8 / "not recorded"\)'):
         tool["main"]([e2, e3, "--out", png])
     assert "max_episode_steps" not in str(tool["env_differences"]([json.load(open(e2 + "/config.json")),
                                                                   json.load(open(e3 + "/config.json"))]))
     capsys.readouterr()
     tool["main"]([e0, e3, "--allow_env_differences", "--out", png])  # the same setting in fact: g = 10 is the default
-    assert 'note: the runs differ in env_kwargs.g ("not recorded" / 10.0)' in capsys.readouterr().out
+    assert 'note: the runs differ in env_kwargs.g (10.0 / "not recorded")' in capsys.readouterr().out
     # other hyperparameters under one label: averaged, with a note naming them; under two labels: no note
     capsys.readouterr()
     h0 = _fake_evaluations(t + "/h0", "SAC", [-9.0, -8.0], seed=0, value_learning_rate=1e-3)
     h1 = _fake_evaluations(t + "/h1", "SAC", [-3.0, -2.0], seed=1, value_learning_rate=3e-4)
     tool["main"]([h0, h1, "--out", png])
-    assert ("note: the 2 runs labelled 'SAC' differ in value_learning_rate (0.0003 / 0.001); they are averaged as "
+    assert ("note: the 2 runs labelled 'SAC' differ in value_learning_rate (0.001 / 0.0003); they are averaged as "
             "seeds of one setting (give --label per folder") in capsys.readouterr().out
+    # two keys' values pair up by run (each key's values were sorted: DetermPolicy read across to DIFFUSION)
+    pair = [{"policy_func_name": "DetermPolicy", "policy_func_type": "MLP"},
+            {"policy_func_name": "DiffusionNet", "policy_func_type": "DIFFUSION"}]
+    assert tool["differences"](pair, ["policy_func_name", "policy_func_type"]) == [
+        'policy_func_name ("DetermPolicy" / "DiffusionNet")', 'policy_func_type ("MLP" / "DIFFUSION")']
+    assert tool["differences"]([{"a": i % 2} for i in range(9)], ["a"]) == ["a (0 / 1)"]  # many runs: once each
     tool["main"]([h0, h1, "--label", "fast", "--label", "slow", "--out", png])
     assert "note:" not in capsys.readouterr().out
     tool["main"]([h0, h1])  # by default beside the runs, not in the current directory
