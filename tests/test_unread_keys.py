@@ -35,6 +35,12 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
                                                       "value_hidden_activation": "mish", "auto_alpha": False,
                                                       "alpha": 0.05, "target_entropy_term": "constant"}),
     "DSACD": ("DSACD", {**DIFFUSION_POLICY, "value_num_steps": 3, "value_hidden_activation": "mish"}),
+    # unread without a warning (user review): the chain's clip gradient under the weighted-denoising loss, which
+    # sends no gradient through the chain; the target entropy's scale where target_entropy is given; Pop-Art on
+    # the mean head under fixed return statistics
+    "DSACD, weighted denoising, given target entropy, fixed statistics": (
+        "DSACD", {**DIFFUSION_POLICY, "value_num_steps": 3, "value_hidden_activation": "mish",
+                  "actor_loss": "weighted_denoising", "target_entropy": -1.5, "value_norm_mode": "fixed"}),
 }
 # A valid value, away from the default, for every algorithm key (extra keys it needs in the second entry)
 ALTERNATIVE: dict[str, Any] = {
@@ -47,14 +53,16 @@ ALTERNATIVE: dict[str, Any] = {
     "policy_update_start": 1, "next_action_policy": ("online", "target", "target_noisy"), "explore_noise_std": 0.5,
     "target_noise_std": 0.6,
     "target_noise_clip": 0.05, "delay_alpha_update": 2, "entropy_num_samples": 7, "entropy_num_components": 2,
-    "target_entropy_scale": 0.2, "explore_noise_scale": 0.4, "value_norm_mode": "fixed", "value_norm_rate": 0.3,
+    "target_entropy_scale": 0.2, "explore_noise_scale": 0.4, "value_norm_mode": ("fixed", "running"),
+    "value_norm_rate": 0.3,
     "value_norm_scale": 7.0, "value_norm_shift": 2.0, "value_norm_min_std": 3.0,
     "value_mean_estimator": "x0_one_step", "value_mean_head_body": "shared", "value_mean_head_weight": 3.0,
     "value_mean_head_popart": True, "value_chain_target": "residual", "value_spread_calibration": True,
     "value_spread_calibration_rows": 5, "value_mean_samples": 3, "value_ddim_steps": 2,
     "value_sample_clip": 0.5, "value_norm_source": "target", "value_target_statistics": "copy",
     "value_mean_head_target": "sample", "target_selection": "min_shared_noise", "bounded_target": True,
-    "target_entropy_term": ("constant", "none"), "actor_loss": "weighted_denoising", "actor_candidates": 3,
+    "target_entropy_term": ("constant", "none"), "actor_loss": ("weighted_denoising", "reparameterised"),
+    "actor_candidates": 3,
     "actor_uniform_candidates": 5, "actor_weight_temperature": 3.0, "mirror_target_policy": True,
     "actor_weight_scale": "batch", "actor_entropy_weight": 0.5, "actor_entropy_samples": 3,
     "actor_entropy_bandwidth": 0.3, "policy_clip_gradient": "inward", "value_compile_loss": True,

@@ -317,6 +317,9 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
             return
         self.keys_read |= {"actor_candidates", "actor_uniform_candidates", "actor_weight_temperature",
                            "actor_weight_scale"}
+        # no gradient goes through the policy's chain under this loss: how the chain's clip passes one is unread
+        self.keys_read.discard("policy_clip_gradient")
+        self.network_args.pop("policy_clip_gradient", None)  # config.json records only what has an effect
         if self.networks.policy_has_log_prob:
             raise ValueError("actor_loss='weighted_denoising' fits a diffusion policy (DiffusionNet) by its own "
                              "loss; a Gaussian policy has its own actor loss")

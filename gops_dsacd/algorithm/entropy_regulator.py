@@ -31,8 +31,9 @@ class EntropyRegulator:
         scale = kwargs.get("target_entropy_scale", 0.9)
         self.target_entropy = -scale * kwargs["action_dim"] if given is None else float(given)
         self.keys_read = {"delay_alpha_update", "entropy_num_samples", "entropy_num_components", "explore_noise_scale",
-                          "target_entropy", "target_entropy_scale"}  # with auto_alpha; a fixed alpha: NOISE_KEYS
-        # only (and ESTIMATE_KEYS where the entropy is still estimated: DSAC-D's "constant" target term)
+                          "target_entropy"} | ({"target_entropy_scale"} if given is None else set())
+        # with auto_alpha (a target_entropy given leaves the scale unread); a fixed alpha: NOISE_KEYS only (and
+        # ESTIMATE_KEYS where the entropy is still estimated: DSAC-D's "constant" target term)
         self.gmm_workspace = GMMWorkspace()  # the fit's scratch memory, reused from one estimate to the next
         # one sample per component fits a point, whose entropy is reg_covar's floor whatever the policy does (a
         # constant estimate, so alpha only ever rose): at least two per component

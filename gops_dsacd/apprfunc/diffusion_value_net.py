@@ -199,7 +199,7 @@ class DiffusionValueNet(nn.Module):
         self._starts: dict[tuple[int, torch.device, torch.dtype], torch.Tensor] = {}
         # taken, but without effect with these choices (train warns when a user sets one: config.unread keys)
         self.unused_args = unused_schedule_args(schedule)
-        self.unused_args |= {"norm_min_std"} if fixed else {"norm_scale", "norm_shift"}
+        self.unused_args |= {"norm_min_std", "mean_head_popart"} if fixed else {"norm_scale", "norm_shift"}
         if mean_estimator != "ddim_few_step":
             self.unused_args.add("ddim_steps")
         if mean_estimator not in ("sample_mean", "ddim_few_step"):
