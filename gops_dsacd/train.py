@@ -58,6 +58,7 @@ def check_initial_networks(alg: Any, path: str | None, args: dict[str, Any] | No
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ConfigError(f"ini_network_dir={path!r} holds a {type(state).__name__}, not the networks' tensors; "
                           "allowed: a saved networks file such as <run>/apprfunc/apprfunc_<iteration>.pkl")
+    before = {k: v.clone() for k, v in alg.networks.state_dict().items() if k == "log_alpha"}
     try:  # the trainer loads it again, the same way
         alg.networks.load_state_dict(state)
     except Exception as exc:  # noqa: BLE001 - any mismatched file is the user's key to fix
@@ -70,6 +71,7 @@ def check_initial_networks(alg: Any, path: str | None, args: dict[str, Any] | No
             f"ini_network_dir={path!r} comes from a run whose networks were built with {', '.join(differences)}: "
             "the weights load into this run's networks but were trained for the file's settings (a diffusion "
             "chain's steps and schedule give its time input another meaning)"), stacklevel=2)
+    _warn_of_a_loaded_alpha(alg, path, before, args or {})
     for name, (shift, scale) in fixed.items():
         m = alg.networks.get_submodule(name)
         if (float(m.z_mean), float(m.z_std)) != (shift, scale):
@@ -77,6 +79,31 @@ def check_initial_networks(alg: Any, path: str | None, args: dict[str, Any] | No
                               f"z_mean={float(m.z_mean)!r}, z_std={float(m.z_std)!r}; this run fixes "
                               f"value_norm_shift={shift!r}, value_norm_scale={scale!r}: set the file's values (the "
                               "networks' outputs are in that scale)")
+
+
+def _warn_of_a_loaded_alpha(alg: Any, path: str, before: dict[str, torch.Tensor], args: dict[str, Any]) -> None:
+    """A trained alpha (auto_alpha) comes with the file and replaces the run's starting alpha: said, since
+    config.json records the run's alpha (a fixed alpha stays the configured one, ActorTwinCritic.load_state_dict)."""
+    if "log_alpha" not in before:
+        return
+    mine, loaded = float(before["log_alpha"]), float(alg.networks.state_dict()["log_alpha"])
+    if abs(loaded - mine) <= 1e-6:
+        return
+    import json
+    import math
+
+    config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(path))), "config.json")
+    try:
+        with open(config) as f:
+            theirs = json.load(f).get("algorithm")
+    except (OSError, ValueError, AttributeError):
+        theirs = None
+    other = f" (trained by {theirs}, this run is {type(alg).__name__})" if theirs and theirs != type(alg).__name__ \
+        else ""
+    warnings.warn(InitialNetworksWarning(
+        f"ini_network_dir={path!r} holds a trained entropy coefficient alpha={math.exp(loaded):.4g}{other}: with "
+        f"auto_alpha this run starts from it, not from its alpha={math.exp(mine):.4g} (config.json records the "
+        "latter); auto_alpha=False keeps the configured alpha fixed"), stacklevel=3)
 
 
 def _networks_of(run: dict[str, Any]) -> str:

@@ -1,4 +1,5 @@
 import json
+import math
 import os
 import re
 import sys
@@ -1250,10 +1251,24 @@ def test_a_warm_start_from_networks_built_with_other_keys_of_the_same_shapes_is_
                                                     r"policy_schedule='vp' \(this run: 'cosine'\): the weights load"):
         train(small_kwargs("DACER", policy_num_steps=4, policy_schedule="cosine", ini_network_dir=pkl,
                            save_folder=str(tmp_path / "cos"), **small))
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", InitialNetworksWarning)  # the same keys: nothing to say
+    with warnings.catch_warnings(record=True) as seen:  # the same keys: nothing to say of them
+        warnings.simplefilter("always", InitialNetworksWarning)
         train(small_kwargs("DACER", policy_num_steps=3, ini_network_dir=pkl, save_folder=str(tmp_path / "same"),
-                           **small))
+                           alpha=0.5, **small))
+    said = [str(w.message) for w in seen if issubclass(w.category, InitialNetworksWarning)]
+    assert not any("comes from a run whose networks" in m for m in said), said
+    # but the file's trained alpha replaced the run's alpha=0.5 unsaid, config.json still saying 0.5 (user review)
+    import torch
+
+    trained_alpha = math.exp(float(torch.load(pkl)["log_alpha"]))
+    assert [m for m in said if "trained entropy coefficient" in m] == [
+        f"ini_network_dir={pkl!r} holds a trained entropy coefficient alpha={trained_alpha:.4g}: with auto_alpha "
+        "this run starts from it, not from its alpha=0.5 (config.json records the latter); auto_alpha=False keeps "
+        "the configured alpha fixed"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", InitialNetworksWarning)  # a fixed alpha stays the configured one: no word
+        train(small_kwargs("DACER", policy_num_steps=3, ini_network_dir=pkl, save_folder=str(tmp_path / "fixed"),
+                           auto_alpha=False, alpha=0.5, **small))
 
 
 def test_env_kwargs_on_the_command_line_or_in_a_config_file_go_over_the_scripts(tmp_path, capsys):
