@@ -1228,6 +1228,7 @@ def test_a_budget_below_the_evaluation_and_save_intervals_says_so(small_kwargs, 
     out = capsys.readouterr().out
     assert ("SAC on gym_pendulum: no evaluations (eval_interval 50) between iteration 0 and the end, max_iteration "
             "20; lower the interval for more") in out and "apprfunc_save_interval" not in out
+    assert "no training-log row" not in out  # its log rows are written
     kw = small_kwargs("SAC", max_iteration=20, eval_interval=10, apprfunc_save_interval=10)
     kw["save_folder"] += "_2"
     train(kw)
@@ -1235,3 +1236,10 @@ def test_a_budget_below_the_evaluation_and_save_intervals_says_so(small_kwargs, 
     # a resume within the last interval: not said (it came on nearly every resume; diff review)
     train(parse_args({}, ["--resume", kw["save_folder"], "--max_iteration", "25"]))
     assert "lower the interval" not in capsys.readouterr().out
+    # no log row at all wrote no train_log.csv, unsaid (plot_train_logs then failed; user review)
+    kw = small_kwargs("SAC", max_iteration=20, eval_interval=10, log_save_interval=25)
+    kw["save_folder"] += "_3"
+    train(kw)
+    assert ("SAC on gym_pendulum: no training-log row (log_save_interval 25 > max_iteration 20): train_log.csv and "
+            "the TensorBoard losses stay empty; lower log_save_interval for some") in capsys.readouterr().out
+    assert not os.path.exists(os.path.join(kw["save_folder"], "train_log.csv"))

@@ -216,6 +216,10 @@ class OffSerialTrainer:
         if sparse:  # a script's budget cut on the command line: a learning curve of two points, without a word
             print(f"{self.title}: no {' and no '.join(sparse)} between iteration {self.iteration} and the end, "
                   f"max_iteration {self.max_iteration}; lower the interval for more", flush=True)
+        if self.iteration == 0 and self.log_interval > self.max_iteration:  # nor at the end: no file at all
+            print(f"{self.title}: no training-log row (log_save_interval {self.log_interval} > max_iteration "
+                  f"{self.max_iteration}): train_log.csv and the TensorBoard losses stay empty; lower "
+                  "log_save_interval for some", flush=True)
         if self.iteration >= self.max_iteration:
             print(f"{self.title}: the run is at iteration {self.iteration} already (max_iteration "
                   f"{self.max_iteration}); only its last evaluation, which a stop cut short, is left to run",
