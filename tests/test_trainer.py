@@ -601,6 +601,25 @@ def test_a_folder_without_checkpoint_says_how_to_start_again_and_a_cut_write_lea
     folder = tmp_path / "young"
     (folder / "apprfunc").mkdir(parents=True)
     (folder / "config.json").write_text("{}")
+    (folder / "sessions.json").write_text("[]")  # a run that started writes it as it is built
+    with pytest.raises(ConfigError, match=r"stopped before its first checkpoint.*rm -r"):
+        train(small_kwargs("SAC", save_folder=str(folder)))
+    # what init_args alone writes (GOPS's calling sequence, then create_alg refused the combination): no run
+    # started there, yet the retry was refused with the advice to remove the folder (user review)
+    from gops_dsacd.create_pkg.create_alg import create_alg
+    from gops_dsacd.create_pkg.create_env import create_env
+    from gops_dsacd.utils.init_args import init_args
+
+    gops = small_kwargs("SAC", max_iteration=2, save_folder=str(tmp_path / "gops"), policy_func_type="DIFFUSION",
+                        policy_func_name="DiffusionNet")
+    args = init_args(create_env(**gops), **gops)
+    assert sorted(os.listdir(args["save_folder"])) == ["apprfunc", "config.json"]
+    with pytest.raises(ValueError, match="SAC needs log pi"):
+        create_alg(**args)
+    fixed = {k: v for k, v in gops.items() if not k.startswith("policy_func")}
+    assert train(fixed)["iteration"] == 2
+    (folder / "sessions.json").unlink()
+    (folder / "apprfunc" / "apprfunc_0.pkl").write_bytes(b"")  # networks of a run: refused still
     with pytest.raises(ConfigError, match=r"stopped before its first checkpoint.*rm -r"):
         train(small_kwargs("SAC", save_folder=str(folder)))
     scripts = tmp_path / "scripts"  # a folder of the user's own files is no run: no advice to remove it

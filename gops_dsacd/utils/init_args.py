@@ -112,8 +112,15 @@ RUN_FILES = frozenset({"config.json", "apprfunc", "checkpoint", "train_log.csv",
 def refuse_a_folder_with_a_run(folder: str) -> None:
     """ConfigError where a new run's save_folder holds files of an earlier run (the lock file aside): its
     CSV rows, networks and checkpoint would mix with the new ones. A non-empty folder without a run's files (the
-    user's scripts, other runs) is refused too, without the advice to remove it."""
+    user's scripts, other runs) is refused too, without the advice to remove it. A folder holding only what
+    init_args writes before anything runs (config.json and an empty apprfunc/) is taken: no run trained there."""
     entries = set(os.listdir(folder)) - {LOCK_FILE} if os.path.isdir(folder) else set()
+    networks = os.path.join(folder, "apprfunc")
+    if entries <= {"config.json", "apprfunc"} and (
+            "apprfunc" not in entries or (os.path.isdir(networks) and not os.listdir(networks))):
+        # init_args wrote it, then nothing ran (GOPS's calling sequence, create_alg refusing a combination): there
+        # is nothing to lose, and the advice to remove the folder blamed a run that never started
+        return
     if entries:
         from gops_dsacd.trainer.checkpoint import checkpoint_path  # lazy: the trainer package imports torch
         if not entries & RUN_FILES:  # a folder of scripts or other runs: "rm -r" advice would delete them
