@@ -26,7 +26,7 @@ from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, Mi
 from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
                                        make_results_folder, refuse_a_folder_with_a_run, save_config)
 from gops_dsacd.utils.run_lock import LOCK_FILE, RunFolderLock
-from gops_dsacd.utils.run_sessions import record_session
+from gops_dsacd.utils.run_sessions import record_script_kwargs, record_session
 
 
 def check_initial_networks(alg: Any, path: str | None, args: dict[str, Any] | None = None) -> None:
@@ -388,6 +388,8 @@ def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[st
             raise
         raise SystemExit(f"error: {type(exc).__name__}: {exc}{_env_kwargs_notes(exc)}"
                          f"{user_code_location(exc)}") from None
+    if getattr(trainer, "save_folder", None):  # a later --resume names the script's values edited since
+        record_script_kwargs(trainer.save_folder, dict(defaults))
     try:
         return trainer.train()
     except KeyboardInterrupt as exc:  # the trainer has said where the checkpoint is

@@ -1326,3 +1326,30 @@ def test_env_kwargs_holding_a_key_of_the_run_are_refused_naming_it():
     with pytest.raises(ValueError, match=r"env_kwargs sets render_mode: a key of create_env, not of the env; "
                                          r"allowed: create_env's own render_mode argument .*run_policy.py --video"):
         create_env.create_env(env_id="veh_meeting_static_obstacle", env_kwargs={"render_mode": None})
+
+
+def test_a_resume_names_the_script_values_edited_since_the_run_started(small_kwargs, capsys):
+    """An example_train script edited after its run started (a learning rate) resumed with the run's config.json
+    values without a word (user review). The values the command line overrode at the start are not named."""
+    from gops_dsacd.train import main
+    from gops_dsacd.utils.cli import _recorded_as
+
+    kw = small_kwargs("SAC", max_iteration=4)
+    main(kw, ["--replay_batch_size", "16"])  # the script's dict goes into sessions.json
+    with open(os.path.join(kw["save_folder"], "sessions.json")) as f:
+        assert json.load(f)[0]["script_kwargs"]["value_learning_rate"] == kw.get("value_learning_rate")
+    edited = {**kw, "value_learning_rate": 1e-4}
+    capsys.readouterr()
+    args = parse_args(edited, ["--resume", kw["save_folder"], "--max_iteration", "6"])
+    err = capsys.readouterr().err
+    assert args["value_learning_rate"] != 1e-4 and args["replay_batch_size"] == 16  # the run's, as the README says
+    assert (f"note: --resume {kw['save_folder']} continues with the run's own config.json: the script's "
+            "value_learning_rate=0.0001 (the run's: ") in err and "edited since the run started" in err
+    assert "replay_batch_size" not in err and "max_iteration" not in err  # overridden at the start, or given now
+    parse_args(kw, ["--resume", kw["save_folder"]])  # the script as it was: nothing to say
+    assert "continues with the run's own config.json" not in capsys.readouterr().err
+    # config.json gives tuples back as lists and records env_kwargs with the env's defaults filled in
+    assert _recorded_as({"reward_weights": {"lateral": 1.0}, "sizes": (2, 3)},
+                        {"reward_weights": {"lateral": 1.0, "speed": 0.04}, "v_ref": 8.0, "sizes": [2, 3]})
+    assert not _recorded_as({"reward_weights": {"lateral": 2.0}}, {"reward_weights": {"lateral": 1.0}})
+    assert not _recorded_as([1, 2], [1, 2, 3])

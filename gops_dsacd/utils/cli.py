@@ -307,7 +307,43 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
         raise_config_errors(parse_errors + config_errors(args, allow_derived=True))
     if ns.resume:
         check_resume_overrides(run, args)
+        _note_edited_script_values(defaults, run_args(run), ns, user_keys)
     return validate_config(args, allow_derived=True)  # derived keys of a hand-written --config must match the env
+
+
+def _recorded_as(value: Any, recorded: Any) -> bool:
+    """Whether config.json's `recorded` holds `value` as given: tuples come back as lists, and a mapping (env_kwargs)
+    is recorded with the defaults it left out."""
+    if isinstance(value, dict) and isinstance(recorded, dict):
+        return all(k in recorded and _recorded_as(v, recorded[k]) for k, v in value.items())
+    if isinstance(value, (list, tuple)) and isinstance(recorded, (list, tuple)):
+        return len(value) == len(recorded) and all(map(_recorded_as, value, recorded))
+    return value == recorded
+
+
+def _note_edited_script_values(script: dict[str, Any], run: dict[str, Any], ns: argparse.Namespace,
+                               user_keys: list[str]) -> None:
+    """--resume reads the run's config.json, not the script's dict: a script edited since the run started (a
+    learning rate changed) went on with the run's values without a word. Said on stderr for the keys whose script
+    value differs from the one the script had at the run's (latest) start, as sessions.json records it; keys given
+    on this command line (or in its --config file) are not named. No record (train() from Python): no note."""
+    from gops_dsacd.utils.run_sessions import recorded_script_kwargs
+
+    before = recorded_script_kwargs(ns.resume)
+    if not script or before is None:
+        return
+    given = {k for k in user_keys if getattr(ns, k, None) is not None}
+    if ns.config:
+        given |= set(load_yaml(ns.config) or {})
+    edited = [k for k in sorted(script) if k not in given and k in run and k not in ("save_folder", "resume_from")
+              and not (k in before and _recorded_as(script[k], before[k]))]
+    if edited:
+        shown = ", ".join(f"{k}={script[k]!r} (the run's: {run[k]!r})" for k in edited[:6])
+        more = f" and {len(edited) - 6} more" if len(edited) > 6 else ""
+        verb = "is" if len(edited) == 1 else "are"
+        print(f"note: --resume {ns.resume} continues with the run's own config.json: the script's {shown}{more}, "
+              f"edited since the run started, {verb} not used; give a key on the command line to change it (those "
+              "a resume allows)", file=sys.stderr)
 
 
 def _built_defaults(args: dict[str, Any]) -> tuple[dict[str, Any], set[str], str]:

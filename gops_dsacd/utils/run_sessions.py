@@ -61,21 +61,49 @@ def session_record(iteration: int, device: str) -> dict[str, Any]:
             "cores": os.cpu_count(), "device": str(device)}
 
 
+def _sessions(folder: str) -> list[dict[str, Any]]:
+    """The records of folder/sessions.json; none where it is missing or unreadable."""
+    path = os.path.join(folder, SESSIONS_FILE)
+    if not os.path.isfile(path):
+        return []
+    try:
+        with open(path) as f:
+            return [r for r in json.load(f) if isinstance(r, dict)]
+    except (OSError, ValueError, TypeError):
+        return []
+
+
 def record_session(folder: str, iteration: int, device: str, changed: dict[str, Any] | None = None) -> str:
     """Append this start's record to folder/sessions.json (an unreadable file is started again). changed: for a
     resume, {key: {"from": value in the run, "to": value now}} of the keys it changes (config.json keeps only the
     latest values: a learning rate changed at iteration 2100 read as if it applied from 0)."""
     path = os.path.join(folder, SESSIONS_FILE)
-    sessions: list[dict[str, Any]] = []
-    if os.path.isfile(path):
-        try:
-            with open(path) as f:
-                sessions = list(json.load(f))
-        except (OSError, ValueError, TypeError):
-            sessions = []
+    sessions = _sessions(folder)
     record = session_record(iteration, device)
     if changed is not None:
         record["changed"] = changed
     sessions.append(record)
     return write_text_atomic(path, json.dumps(sessions, indent=2))
 
+
+
+def record_script_kwargs(folder: str, script: dict[str, Any]) -> None:
+    """Add the example_train script's own dict to this start's record (the last one), so that a later --resume
+    can tell which of the script's values were edited since (it runs on the run's config.json, not the script).
+    A file that cannot be written costs only that note."""
+    sessions = _sessions(folder)
+    if not sessions:
+        return
+    sessions[-1]["script_kwargs"] = json.loads(json.dumps(script, default=str))
+    try:
+        write_text_atomic(os.path.join(folder, SESSIONS_FILE), json.dumps(sessions, indent=2))
+    except OSError:
+        pass
+
+
+def recorded_script_kwargs(folder: str) -> dict[str, Any] | None:
+    """The script dict of the latest start that recorded one (record_script_kwargs), or None."""
+    for record in reversed(_sessions(folder)):
+        if isinstance(record.get("script_kwargs"), dict):
+            return record["script_kwargs"]
+    return None
