@@ -3,6 +3,8 @@
 One record per start (a new run, every resume or extension): the iteration it started from, the time, the package
 version and git commit, the Python, torch, numpy, gymnasium and MuJoCo versions, the CPU and the device. A run
 resumed on another machine or after an update says so; config.json says what was trained, this file with what.
+A start from an example_train script also records the script's own dict (`script_kwargs`), so that a later
+--resume can name the script's values edited since (a resume reads config.json, not the script).
 """
 from __future__ import annotations
 
@@ -84,7 +86,6 @@ def record_session(folder: str, iteration: int, device: str, changed: dict[str, 
         record["changed"] = changed
     sessions.append(record)
     return write_text_atomic(path, json.dumps(sessions, indent=2))
-
 
 
 def record_script_kwargs(folder: str, script: dict[str, Any]) -> None:
