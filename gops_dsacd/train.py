@@ -98,8 +98,8 @@ def _warn_of_a_loaded_alpha(alg: Any, path: str, before: dict[str, torch.Tensor]
             theirs = json.load(f).get("algorithm")
     except (OSError, ValueError, AttributeError):
         theirs = None
-    other = f" (trained by {theirs}, this run is {type(alg).__name__})" if theirs and theirs != type(alg).__name__ \
-        else ""
+    mine_name = args.get("algorithm", type(alg).__name__)  # the registered name, as config.json records it
+    other = f" (trained by {theirs}, this run is {mine_name})" if theirs and theirs != mine_name else ""
     warnings.warn(InitialNetworksWarning(
         f"ini_network_dir={path!r} holds a trained entropy coefficient alpha={math.exp(loaded):.4g}{other}: with "
         f"auto_alpha this run starts from it, not from its alpha={math.exp(mine):.4g} (config.json records the "
@@ -381,6 +381,8 @@ def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[st
         raise SystemExit(f"config error: {exc}") from None
     except MissingDependencyError as exc:  # Ray for a Ray trainer: what to install, in one line
         raise SystemExit(f"error: {exc}") from None
+    except ActorLostError as exc:  # an actor lost while a resume loads its checkpoint: without Ray's traceback
+        raise SystemExit(f"error: {exc}") from None
     except ValueError as exc:  # the factories' and algorithms' own checks of the kwargs (or a plugin's error: where)
         raise SystemExit(f"error: {exc}{_env_kwargs_notes(exc)}{user_code_location(exc)}") from None
     except TypeError as exc:  # an env's error on a bad env_kwargs value: one line; any other keeps its traceback
@@ -388,8 +390,8 @@ def main(defaults: dict[str, Any], argv: Sequence[str] | None = None) -> dict[st
             raise
         raise SystemExit(f"error: {type(exc).__name__}: {exc}{_env_kwargs_notes(exc)}"
                          f"{user_code_location(exc)}") from None
-    if getattr(trainer, "save_folder", None):  # a later --resume names the script's values edited since
-        record_script_kwargs(trainer.save_folder, dict(defaults))
+    if defaults and "resume_from" not in args and getattr(trainer, "save_folder", None):
+        record_script_kwargs(trainer.save_folder, dict(defaults))  # a --resume names the values edited since
     try:
         return trainer.train()
     except KeyboardInterrupt as exc:  # the trainer has said where the checkpoint is

@@ -1265,6 +1265,17 @@ def test_a_warm_start_from_networks_built_with_other_keys_of_the_same_shapes_is_
         f"ini_network_dir={pkl!r} holds a trained entropy coefficient alpha={trained_alpha:.4g}: with auto_alpha "
         "this run starts from it, not from its alpha=0.5 (config.json records the latter); auto_alpha=False keeps "
         "the configured alpha fixed"]
+    # the file's algorithm is named where it differs, by the registered names config.json records (diff review)
+    from gops_dsacd.train import _warn_of_a_loaded_alpha
+
+    alg = create_alg.create_alg(**small_kwargs("DACER", policy_num_steps=3, **small), obsv_dim=3, action_dim=1,
+                                action_high_limit=[2.0], action_low_limit=[-2.0])
+    before = {"log_alpha": alg.networks.log_alpha.detach().clone() + 1.0}
+    for name, said in (("DACER", ""), ("DSACD", " (trained by DACER, this run is DSACD)")):
+        with pytest.warns(InitialNetworksWarning) as w:
+            _warn_of_a_loaded_alpha(alg, pkl, before, {"algorithm": name})
+        message = str(w[0].message)
+        assert f"{said}: with auto_alpha" in message and (said or "trained by" not in message)
     with warnings.catch_warnings():
         warnings.simplefilter("error", InitialNetworksWarning)  # a fixed alpha stays the configured one: no word
         train(small_kwargs("DACER", policy_num_steps=3, ini_network_dir=pkl, save_folder=str(tmp_path / "fixed"),
@@ -1302,6 +1313,12 @@ def test_env_kwargs_on_the_command_line_or_in_a_config_file_go_over_the_scripts(
     capsys.readouterr()
     other = parse_args(script, ["--config", str(moved), "--env_kwargs", "{v_ref: 7.0}"])
     assert other["env_kwargs"] == {"v_ref": 7.0} and "the script's env_kwargs" in capsys.readouterr().err
+    # --env_id with a --config file's env_kwargs: the file's own stay (they were dropped; diff review)
+    own = tmp_path / "own.yaml"
+    own.write_text("env_kwargs: {v_ref: 5.0}\n")
+    other = parse_args(script, ["--config", str(own), "--env_id", "veh_meeting_static_obstacle"])
+    assert other["env_kwargs"] == {"v_ref": 5.0}
+    assert "the script's env_kwargs {'reward_weights'" in capsys.readouterr().err
     # a null entry is dropped where the base has no such mapping too (it reached the env as None)
     from gops_dsacd.utils.cli import merge_env_kwargs
     assert merge_env_kwargs({}, {"reward_weights": {"speed": None, "lateral": 2.0}}) == {
@@ -1348,6 +1365,31 @@ def test_a_resume_names_the_script_values_edited_since_the_run_started(small_kwa
     assert "replay_batch_size" not in err and "max_iteration" not in err  # overridden at the start, or given now
     parse_args(kw, ["--resume", kw["save_folder"]])  # the script as it was: nothing to say
     assert "continues with the run's own config.json" not in capsys.readouterr().err
+    # a resume from the script records nothing, so a second resume still compares with the run's start (diff review)
+    main(edited, ["--resume", kw["save_folder"], "--max_iteration", "6"])
+    capsys.readouterr()
+    parse_args(edited, ["--resume", kw["save_folder"]])
+    assert "value_learning_rate=0.0001" in capsys.readouterr().err
+    # a value edited to the run's own (the start's command-line override) is not named
+    parse_args({**kw, "replay_batch_size": 16}, ["--resume", kw["save_folder"]])
+    assert "continues with the run's own config.json" not in capsys.readouterr().err
+    # a key removed from the script, or from one of its mappings, is an edit too (a subset matched)
+    removed = {k: v for k, v in kw.items() if k != "alpha_learning_rate"}
+    parse_args(removed, ["--resume", kw["save_folder"]])
+    assert "alpha_learning_rate removed (the run's: 0.001)" in capsys.readouterr().err
+    from gops_dsacd.utils import cli
+    ns = type("NS", (), {"resume": kw["save_folder"], "config": None})()
+    with open(os.path.join(kw["save_folder"], "sessions.json")) as f:
+        sessions = json.load(f)
+    sessions[0]["script_kwargs"]["env_kwargs"] = {"g": 9.0}  # as if the script had started with g = 9
+    with open(os.path.join(kw["save_folder"], "sessions.json"), "w") as f:
+        json.dump(sessions, f)
+    cli._note_edited_script_values({**kw, "env_kwargs": {}}, {**args, "env_kwargs": {"g": 9.0}}, ns, [])
+    assert "env_kwargs={} (the run's: {'g': 9.0})" in capsys.readouterr().err
+    from gops_dsacd.utils.run_sessions import record_script_kwargs, recorded_script_kwargs
+    folder = kw["save_folder"]
+    record_script_kwargs(folder, {"env_kwargs": {"g": 9.0}})  # a later record does not replace the start's
+    assert recorded_script_kwargs(folder)["value_learning_rate"] == kw.get("value_learning_rate")
     # config.json gives tuples back as lists and records env_kwargs with the env's defaults filled in
     assert _recorded_as({"reward_weights": {"lateral": 1.0}, "sizes": (2, 3)},
                         {"reward_weights": {"lateral": 1.0, "speed": 0.04}, "v_ref": 8.0, "sizes": [2, 3]})

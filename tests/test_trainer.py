@@ -618,6 +618,12 @@ def test_a_folder_without_checkpoint_says_how_to_start_again_and_a_cut_write_lea
         create_alg(**args)
     fixed = {k: v for k, v in gops.items() if not k.startswith("policy_func")}
     assert train(fixed)["iteration"] == 2
+    mine = tmp_path / "mine"  # a config.json of the user's (not init_args' for this folder) is refused still
+    mine.mkdir()
+    (mine / "config.json").write_text('{"my": "hand-edited settings"}')
+    with pytest.raises(ConfigError, match="stopped before its first checkpoint"):
+        train(small_kwargs("SAC", save_folder=str(mine)))
+    assert (mine / "config.json").read_text() == '{"my": "hand-edited settings"}'
     (folder / "sessions.json").unlink()
     (folder / "apprfunc" / "apprfunc_0.pkl").write_bytes(b"")  # networks of a run: refused still
     with pytest.raises(ConfigError, match=r"stopped before its first checkpoint.*rm -r"):
@@ -899,6 +905,14 @@ def test_a_lost_ray_actor_ends_the_script_with_its_one_line_not_rays_traceback(s
             as stop:
         train_module.main(small_kwargs("SAC"), [])
     assert stop.value.__cause__ is None and stop.value.__suppress_context__
+
+    def lost_on_resume(args):  # a Ray trainer's actor lost while its checkpoint loads: inside build (diff review)
+        raise BufferActorLostError("replay-buffer actor 0 was lost (RayActorError): its transitions are gone")
+
+    monkeypatch.setattr(train_module, "build", lost_on_resume)
+    with pytest.raises(SystemExit, match=r"^error: replay-buffer actor 0 was lost") as stop:
+        train_module.main(small_kwargs("SAC"), [])
+    assert stop.value.__suppress_context__
 
 
 def test_in_a_log_file_the_progress_bar_writes_lines_and_ends_on_the_last_evaluation(small_kwargs, capfd):

@@ -227,6 +227,7 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
     else:
         args = dict(defaults)
     base_env_kwargs = (args.get("env_id"), args.get("env_kwargs"))  # what a --config or --env_kwargs goes over
+    file_env_kwargs = None  # a plain --config file's env_kwargs, as it gives them
     source = "the run's" if ns.resume else "the script's"
     if ns.config:
         from_file = load_yaml(ns.config) or {}
@@ -265,6 +266,7 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
                                   f"({from_file['algorithm']}), or start from a script of {other} (example_train/)")
         else:
             args.update(from_file)
+            file_env_kwargs = from_file.get("env_kwargs")  # as the file gives them, before any merge
             given = from_file.get("env_kwargs")
             if args.get("env_id") != base_env_kwargs[0] and "env_kwargs" not in from_file:
                 if args.pop("env_kwargs", None):  # the script's belong to the script's env, not the file's
@@ -285,13 +287,21 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
             except ConfigError as exc:  # reported with the other keys' errors below, all in one go
                 parse_errors.append(str(exc))
                 args.pop(key, None)
-    if getattr(ns, "env_id", None) is not None and getattr(ns, "env_kwargs", None) is None \
+    if getattr(ns, "env_id", None) is not None and getattr(ns, "env_kwargs", None) is None and not ns.resume \
             and args.get("env_id") != base_env_kwargs[0] and args.get("env_kwargs"):
-        # as a --config that changes env_id: the env_kwargs belong to the env they were written for (they went to
-        # the new env unsaid, or failed there with "do not fit")
-        args.pop("env_kwargs")
-        print(f"note: --env_id {args.get('env_id')} changes env_id: {source} env_kwargs {base_env_kwargs[1]} (for "
-              f"{base_env_kwargs[0]!r}) are left out; give --env_kwargs for the new env", file=sys.stderr)
+        # as a --config that changes env_id: the env_kwargs the script wrote for its env are left out (they went
+        # to the new env unsaid, or failed there with "do not fit"); a --config file's own stay, as it gave them
+        kept = file_env_kwargs if isinstance(file_env_kwargs, dict) else None
+        script_part = defaults.get("env_kwargs")
+        if kept is None:
+            args.pop("env_kwargs")
+        else:
+            args["env_kwargs"] = dict(kept)
+        if script_part:
+            print(f"note: --env_id {args.get('env_id')} changes env_id: the script's env_kwargs {script_part} (for "
+                  f"{base_env_kwargs[0]!r}) are left out"
+                  + (f"; the --config file's {kept} are kept" if kept is not None else
+                     "; give --env_kwargs for the new env"), file=sys.stderr)
     given = args.get("env_kwargs") if getattr(ns, "env_kwargs", None) is not None else None
     if isinstance(given, dict) and isinstance(base_env_kwargs[1] or {}, dict) \
             and args.get("env_id") == base_env_kwargs[0]:
@@ -324,26 +334,39 @@ def _recorded_as(value: Any, recorded: Any) -> bool:
 def _note_edited_script_values(script: dict[str, Any], run: dict[str, Any], ns: argparse.Namespace,
                                user_keys: list[str]) -> None:
     """--resume reads the run's config.json, not the script's dict: a script edited since the run started (a
-    learning rate changed) went on with the run's values without a word. Said on stderr for the keys whose script
-    value differs from the one the script had at the run's (latest) start, as sessions.json records it; keys given
-    on this command line (or in its --config file) are not named. No record (train() from Python): no note."""
+    learning rate changed, a key removed) went on with the run's values without a word. Said on stderr for the
+    keys whose script value differs from the one the script had when the run started (sessions.json records it)
+    and from the run's own; keys given on this command line (or in its --config file) are not named. No record (a
+    run started by train() from Python): no note."""
+    import json
+
     from gops_dsacd.utils.run_sessions import recorded_script_kwargs
 
     before = recorded_script_kwargs(ns.resume)
-    if not script or before is None:
+    if not script or not before:
         return
-    given = {k for k in user_keys if getattr(ns, k, None) is not None}
+    given = {k for k in user_keys if getattr(ns, k, None) is not None} | {"save_folder", "resume_from"}
     if ns.config:
         given |= set(load_yaml(ns.config) or {})
-    edited = [k for k in sorted(script) if k not in given and k in run and k not in ("save_folder", "resume_from")
-              and not (k in before and _recorded_as(script[k], before[k]))]
+
+    def same(a: Any, b: Any) -> bool:  # as JSON has them: tuples are lists
+        return json.dumps(a, sort_keys=True, default=str) == json.dumps(b, sort_keys=True, default=str)
+
+    def drops(value: Any, start: Any) -> bool:  # a mapping entry the script had at the start and removed since
+        return isinstance(value, dict) and isinstance(start, dict) and any(
+            k not in value or drops(value[k], v) for k, v in start.items())
+
+    edited = [f"{k}={script[k]!r} (the run's: {run[k]!r})" for k in sorted(script)
+              if k not in given and k in run and not (k in before and same(script[k], before[k]))
+              and (not _recorded_as(script[k], run[k]) or drops(script[k], before.get(k)))]
+    edited += [f"{k} removed (the run's: {run[k]!r})" for k in sorted(before)
+               if k not in script and k not in given and k in run]
     if edited:
-        shown = ", ".join(f"{k}={script[k]!r} (the run's: {run[k]!r})" for k in edited[:6])
         more = f" and {len(edited) - 6} more" if len(edited) > 6 else ""
         verb = "is" if len(edited) == 1 else "are"
-        print(f"note: --resume {ns.resume} continues with the run's own config.json: the script's {shown}{more}, "
-              f"edited since the run started, {verb} not used; give a key on the command line to change it (those "
-              "a resume allows)", file=sys.stderr)
+        print(f"note: --resume {ns.resume} continues with the run's own config.json: the script's "
+              f"{', '.join(edited[:6])}{more}, edited since the run started, {verb} not used; give a key on the "
+              "command line to change it (those a resume allows)", file=sys.stderr)
 
 
 def _built_defaults(args: dict[str, Any]) -> tuple[dict[str, Any], set[str], str]:

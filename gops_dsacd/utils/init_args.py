@@ -113,11 +113,10 @@ def refuse_a_folder_with_a_run(folder: str) -> None:
     """ConfigError where a new run's save_folder holds files of an earlier run (the lock file aside): its
     CSV rows, networks and checkpoint would mix with the new ones. A non-empty folder without a run's files (the
     user's scripts, other runs) is refused too, without the advice to remove it. A folder holding only what
-    init_args writes before anything runs (config.json and an empty apprfunc/) is taken: no run trained there."""
+    init_args writes before anything runs (its config.json for this folder and an empty apprfunc/) is taken: no
+    run trained there."""
     entries = set(os.listdir(folder)) - {LOCK_FILE} if os.path.isdir(folder) else set()
-    networks = os.path.join(folder, "apprfunc")
-    if entries <= {"config.json", "apprfunc"} and (
-            "apprfunc" not in entries or (os.path.isdir(networks) and not os.listdir(networks))):
+    if entries and _only_init_args_files(folder, entries):
         # init_args wrote it, then nothing ran (GOPS's calling sequence, create_alg refusing a combination): there
         # is nothing to lose, and the advice to remove the folder blamed a run that never started
         return
@@ -134,6 +133,24 @@ def refuse_a_folder_with_a_run(folder: str) -> None:
         raise ConfigError(f"save_folder {folder!r} already holds files of an earlier run that stopped before its "
                           "first checkpoint (nothing to resume); to start it again, remove the folder first (rm -r "
                           f"{folder}; its networks in apprfunc/ go with it), or choose another save_folder")
+
+
+def _only_init_args_files(folder: str, entries: set[str]) -> bool:
+    """Whether `entries` are what init_args writes for this folder before anything runs: a run's config.json whose
+    save_folder is this folder, and an empty apprfunc/ (a config.json of the user's, or one copied in, is not)."""
+    networks = os.path.join(folder, "apprfunc")
+    if not entries <= {"config.json", "apprfunc"} or "config.json" not in entries:
+        return False
+    if "apprfunc" in entries and not (os.path.isdir(networks) and not os.listdir(networks)):
+        return False
+    try:
+        with open(os.path.join(folder, "config.json")) as f:
+            config = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return isinstance(config, dict) and isinstance(config.get("save_folder"), str) \
+        and os.path.abspath(config["save_folder"]) == os.path.abspath(folder) \
+        and all(k in config for k in ("algorithm", "env_id"))
 
 
 def make_results_folder(args: dict[str, Any]) -> str:

@@ -3,8 +3,8 @@
 One record per start (a new run, every resume or extension): the iteration it started from, the time, the package
 version and git commit, the Python, torch, numpy, gymnasium and MuJoCo versions, the CPU and the device. A run
 resumed on another machine or after an update says so; config.json says what was trained, this file with what.
-A start from an example_train script also records the script's own dict (`script_kwargs`), so that a later
---resume can name the script's values edited since (a resume reads config.json, not the script).
+A new run started from an example_train script also records the script's own dict (`script_kwargs`), so that a
+later --resume can name the script's values edited since (a resume reads config.json, not the script).
 """
 from __future__ import annotations
 
@@ -89,9 +89,9 @@ def record_session(folder: str, iteration: int, device: str, changed: dict[str, 
 
 
 def record_script_kwargs(folder: str, script: dict[str, Any]) -> None:
-    """Add the example_train script's own dict to this start's record (the last one), so that a later --resume
-    can tell which of the script's values were edited since (it runs on the run's config.json, not the script).
-    A file that cannot be written costs only that note."""
+    """Add the example_train script's own dict to this start's record (the last one; train.main calls it for a
+    new run only), so that a later --resume can tell which of the script's values were edited since the run
+    started (it runs on the run's config.json, not the script). A file that cannot be written costs only that note."""
     sessions = _sessions(folder)
     if not sessions:
         return
@@ -103,8 +103,8 @@ def record_script_kwargs(folder: str, script: dict[str, Any]) -> None:
 
 
 def recorded_script_kwargs(folder: str) -> dict[str, Any] | None:
-    """The script dict of the latest start that recorded one (record_script_kwargs), or None."""
-    for record in reversed(_sessions(folder)):
+    """The script dict the run started from (the first record that holds one: record_script_kwargs), or None."""
+    for record in _sessions(folder):
         if isinstance(record.get("script_kwargs"), dict):
             return record["script_kwargs"]
     return None
