@@ -22,7 +22,7 @@ from gops_dsacd.trainer.off_serial_trainer import NonFiniteError, RunFinished
 from gops_dsacd.trainer.ray_actors import ActorLostError  # imports without Ray
 from gops_dsacd.utils.cli import check_resume_overrides, parse_args, run_args, user_code_location
 from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, MissingDependencyError, OneLineWarning,
-                                     unread_algorithm_keys, validate_config)
+                                     plugin_keys_read, unread_algorithm_keys, validate_config)
 from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
                                        make_results_folder, refuse_a_folder_with_a_run, save_config)
 from gops_dsacd.utils.run_lock import LOCK_FILE, RunFolderLock
@@ -197,7 +197,8 @@ def warn_unread_keys(given: list[str], alg: Any, args: dict[str, Any]) -> None:
     """UnreadKeyWarning naming the given algorithm keys that this algorithm and its networks do not read (keys of
     another algorithm's script after --algorithm, or of a network type not chosen), and the Ray trainers' keys
     given to another trainer: they change nothing."""
-    unread = unread_algorithm_keys(given, getattr(alg, "keys_read", None))
+    keys_read = getattr(alg, "keys_read", None)
+    unread = unread_algorithm_keys(given, None if keys_read is None else set(keys_read) | plugin_keys_read(alg))
     if unread:
         value, policy = (f"{args.get(k + '_func_type')}/{args.get(k + '_func_name')}" for k in ("value", "policy"))
         warnings.warn(f"{args['algorithm']} with value network {value} and policy {policy} does not read "

@@ -295,3 +295,39 @@ def test_a_plugin_network_with_var_kwargs_gets_no_algorithm_key_and_its_run_load
         assert policy([0.1, 0.2, 0.3]).shape == (1,)
     finally:
         _forget(create_apprfunc.APPRFUNC_REGISTRY, "DIFFUSION/TestWideDiffusionRst", mod)
+
+
+def test_a_subclass_key_read_through_defaults_read_counts_as_read_and_its_default_is_recorded(
+        tmp_path, monkeypatch, small_kwargs):
+    """The README's recipe (`self.defaults_read.get("my_key", 0.01)` in a subclass of a built-in algorithm) was
+    warned about as 'does not read my_key', and its default was left out of config.json, so a later change of it
+    altered a rebuild unseen: the subclass inherits its parent's keys_read (plugin author's review)."""
+    import json
+
+    from gops_dsacd.train import UnreadKeyWarning, train
+
+    _plugin(tmp_path, monkeypatch, "my_sac_plugin_xq", (
+        "from gops_dsacd.algorithm.sac import SAC\n"
+        "from gops_dsacd.create_pkg import create_alg\n"
+        "from gops_dsacd.utils.config import KeySpec, register_keys\n"
+        "register_keys({'my_rate_xq': KeySpec('float', 'a number >= 0', lambda v: v >= 0)}, algorithm_keys=True)\n"
+        "class MySACxq(SAC):\n"
+        "    def __init__(self, **kwargs):\n"
+        "        super().__init__(**kwargs)\n"
+        "        self.my_rate = self.defaults_read.get('my_rate_xq', 0.01)\n"
+        "create_alg.register('MYSACXQ', MySACxq)\n"))
+    try:
+        for name, over in (("given", {"my_rate_xq": 0.05}), ("default", {})):
+            kw = small_kwargs("SAC", max_iteration=2, plugins=["my_sac_plugin_xq"], **over)
+            kw.update(algorithm="MYSACXQ", save_folder=str(tmp_path / name))
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", UnreadKeyWarning)
+                train(kw)
+            with open(os.path.join(kw["save_folder"], "config.json")) as f:
+                assert json.load(f)["my_rate_xq"] == over.get("my_rate_xq", 0.01), name
+    finally:
+        from gops_dsacd.utils import config
+
+        _forget(create_alg.ALG_REGISTRY, "MYSACXQ", "my_sac_plugin_xq")
+        config.KEYS.pop("my_rate_xq", None)  # the other tests check every registered key
+        config._KEY_ORIGINS.pop("my_rate_xq", None)

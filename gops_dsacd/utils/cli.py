@@ -15,8 +15,8 @@ from typing import Any, Callable, Collection, Sequence
 import yaml
 
 from gops_dsacd.utils.config import (KEYS, RAY_DEFAULTS, RAY_TRAINERS, TYPE_WORDS, ConfigError, config_errors,
-                                     import_plugins, raise_config_errors, unknown_key_message, unread_algorithm_keys,
-                                     validate_config)
+                                     import_plugins, raise_config_errors, unknown_key_message, plugin_keys_read,
+                                     unread_algorithm_keys, validate_config)
 from gops_dsacd.utils.init_args import DERIVED_KEYS, TRAINING_DEFAULTS, load_config
 
 TRUE_WORDS, FALSE_WORDS = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
@@ -377,7 +377,9 @@ def _built_defaults(args: dict[str, Any]) -> tuple[dict[str, Any], set[str], str
         from gops_dsacd.train import build_algorithm
 
         alg = build_algorithm(args)
-        return config_defaults(alg), set(unread_algorithm_keys(KEYS, getattr(alg, "keys_read", None))), ""
+        keys_read = getattr(alg, "keys_read", None)
+        read = None if keys_read is None else set(keys_read) | plugin_keys_read(alg)
+        return config_defaults(alg), set(unread_algorithm_keys(KEYS, read)), ""
     except Exception as exc:  # noqa: BLE001 - a listing must not fail on what only a run would need
         return {}, set(), f"{type(exc).__name__}: {exc}"
 

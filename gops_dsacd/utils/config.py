@@ -39,6 +39,7 @@ class RecordingKwargs(dict):
         super().__init__(given)
         self.defaults: dict[str, Any] = {}
         self.conflicts: set[str] = set()
+        self.accessed: set[str] = set()  # every key read through get, given or not (plugin_keys_read)
 
     @classmethod
     def of(cls, kwargs: dict[str, Any]) -> "RecordingKwargs":
@@ -46,6 +47,7 @@ class RecordingKwargs(dict):
         return kwargs if isinstance(kwargs, cls) else cls(kwargs)
 
     def get(self, key: str, default: Any = None) -> Any:
+        self.accessed.add(key)
         if key in self:
             return self[key]
         if key in self.defaults and not _same_default(self.defaults[key], default):
@@ -59,6 +61,7 @@ class RecordingKwargs(dict):
         for key, default in other.defaults.items():
             self.get(key, default)
         self.conflicts |= other.conflicts
+        self.accessed |= other.accessed
 
     def recorded(self) -> dict[str, Any]:
         """The defaults handed out, less the conflicting ones."""
@@ -362,6 +365,7 @@ register_keys({
     "action_high_limit": _spec("any", derived=True), "action_low_limit": _spec("any", derived=True),
     "action_type": _spec("str", derived=True), "resume_from": _spec("str", optional=True, derived=True),
 })
+BUILTIN_KEYS = frozenset(KEYS)  # this package's own keys; those registered later come from plugins
 
 # --help and --list_keys text of the keys declared above without one
 _DOCS = {
@@ -515,6 +519,14 @@ def _key_error(key: str, value: Any, allow_derived: bool) -> str:
     if spec.check is not None and not spec.check(value):
         return f"config key {key!r} has value {value!r}; allowed: {spec.allowed}"
     return ""
+
+
+def plugin_keys_read(alg: Any) -> set[str]:
+    """The config keys registered by plugins (not this package's) that `alg` read through its RecordingKwargs
+    (`self.defaults_read.get("my_key", 0.01)`, the README's way for a subclass of a built-in algorithm): read, so
+    neither named unread nor left out of config.json, though the subclass's inherited keys_read does not list them."""
+    accessed = getattr(getattr(alg, "defaults_read", None), "accessed", set())
+    return {k for k in accessed if k in KEYS and k not in BUILTIN_KEYS}
 
 
 def unread_algorithm_keys(given: Iterable[str], keys_read: Iterable[str] | None) -> list[str]:
