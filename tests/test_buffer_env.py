@@ -385,6 +385,16 @@ def test_created_envs_pass_gymnasium_s_checker_and_odd_action_spaces_are_refused
         with pytest.raises(ValueError, match=r"allowed: a bounded 1-D Box"):
             create_env(env_id="test_odd_actions")
 
+    class OddObservations(gym.Env):  # a Dict space failed with "'Dict' object has no attribute 'low'"
+        def __init__(self, max_episode_steps=None, render_mode=None):
+            self.observation_space = gym.spaces.Dict({"x": gym.spaces.Box(-1.0, 1.0, (2,))})
+            self.action_space = gym.spaces.Box(-1.0, 1.0, (1,))
+
+    register("test_odd_observations", OddObservations, overwrite=True)
+    with pytest.raises(ValueError, match=r"OddObservations's observation space is Dict\(.*\); allowed: a Box .*"
+                                         r"FlattenObservation"):
+        create_env(env_id="test_odd_observations")
+
 
 
 def test_async_env_workers_outlive_a_job_wide_sigterm_and_a_forced_close_still_ends_them():

@@ -57,6 +57,10 @@ class Float32ObservationWrapper(gym.ObservationWrapper, gym.utils.RecordConstruc
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.ObservationWrapper.__init__(self, env)
         space = env.observation_space
+        if not isinstance(space, gym.spaces.Box):  # it failed with "'Dict' object has no attribute 'low'"
+            name = env.spec.id if env.spec else type(env.unwrapped).__name__
+            raise ValueError(f"{name}'s observation space is {space}; allowed: a Box (a vector of numbers; flatten "
+                             "a Dict or Tuple space with gymnasium.wrappers.FlattenObservation in the env's factory)")
         self.observation_space = gym.spaces.Box(space.low.astype(np.float32), space.high.astype(np.float32),
                                                 space.shape, np.float32)
 
