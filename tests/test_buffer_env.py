@@ -395,6 +395,28 @@ def test_created_envs_pass_gymnasium_s_checker_and_odd_action_spaces_are_refused
                                          r"FlattenObservation"):
         create_env(env_id="test_odd_observations")
 
+    class OffShape(gym.Env):  # an observation of another shape than its space, an old gym 4-tuple step
+        def __init__(self, shape=(2,), old_step=False, max_episode_steps=None, render_mode=None):
+            self.observation_space = gym.spaces.Box(-1.0, 1.0, (2,))
+            self.action_space = gym.spaces.Box(-1.0, 1.0, (1,))
+            self.shape, self.old_step = shape, old_step
+
+        def reset(self, seed=None, options=None):
+            return np.zeros(self.shape, np.float32), {}
+
+        def step(self, action):
+            obs = np.zeros(self.shape, np.float32)
+            return (obs, 0.0, False, {}) if self.old_step else (obs, 0.0, False, False, {})
+
+    register("test_off_shape", OffShape, overwrite=True)
+    with pytest.raises(ValueError, match=r"OffShape returned an observation of shape \(3,\); its observation_space "
+                                         r"has shape \(2,\)"):
+        create_env(env_id="test_off_shape", env_kwargs={"shape": (3,)}).reset(seed=0)
+    env = create_env(env_id="test_off_shape", env_kwargs={"old_step": True})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"OffShape's step returned 4 values; allowed: the 5 of Gymnasium's API"):
+        env.step(np.zeros(1, np.float32))
+
 
 
 def test_async_env_workers_outlive_a_job_wide_sigterm_and_a_forced_close_still_ends_them():

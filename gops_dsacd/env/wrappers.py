@@ -35,7 +35,14 @@ class ActionScaleWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         reports under that key), so clipped actions stay visible in logs."""
         unit = np.asarray(action, dtype=np.float64)
         outside = int(np.sum(np.abs(unit[np.isfinite(unit)]) > 1.0))
-        obs, reward, terminated, truncated, info = super().step(action)
+        result = super().step(action)
+        if not isinstance(result, tuple) or len(result) != 5:  # gym's old (obs, reward, done, info) among them
+            name = self.env.spec.id if self.env.spec else type(self.env.unwrapped).__name__
+            got = f"{len(result)} values" if isinstance(result, tuple) else type(result).__name__
+            raise ValueError(f"{name}'s step returned {got}; allowed: the 5 of Gymnasium's API (observation, "
+                             "reward, terminated, truncated, info; an old gym env's done splits into terminated "
+                             "and truncated)")
+        obs, reward, terminated, truncated, info = result
         info = dict(info)
         info["action_clipped"] = outside + int(info.get("action_clipped", 0))
         return obs, reward, terminated, truncated, info
@@ -67,6 +74,10 @@ class Float32ObservationWrapper(gym.ObservationWrapper, gym.utils.RecordConstruc
     def observation(self, observation: np.ndarray) -> np.ndarray:
         with np.errstate(over="ignore"):  # the overflow is raised below, with the env's name
             obs = np.asarray(observation, dtype=np.float32)
+        if obs.shape != self.observation_space.shape:  # it failed inside the vector env: "Output array is the wrong
+            name = self.env.spec.id if self.env.spec else type(self.env.unwrapped).__name__  # shape"
+            raise ValueError(f"{name} returned an observation of shape {obs.shape}; its observation_space has shape "
+                             f"{self.observation_space.shape}: make the two agree")
         if not np.isfinite(obs).all():
             source = np.asarray(observation, dtype=np.float64)
             cut = np.flatnonzero(np.isfinite(source.ravel()) & ~np.isfinite(obs.ravel()))
