@@ -982,6 +982,18 @@ def test_yaml_merge_keys_still_work_and_a_missing_dependency_is_not_blamed_on_th
     registry.register("x", "tools_extra.envs:make")
     with pytest.raises(ModuleNotFoundError, match="No module named 'tools_missing_dependency'"):
         registry.get("x")  # the module exists: its own import error, not "registered as ... but there is no module"
+    # a typo in the entry: one line from the scripts (ValueErrors), with a close match for the attribute
+    (package / "good.py").write_text("def make_point_env():\n    pass\n")
+    registry.register("y", "tools_extra.goood:make_point_env")
+    with pytest.raises(ModuleNotFoundError, match=r"env 'y' is registered as 'tools_extra.goood:make_point_env', "
+                                                  r"but there is no module 'tools_extra.goood'") as missing:
+        registry.get("y")
+    assert isinstance(missing.value, ValueError)
+    registry.register("z", "tools_extra.good:make_pointenv")
+    with pytest.raises(AttributeError, match=r"has no attribute 'make_pointenv' \(did you mean 'make_point_env'\?\)"
+                       ) as typo:
+        registry.get("z")
+    assert isinstance(typo.value, ValueError)
 
 
 def test_an_algorithm_s_own_default_gamma_reaches_the_evaluator_and_config_json(tmp_path):

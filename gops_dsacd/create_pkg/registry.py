@@ -23,6 +23,15 @@ class UnknownNameError(ValueError):
     """A name that is not in a registry; the message lists the known names."""
 
 
+class RegisteredModuleNotFoundError(ModuleNotFoundError, ValueError):
+    """A lazy entry's module does not exist (a typo in 'module:attribute'): also a ValueError, so that the scripts
+    say it in one line, as they do the config checks' errors."""
+
+
+class RegisteredAttributeError(AttributeError, ValueError):
+    """A lazy entry's module has no such attribute (a typo): one line from the scripts, as above."""
+
+
 class ModuleImportError(ImportError):
     """A registered or plugin module raised while it was imported: its own error is the cause. An ImportError, so
     that the scripts show its traceback (they shrink ValueErrors, the config checks' errors, to one line)."""
@@ -201,16 +210,20 @@ class Registry:
             except ModuleNotFoundError as exc:
                 if exc.name is None or not (exc.name == module_name or module_name.startswith(exc.name + ".")):
                     raise  # a module the registered one imports is missing: its own error says which
-                raise ModuleNotFoundError(f"{self.kind} {name!r} is registered as {entry!r}, but there is no module "
-                                          f"{exc.name!r}", name=exc.name) from exc
+                raise RegisteredModuleNotFoundError(f"{self.kind} {name!r} is registered as {entry!r}, but there is "
+                                                    f"no module {exc.name!r}", name=exc.name) from exc
             except Exception as exc:  # noqa: BLE001 - a bug in the module: as an ImportError it keeps its traceback
                 raise ModuleImportError(f"{self.kind} {name!r}: its module {module_name!r} failed to import "
                                         f"({type(exc).__name__}: {exc})") from exc
             try:
                 entry = getattr(module, attr)
             except AttributeError as exc:
-                raise AttributeError(f"{self.kind} {name!r} is registered as {module_name}:{attr}, "
-                                     f"but {module_name} has no attribute {attr!r}") from exc
+                import difflib
+
+                close = difflib.get_close_matches(attr, [a for a in dir(module) if not a.startswith("_")], n=1)
+                raise RegisteredAttributeError(f"{self.kind} {name!r} is registered as {module_name}:{attr}, but "
+                                               f"{module_name} has no attribute {attr!r}"
+                                               + (f" (did you mean {close[0]!r}?)" if close else "")) from exc
             if not callable(entry):
                 raise TypeError(f"{self.kind} {name!r} is registered as {module_name}:{attr}, which is not callable "
                                 f"({type(entry).__name__})")
