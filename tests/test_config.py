@@ -1402,6 +1402,17 @@ def test_a_resume_names_the_script_values_edited_since_the_run_started(small_kwa
     folder = kw["save_folder"]
     record_script_kwargs(folder, {"env_kwargs": {"g": 9.0}})  # a later record does not replace the start's
     assert recorded_script_kwargs(folder)["value_learning_rate"] == kw.get("value_learning_rate")
+    # another script (the stock SAC script resuming a plugin algorithm's run named every key as edited)
+    capsys.readouterr()
+    parse_args({**edited, "algorithm": "DSACT"}, ["--resume", kw["save_folder"]])
+    assert "continues with the run's own config.json" not in capsys.readouterr().err
+    sessions_path = os.path.join(folder, "sessions.json")
+    with open(sessions_path) as f:
+        sessions = json.load(f)
+    sessions[0]["script"] = "/elsewhere/another_script.py"
+    with open(sessions_path, "w") as f:
+        json.dump(sessions, f)
+    assert recorded_script_kwargs(folder) is None
     # config.json gives tuples back as lists and records env_kwargs with the env's defaults filled in
     assert _recorded_as({"reward_weights": {"lateral": 1.0}, "sizes": (2, 3)},
                         {"reward_weights": {"lateral": 1.0, "speed": 0.04}, "v_ref": 8.0, "sizes": [2, 3]})

@@ -343,8 +343,8 @@ def _note_edited_script_values(script: dict[str, Any], run: dict[str, Any], ns: 
     from gops_dsacd.utils.run_sessions import recorded_script_kwargs
 
     before = recorded_script_kwargs(ns.resume)
-    if not script or not before:
-        return
+    if not script or not before or script.get("algorithm", run.get("algorithm")) != run.get("algorithm"):
+        return  # no record, or another script (another algorithm's): not an edit of the run's
     given = {k for k in user_keys if getattr(ns, k, None) is not None} | {"save_folder", "resume_from"}
     if ns.config:
         given |= set(load_yaml(ns.config) or {})

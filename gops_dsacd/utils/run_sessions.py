@@ -96,15 +96,29 @@ def record_script_kwargs(folder: str, script: dict[str, Any]) -> None:
     if not sessions:
         return
     sessions[-1]["script_kwargs"] = json.loads(json.dumps(script, default=str))
+    sessions[-1]["script"] = running_script()
     try:
         write_text_atomic(os.path.join(folder, SESSIONS_FILE), json.dumps(sessions, indent=2))
     except OSError:
         pass
 
 
+def running_script() -> str | None:
+    """The absolute path of the script this process runs (__main__'s file), or None (an interactive session)."""
+    import sys
+
+    path = getattr(sys.modules.get("__main__"), "__file__", None)
+    return os.path.abspath(path) if isinstance(path, str) else None
+
+
 def recorded_script_kwargs(folder: str) -> dict[str, Any] | None:
-    """The script dict the run started from (the first record that holds one: record_script_kwargs), or None."""
+    """The script dict the run started from (the first record that holds one: record_script_kwargs), or None;
+    None too where another script than the one running now started it (its dict is not an earlier version of
+    this one: the stock SAC script resuming a plugin algorithm's run named every key as edited)."""
     for record in _sessions(folder):
         if isinstance(record.get("script_kwargs"), dict):
+            started_by = record.get("script")
+            if started_by is not None and started_by != running_script():
+                return None
             return record["script_kwargs"]
     return None
