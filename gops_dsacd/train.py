@@ -161,19 +161,21 @@ def _state_dict_mismatch(mine: dict[str, Any], theirs: dict[str, Any], exc: Exce
     return "; ".join(parts) if parts else f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
 
 
-def try_first_step(env: Any, seed: int, env_id: str | None = None, env_kwargs: dict[str, Any] | None = None) -> None:
+def try_first_step(env: Any, seed: int, env_id: str | None = None,
+                   env_kwargs: dict[str, Any] | None = None) -> np.ndarray:
     """One reset and one step with the middle action, on the throwaway env of the checks: an env that fails there
     (a bad env_kwargs value that only its step reads, a bug) fails before the results folder exists, so it does
     not block a rerun. Its own error surfaces with its traceback, and with a note naming the env_kwargs where
     there are any (a Gymnasium env's `{g: abc}` said only "unsupported operand type(s) for /: 'str' and 'float'").
-    The global RNGs are put back (init_args seeded them)."""
+    The global RNGs are put back (init_args seeded them). Returns the first observation."""
     from gops_dsacd.trainer.checkpoint import rng_states, set_rng_states
 
     states = rng_states()
     try:
-        env.reset(seed=seed)
+        first, _ = env.reset(seed=seed)
         space = env.action_space  # a bounded 1-D Box: the action wrapper refused anything else
         env.step(((space.low.astype(np.float64) + space.high) / 2).astype(space.dtype))
+        return np.asarray(first, dtype=np.float32)
     except (TypeError, ValueError) as exc:
         if env_kwargs and hasattr(exc, "add_note"):  # Python 3.11 on
             exc.add_note(f"(raised by the first reset and step of env_id={env_id!r} with env_kwargs={env_kwargs!r}: "
@@ -181,6 +183,39 @@ def try_first_step(env: Any, seed: int, env_id: str | None = None, env_kwargs: d
         raise
     finally:
         set_rng_states(states)
+
+
+def try_first_action(alg: Any, obs: np.ndarray, args: dict[str, Any]) -> None:
+    """The networks' first use, on two copies of the env's first observation: an action (and, where evaluations
+    record the value bias, the critic's estimate), before the results folder exists. A plugin network without a
+    forward, or a policy whose output the algorithm cannot read, failed deep inside the trainer after the folder
+    was written, blocking a rerun. RNGs and the value networks' last-sample record are put back."""
+    from gops_dsacd.trainer.checkpoint import rng_states, set_rng_states
+
+    networks = alg.networks
+    device = next((p.device for p in networks.parameters()), torch.device("cpu"))
+    states = rng_states()
+    kept = {m: m._last_samples for m in networks.modules() if hasattr(m, "_last_samples")}
+    where = "acting"
+    try:
+        with torch.no_grad():
+            batch = torch.as_tensor(np.stack([obs, obs]), device=device)
+            act = networks.act(batch, deterministic=False)
+            want = (2, int(args["action_dim"]))
+            if tuple(act.shape) != want:
+                raise ValueError(f"act gave actions of shape {tuple(act.shape)} for 2 observations; allowed: {want}")
+            if args.get("record_value_bias", True):
+                where = "estimating Q (record_value_bias=False skips it)"
+                q = networks.estimate_q(batch, act)
+                if tuple(q.shape) != (2,):
+                    raise ValueError(f"estimate_q gave shape {tuple(q.shape)} for 2 (obs, act) pairs; allowed: (2,)")
+    except Exception as exc:  # noqa: BLE001 - any failure of the networks is named with them, before any file
+        raise ConfigError(f"the networks of this run ({_networks_of(args)}) fail on the env's first observation "
+                          f"while {where}: {type(exc).__name__}: {exc}{user_code_location(exc)}") from exc
+    finally:
+        set_rng_states(states)
+        for m, value in kept.items():
+            m._last_samples = value
 
 
 def _env_kwargs_notes(exc: BaseException) -> str:
@@ -261,9 +296,10 @@ def build(args: dict[str, Any]) -> Any:
     check_training_args(args)  # every key, relation and value before the env is built
     env = create_env(**args)
     args = init_args(env, make_folder=False, **args)
-    try_first_step(env, args["seed"], args["env_id"], args.get("env_kwargs"))
+    first_obs = try_first_step(env, args["seed"], args["env_id"], args.get("env_kwargs"))
     env.close()
     alg = create_alg(**args)
+    try_first_action(alg, first_obs, args)
     # config.json also records the keys the algorithm and its networks left to defaults, so the run rebuilds (and
     # resumes) as it was built even if a default changes
     args = {**args, **{k: v for k, v in config_defaults(alg).items() if k not in args}}

@@ -331,3 +331,40 @@ def test_a_subclass_key_read_through_defaults_read_counts_as_read_and_its_defaul
         _forget(create_alg.ALG_REGISTRY, "MYSACXQ", "my_sac_plugin_xq")
         config.KEYS.pop("my_rate_xq", None)  # the other tests check every registered key
         config._KEY_ORIGINS.pop("my_rate_xq", None)
+
+
+def test_a_plugin_network_that_fails_on_first_use_is_named_before_the_results_folder(tmp_path, small_kwargs):
+    """A Q network without forward failed in the first evaluation's value bias, a policy with one output per action
+    (no std) in the sampler ('not enough values to unpack'), both after config.json and apprfunc/ were written, so
+    that a rerun was refused until the folder was removed (plugin author's review)."""
+    import torch.nn as nn
+
+    from gops_dsacd.train import train
+
+    class QNoForward(nn.Module):
+        def __init__(self, obs_dim, act_dim, hidden_sizes=(8,), hidden_activation="relu", **_):
+            super().__init__()
+            self.layer = nn.Linear(obs_dim + act_dim, 1)
+
+    class PolicyWithoutStd(nn.Module):
+        def __init__(self, obs_dim, act_dim, hidden_sizes=(8,), hidden_activation="relu", **_):
+            super().__init__()
+            self.layer = nn.Linear(obs_dim, act_dim)
+
+        def forward(self, obs):
+            return self.layer(obs)
+
+    create_apprfunc.register("MLP", "TestQNoForwardPb", QNoForward)
+    create_apprfunc.register("MLP", "TestPolicyWithoutStdPb", PolicyWithoutStd)
+    try:
+        for over, said in ((dict(value_func_name="TestQNoForwardPb"), r"while estimating Q \(record_value_bias=False "
+                                                                       r"skips it\): NotImplementedError"),
+                           (dict(policy_func_name="TestPolicyWithoutStdPb"), r"while acting: ")):
+            kw = small_kwargs("SAC", max_iteration=2, **over)
+            with pytest.raises(ConfigError, match=r"the networks of this run \(SAC, value MLP/.*\) fail on the env's "
+                                                  r"first observation " + said):
+                train(kw)
+            assert not os.path.exists(kw["save_folder"])
+    finally:
+        for name in ("MLP/TestQNoForwardPb", "MLP/TestPolicyWithoutStdPb"):
+            _forget(create_apprfunc.APPRFUNC_REGISTRY, name, "")
