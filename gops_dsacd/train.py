@@ -112,6 +112,22 @@ def _networks_of(run: dict[str, Any]) -> str:
     return ", ".join([str(run.get("algorithm", "?")), *nets])
 
 
+class UnrecordedNetworkArgumentWarning(OneLineWarning):
+    """A network constructor argument without a config key: config.json cannot record it (a plugin network's)."""
+
+
+def warn_unrecorded_network_args(args: dict[str, Any]) -> None:
+    from gops_dsacd.create_pkg.create_apprfunc import unrecorded_network_args
+
+    found = unrecorded_network_args(args)
+    if found:
+        keys = ", ".join(sorted({f"{f.split(' ', 1)[0]}_{f.split(': ', 1)[1].split('=', 1)[0]}" for f in found}))
+        warnings.warn(UnrecordedNetworkArgumentWarning(
+            f"network arguments without a config key, which config.json cannot record: {'; '.join(found)} (a later "
+            f"change of such a default alters a rebuild or resume unseen); register the keys ({keys}) with "
+            "gops_dsacd.utils.config.register_keys in the run's plugins module to record them"), stacklevel=3)
+
+
 class InitialNetworksWarning(OneLineWarning):
     """ini_network_dir's weights load, but its run built them with other network keys (same shapes)."""
 
@@ -300,6 +316,7 @@ def build(args: dict[str, Any]) -> Any:
     env.close()
     alg = create_alg(**args)
     try_first_action(alg, first_obs, args)
+    warn_unrecorded_network_args(args)
     # config.json also records the keys the algorithm and its networks left to defaults, so the run rebuilds (and
     # resumes) as it was built even if a default changes
     args = {**args, **{k: v for k, v in config_defaults(alg).items() if k not in args}}

@@ -368,3 +368,28 @@ def test_a_plugin_network_that_fails_on_first_use_is_named_before_the_results_fo
     finally:
         for name in ("MLP/TestQNoForwardPb", "MLP/TestPolicyWithoutStdPb"):
             _forget(create_apprfunc.APPRFUNC_REGISTRY, name, "")
+
+
+def test_a_plugin_network_argument_without_a_config_key_is_warned_about(tmp_path, small_kwargs):
+    """config.json records network arguments by their config keys: a plugin network's own argument without one
+    (out_scale=1.0) went unrecorded, and a later change of its default changed a rebuilt run's critic unseen
+    (plugin author's review)."""
+    from gops_dsacd.apprfunc.mlp import ActionValue
+    from gops_dsacd.train import UnrecordedNetworkArgumentWarning, train
+
+    class ScaledQ(ActionValue):
+        def __init__(self, *, obs_dim, act_dim, hidden_sizes=(8,), hidden_activation="relu", out_scale=1.0):
+            super().__init__(obs_dim=obs_dim, act_dim=act_dim, hidden_sizes=hidden_sizes,
+                             hidden_activation=hidden_activation)
+            self.out_scale = out_scale
+
+    create_apprfunc.register("MLP", "TestScaledQUr", ScaledQ)
+    try:
+        with pytest.warns(UnrecordedNetworkArgumentWarning, match=r"value MLP/TestScaledQUr: out_scale=1.0 .*register "
+                                                                  r"the keys \(value_out_scale\)"):
+            train(small_kwargs("SAC", max_iteration=2, value_func_name="TestScaledQUr"))
+        with warnings.catch_warnings():  # the built-in networks: every argument has its key
+            warnings.simplefilter("error", UnrecordedNetworkArgumentWarning)
+            train(small_kwargs("SAC", max_iteration=2, save_folder=str(tmp_path / "builtin")))
+    finally:
+        _forget(create_apprfunc.APPRFUNC_REGISTRY, "MLP/TestScaledQUr", "")
