@@ -393,3 +393,28 @@ def test_a_plugin_network_argument_without_a_config_key_is_warned_about(tmp_path
             train(small_kwargs("SAC", max_iteration=2, save_folder=str(tmp_path / "builtin")))
     finally:
         _forget(create_apprfunc.APPRFUNC_REGISTRY, "MLP/TestScaledQUr", "")
+
+
+def test_a_plugin_network_without_parameters_is_named(small_kwargs):
+    """It failed with torch's 'optimizer got an empty parameter list', naming no network (plugin author's review)."""
+    import torch
+    import torch.nn as nn
+
+    from gops_dsacd.train import train
+
+    class ZeroQ(nn.Module):
+        def __init__(self, obs_dim, act_dim, **_):
+            super().__init__()
+
+        def forward(self, obs, act):
+            return torch.zeros(obs.shape[0])
+
+    create_apprfunc.register("MLP", "TestZeroQNp", ZeroQ)
+    try:
+        kw = small_kwargs("SAC", max_iteration=2, value_func_name="TestZeroQNp")
+        with pytest.raises(ValueError, match=r"value_func_type/value_func_name=MLP/TestZeroQNp built a network "
+                                             r"without parameters: nothing for its optimizer to train"):
+            train(kw)
+        assert not os.path.exists(kw["save_folder"])
+    finally:
+        _forget(create_apprfunc.APPRFUNC_REGISTRY, "MLP/TestZeroQNp", "")

@@ -134,7 +134,7 @@ def create_network(key: str, kwargs: dict[str, Any]) -> nn.Module:
     diffusion chain on both sides."""
     d = get_apprfunc_dict(key, **kwargs)
     try:
-        return create_apprfunc(**d)
+        net = create_apprfunc(**d)
     except ValueError as exc:
         if type(exc) is not ValueError:  # a ConfigError or a registry's error keeps its type and text
             raise
@@ -146,3 +146,8 @@ def create_network(key: str, kwargs: dict[str, Any]) -> nn.Module:
         rewrite = (lambda m: f"{key}_{m.group(1)}"
                    if "_" in m.group(1) or m.string[m.end():m.end() + 1] == "=" else m.group(1))
         raise ValueError(pattern.sub(rewrite, str(exc))) from exc
+    # no parameters: the optimizer said only "optimizer got an empty parameter list", naming no network
+    if isinstance(net, nn.Module) and next(net.parameters(), None) is None:
+        raise ValueError(f"{key}_func_type/{key}_func_name={d['apprfunc']}/{d['name']} built a network without "
+                         "parameters: nothing for its optimizer to train; allowed: a network with parameters")
+    return net
