@@ -220,6 +220,16 @@ def try_first_action(alg: Any, obs: np.ndarray, args: dict[str, Any]) -> None:
             want = (2, int(args["action_dim"]))
             if tuple(act.shape) != want:
                 raise ValueError(f"act gave actions of shape {tuple(act.shape)} for 2 observations; allowed: {want}")
+            q1 = getattr(networks, "q1", None)
+            if isinstance(q1, torch.nn.Module) and getattr(type(q1), "role", None) is None:
+                # a plugin Q network without a role is checked by nothing else: a [B, 1] output broadcast the TD
+                # target to [B, B] and trained on silently
+                where = "evaluating the value network (a plugin's, without a role)"
+                out = q1(batch, act)
+                if tuple(out.shape) not in ((2,), (2, 2)):
+                    raise ValueError(f"it gave shape {tuple(out.shape)} for 2 (obs, act) pairs; allowed: (2,) for a "
+                                     "scalar Q (squeeze a last dim of 1) or (2, 2) for a return distribution's "
+                                     "(mean, std)")
             if args.get("record_value_bias", True):
                 where = "estimating Q (record_value_bias=False skips it)"
                 q = networks.estimate_q(batch, act)

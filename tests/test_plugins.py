@@ -357,8 +357,9 @@ def test_a_plugin_network_that_fails_on_first_use_is_named_before_the_results_fo
     create_apprfunc.register("MLP", "TestQNoForwardPb", QNoForward)
     create_apprfunc.register("MLP", "TestPolicyWithoutStdPb", PolicyWithoutStd)
     try:
-        for over, said in ((dict(value_func_name="TestQNoForwardPb"), r"while estimating Q \(record_value_bias=False "
-                                                                       r"skips it\): NotImplementedError"),
+        for over, said in ((dict(value_func_name="TestQNoForwardPb"), r"while evaluating the value network \(a "
+                                                                       r"plugin's, without a role\): "
+                                                                       r"NotImplementedError"),
                            (dict(policy_func_name="TestPolicyWithoutStdPb"), r"while acting: ")):
             kw = small_kwargs("SAC", max_iteration=2, **over)
             with pytest.raises(ConfigError, match=r"the networks of this run \(SAC, value MLP/.*\) fail on the env's "
@@ -418,3 +419,33 @@ def test_a_plugin_network_without_parameters_is_named(small_kwargs):
         assert not os.path.exists(kw["save_folder"])
     finally:
         _forget(create_apprfunc.APPRFUNC_REGISTRY, "MLP/TestZeroQNp", "")
+
+
+def test_a_plugin_q_network_of_shape_b_by_1_is_refused(small_kwargs):
+    """A roleless plugin Q returning [B, 1] trained to the end with a TD target broadcast to [B, B] (plugin author's
+    review); the same network squeezed trains."""
+    import torch
+    import torch.nn as nn
+
+    from gops_dsacd.train import train
+
+    class KeepDimQ(nn.Module):
+        def __init__(self, obs_dim, act_dim, squeeze=False, **_):
+            super().__init__()
+            self.layer, self.squeeze = nn.Linear(obs_dim + act_dim, 1), squeeze
+
+        def forward(self, obs, act):
+            out = self.layer(torch.cat([obs, act], -1))
+            return out.squeeze(-1) if self.squeeze else out
+
+    create_apprfunc.register("MLP", "TestKeepDimQKd", KeepDimQ)
+    create_apprfunc.register("MLP", "TestSqueezedQKd", KeepDimQ, squeeze=True)
+    try:
+        kw = small_kwargs("SAC", max_iteration=2, value_func_name="TestKeepDimQKd")
+        with pytest.raises(ConfigError, match=r"while evaluating the value network \(a plugin's, without a role\): "
+                                              r"ValueError: it gave shape \(2, 1\) for 2 \(obs, act\) pairs"):
+            train(kw)
+        assert train(small_kwargs("SAC", max_iteration=2, value_func_name="TestSqueezedQKd"))["iteration"] == 2
+    finally:
+        for name in ("MLP/TestKeepDimQKd", "MLP/TestSqueezedQKd"):
+            _forget(create_apprfunc.APPRFUNC_REGISTRY, name, "")
