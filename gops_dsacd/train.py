@@ -22,7 +22,7 @@ from gops_dsacd.trainer.off_serial_trainer import NonFiniteError, RunFinished
 from gops_dsacd.trainer.ray_actors import ActorLostError  # imports without Ray
 from gops_dsacd.utils.cli import check_resume_overrides, parse_args, run_args, user_code_location
 from gops_dsacd.utils.config import (RAY_DEFAULTS, RAY_TRAINERS, ConfigError, MissingDependencyError, OneLineWarning,
-                                     plugin_keys_read, unread_algorithm_keys, validate_config)
+                                     keys_read_by, unread_algorithm_keys, validate_config)
 from gops_dsacd.utils.init_args import (TRAINING_DEFAULTS, check_training_args, init_args, load_config,
                                        make_results_folder, refuse_a_folder_with_a_run, save_config)
 from gops_dsacd.utils.run_lock import LOCK_FILE, RunFolderLock
@@ -81,6 +81,20 @@ def check_initial_networks(alg: Any, path: str | None, args: dict[str, Any] | No
                               "networks' outputs are in that scale)")
 
 
+def _file_run_config(path: str) -> dict[str, Any] | None:
+    """config.json of the run a networks file belongs to (<run>/apprfunc/x.pkl), or None (a file outside a run
+    folder, an unreadable config)."""
+    import json
+
+    config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(path))), "config.json")
+    try:
+        with open(config) as f:
+            run = json.load(f)
+    except (OSError, ValueError):
+        return None
+    return run if isinstance(run, dict) else None
+
+
 def _warn_of_a_loaded_alpha(alg: Any, path: str, before: dict[str, torch.Tensor], args: dict[str, Any]) -> None:
     """A trained alpha (auto_alpha) comes with the file and replaces the run's starting alpha: said, since
     config.json records the run's alpha (a fixed alpha stays the configured one, ActorTwinCritic.load_state_dict)."""
@@ -89,15 +103,9 @@ def _warn_of_a_loaded_alpha(alg: Any, path: str, before: dict[str, torch.Tensor]
     mine, loaded = float(before["log_alpha"]), float(alg.networks.state_dict()["log_alpha"])
     if abs(loaded - mine) <= 1e-6:
         return
-    import json
     import math
 
-    config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(path))), "config.json")
-    try:
-        with open(config) as f:
-            theirs = json.load(f).get("algorithm")
-    except (OSError, ValueError, AttributeError):
-        theirs = None
+    theirs = (_file_run_config(path) or {}).get("algorithm")
     mine_name = args.get("algorithm", type(alg).__name__)  # the registered name, as config.json records it
     other = f" (trained by {theirs}, this run is {mine_name})" if theirs and theirs != mine_name else ""
     warnings.warn(InitialNetworksWarning(
@@ -121,10 +129,10 @@ def warn_unrecorded_network_args(args: dict[str, Any]) -> None:
 
     found = unrecorded_network_args(args)
     if found:
-        keys = ", ".join(sorted({f"{f.split(' ', 1)[0]}_{f.split(': ', 1)[1].split('=', 1)[0]}" for f in found}))
         warnings.warn(UnrecordedNetworkArgumentWarning(
-            f"network arguments without a config key, which config.json cannot record: {'; '.join(found)} (a later "
-            f"change of such a default alters a rebuild or resume unseen); register the keys ({keys}) with "
+            f"network arguments without a config key, which config.json cannot record: {'; '.join(found.values())} "
+            f"(a later change of such a default alters a rebuild or resume unseen); register the keys "
+            f"({', '.join(sorted(found))}) with "
             "gops_dsacd.utils.config.register_keys in the run's plugins module to record them"), stacklevel=3)
 
 
@@ -136,18 +144,14 @@ def _network_key_differences(path: str, args: dict[str, Any]) -> list[str]:
     """`key=file's value (this run: value)` for every network key the file's run recorded (config.json of
     <run>/apprfunc/x.pkl) with another value than this run's: the schedule, steps or activation of a diffusion
     policy change what its weights mean without changing their shapes, so the load itself cannot tell."""
-    import json
-
     from gops_dsacd.create_pkg.create_apprfunc import network_config_keys
 
-    config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(path))), "config.json")
-    try:
-        with open(config) as f:
-            theirs = json.load(f)
-        mine = network_config_keys(args)
-    except (OSError, ValueError, TypeError, KeyError):  # a file outside a run folder, or a run of unknown networks
+    theirs = _file_run_config(path)
+    if theirs is None:  # a file outside a run folder
         return []
-    if not isinstance(theirs, dict):
+    try:
+        mine = network_config_keys(args)
+    except (ValueError, TypeError, KeyError):  # a run of unknown networks
         return []
     return [f"{k}={theirs[k]!r} (this run: {mine[k]!r})" for k in sorted(mine)
             if k in theirs and theirs[k] != mine[k]]
@@ -155,14 +159,8 @@ def _network_key_differences(path: str, args: dict[str, Any]) -> list[str]:
 
 def _file_networks(path: str) -> str:
     """'; the file comes from a run of ...' where the file sits in a results folder (<run>/apprfunc/x.pkl)."""
-    import json
-
-    config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(path))), "config.json")
-    try:
-        with open(config) as f:
-            return f"; the file comes from a run of {_networks_of(json.load(f))}"
-    except (OSError, ValueError, TypeError):
-        return ""
+    run = _file_run_config(path)
+    return "" if run is None else f"; the file comes from a run of {_networks_of(run)}"
 
 
 def _state_dict_mismatch(mine: dict[str, Any], theirs: dict[str, Any], exc: Exception) -> str:
@@ -258,8 +256,7 @@ def warn_unread_keys(given: list[str], alg: Any, args: dict[str, Any]) -> None:
     """UnreadKeyWarning naming the given algorithm keys that this algorithm and its networks do not read (keys of
     another algorithm's script after --algorithm, or of a network type not chosen), and the Ray trainers' keys
     given to another trainer: they change nothing."""
-    keys_read = getattr(alg, "keys_read", None)
-    unread = unread_algorithm_keys(given, None if keys_read is None else set(keys_read) | plugin_keys_read(alg))
+    unread = unread_algorithm_keys(given, keys_read_by(alg))
     if unread:
         value, policy = (f"{args.get(k + '_func_type')}/{args.get(k + '_func_name')}" for k in ("value", "policy"))
         warnings.warn(f"{args['algorithm']} with value network {value} and policy {policy} does not read "

@@ -17,7 +17,7 @@ from gops_dsacd.algorithm.entropy_regulator import NOISE_KEYS, EntropyRegulator
 from gops_dsacd.create_pkg.create_apprfunc import (APPRFUNC_REGISTRY, create_network, network_config_keys)
 from gops_dsacd.utils.act_distribution import get_distribution_cls
 from gops_dsacd.utils.common import get_device, polyak_update, set_requires_grad
-from gops_dsacd.utils.config import RecordingKwargs, check_mirror_signs, plugin_keys_read
+from gops_dsacd.utils.config import RecordingKwargs, check_mirror_signs, keys_read_by
 
 BATCH_KEYS = ("obs", "act", "rew", "obs2", "done")
 
@@ -262,7 +262,7 @@ class DelayedActorCriticAlgorithm(AlgorithmBase):
         read = RecordingKwargs({})
         read.absorb(self.defaults_read)
         read.absorb(getattr(self.networks, "defaults_read", RecordingKwargs({})))  # a plugin container: none
-        read_here = self.keys_read | plugin_keys_read(self)  # a plugin subclass's own keys count as read
+        read_here = keys_read_by(self)  # a plugin subclass's own keys count as read
         return {**{k: v for k, v in read.recorded().items() if k in read_here}, **self.network_args}
 
     def setup_next_action(self, kwargs: dict[str, Any], default: str) -> None:

@@ -106,18 +106,18 @@ def network_config_keys(kwargs: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def unrecorded_network_args(kwargs: dict[str, Any]) -> list[str]:
-    """'value MLP/MyQ: out_scale=1.0' for each constructor argument the networks are built with that has no config
-    key (a plugin network's own argument, left to its default): config.json cannot record it, so a later change of
-    that default alters a rebuilt run unseen. The built-in networks have none."""
-    out = []
+def unrecorded_network_args(kwargs: dict[str, Any]) -> dict[str, str]:
+    """{config key it would have: 'value MLP/MyQ: out_scale=1.0'} for each constructor argument the networks are
+    built with that has no config key (a plugin network's own argument, left to its default): config.json cannot
+    record it, so a later change of that default alters a rebuilt run unseen. The built-in networks have none."""
+    out = {}
     for key in ("value", "policy"):
         if f"{key}_func_type" not in kwargs or f"{key}_func_name" not in kwargs:
             continue
         args = apprfunc_call_args(**get_apprfunc_dict(key, **kwargs))
         name = f"{key} {kwargs[f'{key}_func_type']}/{kwargs[f'{key}_func_name']}"
-        out += [f"{name}: {arg}={value!r}" for arg, value in args.items()
-                if arg not in ("obs_dim", "act_dim") and f"{key}_{arg}" not in KEYS]
+        out.update({f"{key}_{arg}": f"{name}: {arg}={value!r}" for arg, value in args.items()
+                    if arg not in ("obs_dim", "act_dim") and f"{key}_{arg}" not in KEYS})
     return out
 
 

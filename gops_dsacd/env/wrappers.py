@@ -14,6 +14,12 @@ from gops_dsacd.env.env_state import get_env_state, set_env_state
 from gops_dsacd.utils.common import env_action
 
 
+def env_name(env: gym.Env) -> str:
+    """The env's id for messages, or its class where it has no spec (the package's registry builds it without
+    gym.make)."""
+    return env.spec.id if env.spec else type(env.unwrapped).__name__
+
+
 class ActionScaleWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     """The agent acts in [-1, 1]^d; the env receives [low, high]. Actions of the wrong shape and NaN or inf actions
     raise, others are clipped (and counted in info["action_clipped"])."""
@@ -37,7 +43,7 @@ class ActionScaleWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         outside = int(np.sum(np.abs(unit[np.isfinite(unit)]) > 1.0))
         result = super().step(action)
         if not isinstance(result, tuple) or len(result) != 5:  # gym's old (obs, reward, done, info) among them
-            name = self.env.spec.id if self.env.spec else type(self.env.unwrapped).__name__
+            name = env_name(self.env)
             got = f"{len(result)} values" if isinstance(result, tuple) else type(result).__name__
             raise ValueError(f"{name}'s step returned {got}; allowed: the 5 of Gymnasium's API (observation, "
                              "reward, terminated, truncated, info; an old gym env's done splits into terminated "
@@ -49,8 +55,7 @@ class ActionScaleWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
 
     def action(self, action: np.ndarray) -> np.ndarray:
         action = np.asarray(action, dtype=np.float64)
-        # the env's id, or its class where it has no spec (the package's registry builds it without gym.make)
-        name = self.env.spec.id if self.env.spec else type(self.env.unwrapped).__name__
+        name = env_name(self.env)
         if action.shape != self.action_space.shape:  # numpy would broadcast a wrong shape into the env silently
             raise ValueError(f"action of shape {action.shape} given to {name}; allowed: shape "
                              f"{self.action_space.shape}")
@@ -65,7 +70,7 @@ class Float32ObservationWrapper(gym.ObservationWrapper, gym.utils.RecordConstruc
         gym.ObservationWrapper.__init__(self, env)
         space = env.observation_space
         if not isinstance(space, gym.spaces.Box):  # it failed with "'Dict' object has no attribute 'low'"
-            name = env.spec.id if env.spec else type(env.unwrapped).__name__
+            name = env_name(env)
             raise ValueError(f"{name}'s observation space is {space}; allowed: a Box (a vector of numbers; flatten "
                              "a Dict or Tuple space with gymnasium.wrappers.FlattenObservation in the env's factory)")
         self.observation_space = gym.spaces.Box(space.low.astype(np.float32), space.high.astype(np.float32),
@@ -74,15 +79,15 @@ class Float32ObservationWrapper(gym.ObservationWrapper, gym.utils.RecordConstruc
     def observation(self, observation: np.ndarray) -> np.ndarray:
         with np.errstate(over="ignore"):  # the overflow is raised below, with the env's name
             obs = np.asarray(observation, dtype=np.float32)
-        if obs.shape != self.observation_space.shape:  # it failed inside the vector env: "Output array is the wrong
-            name = self.env.spec.id if self.env.spec else type(self.env.unwrapped).__name__  # shape"
+        if obs.shape != self.observation_space.shape:  # it failed inside the vector env ("Output array is the
+            name = env_name(self.env)  # wrong shape")
             raise ValueError(f"{name} returned an observation of shape {obs.shape}; its observation_space has shape "
                              f"{self.observation_space.shape}: make the two agree")
         if not np.isfinite(obs).all():
             source = np.asarray(observation, dtype=np.float64)
             cut = np.flatnonzero(np.isfinite(source.ravel()) & ~np.isfinite(obs.ravel()))
             if cut.size:  # the env's own NaN or inf passes on (the trainer's guard); the cast's must not appear
-                name = self.env.spec.id if self.env.spec else type(self.env.unwrapped).__name__
+                name = env_name(self.env)
                 raise ValueError(f"{name} returned observation entries {cut[:5].tolist()} of magnitude up to "
                                  f"{float(np.abs(source.ravel()[cut]).max()):.3g}, beyond float32's "
                                  f"{float(np.finfo(np.float32).max):.3g}: they would become inf; allowed: "

@@ -15,7 +15,7 @@ from typing import Any, Callable, Collection, Sequence
 import yaml
 
 from gops_dsacd.utils.config import (KEYS, RAY_DEFAULTS, RAY_TRAINERS, TYPE_WORDS, ConfigError, config_errors,
-                                     import_plugins, raise_config_errors, unknown_key_message, plugin_keys_read,
+                                     import_plugins, raise_config_errors, unknown_key_message, keys_read_by,
                                      unread_algorithm_keys, validate_config)
 from gops_dsacd.utils.init_args import DERIVED_KEYS, TRAINING_DEFAULTS, load_config
 
@@ -377,9 +377,7 @@ def _built_defaults(args: dict[str, Any]) -> tuple[dict[str, Any], set[str], str
         from gops_dsacd.train import build_algorithm
 
         alg = build_algorithm(args)
-        keys_read = getattr(alg, "keys_read", None)
-        read = None if keys_read is None else set(keys_read) | plugin_keys_read(alg)
-        return config_defaults(alg), set(unread_algorithm_keys(KEYS, read)), ""
+        return config_defaults(alg), set(unread_algorithm_keys(KEYS, keys_read_by(alg))), ""
     except Exception as exc:  # noqa: BLE001 - a listing must not fail on what only a run would need
         return {}, set(), f"{type(exc).__name__}: {exc}"
 

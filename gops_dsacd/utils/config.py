@@ -39,7 +39,7 @@ class RecordingKwargs(dict):
         super().__init__(given)
         self.defaults: dict[str, Any] = {}
         self.conflicts: set[str] = set()
-        self.accessed: set[str] = set()  # every key read through get, given or not (plugin_keys_read)
+        self.accessed: set[str] = set()  # every key read through get, given or not (keys_read_by)
 
     @classmethod
     def of(cls, kwargs: dict[str, Any]) -> "RecordingKwargs":
@@ -521,12 +521,16 @@ def _key_error(key: str, value: Any, allow_derived: bool) -> str:
     return ""
 
 
-def plugin_keys_read(alg: Any) -> set[str]:
-    """The config keys registered by plugins (not this package's) that `alg` read through its RecordingKwargs
-    (`self.defaults_read.get("my_key", 0.01)`, the README's way for a subclass of a built-in algorithm): read, so
-    neither named unread nor left out of config.json, though the subclass's inherited keys_read does not list them."""
+def keys_read_by(alg: Any) -> set[str] | None:
+    """The keys `alg` reads with an effect: its declared keys_read (None: not declared, not checked), and the config
+    keys registered by plugins (not this package's) that it read through its RecordingKwargs
+    (`self.defaults_read.get("my_key", 0.01)`, the README's way for a subclass of a built-in algorithm, whose
+    inherited keys_read does not list them): neither named unread nor left out of config.json."""
+    declared = getattr(alg, "keys_read", None)
+    if declared is None:
+        return None
     accessed = getattr(getattr(alg, "defaults_read", None), "accessed", set())
-    return {k for k in accessed if k in KEYS and k not in BUILTIN_KEYS}
+    return set(declared) | {k for k in accessed if k in KEYS and k not in BUILTIN_KEYS}
 
 
 def unread_algorithm_keys(given: Iterable[str], keys_read: Iterable[str] | None) -> list[str]:

@@ -23,12 +23,17 @@ def _numbered(files: list[str]) -> dict[int, str]:
     return {int(m.group(1)): f for f in files if (m := re.search(r"apprfunc_(\d+)\.pkl$", f))}
 
 
+def _bests(files: list[str]) -> dict[int, str]:
+    """iteration -> path of the best network's apprfunc_<it>_opt.pkl among files."""
+    return {int(m.group(1)): f for f in files if (m := re.search(r"apprfunc_(\d+)_opt\.pkl$", f))}
+
+
 def saved_iterations(folder: str) -> list[int]:
     """The iterations with saved networks in apprfunc/, ascending: the numbered apprfunc_<it>.pkl files and the best
     network's apprfunc_<it>_opt.pkl (an evaluation between two save intervals leaves only that one;
     `find_apprfunc(folder, it)` takes it there)."""
     files = glob.glob(os.path.join(folder, "apprfunc", "apprfunc_*.pkl"))
-    return sorted({int(m.group(1)) for f in files if (m := re.search(r"apprfunc_(\d+)(?:_opt)?\.pkl$", f))})
+    return sorted(set(_numbered(files)) | set(_bests(files)))
 
 
 def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
@@ -39,7 +44,7 @@ def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
     if not files:
         raise FileNotFoundError(f"no apprfunc/apprfunc_*.pkl in {folder!r}")
     if iteration == "best":
-        best = {int(m.group(1)): f for f in files if (m := re.search(r"apprfunc_(\d+)_opt\.pkl$", f))}
+        best = _bests(files)
         if best:
             return best[max(best)]
         iteration = "last"
@@ -53,10 +58,9 @@ def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
         raise ValueError(f"iteration={iteration!r}; allowed: 'best', 'last' or a saved iteration number "
                          f"({', '.join(map(str, sorted(numbered)))})")
     if int(iteration) not in numbered:
-        best = os.path.join(folder, "apprfunc", f"apprfunc_{int(iteration)}_opt.pkl")
-        if os.path.isfile(best):  # the best file of that iteration holds its networks (iteration 0's, say)
-            return best
-        bests = [int(m[1]) for f in files if (m := re.search(r"apprfunc_(\d+)_opt\.pkl$", f))]
+        bests = _bests(files)
+        if int(iteration) in bests:  # the best file of that iteration holds its networks (iteration 0's, say)
+            return bests[int(iteration)]
         raise FileNotFoundError(f"no apprfunc_{iteration}.pkl in {folder!r}; saved iterations: {sorted(numbered)}"
                                 + (f" (and the best networks, of iteration {max(bests)}: 'best')" if bests else ""))
     return numbered[int(iteration)]
