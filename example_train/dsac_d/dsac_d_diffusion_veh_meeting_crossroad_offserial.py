@@ -3,8 +3,11 @@
 
 A short CPU budget: one env step and one update per iteration, 100-step episodes, 2 x 128 networks, T = 10 denoising
 steps, alpha every 250 updates; the learning rates are those that kept DSAC-T stable here; results of this script:
-docs/results.md (at 30 000 iterations, seeds 0 and 1, about 24 minutes each beside another run: no collision in 90
-fresh episodes, 17 and 18 cm of steady-state lateral error). Run with OMP_NUM_THREADS=1 on a small CPU. Then
+docs/results.md. At 30 000 iterations, seeds 0 and 1, about 25 minutes each beside another run: on 2026-12-18 no
+collision in 90 fresh episodes and 17 and 18 cm of steady-state lateral error; since the env's yielding
+conservative car holds its speed (2026-12-24), 9 collisions and 10 off-road exits in 90 (seed 0) and 2 collisions
+(seed 1), 19 and 21 cm ("Crossroads: lateral weight 5.0 against 1.0"; DSAC-T stays collision-free). Run with
+OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time>_s<seed>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsac_d/dsac_d_diffusion_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1

@@ -5,7 +5,9 @@ A short CPU budget: one env step and one update per iteration, 100-step episodes
 (docs/results.md): with the env's default reward the policy was collision-free in every evaluation from iteration
 10 000 on and over 90 fresh episodes at 18 000 (about 10 minutes on a shared 2-core CPU with OMP_NUM_THREADS=1;
 learning rates of 1e-3 learned faster but unstably); with this script's larger lateral weight, 30 000 iterations (5
-minutes alone) gave no collision in 90 fresh episodes in two seeds and 8 to 23 cm of steady-state lateral error.
+minutes alone) gave no collision in 90 fresh episodes in two seeds and 8 to 23 cm of steady-state lateral error
+(20 and 22 cm on 2026-12-25); for closer tracking add --env_kwargs '{reward_weights: {lateral: 5.0},
+collision_penalty: 500.0}': 6 and 9 cm, no collision, two seeds (docs/results.md, "lateral weight 5.0").
 Small networks on a small CPU: run with OMP_NUM_THREADS=1 (two threads competing with other jobs were many times
 slower here). Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACT_<time>_s<seed> --runs 20
