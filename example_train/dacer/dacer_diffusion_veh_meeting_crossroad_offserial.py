@@ -4,8 +4,8 @@
 A short CPU budget: one env step and one update per iteration, 100-step episodes, 2 x 128 networks, T = 10 denoising
 steps, alpha every 250 updates; the learning rates are those that kept DSAC-T stable here. Measured
 (docs/results.md, seed 0, 30 000 iterations, 18 minutes beside another run): no collision in 90 fresh episodes, 13
-cm of steady-state lateral error (44 cm with the env's default lateral weight). Run with OMP_NUM_THREADS=1 on a
-small CPU. Then
+cm of steady-state lateral error (44 cm with the env's default lateral weight); on 2026-12-25, after the env's
+2026-12-24 change, 1 collision in 90 and 11 cm. Run with OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DACER_<time>_s<seed>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dacer/dacer_diffusion_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1
