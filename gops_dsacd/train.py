@@ -1,6 +1,8 @@
 """The calling sequence of every off-policy example_train script, in one place."""
 from __future__ import annotations
 
+import json
+import math
 import os
 import signal
 import sys
@@ -84,8 +86,6 @@ def check_initial_networks(alg: Any, path: str | None, args: dict[str, Any] | No
 def _file_run_config(path: str) -> dict[str, Any] | None:
     """config.json of the run a networks file belongs to (<run>/apprfunc/x.pkl), or None (a file outside a run
     folder, an unreadable config)."""
-    import json
-
     config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(path))), "config.json")
     try:
         with open(config) as f:
@@ -103,8 +103,6 @@ def _warn_of_a_loaded_alpha(alg: Any, path: str, before: dict[str, torch.Tensor]
     mine, loaded = float(before["log_alpha"]), float(alg.networks.state_dict()["log_alpha"])
     if abs(loaded - mine) <= 1e-6:
         return
-    import math
-
     theirs = (_file_run_config(path) or {}).get("algorithm")
     mine_name = args.get("algorithm", type(alg).__name__)  # the registered name, as config.json records it
     other = f" (trained by {theirs}, this run is {mine_name})" if theirs and theirs != mine_name else ""

@@ -7,6 +7,7 @@ so is a run's config.json given as `--config` (a file with every derived key, `a
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import sys
@@ -15,7 +16,7 @@ from typing import Any, Callable, Collection, Sequence
 import yaml
 
 from gops_dsacd.utils.config import (KEYS, RAY_DEFAULTS, RAY_TRAINERS, TYPE_WORDS, ConfigError, config_errors,
-                                     import_plugins, raise_config_errors, unknown_key_message, keys_read_by,
+                                     import_plugins, keys_read_by, raise_config_errors, unknown_key_message,
                                      unread_algorithm_keys, validate_config)
 from gops_dsacd.utils.init_args import DERIVED_KEYS, TRAINING_DEFAULTS, load_config
 
@@ -266,8 +267,7 @@ def _command_args(ns: argparse.Namespace, unknown: list[str], defaults: dict[str
                                   f"({from_file['algorithm']}), or start from a script of {other} (example_train/)")
         else:
             args.update(from_file)
-            file_env_kwargs = from_file.get("env_kwargs")  # as the file gives them, before any merge
-            given = from_file.get("env_kwargs")
+            given = file_env_kwargs = from_file.get("env_kwargs")  # as the file gives them, before any merge
             if args.get("env_id") != base_env_kwargs[0] and "env_kwargs" not in from_file:
                 if args.pop("env_kwargs", None):  # the script's belong to the script's env, not the file's
                     print(f"note: --config {ns.config} sets env_id={args.get('env_id')!r}: the script's env_kwargs "
@@ -338,8 +338,6 @@ def _note_edited_script_values(script: dict[str, Any], run: dict[str, Any], ns: 
     keys whose script value differs from the one the script had when the run started (sessions.json records it)
     and from the run's own; keys given on this command line (or in its --config file) are not named. No record (a
     run started by train() from Python): no note."""
-    import json
-
     from gops_dsacd.utils.run_sessions import recorded_script_kwargs
 
     before = recorded_script_kwargs(ns.resume)
