@@ -750,6 +750,19 @@ def test_inputs_torch_would_fail_on_deep_inside_are_refused_by_name() -> None:
         DiffusionNet(**SMALL, num_steps=4).eps(obs, act, torch.tensor([-1, 0]))
 
 
+def test_act_refuses_nan_or_inf_observations_naming_the_entries() -> None:
+    """act, the direct acting API, gave NaN actions for a NaN observation (found in a review; TrainedPolicy
+    checked, the network did not); finite observations still act."""
+    net = DiffusionNet(**SMALL, num_steps=4)
+    obs = torch.zeros(3, 3)
+    obs[1, 2] = float("nan")
+    with pytest.raises(ValueError, match=r"obs entries \[\[1, 2\]\] are NaN or inf; allowed: finite observations"):
+        net.act(obs)
+    with pytest.raises(ValueError, match=r"obs entries \[\[0\]\] are NaN or inf"):
+        net.act(torch.tensor([float("inf"), 0.0, 0.0]))
+    assert torch.isfinite(net.act(torch.zeros(3, 3))).all()
+
+
 def test_time_dim_below_two_and_misspelt_names_are_refused_naming_the_key() -> None:
     from gops_dsacd.create_pkg.create_apprfunc import create_network
     from gops_dsacd.utils.config import ConfigError, validate_config

@@ -344,8 +344,13 @@ class DiffusionNet(nn.Module):
     @torch.inference_mode()
     def act(self, obs: torch.Tensor, deterministic: bool = False,
             generator: torch.Generator | None = None) -> torch.Tensor:
-        """Acting path, no autograd bookkeeping: obs [obs_dim] or [B, obs_dim] -> action [act_dim] or [B, act_dim]."""
+        """Acting path, no autograd bookkeeping: obs [obs_dim] or [B, obs_dim] -> action [act_dim] or [B, act_dim].
+        A NaN or inf in obs is an error naming its entries: the chain would turn it into NaN actions for a
+        controller to apply (the training path, `sample`, leaves the check to the replay buffer's)."""
         single = isinstance(obs, torch.Tensor) and obs.dim() == 1
+        if isinstance(obs, torch.Tensor) and obs.is_floating_point() and not bool(torch.isfinite(obs).all()):
+            bad = (~torch.isfinite(obs)).nonzero()[:5].tolist()
+            raise ValueError(f"obs entries {bad} are NaN or inf; allowed: finite observations")
         a = self.sample(obs.unsqueeze(0) if single else obs, deterministic=deterministic, generator=generator)
         return a.squeeze(0) if single else a
 
