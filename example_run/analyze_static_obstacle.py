@@ -18,14 +18,14 @@ logged at that iteration) and families.png, so that one can see whether a split 
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 from typing import Any
 
 from gops_dsacd.create_pkg.create_env import create_env
 from gops_dsacd.env.env_vehicle import analysis
 from gops_dsacd.utils.cli import HelpWithDefaults, add_plugins_argument, check_out, env_seed, run_cli
-from gops_dsacd.utils.policy_runner import find_apprfunc, load_networks, load_policy, network_notes, saved_iterations
+from gops_dsacd.utils.policy_runner import (evaluation_returns, find_apprfunc, load_networks, load_policy, network_notes,
+                                            saved_iterations)
 
 ENV_ID = "veh_meeting_static_obstacle"
 
@@ -85,22 +85,13 @@ def _suffix(a: argparse.Namespace) -> str:
     return ("_deterministic" if a.deterministic else "") + (f"_seed{a.seed}" if a.seed != 0 else "")
 
 
-def _evaluation_returns(folder: str) -> dict[int, float]:
-    """TAR by iteration from the run's evaluation.csv (empty if there is none)."""
-    path = os.path.join(folder, "evaluation.csv")
-    if not os.path.exists(path):
-        return {}
-    with open(path, newline="") as f:
-        return {int(float(r["iteration"])): float(r["TAR"]) for r in csv.DictReader(f)}
-
-
 def _all_networks(a: argparse.Namespace, args: dict[str, Any], alg: Any) -> dict:
     """Every numbered saved network through the same seeded runs; one row each."""
     out = a.out or os.path.join(a.folder, "static_obstacle_all" + _suffix(a))
     os.makedirs(out, exist_ok=True)
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
     policy = analysis.network_policy(alg.networks, a.deterministic)
-    tar = _evaluation_returns(a.folder)
+    tar = evaluation_returns(a.folder)
     rows = []
     for it in saved_iterations(a.folder):
         load_networks(alg.networks, find_apprfunc(a.folder, it))

@@ -17,6 +17,14 @@ Writes <folder>/fresh_<network>_<deterministic|stochastic>.csv (one row per epis
 fresh_<network>_<mode>_env<8 hex digits of the override>.csv, also for --max_episode_steps; with a --seed other than the default, _seed<N>
 before .csv) unless --out names a file.
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.
+
+`--iteration all` runs every saved network through the same episodes and writes one row per network (iteration,
+mean and std of the return, collisions, off-road exits, steady-state lateral error, the evaluation return logged at
+that iteration) to <folder>/fresh_all_<mode>.csv (the same suffixes), then names the network of the highest mean
+return among those without a collision or an off-road exit: the training's best network is picked by its
+evaluation return over a few episodes and may be one that collides (docs/results.md, the crossroads sections).
+
+    python example_run/evaluate_vehicle_episodes.py <folder> --iteration all --episodes 90
 """
 from __future__ import annotations
 
@@ -34,7 +42,8 @@ from gops_dsacd.env.env_vehicle import analysis
 from gops_dsacd.utils.cli import (HelpWithDefaults, add_plugins_argument, check_out, env_seed,
                                   merge_env_kwargs, parse_value, run_cli)
 from gops_dsacd.utils.config import ConfigError, validate_config
-from gops_dsacd.utils.policy_runner import load_policy, network_notes
+from gops_dsacd.utils.policy_runner import (evaluation_returns, find_apprfunc, load_networks, load_policy, network_notes,
+                                            saved_iterations)
 
 ENV_IDS = ("veh_meeting_static_obstacle", "veh_meeting_crossroad")
 
@@ -45,7 +54,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("folder", help="results folder with config.json and apprfunc/")
     add_plugins_argument(p)
     p.add_argument("--iteration", default="best",
-                   help='saved networks: "best" (default), "last" or an iteration number (apprfunc/apprfunc_<it>.pkl)')
+                   help='saved networks: "best" (default), "last", an iteration number (apprfunc/apprfunc_<it>.pkl) '
+                        'or "all" (every saved network, one row each)')
     p.add_argument("--episodes", type=int, default=100, help="episodes from the env's random starts")
     p.add_argument("--stochastic", action="store_true",
                    help="act(deterministic=False): a Gaussian policy samples; a diffusion policy adds the "
@@ -67,12 +77,15 @@ def main(argv: list[str] | None = None) -> dict:
     if a.max_episode_steps is not None and a.max_episode_steps < 1:
         p.error(f"--max_episode_steps {a.max_episode_steps}: allowed: an integer >= 1")
     override = parse_env_kwargs(p, a.env_kwargs)
+    if a.iteration not in ("best", "last", "all") and not a.iteration.isdigit():
+        p.error(f"--iteration {a.iteration}: allowed: best, last, all or a saved iteration number")
     check_out(p, a.out, "file")  # before the episodes
-    args, alg, path = load_policy(a.folder, a.iteration)
+    args, alg, path = load_policy(a.folder, "last" if a.iteration == "all" else a.iteration)
     if args["env_id"] not in ENV_IDS:
         raise SystemExit(f"{a.folder} was trained on env_id={args['env_id']!r}; allowed: {', '.join(ENV_IDS)}")
-    for note in network_notes(a.folder, a.iteration, path):
-        print(note)
+    if a.iteration != "all":
+        for note in network_notes(a.folder, a.iteration, path):
+            print(note)
     trained = args.get("env_kwargs") or {}
     env_kwargs = over_trained(trained, override)
     if a.max_episode_steps is not None:
@@ -89,14 +102,16 @@ def main(argv: list[str] | None = None) -> dict:
         if note:
             print(note)
     analysis.check_transient(env, a.transient)
-    result = analysis.fresh_episodes(env, analysis.network_policy(alg.networks, not a.stochastic), a.episodes, a.seed,
-                                     a.transient)
     mode = "stochastic" if a.stochastic else "deterministic"
-    name = os.path.splitext(os.path.basename(path))[0]
     # one file per env_kwargs override: a second override must not overwrite the first's rows
     changed = {**override, **({} if a.max_episode_steps is None else {"max_episode_steps": a.max_episode_steps})}
     tag = "_env" + hashlib.sha1(json.dumps(changed, sort_keys=True).encode()).hexdigest()[:8] if changed else ""
     seed = f"_seed{a.seed}" if a.seed != analysis.FRESH_SEED else ""  # other seeds' rows stay beside these
+    policy = analysis.network_policy(alg.networks, not a.stochastic)
+    if a.iteration == "all":
+        return _all_networks(a, env, alg, policy, a.out or os.path.join(a.folder, f"fresh_all_{mode}{tag}{seed}.csv"))
+    result = analysis.fresh_episodes(env, policy, a.episodes, a.seed, a.transient)
+    name = os.path.splitext(os.path.basename(path))[0]
     out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}{tag}{seed}.csv")
     analysis.write_csv(out, ["seed", "return", "steps", "collision", "off_road", "steady_lateral_error_cm"],
                        [[a.seed + k, r["return"], len(r["rew"]), int(r["collision"]), int(r["off_road"]),
@@ -111,6 +126,41 @@ def main(argv: list[str] | None = None) -> dict:
           f"{result['mean_return']:.1f} +- {result['std_return']:.1f}, collisions {result['collisions']}, "
           f"off road {result['off_road']}, steady-state lateral error {lateral_text}; {out}")
     return result
+
+
+def _all_networks(a: argparse.Namespace, env: Any, alg: Any, policy: Any, out: str) -> dict:
+    """Every saved network through the same fresh episodes, one row each, and the best one that neither collided
+    nor left the road."""
+    tar = evaluation_returns(a.folder)
+    rows = []
+    for it in saved_iterations(a.folder):
+        load_networks(alg.networks, find_apprfunc(a.folder, it))
+        alg.networks.eval()
+        r = analysis.fresh_episodes(env, policy, a.episodes, a.seed, a.transient)
+        rows.append({"iteration": it, "mean_return": r["mean_return"], "std_return": r["std_return"],
+                     "collisions": r["collisions"], "off_road": r["off_road"],
+                     "steady_lateral_error_cm": r["steady_lateral_error_cm"], "evaluation_return": tar.get(it, "")})
+        print(f"{it}: return {r['mean_return']:.1f} +- {r['std_return']:.1f}, collisions {r['collisions']}, off road "
+              f"{r['off_road']}, steady-state lateral error {_cm(r['steady_lateral_error_cm'])}", flush=True)
+    env.close()
+    header = list(rows[0])
+    analysis.write_csv(out, header, [[row[k] for k in header] for row in rows])
+    clean = [row for row in rows if row["collisions"] == 0 and row["off_road"] == 0]
+    mode = "stochastic" if a.stochastic else "deterministic"
+    if clean:
+        pick = max(clean, key=lambda row: row["mean_return"])
+        verdict = (f"the highest return without a collision or an off-road exit: iteration {pick['iteration']} "
+                   f"({pick['mean_return']:.1f}; --iteration {pick['iteration']})")
+    else:
+        pick = None
+        verdict = "none ran all of them without a collision or an off-road exit"
+    print(f"{len(rows)} saved networks, {a.episodes} fresh {mode} episodes each from seed {a.seed}; {len(clean)} "
+          f"without a collision or an off-road exit; {verdict}; table in {out}")
+    return {"rows": rows, "clean_best": pick, "out": out}
+
+
+def _cm(value: float) -> str:
+    return f"{value:.1f} cm" if math.isfinite(value) else "none"
 
 
 def over_trained(trained: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:

@@ -504,6 +504,24 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, capsys, algorithm,
         [folder, "--episodes", "2", "--stochastic", "--out", str(tmp_path / "fresh.csv")])
     assert fresh["returns"].shape == (2,) and 0 <= fresh["collisions"] <= 2
     assert len((tmp_path / "fresh.csv").read_text().splitlines()) == 3
+    # every saved network through the same episodes, one row each, and the best one that neither collided nor left
+    # the road named (the training's best network can be one that collides)
+    from gops_dsacd.utils.policy_runner import saved_iterations
+    evaluate_all = runpy.run_path(os.path.join(ROOT, "example_run", "evaluate_vehicle_episodes.py"))["main"]
+    every = evaluate_all([folder, "--episodes", "2", "--iteration", "all", "--out", str(tmp_path / "all.csv")])
+    assert [r["iteration"] for r in every["rows"]] == saved_iterations(folder) and len(every["rows"]) >= 2
+    for row in every["rows"]:  # each row is that network's own fresh evaluation
+        one = evaluate_all([folder, "--episodes", "2", "--iteration", str(row["iteration"]),
+                            "--out", str(tmp_path / "one.csv")])
+        assert (one["mean_return"], one["collisions"], one["off_road"]) == (
+            row["mean_return"], row["collisions"], row["off_road"])
+    clean = [r for r in every["rows"] if r["collisions"] == 0 and r["off_road"] == 0]
+    assert every["clean_best"] == (max(clean, key=lambda r: r["mean_return"]) if clean else None)
+    lines = (tmp_path / "all.csv").read_text().splitlines()
+    assert lines[0].startswith("iteration,mean_return,std_return,collisions,off_road,steady_lateral_error_cm,"
+                               "evaluation_return") and len(lines) == len(every["rows"]) + 1
+    with pytest.raises(SystemExit):  # argparse's error: no saved iteration's name
+        evaluate_all([folder, "--iteration", "latest"])
     with pytest.raises(SystemExit):  # a missing --out folder, before the episodes (it failed after all of them)
         runpy.run_path(os.path.join(ROOT, "example_run", "evaluate_vehicle_episodes.py"))["main"](
             [folder, "--episodes", "1", "--out", str(tmp_path / "nodir" / "x.csv")])

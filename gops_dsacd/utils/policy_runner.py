@@ -66,6 +66,15 @@ def find_apprfunc(folder: str, iteration: str | int = "best") -> str:
     return numbered[int(iteration)]
 
 
+def evaluation_returns(folder: str) -> dict[int, float]:
+    """The evaluation return (TAR) logged at each iteration, from the run's evaluation.csv ({} without one)."""
+    path = os.path.join(folder, "evaluation.csv")
+    if not os.path.exists(path):
+        return {}
+    with open(path, newline="") as f:
+        return {int(float(r["iteration"])): float(r["TAR"]) for r in csv.DictReader(f)}
+
+
 def load_policy(folder: str, iteration: str | int = "best") -> tuple[dict[str, Any], Any, str]:
     """(config, algorithm with loaded networks in eval mode, path of the .pkl). The networks run eagerly on the
     CPU: the training run's torch.compile switches (*_compile_chain, value_compile_loss) would cost minutes of
