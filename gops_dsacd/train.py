@@ -174,19 +174,24 @@ def _state_dict_mismatch(mine: dict[str, Any], theirs: dict[str, Any], exc: Exce
 
 
 def try_first_step(env: Any, seed: int, env_id: str | None = None,
-                   env_kwargs: dict[str, Any] | None = None) -> np.ndarray:
+                   env_kwargs: dict[str, Any] | None = None, failure_keys: Sequence[str] = ()) -> np.ndarray:
     """One reset and one step with the middle action, on the throwaway env of the checks: an env that fails there
     (a bad env_kwargs value that only its step reads, a bug) fails before the results folder exists, so it does
     not block a rerun. Its own error surfaces with its traceback, and with a note naming the env_kwargs where
     there are any (a Gymnasium env's `{g: abc}` said only "unsupported operand type(s) for /: 'str' and 'float'").
-    The global RNGs are put back (init_args seeded them). Returns the first observation."""
+    The global RNGs are put back (init_args seeded them). Returns the first observation. failure_keys (the run's
+    eval_failure_keys) must be keys of that step's info: a misspelt one failed at the first evaluation."""
     from gops_dsacd.trainer.checkpoint import rng_states, set_rng_states
 
     states = rng_states()
     try:
         first, _ = env.reset(seed=seed)
         space = env.action_space  # a bounded 1-D Box: the action wrapper refused anything else
-        env.step(((space.low.astype(np.float64) + space.high) / 2).astype(space.dtype))
+        info = env.step(((space.low.astype(np.float64) + space.high) / 2).astype(space.dtype))[4]
+        missing = [k for k in failure_keys if k not in info]
+        if missing:
+            raise ConfigError(f"eval_failure_keys {missing} are not in the step info of env_id={env_id!r}; allowed: "
+                              f"its keys {sorted(info)}")
         return np.asarray(first, dtype=np.float32)
     except (TypeError, ValueError) as exc:
         if env_kwargs and hasattr(exc, "add_note"):  # Python 3.11 on
@@ -317,7 +322,7 @@ def build(args: dict[str, Any]) -> Any:
     check_training_args(args)  # every key, relation and value before the env is built
     env = create_env(**args)
     args = init_args(env, make_folder=False, **args)
-    first_obs = try_first_step(env, args["seed"], args["env_id"], args.get("env_kwargs"))
+    first_obs = try_first_step(env, args["seed"], args["env_id"], args.get("env_kwargs"), args["eval_failure_keys"])
     env.close()
     alg = create_alg(**args)
     try_first_action(alg, first_obs, args)

@@ -384,11 +384,11 @@ def test_a_stop_during_an_evaluation_drops_it_checkpoints_and_the_resume_runs_it
     full = train(small_kwargs("SAC", save_folder=str(tmp_path / "full"), **common))
     real, episodes = ev.run_episode, []
 
-    def interrupted(env, networks, deterministic, seed=None, device="cpu", record_frames=False):
+    def interrupted(env, networks, deterministic, seed=None, device="cpu", record_frames=False, **kw):
         episodes.append(seed)
         if len(episodes) == 5:  # the 2nd episode of the evaluation at iteration 10 (3 at iteration 0 before it)
             os.kill(os.getpid(), signal.SIGINT)
-        return real(env, networks, deterministic, seed, device, record_frames)
+        return real(env, networks, deterministic, seed, device, record_frames, **kw)
 
     monkeypatch.setattr(ev, "run_episode", interrupted)
     cut = small_kwargs("SAC", save_folder=str(tmp_path / "cut"), **common)
@@ -418,11 +418,11 @@ def test_a_stop_during_the_final_evaluation_is_a_stop_and_the_resume_runs_it(sma
     full = train(small_kwargs("SAC", save_folder=str(tmp_path / "full"), **common))
     real, episodes = ev.run_episode, []
 
-    def interrupted(env, networks, deterministic, seed=None, device="cpu", record_frames=False):
+    def interrupted(env, networks, deterministic, seed=None, device="cpu", record_frames=False, **kw):
         episodes.append(seed)
         if len(episodes) == 10:  # the 1st episode of the evaluation at iteration 25 (3 each at 0, 10, 20)
             os.kill(os.getpid(), signal.SIGTERM)
-        return real(env, networks, deterministic, seed, device, record_frames)
+        return real(env, networks, deterministic, seed, device, record_frames, **kw)
 
     monkeypatch.setattr(ev, "run_episode", interrupted)
     cut = small_kwargs("SAC", save_folder=str(tmp_path / "cut"), **common)

@@ -152,7 +152,9 @@ class OffSerialTrainer:
         self.device = get_device(kwargs.get("enable_cuda", False))
         self.seed = int(kwargs.get("seed", 0))
         self.iteration = 0
-        self.best_tar = -math.inf
+        self.best_tar = -math.inf  # the return of the best evaluation (by best_network_criterion)
+        self.best_failures: float | None = None  # its failed episodes, under "fewest_failures"
+        self.fewest_failures = kwargs.get("best_network_criterion", "return") == "fewest_failures"
         self.last_tar: float | None = None
         self.elapsed_before = 0.0  # training seconds of earlier sessions of a resumed run
         self._window: dict[str, list[float]] = defaultdict(list)
@@ -199,8 +201,8 @@ class OffSerialTrainer:
         if it != self.max_iteration or not any(r["iteration"] == it for r in
                                                 CsvTable(os.path.join(folder, "evaluation.csv")).rows):
             return
-        result = {"iteration": it, "best_TAR": state["best_tar"], "last_TAR": state["last_tar"],
-                  "save_folder": self.save_folder}
+        result = {"iteration": it, "best_TAR": state["best_tar"], "best_failed_episodes": state.get("best_failures"),
+                  "last_TAR": state["last_tar"], "save_folder": self.save_folder}
         raise RunFinished(f"{self.title}: the run in {self.save_folder} is at iteration {it} already (max_iteration "
                           f"{self.max_iteration}) and finished; nothing was changed. Pass a larger --max_iteration "
                           "to continue it", result)
@@ -294,10 +296,11 @@ class OffSerialTrainer:
                     lock = getattr(self, "run_folder_lock", None)
                     if lock is not None:
                         lock.release()
-        print(f"{self.title}: finished at iteration {self.iteration}, best evaluation return {self.best_tar:.4g}; "
-              f"results in {self.save_folder}", flush=True)
-        return {"iteration": self.iteration, "best_TAR": self.best_tar, "last_TAR": self.last_tar,
-                "save_folder": self.save_folder}
+        failed = "" if self.best_failures is None else f" (of the fewest failed episodes: {self.best_failures:g})"
+        print(f"{self.title}: finished at iteration {self.iteration}, best evaluation return {self.best_tar:.4g}"
+              f"{failed}; results in {self.save_folder}", flush=True)
+        return {"iteration": self.iteration, "best_TAR": self.best_tar, "best_failed_episodes": self.best_failures,
+                "last_TAR": self.last_tar, "save_folder": self.save_folder}
 
     def _stop_with_checkpoint(self, stop: StopRequest, start: float) -> None:
         self._save_apprfunc()  # the networks of the stop too: example_run's "last" finds them
@@ -436,11 +439,37 @@ class OffSerialTrainer:
                           f"reward or a diverged policy in the evaluation episodes)", RuntimeWarning, stacklevel=2)
         self.last_tar = result["TAR"]
         self.log.log_evaluation(iteration, result, elapsed_s, samples)
-        if result["TAR"] > self.best_tar:
+        if self._is_better(result):
             self.best_tar = result["TAR"]
+            self.best_failures = self._failures_of(result)
             best = os.path.join(self.save_folder, "apprfunc", f"apprfunc_{iteration}_opt.pkl")
             torch_save_atomic(cpu_state_dict(weights()), best)  # first: a failed write keeps the previous best
             self._prune_best_files()
+
+    def _is_better(self, result: dict[str, float]) -> bool:
+        """Whether an evaluation beats the best so far: by return, or under "fewest_failures" by fewer failed
+        episodes first (a NaN return is never better: NaN compares False)."""
+        failed = self._failures_of(result)
+        if failed is not None and self.best_failures is not None and failed != self.best_failures:
+            return failed < self.best_failures and not math.isnan(result["TAR"])
+        return result["TAR"] > self.best_tar
+
+    def _failures_of(self, result: dict[str, Any]) -> float | None:
+        failed = result.get("failed_episodes") if self.fewest_failures else None
+        return None if failed is None or math.isnan(failed) else float(failed)
+
+    def _best_of(self, rows: list[dict[str, Any]]) -> tuple[float, float | None]:
+        """(best_tar, best_failures) of logged evaluation rows, as _is_better ranks them one by one."""
+        saved = self.best_tar, self.best_failures
+        self.best_tar, self.best_failures = -math.inf, None
+        try:
+            for row in rows:
+                if self._is_better(row):
+                    self.best_tar = row["TAR"]
+                    self.best_failures = self._failures_of(row)
+            return self.best_tar, self.best_failures
+        finally:
+            self.best_tar, self.best_failures = saved
 
     def _prune_best_files(self, discard_after: int | None = None) -> None:
         """Keep the best-network files a resume can need: the last one up to the checkpoint on disk (the best of the
@@ -470,14 +499,17 @@ class OffSerialTrainer:
         return self.elapsed_before + time.perf_counter() - start
 
     def state(self, start: float) -> dict[str, Any]:
-        return {"iteration": self.iteration, "best_tar": self.best_tar, "last_tar": self.last_tar,
-                "elapsed_s": self._elapsed(start), "alg": self.alg.checkpoint_state(),
+        return {"iteration": self.iteration, "best_tar": self.best_tar, "best_failures": self.best_failures,
+                "last_tar": self.last_tar, "elapsed_s": self._elapsed(start), "alg": self.alg.checkpoint_state(),
                 "buffer": self.buffer.state_dict() if self.save_buffer else None,
                 "sampler": self.sampler.state_dict(), "rng": rng_states(),
                 "log_window": {k: list(v) for k, v in self._window.items()}}  # the averages of the next log row
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.iteration, self.best_tar, self.last_tar = state["iteration"], state["best_tar"], state["last_tar"]
+        # absent before 2026-12-25, and None under "return": a run resumed with "fewest_failures" ranks its later
+        # evaluations by failures from the first one that beats its best return
+        self.best_failures = state.get("best_failures") if self.fewest_failures else None
         self.elapsed_before = state["elapsed_s"]
         self.alg.load_checkpoint_state(state["alg"])
         if state["buffer"] is not None:
@@ -573,10 +605,9 @@ class OffSerialTrainer:
         state["alg"], state["iteration"], state["log_window"] = good["alg"], good["iteration"], good["log_window"]
         # ... and the best and last returns of the evaluations a resume keeps (evaluation.csv is cut back to that
         # point): a later, discarded evaluation's best held back every new best file of the resumed run
-        kept = [r["TAR"] for r in self.log.evaluation.rows if r["iteration"] <= good["iteration"]]
-        # a NaN evaluation return is no best (max() returns a leading NaN, and no later return exceeds it)
-        state["best_tar"] = max((r for r in kept if not math.isnan(r)), default=-math.inf)
-        state["last_tar"] = kept[-1] if kept else None
+        kept = [r for r in self.log.evaluation.rows if r["iteration"] <= good["iteration"]]
+        state["best_tar"], state["best_failures"] = self._best_of(kept)  # a NaN return is never the best
+        state["last_tar"] = kept[-1]["TAR"] if kept else None
         state.update(self._good_state_extras(good))
         save_checkpoint(self.save_folder, state)
         self._checkpoint_iteration = good["iteration"]

@@ -102,6 +102,9 @@ class RunLog:
         for key in ("value_bias", "value_relative_bias"):  # absent when not recorded or no step was kept
             if key in result:
                 add(key, result[key], iteration)
+        for key in result:  # failed_episodes and one count per eval_failure_keys entry, where recorded
+            if key.endswith("_episodes"):
+                add(key, result[key], iteration)
 
     def log_train(self, iteration: int, values: dict[str, float]) -> None:
         now = time.time()

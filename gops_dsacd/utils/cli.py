@@ -46,6 +46,11 @@ def parse_value(key: str, text: str) -> Any:
             if not isinstance(parsed, list) or not all(isinstance(v, int) for v in parsed):
                 raise ValueError
             return parsed
+        if spec.type == "str_list":  # collision,off_road or [collision, off_road]
+            parsed = yaml.load(text if text.strip().startswith("[") else f"[{text}]", Loader=_YamlLoader)
+            if not isinstance(parsed, list) or not all(isinstance(v, str) for v in parsed):
+                raise ValueError
+            return parsed
         if spec.type in ("dict", "any"):
             parsed = yaml.load(text, Loader=_YamlLoader)  # 1e-3 a number, as in a --config file
             glued = [k for k, v in parsed.items() if isinstance(k, str) and ":" in k and v is None] \
@@ -69,7 +74,8 @@ def parse_value(key: str, text: str) -> Any:
 
 def _words(t: str) -> str:
     return {"bool": "true or false", "int": "an integer", "float": "a number",
-            "int_list": "a list of integers like 256,256", "dict": "a YAML mapping"}.get(t, t)
+            "int_list": "a list of integers like 256,256", "str_list": "a list of names like collision,off_road",
+            "dict": "a YAML mapping"}.get(t, t)
 
 
 def join_negative_values(argv: Sequence[str], keys: Collection[str] = KEYS) -> list[str]:

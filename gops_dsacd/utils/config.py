@@ -75,7 +75,7 @@ def _same_default(a: Any, b: Any) -> bool:
 ACTIVATIONS = ("relu", "gelu", "mish", "tanh", "elu", "linear", "sigmoid", "softplus")
 
 
-SPEC_TYPES = ("int", "float", "bool", "str", "int_list", "dict", "any")
+SPEC_TYPES = ("int", "float", "bool", "str", "int_list", "str_list", "dict", "any")
 
 
 @dataclass(frozen=True)
@@ -330,6 +330,13 @@ register_keys({
     "num_eval_episode": _spec("int", **POS_INT),
     "eval_interval": _spec("int", **POS_INT),
     "eval_deterministic": _spec("bool"),
+    "eval_failure_keys": _spec("str_list", allowed="a list of the env's step-info keys, each once",
+                               check=lambda v: len(set(v)) == len(v) and all(k.strip() for k in v),
+                               doc="step-info keys that mark a failed evaluation episode where true at any step "
+                                   "(the vehicle envs: collision,off_road); counted in evaluation.csv"),
+    "best_network_criterion": _spec("str", *_choice("return", "fewest_failures"),
+                                    doc="the best networks (apprfunc_<it>_opt.pkl): the highest evaluation return, "
+                                        "or the fewest failed episodes (eval_failure_keys), then the highest return"),
     "record_value_bias": _spec("bool", doc="evaluation records the critic's value-estimation bias (cost: one "
                                            "critic call per episode, and with auto/extend up to 459 more env steps "
                                            "per time-limited episode at gamma 0.99: 3.3x a Pendulum evaluation)"),
@@ -427,13 +434,15 @@ def _type_ok(spec: KeySpec, value: Any) -> bool:
         return isinstance(value, str)
     if t == "int_list":
         return isinstance(value, (list, tuple)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    if t == "str_list":
+        return isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value)
     if t == "dict":
         return isinstance(value, dict)
     raise AssertionError(f"unknown spec type {t}")
 
 
 TYPE_WORDS = {"int": "an integer", "float": "a finite number", "bool": "true or false", "str": "a string",
-              "int_list": "a list of integers", "dict": "a mapping"}
+              "int_list": "a list of integers", "str_list": "a list of strings", "dict": "a mapping"}
 
 
 def unknown_key_message(key: str) -> str:
@@ -478,7 +487,7 @@ def validate_config(kwargs: dict[str, Any], allow_derived: bool = False) -> dict
         spec = KEYS[key]
         if value is not None and spec.type == "float":
             out[key] = float(value)
-        if value is not None and spec.type == "int_list":
+        if value is not None and spec.type in ("int_list", "str_list"):
             out[key] = list(value)
     raise_config_errors(list(key_errors.values()) + _relation_errors({k: out[k] for k in good}))
     return out
@@ -580,6 +589,10 @@ def _relation_errors(kw: dict[str, Any]) -> list[str]:
                       f"vector_env_num={kw['vector_env_num']}; allowed: a multiple, each env steps equally")
     if kw.get("trainer") in RAY_TRAINERS:
         errors += _ray_relation_errors({**RAY_DEFAULTS, **kw})
+    if kw.get("best_network_criterion") == "fewest_failures" and not kw.get("eval_failure_keys"):
+        errors.append(f"best_network_criterion='fewest_failures' with eval_failure_keys="
+                      f"{kw.get('eval_failure_keys')!r}: no episode can fail; allowed: name the env's failure keys "
+                      f"in eval_failure_keys (e.g. collision,off_road) or best_network_criterion='return'")
     if both("policy_min_log_std", "policy_max_log_std") and kw["policy_min_log_std"] >= kw["policy_max_log_std"]:
         errors.append(f"policy_min_log_std={kw['policy_min_log_std']} must be below "
                       f"policy_max_log_std={kw['policy_max_log_std']}")

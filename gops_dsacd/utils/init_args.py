@@ -26,6 +26,7 @@ TRAINING_DEFAULTS: dict[str, Any] = {
     "replay_batch_size": 256, "sample_interval": 1,
     "sampler_name": "off_sampler", "sample_batch_size": 20,
     "evaluator_name": "evaluator", "num_eval_episode": 10, "eval_interval": 5_000, "eval_deterministic": True,
+    "eval_failure_keys": [], "best_network_criterion": "return",
     "record_value_bias": True, "bias_exclude_steps": None, "bias_time_limit": "auto",
     "save_folder": None, "apprfunc_save_interval": 10_000, "log_save_interval": 1_000,
     "checkpoint_interval": None, "save_buffer_in_checkpoint": True, "progress_bar": True,

@@ -20,7 +20,8 @@ def read_csv(path: str) -> list[dict[str, float]]:
 
 
 def plot_learning_curve(eval_csv: str, png: str, title: str = "") -> str | None:
-    """Evaluation return (mean with min-max band) against iteration."""
+    """Evaluation return (mean with min-max band) against iteration, and where the run counts them
+    (eval_failure_keys) the failed episodes per evaluation as bars on a second axis."""
     if not os.path.isfile(eval_csv):
         return None
     rows = read_csv(eval_csv)
@@ -35,7 +36,18 @@ def plot_learning_curve(eval_csv: str, png: str, title: str = "") -> str | None:
     ax.set_ylabel("total average return")
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend()
+    handles, labels = ax.get_legend_handles_labels()
+    failed = [(r["iteration"], r["failed_episodes"]) for r in rows if "failed_episodes" in r]
+    if failed:
+        twin = ax.twinx()
+        width = 0.4 * (min(np.diff(it)) if len(it) > 1 else 1)
+        bars = twin.bar([i for i, _ in failed], [f for _, f in failed], width=width, color="tab:red", alpha=0.35)
+        twin.set_ylabel("failed evaluation episodes")
+        twin.yaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_zorder(twin.get_zorder() + 1)  # the return line over the bars
+        ax.patch.set_visible(False)
+        handles, labels = handles + [bars], labels + ["failed episodes"]
+    ax.legend(handles, labels)
     fig.tight_layout()
     fig.savefig(png, dpi=120)
     plt.close(fig)

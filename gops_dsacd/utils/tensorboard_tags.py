@@ -8,6 +8,7 @@ TB_TAGS: dict[str, str] = {
     "TAR_std": "Evaluation/4. TAR std-RL iter",
     "value_bias": "Evaluation/5. Value bias-RL iter",
     "value_relative_bias": "Evaluation/6. Relative value bias-RL iter",
+    "failed_episodes": "Evaluation/7. Failed episodes-RL iter",
     "loss_actor": "Loss/Actor loss-RL iter",
     "loss_critic": "Loss/Critic loss-RL iter",
     "loss_alpha": "Loss/Alpha loss-RL iter",
@@ -25,4 +26,6 @@ TB_TAGS: dict[str, str] = {
 
 
 def tb_tag(name: str) -> str:
+    if name not in TB_TAGS and name.endswith("_episodes"):  # an eval_failure_keys count: collision_episodes
+        return f"Evaluation/Episodes with {name[:-len('_episodes')]}-RL iter"
     return TB_TAGS.get(name, f"Train/{name}-RL iter")

@@ -30,13 +30,20 @@ Value-estimation bias (the paper's Table II), recorded when `record_value_bias` 
   The episodes are those of the evaluation policy (deterministic by default) and the estimate is what the critic
   holds for its own training policy: for SAC / DSAC-T a soft value of the stochastic policy, which also counts the
   discounted entropy bonuses that G_t does not.
+
+Failed episodes, recorded when `eval_failure_keys` names step-info keys (the vehicle scenarios: collision and
+off_road): an episode fails where one of them is true at any of its steps. The result holds `failed_episodes` and,
+per key, `<key>_episodes`; `best_network_criterion="fewest_failures"` makes the trainer keep as its best networks
+those of the evaluation with the fewest failed episodes (then the highest return): a return alone ranked a network
+that collided in 10 % of fresh crossroads episodes above collision-free ones, the penalty being one large reward
+among many small ones.
 """
 from __future__ import annotations
 
 import inspect
 import math
 import warnings
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -84,10 +91,13 @@ def policy_action(networks: Any, obs: np.ndarray, deterministic: bool, device: t
 
 
 def run_episode(env: Any, networks: Any, deterministic: bool, seed: int | None = None,
-                device: torch.device | str = "cpu", record_frames: bool = False) -> dict[str, np.ndarray]:
-    """One episode; returns the arrays of observations, actions, unscaled rewards and the end flags."""
+                device: torch.device | str = "cpu", record_frames: bool = False,
+                failure_keys: Sequence[str] = ()) -> dict[str, Any]:
+    """One episode; returns the arrays of observations, actions, unscaled rewards and the end flags, and under
+    "failures" the failure_keys whose step-info value was true at some step (KeyError naming a key the info lacks)."""
     obs, _ = env.reset(seed=seed)
     observations, actions, rewards, frames = [], [], [], []
+    failures: set[str] = set()
     terminated = truncated = False
     while not (terminated or truncated):
         act = policy_action(networks, obs, deterministic, device)
@@ -97,11 +107,17 @@ def run_episode(env: Any, networks: Any, deterministic: bool, seed: int | None =
         actions.append(act)
         obs, _, terminated, truncated, info = env.step(act)
         rewards.append(info["raw_reward"])
+        for key in failure_keys:
+            if key not in info:
+                raise KeyError(f"eval_failure_keys names {key!r}, which the env's step info lacks; its keys: "
+                               f"{sorted(info)}")
+            if bool(np.any(info[key])):
+                failures.add(key)
     if record_frames:  # the state the episode ended in: a collision, the goal
         frames.append(env.render())
     return {"obs": np.asarray(observations), "act": np.asarray(actions), "rew": np.asarray(rewards),
             "final_obs": np.asarray(obs), "terminated": bool(terminated), "truncated": bool(truncated),
-            "frames": frames}
+            "frames": frames, "failures": failures}
 
 
 def episode_tail(env: Any, networks: Any, episode: dict[str, Any], deterministic: bool, max_steps: int,
@@ -187,6 +203,7 @@ class Evaluator:
         self.num_eval_episode = num_eval_episode
         self.deterministic = eval_deterministic
         self.seed = seed
+        self.failure_keys = list(kwargs.get("eval_failure_keys") or [])
         self.record_value_bias = kwargs.get("record_value_bias", True)
         self.gamma = kwargs.get("gamma", 0.99)  # the algorithms' default discount
         self.reward_scale = kwargs.get("reward_scale", 1.0)  # that of the training envs, which the critic learned
@@ -231,7 +248,8 @@ class Evaluator:
             for k in range(self.num_eval_episode):
                 if stop is not None and stop():
                     raise EvaluationStopped(f"evaluation at iteration {iteration} stopped after {k} episodes")
-                ep = run_episode(self.env, networks, self.deterministic, self.seed + EVAL_SEED_OFFSET + k, device)
+                ep = run_episode(self.env, networks, self.deterministic, self.seed + EVAL_SEED_OFFSET + k, device,
+                                 failure_keys=self.failure_keys)
                 if self._extends(ep):
                     if stop is not None and stop():  # a tail can be hundreds of steps
                         raise EvaluationStopped(f"evaluation at iteration {iteration} stopped after {k} episodes "
@@ -249,6 +267,10 @@ class Evaluator:
             networks.train(was_training)
         returns = np.array([ep["rew"].sum() for ep in episodes])
         lengths = np.array([len(ep["rew"]) for ep in episodes])
+        failures = {}
+        if self.failure_keys:
+            failures = {f"{key}_episodes": sum(key in ep["failures"] for ep in episodes) for key in self.failure_keys}
+            failures["failed_episodes"] = sum(bool(ep["failures"]) for ep in episodes)  # episodes, not key hits
         return {"iteration": iteration, "TAR": float(returns.mean()), "TAR_std": float(returns.std()),
                 "TAR_min": float(returns.min()), "TAR_max": float(returns.max()),
-                "episode_length": float(lengths.mean()), **bias}
+                "episode_length": float(lengths.mean()), **failures, **bias}
