@@ -115,6 +115,16 @@ def test_by_fewest_failures_the_best_are_the_highest_return_of_the_fewest_failur
         assert [int(r["failed_episodes"]) for r in csv.DictReader(f)] == [3, 2, 0, 0, 1]
 
 
+def test_the_progress_bar_shows_the_best_networks_failed_episodes(small_kwargs, monkeypatch, capfd, tmp_path):
+    _scripted(monkeypatch, OUTCOMES)
+    train(small_kwargs("SAC", best_network_criterion="fewest_failures", progress_bar=True, **RANKED))
+    assert "best=-20.0 (0 failed)" in capfd.readouterr().err
+    by_return = small_kwargs("SAC", progress_bar=True, save_folder=str(tmp_path / "by_return"), **RANKED)
+    train(by_return)  # no count beside the best
+    err = capfd.readouterr().err
+    assert "best=-5.0" in err and "failed)" not in err
+
+
 def test_a_resumed_run_ranks_its_new_evaluations_against_the_checkpoints_fewest_failures(small_kwargs, monkeypatch):
     _scripted(monkeypatch, {0: (-90.0, 3), 10: (-40.0, 0), 20: (-60.0, 2)})
     kw = small_kwargs("SAC", best_network_criterion="fewest_failures", **{**RANKED, "max_iteration": 20})

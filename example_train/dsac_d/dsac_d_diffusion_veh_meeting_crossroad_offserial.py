@@ -6,8 +6,16 @@ steps, alpha every 250 updates; the learning rates are those that kept DSAC-T st
 docs/results.md. At 30 000 iterations, seeds 0 and 1, about 25 minutes each beside another run: on 2026-12-18 no
 collision in 90 fresh episodes and 17 and 18 cm of steady-state lateral error; since the env's yielding
 conservative car holds its speed (2026-12-24), 9 collisions and 10 off-road exits in 90 (seed 0) and 2 collisions
-(seed 1), 19 and 21 cm ("Crossroads: lateral weight 5.0 against 1.0"; DSAC-T stays collision-free). Run with
-OMP_NUM_THREADS=1 on a small CPU. Then
+(seed 1), 19 and 21 cm ("Crossroads: lateral weight 5.0 against 1.0"; DSAC-T stays collision-free). Those were
+the networks of the best 20-episode evaluation return. Each of those runs also saved collision-free networks (15 000
+in seed 0, 20 000 to 30 000 in seed 1). This script now keeps the networks of the fewest failed evaluation
+episodes as best (eval_failure_keys, best_network_criterion). To put every saved network through the same fresh
+episodes, use
+    python example_run/evaluate_vehicle_episodes.py <folder> --iteration all --episodes 90
+For closer tracking, pass --env_kwargs '{reward_weights: {lateral: 5.0}, collision_penalty: 500.0}' together with
+--value_norm_shift -260 --value_norm_scale 50, the normalisation matched to those returns. Every network from
+10 000 iterations on was then collision-free in two seeds, at 11 to 28 cm ("Crossroads: every saved network").
+Run with OMP_NUM_THREADS=1 on a small CPU. Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACD_<time>_s<seed>
 Copy this file and edit KWARGS, or override any key on the command line, e.g.
     python example_train/dsac_d/dsac_d_diffusion_veh_meeting_crossroad_offserial.py --max_iteration 40000 --seed 1

@@ -256,9 +256,9 @@ class OffSerialTrainer:
                     except (RuntimeError, ValueError) as exc:  # e.g. torch.normal refusing a NaN std
                         self._raise_if_diverged(exc)
                         raise
-                    if self.last_tar is not None and (self.last_tar, self.best_tar) != shown:  # a new evaluation
-                        shown = (self.last_tar, self.best_tar)  # refresh=False: mininterval paces the redraws
-                        bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}", refresh=False)
+                    if self.last_tar is not None and self._bar_postfix() != shown:  # a new evaluation
+                        shown = self._bar_postfix()  # refresh=False: mininterval paces the redraws
+                        bar.set_postfix(shown, refresh=False)
                     bar.update(1)
                 if stop.requested:  # between two iterations: the state an uninterrupted run passes through
                     self._stop_with_checkpoint(stop, start)
@@ -269,8 +269,7 @@ class OffSerialTrainer:
                     # the last evaluation was cut short: a stop, not a finished run (exit status, resume line)
                     self._stop_with_checkpoint(stop, start)
                 if self.last_tar is not None:  # None: a Ray run whose every evaluation a stop cut short
-                    bar.set_postfix(TAR=f"{self.last_tar:.1f}", best=f"{self.best_tar:.1f}",
-                                    refresh=False)  # the final bar: close() draws it
+                    bar.set_postfix(self._bar_postfix(), refresh=False)  # the final bar: close() draws it
                 self._save_apprfunc()
                 self._save_checkpoint(start)
         except KeyboardInterrupt:
@@ -445,6 +444,11 @@ class OffSerialTrainer:
             best = os.path.join(self.save_folder, "apprfunc", f"apprfunc_{iteration}_opt.pkl")
             torch_save_atomic(cpu_state_dict(weights()), best)  # first: a failed write keeps the previous best
             self._prune_best_files()
+
+    def _bar_postfix(self) -> dict[str, str]:
+        """The progress bar's last and best evaluation returns, and the best one's failed episodes where they rank."""
+        failed = "" if self.best_failures is None else f" ({self.best_failures:g} failed)"
+        return {"TAR": f"{self.last_tar:.1f}", "best": f"{self.best_tar:.1f}{failed}"}
 
     def _is_better(self, result: dict[str, float]) -> bool:
         """Whether an evaluation beats the best so far: by return, or under "fewest_failures" by fewer failed
