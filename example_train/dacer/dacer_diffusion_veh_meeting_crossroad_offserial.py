@@ -61,7 +61,11 @@ KWARGS = {
     "sampler_name": "off_sampler",
     "sample_batch_size": 1,
     "evaluator_name": "evaluator",
-    "num_eval_episode": 20,
+    # 90 evaluation episodes (DSAC-D: 20.4 against 17.6 min per 30 000 iterations with 20). A policy that
+    # collides in 2 % of episodes shows a collision in 20 only one time in three: with 20, the DSAC-D script's
+    # seed 1 kept a network that collides twice in 90 fresh episodes (docs/results.md, "The best networks by
+    # fewest failures"). The evaluation draws no training randomness: the networks are the same either way
+    "num_eval_episode": 90,
     # an evaluation episode fails where it collides or leaves the road (counted in evaluation.csv); the best
     # networks (apprfunc_<it>_opt.pkl) are those of the fewest failures, then the highest return: by return alone
     # DSAC-D's crossroads runs kept networks that collided in fresh episodes over collision-free ones (docs/results.md)

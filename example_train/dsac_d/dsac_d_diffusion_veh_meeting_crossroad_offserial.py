@@ -3,14 +3,12 @@
 
 A short CPU budget: one env step and one update per iteration, 100-step episodes, 2 x 128 networks, T = 10 denoising
 steps, alpha every 250 updates; the learning rates are those that kept DSAC-T stable here; results of this script:
-docs/results.md. At 30 000 iterations, seeds 0 and 1, about 25 minutes each beside another run: on 2026-12-18 no
-collision in 90 fresh episodes and 17 and 18 cm of steady-state lateral error; since the env's yielding
-conservative car holds its speed (2026-12-24), 9 collisions and 10 off-road exits in 90 (seed 0) and 2 collisions
-(seed 1), 19 and 21 cm ("Crossroads: lateral weight 5.0 against 1.0"; DSAC-T stays collision-free). Those were
-the networks of the best 20-episode evaluation return. Each of those runs also saved collision-free networks (15 000
-in seed 0, 20 000 to 30 000 in seed 1). This script now keeps the networks of the fewest failed evaluation
-episodes as best (eval_failure_keys, best_network_criterion). To put every saved network through the same fresh
-episodes, use
+docs/results.md. At 30 000 iterations, seeds 0 and 1, about 21 minutes each beside another run (2026-12-25):
+the best networks (of the fewest failed evaluation episodes, then the highest return, over 90 episodes) have no
+collision in 90 fresh episodes, 33.6 and 17.6 cm of steady-state lateral error, returns -26.1 and -15.9.
+Ranked by the return of 20 episodes, as before 2026-12-25, the same runs kept networks with 9 collisions and 10
+off-road exits (seed 0) and 2 collisions (seed 1) in 90 ("The best networks by fewest failures"). To put every
+saved network through the same fresh episodes, use
     python example_run/evaluate_vehicle_episodes.py <folder> --iteration all --episodes 90
 For closer tracking, pass --env_kwargs '{reward_weights: {lateral: 5.0}, collision_penalty: 500.0}' together with
 --value_norm_shift -260 --value_norm_scale 50, the normalisation matched to those returns. Every network from
@@ -91,7 +89,11 @@ KWARGS = {
     "sampler_name": "off_sampler",
     "sample_batch_size": 1,
     "evaluator_name": "evaluator",
-    "num_eval_episode": 20,
+    # 90 evaluation episodes (DSAC-D: 20.4 against 17.6 min per 30 000 iterations with 20). A policy that
+    # collides in 2 % of episodes shows a collision in 20 only one time in three: with 20, the DSAC-D script's
+    # seed 1 kept a network that collides twice in 90 fresh episodes (docs/results.md, "The best networks by
+    # fewest failures"). The evaluation draws no training randomness: the networks are the same either way
+    "num_eval_episode": 90,
     # an evaluation episode fails where it collides or leaves the road (counted in evaluation.csv); the best
     # networks (apprfunc_<it>_opt.pkl) are those of the fewest failures, then the highest return: by return alone
     # DSAC-D's crossroads runs kept networks that collided in fresh episodes over collision-free ones (docs/results.md)
