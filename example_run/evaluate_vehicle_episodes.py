@@ -21,8 +21,9 @@ before .csv) unless --out names a file.
 `--iteration all` runs every saved network through the same episodes and writes one row per network (iteration,
 mean and std of the return, collisions, off-road exits, steady-state lateral error, the evaluation return logged at
 that iteration) to <folder>/fresh_all_<mode>.csv (the same suffixes), then names the network of the highest mean
-return among those without a collision or an off-road exit: the training's best network is picked by its
-evaluation return over a few episodes and may be one that collides (docs/results.md, the crossroads sections).
+return among those without a collision or an off-road exit. The training's best network may be one that collides:
+by its evaluation return over a few episodes (the rule before 2026-12-25), or by the fewest failures over episodes
+too few to show a rare collision (docs/results.md, the crossroads sections).
 
     python example_run/evaluate_vehicle_episodes.py <folder> --iteration all --episodes 90
 """

@@ -188,11 +188,6 @@ def try_first_step(env: Any, seed: int, env_id: str | None = None,
         first, _ = env.reset(seed=seed)
         space = env.action_space  # a bounded 1-D Box: the action wrapper refused anything else
         info = env.step(((space.low.astype(np.float64) + space.high) / 2).astype(space.dtype))[4]
-        missing = [k for k in failure_keys if k not in info]
-        if missing:
-            raise ConfigError(f"eval_failure_keys {missing} are not in the step info of env_id={env_id!r}; allowed: "
-                              f"its keys {sorted(info)}")
-        return np.asarray(first, dtype=np.float32)
     except (TypeError, ValueError) as exc:
         if env_kwargs and hasattr(exc, "add_note"):  # Python 3.11 on
             exc.add_note(f"(raised by the first reset and step of env_id={env_id!r} with env_kwargs={env_kwargs!r}: "
@@ -200,6 +195,11 @@ def try_first_step(env: Any, seed: int, env_id: str | None = None,
         raise
     finally:
         set_rng_states(states)
+    missing = [k for k in failure_keys if k not in info]
+    if missing:  # outside the try: the env_kwargs note would blame values that are not at fault
+        raise ConfigError(f"eval_failure_keys {missing} are not in the step info of env_id={env_id!r}; allowed: "
+                          f"its keys {sorted(info)} (a key must be in every step's info)")
+    return np.asarray(first, dtype=np.float32)
 
 
 def try_first_action(alg: Any, obs: np.ndarray, args: dict[str, Any]) -> None:

@@ -678,6 +678,9 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
             (["--seed", "7"], r"seed=7 \(the run has 0\)"),
             (["--max_episode_steps", "50"], r"max_episode_steps=50 \(the run has None\)"),
             (["--eval_deterministic", "false"], r"eval_deterministic=False \(the run has True\)"),
+            (["--eval_failure_keys", "raw_reward"], r"eval_failure_keys=\['raw_reward'\] \(the run has \[\]\)"),
+            (["--best_network_criterion", "fewest_failures"],
+             r"best_network_criterion='fewest_failures' \(the run has 'return'\)"),
             (["--buffer_warm_size", "999"], r"buffer_warm_size=999 \(the run has \d+\)")):
         with pytest.raises(ConfigError, match=needle):
             parse_args({}, ["--resume", folder, *argv])

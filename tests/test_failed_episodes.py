@@ -9,7 +9,7 @@ import torch
 from gops_dsacd.trainer.checkpoint import load_checkpoint
 from gops_dsacd.trainer.evaluator.evaluator import Evaluator
 from gops_dsacd.train import train
-from gops_dsacd.utils.cli import parse_args
+from gops_dsacd.utils.cli import parse_args, parse_set_overrides
 from gops_dsacd.utils.config import ConfigError, validate_config
 
 
@@ -61,6 +61,16 @@ def test_fewest_failures_without_failure_keys_is_refused_naming_both():
         validate_config({"eval_failure_keys": ["collision", "collision"]})
     with pytest.raises(ConfigError, match="eval_failure_keys.*a list of strings"):
         validate_config({"eval_failure_keys": "collision"})
+    with pytest.raises(ConfigError, match="eval_failure_keys.*none named 'failed'"):
+        validate_config({"eval_failure_keys": ["collision", "failed"]})  # its count would be the total's column
+
+
+def test_the_relation_is_checked_on_the_whole_config_not_on_each_override(small_kwargs):
+    """--set gives one key at a time: the criterion before its keys was refused, as if the keys were empty."""
+    sets = parse_set_overrides(["best_network_criterion=fewest_failures", "eval_failure_keys=collision"], {})
+    assert sets == {"best_network_criterion": "fewest_failures", "eval_failure_keys": ["collision"]}
+    with pytest.raises(ConfigError, match="best_network_criterion='fewest_failures' with eval_failure_keys=\\[\\]"):
+        train(small_kwargs("SAC", best_network_criterion="fewest_failures"))  # the default keys: none
 
 
 def test_the_command_line_takes_a_comma_separated_list_of_keys():
@@ -75,6 +85,22 @@ def test_a_misspelt_failure_key_stops_the_run_before_its_folder_exists(small_kwa
     with pytest.raises(ConfigError, match=r"eval_failure_keys \['colision'\].*gym_pendulum.*raw_reward"):
         train(kw)
     assert not os.path.exists(tmp_path / "run")
+    kw = small_kwargs("SAC", eval_failure_keys=["colision"], env_kwargs={"g": 9.0}, save_folder=str(tmp_path / "g"))
+    with pytest.raises(ConfigError) as raised:
+        train(kw)
+    assert not getattr(raised.value, "__notes__", None)  # env_kwargs are not at fault: no note blames them
+
+
+def test_an_evaluator_that_counts_no_failures_is_said_once(small_kwargs, monkeypatch):
+    real = Evaluator.run_evaluation
+
+    def uncounted(self, networks, iteration, device="cpu"):
+        return {k: v for k, v in real(self, networks, iteration, device).items() if not k.endswith("_episodes")}
+
+    monkeypatch.setattr(Evaluator, "run_evaluation", uncounted)
+    with pytest.warns(RuntimeWarning, match="counts no failed_episodes") as caught:
+        train(small_kwargs("SAC", best_network_criterion="fewest_failures", **RANKED))
+    assert sum("counts no failed_episodes" in str(w.message) for w in caught) == 1
 
 
 def _scripted(monkeypatch, outcomes):

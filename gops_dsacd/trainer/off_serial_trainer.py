@@ -155,6 +155,7 @@ class OffSerialTrainer:
         self.best_tar = -math.inf  # the return of the best evaluation (by best_network_criterion)
         self.best_failures: float | None = None  # its failed episodes, under "fewest_failures"
         self.fewest_failures = kwargs.get("best_network_criterion", "return") == "fewest_failures"
+        self._evaluator_name, self._uncounted_warned = kwargs.get("evaluator_name", "evaluator"), False
         self.last_tar: float | None = None
         self.elapsed_before = 0.0  # training seconds of earlier sessions of a resumed run
         self._window: dict[str, list[float]] = defaultdict(list)
@@ -436,6 +437,11 @@ class OffSerialTrainer:
         if not math.isfinite(result["TAR"]):  # training's own NaN guard does not see the evaluation episodes
             warnings.warn(f"evaluation at iteration {iteration}: the average return is {result['TAR']} (a non-finite "
                           f"reward or a diverged policy in the evaluation episodes)", RuntimeWarning, stacklevel=2)
+        if self.fewest_failures and "failed_episodes" not in result and not self._uncounted_warned:
+            self._uncounted_warned = True  # a plugin evaluator's result: ranked by return, said once
+            warnings.warn(f"best_network_criterion='fewest_failures', but the evaluation at iteration {iteration} "
+                          f"counts no failed_episodes (evaluator_name={self._evaluator_name!r}): the best networks "
+                          f"are those of the highest return among such evaluations", RuntimeWarning, stacklevel=2)
         self.last_tar = result["TAR"]
         self.log.log_evaluation(iteration, result, elapsed_s, samples)
         if self._is_better(result):
@@ -511,8 +517,9 @@ class OffSerialTrainer:
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.iteration, self.best_tar, self.last_tar = state["iteration"], state["best_tar"], state["last_tar"]
-        # absent before 2026-12-25, and None under "return": a run resumed with "fewest_failures" ranks its later
-        # evaluations by failures from the first one that beats its best return
+        # None under "return"; the criterion and the failure keys cannot change on resume (cli.RESUME_FIXED_KEYS),
+        # except in runs from before 2026-12-25, whose config.json lacks them: resumed with "fewest_failures",
+        # those rank by failures from the first evaluation that beats their best return
         self.best_failures = state.get("best_failures") if self.fewest_failures else None
         self.elapsed_before = state["elapsed_s"]
         self.alg.load_checkpoint_state(state["alg"])

@@ -330,8 +330,10 @@ register_keys({
     "num_eval_episode": _spec("int", **POS_INT),
     "eval_interval": _spec("int", **POS_INT),
     "eval_deterministic": _spec("bool"),
-    "eval_failure_keys": _spec("str_list", allowed="a list of the env's step-info keys, each once",
-                               check=lambda v: len(set(v)) == len(v) and all(k.strip() for k in v),
+    "eval_failure_keys": _spec("str_list", allowed="a list of the env's step-info keys, each once, none named "
+                                                   "'failed' (failed_episodes is the total's column)",
+                               check=lambda v: len(set(v)) == len(v) and all(k.strip() for k in v)
+                               and "failed" not in v,
                                doc="step-info keys that mark a failed evaluation episode where true at any step "
                                    "(the vehicle envs: collision,off_road); counted in evaluation.csv"),
     "best_network_criterion": _spec("str", *_choice("return", "fewest_failures"),
@@ -589,9 +591,10 @@ def _relation_errors(kw: dict[str, Any]) -> list[str]:
                       f"vector_env_num={kw['vector_env_num']}; allowed: a multiple, each env steps equally")
     if kw.get("trainer") in RAY_TRAINERS:
         errors += _ray_relation_errors({**RAY_DEFAULTS, **kw})
-    if kw.get("best_network_criterion") == "fewest_failures" and not kw.get("eval_failure_keys"):
+    if both("best_network_criterion", "eval_failure_keys") and kw["best_network_criterion"] == "fewest_failures" \
+            and not kw["eval_failure_keys"]:
         errors.append(f"best_network_criterion='fewest_failures' with eval_failure_keys="
-                      f"{kw.get('eval_failure_keys')!r}: no episode can fail; allowed: name the env's failure keys "
+                      f"{kw['eval_failure_keys']!r}: no episode can fail; allowed: name the env's failure keys "
                       f"in eval_failure_keys (e.g. collision,off_road) or best_network_criterion='return'")
     if both("policy_min_log_std", "policy_max_log_std") and kw["policy_min_log_std"] >= kw["policy_max_log_std"]:
         errors.append(f"policy_min_log_std={kw['policy_min_log_std']} must be below "
