@@ -21,7 +21,8 @@ before .csv) unless --out names a file.
 `--iteration all` runs every saved network through the same episodes and writes one row per network (iteration,
 mean and std of the return, collisions, off-road exits, steady-state lateral error, the evaluation return logged at
 that iteration) to <folder>/fresh_all_<mode>.csv (the same suffixes), then names the network of the highest mean
-return among those without a collision or an off-road exit. The training's best network may be one that collides:
+return among those without a collision or an off-road exit (`--rank lateral_error`: of the smallest steady-state
+lateral error, for a controller judged by its tracking). The training's best network may be one that collides:
 by its evaluation return over a few episodes (the rule before 2026-12-25), or by the fewest failures over episodes
 too few to show a rare collision (docs/results.md, the crossroads sections).
 
@@ -49,6 +50,9 @@ from gops_dsacd.utils.policy_runner import (evaluation_returns, find_apprfunc, l
 ENV_IDS = ("veh_meeting_static_obstacle", "veh_meeting_crossroad")
 
 
+RANKS = ("return", "lateral_error")  # --rank: what names the best clean network of --iteration all
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=HelpWithDefaults)
@@ -57,6 +61,9 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--iteration", default="best",
                    help='saved networks: "best" (default), "last", an iteration number (apprfunc/apprfunc_<it>.pkl) '
                         'or "all" (every saved network, one row each)')
+    p.add_argument("--rank", choices=RANKS, default="return",
+                   help="with --iteration all: name the network of the highest mean return, or of the smallest "
+                        "steady-state lateral error, among those without a collision or an off-road exit")
     p.add_argument("--episodes", type=int, default=100, help="episodes from the env's random starts")
     p.add_argument("--stochastic", action="store_true",
                    help="act(deterministic=False): a Gaussian policy samples; a diffusion policy adds the "
@@ -80,6 +87,9 @@ def main(argv: list[str] | None = None) -> dict:
     override = parse_env_kwargs(p, a.env_kwargs)
     if a.iteration not in ("best", "last", "all") and not a.iteration.isdigit():
         p.error(f"--iteration {a.iteration}: allowed: best, last, all or a saved iteration number")
+    if a.rank != "return" and a.iteration != "all":
+        p.error(f"--rank {a.rank} with --iteration {a.iteration}: allowed only with --iteration all (one network "
+                f"has nothing to rank)")
     check_out(p, a.out, "file")  # before the episodes
     args, alg, path = load_policy(a.folder, "last" if a.iteration == "all" else a.iteration)
     if args["env_id"] not in ENV_IDS:
@@ -148,16 +158,31 @@ def _all_networks(a: argparse.Namespace, env: Any, alg: Any, policy: Any, out: s
     analysis.write_csv(out, header, [[row[k] for k in header] for row in rows])
     clean = [row for row in rows if row["collisions"] == 0 and row["off_road"] == 0]
     mode = "stochastic" if a.stochastic else "deterministic"
-    if clean:
-        pick = max(clean, key=lambda row: row["mean_return"])
-        verdict = (f"the highest return without a collision or an off-road exit: iteration {pick['iteration']} "
-                   f"({pick['mean_return']:.1f}; --iteration {pick['iteration']})")
+    pick = clean_best(rows, a.rank)
+    if pick is not None:
+        measure = "the highest return" if a.rank == "return" else "the smallest steady-state lateral error"
+        verdict = (f"{measure} without a collision or an off-road exit: iteration {pick['iteration']} "
+                   f"({pick['mean_return']:.1f}, {_cm(pick['steady_lateral_error_cm'])}; "
+                   f"--iteration {pick['iteration']})")
     else:
-        pick = None
-        verdict = "none ran all of them without a collision or an off-road exit"
+        verdict = ("none ran all of them without a collision or an off-road exit" if not clean else
+                   f"none of those ran past --transient {a.transient:g} s, so none has a lateral error")
     print(f"{len(rows)} saved networks, {a.episodes} fresh {mode} episodes each from seed {a.seed}; {len(clean)} "
           f"without a collision or an off-road exit; {verdict}; table in {out}")
     return {"rows": rows, "clean_best": pick, "out": out}
+
+
+def clean_best(rows: list[dict[str, Any]], rank: str = "return") -> dict[str, Any] | None:
+    """The row without a collision or an off-road exit of the highest mean return (rank "return") or of the smallest
+    finite steady-state lateral error, ties to the higher return ("lateral_error"); None where no row qualifies.
+    The return does not rank by tracking on the crossroads: a 1.8 cm network lost to a 15.6 cm one by return."""
+    if rank not in RANKS:
+        raise ValueError(f"rank={rank!r}; allowed: {', '.join(RANKS)}")
+    clean = [row for row in rows if row["collisions"] == 0 and row["off_road"] == 0]
+    if rank == "lateral_error":
+        clean = [row for row in clean if math.isfinite(row["steady_lateral_error_cm"])]
+        return min(clean, key=lambda row: (row["steady_lateral_error_cm"], -row["mean_return"]), default=None)
+    return max(clean, key=lambda row: row["mean_return"], default=None)
 
 
 def _cm(value: float) -> str:

@@ -510,3 +510,23 @@ def test_every_example_run_tool_refuses_a_bad_out_before_any_work(script, kind, 
         with pytest.raises(SystemExit):
             tool["main"]([str(tmp_path / "no_run"), "--out", out])
         assert needle in capsys.readouterr().err
+
+
+def test_iteration_all_ranks_the_clean_networks_by_return_or_by_lateral_error():
+    """The return does not rank by tracking: on the crossroads a 1.8 cm network lost to a 15.6 cm one by return."""
+    tool = runpy.run_path(os.path.join(ROOT, "example_run", "evaluate_vehicle_episodes.py"))
+    rows = [{"iteration": 5, "mean_return": -20.0, "collisions": 1, "off_road": 0, "steady_lateral_error_cm": 0.5},
+            {"iteration": 10, "mean_return": -32.7, "collisions": 0, "off_road": 0, "steady_lateral_error_cm": 1.8},
+            {"iteration": 15, "mean_return": -24.1, "collisions": 0, "off_road": 0, "steady_lateral_error_cm": 15.6},
+            {"iteration": 20, "mean_return": -50.0, "collisions": 0, "off_road": 0,
+             "steady_lateral_error_cm": float("nan")},  # no clean episode past the transient
+            {"iteration": 25, "mean_return": -30.0, "collisions": 0, "off_road": 0, "steady_lateral_error_cm": 1.8}]
+    assert tool["clean_best"](rows)["iteration"] == 15
+    assert tool["clean_best"](rows, "lateral_error")["iteration"] == 25  # the tie goes to the higher return
+    assert tool["clean_best"](rows[:1], "lateral_error") is None and tool["clean_best"](rows[3:4], "lateral_error") is None
+    with pytest.raises(ValueError, match="rank='tracking'; allowed: return, lateral_error"):
+        tool["clean_best"](rows, "tracking")
+    with pytest.raises(SystemExit):  # argparse: one network has nothing to rank
+        tool["main"](["/nonexistent", "--rank", "lateral_error"])
+    with pytest.raises(SystemExit):
+        tool["main"](["/nonexistent", "--iteration", "all", "--rank", "tracking"])
