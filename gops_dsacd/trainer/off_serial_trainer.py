@@ -444,9 +444,8 @@ class OffSerialTrainer:
                           f"are those of the highest return among such evaluations", RuntimeWarning, stacklevel=2)
         self.last_tar = result["TAR"]
         self.log.log_evaluation(iteration, result, elapsed_s, samples)
-        if self._is_better(result):
-            self.best_tar = result["TAR"]
-            self.best_failures = self._failures_of(result)
+        if self._is_better(result, self.best_tar, self.best_failures):
+            self.best_tar, self.best_failures = result["TAR"], self._failures_of(result)
             best = os.path.join(self.save_folder, "apprfunc", f"apprfunc_{iteration}_opt.pkl")
             torch_save_atomic(cpu_state_dict(weights()), best)  # first: a failed write keeps the previous best
             self._prune_best_files()
@@ -456,30 +455,25 @@ class OffSerialTrainer:
         failed = "" if self.best_failures is None else f" ({self.best_failures:g} failed)"
         return {"TAR": f"{self.last_tar:.1f}", "best": f"{self.best_tar:.1f}{failed}"}
 
-    def _is_better(self, result: dict[str, float]) -> bool:
-        """Whether an evaluation beats the best so far: by return, or under "fewest_failures" by fewer failed
-        episodes first (a NaN return is never better: NaN compares False)."""
+    def _is_better(self, result: dict[str, Any], best_tar: float, best_failures: float | None) -> bool:
+        """Whether an evaluation beats the best (best_tar, best_failures): by return, or under "fewest_failures" by
+        fewer failed episodes first (a NaN return is never better: NaN compares False)."""
         failed = self._failures_of(result)
-        if failed is not None and self.best_failures is not None and failed != self.best_failures:
-            return failed < self.best_failures and not math.isnan(result["TAR"])
-        return result["TAR"] > self.best_tar
+        if failed is not None and best_failures is not None and failed != best_failures:
+            return failed < best_failures and not math.isnan(result["TAR"])
+        return result["TAR"] > best_tar
 
     def _failures_of(self, result: dict[str, Any]) -> float | None:
         failed = result.get("failed_episodes") if self.fewest_failures else None
         return None if failed is None or math.isnan(failed) else float(failed)
 
     def _best_of(self, rows: list[dict[str, Any]]) -> tuple[float, float | None]:
-        """(best_tar, best_failures) of logged evaluation rows, as _is_better ranks them one by one."""
-        saved = self.best_tar, self.best_failures
-        self.best_tar, self.best_failures = -math.inf, None
-        try:
-            for row in rows:
-                if self._is_better(row):
-                    self.best_tar = row["TAR"]
-                    self.best_failures = self._failures_of(row)
-            return self.best_tar, self.best_failures
-        finally:
-            self.best_tar, self.best_failures = saved
+        """(best_tar, best_failures) of logged evaluation rows, as _record_evaluation ranks them one by one."""
+        best: tuple[float, float | None] = (-math.inf, None)
+        for row in rows:
+            if self._is_better(row, *best):
+                best = (row["TAR"], self._failures_of(row))
+        return best
 
     def _prune_best_files(self, discard_after: int | None = None) -> None:
         """Keep the best-network files a resume can need: the last one up to the checkpoint on disk (the best of the

@@ -41,14 +41,10 @@ def parse_value(key: str, text: str) -> Any:
             return int(text)
         if spec.type == "float":
             return float(text)
-        if spec.type == "int_list":
+        if spec.type in ("int_list", "str_list"):  # 256,256 or [256, 256]; collision,off_road
+            item = int if spec.type == "int_list" else str
             parsed = yaml.load(text if text.strip().startswith("[") else f"[{text}]", Loader=_YamlLoader)
-            if not isinstance(parsed, list) or not all(isinstance(v, int) for v in parsed):
-                raise ValueError
-            return parsed
-        if spec.type == "str_list":  # collision,off_road or [collision, off_road]
-            parsed = yaml.load(text if text.strip().startswith("[") else f"[{text}]", Loader=_YamlLoader)
-            if not isinstance(parsed, list) or not all(isinstance(v, str) for v in parsed):
+            if not isinstance(parsed, list) or not all(isinstance(v, item) for v in parsed):
                 raise ValueError
             return parsed
         if spec.type in ("dict", "any"):
