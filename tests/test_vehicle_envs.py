@@ -111,6 +111,44 @@ def test_reward_is_minus_the_info_terms_and_collision_is_penalised():
             break
     assert te and info["collision"] and not info["off_road"] and info["penalty"] == 100.0
 
+@pytest.mark.parametrize("env_id", list(CLASSES))
+def test_obs_scales_divide_the_named_entries_only_and_bad_ones_are_refused(env_id):
+    cls = CLASSES[env_id]
+    plain, scaled = cls(), cls(obs_scales={"e_lat": 0.5, "e_phi": 0.1})
+    o0, _ = plain.reset(seed=4)
+    o1, _ = scaled.reset(seed=4)
+    lat, phi = OBS_NAMES.index("e_lat"), OBS_NAMES.index("e_phi")
+    np.testing.assert_allclose(o1[lat], o0[lat] * cls.OBS_SCALES[lat] / 0.5, rtol=1e-6)
+    np.testing.assert_allclose(o1[phi], np.clip(o0[phi] * cls.OBS_SCALES[phi] / 0.1, -5, 5), rtol=1e-6)
+    others = [i for i in range(len(OBS_NAMES)) if i not in (lat, phi)]
+    np.testing.assert_array_equal(o1[others], o0[others])
+    assert scaled.resolved_kwargs()["obs_scales"]["e_lat"] == 0.5  # recorded, so config.json rebuilds it
+    assert plain.resolved_kwargs()["obs_scales"] == dict(zip(OBS_NAMES, map(float, cls.OBS_SCALES)))
+    with pytest.raises(ValueError, match=r"obs_scales\['e_lat'\]=0.0; allowed: a finite number > 0"):
+        cls(obs_scales={"e_lat": 0.0})
+    with pytest.raises(ValueError, match="unknown obs_scales key 'lat'; allowed: e_lon, e_lat"):
+        cls(obs_scales={"lat": 1.0})
+
+
+def test_lateral_abs_term_is_off_by_default_and_costs_the_clipped_absolute_offset():
+    steer = np.array([0.05, 0.0])  # drifts off the lane centre, so e_lat grows step by step
+    plain, weighted = VehMeetingCrossroadEnv(), VehMeetingCrossroadEnv(reward_weights={"lateral_abs": 2.0})
+    plain.reset(seed=3)
+    weighted.reset(seed=3)
+    for _ in range(15):
+        _, r0, *_, info0 = plain.step(steer)
+        _, r1, *_, info1 = weighted.step(steer)
+        assert info0["cost_lateral_abs"] == 0.0
+        expected = 2.0 * min(abs(info1["e_lat"]), 3.0)
+        assert info1["cost_lateral_abs"] == pytest.approx(expected, abs=1e-12) and expected > 0
+        assert r1 == pytest.approx(r0 - expected, abs=1e-12)  # same dynamics, the one extra term
+    clipped = VehMeetingCrossroadEnv(reward_weights={"lateral_abs": 1.0}, error_clips={"lateral": 0.01})
+    clipped.reset(seed=3)
+    for _ in range(15):
+        info = clipped.step(steer)[-1]
+    assert abs(info["e_lat"]) > 0.01 and info["cost_lateral_abs"] == pytest.approx(0.01)
+
+
 
 def test_unknown_keys_and_bad_values_are_named():
     with pytest.raises(ValueError, match="unknown reward_weights key 'lat'"):

@@ -43,7 +43,7 @@ def network_policy(networks: Any, deterministic: bool) -> Policy:
 
 
 def _unscale(obs: np.ndarray, env: Any) -> np.ndarray:
-    return np.asarray(obs, dtype=np.float64) * env.unwrapped.OBS_SCALES
+    return np.asarray(obs, dtype=np.float64) * env.unwrapped.obs_divisor
 
 
 def _lane_keep(o: np.ndarray, env: Any, target_lat: float = 0.0, accel: float | None = None) -> np.ndarray:

@@ -7,7 +7,8 @@ Its reference is a point moving along a straight path at v_ref from the ego's st
 ego's position minus that point, rotated into the ego frame (GOPS's convention): e_lon (ahead +), e_lat (left +);
 e_phi is the heading minus the path heading (wrapped), e_speed = u - v_ref.
 
-Observation (float, every entry divided by its scale and clipped to +/- OBS_CLIP), one "other" object (the static
+Observation (float, every entry divided by its scale (the scenario's OBS_SCALES, or `obs_scales` by name) and
+clipped to +/- OBS_CLIP), one "other" object (the static
 obstacle or the surrounding vehicle), see OBS_NAMES:
   0 e_lon, 1 e_lat, 2 e_phi, 3 e_speed, 4 v (ego lateral speed), 5 omega (ego yaw rate),
   6 rel_x, 7 rel_y (the other's centre minus the ego's, in the ego frame), 8 rel_heading (its heading minus the
@@ -18,7 +19,8 @@ scenario 1). A collision or leaving the road costs the penalty (100) once and en
 step, though not more than a whole episode at the worst tracking (100 steps of 2.2325); with lateral weight 1.0
 (the crossroads scripts) a step costs up to 10.33:
   lateral w 0.1 (e_lat, clip 3 m), longitudinal 0.01 (e_lon, clip 5 m), heading 0.1 (e_phi, clip 1 rad),
-  speed 0.04 (e_speed, clip 4 m/s), yaw_rate 0.1 (omega, clip 1 rad/s), steer 1.0 (delta, rad), accel 0.02 (a_x).
+  speed 0.04 (e_speed, clip 4 m/s), yaw_rate 0.1 (omega, clip 1 rad/s), steer 1.0 (delta, rad), accel 0.02 (a_x),
+  and lateral_abs 0 (|e_lat|, not squared, the lateral clip; off by default: it adds lateral_abs * 3 to the bound).
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ OBS_NAMES = ("e_lon", "e_lat", "e_phi", "e_speed", "v", "omega", "rel_x", "rel_y
 OBS_CLIP = 5.0  # normalised units; far objects saturate instead of growing without bound
 
 REWARD_WEIGHTS: dict[str, float] = {"lateral": 0.1, "longitudinal": 0.01, "heading": 0.1, "speed": 0.04,
-                                    "yaw_rate": 0.1, "steer": 1.0, "accel": 0.02}
+                                    "yaw_rate": 0.1, "steer": 1.0, "accel": 0.02, "lateral_abs": 0.0}
 ERROR_CLIPS: dict[str, float] = {"lateral": 3.0, "longitudinal": 5.0, "heading": 1.0, "speed": 4.0, "yaw_rate": 1.0}
 REWARD_TERMS = tuple(REWARD_WEIGHTS)
 
@@ -121,6 +123,9 @@ def reward_terms(errors: Mapping[str, float], omega: float, action: np.ndarray, 
     terms = {k: weights[k] * min(abs(v), clips[k]) ** 2 for k, v in values.items()}
     terms["steer"] = weights["steer"] * float(action[0]) ** 2
     terms["accel"] = weights["accel"] * float(action[1]) ** 2
+    # |e_lat| (not squared): a squared penalty's slope vanishes at the lane centre, so a 5 cm offset costs almost
+    # nothing to keep; this one's slope does not (off by default: weight 0)
+    terms["lateral_abs"] = weights["lateral_abs"] * min(abs(errors["e_lat"]), clips["lateral"])
     return terms
 
 
@@ -184,7 +189,8 @@ class VehMeetingEnv(gym.Env):
     def __init__(self, *, v_ref: float, dt: float, steer_max: float, accel_max: float,
                  reward_weights: Mapping[str, float] | None, error_clips: Mapping[str, float] | None,
                  collision_penalty: float, offroad_penalty: float | None, collision_margin: float,
-                 vehicle_length: float, vehicle_width: float, render_mode: str | None, render_size: tuple[int, int]):
+                 vehicle_length: float, vehicle_width: float, render_mode: str | None, render_size: tuple[int, int],
+                 obs_scales: Mapping[str, float] | None = None):
         for name, value in (("v_ref", v_ref), ("dt", dt), ("steer_max", steer_max), ("accel_max", accel_max),
                             ("vehicle_length", vehicle_length), ("vehicle_width", vehicle_width)):
             if not (math.isfinite(float(value)) and float(value) > 0):
@@ -200,6 +206,11 @@ class VehMeetingEnv(gym.Env):
         self.params = VehicleParams(dt=self.dt)
         self.weights = merged("reward_weights", REWARD_WEIGHTS, reward_weights)
         self.clips = merged("error_clips", ERROR_CLIPS, error_clips)
+        self.obs_scales = merged("obs_scales", dict(zip(OBS_NAMES, map(float, self.OBS_SCALES))), obs_scales)
+        for key, value in self.obs_scales.items():
+            if not value > 0:  # the observation divides by it
+                raise ValueError(f"obs_scales[{key!r}]={value}; allowed: a finite number > 0")
+        self.obs_divisor = np.array([self.obs_scales[k] for k in OBS_NAMES])
         self.collision_penalty = float(collision_penalty)
         self.offroad_penalty = self.collision_penalty if offroad_penalty is None else float(offroad_penalty)
         self.collision_margin = float(collision_margin)
@@ -225,7 +236,8 @@ class VehMeetingEnv(gym.Env):
         later change of REWARD_WEIGHTS or ERROR_CLIPS cannot alter a rebuild or a resume unseen. offroad_penalty
         None is a rule, not a table (the collision penalty): it stays None, so that an evaluation with another
         collision_penalty moves it too."""
-        return {"reward_weights": dict(self.weights), "error_clips": dict(self.clips)}
+        return {"reward_weights": dict(self.weights), "error_clips": dict(self.clips),
+                "obs_scales": dict(self.obs_scales)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
@@ -299,7 +311,7 @@ class VehMeetingEnv(gym.Env):
         rel_x, rel_y = to_ego_frame(ox - x, oy - y, phi)
         raw = np.array([errors["e_lon"], errors["e_lat"], errors["e_phi"], errors["e_speed"], v, omega,
                         rel_x, rel_y, float(wrap_angle(ophi - phi)), ospeed - u])
-        return np.clip(raw / self.OBS_SCALES, -OBS_CLIP, OBS_CLIP).astype(np.float32)
+        return np.clip(raw / self.obs_divisor, -OBS_CLIP, OBS_CLIP).astype(np.float32)
 
     def _draw_conditions(self, options: dict[str, Any]) -> dict[str, Any]:
         raise NotImplementedError
