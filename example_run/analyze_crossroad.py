@@ -115,9 +115,10 @@ def main(argv: list[str] | None = None) -> dict:
     for style, v in result["styles"].items():
         lateral = v["steady_lateral_error_cm"]  # NaN: no run of the style qualified, said in words
         lateral_text = (f"{lateral:.2f} cm" if math.isfinite(lateral) else
-                        f"none (no run ran past {a.transient:g} s without a collision or leaving the road)")
+                        f"none (no run ran past {a.transient:g} s without a collision, leaving the road or stalling)")
         print(f"{style:>12}: steady-state lateral error {lateral_text}, collisions "
-              f"{100 * v['collision_rate']:.0f} %, off road {100 * v['off_road_rate']:.0f} %, mean return "
+              f"{100 * v['collision_rate']:.0f} %, off road {100 * v['off_road_rate']:.0f} %, stalled "
+              f"{100 * v['stall_rate']:.0f} %, mean return "
               f"{v['mean_return']:.2f}")
     estimate = f", its mean estimate {critic['estimate']:.2f}" if "estimate" in critic else ""
     print(f"critic at the start ({critic['kind']}): mean {critic['mean']:.2f}{estimate}, beside Monte-Carlo returns "

@@ -1,7 +1,8 @@
 """Fresh episodes of a policy trained on either vehicle scenario: randomised starts (and, on the crossroads, drawn
 styles) from seeds 50 000 onwards by default (above those training and evaluation reset with: analysis.FRESH_SEED);
-return, collisions, off road, and the steady-state lateral error (mean |lateral offset| after --transient seconds,
-over the runs without a collision or an off-road exit; on the static obstacle it includes the pass itself).
+return, collisions, off road, stalls (the env's `stalled` flag: the ego below stall_speed, 1 m/s, for stall_time,
+0.5 s), and the steady-state lateral error (mean |lateral offset| after --transient seconds, over the runs without a
+collision, an off-road exit or a stall; on the static obstacle it includes the pass itself).
 
     python example_run/evaluate_vehicle_episodes.py results/veh_meeting_crossroad/DSACD_<time>_s<seed> --episodes 90
     python example_run/evaluate_vehicle_episodes.py <folder> --iteration last --stochastic
@@ -19,10 +20,10 @@ before .csv) unless --out names a file.
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.
 
 `--iteration all` runs every saved network through the same episodes and writes one row per network (iteration,
-mean and std of the return, collisions, off-road exits, steady-state lateral error, the evaluation return logged at
-that iteration) to <folder>/fresh_all_<mode>.csv (the same suffixes), then names the network of the highest mean
-return among those without a collision or an off-road exit (`--rank lateral_error`: of the smallest steady-state
-lateral error, for a controller judged by its tracking). The training's best network may be one that collides:
+mean and std of the return, collisions, off-road exits, stalls, steady-state lateral error, the evaluation return
+logged at that iteration) to <folder>/fresh_all_<mode>.csv (the same suffixes), then names the network of the
+highest mean return among those without a collision, an off-road exit or a stall (`--rank lateral_error`: of the
+smallest steady-state lateral error, for a controller judged by its tracking). The training's best network may be one that collides:
 by its evaluation return over a few episodes (the rule before 2026-12-25), or by the fewest failures over episodes
 too few to show a rare collision (docs/results.md, the crossroads sections).
 
@@ -63,7 +64,7 @@ def main(argv: list[str] | None = None) -> dict:
                         'or "all" (every saved network, one row each)')
     p.add_argument("--rank", choices=RANKS, default="return",
                    help="with --iteration all: name the network of the highest mean return, or of the smallest "
-                        "steady-state lateral error, among those without a collision or an off-road exit")
+                        "steady-state lateral error, among those without a collision, an off-road exit or a stall")
     p.add_argument("--episodes", type=int, default=100, help="episodes from the env's random starts")
     p.add_argument("--stochastic", action="store_true",
                    help="act(deterministic=False): a Gaussian policy samples; a diffusion policy adds the "
@@ -124,18 +125,21 @@ def main(argv: list[str] | None = None) -> dict:
     result = analysis.fresh_episodes(env, policy, a.episodes, a.seed, a.transient)
     name = os.path.splitext(os.path.basename(path))[0]
     out = a.out or os.path.join(a.folder, f"fresh_{name}_{mode}{tag}{seed}.csv")
-    analysis.write_csv(out, ["seed", "return", "steps", "collision", "off_road", "steady_lateral_error_cm"],
+    analysis.write_csv(out, ["seed", "return", "steps", "collision", "off_road", "stalled",
+                             "steady_lateral_error_cm"],
                        [[a.seed + k, r["return"], len(r["rew"]), int(r["collision"]), int(r["off_road"]),
-                         100.0 * lat]
+                         int(r["stalled"]), 100.0 * lat]
                         for k, (r, lat) in enumerate(zip(result["runs"], result["steady_lateral_errors"]))])
     where = (f" with env_kwargs {override}" if override else "") + (
         f" of at most {a.max_episode_steps} steps" if a.max_episode_steps is not None else "")
     lateral = result["steady_lateral_error_cm"]
     lateral_text = (f"{lateral:.1f} cm (after {a.transient:g} s)" if math.isfinite(lateral) else
-                    f"none (no episode ran past {a.transient:g} s without a collision or leaving the road)")
+                    f"none (no episode ran past {a.transient:g} s without a collision, leaving the road or "
+                    f"stalling)")
     print(f"{args['algorithm']} ({name}), {a.episodes} fresh {mode} episodes from seed {a.seed}{where}: return "
           f"{result['mean_return']:.1f} +- {result['std_return']:.1f}, collisions {result['collisions']}, "
-          f"off road {result['off_road']}, steady-state lateral error {lateral_text}; {out}")
+          f"off road {result['off_road']}, stalled {result['stalled']}, steady-state lateral error {lateral_text}; "
+          f"{out}")
     return result
 
 
@@ -149,36 +153,44 @@ def _all_networks(a: argparse.Namespace, env: Any, alg: Any, policy: Any, out: s
         alg.networks.eval()
         r = analysis.fresh_episodes(env, policy, a.episodes, a.seed, a.transient)
         rows.append({"iteration": it, "mean_return": r["mean_return"], "std_return": r["std_return"],
-                     "collisions": r["collisions"], "off_road": r["off_road"],
+                     "collisions": r["collisions"], "off_road": r["off_road"], "stalled": r["stalled"],
                      "steady_lateral_error_cm": r["steady_lateral_error_cm"], "evaluation_return": tar.get(it, "")})
         print(f"{it}: return {r['mean_return']:.1f} +- {r['std_return']:.1f}, collisions {r['collisions']}, off road "
-              f"{r['off_road']}, steady-state lateral error {_cm(r['steady_lateral_error_cm'])}", flush=True)
+              f"{r['off_road']}, stalled {r['stalled']}, steady-state lateral error {_cm(r['steady_lateral_error_cm'])}", flush=True)
     env.close()
     header = list(rows[0])
     analysis.write_csv(out, header, [[row[k] for k in header] for row in rows])
-    clean = [row for row in rows if row["collisions"] == 0 and row["off_road"] == 0]
+    clean = [row for row in rows if is_clean(row)]
     mode = "stochastic" if a.stochastic else "deterministic"
     pick = clean_best(rows, a.rank)
     if pick is not None:
         measure = "the highest return" if a.rank == "return" else "the smallest steady-state lateral error"
-        verdict = (f"{measure} without a collision or an off-road exit: iteration {pick['iteration']} "
+        verdict = (f"{measure} without a collision, an off-road exit or a stall: iteration {pick['iteration']} "
                    f"({pick['mean_return']:.1f}, {_cm(pick['steady_lateral_error_cm'])}; "
                    f"--iteration {pick['iteration']})")
     else:
-        verdict = ("none ran all of them without a collision or an off-road exit" if not clean else
+        verdict = ("none ran all of them without a collision, an off-road exit or a stall" if not clean else
                    f"none of those ran past --transient {a.transient:g} s, so none has a lateral error")
     print(f"{len(rows)} saved networks, {a.episodes} fresh {mode} episodes each from seed {a.seed}; {len(clean)} "
-          f"without a collision or an off-road exit; {verdict}; table in {out}")
+          f"without a collision, an off-road exit or a stall; {verdict}; table in {out}")
     return {"rows": rows, "clean_best": pick, "out": out}
 
 
+def is_clean(row: dict[str, Any]) -> bool:
+    """No episode of the row collided, left the road or stalled (the ego below the env's stall_speed for its
+    stall_time: a policy that stops in the road can return well and track closely, since the error clips bound
+    what standing costs). A row without a stall count (an older table) counts as none."""
+    return row["collisions"] == 0 and row["off_road"] == 0 and row.get("stalled", 0) == 0
+
+
 def clean_best(rows: list[dict[str, Any]], rank: str = "return") -> dict[str, Any] | None:
-    """The row without a collision or an off-road exit of the highest mean return (rank "return") or of the smallest
-    finite steady-state lateral error, ties to the higher return ("lateral_error"); None where no row qualifies.
-    The return does not rank by tracking on the crossroads: a 1.8 cm network lost to a 15.6 cm one by return."""
+    """The row without a collision, an off-road exit or a stall (`is_clean`) of the highest mean return (rank
+    "return") or of the smallest finite steady-state lateral error, ties to the higher return ("lateral_error");
+    None where no row qualifies. The return does not rank by tracking on the crossroads: a 1.8 cm network lost to
+    a 15.6 cm one by return (and stalls in 27 of 90 episodes, docs/results.md)."""
     if rank not in RANKS:
         raise ValueError(f"rank={rank!r}; allowed: {', '.join(RANKS)}")
-    clean = [row for row in rows if row["collisions"] == 0 and row["off_road"] == 0]
+    clean = [row for row in rows if is_clean(row)]
     if rank == "lateral_error":
         clean = [row for row in clean if math.isfinite(row["steady_lateral_error_cm"])]
         return min(clean, key=lambda row: (row["steady_lateral_error_cm"], -row["mean_return"]), default=None)

@@ -520,7 +520,9 @@ def test_iteration_all_ranks_the_clean_networks_by_return_or_by_lateral_error():
             {"iteration": 15, "mean_return": -24.1, "collisions": 0, "off_road": 0, "steady_lateral_error_cm": 15.6},
             {"iteration": 20, "mean_return": -50.0, "collisions": 0, "off_road": 0,
              "steady_lateral_error_cm": float("nan")},  # no clean episode past the transient
-            {"iteration": 25, "mean_return": -30.0, "collisions": 0, "off_road": 0, "steady_lateral_error_cm": 1.8}]
+            {"iteration": 25, "mean_return": -30.0, "collisions": 0, "off_road": 0, "steady_lateral_error_cm": 1.8},
+            {"iteration": 30, "mean_return": -10.0, "collisions": 0, "off_road": 0, "stalled": 3,
+             "steady_lateral_error_cm": 0.9}]  # stops in the road in 3 episodes: neither the best nor clean
     assert tool["clean_best"](rows)["iteration"] == 15
     assert tool["clean_best"](rows, "lateral_error")["iteration"] == 25  # the tie goes to the higher return
     assert tool["clean_best"](rows[:1], "lateral_error") is None and tool["clean_best"](rows[3:4], "lateral_error") is None

@@ -130,6 +130,30 @@ def test_obs_scales_divide_the_named_entries_only_and_bad_ones_are_refused(env_i
         cls(obs_scales={"lat": 1.0})
 
 
+def test_stalled_flags_an_ego_below_stall_speed_for_stall_time_and_a_lane_keeper_never():
+    env = VehMeetingCrossroadEnv()
+    env.reset(seed=0)
+    flags, speeds = [], []
+    for _ in range(60):  # full braking from about 8 m/s: below 1 m/s after about 2.4 s, standing from about 2.7 s
+        info = env.step(np.array([0.0, -3.0]))[-1]
+        flags.append(info["stalled"])
+        speeds.append(env.ego[3])
+    first_slow = next(k for k, u in enumerate(speeds) if u < 1.0)
+    assert not any(flags[:first_slow + 4]) and all(flags[first_slow + 4:])  # 5 steps of 0.1 s in a row
+    env.reset(seed=0)
+    assert not env.step(np.array([0.0, -3.0]))[-1]["stalled"]  # reset clears the count
+    short = VehMeetingCrossroadEnv(stall_time=0.2, stall_speed=3.0)
+    short.reset(seed=0)
+    short_flags = [short.step(np.array([0.0, -3.0]))[-1]["stalled"] for _ in range(30)]
+    assert short_flags.index(True) < flags.index(True)
+    keeper = create_env(env_id="veh_meeting_crossroad")
+    run = analysis.rollout(keeper, analysis.scripted_yield(keeper), seed=1)
+    assert not run["stalled"] and not run["collision"]
+    for bad in ({"stall_speed": -1.0}, {"stall_time": 0.0}, {"stall_speed": float("nan")}):
+        with pytest.raises(ValueError, match=f"{next(iter(bad))}=.*; allowed: a finite number"):
+            VehMeetingStaticObstacleEnv(**bad)
+
+
 def test_lateral_abs_term_is_off_by_default_and_costs_the_clipped_absolute_offset():
     steer = np.array([0.05, 0.0])  # drifts off the lane centre, so e_lat grows step by step
     plain, weighted = VehMeetingCrossroadEnv(), VehMeetingCrossroadEnv(reward_weights={"lateral_abs": 2.0})
@@ -553,10 +577,10 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, capsys, algorithm,
                             "--out", str(tmp_path / "one.csv")])
         assert (one["mean_return"], one["collisions"], one["off_road"]) == (
             row["mean_return"], row["collisions"], row["off_road"])
-    clean = [r for r in every["rows"] if r["collisions"] == 0 and r["off_road"] == 0]
+    clean = [r for r in every["rows"] if r["collisions"] == 0 and r["off_road"] == 0 and r["stalled"] == 0]
     assert every["clean_best"] == (max(clean, key=lambda r: r["mean_return"]) if clean else None)
     lines = (tmp_path / "all.csv").read_text().splitlines()
-    assert lines[0].startswith("iteration,mean_return,std_return,collisions,off_road,steady_lateral_error_cm,"
+    assert lines[0].startswith("iteration,mean_return,std_return,collisions,off_road,stalled,steady_lateral_error_cm,"
                                "evaluation_return") and len(lines) == len(every["rows"]) + 1
     with pytest.raises(SystemExit):  # argparse's error: no saved iteration's name
         evaluate_all([folder, "--iteration", "latest"])
@@ -621,6 +645,7 @@ def test_fresh_episodes_steady_lateral_error_of_a_lane_keeper_and_of_a_drift():
     assert analysis.steady_lateral_error(run, 3.0) == pytest.approx(0.2)  # the first 3 s are left out
     assert math.isnan(analysis.steady_lateral_error({**run, "collision": True}))
     assert math.isnan(analysis.steady_lateral_error({**run, "off_road": True}))  # its exit is no tracking error
+    assert math.isnan(analysis.steady_lateral_error({**run, "stalled": True}))  # standing still drifts no further
     assert math.isnan(analysis.steady_lateral_error({**run, "lateral_offset": np.zeros(30)}))
     # the check and the window count steps alike: 3.96 s of 40 steps leaves the last step (rounding skipped all
     # 40 and gave NaN after the check had passed it), and 0.26 s starts the window at the step at 0.3 s

@@ -66,10 +66,11 @@ KWARGS = {
     # seed 1 kept a network that collides twice in 90 fresh episodes (docs/results.md, "The best networks by
     # fewest failures"). The evaluation draws no training randomness: the networks are the same either way
     "num_eval_episode": 90,
-    # an evaluation episode fails where it collides or leaves the road (counted in evaluation.csv); the best
-    # networks (apprfunc_<it>_opt.pkl) are those of the fewest failures, then the highest return: by return alone
-    # DSAC-D's crossroads runs kept networks that collided in fresh episodes over collision-free ones (docs/results.md)
-    "eval_failure_keys": ["collision", "off_road"],
+    # an evaluation episode fails where it collides, leaves the road or stalls (stops in the road: below 1 m/s for
+    # 0.5 s; counted in evaluation.csv); the best networks (apprfunc_<it>_opt.pkl) are those of the fewest
+    # failures, then the highest return: by return alone DSAC-D's crossroads runs kept networks that collided in
+    # fresh episodes over collision-free ones, and a DSAC-T network stopped in the road in 63 of 90 (docs/results.md)
+    "eval_failure_keys": ["collision", "off_road", "stalled"],
     "best_network_criterion": "fewest_failures",
     "eval_interval": 5000,
     "save_folder": None,

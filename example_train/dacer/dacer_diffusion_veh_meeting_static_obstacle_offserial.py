@@ -58,10 +58,11 @@ KWARGS = {
     "sample_batch_size": 1,
     "evaluator_name": "evaluator",
     "num_eval_episode": 20,
-    # an evaluation episode fails where it collides or leaves the road (counted in evaluation.csv); the best
-    # networks (apprfunc_<it>_opt.pkl) are those of the fewest failures, then the highest return: by return alone
-    # DSAC-D's crossroads runs kept networks that collided in fresh episodes over collision-free ones (docs/results.md)
-    "eval_failure_keys": ["collision", "off_road"],
+    # an evaluation episode fails where it collides, leaves the road or stalls (stops in the road: below 1 m/s for
+    # 0.5 s; counted in evaluation.csv); the best networks (apprfunc_<it>_opt.pkl) are those of the fewest
+    # failures, then the highest return: by return alone DSAC-D's crossroads runs kept networks that collided in
+    # fresh episodes over collision-free ones, and a DSAC-T network stopped in the road in 63 of 90 (docs/results.md)
+    "eval_failure_keys": ["collision", "off_road", "stalled"],
     "best_network_criterion": "fewest_failures",
     "eval_interval": 2000,
     "save_folder": None,

@@ -6,8 +6,10 @@ A short CPU budget: one env step and one update per iteration, 100-step episodes
 10 000 on and over 90 fresh episodes at 18 000 (about 10 minutes on a shared 2-core CPU with OMP_NUM_THREADS=1;
 learning rates of 1e-3 learned faster but unstably); with this script's larger lateral weight, 30 000 iterations (5
 minutes alone) gave no collision in 90 fresh episodes in two seeds and 8 to 23 cm of steady-state lateral error
-(20 and 22 cm on 2026-12-25); for closer tracking add --env_kwargs '{reward_weights: {lateral: 5.0},
-collision_penalty: 500.0}': 6 and 9 cm, no collision, two seeds (docs/results.md, "lateral weight 5.0").
+(20 and 22 cm on 2026-12-25). With --env_kwargs '{reward_weights: {lateral: 5.0}, collision_penalty: 500.0}'
+seed 0 keeps 6.4 cm with no collision, but seed 1's networks stop in the road (stall) in 63 of 90 fresh episodes;
+adding error_clips: {speed: 8.0} (a standing ego pays the whole speed error) removes the stalls, at 8 and 21 cm
+(docs/results.md, "stopping in the road").
 Small networks on a small CPU: run with OMP_NUM_THREADS=1 (two threads competing with other jobs were many times
 slower here). Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACT_<time>_s<seed> --runs 20
@@ -65,10 +67,11 @@ KWARGS = {
     # seed 1 kept a network that collides twice in 90 fresh episodes (docs/results.md, "The best networks by
     # fewest failures"). The evaluation draws no training randomness: the networks are the same either way
     "num_eval_episode": 90,
-    # an evaluation episode fails where it collides or leaves the road (counted in evaluation.csv); the best
-    # networks (apprfunc_<it>_opt.pkl) are those of the fewest failures, then the highest return: by return alone
-    # DSAC-D's crossroads runs kept networks that collided in fresh episodes over collision-free ones (docs/results.md)
-    "eval_failure_keys": ["collision", "off_road"],
+    # an evaluation episode fails where it collides, leaves the road or stalls (stops in the road: below 1 m/s for
+    # 0.5 s; counted in evaluation.csv); the best networks (apprfunc_<it>_opt.pkl) are those of the fewest
+    # failures, then the highest return: by return alone DSAC-D's crossroads runs kept networks that collided in
+    # fresh episodes over collision-free ones, and a DSAC-T network stopped in the road in 63 of 90 (docs/results.md)
+    "eval_failure_keys": ["collision", "off_road", "stalled"],
     "best_network_criterion": "fewest_failures",
     "eval_interval": 5000,
     "save_folder": None,

@@ -103,7 +103,7 @@ def rollout(env: Any, policy: Policy, seed: int | None = None, options: dict[str
     base = env.unwrapped
     xs, ys, us = [base.ego[0]], [base.ego[1]], [base.ego[3]]
     others = [base.other_state()]
-    observations, actions, rewards, offsets, collided = [obs], [], [], [], False
+    observations, actions, rewards, offsets, collided, stalled = [obs], [], [], [], False, False
     done = False
     while not done:
         act = np.asarray(policy(obs) if first_action is None or actions else first_action, dtype=np.float64)
@@ -118,6 +118,7 @@ def rollout(env: Any, policy: Policy, seed: int | None = None, options: dict[str
         rewards.append(float(info.get("raw_reward", reward)))  # unscaled under create_env's RewardScaleWrapper
         offsets.append(float(info["lateral_offset"]))
         collided = collided or bool(info["collision"])
+        stalled = stalled or bool(info.get("stalled", False))  # an env without the flag never stalls
     rew = np.asarray(rewards)
     g_episode = float(np.sum(rew * gamma ** np.arange(len(rew))))
     g0, discount, last_info = g_episode, gamma ** len(rew), info
@@ -132,7 +133,7 @@ def rollout(env: Any, policy: Policy, seed: int | None = None, options: dict[str
             "obs": np.asarray(observations), "act": np.asarray(actions), "rew": rew, "return": float(rew.sum()),
             "discounted_return": g0, "discounted_return_episode": g_episode,
             "lateral_offset": np.asarray(offsets), "info": last_info,
-            "collision": collided, "off_road": bool(info["off_road"]), "dt": base.dt}
+            "collision": collided, "off_road": bool(info["off_road"]), "stalled": stalled, "dt": base.dt}
 
 
 def write_csv(path: str, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -172,11 +173,12 @@ def check_transient(env: Any, transient_s: float) -> None:
 
 def steady_lateral_error(run: dict[str, Any], transient_s: float = 3.0) -> float:
     """Mean |lateral offset| (m) of one rollout after the first transient_s seconds; NaN for a run that collided,
-    left the road or ended before then (its offsets say nothing about tracking: an off-road exit adds metres).
+    left the road, stalled (the env's `stalled` flag: an ego standing in the road drifts no further) or ended before
+    then (its offsets say nothing about tracking: an off-road exit adds metres).
     On the crossroads the ego reaches the conflict point after about 4.5 s, so a 3 s transient keeps a yield inside
     the window: pass a longer transient_s for the error after the meeting."""
     skip = transient_steps(transient_s, run["dt"])
-    if run["collision"] or run["off_road"] or len(run["lateral_offset"]) <= skip:
+    if run["collision"] or run["off_road"] or run.get("stalled", False) or len(run["lateral_offset"]) <= skip:
         return math.nan
     return float(np.mean(np.abs(run["lateral_offset"][skip:])))
 
@@ -189,7 +191,7 @@ def _mean_cm(values: Sequence[float]) -> float:
 def fresh_episodes(env: Any, policy: Policy, n: int, seed: int = FRESH_SEED,
                    transient_s: float = 3.0) -> dict[str, Any]:
     """n episodes of either scenario from seeds seed, seed + 1, ... (randomised starts, drawn styles): return
-    (mean, std), collision and off-road counts, and the steady-state lateral error (`steady_lateral_error`: per
+    (mean, std), collision, off-road and stalled counts, and the steady-state lateral error (`steady_lateral_error`: per
     run in m, NaN where it collided or left the road; their mean over the others in cm). torch is seeded so that a
     stochastic network policy repeats."""
     torch.manual_seed(seed)
@@ -198,7 +200,8 @@ def fresh_episodes(env: Any, policy: Policy, n: int, seed: int = FRESH_SEED,
     lateral = [steady_lateral_error(r, transient_s) for r in runs]
     return {"runs": runs, "returns": returns, "mean_return": float(returns.mean()),
             "std_return": float(returns.std()), "collisions": sum(r["collision"] for r in runs),
-            "off_road": sum(r["off_road"] for r in runs), "steady_lateral_errors": lateral,
+            "off_road": sum(r["off_road"] for r in runs), "stalled": sum(r["stalled"] for r in runs),
+            "steady_lateral_errors": lateral,
             "steady_lateral_error_cm": _mean_cm(lateral)}
 
 
@@ -324,6 +327,7 @@ def crossroad_runs(env: Any, policy: Policy, n_per_style: int, seed: int = 0, tr
             "steady_lateral_error_cm": _mean_cm([steady_lateral_error(r, transient_s) for r in runs]),
             "collision_rate": float(np.mean([r["collision"] for r in runs])),
             "off_road_rate": float(np.mean([r["off_road"] for r in runs])),
+            "stall_rate": float(np.mean([r["stalled"] for r in runs])),
             "mean_return": float(np.mean([r["return"] for r in runs])),
             "discounted_returns": np.array([r["discounted_return"] for r in runs]),
             "discounted_returns_episode": np.array([r["discounted_return_episode"] for r in runs]),
@@ -335,11 +339,11 @@ def crossroad_runs(env: Any, policy: Policy, n_per_style: int, seed: int = 0, tr
 
 def write_crossroad_csv(result: dict[str, Any], path: str) -> str:
     rows = [(s, len(v["runs"]), round(v["steady_lateral_error_cm"], 3), round(v["collision_rate"], 4),
-             round(v["off_road_rate"], 4), round(v["mean_return"], 4), round(float(v["discounted_returns"].mean()), 4),
+             round(v["off_road_rate"], 4), round(v["stall_rate"], 4), round(v["mean_return"], 4), round(float(v["discounted_returns"].mean()), 4),
              round(float(v["discounted_returns_episode"].mean()), 4))
             for s, v in result["styles"].items()]
     return write_csv(path, ["style", "runs", "steady_lateral_error_cm", "collision_rate", "off_road_rate",
-                            "mean_return", "mean_discounted_return", "mean_discounted_return_episode"], rows)
+                            "stall_rate", "mean_return", "mean_discounted_return", "mean_discounted_return_episode"], rows)
 
 
 def plot_crossroad(result: dict[str, Any], trajectories_png: str, speeds_png: str, title: str = "") -> tuple[str, str]:
@@ -368,7 +372,8 @@ def plot_crossroad(result: dict[str, Any], trajectories_png: str, speeds_png: st
         ax.set_aspect("equal")
         lateral = v["steady_lateral_error_cm"]  # NaN: no run of the style qualified
         ax.set_title(f"{style}: lat. err {f'{lateral:.1f} cm' if math.isfinite(lateral) else 'none'}, collisions "
-                     f"{100 * v['collision_rate']:.0f} %, off road {100 * v['off_road_rate']:.0f} %", fontsize=9)
+                     f"{100 * v['collision_rate']:.0f} %, off road {100 * v['off_road_rate']:.0f} %"
+                     + (f", stalled {100 * v['stall_rate']:.0f} %" if v.get("stall_rate") else ""), fontsize=9)
         ax.set_xlabel("x [m]")
     axes[0][0].set_ylabel("y [m]")
     fig.suptitle(title or "ego (blue) and surrounding vehicle per style")

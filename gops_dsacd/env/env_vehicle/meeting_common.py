@@ -190,7 +190,7 @@ class VehMeetingEnv(gym.Env):
                  reward_weights: Mapping[str, float] | None, error_clips: Mapping[str, float] | None,
                  collision_penalty: float, offroad_penalty: float | None, collision_margin: float,
                  vehicle_length: float, vehicle_width: float, render_mode: str | None, render_size: tuple[int, int],
-                 obs_scales: Mapping[str, float] | None = None):
+                 obs_scales: Mapping[str, float] | None = None, stall_speed: float = 1.0, stall_time: float = 0.5):
         for name, value in (("v_ref", v_ref), ("dt", dt), ("steer_max", steer_max), ("accel_max", accel_max),
                             ("vehicle_length", vehicle_length), ("vehicle_width", vehicle_width)):
             if not (math.isfinite(float(value)) and float(value) > 0):
@@ -200,6 +200,10 @@ class VehMeetingEnv(gym.Env):
                             ("offroad_penalty", collision_penalty if offroad_penalty is None else offroad_penalty)):
             if not (math.isfinite(float(value)) and float(value) >= 0):
                 raise ValueError(f"{name}={value!r}; allowed: a finite number >= 0")
+        if not (math.isfinite(float(stall_speed)) and float(stall_speed) >= 0):
+            raise ValueError(f"stall_speed={stall_speed!r}; allowed: a finite number >= 0 (m/s)")
+        if not (math.isfinite(float(stall_time)) and float(stall_time) > 0):
+            raise ValueError(f"stall_time={stall_time!r}; allowed: a finite number > 0 (s)")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}; allowed: None, 'rgb_array'")
         self.v_ref, self.dt = float(v_ref), float(dt)
@@ -214,6 +218,8 @@ class VehMeetingEnv(gym.Env):
         self.collision_penalty = float(collision_penalty)
         self.offroad_penalty = self.collision_penalty if offroad_penalty is None else float(offroad_penalty)
         self.collision_margin = float(collision_margin)
+        self.stall_speed, self.stall_time = float(stall_speed), float(stall_time)
+        self.slow_steps = 0  # steps in a row with the ego's u below stall_speed
         self.vehicle_length, self.vehicle_width = float(vehicle_length), float(vehicle_width)
         self.action_high = np.array([steer_max, accel_max], dtype=np.float64)  # the bounds checked in step
         self.action_space = gym.spaces.Box(-self.action_high.astype(np.float32), self.action_high.astype(np.float32),
@@ -250,6 +256,7 @@ class VehMeetingEnv(gym.Env):
                              f"road and clear of the others (check the reset options and the *_range arguments)")
         self.s_ref = self.path.arc_length(self.ego[:2])  # the reference point starts beside the ego
         self.steps = 0
+        self.slow_steps = 0
         self.trail = [(float(self.ego[0]), float(self.ego[1]))]
         self._was_reset = True
         info = {"conditions": dict(self.conditions), **self._scenario_info()}
@@ -262,6 +269,7 @@ class VehMeetingEnv(gym.Env):
         self.ego = step_numpy(self.ego, act, self.params)
         self.s_ref += self.v_ref * self.dt
         self.steps += 1
+        self.slow_steps = self.slow_steps + 1 if self.ego[3] < self.stall_speed else 0
         self.trail.append((float(self.ego[0]), float(self.ego[1])))
         errors = tracking_errors(self.ego, self.path, self.s_ref, self.v_ref)
         terms = reward_terms(errors, float(self.ego[5]), act, self.weights, self.clips)
@@ -269,7 +277,7 @@ class VehMeetingEnv(gym.Env):
         penalty = self.collision_penalty if collision else (self.offroad_penalty if off_road else 0.0)
         reward = -sum(terms.values()) - penalty
         info = {**{f"cost_{k}": v for k, v in terms.items()}, "penalty": penalty, "collision": collision,
-                "off_road": off_road, "action_clipped": clipped, **errors,
+                "off_road": off_road, "stalled": self._stalled(), "action_clipped": clipped, **errors,
                 "lateral_offset": self.path.offset(self.ego[:2]), "time": self.steps * self.dt,
                 **self._scenario_info()}
         return self._obs(), float(reward), collision or off_road, False, info
@@ -284,6 +292,11 @@ class VehMeetingEnv(gym.Env):
         self.renderer.close()
 
     # ------------------------------------------------------------------ shared pieces
+    def _stalled(self) -> bool:
+        """The ego has driven below stall_speed for stall_time seconds in a row. Not an end and not a cost: a flag
+        for evaluations (eval_failure_keys) and the analyses, since no scenario needs a stop and the error clips
+        bound what a standing ego pays, so a policy may learn to stop in the road and still return well."""
+        return self.slow_steps * self.dt >= self.stall_time - 1e-9
     def _require_reset(self, what: str) -> None:
         if not self._was_reset:  # gym.make's order check says so too; a directly built env would step a zero state
             raise RuntimeError(f"{type(self).__name__}.{what}() before reset(): call reset() first")

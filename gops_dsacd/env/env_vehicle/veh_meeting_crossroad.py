@@ -70,12 +70,13 @@ class VehMeetingCrossroadEnv(VehMeetingEnv):
                  offroad_penalty: float | None = None, collision_margin: float = 0.0,
                  vehicle_length: float = DEFAULT_LENGTH, vehicle_width: float = DEFAULT_WIDTH,
                  render_mode: str | None = None, render_size: tuple[int, int] = (400, 400),
-                 obs_scales: Mapping[str, float] | None = None):
+                 obs_scales: Mapping[str, float] | None = None, stall_speed: float = 1.0, stall_time: float = 0.5):
         super().__init__(v_ref=v_ref, dt=dt, steer_max=steer_max, accel_max=accel_max,
                          reward_weights=reward_weights, error_clips=error_clips, collision_penalty=collision_penalty,
                          offroad_penalty=offroad_penalty, collision_margin=collision_margin,
                          vehicle_length=vehicle_length, vehicle_width=vehicle_width, render_mode=render_mode,
-                         render_size=render_size, obs_scales=obs_scales)
+                         render_size=render_size, obs_scales=obs_scales,
+                         stall_speed=stall_speed, stall_time=stall_time)
         if style_probs is not None and not isinstance(style_probs, Mapping):
             raise ValueError(f"style_probs={style_probs!r}; allowed: a dict of style -> probability over "
                              f"{', '.join(STYLES)}")
