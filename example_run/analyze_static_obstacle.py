@@ -14,6 +14,15 @@ two save intervals, apprfunc_<it>_opt.pkl) with the same seeds and writes
 <folder>/static_obstacle_all/ (the same suffixes; or --out): families.csv (one row per network: counts, mean return, the evaluation return
 logged at that iteration) and families.png, so that one can see whether a split holds from network to network.
 <network> is the loaded .pkl's name: apprfunc_<iteration>, or apprfunc_<iteration>_opt for the best one.
+
+`--starts drawn` rolls out from the env's drawn starts instead (the obstacle's distance and lateral offset, the
+ego's offsets; seeds 50 000 on by default, above those training and evaluation reset with), and compares each
+pass with the shorter way round, away from the obstacle's offset relative to the ego ("away"). A policy whose
+side follows the offset shows both families over the starts, whether or not it keeps both from one start; one
+that passes on its side whatever the offset shows one. The folders get a _drawn suffix; the trajectories are
+drawn from each run's obstacle centre.
+
+    python example_run/analyze_static_obstacle.py <folder> --starts drawn --runs 100 --deterministic
 """
 from __future__ import annotations
 
@@ -38,15 +47,22 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--iteration", default="best",
                    help='saved networks: "best" (default), "last", an iteration number or "all" (every saved '
                         'network, one table)')
-    p.add_argument("--runs", type=int, default=50, help="rollouts from the symmetric start")
+    p.add_argument("--runs", type=int, default=50, help="rollouts from the symmetric start (or the drawn ones)")
+    p.add_argument("--starts", choices=("symmetric", "drawn"), default="symmetric",
+                   help="symmetric: every run from the symmetric start; drawn: the env's drawn starts, each pass "
+                        "compared with the shorter way round")
     p.add_argument("--deterministic", action="store_true",
                    help="act(deterministic=True): a Gaussian policy's mean; a diffusion policy's chain without the "
                         "exploration noise (its chain still samples)")
-    p.add_argument("--seed", type=env_seed, default=0,
-                   help="run k resets with seed + k; torch (a stochastic policy's draws) is seeded with seed")
+    p.add_argument("--seed", type=env_seed, default=None,
+                   help="run k resets with seed + k; torch (a stochastic policy's draws) is seeded with seed "
+                        f"(default 0, or {analysis.FRESH_SEED} with --starts drawn)")
     p.add_argument("--out", default=None, help="output folder (default: <folder>/static_obstacle_<network>, or "
                    "static_obstacle_all with --iteration all; with _deterministic and _seed<N> for a --seed other than 0)")
     a = p.parse_args(argv)
+    default_seed = analysis.FRESH_SEED if a.starts == "drawn" else 0
+    a.seed = default_seed if a.seed is None else a.seed
+    a.default_seed = default_seed
     if a.runs < 1:
         p.error(f"--runs {a.runs}: allowed: an integer >= 1")
     check_out(p, a.out, "folder")
@@ -63,26 +79,32 @@ def main(argv: list[str] | None = None) -> dict:
                                 + _suffix(a))  # the two modes, and other seeds, must not overwrite
     os.makedirs(out, exist_ok=True)
     env = create_env(**{**args, "reward_scale": 1.0, "render_mode": None})
-    result = analysis.static_obstacle_runs(env, analysis.network_policy(alg.networks, a.deterministic), a.runs, a.seed)
+    policy = analysis.network_policy(alg.networks, a.deterministic)
+    result = analysis.static_obstacle_runs(env, policy, a.runs, a.seed, drawn=a.starts == "drawn")
     env.close()
     mode = "deterministic" if a.deterministic else "stochastic"
     analysis.write_static_obstacle_csv(result, os.path.join(out, "runs.csv"))
     c = result["counts"]
+    away = result.get("away", "")
     analysis.write_csv(os.path.join(out, "summary.csv"),
-                       ["left", "right", "failure", "mean_return", "policy", "runs", "seed"],
-                       [(c["left"], c["right"], c["failure"], round(result["mean_return"], 4), mode, a.runs, a.seed)])
+                       ["left", "right", "failure", "away", "mean_return", "policy", "starts", "runs", "seed"],
+                       [(c["left"], c["right"], c["failure"], away, round(result["mean_return"], 4), mode, a.starts,
+                         a.runs, a.seed)])
+    where = "from the symmetric start" if a.starts == "symmetric" else "from drawn starts"
+    away_text = f", {away} on the shorter side" if a.starts == "drawn" else ""
     analysis.plot_static_obstacle(result, os.path.join(out, "trajectories.png"),
-                                  f"{args['algorithm']}: {a.runs} {mode} runs from the symmetric start "
-                                  f"(left {c['left']}, right {c['right']}, failure {c['failure']})")
-    print(f"{args['algorithm']} ({os.path.basename(path)}), {a.runs} {mode} runs: left {c['left']}, "
-          f"right {c['right']}, failure {c['failure']}, mean return {result['mean_return']:.2f}")
+                                  f"{args['algorithm']}: {a.runs} {mode} runs {where} "
+                                  f"(left {c['left']}, right {c['right']}, failure {c['failure']}{away_text})")
+    print(f"{args['algorithm']} ({os.path.basename(path)}), {a.runs} {mode} runs {where}: left {c['left']}, "
+          f"right {c['right']}, failure {c['failure']}{away_text}, mean return {result['mean_return']:.2f}")
     print(f"plots and CSV in {out}")
     return {**result, "out_dir": out}
 
 
 def _suffix(a: argparse.Namespace) -> str:
     """The default folder's mode and (when not the default 0) seed: other runs' results stay beside it."""
-    return ("_deterministic" if a.deterministic else "") + (f"_seed{a.seed}" if a.seed != 0 else "")
+    return (("_drawn" if a.starts == "drawn" else "") + ("_deterministic" if a.deterministic else "")
+            + (f"_seed{a.seed}" if a.seed != a.default_seed else ""))
 
 
 def _all_networks(a: argparse.Namespace, args: dict[str, Any], alg: Any) -> dict:
@@ -96,18 +118,21 @@ def _all_networks(a: argparse.Namespace, args: dict[str, Any], alg: Any) -> dict
     for it in saved_iterations(a.folder):
         load_networks(alg.networks, find_apprfunc(a.folder, it))
         alg.networks.eval()
-        result = analysis.static_obstacle_runs(env, policy, a.runs, a.seed)
-        rows.append({"iteration": it, **result["counts"], "mean_return": round(result["mean_return"], 4),
+        result = analysis.static_obstacle_runs(env, policy, a.runs, a.seed, drawn=a.starts == "drawn")
+        rows.append({"iteration": it, **result["counts"], "away": result.get("away", ""),
+                     "mean_return": round(result["mean_return"], 4),
                      "evaluation_return": round(tar[it], 4) if it in tar else ""})
         c = result["counts"]
-        print(f"{it}: left {c['left']}, right {c['right']}, failure {c['failure']}, "
+        away_text = f", {result['away']} on the shorter side" if a.starts == "drawn" else ""
+        print(f"{it}: left {c['left']}, right {c['right']}, failure {c['failure']}{away_text}, "
               f"mean return {result['mean_return']:.2f}", flush=True)
     env.close()
-    header = ["iteration", "left", "right", "failure", "mean_return", "evaluation_return"]
+    header = ["iteration", "left", "right", "failure", "away", "mean_return", "evaluation_return"]
     analysis.write_csv(os.path.join(out, "families.csv"), header, [[r[k] for k in header] for r in rows])
     mode = "deterministic" if a.deterministic else "stochastic"
+    where = "" if a.starts == "symmetric" else " from drawn starts"
     analysis.plot_static_obstacle_families(rows, os.path.join(out, "families.png"),
-                                           f"{args['algorithm']}: {a.runs} {mode} runs per saved network")
+                                           f"{args['algorithm']}: {a.runs} {mode} runs{where} per saved network")
     both = sum(1 for r in rows if r["left"] > 0 and r["right"] > 0)
     print(f"{len(rows)} saved networks, {both} with both families; table and plot in {out}")
     return {"rows": rows, "out_dir": out}

@@ -452,6 +452,33 @@ def test_static_obstacle_analysis_classifies_and_plots(tmp_path):
     assert len((tmp_path / "runs.csv").read_text().splitlines()) == 4
 
 
+def test_drawn_start_runs_compare_each_pass_with_the_shorter_way_round(tmp_path):
+    assert analysis.away_side(0.2, 0.0) == "right" and analysis.away_side(-0.1, 0.1) == "left"
+    assert analysis.away_side(0.1, 0.1) == "none"  # the symmetric start has no shorter side
+    env = create_env(env_id="veh_meeting_static_obstacle")
+    left, right = analysis.scripted_swerve(env, 1), analysis.scripted_swerve(env, -1)
+    fixed = analysis.static_obstacle_runs(env, left, 8, seed=analysis.FRESH_SEED, drawn=True)
+    sides = [r["away"] for r in fixed["runs"]]
+    assert fixed["counts"] == {"left": 8, "right": 0, "failure": 0} and fixed["drawn"] and fixed["obstacle"] is None
+    assert 0 < sides.count("left") < 8 and fixed["away"] == sides.count("left")  # both sides among the draws
+    assert len({r["obstacle"] for r in fixed["runs"]}) == 8  # each run beside its own drawn obstacle
+
+    def follow(obs):  # the shorter way round, from the drawn conditions
+        c = env.unwrapped.conditions
+        return (left if analysis.away_side(c["obstacle_offset"], c["ego_lateral"]) == "left" else right)(obs)
+
+    following = analysis.static_obstacle_runs(env, follow, 8, seed=analysis.FRESH_SEED, drawn=True)
+    assert following["away"] == 8 and following["counts"]["left"] == sides.count("left")
+    assert [r["away"] for r in following["runs"]] == sides  # the same seeds draw the same starts
+    analysis.write_static_obstacle_csv(following, str(tmp_path / "runs.csv"))
+    lines = (tmp_path / "runs.csv").read_text().splitlines()
+    assert lines[0].endswith(",obstacle_x,obstacle_y,away_side") and len(lines) == 9
+    analysis.plot_static_obstacle(following, str(tmp_path / "drawn.png"))
+    assert (tmp_path / "drawn.png").stat().st_size > 0
+    symmetric = analysis.static_obstacle_runs(env, left, 1)
+    assert "away" not in symmetric and "away" not in symmetric["runs"][0] and symmetric["obstacle"] is not None
+
+
 def test_crossroad_analysis_per_style_and_critic_plots(tmp_path):
     import torch
 
@@ -532,7 +559,10 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, capsys, algorithm,
         other_seed = run["main"]([folder, "--runs", "1", "--seed", "3"])  # nor do other seeds (they did)
         assert other_seed["out_dir"] == sampled["out_dir"] + "_seed3"
         summary = open(os.path.join(other_seed["out_dir"], "summary.csv")).read().splitlines()
-        assert summary[0].endswith(",runs,seed") and summary[1].endswith(",1,3")
+        assert summary[0].endswith(",starts,runs,seed") and summary[1].endswith(",symmetric,1,3")
+        drawn = run["main"]([folder, "--runs", "2", "--starts", "drawn"])
+        assert drawn["out_dir"] == sampled["out_dir"] + "_drawn" and drawn["drawn"] and 0 <= drawn["away"] <= 2
+        assert "from drawn starts" in capsys.readouterr().out
         names = ("runs.csv", "summary.csv", "trajectories.png")
         every = run["main"]([folder, "--runs", "2", "--iteration", "all", "--out", str(tmp_path / "all")])
         from gops_dsacd.utils.policy_runner import saved_iterations

@@ -6,11 +6,12 @@ trained run and call these functions.
 
 Static obstacle: `static_obstacle_runs` rolls out N episodes from the symmetric start (obstacle exactly on the
 centre line), each classified by `classify_pass`: "left" / "right" (the side of the obstacle the ego's centre was
-on when it passed the obstacle's centre, without a collision or leaving the road) or "failure".
+on when it passed the obstacle's centre, without a collision or leaving the road) or "failure"; with drawn=True
+from the env's drawn starts instead, where each pass is also compared with the shorter way round (`away_side`).
 Crossroads: `crossroad_runs` rolls out N episodes per style from one start state (the other conditions fixed to
 those a seed draws) and reports per style the steady-state tracking error (mean |lateral offset| to the lane centre
-over the steps after `transient_s`, in cm, averaged over the runs without a collision or an off-road exit), the
-collision rate, the mean return and the discounted start returns (Monte-Carlo, for comparison with a critic's
+over the steps after `transient_s`, in cm, averaged over the runs without a collision, an off-road exit or a
+stall), the collision rate, the mean return and the discounted start returns (Monte-Carlo, for comparison with a critic's
 return distribution).
 """
 from __future__ import annotations
@@ -217,17 +218,36 @@ def classify_pass(run: dict[str, Any], obstacle: Sequence[float]) -> str:
     return "left" if run["y"][beyond[0]] > obstacle[1] else "right"  # a tie would be a collision, so never seen
 
 
-def static_obstacle_runs(env: Any, policy: Policy, n: int, seed: int = 0) -> dict[str, Any]:
-    """n episodes from the symmetric start; torch is seeded so that a stochastic network policy repeats."""
+def away_side(obstacle_offset: float, ego_lateral: float) -> str:
+    """The side of the shorter way round: away from the obstacle's offset relative to the ego's start ("right" for
+    an obstacle left of the ego). An exact tie (0, the symmetric start) has none: "none"."""
+    rel = obstacle_offset - ego_lateral
+    return "right" if rel > 0 else "left" if rel < 0 else "none"
+
+
+def static_obstacle_runs(env: Any, policy: Policy, n: int, seed: int = 0, drawn: bool = False) -> dict[str, Any]:
+    """n episodes from the symmetric start, or with drawn=True from the env's drawn starts (the obstacle's distance
+    and offset, the ego's offsets; seeds seed, seed + 1, ...); torch is seeded so that a stochastic network policy
+    repeats. Each run carries its obstacle; with drawn starts also its `away` side (`away_side`), and the result
+    counts the passes on it (`away`): a policy whose side follows the drawn offset shows both families over the
+    starts, whether or not it keeps both from one start."""
     torch.manual_seed(seed)
     runs = []
     for k in range(n):
-        run = rollout(env, policy, seed + k, {"symmetric": True})
-        run["class"] = classify_pass(run, env.unwrapped.obstacle)
+        run = rollout(env, policy, seed + k, None if drawn else {"symmetric": True})
+        base = env.unwrapped
+        run["obstacle"] = tuple(base.obstacle)
+        run["class"] = classify_pass(run, base.obstacle)
+        if drawn:
+            run["away"] = away_side(base.conditions["obstacle_offset"], base.conditions["ego_lateral"])
         runs.append(run)
     counts = {c: sum(r["class"] == c for r in runs) for c in PASS_CLASSES}
-    return {"runs": runs, "counts": counts, "obstacle": tuple(env.unwrapped.obstacle),
-            "lane_width": env.unwrapped.lane_width, "mean_return": float(np.mean([r["return"] for r in runs]))}
+    out = {"runs": runs, "counts": counts, "obstacle": None if drawn else tuple(env.unwrapped.obstacle),
+           "lane_width": env.unwrapped.lane_width, "mean_return": float(np.mean([r["return"] for r in runs])),
+           "drawn": drawn}
+    if drawn:
+        out["away"] = sum(r["class"] == r["away"] for r in runs)
+    return out
 
 
 def _road_axes(ax: Any, lane_width: float, xlim: tuple[float, float]) -> None:
@@ -249,20 +269,26 @@ def plot_static_obstacle(result: dict[str, Any], png: str, title: str = "") -> s
     from matplotlib.patches import Rectangle
 
     runs = result["runs"]
-    cx, cy, hl, hw, _ = result["obstacle"]
-    xmax = max(max(float(r["x"].max()) for r in runs), cx + hl + 5.0)
+    # drawn starts: each run beside its own obstacle, x measured from that obstacle's centre (drawn at 25 to 35 m)
+    boxes = [r["obstacle"] for r in runs] if result["obstacle"] is None else [result["obstacle"]]
+    shift = [r["obstacle"][0] if result["obstacle"] is None else 0.0 for r in runs]
+    xmin = min(float(r["x"].min()) - s for r, s in zip(runs, shift)) - 2.0
+    xmax = max(max(float(r["x"].max()) - s for r, s in zip(runs, shift)), max(b[0] + b[2] for b in boxes) + 5.0)
     fig, ax = plt.subplots(figsize=(10, 3.2))
-    _road_axes(ax, result["lane_width"], (-2.0, xmax + 2.0))
-    ax.add_patch(Rectangle((cx - hl, cy - hw), 2 * hl, 2 * hw, fc="k", zorder=3))
+    _road_axes(ax, result["lane_width"], (xmin, xmax + 2.0))
+    for cx, cy, hl, hw, _ in boxes:
+        cx = 0.0 if result["obstacle"] is None else cx
+        ax.add_patch(Rectangle((cx - hl, cy - hw), 2 * hl, 2 * hw, fc="k", alpha=1.0 if len(boxes) == 1 else 0.08,
+                               zorder=3))
     seen = set()
-    for r in runs:
+    for r, s in zip(runs, shift):
         c = r["class"]
-        ax.plot(r["x"], r["y"], color=PASS_COLOURS[c], lw=0.9, alpha=0.7,
+        ax.plot(r["x"] - s, r["y"], color=PASS_COLOURS[c], lw=0.9, alpha=0.7,
                 label=None if c in seen else f"{c} ({result['counts'][c]})")
         seen.add(c)
-    ax.set_xlim(-2.0, xmax + 2.0)
+    ax.set_xlim(xmin, xmax + 2.0)
     ax.set_ylim(-result["lane_width"] - 0.5, result["lane_width"] + 0.5)
-    ax.set_xlabel("x [m]")
+    ax.set_xlabel("x [m]" if result["obstacle"] is not None else "x from the obstacle's centre [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(title or f"{len(runs)} runs from the symmetric start")
     ax.legend(loc="upper right", fontsize=8)
@@ -301,9 +327,14 @@ def plot_static_obstacle_families(rows: Sequence[dict[str, Any]], png: str, titl
 
 
 def write_static_obstacle_csv(result: dict[str, Any], path: str) -> str:
+    """One row per run; with drawn starts also the obstacle's distance and offset and the away side."""
+    drawn = result["obstacle"] is None
     rows = [(k, r["class"], round(r["return"], 4), len(r["rew"]), round(float(np.max(r["y"])), 4),
-             round(float(np.min(r["y"])), 4)) for k, r in enumerate(result["runs"])]
-    return write_csv(path, ["run", "class", "return", "steps", "max_y", "min_y"], rows)
+             round(float(np.min(r["y"])), 4))
+            + ((round(r["obstacle"][0], 4), round(r["obstacle"][1], 4), r["away"]) if drawn else ())
+            for k, r in enumerate(result["runs"])]
+    return write_csv(path, ["run", "class", "return", "steps", "max_y", "min_y"]
+                     + (["obstacle_x", "obstacle_y", "away_side"] if drawn else []), rows)
 
 
 # ---------------------------------------------------------------------- scenario 2: crossroads
@@ -479,7 +510,7 @@ def plot_return_distribution(critic: dict[str, Any], result: dict[str, Any], png
     return png
 
 
-__all__ = ["OBS_NAMES", "PASS_CLASSES", "Policy", "classify_pass", "critic_return_distribution", "crossroad_runs",
+__all__ = ["OBS_NAMES", "PASS_CLASSES", "Policy", "away_side", "classify_pass", "critic_return_distribution", "crossroad_runs",
            "network_policy", "plot_crossroad", "plot_return_distribution", "plot_static_obstacle", "rollout",
            "scripted_swerve", "scripted_yield", "static_obstacle_runs", "write_crossroad_csv", "write_csv",
            "write_static_obstacle_csv"]
