@@ -17,7 +17,7 @@ logged at that iteration) and families.png, so that one can see whether a split 
 
 `--starts drawn` rolls out from the env's drawn starts instead (the obstacle's distance and lateral offset, the
 ego's offsets; seeds 50 000 on by default, above those training and evaluation reset with), and compares each
-pass with the shorter way round, away from the obstacle's offset relative to the ego ("away"). A policy whose
+pass with the shorter way round, away from the obstacle's offset to the reference line ("away"). A policy whose
 side follows the offset shows both families over the starts, whether or not it keeps both from one start; one
 that passes on its side whatever the offset shows one. The folders get a _drawn suffix; the trajectories are
 drawn from each run's obstacle centre.
@@ -58,7 +58,8 @@ def main(argv: list[str] | None = None) -> dict:
                    help="run k resets with seed + k; torch (a stochastic policy's draws) is seeded with seed "
                         f"(default 0, or {analysis.FRESH_SEED} with --starts drawn)")
     p.add_argument("--out", default=None, help="output folder (default: <folder>/static_obstacle_<network>, or "
-                   "static_obstacle_all with --iteration all; with _deterministic and _seed<N> for a --seed other than 0)")
+                   "static_obstacle_all with --iteration all; with _drawn, _deterministic, and _seed<N> for a --seed other "
+                   "than the default)")
     a = p.parse_args(argv)
     default_seed = analysis.FRESH_SEED if a.starts == "drawn" else 0
     a.seed = default_seed if a.seed is None else a.seed

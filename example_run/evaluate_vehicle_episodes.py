@@ -144,8 +144,8 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 def _all_networks(a: argparse.Namespace, env: Any, alg: Any, policy: Any, out: str) -> dict:
-    """Every saved network through the same fresh episodes, one row each, and the best one that neither collided
-    nor left the road."""
+    """Every saved network through the same fresh episodes, one row each, and the best one that neither collided,
+    left the road nor stalled (`clean_best`)."""
     tar = evaluation_returns(a.folder)
     rows = []
     for it in saved_iterations(a.folder):

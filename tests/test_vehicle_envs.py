@@ -126,6 +126,8 @@ def test_obs_scales_divide_the_named_entries_only_and_bad_ones_are_refused(env_i
     assert plain.resolved_kwargs()["obs_scales"] == dict(zip(OBS_NAMES, map(float, cls.OBS_SCALES)))
     with pytest.raises(ValueError, match=r"obs_scales\['e_lat'\]=0.0; allowed: a finite number > 0"):
         cls(obs_scales={"e_lat": 0.0})
+    with pytest.raises(ValueError, match=r"obs_scales\['e_phi'\]=-1.0; allowed: a finite number > 0"):
+        cls(obs_scales={"e_phi": -1.0})
     with pytest.raises(ValueError, match="unknown obs_scales key 'lat'; allowed: e_lon, e_lat"):
         cls(obs_scales={"lat": 1.0})
 
@@ -453,8 +455,8 @@ def test_static_obstacle_analysis_classifies_and_plots(tmp_path):
 
 
 def test_drawn_start_runs_compare_each_pass_with_the_shorter_way_round(tmp_path):
-    assert analysis.away_side(0.2, 0.0) == "right" and analysis.away_side(-0.1, 0.1) == "left"
-    assert analysis.away_side(0.1, 0.1) == "none"  # the symmetric start has no shorter side
+    assert analysis.away_side(0.2) == "right" and analysis.away_side(-0.1) == "left"
+    assert analysis.away_side(0.0) == "none"  # the symmetric start has no shorter side
     env = create_env(env_id="veh_meeting_static_obstacle")
     left, right = analysis.scripted_swerve(env, 1), analysis.scripted_swerve(env, -1)
     fixed = analysis.static_obstacle_runs(env, left, 8, seed=analysis.FRESH_SEED, drawn=True)
@@ -465,7 +467,7 @@ def test_drawn_start_runs_compare_each_pass_with_the_shorter_way_round(tmp_path)
 
     def follow(obs):  # the shorter way round, from the drawn conditions
         c = env.unwrapped.conditions
-        return (left if analysis.away_side(c["obstacle_offset"], c["ego_lateral"]) == "left" else right)(obs)
+        return (left if analysis.away_side(c["obstacle_offset"]) == "left" else right)(obs)
 
     following = analysis.static_obstacle_runs(env, follow, 8, seed=analysis.FRESH_SEED, drawn=True)
     assert following["away"] == 8 and following["counts"]["left"] == sides.count("left")

@@ -8,7 +8,8 @@ learning rates of 1e-3 learned faster but unstably); with this script's larger l
 minutes alone) gave no collision in 90 fresh episodes in two seeds and 8 to 23 cm of steady-state lateral error
 (20 and 22 cm on 2026-12-25). With --env_kwargs '{reward_weights: {lateral: 5.0}, collision_penalty: 500.0}'
 seed 0 keeps 6.4 cm with no collision, but seed 1's networks stop in the road (stall) in 63 of 90 fresh episodes;
-adding error_clips: {speed: 8.0} (a standing ego pays the whole speed error) removes the stalls, at 8 and 21 cm
+adding error_clips: {speed: 8.0} (a standing ego pays the whole speed error) all but removes the stalls (the
+clean best networks stall in none of 90), at 8 and 21 cm
 (docs/results.md, "stopping in the road").
 Small networks on a small CPU: run with OMP_NUM_THREADS=1 (two threads competing with other jobs were many times
 slower here). Then

@@ -335,7 +335,7 @@ register_keys({
                                check=lambda v: len(set(v)) == len(v) and all(k.strip() for k in v)
                                and "failed" not in v,
                                doc="step-info keys that mark a failed evaluation episode where true at any step "
-                                   "(the vehicle envs: collision,off_road); counted in evaluation.csv"),
+                                   "(the vehicle envs: collision,off_road,stalled); counted in evaluation.csv"),
     "best_network_criterion": _spec("str", *_choice("return", "fewest_failures"),
                                     doc="the best networks (apprfunc_<it>_opt.pkl): the highest evaluation return, "
                                         "or the fewest failed episodes (eval_failure_keys), then the highest return"),

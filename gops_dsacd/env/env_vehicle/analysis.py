@@ -192,8 +192,8 @@ def _mean_cm(values: Sequence[float]) -> float:
 def fresh_episodes(env: Any, policy: Policy, n: int, seed: int = FRESH_SEED,
                    transient_s: float = 3.0) -> dict[str, Any]:
     """n episodes of either scenario from seeds seed, seed + 1, ... (randomised starts, drawn styles): return
-    (mean, std), collision, off-road and stalled counts, and the steady-state lateral error (`steady_lateral_error`: per
-    run in m, NaN where it collided or left the road; their mean over the others in cm). torch is seeded so that a
+    (mean, std), collision, off-road and stalled counts, and the steady-state lateral error (`steady_lateral_error`:
+    per run in m, NaN where it collided, left the road or stalled; their mean over the others in cm). torch is seeded so that a
     stochastic network policy repeats."""
     torch.manual_seed(seed)
     runs = [rollout(env, policy, seed + k) for k in range(n)]
@@ -218,11 +218,11 @@ def classify_pass(run: dict[str, Any], obstacle: Sequence[float]) -> str:
     return "left" if run["y"][beyond[0]] > obstacle[1] else "right"  # a tie would be a collision, so never seen
 
 
-def away_side(obstacle_offset: float, ego_lateral: float) -> str:
-    """The side of the shorter way round: away from the obstacle's offset relative to the ego's start ("right" for
-    an obstacle left of the ego). An exact tie (0, the symmetric start) has none: "none"."""
-    rel = obstacle_offset - ego_lateral
-    return "right" if rel > 0 else "left" if rel < 0 else "none"
+def away_side(obstacle_offset: float) -> str:
+    """The side of the shorter way round: away from the obstacle's offset to the reference line ("right" for an
+    obstacle left of it). Not from the ego's start offset: the ego is back on the line well before the obstacle
+    (a lane keeper within 3 cm 10 m before it). An offset of exactly 0 (the symmetric start) has none: "none"."""
+    return "right" if obstacle_offset > 0 else "left" if obstacle_offset < 0 else "none"
 
 
 def static_obstacle_runs(env: Any, policy: Policy, n: int, seed: int = 0, drawn: bool = False) -> dict[str, Any]:
@@ -239,7 +239,7 @@ def static_obstacle_runs(env: Any, policy: Policy, n: int, seed: int = 0, drawn:
         run["obstacle"] = tuple(base.obstacle)
         run["class"] = classify_pass(run, base.obstacle)
         if drawn:
-            run["away"] = away_side(base.conditions["obstacle_offset"], base.conditions["ego_lateral"])
+            run["away"] = away_side(base.conditions["obstacle_offset"])
         runs.append(run)
     counts = {c: sum(r["class"] == c for r in runs) for c in PASS_CLASSES}
     out = {"runs": runs, "counts": counts, "obstacle": None if drawn else tuple(env.unwrapped.obstacle),
@@ -273,7 +273,8 @@ def plot_static_obstacle(result: dict[str, Any], png: str, title: str = "") -> s
     boxes = [r["obstacle"] for r in runs] if result["obstacle"] is None else [result["obstacle"]]
     shift = [r["obstacle"][0] if result["obstacle"] is None else 0.0 for r in runs]
     xmin = min(float(r["x"].min()) - s for r, s in zip(runs, shift)) - 2.0
-    xmax = max(max(float(r["x"].max()) - s for r, s in zip(runs, shift)), max(b[0] + b[2] for b in boxes) + 5.0)
+    xmax = max(max(float(r["x"].max()) - s for r, s in zip(runs, shift)),
+               max((0.0 if result["obstacle"] is None else b[0]) + b[2] for b in boxes) + 5.0)
     fig, ax = plt.subplots(figsize=(10, 3.2))
     _road_axes(ax, result["lane_width"], (xmin, xmax + 2.0))
     for cx, cy, hl, hw, _ in boxes:
@@ -290,7 +291,7 @@ def plot_static_obstacle(result: dict[str, Any], png: str, title: str = "") -> s
     ax.set_ylim(-result["lane_width"] - 0.5, result["lane_width"] + 0.5)
     ax.set_xlabel("x [m]" if result["obstacle"] is not None else "x from the obstacle's centre [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(title or f"{len(runs)} runs from the symmetric start")
+    ax.set_title(title or f"{len(runs)} runs from {'drawn starts' if result['obstacle'] is None else 'the symmetric start'}")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=120)

@@ -210,10 +210,10 @@ class VehMeetingEnv(gym.Env):
         self.params = VehicleParams(dt=self.dt)
         self.weights = merged("reward_weights", REWARD_WEIGHTS, reward_weights)
         self.clips = merged("error_clips", ERROR_CLIPS, error_clips)
-        self.obs_scales = merged("obs_scales", dict(zip(OBS_NAMES, map(float, self.OBS_SCALES))), obs_scales)
-        for key, value in self.obs_scales.items():
-            if not value > 0:  # the observation divides by it
+        for key, value in dict(obs_scales or {}).items():  # the observation divides by them: > 0, not merged's >= 0
+            if key in OBS_NAMES and not (math.isfinite(float(value)) and float(value) > 0):
                 raise ValueError(f"obs_scales[{key!r}]={value}; allowed: a finite number > 0")
+        self.obs_scales = merged("obs_scales", dict(zip(OBS_NAMES, map(float, self.OBS_SCALES))), obs_scales)
         self.obs_divisor = np.array([self.obs_scales[k] for k in OBS_NAMES])
         self.collision_penalty = float(collision_penalty)
         self.offroad_penalty = self.collision_penalty if offroad_penalty is None else float(offroad_penalty)
@@ -293,7 +293,8 @@ class VehMeetingEnv(gym.Env):
 
     # ------------------------------------------------------------------ shared pieces
     def _stalled(self) -> bool:
-        """The ego has driven below stall_speed for stall_time seconds in a row. Not an end and not a cost: a flag
+        """The ego's speed was below stall_speed at the end of each of the last stall_time / dt steps (5 at the
+        defaults; so from 0.4 to 0.5 s after it first fell below). Not an end and not a cost: a flag
         for evaluations (eval_failure_keys) and the analyses, since no scenario needs a stop and the error clips
         bound what a standing ego pays, so a policy may learn to stop in the road and still return well."""
         return self.slow_steps * self.dt >= self.stall_time - 1e-9

@@ -31,8 +31,8 @@ Value-estimation bias (the paper's Table II), recorded when `record_value_bias` 
   holds for its own training policy: for SAC / DSAC-T a soft value of the stochastic policy, which also counts the
   discounted entropy bonuses that G_t does not.
 
-Failed episodes, recorded when `eval_failure_keys` names step-info keys (the vehicle scenarios: collision and
-off_road): an episode fails where one of them is true at any of its steps. The result holds `failed_episodes` and,
+Failed episodes, recorded when `eval_failure_keys` names step-info keys (the vehicle scenarios: collision,
+off_road and stalled): an episode fails where one of them is true at any of its steps. The result holds `failed_episodes` and,
 per key, `<key>_episodes`; `best_network_criterion="fewest_failures"` makes the trainer keep as its best networks
 those of the evaluation with the fewest failed episodes (then the highest return): a return alone ranked a network
 that collided in 10 % of fresh crossroads episodes above collision-free ones, the penalty being one large reward
