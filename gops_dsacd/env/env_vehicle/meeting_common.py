@@ -298,6 +298,7 @@ class VehMeetingEnv(gym.Env):
         for evaluations (eval_failure_keys) and the analyses, since no scenario needs a stop and the error clips
         bound what a standing ego pays, so a policy may learn to stop in the road and still return well."""
         return self.slow_steps * self.dt >= self.stall_time - 1e-9
+
     def _require_reset(self, what: str) -> None:
         if not self._was_reset:  # gym.make's order check says so too; a directly built env would step a zero state
             raise RuntimeError(f"{type(self).__name__}.{what}() before reset(): call reset() first")
