@@ -37,6 +37,7 @@ from gops_dsacd.utils.policy_runner import (evaluation_returns, find_apprfunc, l
                                             saved_iterations)
 
 ENV_ID = "veh_meeting_static_obstacle"
+BOTH_SHARE = 0.15  # a network "has both families" where each side takes this share of the runs (the bandit test's)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -134,8 +135,10 @@ def _all_networks(a: argparse.Namespace, args: dict[str, Any], alg: Any) -> dict
     where = "" if a.starts == "symmetric" else " from drawn starts"
     analysis.plot_static_obstacle_families(rows, os.path.join(out, "families.png"),
                                            f"{args['algorithm']}: {a.runs} {mode} runs{where} per saved network")
-    both = sum(1 for r in rows if r["left"] > 0 and r["right"] > 0)
-    print(f"{len(rows)} saved networks, {both} with both families; table and plot in {out}")
+    mixed = sum(1 for r in rows if r["left"] > 0 and r["right"] > 0)
+    both = sum(1 for r in rows if min(r["left"], r["right"]) >= BOTH_SHARE * a.runs)
+    print(f"{len(rows)} saved networks, {both} with both families (each side in at least "
+          f"{100 * BOTH_SHARE:.0f} % of the runs; {mixed} with a pass on each side); table and plot in {out}")
     return {"rows": rows, "out_dir": out}
 
 

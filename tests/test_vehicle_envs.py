@@ -570,6 +570,8 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, capsys, algorithm,
         from gops_dsacd.utils.policy_runner import saved_iterations
         assert [r["iteration"] for r in every["rows"]] == saved_iterations(folder) and len(every["rows"]) >= 1
         assert all(r["left"] + r["right"] + r["failure"] == 2 for r in every["rows"])
+        both = sum(min(r["left"], r["right"]) >= 0.3 for r in every["rows"])  # 15 % of 2 runs: one on each side
+        assert f"{both} with both families (each side in at least 15 % of the runs;" in capsys.readouterr().out
         lines = (tmp_path / "all" / "families.csv").read_text().splitlines()
         assert lines[0].startswith("iteration,left,right,failure") and len(lines) == len(every["rows"]) + 1
         assert (tmp_path / "all" / "families.png").stat().st_size > 0
