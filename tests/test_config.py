@@ -678,6 +678,7 @@ def test_resume_refuses_what_it_cannot_continue_before_anything_is_written(small
             (["--seed", "7"], r"seed=7 \(the run has 0\)"),
             (["--max_episode_steps", "50"], r"max_episode_steps=50 \(the run has None\)"),
             (["--eval_deterministic", "false"], r"eval_deterministic=False \(the run has True\)"),
+            (["--num_eval_episode", "7"], r"num_eval_episode=7 \(the run has \d+\)"),
             (["--eval_failure_keys", "raw_reward"], r"eval_failure_keys=\['raw_reward'\] \(the run has \[\]\)"),
             (["--best_network_criterion", "fewest_failures"],
              r"best_network_criterion='fewest_failures' \(the run has 'return'\)"),

@@ -422,6 +422,7 @@ RESUME_FIXED_KEYS = tuple(k for k in ("algorithm", "env_id", "env_kwargs", "vect
                                       # the evaluations before and after would not compare, and the best networks
                                       # are picked across them (50-step episodes made a run's "best")
                                       "max_episode_steps", "eval_deterministic",
+                                      "num_eval_episode",  # returns and failure counts over other episodes
                                       # the checkpoint's fewest failures were counted over these keys, under this rule
                                       "eval_failure_keys", "best_network_criterion",
                                       "buffer_warm_size",  # a larger one ran a second random-action phase mid-run
