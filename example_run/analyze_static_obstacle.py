@@ -40,6 +40,12 @@ ENV_ID = "veh_meeting_static_obstacle"
 BOTH_SHARE = 0.15  # a network "has both families" where each side takes this share of the runs (the bandit test's)
 
 
+def has_both_families(left: int, right: int, runs: int) -> bool:
+    """Each side takes at least BOTH_SHARE of the runs (failures count in the runs): 8 left and 42 right of 50 is
+    both, 7 and 43 is not."""
+    return min(left, right) >= BOTH_SHARE * runs
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=HelpWithDefaults)
@@ -136,7 +142,7 @@ def _all_networks(a: argparse.Namespace, args: dict[str, Any], alg: Any) -> dict
     analysis.plot_static_obstacle_families(rows, os.path.join(out, "families.png"),
                                            f"{args['algorithm']}: {a.runs} {mode} runs{where} per saved network")
     mixed = sum(1 for r in rows if r["left"] > 0 and r["right"] > 0)
-    both = sum(1 for r in rows if min(r["left"], r["right"]) >= BOTH_SHARE * a.runs)
+    both = sum(1 for r in rows if has_both_families(r["left"], r["right"], a.runs))
     print(f"{len(rows)} saved networks, {both} with both families (each side in at least "
           f"{100 * BOTH_SHARE:.0f} % of the runs; {mixed} with a pass on each side); table and plot in {out}")
     return {"rows": rows, "out_dir": out}

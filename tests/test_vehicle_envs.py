@@ -142,8 +142,20 @@ def test_stalled_flags_an_ego_below_stall_speed_for_stall_time_and_a_lane_keeper
         speeds.append(env.ego[3])
     first_slow = next(k for k, u in enumerate(speeds) if u < 1.0)
     assert not any(flags[:first_slow + 4]) and all(flags[first_slow + 4:])  # 5 steps of 0.1 s in a row
-    env.reset(seed=0)
-    assert not env.step(np.array([0.0, -3.0]))[-1]["stalled"]  # reset clears the count
+    env.reset(seed=0, options={"ego_speed": -env.v_ref})  # a standing start: a count kept from before would flag
+    assert [env.step(np.zeros(2))[-1]["stalled"] for _ in range(5)] == [False] * 4 + [True]  # at once; reset clears it
+    # "in a row": a slow run of 3 steps, broken by speeding up past stall_speed, then a slow run of 5 or more; the
+    # flag is exactly "the last 5 speeds below 1 m/s" (a count that only grew would flag at the 2nd slow step after)
+    env.reset(seed=0, options={"ego_speed": 1.05 - env.v_ref})
+    row_flags, row_speeds = [], []
+    for accel in [-1.0] * 3 + [3.0] * 2 + [-3.0] * 8:
+        info = env.step(np.array([0.0, accel]))[-1]
+        row_flags.append(info["stalled"])
+        row_speeds.append(env.ego[3])
+    slow = [u < 1.0 for u in row_speeds]
+    assert slow[:4] == [True, True, True, False] and sum(slow) >= 8  # the sequence is what this check needs
+    assert row_flags == [k >= 4 and all(slow[k - 4:k + 1]) for k in range(len(slow))]
+    assert any(row_flags) and not any(row_flags[:slow.index(False) + 5])
     short = VehMeetingCrossroadEnv(stall_time=0.2, stall_speed=3.0)
     short.reset(seed=0)
     short_flags = [short.step(np.array([0.0, -3.0]))[-1]["stalled"] for _ in range(30)]
@@ -154,6 +166,14 @@ def test_stalled_flags_an_ego_below_stall_speed_for_stall_time_and_a_lane_keeper
     for bad in ({"stall_speed": -1.0}, {"stall_time": 0.0}, {"stall_speed": float("nan")}):
         with pytest.raises(ValueError, match=f"{next(iter(bad))}=.*; allowed: a finite number"):
             VehMeetingStaticObstacleEnv(**bad)
+    # a value that is no number names its key too (float() alone said "could not convert string to float")
+    for bad, needle in (({"stall_time": None}, r"stall_time=None; allowed: a number"),
+                        ({"obs_scales": {"e_lat": "abc"}}, r"obs_scales\['e_lat'\]='abc'; allowed: a number"),
+                        ({"reward_weights": {"lateral": "x"}}, r"reward_weights\['lateral'\]='x'; allowed: a number"),
+                        ({"v_ref": "fast"}, r"v_ref='fast'; allowed: a number"),
+                        ({"collision_penalty": True}, r"collision_penalty=True; allowed: a number")):
+        with pytest.raises(ValueError, match=needle):
+            VehMeetingCrossroadEnv(**bad)
 
 
 def test_lateral_abs_term_is_off_by_default_and_costs_the_clipped_absolute_offset():
@@ -419,6 +439,24 @@ def test_env_state_restore_continues_identically(env_id):
 
 
 @pytest.mark.parametrize("env_id", IDS)
+def test_a_state_saved_before_a_reward_entry_existed_restores_and_steps_as_without_the_term(env_id):
+    """A checkpoint from before lateral_abs (2026-12-25) holds a weights table without it: its resume stopped with a
+    KeyError at the first step. The restore fills the entry with its default, which is the old behaviour."""
+    env = create_env(env_id=env_id)
+    env.reset(seed=3)
+    state = get_env_state(env)
+    del state["attrs"]["weights"]["lateral_abs"]  # as an older version saved it
+    acts = np.random.default_rng(2).uniform(-0.3, 0.3, (20, 2))
+    first = [env.step(a)[:3] for a in acts]
+    other = create_env(env_id=env_id)
+    other.reset(seed=99)
+    set_env_state(other, state)
+    assert other.unwrapped.weights["lateral_abs"] == 0.0
+    second = [other.step(a)[:3] for a in acts]
+    assert all(np.array_equal(o1, o2) and r1 == r2 for (o1, r1, _), (o2, r2, _) in zip(first, second))
+
+
+@pytest.mark.parametrize("env_id", IDS)
 def test_rgb_array_render_and_both_registries(env_id):
     env = create_env(env_id=env_id, render_mode="rgb_array")
     env.reset(seed=0)
@@ -571,6 +609,9 @@ def test_example_run_analyses_on_a_tiny_trained_run(tmp_path, capsys, algorithm,
         assert [r["iteration"] for r in every["rows"]] == saved_iterations(folder) and len(every["rows"]) >= 1
         assert all(r["left"] + r["right"] + r["failure"] == 2 for r in every["rows"])
         both = sum(min(r["left"], r["right"]) >= 0.3 for r in every["rows"])  # 15 % of 2 runs: one on each side
+        share = run["has_both_families"]  # the threshold itself, where it differs from "one pass on each side"
+        assert share(8, 42, 50) and share(42, 8, 50) and not share(7, 43, 50) and not share(1, 49, 50)
+        assert share(15, 15, 100) and not share(14, 80, 100) and share(3, 3, 20) and not share(2, 18, 20)
         assert f"{both} with both families (each side in at least 15 % of the runs;" in capsys.readouterr().out
         lines = (tmp_path / "all" / "families.csv").read_text().splitlines()
         assert lines[0].startswith("iteration,left,right,failure") and len(lines) == len(every["rows"]) + 1

@@ -4,7 +4,8 @@ Pickling a MuJoCo env does not keep its physics state, so the state is read expl
 for MujocoEnv, the time-limit counter, the env's random generator, and for any other env the picklable
 attributes of the unwrapped env (classic control keeps all of its state there; the ones that cannot be pickled are
 named in a warning, once per env class). An env of ours may define
-`get_state()` / `set_state(state)` on its unwrapped class to take over.
+`get_state()` / `set_state(state)` on its unwrapped class to take over, or `after_state_restore()` to mend
+attributes restored from a state saved by an older version of it (called after the attributes are set).
 """
 from __future__ import annotations
 
@@ -157,6 +158,8 @@ def set_env_state(env: gym.Env, state: dict[str, Any]) -> None:
             wrapper._elapsed_steps = steps
     for k, v in state["attrs"].items():
         setattr(base, k, copy.deepcopy(v))
+    if callable(getattr(base, "after_state_restore", None)):
+        base.after_state_restore()
     if state["np_random"] is not None:
         rng = np.random.Generator(np.random.PCG64())
         rng.bit_generator.state = copy.deepcopy(state["np_random"])

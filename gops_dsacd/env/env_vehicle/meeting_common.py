@@ -51,11 +51,21 @@ def check_keys(what: str, given: Iterable[str], allowed: Iterable[str]) -> None:
             raise ValueError(f"unknown {what} key {key!r}; allowed: {', '.join(allowed)}")
 
 
+def number(what: str, value: Any) -> float:
+    """float(value), or a ValueError naming `what` (float() alone names neither the key nor what is allowed)."""
+    if isinstance(value, bool):
+        raise ValueError(f"{what}={value!r}; allowed: a number")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}={value!r}; allowed: a number") from None
+
+
 def merged(what: str, defaults: Mapping[str, float], given: Mapping[str, float] | None) -> dict[str, float]:
     """defaults updated by `given`, unknown keys and negative or non-finite values refused."""
     given = dict(given or {})
     check_keys(what, given, defaults)
-    out = {**defaults, **{k: float(v) for k, v in given.items()}}
+    out = {**defaults, **{k: number(f"{what}[{k!r}]", v) for k, v in given.items()}}
     for key, value in out.items():
         if not (math.isfinite(value) and value >= 0):
             raise ValueError(f"{what}[{key!r}]={value}; allowed: a finite number >= 0")
@@ -193,16 +203,16 @@ class VehMeetingEnv(gym.Env):
                  obs_scales: Mapping[str, float] | None = None, stall_speed: float = 1.0, stall_time: float = 0.5):
         for name, value in (("v_ref", v_ref), ("dt", dt), ("steer_max", steer_max), ("accel_max", accel_max),
                             ("vehicle_length", vehicle_length), ("vehicle_width", vehicle_width)):
-            if not (math.isfinite(float(value)) and float(value) > 0):
+            if not (math.isfinite(number(name, value)) and float(value) > 0):
                 raise ValueError(f"{name}={value!r}; allowed: a finite number > 0")
         # a negative penalty would reward a crash; a negative margin below -(r_a + r_b) flips the squared test
         for name, value in (("collision_penalty", collision_penalty), ("collision_margin", collision_margin),
                             ("offroad_penalty", collision_penalty if offroad_penalty is None else offroad_penalty)):
-            if not (math.isfinite(float(value)) and float(value) >= 0):
+            if not (math.isfinite(number(name, value)) and float(value) >= 0):
                 raise ValueError(f"{name}={value!r}; allowed: a finite number >= 0")
-        if not (math.isfinite(float(stall_speed)) and float(stall_speed) >= 0):
+        if not (math.isfinite(number("stall_speed", stall_speed)) and float(stall_speed) >= 0):
             raise ValueError(f"stall_speed={stall_speed!r}; allowed: a finite number >= 0 (m/s)")
-        if not (math.isfinite(float(stall_time)) and float(stall_time) > 0):
+        if not (math.isfinite(number("stall_time", stall_time)) and float(stall_time) > 0):
             raise ValueError(f"stall_time={stall_time!r}; allowed: a finite number > 0 (s)")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}; allowed: None, 'rgb_array'")
@@ -211,7 +221,7 @@ class VehMeetingEnv(gym.Env):
         self.weights = merged("reward_weights", REWARD_WEIGHTS, reward_weights)
         self.clips = merged("error_clips", ERROR_CLIPS, error_clips)
         for key, value in dict(obs_scales or {}).items():  # the observation divides by them: > 0, not merged's >= 0
-            if key in OBS_NAMES and not (math.isfinite(float(value)) and float(value) > 0):
+            if key in OBS_NAMES and not (math.isfinite(number(f"obs_scales[{key!r}]", value)) and float(value) > 0):
                 raise ValueError(f"obs_scales[{key!r}]={value}; allowed: a finite number > 0")
         self.obs_scales = merged("obs_scales", dict(zip(OBS_NAMES, map(float, self.OBS_SCALES))), obs_scales)
         self.obs_divisor = np.array([self.obs_scales[k] for k in OBS_NAMES])
@@ -244,6 +254,13 @@ class VehMeetingEnv(gym.Env):
         collision_penalty moves it too."""
         return {"reward_weights": dict(self.weights), "error_clips": dict(self.clips),
                 "obs_scales": dict(self.obs_scales)}
+
+    def after_state_restore(self) -> None:
+        """Called by env_state.set_env_state: a checkpoint saved before a reward or clip entry existed (lateral_abs,
+        2026-12-25) restores a table without it, and the resumed run stopped with a KeyError at its first step. A
+        new entry's default is the old behaviour (lateral_abs 0: no such term), so the tables' defaults fill the gap."""
+        self.weights = {**REWARD_WEIGHTS, **self.weights}
+        self.clips = {**ERROR_CLIPS, **self.clips}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
