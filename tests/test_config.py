@@ -804,13 +804,13 @@ def test_misspelt_env_kwargs_name_the_key():
 
 
 def test_a_bad_env_kwargs_value_is_one_line_from_a_script_naming_env_kwargs(small_kwargs):
-    """A package env's float("a") said only "could not convert string to float: 'a'"; a Gymnasium env's error in
-    its first step printed a 30-line traceback."""
+    """A package env's float("a") said only "could not convert string to float: 'a'" (now it names the key, and the
+    command adds the env); a Gymnasium env's error in its first step printed a 30-line traceback."""
     from gops_dsacd.train import main
 
     for env_id, env_kwargs, needle in (
             ("veh_meeting_static_obstacle", {"steer_max": "a"},
-             "error: could not convert string to float: 'a' (raised while building env_id="
+             "error: steer_max='a'; allowed: a number (raised while building env_id="
              "'veh_meeting_static_obstacle' with env_kwargs={'steer_max': 'a'}: check those values)"),
             ("gym_pendulum", {"g": "abc"}, "error: TypeError: unsupported operand type(s) for /: 'str' and 'float' "
              "(raised by the first reset and step of env_id='gym_pendulum' with env_kwargs={'g': 'abc'}")):
