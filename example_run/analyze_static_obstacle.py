@@ -68,9 +68,7 @@ def main(argv: list[str] | None = None) -> dict:
                    "static_obstacle_all with --iteration all; with _drawn, _deterministic, and _seed<N> for a --seed other "
                    "than the default)")
     a = p.parse_args(argv)
-    default_seed = analysis.FRESH_SEED if a.starts == "drawn" else 0
-    a.seed = default_seed if a.seed is None else a.seed
-    a.default_seed = default_seed
+    a.seed = _default_seed(a) if a.seed is None else a.seed
     if a.runs < 1:
         p.error(f"--runs {a.runs}: allowed: an integer >= 1")
     check_out(p, a.out, "folder")
@@ -109,10 +107,15 @@ def main(argv: list[str] | None = None) -> dict:
     return {**result, "out_dir": out}
 
 
+def _default_seed(a: argparse.Namespace) -> int:
+    """0 from the symmetric start; drawn starts begin above the seeds training and evaluation reset with."""
+    return analysis.FRESH_SEED if a.starts == "drawn" else 0
+
+
 def _suffix(a: argparse.Namespace) -> str:
-    """The default folder's mode and (when not the default 0) seed: other runs' results stay beside it."""
+    """The default folder's starts, mode and (when not the default) seed: other runs' results stay beside it."""
     return (("_drawn" if a.starts == "drawn" else "") + ("_deterministic" if a.deterministic else "")
-            + (f"_seed{a.seed}" if a.seed != a.default_seed else ""))
+            + (f"_seed{a.seed}" if a.seed != _default_seed(a) else ""))
 
 
 def _all_networks(a: argparse.Namespace, args: dict[str, Any], alg: Any) -> dict:

@@ -111,6 +111,7 @@ def test_reward_is_minus_the_info_terms_and_collision_is_penalised():
             break
     assert te and info["collision"] and not info["off_road"] and info["penalty"] == 100.0
 
+
 @pytest.mark.parametrize("env_id", list(CLASSES))
 def test_obs_scales_divide_the_named_entries_only_and_bad_ones_are_refused(env_id):
     cls = CLASSES[env_id]
@@ -193,7 +194,6 @@ def test_lateral_abs_term_is_off_by_default_and_costs_the_clipped_absolute_offse
     for _ in range(15):
         info = clipped.step(steer)[-1]
     assert abs(info["e_lat"]) > 0.01 and info["cost_lateral_abs"] == pytest.approx(0.01)
-
 
 
 def test_unknown_keys_and_bad_values_are_named():

@@ -268,19 +268,16 @@ def plot_static_obstacle(result: dict[str, Any], png: str, title: str = "") -> s
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
-    runs = result["runs"]
+    runs, drawn = result["runs"], result.get("drawn", False)
     # drawn starts: each run beside its own obstacle, x measured from that obstacle's centre (drawn at 25 to 35 m)
-    boxes = [r["obstacle"] for r in runs] if result["obstacle"] is None else [result["obstacle"]]
-    shift = [r["obstacle"][0] if result["obstacle"] is None else 0.0 for r in runs]
+    shift = [r["obstacle"][0] if drawn else 0.0 for r in runs]
+    boxes = [(0.0, *r["obstacle"][1:]) for r in runs] if drawn else [result["obstacle"]]
     xmin = min(float(r["x"].min()) - s for r, s in zip(runs, shift)) - 2.0
-    xmax = max(max(float(r["x"].max()) - s for r, s in zip(runs, shift)),
-               max((0.0 if result["obstacle"] is None else b[0]) + b[2] for b in boxes) + 5.0)
+    xmax = max(max(float(r["x"].max()) - s for r, s in zip(runs, shift)), max(b[0] + b[2] for b in boxes) + 5.0)
     fig, ax = plt.subplots(figsize=(10, 3.2))
     _road_axes(ax, result["lane_width"], (xmin, xmax + 2.0))
     for cx, cy, hl, hw, _ in boxes:
-        cx = 0.0 if result["obstacle"] is None else cx
-        ax.add_patch(Rectangle((cx - hl, cy - hw), 2 * hl, 2 * hw, fc="k", alpha=1.0 if len(boxes) == 1 else 0.08,
-                               zorder=3))
+        ax.add_patch(Rectangle((cx - hl, cy - hw), 2 * hl, 2 * hw, fc="k", alpha=0.08 if drawn else 1.0, zorder=3))
     seen = set()
     for r, s in zip(runs, shift):
         c = r["class"]
@@ -289,9 +286,9 @@ def plot_static_obstacle(result: dict[str, Any], png: str, title: str = "") -> s
         seen.add(c)
     ax.set_xlim(xmin, xmax + 2.0)
     ax.set_ylim(-result["lane_width"] - 0.5, result["lane_width"] + 0.5)
-    ax.set_xlabel("x [m]" if result["obstacle"] is not None else "x from the obstacle's centre [m]")
+    ax.set_xlabel("x from the obstacle's centre [m]" if drawn else "x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(title or f"{len(runs)} runs from {'drawn starts' if result['obstacle'] is None else 'the symmetric start'}")
+    ax.set_title(title or f"{len(runs)} runs from {'drawn starts' if drawn else 'the symmetric start'}")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=120)
@@ -329,7 +326,7 @@ def plot_static_obstacle_families(rows: Sequence[dict[str, Any]], png: str, titl
 
 def write_static_obstacle_csv(result: dict[str, Any], path: str) -> str:
     """One row per run; with drawn starts also the obstacle's distance and offset and the away side."""
-    drawn = result["obstacle"] is None
+    drawn = result.get("drawn", False)
     rows = [(k, r["class"], round(r["return"], 4), len(r["rew"]), round(float(np.max(r["y"])), 4),
              round(float(np.min(r["y"])), 4))
             + ((round(r["obstacle"][0], 4), round(r["obstacle"][1], 4), r["away"]) if drawn else ())

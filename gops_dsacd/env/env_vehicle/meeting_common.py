@@ -61,14 +61,15 @@ def number(what: str, value: Any) -> float:
         raise ValueError(f"{what}={value!r}; allowed: a number") from None
 
 
-def merged(what: str, defaults: Mapping[str, float], given: Mapping[str, float] | None) -> dict[str, float]:
-    """defaults updated by `given`, unknown keys and negative or non-finite values refused."""
+def merged(what: str, defaults: Mapping[str, float], given: Mapping[str, float] | None,
+           positive: bool = False) -> dict[str, float]:
+    """defaults updated by `given`, unknown keys and negative or non-finite values refused (and 0 where positive)."""
     given = dict(given or {})
     check_keys(what, given, defaults)
     out = {**defaults, **{k: number(f"{what}[{k!r}]", v) for k, v in given.items()}}
     for key, value in out.items():
-        if not (math.isfinite(value) and value >= 0):
-            raise ValueError(f"{what}[{key!r}]={value}; allowed: a finite number >= 0")
+        if not (math.isfinite(value) and (value > 0 if positive else value >= 0)):
+            raise ValueError(f"{what}[{key!r}]={value}; allowed: a finite number {'>' if positive else '>='} 0")
     return out
 
 
@@ -203,16 +204,16 @@ class VehMeetingEnv(gym.Env):
                  obs_scales: Mapping[str, float] | None = None, stall_speed: float = 1.0, stall_time: float = 0.5):
         for name, value in (("v_ref", v_ref), ("dt", dt), ("steer_max", steer_max), ("accel_max", accel_max),
                             ("vehicle_length", vehicle_length), ("vehicle_width", vehicle_width)):
-            if not (math.isfinite(number(name, value)) and float(value) > 0):
+            if not (math.isfinite(v := number(name, value)) and v > 0):
                 raise ValueError(f"{name}={value!r}; allowed: a finite number > 0")
         # a negative penalty would reward a crash; a negative margin below -(r_a + r_b) flips the squared test
         for name, value in (("collision_penalty", collision_penalty), ("collision_margin", collision_margin),
                             ("offroad_penalty", collision_penalty if offroad_penalty is None else offroad_penalty)):
-            if not (math.isfinite(number(name, value)) and float(value) >= 0):
+            if not (math.isfinite(v := number(name, value)) and v >= 0):
                 raise ValueError(f"{name}={value!r}; allowed: a finite number >= 0")
-        if not (math.isfinite(number("stall_speed", stall_speed)) and float(stall_speed) >= 0):
+        if not (math.isfinite(v := number("stall_speed", stall_speed)) and v >= 0):
             raise ValueError(f"stall_speed={stall_speed!r}; allowed: a finite number >= 0 (m/s)")
-        if not (math.isfinite(number("stall_time", stall_time)) and float(stall_time) > 0):
+        if not (math.isfinite(v := number("stall_time", stall_time)) and v > 0):
             raise ValueError(f"stall_time={stall_time!r}; allowed: a finite number > 0 (s)")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}; allowed: None, 'rgb_array'")
@@ -220,10 +221,9 @@ class VehMeetingEnv(gym.Env):
         self.params = VehicleParams(dt=self.dt)
         self.weights = merged("reward_weights", REWARD_WEIGHTS, reward_weights)
         self.clips = merged("error_clips", ERROR_CLIPS, error_clips)
-        for key, value in dict(obs_scales or {}).items():  # the observation divides by them: > 0, not merged's >= 0
-            if key in OBS_NAMES and not (math.isfinite(number(f"obs_scales[{key!r}]", value)) and float(value) > 0):
-                raise ValueError(f"obs_scales[{key!r}]={value}; allowed: a finite number > 0")
-        self.obs_scales = merged("obs_scales", dict(zip(OBS_NAMES, map(float, self.OBS_SCALES))), obs_scales)
+        # the observation divides by them: > 0
+        self.obs_scales = merged("obs_scales", dict(zip(OBS_NAMES, map(float, self.OBS_SCALES))), obs_scales,
+                                 positive=True)
         self.obs_divisor = np.array([self.obs_scales[k] for k in OBS_NAMES])
         self.collision_penalty = float(collision_penalty)
         self.offroad_penalty = self.collision_penalty if offroad_penalty is None else float(offroad_penalty)
