@@ -10,9 +10,9 @@ minutes alone) gave no collision in 90 fresh episodes in two seeds and 8 to 23 c
 seed 0 keeps 6.4 cm with no collision, but seed 1's networks stop in the road (stall) in 63 of 90 fresh episodes;
 adding error_clips: {speed: 8.0} (a standing ego pays the whole speed error) all but removes the stalls (the
 clean best networks stall in none of 90), at 8 and 21 cm
-(docs/results.md, "stopping in the road"). The same override with --max_iteration 100000 (22 minutes), seeds 0 to
-3: every network from 50 000 on clean in 90 fresh episodes; the best keep 4.1 cm (seed 1 at 90 000: 3.7 / 1.8 /
-4.7 cm per style, the paper's < 5 cm), 6.4, 7.6 and 7.4 cm (docs/results.md, "DSAC-T at 100 000 iterations").
+(docs/results.md, "stopping in the road"). The same override with --max_iteration 150000 (about 35 minutes),
+seeds 0 to 3: every network from 50 000 on clean in 90 fresh episodes; the kept networks hold 4.4 to 5.1 cm, and
+seed 1's of 90 000 3.7 / 1.8 / 4.7 cm per style, the paper's < 5 cm (docs/results.md, "DSAC-T to 150 000").
 Small networks on a small CPU: run with OMP_NUM_THREADS=1 (two threads competing with other jobs were many times
 slower here). Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACT_<time>_s<seed> --runs 20
