@@ -12,7 +12,8 @@ adding error_clips: {speed: 8.0} (a standing ego pays the whole speed error) all
 clean best networks stall in none of 90), at 8 and 21 cm
 (docs/results.md, "stopping in the road"). The same override with --max_iteration 150000 (about 35 minutes),
 seeds 0 to 3: every network from 50 000 on clean in 90 fresh episodes; the kept networks hold 4.4 to 5.1 cm, and
-seed 1's of 90 000 3.7 / 1.8 / 4.7 cm per style, the paper's < 5 cm (docs/results.md, "DSAC-T to 150 000").
+seed 1's of 90 000 3.7 / 1.8 / 4.7 cm per style, the paper's < 5 cm; at 200 000 3.7 to 7.4 cm (docs/results.md,
+"DSAC-T to 200 000").
 Small networks on a small CPU: run with OMP_NUM_THREADS=1 (two threads competing with other jobs were many times
 slower here). Then
     python example_run/analyze_crossroad.py results/veh_meeting_crossroad/DSACT_<time>_s<seed> --runs 20
