@@ -61,16 +61,20 @@ def number(what: str, value: Any) -> float:
         raise ValueError(f"{what}={value!r}; allowed: a number") from None
 
 
+def bounded(what: str, value: Any, positive: bool = False, unit: str = "") -> float:
+    """number(what, value), refused unless finite and >= 0 (> 0 where positive)."""
+    v = number(what, value)
+    if not (math.isfinite(v) and (v > 0 if positive else v >= 0)):
+        raise ValueError(f"{what}={value!r}; allowed: a finite number {'>' if positive else '>='} 0{unit}")
+    return v
+
+
 def merged(what: str, defaults: Mapping[str, float], given: Mapping[str, float] | None,
            positive: bool = False) -> dict[str, float]:
     """defaults updated by `given`, unknown keys and negative or non-finite values refused (and 0 where positive)."""
     given = dict(given or {})
     check_keys(what, given, defaults)
-    out = {**defaults, **{k: number(f"{what}[{k!r}]", v) for k, v in given.items()}}
-    for key, value in out.items():
-        if not (math.isfinite(value) and (value > 0 if positive else value >= 0)):
-            raise ValueError(f"{what}[{key!r}]={value}; allowed: a finite number {'>' if positive else '>='} 0")
-    return out
+    return {k: bounded(f"{what}[{k!r}]", v, positive) for k, v in {**defaults, **given}.items()}
 
 
 def episode_steps(max_episode_steps: int | None, default: int) -> int:
@@ -202,22 +206,19 @@ class VehMeetingEnv(gym.Env):
                  collision_penalty: float, offroad_penalty: float | None, collision_margin: float,
                  vehicle_length: float, vehicle_width: float, render_mode: str | None, render_size: tuple[int, int],
                  obs_scales: Mapping[str, float] | None = None, stall_speed: float = 1.0, stall_time: float = 0.5):
-        for name, value in (("v_ref", v_ref), ("dt", dt), ("steer_max", steer_max), ("accel_max", accel_max),
-                            ("vehicle_length", vehicle_length), ("vehicle_width", vehicle_width)):
-            if not (math.isfinite(v := number(name, value)) and v > 0):
-                raise ValueError(f"{name}={value!r}; allowed: a finite number > 0")
+        self.v_ref, self.dt, steer_max, accel_max, self.vehicle_length, self.vehicle_width = (
+            bounded(name, value, positive=True) for name, value in (
+                ("v_ref", v_ref), ("dt", dt), ("steer_max", steer_max), ("accel_max", accel_max),
+                ("vehicle_length", vehicle_length), ("vehicle_width", vehicle_width)))
         # a negative penalty would reward a crash; a negative margin below -(r_a + r_b) flips the squared test
-        for name, value in (("collision_penalty", collision_penalty), ("collision_margin", collision_margin),
-                            ("offroad_penalty", collision_penalty if offroad_penalty is None else offroad_penalty)):
-            if not (math.isfinite(v := number(name, value)) and v >= 0):
-                raise ValueError(f"{name}={value!r}; allowed: a finite number >= 0")
-        if not (math.isfinite(v := number("stall_speed", stall_speed)) and v >= 0):
-            raise ValueError(f"stall_speed={stall_speed!r}; allowed: a finite number >= 0 (m/s)")
-        if not (math.isfinite(v := number("stall_time", stall_time)) and v > 0):
-            raise ValueError(f"stall_time={stall_time!r}; allowed: a finite number > 0 (s)")
+        self.collision_penalty = bounded("collision_penalty", collision_penalty)
+        self.collision_margin = bounded("collision_margin", collision_margin)
+        self.offroad_penalty = (self.collision_penalty if offroad_penalty is None
+                                else bounded("offroad_penalty", offroad_penalty))
+        self.stall_speed = bounded("stall_speed", stall_speed, unit=" (m/s)")
+        self.stall_time = bounded("stall_time", stall_time, positive=True, unit=" (s)")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}; allowed: None, 'rgb_array'")
-        self.v_ref, self.dt = float(v_ref), float(dt)
         self.params = VehicleParams(dt=self.dt)
         self.weights = merged("reward_weights", REWARD_WEIGHTS, reward_weights)
         self.clips = merged("error_clips", ERROR_CLIPS, error_clips)
@@ -225,12 +226,7 @@ class VehMeetingEnv(gym.Env):
         self.obs_scales = merged("obs_scales", dict(zip(OBS_NAMES, map(float, self.OBS_SCALES))), obs_scales,
                                  positive=True)
         self.obs_divisor = np.array([self.obs_scales[k] for k in OBS_NAMES])
-        self.collision_penalty = float(collision_penalty)
-        self.offroad_penalty = self.collision_penalty if offroad_penalty is None else float(offroad_penalty)
-        self.collision_margin = float(collision_margin)
-        self.stall_speed, self.stall_time = float(stall_speed), float(stall_time)
         self.slow_steps = 0  # steps in a row with the ego's u below stall_speed
-        self.vehicle_length, self.vehicle_width = float(vehicle_length), float(vehicle_width)
         self.action_high = np.array([steer_max, accel_max], dtype=np.float64)  # the bounds checked in step
         self.action_space = gym.spaces.Box(-self.action_high.astype(np.float32), self.action_high.astype(np.float32),
                                            dtype=np.float32)
